@@ -1,0 +1,119 @@
+//! `jservo-plant kinematics`: JSON lines in (`{"q": [8 numbers]}`), tip and Jacobian out.
+//!
+//! Written as a function over a reader and a writer so that tests drive it without a process.
+
+use std::io::{self, BufRead, Write};
+
+use serde::Deserialize;
+
+use crate::kinematics::{Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Request {
+    q: Vec<f64>,
+}
+
+/// Outcome of a whole input stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Summary {
+    /// Lines answered with a tip and a Jacobian.
+    pub ok: u64,
+    /// Lines answered with an error object.
+    pub failed: u64,
+}
+
+/// Why one input line was refused.
+fn parse_line(line: &str) -> Result<YoubotQ, String> {
+    let req: Request = serde_json::from_str(line).map_err(|e| format!("invalid JSON: {e}"))?;
+    if req.q.len() != YOUBOT_DOF {
+        return Err(format!(
+            "\"q\" must have {YOUBOT_DOF} numbers [x, y, phi, q1..q5], got {}",
+            req.q.len()
+        ));
+    }
+    if let Some(i) = req.q.iter().position(|v| !v.is_finite()) {
+        return Err(format!("\"q\"[{i}] is not a finite number"));
+    }
+    Ok(YoubotQ::from_iterator(req.q))
+}
+
+/// Answers every line of `input` on `output`. Blank lines are skipped. An unreadable or invalid
+/// line gets an error object and the stream goes on; only a failure to write stops it.
+pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::Result<Summary> {
+    let mut summary = Summary::default();
+    for (index, line) in input.split(b'\n').enumerate() {
+        let line_no = index + 1;
+        let bytes = line?;
+        let answer = match std::str::from_utf8(&bytes) {
+            Err(_) => Err("line is not valid UTF-8".to_owned()),
+            Ok(text) if text.trim().is_empty() => continue,
+            Ok(text) => parse_line(text),
+        };
+        let value = match answer {
+            Ok(q) => {
+                summary.ok += 1;
+                let tip = model.forward(&q);
+                let j = model.jacobian(&q);
+                let rows: Vec<Vec<f64>> = (0..3)
+                    .map(|r| (0..YOUBOT_DOF).map(|c| j[(r, c)]).collect())
+                    .collect();
+                serde_json::json!({ "tip": [tip.x, tip.y, tip.z], "jacobian": rows })
+            }
+            Err(reason) => {
+                summary.failed += 1;
+                serde_json::json!({ "error": reason, "line": line_no })
+            }
+        };
+        serde_json::to_writer(&mut output, &value)?;
+        output.write_all(b"\n")?;
+    }
+    output.flush()?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answer(input: &str) -> (Vec<serde_json::Value>, Summary) {
+        let mut out = Vec::new();
+        let s = run(&Youbot::paper(), input.as_bytes(), &mut out).unwrap();
+        let lines = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (lines, s)
+    }
+
+    #[test]
+    fn good_and_bad_lines_are_each_answered() {
+        let input = "{\"q\": [0,0,0,0,0,0,0,0]}\n\
+                     not json\n\
+                     \n\
+                     {\"q\": [1,2,3]}\n\
+                     {\"q\": [0,0,0,0,0,0,0,1e999]}\n\
+                     {\"q\": [0,0,0,0,0.5,0,0,0]}";
+        let (out, s) = answer(input);
+        assert_eq!(s, Summary { ok: 2, failed: 3 });
+        assert_eq!(out.len(), 5);
+        let tip: Vec<f64> = serde_json::from_value(out[0]["tip"].clone()).unwrap();
+        assert!((tip[0] - 0.143).abs() < 1e-12 && (tip[2] - 0.648).abs() < 1e-12);
+        assert_eq!(out[0]["jacobian"].as_array().unwrap().len(), 3);
+        assert_eq!(out[1]["line"], 2);
+        assert!(out[1]["error"].as_str().unwrap().contains("invalid JSON"));
+        assert_eq!(out[2]["line"], 4);
+        assert!(out[2]["error"].as_str().unwrap().contains("8 numbers"));
+        assert_eq!(out[3]["line"], 5);
+        assert!(out[4]["tip"].is_array());
+    }
+
+    #[test]
+    fn invalid_utf8_is_an_error_line() {
+        let mut out = Vec::new();
+        let s = run(&Youbot::paper(), &b"\xff\xfe\n"[..], &mut out).unwrap();
+        assert_eq!(s.failed, 1);
+        assert!(String::from_utf8(out).unwrap().contains("UTF-8"));
+    }
+}
