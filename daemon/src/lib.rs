@@ -1,1 +1,12 @@
-pub fn x() {}
+//! The controller side of jservo: Jacobian estimators, the task-space controller, the servo step
+//! that joins them, setpoint trajectories, and the offline simulator.
+//!
+//! Architecture invariant: nothing in this library reads a clock, does I/O, or starts a thread.
+//! Time and data come in as arguments.
+#![warn(missing_docs)]
+
+pub mod controller;
+pub mod estimator;
+pub mod offline;
+pub mod servo;
+pub mod trajectory;

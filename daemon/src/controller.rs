@@ -1,0 +1,277 @@
+//! The task-space controller: `ω = Ĵ⁺ (ẋd + Kp e)` through a damped least-squares inverse, with
+//! joint-rate limits.
+//!
+//! The damped inverse is `Ĵᵀ (Ĵ Ĵᵀ + μ² I)⁻¹` with `μ² = (1 − (σ_min/ε)²) μ_max²` when the
+//! smallest singular value σ_min of Ĵ is below ε, and 0 otherwise (Nakamura / Maciejewski): away
+//! from singularities it is the exact pseudo-inverse, at the youBot's singular home pose it stays
+//! finite. Rates are limited by scaling the whole vector, so the tip direction is kept.
+
+use std::fmt;
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+
+/// Largest accepted proportional gain, 1/s.
+pub const MAX_KP: f64 = 1000.0;
+
+/// Controller tuning.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig<const N: usize> {
+    /// Proportional gain per task axis, 1/s.
+    pub kp: Vector3<f64>,
+    /// Add the desired tip velocity `ẋd` (the paper's law has none).
+    pub feedforward: bool,
+    /// Singular-value threshold ε below which damping starts.
+    pub dls_epsilon: f64,
+    /// Damping μ_max at an exact singularity.
+    pub dls_mu_max: f64,
+    /// Largest joint rate per joint (m/s or rad/s).
+    pub rate_limits: SVector<f64, N>,
+}
+
+impl<const N: usize> ControllerConfig<N> {
+    /// The paper's regulation setting: Kp 0.7 on each axis, no feed-forward, and generous rate
+    /// limits of `max_rate` on every joint.
+    pub fn new(kp: f64, max_rate: f64) -> Self {
+        ControllerConfig {
+            kp: Vector3::repeat(kp),
+            feedforward: false,
+            dls_epsilon: 0.05,
+            dls_mu_max: 0.05,
+            rate_limits: SVector::<f64, N>::repeat(max_rate),
+        }
+    }
+
+    /// Checks every number; a controller never runs with a value it cannot use.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !self
+            .kp
+            .iter()
+            .all(|k| k.is_finite() && *k > 0.0 && *k <= MAX_KP)
+        {
+            return Err(ConfigError::Gain);
+        }
+        if !(self.dls_epsilon.is_finite() && self.dls_epsilon > 0.0)
+            || !(self.dls_mu_max.is_finite() && self.dls_mu_max > 0.0)
+        {
+            return Err(ConfigError::Damping);
+        }
+        if !self.rate_limits.iter().all(|r| r.is_finite() && *r > 0.0) {
+            return Err(ConfigError::RateLimit);
+        }
+        Ok(())
+    }
+}
+
+/// A controller setting that cannot be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigError {
+    /// Kp must be finite, > 0 and ≤ [`MAX_KP`].
+    Gain,
+    /// Damping parameters must be finite and > 0.
+    Damping,
+    /// Rate limits must be finite and > 0.
+    RateLimit,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Gain => write!(f, "Kp must be finite, > 0 and <= {MAX_KP} 1/s"),
+            ConfigError::Damping => f.write_str("damping parameters must be finite and > 0"),
+            ConfigError::RateLimit => f.write_str("joint-rate limits must be finite and > 0"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// What the controller produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Control<const N: usize> {
+    /// Joint-rate command.
+    pub omega: SVector<f64, N>,
+    /// Damping μ² used (0 away from singularities).
+    pub damping: f64,
+    /// Factor the rates were scaled by to respect the limits (1 = not limited).
+    pub rate_scale: f64,
+    /// The command could not be computed from finite numbers: zero rates were commanded.
+    pub held: bool,
+}
+
+/// Eigenvalues of a symmetric 3×3 matrix, smallest first (closed form, no iteration).
+pub fn symmetric_eigenvalues3(a: &Matrix3<f64>) -> [f64; 3] {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    if p1 <= f64::EPSILON * (a.norm_squared() + f64::MIN_POSITIVE) {
+        let mut e = [a[(0, 0)], a[(1, 1)], a[(2, 2)]];
+        e.sort_by(|x, y| x.total_cmp(y));
+        return e;
+    }
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    let b = (a - Matrix3::identity() * q) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let e_max = q + 2.0 * p * phi.cos();
+    let e_min = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let e_mid = 3.0 * q - e_max - e_min;
+    [e_min, e_mid, e_max]
+}
+
+/// `ω = Ĵ⁺ (ẋd + Kp e)` with damping and rate limits. Pure and allocation-free.
+pub fn control<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    error: &Vector3<f64>,
+    desired_velocity: &Vector3<f64>,
+) -> Control<N> {
+    let held = Control {
+        omega: SVector::<f64, N>::zeros(),
+        damping: 0.0,
+        rate_scale: 1.0,
+        held: true,
+    };
+    let mut task = config.kp.component_mul(error);
+    if config.feedforward {
+        task += desired_velocity;
+    }
+    let jjt = j_hat * j_hat.transpose();
+    if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
+        return held;
+    }
+    let sigma_min_sq = symmetric_eigenvalues3(&jjt)[0].max(0.0);
+    let eps_sq = config.dls_epsilon * config.dls_epsilon;
+    let damping = if sigma_min_sq < eps_sq {
+        (1.0 - sigma_min_sq / eps_sq) * config.dls_mu_max * config.dls_mu_max
+    } else {
+        0.0
+    };
+    let Some(chol) = (jjt + Matrix3::identity() * damping).cholesky() else {
+        return held;
+    };
+    let mut omega = j_hat.transpose() * chol.solve(&task);
+    let mut rate_scale = 1.0f64;
+    for i in 0..N {
+        let a = omega[i].abs();
+        if a > config.rate_limits[i] {
+            rate_scale = rate_scale.min(config.rate_limits[i] / a);
+        }
+    }
+    if rate_scale < 1.0 {
+        omega *= rate_scale;
+    }
+    if !omega.iter().all(|v| v.is_finite()) {
+        return held;
+    }
+    Control {
+        omega,
+        damping,
+        rate_scale,
+        held: false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jservo_plant::{Kinematics, Youbot, YoubotQ};
+
+    #[test]
+    fn eigenvalues_match_nalgebra() {
+        let mats = [
+            Matrix3::new(2.0, 0.3, 0.1, 0.3, 1.0, -0.2, 0.1, -0.2, 0.5),
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 2.0),
+            Matrix3::new(1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+        ];
+        for a in mats {
+            let mut want: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
+            want.sort_by(|x, y| x.total_cmp(y));
+            let got = symmetric_eigenvalues3(&a);
+            for k in 0..3 {
+                assert!((got[k] - want[k]).abs() < 1e-12, "{got:?} vs {want:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn exact_pseudo_inverse_away_from_singularity() {
+        let m = Youbot::paper();
+        let mut q = YoubotQ::zeros();
+        q[4] = 0.6;
+        q[5] = 0.4;
+        let j = m.jacobian(&q);
+        let cfg = ControllerConfig::new(0.7, 100.0);
+        let e = Vector3::new(0.1, -0.2, 0.05);
+        let c = control(&cfg, &j, &e, &Vector3::zeros());
+        assert_eq!(c.damping, 0.0);
+        assert!(!c.held);
+        // J ω reproduces Kp e exactly.
+        assert!((j * c.omega - e * 0.7).norm() < 1e-12);
+    }
+
+    #[test]
+    fn damped_and_finite_at_the_singular_home_pose() {
+        let j = Youbot::paper().jacobian(&YoubotQ::zeros());
+        let cfg = ControllerConfig::new(0.7, 100.0);
+        let c = control(
+            &cfg,
+            &j,
+            &Vector3::new(0.857, 0.75, -0.398),
+            &Vector3::zeros(),
+        );
+        assert!(c.damping > 0.0 && !c.held);
+        assert!(c.omega.iter().all(|v| v.is_finite()));
+        // x and y are still driven; nothing can be done about z at home.
+        let v = j * c.omega;
+        assert!(v.x > 0.0 && v.y > 0.0 && v.z.abs() < 1e-12);
+    }
+
+    #[test]
+    fn feedforward_and_rate_limits() {
+        let m = Youbot::paper();
+        let mut q = YoubotQ::zeros();
+        q[4] = 0.6;
+        let j = m.jacobian(&q);
+        let mut cfg = ControllerConfig::new(1.0, 100.0);
+        cfg.feedforward = true;
+        let xd = Vector3::new(0.2, 0.0, 0.0);
+        let c = control(&cfg, &j, &Vector3::zeros(), &xd);
+        assert!((j * c.omega - xd).norm() < 1e-12);
+        cfg.rate_limits = SVector::repeat(1e-3);
+        let c2 = control(&cfg, &j, &Vector3::zeros(), &xd);
+        assert!(c2.rate_scale < 1.0);
+        assert!(c2.omega.amax() <= 1e-3 + 1e-15);
+        // Scaling keeps the direction.
+        assert!((c2.omega.normalize() - c.omega.normalize()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn non_finite_inputs_hold() {
+        let j = Youbot::paper().jacobian(&YoubotQ::zeros());
+        let cfg = ControllerConfig::new(0.7, 1.0);
+        let c = control(
+            &cfg,
+            &j,
+            &Vector3::new(f64::NAN, 0.0, 0.0),
+            &Vector3::zeros(),
+        );
+        assert!(c.held && c.omega == YoubotQ::zeros());
+        let mut bad = j;
+        bad[(0, 0)] = f64::INFINITY;
+        assert!(control(&cfg, &bad, &Vector3::x(), &Vector3::zeros()).held);
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let good = ControllerConfig::<8>::new(0.7, 1.0);
+        assert!(good.validate().is_ok());
+        for kp in [0.0, -1.0, f64::NAN, f64::INFINITY, 2.0 * MAX_KP] {
+            let mut c = good;
+            c.kp = Vector3::new(1.0, kp, 1.0);
+            assert_eq!(c.validate(), Err(ConfigError::Gain));
+        }
+        let mut c = good;
+        c.rate_limits[3] = 0.0;
+        assert_eq!(c.validate(), Err(ConfigError::RateLimit));
+    }
+}

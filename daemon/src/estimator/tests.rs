@@ -1,0 +1,225 @@
+//! Estimator unit tests: the block filter against the dense textbook one, skips, resets.
+
+use super::dense::DenseKalman;
+use super::*;
+use jservo_plant::{Youbot, YoubotQ, YOUBOT_DOF};
+use nalgebra::{SMatrix, SVector, Vector3};
+
+/// Deterministic pseudo-random numbers in [-1, 1).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+    fn vec<const N: usize>(&mut self, scale: f64) -> SVector<f64, N> {
+        SVector::from_fn(|_, _| self.next() * scale)
+    }
+}
+
+fn obs(omega: YoubotQ, v: Vector3<f64>) -> Observation<YOUBOT_DOF> {
+    Observation {
+        omega,
+        tip_velocity: v,
+        q: YoubotQ::zeros(),
+    }
+}
+
+#[test]
+fn block_filter_equals_dense_filter() {
+    for variant in [Variant::Stkf, Variant::StkfPaper, Variant::Kf] {
+        let mut rng = Lcg(3);
+        let j_true = SMatrix::<f64, 3, YOUBOT_DOF>::from_fn(|_, _| rng.next());
+        let j0 = SMatrix::<f64, 3, YOUBOT_DOF>::zeros();
+        let cfg = KalmanConfig::default();
+        let mut block = Kalman::new(variant, cfg, j0, 1e-3);
+        let mut dense = DenseKalman::<YOUBOT_DOF, 24>::new(variant, cfg, j0, 1e-3);
+        for step in 0..300 {
+            let w: YoubotQ = rng.vec(1.0);
+            let y = j_true * w + rng.vec::<3>(1e-3);
+            assert_eq!(block.update(&obs(w, y)), Outcome::Updated);
+            assert!(dense.update(&w, &y));
+            let d = (block.jacobian() - dense.jacobian()).norm();
+            assert!(d < 1e-8, "{variant:?} step {step}: estimates differ by {d}");
+            assert!((block.diagnostics().lambda - dense.lambda).abs() < 1e-6 * dense.lambda);
+            for i in 0..3 {
+                for j in 0..3 {
+                    let dp = block.covariance()[i][j]
+                        - dense
+                            .covariance()
+                            .fixed_view::<YOUBOT_DOF, YOUBOT_DOF>(i * YOUBOT_DOF, j * YOUBOT_DOF);
+                    let scale = dense.covariance().norm().max(1.0);
+                    assert!(dp.norm() < 1e-9 * scale, "{variant:?} P[{i}][{j}]");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn filters_learn_a_constant_jacobian() {
+    for kind in [
+        EstimatorKind::Stkf,
+        EstimatorKind::Kf,
+        EstimatorKind::Broyden,
+    ] {
+        let mut rng = Lcg(9);
+        let j_true = SMatrix::<f64, 3, YOUBOT_DOF>::from_fn(|_, _| rng.next());
+        let setup = EstimatorSetup {
+            kalman: KalmanConfig::default(),
+            broyden_gain: 1.0,
+            nominal: std::sync::Arc::new(Youbot::paper()),
+            ts: 1e-3,
+        };
+        let mut e = Estimator::new(kind, &setup, SMatrix::zeros());
+        for _ in 0..2000 {
+            let w: YoubotQ = rng.vec(1.0);
+            e.update(&obs(w, j_true * w));
+        }
+        let err = (e.jacobian() - j_true).norm();
+        assert!(err < 1e-3, "{kind}: ‖J − Ĵ‖ = {err}");
+        assert_eq!(e.diagnostics().resets, 0);
+        assert_eq!(e.kind(), kind);
+    }
+}
+
+#[test]
+fn no_excitation_skips_and_changes_nothing() {
+    let setup = EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: std::sync::Arc::new(Youbot::paper()),
+        ts: 1e-3,
+    };
+    for kind in [
+        EstimatorKind::Stkf,
+        EstimatorKind::StkfPaper,
+        EstimatorKind::Kf,
+        EstimatorKind::Broyden,
+    ] {
+        let j0 = Youbot::paper().jacobian(&YoubotQ::zeros());
+        let mut e = Estimator::new(kind, &setup, j0);
+        // Innovations first, then a zero rate: the paper's filter would divide by zero here.
+        let mut w = YoubotQ::zeros();
+        w[4] = 0.5;
+        e.update(&obs(w, Vector3::new(0.0, 0.0, -0.3)));
+        let before = *e.jacobian();
+        let o = e.update(&obs(YoubotQ::zeros(), Vector3::new(1.0, 2.0, 3.0)));
+        assert_eq!(o, Outcome::Skipped, "{kind}");
+        assert_eq!(*e.jacobian(), before);
+        assert_eq!(e.diagnostics().skips, 1);
+        assert!(e.jacobian().iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn non_finite_input_is_skipped_for_every_estimator() {
+    let setup = EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: std::sync::Arc::new(Youbot::paper()),
+        ts: 1e-3,
+    };
+    for kind in EstimatorKind::ALL {
+        let mut e = Estimator::new(kind, &setup, SMatrix::from_element(0.1));
+        let mut w = YoubotQ::repeat(0.1);
+        w[2] = f64::NAN;
+        assert_eq!(e.update(&obs(w, Vector3::zeros())), Outcome::Skipped);
+        let o = e.update(&obs(
+            YoubotQ::repeat(0.1),
+            Vector3::new(f64::INFINITY, 0.0, 0.0),
+        ));
+        assert_eq!(o, Outcome::Skipped, "{kind}");
+        assert!(e.jacobian().iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn runaway_resets_to_the_initial_jacobian() {
+    let mut cfg = KalmanConfig::default();
+    cfg.max_jacobian_entry = 10.0;
+    let j0 = SMatrix::<f64, 3, YOUBOT_DOF>::from_element(0.2);
+    let mut k = Kalman::new(Variant::StkfPaper, cfg, j0, 1e-3);
+    // A lying sensor: absurd velocities drive the estimate past the runaway bound.
+    let mut w = YoubotQ::zeros();
+    w[0] = 1e-3;
+    let mut resets = 0;
+    for _ in 0..50 {
+        if k.update(&obs(w, Vector3::new(1e6, 0.0, 0.0))) == Outcome::Reset {
+            resets += 1;
+            assert_eq!(*k.jacobian(), j0);
+        }
+    }
+    assert!(resets > 0);
+    assert_eq!(k.diagnostics().resets, resets);
+    let mut b = Broyden::new(j0, 1.0, 1e-6, 10.0);
+    assert_eq!(
+        b.update(&obs(w, Vector3::new(1e6, 0.0, 0.0))),
+        Outcome::Reset
+    );
+    assert_eq!(*b.jacobian(), j0);
+}
+
+#[test]
+fn bounded_filter_keeps_its_covariance_bounded() {
+    let cfg = KalmanConfig::default();
+    let mut rng = Lcg(21);
+    let mut bounded = Kalman::new(Variant::Stkf, cfg, SMatrix::zeros(), 1e-3);
+    let mut paper = Kalman::new(Variant::StkfPaper, cfg, SMatrix::zeros(), 1e-3);
+    // A Jacobian that jumps every 100 steps keeps λ above 1.
+    let mut j_true = SMatrix::<f64, 3, YOUBOT_DOF>::zeros();
+    let mut max_bounded: f64 = 0.0;
+    for step in 0..3000 {
+        if step % 100 == 0 {
+            j_true = SMatrix::from_fn(|_, _| rng.next());
+        }
+        let w: YoubotQ = rng.vec(0.05);
+        let y = j_true * w;
+        bounded.update(&obs(w, y));
+        paper.update(&obs(w, y));
+        max_bounded = max_bounded.max(bounded.diagnostics().trace_p);
+        for i in 0..3 {
+            for d in bounded.covariance()[i][i].diagonal().iter() {
+                assert!(*d <= cfg.p0 * (1.0 + 1e-12), "diagonal {d} above the bound");
+            }
+        }
+    }
+    assert!(max_bounded <= 24.0 * cfg.p0 * (1.0 + 1e-12));
+    // Both still follow the jumping Jacobian.
+    let w: YoubotQ = rng.vec(0.05);
+    let y = j_true * w;
+    assert!((bounded.jacobian() * w - y).norm() < 1e-3 * y.norm().max(1e-3));
+    assert!((paper.jacobian() * w - y).norm() < 1e-3 * y.norm().max(1e-3));
+}
+
+#[test]
+fn model_estimator_follows_the_nominal_jacobian() {
+    let m = Youbot::paper();
+    let setup = EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: std::sync::Arc::new(m.clone()),
+        ts: 1e-3,
+    };
+    let mut e = Estimator::new(EstimatorKind::Model, &setup, SMatrix::zeros());
+    let mut q = YoubotQ::zeros();
+    q[4] = 0.4;
+    e.update(&Observation {
+        omega: YoubotQ::zeros(),
+        tip_velocity: Vector3::zeros(),
+        q,
+    });
+    assert_eq!(*e.jacobian(), m.jacobian(&q));
+}
+
+#[test]
+fn names_round_trip() {
+    for k in EstimatorKind::ALL {
+        assert_eq!(k.as_str().parse::<EstimatorKind>().unwrap(), k);
+    }
+    let err = "ekf".parse::<EstimatorKind>().unwrap_err().to_string();
+    assert!(err.contains("stkf-paper"), "{err}");
+}
