@@ -1,0 +1,331 @@
+//! Command-line definitions of `jservo` (clap derive). Parsing only: no behaviour here.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use jservo_daemon::estimator::EstimatorKind;
+use jservo_daemon::offline::Scenario;
+use jservo_plant::ModelKind;
+
+/// Exit codes, as documented in `--help` and the README.
+pub mod exit {
+    /// Success.
+    pub const OK: u8 = 0;
+    /// The command failed (I/O error, bad data file, ...).
+    pub const FAILED: u8 = 1;
+    /// Usage error: a flag or value clap or our validation refused.
+    pub const USAGE: u8 = 2;
+    /// A simulation ran but its control diverged and was stopped.
+    pub const DIVERGED: u8 = 4;
+}
+
+const EXIT_CODES: &str = "Exit codes: 0 ok, 1 failed (I/O, unreadable input), \
+2 usage error (bad flag or value), 4 simulation diverged (stopped safely, results still printed).";
+
+/// jservo: task-space control of a robot whose Jacobian is learned online.
+///
+/// A Strong Tracking Kalman Filter estimates the 3×n tip Jacobian from executed joint rates and
+/// measured tip velocities; a proportional law drives the tip through the estimate's damped
+/// pseudo-inverse. `sim` runs the paper's experiments offline, `plot` draws them, `bench`
+/// measures the step cost.
+#[derive(Debug, Parser)]
+#[command(name = "jservo", version, about, long_about, after_help = EXIT_CODES)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run estimator + controller + simulated youBot offline, on simulated time.
+    ///
+    /// Deterministic for a given --seed and much faster than real time. Defaults are the paper's:
+    /// regulation from home to [1, 0.75, 0.25] with Kp 0.7 for 15 s, or tracking of the paper's
+    /// double loop with Kp 1.75 for 10 s, at 1000 Hz.
+    #[command(after_help = EXIT_CODES)]
+    Sim(SimArgs),
+    /// Draw the figures of a `jservo sim --out run.csv` file as PNG images.
+    #[command(after_help = EXIT_CODES)]
+    Plot(PlotArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// The paper's experiments, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ScenarioArg {
+    /// Home → [1, 0.75, 0.25], Kp 0.7, 15 s.
+    Regulation,
+    /// The paper's double loop (eq. 26), Kp 1.75, 10 s.
+    Tracking,
+}
+
+impl From<ScenarioArg> for Scenario {
+    fn from(s: ScenarioArg) -> Scenario {
+        match s {
+            ScenarioArg::Regulation => Scenario::Regulation,
+            ScenarioArg::Tracking => Scenario::Tracking,
+        }
+    }
+}
+
+/// `jservo sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Which experiment.
+    #[arg(long, value_enum, default_value = "regulation")]
+    pub scenario: ScenarioArg,
+    /// Jacobian estimator: stkf (bounded, default), stkf-paper, kf, broyden, model.
+    #[arg(long, default_value = "stkf", value_parser = parse_estimator)]
+    pub estimator: EstimatorKind,
+    /// Control rate in Hz (10..100000).
+    #[arg(long, default_value_t = 1000.0, value_parser = finite)]
+    pub rate: f64,
+    /// Simulated seconds [default: 15 for regulation, 10 for tracking].
+    #[arg(long, value_parser = finite)]
+    pub duration: Option<f64>,
+    /// Proportional gain in 1/s [default: 0.7 regulation, 1.75 tracking].
+    #[arg(long, value_parser = finite)]
+    pub kp: Option<f64>,
+    /// Add the desired tip velocity to the command (the paper's law has none).
+    #[arg(long)]
+    pub feedforward: bool,
+    /// Joint-rate limit on every joint, m/s or rad/s.
+    #[arg(long, default_value_t = jservo_daemon::offline::DEFAULT_MAX_RATE, value_parser = finite)]
+    pub max_rate: f64,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write every step to this CSV file (for `jservo plot`).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object with the results instead of the human summary.
+    #[arg(long)]
+    pub json: bool,
+    /// How the simulated robot really is.
+    #[command(flatten)]
+    pub plant: PlantArgs,
+    /// Kinematic model the controller believes in (initial Ĵ, and the `model` estimator).
+    #[arg(long, default_value = "youbot-paper")]
+    pub nominal_model: ModelKind,
+    /// Kalman filters: measurement noise R on the tip velocity, (m/s)².
+    #[arg(long, value_parser = finite)]
+    pub filter_r: Option<f64>,
+    /// Kalman filters: initial covariance P0 (also the bound of `stkf`).
+    #[arg(long, value_parser = finite)]
+    pub filter_p0: Option<f64>,
+}
+
+/// Options of the simulated plant (shared with `jservo-plant sim`).
+#[derive(Debug, Args)]
+pub struct PlantArgs {
+    /// Kinematic model of the simulated robot: youbot-paper or youbot (URDF chain).
+    #[arg(long, default_value = "youbot-paper")]
+    pub plant_model: ModelKind,
+    /// Standard deviation of the tip measurement noise per axis, metres.
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = finite)]
+    pub noise_m: f64,
+    /// The tip is measured in a frame rotated by this angle about z (uncalibrated sensor).
+    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = finite)]
+    pub sensor_yaw_deg: f64,
+    /// Origin of the measurement frame, metres.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0,0,0")]
+    pub sensor_offset: [f64; 3],
+    /// The measurement lags the robot by this many control steps.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub delay_steps: usize,
+}
+
+/// `jservo plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// A CSV file written by `jservo sim --out`.
+    pub csv: PathBuf,
+    /// Directory for the PNG files (created if missing).
+    #[arg(long, default_value = "plots")]
+    pub out: PathBuf,
+}
+
+/// `jservo bench ...`.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Cost of one estimator + controller step for each estimator at 8 DOF, next to a dense
+    /// 24-state Kalman filter measured in the same run, and how it grows with the joint count.
+    #[command(after_help = EXIT_CODES)]
+    Step(BenchStepArgs),
+}
+
+/// `jservo bench step`.
+#[derive(Debug, Args)]
+pub struct BenchStepArgs {
+    /// Steps timed per estimator (more = steadier figures).
+    #[arg(long, default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(100..))]
+    pub steps: u64,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_estimator(s: &str) -> Result<EstimatorKind, String> {
+    s.parse()
+        .map_err(|e: jservo_daemon::estimator::UnknownEstimator| e.to_string())
+}
+
+/// A finite number (clap's f64 parser also takes NaN and inf).
+pub fn finite(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is not a finite number"))
+    }
+}
+
+/// `X,Y,Z` with three finite numbers.
+pub fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, part) in v.iter_mut().zip(parts) {
+        *slot = finite(part)?;
+    }
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("jservo").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn sim_defaults_are_the_papers() {
+        let Command::Sim(a) = parse(&["sim"]).unwrap().command else {
+            panic!("not sim")
+        };
+        assert_eq!(a.scenario, ScenarioArg::Regulation);
+        assert_eq!(a.estimator, EstimatorKind::Stkf);
+        assert_eq!(a.rate, 1000.0);
+        assert_eq!(a.duration, None);
+        assert!(!a.feedforward && !a.json);
+        assert_eq!(a.plant.plant_model, ModelKind::YoubotPaper);
+        assert_eq!(a.nominal_model, ModelKind::YoubotPaper);
+    }
+
+    #[test]
+    fn sim_takes_every_flag() {
+        let cli = parse(&[
+            "sim",
+            "--scenario",
+            "tracking",
+            "--estimator",
+            "stkf-paper",
+            "--rate",
+            "100",
+            "--duration",
+            "3",
+            "--kp",
+            "2",
+            "--feedforward",
+            "--seed",
+            "9",
+            "--out",
+            "r.csv",
+            "--json",
+            "--plant-model",
+            "youbot",
+            "--nominal-model",
+            "youbot-paper",
+            "--noise-m",
+            "1e-4",
+            "--sensor-yaw-deg",
+            "45",
+            "--sensor-offset",
+            "0.1,-0.2,0",
+            "--delay-steps",
+            "2",
+        ])
+        .unwrap();
+        let Command::Sim(a) = cli.command else {
+            panic!("not sim")
+        };
+        assert_eq!(a.scenario, ScenarioArg::Tracking);
+        assert_eq!(a.estimator, EstimatorKind::StkfPaper);
+        assert_eq!((a.rate, a.duration, a.kp), (100.0, Some(3.0), Some(2.0)));
+        assert!(a.feedforward && a.json);
+        assert_eq!(a.plant.sensor_offset, [0.1, -0.2, 0.0]);
+        assert_eq!(a.plant.delay_steps, 2);
+        assert_eq!(a.plant.plant_model, ModelKind::Youbot);
+    }
+
+    #[test]
+    fn bad_values_are_usage_errors() {
+        for args in [
+            &["sim", "--estimator", "ekf"][..],
+            &["sim", "--scenario", "dance"],
+            &["sim", "--rate", "NaN"],
+            &["sim", "--kp", "inf"],
+            &["sim", "--sensor-offset", "1,2"],
+            &["sim", "--sensor-offset", "1,2,x"],
+            &["sim", "--delay-steps", "-1"],
+            &["sim", "--plant-model", "ur5"],
+            &["bench", "step", "--steps", "5"],
+            &["plot"],
+            &["frobnicate"],
+        ] {
+            assert!(parse(args).is_err(), "{args:?} should be refused");
+        }
+    }
+
+    #[test]
+    fn plot_and_bench_parse() {
+        let Command::Plot(p) = parse(&["plot", "run.csv", "--out", "figs"])
+            .unwrap()
+            .command
+        else {
+            panic!("not plot")
+        };
+        assert_eq!(p.csv, PathBuf::from("run.csv"));
+        assert_eq!(p.out, PathBuf::from("figs"));
+        let Command::Bench(BenchCommand::Step(b)) =
+            parse(&["bench", "step", "--json"]).unwrap().command
+        else {
+            panic!("not bench step")
+        };
+        assert!(b.json);
+    }
+
+    #[test]
+    fn every_argument_has_help() {
+        use clap::CommandFactory;
+        fn check(cmd: &clap::Command) {
+            for arg in cmd.get_arguments() {
+                let id = arg.get_id().as_str();
+                if id == "help" || id == "version" {
+                    continue;
+                }
+                assert!(
+                    arg.get_help().is_some(),
+                    "{} --{id} has no help",
+                    cmd.get_name()
+                );
+            }
+            for sub in cmd.get_subcommands() {
+                assert!(sub.get_about().is_some(), "{} has no about", sub.get_name());
+                check(sub);
+            }
+        }
+        check(&Cli::command());
+        Cli::command().debug_assert();
+    }
+}
