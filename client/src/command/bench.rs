@@ -1,5 +1,247 @@
-//! x
+//! `jservo bench step`: the cost of one estimator + controller step, next to a dense Kalman
+//! filter measured in the same run. A benchmark, not a test: nothing here asserts a time.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Instant;
+
 use anyhow::Result;
-pub fn step(_a: &crate::cli::BenchStepArgs) -> Result<u8> {
-    todo!()
+use jservo_daemon::controller::{control, ControllerConfig};
+use jservo_daemon::estimator::dense::DenseKalman;
+use jservo_daemon::estimator::{
+    Estimator, EstimatorKind, EstimatorSetup, KalmanConfig, Observation, Variant,
+};
+use jservo_plant::{Kinematics, Youbot, YOUBOT_DOF};
+use nalgebra::{SMatrix, SVector, Vector3};
+use serde_json::json;
+
+use crate::cli::{exit, BenchStepArgs};
+
+/// Distinct observations cycled through while timing (precomputed: no RNG in the timed loop).
+const SAMPLES: usize = 1024;
+/// Timed batches per case; the median is reported.
+const BATCHES: usize = 5;
+
+struct Data<const N: usize> {
+    obs: Vec<Observation<N>>,
+    j_true: SMatrix<f64, 3, N>,
+}
+
+/// SplitMix64, so the data are the same in every run.
+fn unit(state: &mut u64) -> f64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+}
+
+fn data<const N: usize>() -> Data<N> {
+    let mut s = 0x5eed;
+    let j_true = SMatrix::<f64, 3, N>::from_fn(|_, _| unit(&mut s));
+    let obs = (0..SAMPLES)
+        .map(|_| {
+            let omega = SVector::<f64, N>::from_fn(|_, _| 0.3 * unit(&mut s));
+            let noise = Vector3::from_fn(|_, _| 1e-3 * unit(&mut s));
+            Observation {
+                omega,
+                tip_velocity: j_true * omega + noise,
+                q: SVector::<f64, N>::from_fn(|_, _| 0.5 * unit(&mut s)),
+            }
+        })
+        .collect();
+    Data { obs, j_true }
+}
+
+/// Median ns per call of `step(k)` over [`BATCHES`] batches of `steps` calls.
+fn time(steps: u64, mut step: impl FnMut(usize)) -> f64 {
+    for k in 0..(steps / 10) as usize {
+        step(k);
+    }
+    let mut batches = [0.0; BATCHES];
+    for b in &mut batches {
+        let start = Instant::now();
+        for k in 0..steps as usize {
+            step(k);
+        }
+        *b = start.elapsed().as_nanos() as f64 / steps as f64;
+    }
+    batches.sort_by(f64::total_cmp);
+    batches[BATCHES / 2]
+}
+
+fn error_of<const N: usize>(j: &SMatrix<f64, 3, N>, d: &Data<N>, k: usize) -> Vector3<f64> {
+    (d.j_true - j) * d.obs[k % SAMPLES].omega * 0.01 + Vector3::new(0.1, -0.05, 0.02)
+}
+
+/// One full step (update + controller) of estimator `kind` at N joints, ns.
+fn structured<const N: usize>(
+    kind: EstimatorKind,
+    steps: u64,
+    nominal: Arc<dyn Kinematics<N>>,
+) -> f64 {
+    let d = data::<N>();
+    let setup = EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal,
+        ts: 1e-3,
+    };
+    let cfg = ControllerConfig::<N>::new(0.7, 5.0);
+    let mut est = Estimator::new(kind, &setup, SMatrix::zeros());
+    time(steps, |k| {
+        let o = &d.obs[k % SAMPLES];
+        black_box(est.update(black_box(o)));
+        let e = error_of(est.jacobian(), &d, k);
+        black_box(control(&cfg, est.jacobian(), &e, &Vector3::zeros()));
+    })
+}
+
+/// The same step with the dense textbook filter (`M = 3N` states), ns.
+fn dense<const N: usize, const M: usize>(steps: u64) -> f64 {
+    let d = data::<N>();
+    let cfg = ControllerConfig::<N>::new(0.7, 5.0);
+    let mut f = DenseKalman::<N, M>::new(
+        Variant::Stkf,
+        KalmanConfig::default(),
+        SMatrix::zeros(),
+        1e-3,
+    );
+    time(steps, |k| {
+        let o = &d.obs[k % SAMPLES];
+        black_box(f.update(black_box(&o.omega), black_box(&o.tip_velocity)));
+        let j = f.jacobian();
+        let e = error_of(&j, &d, k);
+        black_box(control(&cfg, &j, &e, &Vector3::zeros()));
+    })
+}
+
+/// A planar chain of N unit links, so `model` can be timed at any joint count.
+struct Planar<const N: usize>([&'static str; N], [jservo_plant::JointLimit; N]);
+
+impl<const N: usize> Kinematics<N> for Planar<N> {
+    fn name(&self) -> &'static str {
+        "planar"
+    }
+    fn joint_names(&self) -> &[&'static str; N] {
+        &self.0
+    }
+    fn limits(&self) -> &[jservo_plant::JointLimit; N] {
+        &self.1
+    }
+    fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64> {
+        let mut a = 0.0;
+        let mut p = Vector3::zeros();
+        for i in 0..N {
+            a += q[i];
+            p += Vector3::new(a.cos(), a.sin(), 0.0) / N as f64;
+        }
+        p
+    }
+    fn jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, 3, N> {
+        let mut j = SMatrix::<f64, 3, N>::zeros();
+        let mut a = 0.0;
+        for i in 0..N {
+            a += q[i];
+            let (s, c) = a.sin_cos();
+            for k in 0..=i {
+                j[(0, k)] -= s / N as f64;
+                j[(1, k)] += c / N as f64;
+            }
+        }
+        j
+    }
+}
+
+fn planar<const N: usize>() -> Arc<dyn Kinematics<N>> {
+    Arc::new(Planar(["joint"; N], [jservo_plant::JointLimit::FREE; N]))
+}
+
+/// Runs `jservo bench step`; returns the exit code.
+pub fn step(args: &BenchStepArgs) -> Result<u8> {
+    let steps = args.steps;
+    let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
+    let mut at8 = Vec::new();
+    for kind in EstimatorKind::ALL {
+        at8.push((
+            kind.as_str(),
+            structured::<YOUBOT_DOF>(kind, steps, Arc::clone(&youbot)),
+        ));
+    }
+    let dense8 = dense::<8, 24>(steps);
+    let stkf8 = at8[0].1;
+    let scaling = [
+        (
+            4,
+            structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
+            dense::<4, 12>(steps),
+        ),
+        (8, stkf8, dense8),
+        (
+            16,
+            structured::<16>(EstimatorKind::Stkf, steps, planar::<16>()),
+            dense::<16, 48>(steps / 4),
+        ),
+    ];
+    if args.json {
+        let per: serde_json::Map<String, serde_json::Value> = at8
+            .iter()
+            .map(|(k, ns)| (k.to_string(), json!(ns)))
+            .collect();
+        let out = json!({
+            "joints": YOUBOT_DOF,
+            "steps": steps,
+            "ns_per_step": per,
+            "dense_stkf_ns": dense8,
+            "dense_over_stkf": dense8 / stkf8,
+            "scaling": scaling.iter().map(|(n, s, d)| json!({
+                "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
+            })).collect::<Vec<_>>(),
+        });
+        println!("{out}");
+        return Ok(exit::OK);
+    }
+    println!("One step = estimator update + controller (DLS pseudo-inverse, rate limits).");
+    println!(
+        "Median of {BATCHES} batches of {steps} steps; absolute figures vary with the machine.\n"
+    );
+    println!("{:<22} {:>10}", "estimator (8 DOF)", "ns/step");
+    for (kind, ns) in &at8 {
+        println!("{kind:<22} {ns:>10.0}");
+    }
+    println!(
+        "{:<22} {:>10.0}   ({:.1}x the block-structured stkf)",
+        "dense 24-state stkf",
+        dense8,
+        dense8 / stkf8
+    );
+    println!(
+        "\n{:<8} {:>12} {:>12} {:>8}",
+        "joints", "stkf ns", "dense ns", "ratio"
+    );
+    for (n, s, d) in scaling {
+        println!("{n:<8} {s:>12.0} {d:>12.0} {:>8.1}", d / s);
+    }
+    Ok(exit::OK)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_jacobian_matches_differences() {
+        let m = Planar::<4>(["j"; 4], [jservo_plant::JointLimit::FREE; 4]);
+        let q = SVector::<f64, 4>::new(0.3, -0.2, 0.5, 0.1);
+        let j = m.jacobian(&q);
+        for c in 0..4 {
+            let mut qp = q;
+            let mut qm = q;
+            qp[c] += 1e-6;
+            qm[c] -= 1e-6;
+            let fd = (m.forward(&qp) - m.forward(&qm)) / 2e-6;
+            assert!((fd - j.column(c)).norm() < 1e-8);
+        }
+    }
 }

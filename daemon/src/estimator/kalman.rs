@@ -3,7 +3,8 @@
 //!
 //! State `x = vec_row(J)` (3n entries), measurement `Υ = H x + noise` with
 //! `H = blockdiag(ωᵀ, ωᵀ, ωᵀ)`. Instead of multiplying 3n×3n matrices by a mostly-zero H, the
-//! covariance is kept as a 3×3 grid of n×n blocks `P[i][j]` (row i of J against row j), and every
+//! covariance is kept as a 3×3 grid of n×n blocks `P[i][j]` (row i of J against row j; only the
+//! blocks with i ≤ j are stored, P is symmetric), and every
 //! product with H becomes a block times ω:
 //!
 //! ```text
@@ -12,6 +13,13 @@
 //! K_i  = [u_i0 u_i1 u_i2] S⁻¹             (n×3)
 //! P_ij = P⁻_ij − K_i [u_j0 u_j1 u_j2]ᵀ     (I − K H) P⁻
 //! ```
+//!
+//! **Factored process noise.** The filter stores `A = P + Q` (P the posterior, Q the process
+//! noise of the next prediction) and keeps the adaptive `Q = K Ĉ Kᵀ` only as its factors K and Ĉ.
+//! Then the prediction `P⁻ = λ P + Q = λ A − (λ − 1) Q` costs nothing when λ = 1 (most steps),
+//! and the update plus the new Q fold into one rank-3 correction per block,
+//! `A ← P⁻ − K (S − Ĉ) Kᵀ`, instead of two. This is what `jservo bench step` measures against the
+//! dense textbook filter in [`super::dense`], which the tests check it against to 1e-8.
 //!
 //! The strong-tracking parts follow `shared/stkf-notes.md`: fading factor
 //! `λ = max(1, tr N / tr M)` with `N = V − H Q Hᵀ − β R`, `M = H P Hᵀ`, applied in the prediction
@@ -95,6 +103,8 @@ impl Default for KalmanConfig {
 }
 
 type Block<const N: usize> = SMatrix<f64, N, N>;
+type Factor<const N: usize> = SMatrix<f64, N, 3>;
+/// Upper blocks `(i, j), i ≤ j` of a symmetric 3n×3n matrix; the lower ones are never read.
 type Grid<const N: usize> = [[Block<N>; 3]; 3];
 
 /// A Kalman-filter Jacobian estimator with fixed-size storage.
@@ -106,8 +116,13 @@ pub struct Kalman<const N: usize> {
     q_fixed: f64,
     j0: SMatrix<f64, 3, N>,
     j: SMatrix<f64, 3, N>,
-    p: Grid<N>,
-    q: Grid<N>,
+    /// `A = P + Q`, upper blocks.
+    a: Grid<N>,
+    /// Factors of the adaptive `Q = K Ĉ Kᵀ`: the last gain and innovation covariance.
+    k: [Factor<N>; 3],
+    c_hat: Matrix3<f64>,
+    /// Diagonal of Q, per block row (cached: the bound and `tr P` both need it).
+    q_diag: [SVector<f64, N>; 3],
     v_cov: Matrix3<f64>,
     started: bool,
     window: [Vector3<f64>; MAX_WINDOW],
@@ -124,8 +139,54 @@ fn scaled_identity<const N: usize>(s: f64) -> Grid<N> {
     g
 }
 
-fn grid_trace<const N: usize>(g: &Grid<N>) -> f64 {
-    (0..3).map(|i| g[i][i].trace()).sum()
+/// `p = beta · p + alpha · a bᵀ` for n×3 factors, on the column-major storage (vectorises).
+fn rank3_update<const N: usize>(
+    p: &mut Block<N>,
+    alpha: f64,
+    a: &Factor<N>,
+    b: &Factor<N>,
+    beta: f64,
+) {
+    let a = a.as_slice();
+    let (a0, a1, a2) = (&a[..N], &a[N..2 * N], &a[2 * N..]);
+    for (c, col) in p.as_mut_slice().chunks_exact_mut(N).enumerate() {
+        let (c0, c1, c2) = (alpha * b[(c, 0)], alpha * b[(c, 1)], alpha * b[(c, 2)]);
+        for r in 0..N {
+            col[r] = beta * col[r] + c0 * a0[r] + c1 * a1[r] + c2 * a2[r];
+        }
+    }
+}
+
+/// `[G_i0 ω, G_i1 ω, G_i2 ω]` for each block row i of a symmetric grid (upper blocks stored;
+/// `G_ij ω = G_jiᵀ ω` below the diagonal). Written on the raw column-major storage.
+fn grid_mul<const N: usize>(g: &Grid<N>, w: &SVector<f64, N>) -> [Factor<N>; 3] {
+    let mut u = [Factor::<N>::zeros(); 3];
+    for i in 0..3 {
+        for jj in 0..3 {
+            let out = &mut u[i].as_mut_slice()[jj * N..(jj + 1) * N];
+            if i <= jj {
+                // G_ij ω: a sum of columns.
+                for (c, col) in g[i][jj].as_slice().chunks_exact(N).enumerate() {
+                    let wc = w[c];
+                    for r in 0..N {
+                        out[r] += col[r] * wc;
+                    }
+                }
+            } else {
+                // G_jiᵀ ω: one dot product per column.
+                for (c, col) in g[jj][i].as_slice().chunks_exact(N).enumerate() {
+                    out[c] = col.iter().zip(w.iter()).map(|(a, b)| a * b).sum();
+                }
+            }
+        }
+    }
+    u
+}
+
+/// Diagonal of `K_i Ĉ K_iᵀ`.
+fn q_diagonal<const N: usize>(k: &Factor<N>, c: &Matrix3<f64>) -> SVector<f64, N> {
+    let kc = k * c;
+    SVector::<f64, N>::from_fn(|r, _| kc.row(r).dot(&k.row(r)))
 }
 
 impl<const N: usize> Kalman<N> {
@@ -140,8 +201,10 @@ impl<const N: usize> Kalman<N> {
             q_fixed: config.q_rate * ts,
             j0,
             j: j0,
-            p: scaled_identity(config.p0),
-            q: [[Block::<N>::zeros(); 3]; 3],
+            a: scaled_identity(config.p0),
+            k: [Factor::<N>::zeros(); 3],
+            c_hat: Matrix3::zeros(),
+            q_diag: [SVector::<f64, N>::zeros(); 3],
             v_cov: Matrix3::zeros(),
             started: false,
             window: [Vector3::zeros(); MAX_WINDOW],
@@ -156,17 +219,17 @@ impl<const N: usize> Kalman<N> {
     /// Back to the initial estimate and covariance (counters are kept).
     fn restart(&mut self) {
         self.j = self.j0;
-        self.p = scaled_identity(self.config.p0);
-        self.q = match self.variant {
-            Variant::Kf => scaled_identity(self.q_fixed),
-            Variant::Stkf | Variant::StkfPaper => [[Block::<N>::zeros(); 3]; 3],
-        };
+        let q0 = if self.adaptive() { 0.0 } else { self.q_fixed };
+        self.a = scaled_identity(self.config.p0 + q0);
+        self.k = [Factor::<N>::zeros(); 3];
+        self.c_hat = Matrix3::zeros();
+        self.q_diag = [SVector::<f64, N>::zeros(); 3];
         self.v_cov = Matrix3::zeros();
         self.started = false;
         self.window_len = 0;
         self.window_head = 0;
         self.diag.lambda = 1.0;
-        self.diag.trace_p = grid_trace(&self.p);
+        self.diag.trace_p = self.trace_p();
     }
 
     /// Resets to the initial estimate on request (counted as a reset).
@@ -190,13 +253,35 @@ impl<const N: usize> Kalman<N> {
         &self.diag
     }
 
-    /// The covariance, as a 3×3 grid of n×n blocks.
-    pub fn covariance(&self) -> &[[SMatrix<f64, N, N>; 3]; 3] {
-        &self.p
+    /// Block (i, j) of the posterior covariance P: row i of J against row j.
+    pub fn covariance_block(&self, i: usize, j: usize) -> SMatrix<f64, N, N> {
+        let a = if i <= j {
+            self.a[i][j]
+        } else {
+            self.a[j][i].transpose()
+        };
+        if self.adaptive() {
+            a - self.k[i] * self.c_hat * self.k[j].transpose()
+        } else if i == j {
+            a - Block::<N>::identity() * self.q_fixed
+        } else {
+            a
+        }
     }
 
     fn adaptive(&self) -> bool {
         self.variant != Variant::Kf
+    }
+
+    /// `tr P = tr A − tr Q`.
+    fn trace_p(&self) -> f64 {
+        let tr_a: f64 = (0..3).map(|i| self.a[i][i].trace()).sum();
+        let tr_q: f64 = if self.adaptive() {
+            self.q_diag.iter().map(|d| d.sum()).sum()
+        } else {
+            3.0 * N as f64 * self.q_fixed
+        };
+        tr_a - tr_q
     }
 
     /// One filter step with the executed joint rates and the measured tip velocity.
@@ -210,8 +295,9 @@ impl<const N: usize> Kalman<N> {
         let v = obs.tip_velocity - self.j * w;
         self.diag.innovation = v;
 
-        // Prediction: P⁻ = λ P + Q (strong tracking) or P + Q (conventional).
-        let lambda = if self.adaptive() {
+        // A ω, the basis of every product with H below.
+        let mut u = grid_mul(&self.a, w);
+        let (lambda, c_new) = if self.adaptive() {
             self.push_innovation(&v);
             let vv = v * v.transpose();
             self.v_cov = if self.started {
@@ -220,90 +306,166 @@ impl<const N: usize> Kalman<N> {
                 vv
             };
             self.started = true;
-            let tr_m: f64 = (0..3).map(|i| w.dot(&(self.p[i][i] * w))).sum();
-            let tr_hqh: f64 = (0..3).map(|i| w.dot(&(self.q[i][i] * w))).sum();
+            // tr(H Q Hᵀ) = Σ (K_iᵀω)ᵀ Ĉ (K_iᵀω);  tr M = tr(H A Hᵀ) − tr(H Q Hᵀ).
+            let kw = [
+                self.k[0].tr_mul(w),
+                self.k[1].tr_mul(w),
+                self.k[2].tr_mul(w),
+            ];
+            let tr_hqh: f64 = kw.iter().map(|a| a.dot(&(self.c_hat * a))).sum();
+            let tr_ha: f64 = (0..3).map(|i| w.dot(&u[i].column(i))).sum();
+            let tr_m = tr_ha - tr_hqh;
             let tr_n = self.v_cov.trace() - tr_hqh - self.config.beta * 3.0 * r;
-            if tr_m > f64::MIN_POSITIVE {
+            let lambda = if tr_m > f64::MIN_POSITIVE {
                 (tr_n / tr_m).max(1.0)
             } else {
                 1.0
-            }
+            };
+            self.predict(lambda, w, &kw, &mut u);
+            (lambda, self.innovation_covariance())
         } else {
-            1.0
+            (1.0, Matrix3::zeros())
         };
         self.diag.lambda = lambda;
-        self.inflate(lambda);
 
-        // Gain: K_i = [u_i0 u_i1 u_i2] S⁻¹ with u_ij = P⁻_ij ω.
-        let mut u = [[SVector::<f64, N>::zeros(); 3]; 3];
-        let mut s = Matrix3::<f64>::identity() * r;
-        for i in 0..3 {
-            for jj in 0..3 {
-                u[i][jj] = self.p[i][jj] * w;
-            }
-        }
-        for i in 0..3 {
-            for jj in i..3 {
-                let sij = w.dot(&u[i][jj]);
-                s[(i, jj)] += sij;
-                if i != jj {
-                    s[(jj, i)] += sij;
-                }
-            }
-        }
-        let Some(s_inv) = s.cholesky().map(|c| c.inverse()) else {
+        // Gain K_i = U_i S⁻¹ with S = H P⁻ Hᵀ + R, row i of S = ωᵀ U_i.
+        let s = Matrix3::from_rows(&[
+            w.transpose() * u[0],
+            w.transpose() * u[1],
+            w.transpose() * u[2],
+        ]) + Matrix3::<f64>::identity() * r;
+        let s = (s + s.transpose()) * 0.5;
+        // S ≥ R > 0: the closed-form 3×3 inverse is exact enough and far cheaper than Cholesky.
+        let s_inv = s.try_inverse().filter(|_| s.determinant() > 0.0);
+        let Some(s_inv) = s_inv else {
             // S ≥ R > 0 in exact arithmetic; only a broken covariance gets here.
             self.runaway();
             return Outcome::Reset;
         };
-        let mut gain = [SMatrix::<f64, N, 3>::zeros(); 3];
-        for (i, k) in gain.iter_mut().enumerate() {
-            let ui = SMatrix::<f64, N, 3>::from_columns(&u[i]);
-            *k = ui * s_inv;
-        }
-
-        // State and covariance update.
+        let gain: [Factor<N>; 3] = [u[0] * s_inv, u[1] * s_inv, u[2] * s_inv];
         for (i, k) in gain.iter().enumerate() {
             let dx = k * v;
             for c in 0..N {
                 self.j[(i, c)] += dx[c];
             }
         }
-        for i in 0..3 {
-            for jj in i..3 {
-                let uj = SMatrix::<f64, N, 3>::from_columns(&u[jj]);
-                let mut pij = self.p[i][jj] - gain[i] * uj.transpose();
-                if i == jj {
-                    pij = (pij + pij.transpose()) * 0.5;
-                } else {
-                    self.p[jj][i] = pij.transpose();
-                }
-                self.p[i][jj] = pij;
-            }
-        }
 
-        // Adaptive process noise for the next step: Q = K Ĉ Kᵀ.
+        // A ← P⁻ − K S Kᵀ + Q_new: one rank-3 correction per block.
+        //   adaptive: Q_new = K Ĉ Kᵀ, so A ← P⁻ − K (S − Ĉ) Kᵀ;  KF: A ← P⁻ − K Uᵀ + q I.
         if self.adaptive() {
-            let c_hat = self.innovation_covariance();
+            let m = s - c_new;
+            let km = [gain[0] * m, gain[1] * m, gain[2] * m];
             for i in 0..3 {
-                let kc = gain[i] * c_hat;
                 for jj in i..3 {
-                    let qij = kc * gain[jj].transpose();
-                    if i != jj {
-                        self.q[jj][i] = qij.transpose();
-                    }
-                    self.q[i][jj] = qij;
+                    rank3_update(&mut self.a[i][jj], -1.0, &gain[i], &km[jj], 1.0);
+                }
+            }
+            self.k = gain;
+            self.c_hat = c_new;
+            for i in 0..3 {
+                self.q_diag[i] = q_diagonal(&self.k[i], &self.c_hat);
+            }
+        } else {
+            for i in 0..3 {
+                for jj in i..3 {
+                    rank3_update(&mut self.a[i][jj], -1.0, &gain[i], &u[jj], 1.0);
+                }
+                for d in 0..N {
+                    self.a[i][i][(d, d)] += self.q_fixed;
                 }
             }
         }
+        for i in 0..3 {
+            let d = &mut self.a[i][i];
+            *d = (*d + d.transpose()) * 0.5;
+        }
 
-        self.diag.trace_p = grid_trace(&self.p);
+        self.diag.trace_p = self.trace_p();
         if self.is_runaway() {
             self.runaway();
             return Outcome::Reset;
         }
         self.diag.updates += 1;
         Outcome::Updated
+    }
+
+    /// Turns `A = P + Q` into the prediction `P⁻` and `u` into `P⁻ ω`.
+    ///
+    /// `P⁻ = P + D Δ D` with `Δ = (λ − 1) P + Q`, where `D = I` unless the bounded filter caps
+    /// the inflation. With `D = I`: `P⁻ = λ A − (λ − 1) Q`, free when λ = 1.
+    fn predict(
+        &mut self,
+        lambda: f64,
+        w: &SVector<f64, N>,
+        kw: &[SVector<f64, 3>; 3],
+        u: &mut [Factor<N>; 3],
+    ) {
+        let mut d = [SVector::<f64, N>::repeat(1.0); 3];
+        let mut bounded = false;
+        if self.variant == Variant::Stkf {
+            let p_max = self.config.p0 * self.config.bound_factor;
+            for (i, di) in d.iter_mut().enumerate() {
+                let qd = &self.q_diag[i];
+                for k in 0..N {
+                    let pkk = self.a[i][i][(k, k)] - qd[k];
+                    let delta = (lambda - 1.0) * pkk + qd[k];
+                    if delta > 0.0 && pkk + delta > p_max {
+                        di[k] = ((p_max - pkk).max(0.0) / delta).sqrt();
+                        bounded = true;
+                    }
+                }
+            }
+        }
+        if !bounded {
+            if lambda == 1.0 {
+                return;
+            }
+            // u = λ A ω − (λ − 1) K Ĉ Kᵀ ω;  A ← λ A − (λ − 1) K Ĉ Kᵀ.
+            let kc = [
+                self.k[0] * self.c_hat,
+                self.k[1] * self.c_hat,
+                self.k[2] * self.c_hat,
+            ];
+            for i in 0..3 {
+                for jj in 0..3 {
+                    let col = u[i].column(jj) * lambda - kc[i] * kw[jj] * (lambda - 1.0);
+                    u[i].set_column(jj, &col);
+                }
+                for jj in i..3 {
+                    rank3_update(
+                        &mut self.a[i][jj],
+                        1.0 - lambda,
+                        &kc[i],
+                        &self.k[jj],
+                        lambda,
+                    );
+                }
+            }
+            return;
+        }
+        // Bounded: P⁻_ij = P_ij + D_i ((λ−1) P_ij + Q_ij) D_j elementwise, with P = A − Q and
+        // Q_ij = (K_i Ĉ) K_jᵀ formed on the fly, column by column.
+        let lm1 = lambda - 1.0;
+        for i in 0..3 {
+            let kc = self.k[i] * self.c_hat;
+            let kc = kc.as_slice();
+            let (k0, k1, k2) = (&kc[..N], &kc[N..2 * N], &kc[2 * N..]);
+            let di = d[i].as_slice();
+            for jj in i..3 {
+                let kj = &self.k[jj];
+                let dj = &d[jj];
+                for (c, col) in self.a[i][jj].as_mut_slice().chunks_exact_mut(N).enumerate() {
+                    let (b0, b1, b2) = (kj[(c, 0)], kj[(c, 1)], kj[(c, 2)]);
+                    let dc = dj[c];
+                    for r in 0..N {
+                        let q = k0[r] * b0 + k1[r] * b1 + k2[r] * b2;
+                        let p = col[r] - q;
+                        col[r] = p + di[r] * dc * (lm1 * p + q);
+                    }
+                }
+            }
+        }
+        *u = grid_mul(&self.a, w);
     }
 
     fn push_innovation(&mut self, v: &Vector3<f64>) {
@@ -318,34 +480,6 @@ impl<const N: usize> Kalman<N> {
             c += v * v.transpose();
         }
         c / self.window_len.max(1) as f64
-    }
-
-    /// Prediction `P⁻ = P + D Δ D` with `Δ = (λ − 1) P + Q`; `D = I` unless the filter is bounded.
-    fn inflate(&mut self, lambda: f64) {
-        let mut d = [SVector::<f64, N>::repeat(1.0); 3];
-        if self.variant == Variant::Stkf {
-            let p_max = self.config.p0 * self.config.bound_factor;
-            for (i, di) in d.iter_mut().enumerate() {
-                for k in 0..N {
-                    let pkk = self.p[i][i][(k, k)];
-                    let dkk = (lambda - 1.0) * pkk + self.q[i][i][(k, k)];
-                    if dkk > 0.0 && pkk + dkk > p_max {
-                        di[k] = ((p_max - pkk).max(0.0) / dkk).sqrt();
-                    }
-                }
-            }
-        }
-        for i in 0..3 {
-            for jj in 0..3 {
-                let (p, q) = (&mut self.p[i][jj], &self.q[i][jj]);
-                for c in 0..N {
-                    for r in 0..N {
-                        let delta = (lambda - 1.0) * p[(r, c)] + q[(r, c)];
-                        p[(r, c)] += d[i][r] * delta * d[jj][c];
-                    }
-                }
-            }
-        }
     }
 
     fn is_runaway(&self) -> bool {

@@ -47,7 +47,7 @@ fn block_filter_equals_dense_filter() {
             assert!((block.diagnostics().lambda - dense.lambda).abs() < 1e-6 * dense.lambda);
             for i in 0..3 {
                 for j in 0..3 {
-                    let dp = block.covariance()[i][j]
+                    let dp = block.covariance_block(i, j)
                         - dense
                             .covariance()
                             .fixed_view::<YOUBOT_DOF, YOUBOT_DOF>(i * YOUBOT_DOF, j * YOUBOT_DOF);
@@ -182,7 +182,7 @@ fn bounded_filter_keeps_its_covariance_bounded() {
         paper.update(&obs(w, y));
         max_bounded = max_bounded.max(bounded.diagnostics().trace_p);
         for i in 0..3 {
-            for d in bounded.covariance()[i][i].diagonal().iter() {
+            for d in bounded.covariance_block(i, i).diagonal().iter() {
                 assert!(*d <= cfg.p0 * (1.0 + 1e-12), "diagonal {d} above the bound");
             }
         }
