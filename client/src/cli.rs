@@ -114,9 +114,12 @@ pub struct SimArgs {
     /// Kalman filters: measurement noise R on the tip velocity, (m/s)².
     #[arg(long, value_parser = finite)]
     pub filter_r: Option<f64>,
-    /// Kalman filters: initial covariance P0 (also the bound of `stkf`).
+    /// Kalman filters: initial covariance P0.
     #[arg(long, value_parser = finite)]
     pub filter_p0: Option<f64>,
+    /// `stkf` only: cap on the diagonal of P, as a multiple of P0.
+    #[arg(long, value_parser = finite)]
+    pub filter_bound: Option<f64>,
 }
 
 /// Options of the simulated plant (shared with `jservo-plant sim`).

@@ -35,6 +35,9 @@ pub fn spec(args: &SimArgs) -> SimSpec {
     if let Some(p0) = args.filter_p0 {
         spec.kalman.p0 = p0;
     }
+    if let Some(b) = args.filter_bound {
+        spec.kalman.bound_factor = b;
+    }
     spec
 }
 
@@ -42,6 +45,11 @@ fn check_filter(spec: &SimSpec) -> Result<(), UsageError> {
     let k = &spec.kalman;
     if !(k.r > 0.0 && k.p0 > 0.0) {
         return Err(UsageError("--filter-r and --filter-p0 must be > 0".into()));
+    }
+    if !(k.bound_factor >= 1.0) {
+        return Err(UsageError(
+            "--filter-bound must be >= 1 (a multiple of P0)".into(),
+        ));
     }
     Ok(())
 }

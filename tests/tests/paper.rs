@@ -1,0 +1,161 @@
+//! The paper's experiments through `jservo sim --json`, as a user would run them: what the
+//! estimators achieve, and where the paper's filter misbehaves.
+
+use jservo_tests::sim_json;
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing or not a number in {v}"))
+}
+
+#[test]
+fn regulation_reaches_the_target_for_stkf_kf_and_model() {
+    for est in ["stkf", "kf", "model"] {
+        let v = sim_json(&["--estimator", est]);
+        assert_eq!(v["diverged"], false, "{est}");
+        let e = num(&v, "final_error_m");
+        assert!(e < 1e-4, "{est}: final error {e}");
+        assert!(
+            v["time_to_1mm_s"].as_f64().is_some(),
+            "{est} never within 1 mm"
+        );
+        assert_eq!(num(&v, "steps"), 15_000.0);
+        assert_eq!(num(&v, "estimator_resets"), 0.0);
+    }
+}
+
+#[test]
+fn json_has_every_documented_key() {
+    let v = sim_json(&["--duration", "0.5"]);
+    for key in [
+        "final_error_m",
+        "time_to_1mm_s",
+        "rms_error_after_1s_m",
+        "max_error_after_1s_m",
+        "jacobian_error_fro_max",
+        "jacobian_error_fro_rms",
+        "trace_p_max",
+        "estimator_resets",
+        "joint_clamps",
+        "max_joint_rate",
+        "steps",
+        "diverged",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert!(
+        v["time_to_1mm_s"].is_null(),
+        "0.5 s is not enough to reach 1 mm"
+    );
+}
+
+#[test]
+fn tracking_with_feedforward_follows_the_paper_path() {
+    let v = sim_json(&["--scenario", "tracking", "--feedforward"]);
+    let rms = num(&v, "rms_error_after_1s_m");
+    assert!(rms < 0.03, "stkf tracking RMS after 1 s: {rms}");
+    // Without feed-forward the P law lags the circle whatever the estimator (notes: ~0.29 m).
+    let lag = num(
+        &sim_json(&["--scenario", "tracking"]),
+        "rms_error_after_1s_m",
+    );
+    assert!(lag > 5.0 * rms, "lag {lag} vs feed-forward {rms}");
+}
+
+#[test]
+fn the_bound_keeps_the_covariance_and_the_estimate_in_check() {
+    let bounded = sim_json(&["--estimator", "stkf"]);
+    let paper = sim_json(&["--estimator", "stkf-paper"]);
+    // The default filter's covariance stays at or below its bound: tr P <= 3n p0 = 0.24.
+    assert!(num(&bounded, "trace_p_max") <= 0.24 + 1e-9);
+    // The paper's filter winds its covariance up by many orders of magnitude...
+    assert!(
+        num(&paper, "trace_p_max") > 1e10,
+        "{}",
+        paper["trace_p_max"]
+    );
+    // ...and its estimate strays further from the true Jacobian.
+    assert!(
+        num(&paper, "jacobian_error_fro_max") > num(&bounded, "jacobian_error_fro_max"),
+        "paper {} vs bounded {}",
+        paper["jacobian_error_fro_max"],
+        bounded["jacobian_error_fro_max"]
+    );
+    assert!(num(&bounded, "jacobian_error_fro_max") < 5.0);
+}
+
+/// Median of `key` over runs that differ only in a 0.1 µm measurement noise seed. Single runs
+/// of these hard cases are sensitive to round-off (bimodal: some runs settle at ~0.02 m RMS,
+/// others at ~0.05 m), so claims about them are made on the median of several.
+fn median_over_seeds(args: &[&str], key: &str) -> f64 {
+    let mut values: Vec<f64> = (1..=7)
+        .map(|seed| {
+            let seed = seed.to_string();
+            let run = [args, &["--noise-m", "1e-7", "--seed", &seed]].concat();
+            let v = sim_json(&run);
+            assert_eq!(v["diverged"], false, "{run:?} diverged");
+            num(&v, key)
+        })
+        .collect();
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+#[test]
+fn an_uncalibrated_sensor_defeats_the_model_but_not_the_stkf() {
+    let yaw = ["--sensor-yaw-deg", "100"];
+    let model = sim_json(&[&yaw[..], &["--estimator", "model"]].concat());
+    assert_eq!(
+        model["diverged"], true,
+        "a 100° frame error should defeat the model"
+    );
+    let reg = median_over_seeds(
+        &[&yaw[..], &["--estimator", "stkf"]].concat(),
+        "final_error_m",
+    );
+    assert!(
+        reg < 1e-3,
+        "stkf regulation with a 100° sensor frame: median final error {reg}"
+    );
+    // And it tracks, better than the conventional KF.
+    let track = [
+        "--scenario",
+        "tracking",
+        "--feedforward",
+        "--sensor-yaw-deg",
+        "100",
+    ];
+    let s = median_over_seeds(
+        &[&track[..], &["--estimator", "stkf"]].concat(),
+        "rms_error_after_1s_m",
+    );
+    let k = median_over_seeds(
+        &[&track[..], &["--estimator", "kf"]].concat(),
+        "rms_error_after_1s_m",
+    );
+    assert!(s < 0.05 && s < k, "median tracking RMS: stkf {s} vs kf {k}");
+}
+
+#[test]
+fn same_seed_same_run() {
+    let args = ["--noise-m", "1e-5", "--seed", "7", "--duration", "2"];
+    let a = sim_json(&args);
+    let b = sim_json(&args);
+    assert_eq!(a, b);
+    let c = sim_json(&["--noise-m", "1e-5", "--seed", "8", "--duration", "2"]);
+    assert_ne!(a["final_error_m"], c["final_error_m"]);
+}
+
+#[test]
+fn a_diverging_run_stops_safely_and_says_so() {
+    let o = jservo_tests::run(
+        "jservo",
+        &["sim", "--estimator", "model", "--sensor-yaw-deg", "100"],
+        "",
+    );
+    assert_eq!(jservo_tests::code(&o), 4);
+    let out = jservo_tests::stdout(&o);
+    assert!(out.contains("DIVERGED"), "{out}");
+    assert!(!jservo_tests::stderr(&o).contains("panicked"));
+}
