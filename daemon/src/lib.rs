@@ -1,5 +1,6 @@
 //! The controller side of jservo: Jacobian estimators, the task-space controller, the servo step
-//! that joins them, setpoint trajectories, and the offline simulator.
+//! that joins them, setpoint trajectories, target validation, and the offline simulator. The
+//! real-time daemon `jservod` (in `src/bin/jservod/`) drives these from its control thread.
 //!
 //! Architecture invariant: nothing in this library reads a clock, does I/O, or starts a thread.
 //! Time and data come in as arguments.
@@ -10,3 +11,4 @@ pub mod estimator;
 pub mod offline;
 pub mod servo;
 pub mod trajectory;
+pub mod workspace;

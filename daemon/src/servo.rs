@@ -77,6 +77,14 @@ impl<const N: usize> Servo<N> {
         self.estimator = Estimator::new(kind, &self.setup, j);
     }
 
+    /// Restarts the estimator from `j0` (e.g. the nominal Jacobian at the first measured pose).
+    /// Does not allocate.
+    pub fn restart_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
+        let kind = self.estimator.kind();
+        self.estimator = Estimator::new(kind, &self.setup, j0);
+        self.prev_tip = None;
+    }
+
     /// Forgets the previous tip, so the next step does not difference across a gap
     /// (after lost measurements).
     pub fn forget_motion(&mut self) {

@@ -6,7 +6,9 @@
 
 pub mod kinematics;
 pub mod kinematics_cli;
+pub mod robot;
 pub mod sim;
 
 pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
+pub use robot::{Robot, RobotState};
 pub use sim::{PlantOptions, SensorFrame, SimPlant};

@@ -1,15 +1,29 @@
 //! `jservo-plant`: the robot side of jservo as its own process.
 
+mod process;
+
 use std::io::{self, ErrorKind};
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
-use clap::{Parser, Subcommand};
-use jservo_plant::{kinematics_cli, ModelKind};
+use clap::{Args, Parser, Subcommand};
+use jservo_plant::{kinematics_cli, ModelKind, PlantOptions, SimPlant, YoubotQ};
+use jservo_wire::alloc_count::CountingAlloc;
+use jservo_wire::rt::RtOptions;
+use jservo_wire::Names;
 
-/// The robot side of jservo: kinematic models and (later) the simulated youBot process.
+/// Counts allocations of the loop thread after warm-up (reported at exit).
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+/// The robot side of jservo: the simulated youBot process, and its kinematic models.
 #[derive(Debug, Parser)]
 #[command(name = "jservo-plant", version, about)]
-#[command(after_help = "Exit codes: 0 ok, 1 some input failed or an I/O error, 2 usage error.")]
+#[command(
+    after_help = "Exit codes: 0 ok, 1 failure (some input line failed, I/O or IPC error, \
+another plant already runs for the robot), 2 usage error."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -28,11 +42,126 @@ enum Command {
         #[arg(long, default_value = "youbot-paper")]
         model: ModelKind,
     },
+    /// Run the simulated youBot as a process that `jservod` drives over shared memory.
+    ///
+    /// On each command it applies the joint rates for the period the command names (clamped at
+    /// the joint limits), then publishes the new measurement. With no command for
+    /// --watchdog-ms it stops the robot and says so; it resumes when commands return.
+    /// Stop it with Ctrl-C or SIGTERM.
+    Sim(SimArgs),
+}
+
+/// `jservo-plant sim`.
+#[derive(Debug, Args)]
+struct SimArgs {
+    /// Robot name: the services live under `jservo/<robot>/`; must match the daemon's.
+    #[arg(long, default_value = "youbot")]
+    robot: String,
+    /// Stop the robot after this many milliseconds without a command.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    watchdog_ms: u64,
+    /// Kinematic model of the simulated robot: youbot-paper or youbot (URDF chain).
+    #[arg(long, default_value = "youbot-paper")]
+    plant_model: ModelKind,
+    /// Standard deviation of the tip measurement noise per axis, metres.
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = finite)]
+    noise_m: f64,
+    /// The tip is measured in a frame rotated by this angle about z (uncalibrated sensor).
+    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = finite)]
+    sensor_yaw_deg: f64,
+    /// Origin of the measurement frame, metres.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0,0,0")]
+    sensor_offset: [f64; 3],
+    /// The measurement lags the robot by this many commands.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    delay_steps: usize,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// SCHED_FIFO priority of the loop thread (1..99; below the daemon's 80 by default).
+    #[arg(long, default_value_t = 79, value_parser = clap::value_parser!(u8).range(1..=99))]
+    priority: u8,
+    /// Pin the loop thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Skip memory locking, SCHED_FIFO and pinning.
+    #[arg(long)]
+    no_rt: bool,
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{s}` is not a finite number")),
+    }
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, p) in v.iter_mut().zip(parts) {
+        *slot = finite(p)?;
+    }
+    Ok(v)
+}
+
+fn run_sim(args: SimArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let names = Names::new(&args.robot)?;
+    let options = PlantOptions {
+        model: args.plant_model,
+        noise_m: args.noise_m,
+        sensor_yaw_deg: args.sensor_yaw_deg,
+        sensor_offset: args.sensor_offset,
+        delay_steps: args.delay_steps,
+        seed: args.seed,
+    };
+    let mut plant = SimPlant::new(Box::new(options.model.build()), YoubotQ::zeros(), &options)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let loop_opts = process::LoopOptions {
+        names,
+        watchdog_ns: args.watchdog_ms * 1_000_000,
+        rt: RtOptions {
+            disabled: args.no_rt,
+            priority: args.priority,
+            cpu: args.cpu,
+        },
+    };
+    let summary = std::thread::Builder::new()
+        .name("jservo-plant".into())
+        .spawn(move || process::run(&mut plant, &loop_opts, stop))
+        .context("starting the loop thread")?
+        .join()
+        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
+    println!("jservo-plant: stopped");
+    println!("  commands applied        {}", summary.commands);
+    println!("  commands refused        {}", summary.refused);
+    println!("  watchdog stops          {}", summary.watchdog_trips);
+    println!("  joint clamps            {}", summary.clamped);
+    match summary.allocations {
+        Some((a, f)) => println!("  loop allocations        {a} allocs, {f} frees after warm-up"),
+        None => println!("  loop allocations        not measured (warm-up not finished)"),
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Sim(args) => match run_sim(args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("jservo-plant: error: {e:#}");
+                ExitCode::from(1)
+            }
+        },
         Command::Kinematics { model } => {
             let stdin = io::stdin().lock();
             let stdout = io::BufWriter::new(io::stdout().lock());

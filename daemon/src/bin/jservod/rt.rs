@@ -1,0 +1,439 @@
+//! The control thread `jservo-rt`: a fixed-rate loop paced by absolute deadlines.
+//!
+//! Each step: take the newest measurement, update the estimator with the executed rates and the
+//! measured tip velocity, compute ω, write the command, notify the plant. Everything the step
+//! touches is created before the loop; the loop itself reads one clock, never allocates, never
+//! locks and never prints: what the other threads should know goes through a wait-free ring
+//! ([`Event`]) and the final [`Report`].
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
+use std::sync::Arc;
+
+use anyhow::{anyhow, Context, Result};
+use jservo_daemon::servo::{Servo, ServoInput};
+use jservo_daemon::trajectory::Trajectory;
+use jservo_plant::{Kinematics, YOUBOT_DOF};
+use jservo_wire::connect::{self, ConnectError, Connection};
+use jservo_wire::rt::{self, RtOptions};
+use jservo_wire::{alloc_count, flags, mode, monotonic_ns, Command, Measurement, Names};
+use nalgebra::{SVector, Vector3};
+
+use crate::stats::Timing;
+
+/// Steps after which the loop is warm and allocations are counted (the first notification to a
+/// newly connected listener allocates inside iceoryx2).
+pub const WARMUP_STEPS: u64 = 500;
+/// Fastest tip speed a measurement may imply, m/s; a faster jump is a lie and is rejected.
+pub const MAX_TIP_SPEED: f64 = 20.0;
+/// Command send times remembered for round-trip measurement.
+const SENT_RING: usize = 64;
+
+/// What the tip should do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Goal {
+    /// Stay where the first measurement finds it.
+    HoldStart,
+    /// Go to a point and stay.
+    Point(Vector3<f64>),
+    /// Follow a path, starting when the plant first answers.
+    Track(Trajectory),
+}
+
+/// The loop's states, as reported.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// No measurement from a plant yet.
+    WaitingForPlant,
+    /// Measurements arrive; the controller drives the robot.
+    Running,
+    /// Measurements stopped for `lost_after` steps: zero rates are commanded.
+    PlantLost,
+}
+
+impl State {
+    /// Name used in logs and status.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            State::WaitingForPlant => "waiting-for-plant",
+            State::Running => "running",
+            State::PlantLost => "plant-lost",
+        }
+    }
+}
+
+/// Why a measurement was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// NaN or infinite numbers.
+    NotFinite,
+    /// The tip moved faster than [`MAX_TIP_SPEED`].
+    Jump,
+    /// It claims to answer a command that was never sent.
+    FutureCommand,
+}
+
+/// Things the control thread tells the others (wait-free, `Copy`, no allocation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The first measurement arrived.
+    PlantConnected {
+        /// Step index.
+        step: u64,
+        /// The tip then.
+        tip: [f64; 3],
+    },
+    /// Measurements stopped; zero rates commanded.
+    PlantLost {
+        /// Step index.
+        step: u64,
+    },
+    /// Measurements are back after a loss.
+    PlantBack {
+        /// Step index.
+        step: u64,
+    },
+    /// A measurement was refused (counted as a miss).
+    Rejected {
+        /// Step index.
+        step: u64,
+        /// Why.
+        why: Rejection,
+    },
+    /// The plant reports that its watchdog stopped the robot.
+    PlantWatchdog {
+        /// Step index.
+        step: u64,
+    },
+    /// The estimator reset itself (non-finite or runaway state).
+    EstimatorReset {
+        /// Resets so far.
+        total: u64,
+    },
+    /// Warm-up is over: allocations are counted from here.
+    Armed {
+        /// Step index.
+        step: u64,
+    },
+}
+
+/// Everything the loop needs, built before it starts.
+pub struct LoopConfig {
+    /// Service names.
+    pub names: Names,
+    /// Control period, ns.
+    pub period_ns: u64,
+    /// Consecutive misses before `plant-lost`.
+    pub lost_after: u32,
+    /// Estimator + controller.
+    pub servo: Servo<YOUBOT_DOF>,
+    /// The model the initial Jacobian comes from.
+    pub nominal: Arc<dyn Kinematics<YOUBOT_DOF>>,
+    /// Where to go.
+    pub goal: Goal,
+    /// Real-time settings of the thread.
+    pub rt: RtOptions,
+}
+
+/// Counters of the run.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Counters {
+    /// Steps executed.
+    pub steps: u64,
+    /// Steps that ended after the next deadline (the loop re-synchronised).
+    pub overruns: u64,
+    /// Steps without a fresh, valid measurement while a plant was connected.
+    pub misses: u64,
+    /// Measurements refused (also counted in `misses`).
+    pub rejected: u64,
+    /// Estimator updates applied.
+    pub updates: u64,
+    /// Estimator resets.
+    pub resets: u64,
+    /// Times the plant was declared lost.
+    pub losses: u64,
+}
+
+/// What the loop hands back when it stops.
+pub struct Report {
+    /// Timing histograms.
+    pub timing: Timing,
+    /// Counters.
+    pub counters: Counters,
+    /// State at the end.
+    pub state: State,
+    /// Last measured tip and target.
+    pub tip: Vector3<f64>,
+    /// Target at the end.
+    pub target: Vector3<f64>,
+    /// Allocations and frees on this thread after warm-up (None: warm-up not reached).
+    pub allocations: Option<(u64, u64)>,
+}
+
+/// Sent once from the control thread when setup is done (or failed).
+pub enum Setup {
+    /// Ready; the loop starts now. Carries the warnings of refused real-time requests and the
+    /// number of dead processes whose resources were cleaned.
+    Ready {
+        /// One line per refusal.
+        warnings: Vec<String>,
+        /// Dead nodes cleaned.
+        cleaned: u64,
+    },
+    /// Setup failed; the thread ends.
+    Failed(String),
+}
+
+fn setup(
+    names: &Names,
+) -> Result<(
+    Connection,
+    connect::Writer<Command>,
+    connect::Reader<Measurement>,
+    connect::EventNotifier,
+)> {
+    let conn = Connection::new(names, "jservod").context("connecting to iceoryx2")?;
+    let cmd_bb = conn.blackboard(&names.command(), Command::NONE)?;
+    let meas_bb = conn.blackboard(&names.measurement(), Measurement::NONE)?;
+    let writer = match conn.writer::<Command>(&cmd_bb, &names.command()) {
+        Err(ConnectError::AlreadyWritten { .. }) => {
+            return Err(anyhow!(
+                "another jservod is already running for robot `{}` (stop it first, or use --robot)",
+                names.robot()
+            ))
+        }
+        other => other?,
+    };
+    let reader = conn.reader::<Measurement>(&meas_bb, &names.measurement())?;
+    let event = conn.event(&names.command_event())?;
+    let notifier = conn.notifier(&event)?;
+    // The factories may drop: entry handles and ports keep their services alive.
+    Ok((conn, writer, reader, notifier))
+}
+
+/// Runs the control loop on the calling thread until `stop` is set.
+pub fn run(
+    mut cfg: LoopConfig,
+    stop: Arc<AtomicBool>,
+    mut events: rtrb::Producer<Event>,
+    ready: Sender<Setup>,
+) -> Option<Report> {
+    let (conn, writer, reader, notifier) = match setup(&cfg.names) {
+        Ok(parts) => parts,
+        Err(e) => {
+            let _ = ready.send(Setup::Failed(format!("{e:#}")));
+            return None;
+        }
+    };
+    let warnings = rt::setup_current_thread(&cfg.rt);
+    let mut timing = Timing::new();
+    let _ = ready.send(Setup::Ready {
+        warnings,
+        cleaned: conn.cleaned_dead_nodes,
+    });
+
+    let period = cfg.period_ns;
+    let ts = period as f64 * 1e-9;
+    let mut counters = Counters::default();
+    let mut state = State::WaitingForPlant;
+    let mut last_meas_seq = reader.get().seq;
+    let mut last_tip: Option<Vector3<f64>> = None;
+    let mut misses: u32 = 0;
+    let mut cmd_seq = 0u64;
+    let mut sent = [(0u64, 0u64); SENT_RING];
+    let mut rtt_seq = 0u64;
+    let mut omega = SVector::<f64, YOUBOT_DOF>::zeros();
+    let mut tip = Vector3::zeros();
+    let mut target = Vector3::zeros();
+    let mut goal = cfg.goal;
+    let mut track_start_ns = 0u64;
+    let mut plant_watchdog = false;
+    let mut armed = false;
+    let mut resets_seen = 0u64;
+
+    let mut deadline = monotonic_ns() + period;
+    let mut prev_wake = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        rt::sleep_until(deadline);
+        let wake = monotonic_ns();
+        timing.wake.saturating_record(wake.saturating_sub(deadline));
+        if prev_wake != 0 {
+            timing.period.saturating_record(wake - prev_wake);
+        }
+        prev_wake = wake;
+        let step = counters.steps;
+
+        // 1. The newest measurement, if it is new and believable.
+        let m = *reader.get();
+        let mut fresh = None;
+        if m.seq != last_meas_seq && m.seq != 0 {
+            let why = if !m.is_finite() {
+                Some(Rejection::NotFinite)
+            } else if m.cmd_seq > cmd_seq {
+                Some(Rejection::FutureCommand)
+            } else {
+                let t = Vector3::from(m.tip);
+                let allowed = MAX_TIP_SPEED * ts * (1 + misses) as f64;
+                match last_tip {
+                    Some(prev) if (t - prev).norm() > allowed => Some(Rejection::Jump),
+                    _ => None,
+                }
+            };
+            match why {
+                Some(why) => {
+                    counters.rejected += 1;
+                    let _ = events.push(Event::Rejected { step, why });
+                    last_meas_seq = m.seq;
+                }
+                None => fresh = Some(m),
+            }
+        }
+
+        // 2. Estimate and control, or hold.
+        let mut run_mode = mode::HOLD;
+        match fresh {
+            Some(m) => {
+                let gap = m.seq != last_meas_seq + 1;
+                last_meas_seq = m.seq;
+                tip = Vector3::from(m.tip);
+                let q = SVector::<f64, YOUBOT_DOF>::from_column_slice(&m.q);
+                let watchdog = m.flags & flags::WATCHDOG != 0;
+                if watchdog && !plant_watchdog {
+                    let _ = events.push(Event::PlantWatchdog { step });
+                }
+                plant_watchdog = watchdog;
+                if m.cmd_seq > rtt_seq && m.cmd_seq != 0 {
+                    let (seq, t) = sent[(m.cmd_seq % SENT_RING as u64) as usize];
+                    if seq == m.cmd_seq {
+                        timing
+                            .round_trip
+                            .saturating_record(m.time_ns.saturating_sub(t));
+                    }
+                    rtt_seq = m.cmd_seq;
+                }
+                match state {
+                    State::WaitingForPlant => {
+                        cfg.servo.restart_estimator(cfg.nominal.jacobian(&q));
+                        if goal == Goal::HoldStart {
+                            goal = Goal::Point(tip);
+                        }
+                        track_start_ns = wake;
+                        let _ = events.push(Event::PlantConnected { step, tip: m.tip });
+                    }
+                    State::PlantLost => {
+                        cfg.servo.forget_motion();
+                        let _ = events.push(Event::PlantBack { step });
+                    }
+                    State::Running if gap => cfg.servo.forget_motion(),
+                    State::Running => {}
+                }
+                state = State::Running;
+                misses = 0;
+                last_tip = Some(tip);
+                let setpoint = match goal {
+                    Goal::Point(p) => jservo_daemon::trajectory::Setpoint {
+                        position: p,
+                        velocity: Vector3::zeros(),
+                    },
+                    Goal::Track(tr) => tr.sample((wake - track_start_ns) as f64 * 1e-9),
+                    Goal::HoldStart => unreachable!("replaced at connection"),
+                };
+                target = setpoint.position;
+                let out = cfg.servo.step(
+                    &ServoInput {
+                        tip,
+                        q,
+                        executed: SVector::from_column_slice(&m.executed),
+                        target: setpoint.position,
+                        target_velocity: setpoint.velocity,
+                    },
+                    ts,
+                );
+                if out.outcome == jservo_daemon::estimator::Outcome::Updated {
+                    counters.updates += 1;
+                }
+                let resets = cfg.servo.estimator().diagnostics().resets;
+                if resets != resets_seen {
+                    resets_seen = resets;
+                    counters.resets = resets;
+                    let _ = events.push(Event::EstimatorReset { total: resets });
+                }
+                omega = out.control.omega;
+                run_mode = if out.control.held {
+                    mode::HOLD
+                } else {
+                    mode::RUN
+                };
+            }
+            None => {
+                if state == State::Running {
+                    counters.misses += 1;
+                    misses += 1;
+                    if misses >= cfg.lost_after {
+                        state = State::PlantLost;
+                        // A plant that comes back may start anywhere: no jump check then.
+                        last_tip = None;
+                        counters.losses += 1;
+                        let _ = events.push(Event::PlantLost { step });
+                    } else {
+                        // Hold the last safe command for a few steps.
+                        run_mode = mode::RUN;
+                    }
+                }
+                if run_mode == mode::HOLD {
+                    omega = SVector::zeros();
+                }
+            }
+        }
+
+        // 3. The command.
+        cmd_seq += 1;
+        let now = monotonic_ns();
+        let mut cmd = Command::NONE;
+        cmd.seq = cmd_seq;
+        cmd.time_ns = now;
+        cmd.period_ns = period;
+        cmd.mode = run_mode;
+        cmd.omega.copy_from_slice(omega.as_slice());
+        writer.update_with_copy(cmd);
+        connect::notify(&notifier);
+        sent[(cmd_seq % SENT_RING as u64) as usize] = (cmd_seq, now);
+        let done = monotonic_ns();
+        timing.compute.saturating_record(done - wake);
+        counters.steps += 1;
+
+        if !armed && counters.steps >= WARMUP_STEPS && state == State::Running {
+            armed = true;
+            alloc_count::arm(true);
+            let _ = events.push(Event::Armed { step });
+        }
+
+        // 4. The next deadline: fixed period; after an overrun, the next one still ahead.
+        deadline += period;
+        if done > deadline {
+            counters.overruns += 1;
+            let behind = (done - deadline) / period + 1;
+            deadline += behind * period;
+        }
+    }
+    alloc_count::arm(false);
+    let allocations = armed.then(alloc_count::counts);
+
+    // Stop the robot before leaving.
+    cmd_seq += 1;
+    let mut cmd = Command::NONE;
+    cmd.seq = cmd_seq;
+    cmd.time_ns = monotonic_ns();
+    cmd.period_ns = period;
+    writer.update_with_copy(cmd);
+    connect::notify(&notifier);
+    drop(conn);
+    Some(Report {
+        timing,
+        counters,
+        state,
+        tip,
+        target,
+        allocations,
+    })
+}

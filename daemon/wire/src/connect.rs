@@ -1,0 +1,264 @@
+//! Connecting to a robot's services: nodes, blackboards and events, with stale resources of
+//! killed processes cleaned first. Setup code: it allocates, and runs before any loop starts.
+
+use std::fmt;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::reader::EntryHandle;
+use iceoryx2::port::writer::{EntryHandleMut, WriterCreateError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+
+use crate::Names;
+
+/// The iceoryx2 service flavour every jservo process uses (inter-process, single-threaded ports).
+pub type Svc = ipc::Service;
+/// Blackboard key type: every blackboard has one entry, key 0.
+pub type Key = u64;
+/// A blackboard entry this process writes.
+pub type Writer<T> = EntryHandleMut<Svc, Key, T>;
+/// A blackboard entry this process reads.
+pub type Reader<T> = EntryHandle<Svc, Key, T>;
+
+/// A notifier on an event service.
+pub type EventNotifier = Notifier<Svc>;
+/// A listener on an event service.
+pub type EventListener = Listener<Svc>;
+
+/// Event id used for "new command".
+pub const COMMAND_EVENT: usize = 1;
+/// Largest event id the services are created with (small ids make waits cheaper).
+const EVENT_ID_MAX: usize = 7;
+
+/// Why connecting failed.
+#[derive(Debug)]
+pub enum ConnectError {
+    /// Another process already writes this blackboard (for the command blackboard: another
+    /// daemon runs for this robot).
+    AlreadyWritten {
+        /// The service.
+        service: String,
+    },
+    /// Any other iceoryx2 failure, with what was being done.
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error, as text.
+        error: String,
+    },
+}
+
+impl fmt::Display for ConnectError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConnectError::AlreadyWritten { service } => {
+                write!(f, "`{service}` already has a live writer")
+            }
+            ConnectError::Ipc { what, error } => write!(f, "{what}: {error}"),
+        }
+    }
+}
+
+impl std::error::Error for ConnectError {}
+
+fn ipc_err(what: impl Into<String>, error: impl fmt::Debug) -> ConnectError {
+    ConnectError::Ipc {
+        what: what.into(),
+        error: format!("{error:?}"),
+    }
+}
+
+/// The connections of one process to one robot.
+pub struct Connection {
+    node: Node<Svc>,
+    names: Names,
+    /// Dead nodes whose stale resources were removed when connecting.
+    pub cleaned_dead_nodes: u64,
+}
+
+impl Connection {
+    /// A node named `<role>-<robot>`, after removing what killed processes left behind.
+    pub fn new(names: &Names, role: &str) -> Result<Connection, ConnectError> {
+        let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
+        // An explicit default config: the same in every process, and no "no config file" notice.
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&Config::default())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| ipc_err("creating the iceoryx2 node", e))?;
+        let cleaned = node.try_cleanup_dead_nodes().cleanups;
+        Ok(Connection {
+            node,
+            names: names.clone(),
+            cleaned_dead_nodes: cleaned,
+        })
+    }
+
+    /// The robot's service names.
+    pub fn names(&self) -> &Names {
+        &self.names
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Node<Svc> {
+        &self.node
+    }
+
+    /// Opens the blackboard `service`, creating it with `initial` if nobody has yet.
+    pub fn blackboard<T>(
+        &self,
+        service: &str,
+        initial: T,
+    ) -> Result<BlackboardFactory<Svc, Key>, ConnectError>
+    where
+        T: ZeroCopySend + Copy + fmt::Debug + 'static,
+    {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| ipc_err(format!("service name {service}"), e))?;
+        let (mut last_open, mut last_create) = (String::new(), String::new());
+        for _ in 0..400 {
+            match self
+                .node
+                .service_builder(&name)
+                .blackboard_opener::<Key>()
+                .open()
+            {
+                Ok(f) => return Ok(f),
+                Err(BlackboardOpenError::DoesNotExist) => {}
+                Err(
+                    e @ (BlackboardOpenError::HangsInCreation
+                    | BlackboardOpenError::IsMarkedForDestruction
+                    | BlackboardOpenError::InternalFailure),
+                ) => last_open = format!("{e:?}"),
+                Err(e) => return Err(ipc_err(format!("opening {service}"), e)),
+            }
+            match self
+                .node
+                .service_builder(&name)
+                .blackboard_creator::<Key>()
+                .add::<T>(0, initial)
+                .create()
+            {
+                Ok(f) => return Ok(f),
+                Err(
+                    e @ (BlackboardCreateError::AlreadyExists
+                    | BlackboardCreateError::IsBeingCreatedByAnotherInstance
+                    | BlackboardCreateError::HangsInCreation),
+                ) => last_create = format!("{e:?}"),
+                Err(e) => return Err(ipc_err(format!("creating {service}"), e)),
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Err(ipc_err(
+            format!("opening or creating {service} (2 s)"),
+            format!("open: {last_open}, create: {last_create}"),
+        ))
+    }
+
+    /// The single writer of blackboard `service`'s entry.
+    pub fn writer<T>(
+        &self,
+        factory: &BlackboardFactory<Svc, Key>,
+        service: &str,
+    ) -> Result<Writer<T>, ConnectError>
+    where
+        T: ZeroCopySend + Copy + fmt::Debug + 'static,
+    {
+        let writer = match factory.writer_builder().create() {
+            Ok(w) => w,
+            Err(WriterCreateError::ExceedsMaxSupportedWriters) => {
+                return Err(ConnectError::AlreadyWritten {
+                    service: service.to_owned(),
+                })
+            }
+            Err(e) => return Err(ipc_err(format!("writer of {service}"), e)),
+        };
+        let entry = writer
+            .entry::<T>(&0)
+            .map_err(|e| ipc_err(format!("entry of {service}"), e))?;
+        // The entry handle keeps the writer's shared state alive.
+        Ok(entry)
+    }
+
+    /// A reader of blackboard `service`'s entry.
+    pub fn reader<T>(
+        &self,
+        factory: &BlackboardFactory<Svc, Key>,
+        service: &str,
+    ) -> Result<Reader<T>, ConnectError>
+    where
+        T: ZeroCopySend + Copy + fmt::Debug + 'static,
+    {
+        let reader = factory
+            .reader_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("reader of {service}"), e))?;
+        reader
+            .entry::<T>(&0)
+            .map_err(|e| ipc_err(format!("entry of {service}"), e))
+    }
+
+    /// The event service `service`, opened or created.
+    pub fn event(&self, service: &str) -> Result<EventFactory<Svc>, ConnectError> {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| ipc_err(format!("service name {service}"), e))?;
+        let mut last = String::new();
+        for _ in 0..400 {
+            match self
+                .node
+                .service_builder(&name)
+                .event()
+                .event_id_max_value(EVENT_ID_MAX)
+                .open_or_create()
+            {
+                Ok(f) => return Ok(f),
+                Err(e) => last = format!("{e:?}"),
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Err(ipc_err(
+            format!("opening or creating {service} (2 s)"),
+            last,
+        ))
+    }
+
+    /// A notifier on event service `factory`.
+    pub fn notifier(&self, factory: &EventFactory<Svc>) -> Result<Notifier<Svc>, ConnectError> {
+        factory
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("creating a notifier", e))
+    }
+
+    /// A listener on event service `factory`.
+    pub fn listener(&self, factory: &EventFactory<Svc>) -> Result<Listener<Svc>, ConnectError> {
+        factory
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("creating a listener", e))
+    }
+}
+
+/// Wakes the listener(s) of a command event. Does not allocate after the first call per
+/// connected listener.
+pub fn notify(notifier: &Notifier<Svc>) {
+    let _ = notifier.notify_with_custom_event_id(EventId::new(COMMAND_EVENT));
+}
+
+/// The listener's file descriptor, for [`crate::wait_readable`].
+pub fn listener_fd(listener: &Listener<Svc>) -> i32 {
+    // SAFETY: the descriptor is only polled, never closed, and only while the listener lives.
+    unsafe { listener.file_descriptor().native_handle() }
+}
+
+/// Drains pending notifications without blocking.
+pub fn drain(listener: &Listener<Svc>) {
+    let _ = listener.try_wait(|_| {});
+}

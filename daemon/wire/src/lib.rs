@@ -1,0 +1,245 @@
+//! The wire contract of jservo: the messages the daemon and the plant exchange over iceoryx2
+//! shared memory, the service names they live under, and the few edge helpers every process
+//! needs (connecting, a monotonic clock, a precise bounded wait, real-time setup and pacing,
+//! allocation counting). This crate is edge code: it talks to the OS; the pure core lives in
+//! `jservo_plant` and `jservo_daemon`.
+//!
+//! The exchange (see `docs/ARCHITECTURE.md`): one **blackboard per direction** (latest value
+//! wins: a late or lost sample never queues up stale commands) plus one **event** service that
+//! wakes the plant when a command is written. Blackboard reads and writes and event
+//! notifications do not allocate in iceoryx2 0.10; publish-subscribe loans do, so they are not
+//! used on the control path.
+#![warn(missing_docs)]
+
+pub mod alloc_count;
+pub mod connect;
+pub mod rt;
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Joint slots in every message (the youBot's 8 DOF).
+pub const JOINTS: usize = 8;
+
+/// Command modes.
+pub mod mode {
+    /// Zero rates: the plant must not move.
+    pub const HOLD: u32 = 0;
+    /// Apply the rates.
+    pub const RUN: u32 = 1;
+}
+
+/// Measurement flags.
+pub mod flags {
+    /// The plant's watchdog stopped the robot (no command for too long).
+    pub const WATCHDOG: u32 = 1;
+    /// A joint hit its limit while executing the last command.
+    pub const CLAMPED: u32 = 2;
+    /// The measurement comes from the simulator.
+    pub const SIMULATED: u32 = 4;
+}
+
+/// Daemon → plant: the joint-rate command of one control period.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("jservo.Command.v1")]
+pub struct Command {
+    /// Increases by one per command; 0 = no command yet.
+    pub seq: u64,
+    /// The daemon's CLOCK_MONOTONIC time when the command was written, ns.
+    pub time_ns: u64,
+    /// The control period the rates are meant for, ns (the simulator integrates over it).
+    pub period_ns: u64,
+    /// [`mode::HOLD`] or [`mode::RUN`].
+    pub mode: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Joint rates, m/s or rad/s, in joint order `[x, y, phi, q1..q5]`.
+    pub omega: [f64; JOINTS],
+}
+
+impl Command {
+    /// The value the blackboard holds before the first command.
+    pub const NONE: Command = Command {
+        seq: 0,
+        time_ns: 0,
+        period_ns: 0,
+        mode: mode::HOLD,
+        reserved: 0,
+        omega: [0.0; JOINTS],
+    };
+}
+
+/// Plant → daemon: what the robot did and where its tip is.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("jservo.Measurement.v1")]
+pub struct Measurement {
+    /// Increases by one per measurement; 0 = no measurement yet. A gap means one was missed.
+    pub seq: u64,
+    /// The command this measurement answers (0 before the first).
+    pub cmd_seq: u64,
+    /// The plant's CLOCK_MONOTONIC time when it was written, ns.
+    pub time_ns: u64,
+    /// Measured tip position, in the measurement frame, metres.
+    pub tip: [f64; 3],
+    /// Joint positions.
+    pub q: [f64; JOINTS],
+    /// Joint rates actually executed since the previous measurement (after clamping).
+    pub executed: [f64; JOINTS],
+    /// [`flags`] bits.
+    pub flags: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+}
+
+impl Measurement {
+    /// The value the blackboard holds before the plant's first measurement.
+    pub const NONE: Measurement = Measurement {
+        seq: 0,
+        cmd_seq: 0,
+        time_ns: 0,
+        tip: [0.0; 3],
+        q: [0.0; JOINTS],
+        executed: [0.0; JOINTS],
+        flags: 0,
+        reserved: 0,
+    };
+
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.tip
+            .iter()
+            .chain(&self.q)
+            .chain(&self.executed)
+            .all(|v| v.is_finite())
+    }
+}
+
+/// Why a robot name cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadRobotName(pub String);
+
+impl std::fmt::Display for BadRobotName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "robot name `{}` must be 1..=32 characters of A-Z, a-z, 0-9, `-` or `_`",
+            self.0
+        )
+    }
+}
+
+impl std::error::Error for BadRobotName {}
+
+/// The iceoryx2 service names of one robot: `jservo/<robot>/...`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Names {
+    robot: String,
+}
+
+impl Names {
+    /// Names for `robot`, which must be a short identifier.
+    pub fn new(robot: &str) -> Result<Names, BadRobotName> {
+        let ok = !robot.is_empty()
+            && robot.len() <= 32
+            && robot
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        if ok {
+            Ok(Names {
+                robot: robot.to_owned(),
+            })
+        } else {
+            Err(BadRobotName(robot.to_owned()))
+        }
+    }
+
+    /// The robot name.
+    pub fn robot(&self) -> &str {
+        &self.robot
+    }
+
+    /// Blackboard holding the latest [`Command`] (key 0).
+    pub fn command(&self) -> String {
+        format!("jservo/{}/command", self.robot)
+    }
+
+    /// Blackboard holding the latest [`Measurement`] (key 0).
+    pub fn measurement(&self) -> String {
+        format!("jservo/{}/measurement", self.robot)
+    }
+
+    /// Event service: "a new command was written" (daemon → plant).
+    pub fn command_event(&self) -> String {
+        format!("jservo/{}/command-event", self.robot)
+    }
+
+    /// iceoryx2 node name of a process with role `role` (`jservod`, `plant`, ...).
+    pub fn node(&self, role: &str) -> String {
+        format!("{role}-{}", self.robot)
+    }
+}
+
+/// CLOCK_MONOTONIC now, in nanoseconds. Does not allocate.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: ts is a valid timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Waits until `fd` is readable or `timeout_ns` has passed, with nanosecond resolution (iceoryx2's
+/// own `timed_wait` rounds to kernel ticks). Returns true if the descriptor became readable.
+pub fn wait_readable(fd: i32, timeout_ns: u64) -> bool {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let n = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    n > 0 && (pfd.revents & libc::POLLIN) != 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_validated_and_scoped_by_robot() {
+        let n = Names::new("youbot-2").unwrap();
+        assert_eq!(n.command(), "jservo/youbot-2/command");
+        assert_eq!(n.measurement(), "jservo/youbot-2/measurement");
+        assert_eq!(n.node("jservod"), "jservod-youbot-2");
+        for bad in ["", "a/b", "x y", "ü", &"r".repeat(33)] {
+            assert!(Names::new(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn messages_have_a_stable_layout() {
+        assert_eq!(std::mem::size_of::<Command>(), 8 * 3 + 8 + 8 * JOINTS);
+        assert_eq!(
+            std::mem::size_of::<Measurement>(),
+            8 * 3 + 8 * 3 + 16 * JOINTS + 8
+        );
+        let mut m = Measurement::NONE;
+        assert!(m.is_finite());
+        m.q[3] = f64::NAN;
+        assert!(!m.is_finite());
+    }
+
+    #[test]
+    fn the_clock_moves_forward() {
+        let a = monotonic_ns();
+        let b = monotonic_ns();
+        assert!(b >= a && a > 0);
+    }
+}
