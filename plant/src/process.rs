@@ -51,14 +51,15 @@ pub struct LoopSummary {
 
 fn measurement<const N: usize>(
     seq: u64,
-    cmd_seq: u64,
+    cmd: &Command,
     state: &jservo_plant::RobotState<N>,
     executed: &SVector<f64, N>,
     flag_bits: u32,
 ) -> Measurement {
     let mut m = Measurement::NONE;
     m.seq = seq;
-    m.cmd_seq = cmd_seq;
+    m.cmd_seq = cmd.seq;
+    m.cmd_epoch = cmd.epoch;
     m.time_ns = monotonic_ns();
     m.tip = [state.tip.x, state.tip.y, state.tip.z];
     for i in 0..N.min(m.q.len()) {
@@ -94,7 +95,7 @@ pub fn run(
         }
         other => other?,
     };
-    let commands = conn.reader::<Command>(&cmd_bb, &names.command())?;
+    let mut commands = conn.reader::<Command>(&cmd_bb, &names.command())?;
     let event = conn.event(&names.command_event())?;
     let listener = conn.listener(&event)?;
     let fd = connect::listener_fd(&listener);
@@ -109,11 +110,11 @@ pub fn run(
     };
     let mut seq = 1;
     let mut state = robot.read();
-    // Whatever the board holds now is old: a new daemon's first command starts the run.
-    let mut last_cmd_seq = commands.get().seq;
+    // Whatever the board holds now is old: a new command (epoch, seq) starts the run.
+    let mut last_cmd = commands.rescan();
     writer.update_with_copy(measurement(
         seq,
-        last_cmd_seq,
+        &last_cmd,
         &state,
         &SVector::zeros(),
         simulated_flag,
@@ -139,10 +140,15 @@ pub fn run(
         };
         wait_readable(fd, wait);
         connect::drain(&listener);
-        let cmd = commands.get();
+        let is_new = |c: &Command| c.seq != 0 && (c.epoch, c.seq) != (last_cmd.epoch, last_cmd.seq);
+        let mut cmd = commands.get();
+        if !is_new(&cmd) {
+            // Nothing new from the daemon we follow: a restarted daemon writes another slot.
+            cmd = commands.rescan();
+        }
         let now = monotonic_ns();
-        if cmd.seq != last_cmd_seq && cmd.seq != 0 {
-            last_cmd_seq = cmd.seq;
+        if is_new(&cmd) {
+            last_cmd = cmd;
             last_cmd_time = now;
             if watchdog {
                 watchdog = false;
@@ -172,7 +178,7 @@ pub fn run(
                 bits |= flags::CLAMPED;
             }
             seq += 1;
-            writer.update_with_copy(measurement(seq, cmd.seq, &state, &applied.executed, bits));
+            writer.update_with_copy(measurement(seq, &cmd, &state, &applied.executed, bits));
             if !armed && summary.commands >= WARMUP_COMMANDS {
                 armed = true;
                 alloc_count::arm(true);
@@ -184,7 +190,7 @@ pub fn run(
             seq += 1;
             writer.update_with_copy(measurement(
                 seq,
-                last_cmd_seq,
+                &last_cmd,
                 &state,
                 &SVector::zeros(),
                 simulated_flag | flags::WATCHDOG,

@@ -19,10 +19,80 @@ use crate::Names;
 pub type Svc = ipc::Service;
 /// Blackboard key type: every blackboard has one entry, key 0.
 pub type Key = u64;
-/// A blackboard entry this process writes.
-pub type Writer<T> = EntryHandleMut<Svc, Key, T>;
-/// A blackboard entry this process reads.
-pub type Reader<T> = EntryHandle<Svc, Key, T>;
+/// Entries (slots) per blackboard. Each writer incarnation takes a free slot; see [`Writer`].
+pub const SLOTS: usize = 8;
+
+/// A value that carries its writer's epoch (the CLOCK_MONOTONIC time the writer started), so
+/// that readers can tell the live writer's slot from slots left behind by killed writers.
+pub trait Stamped: Copy + ZeroCopySend + fmt::Debug + 'static {
+    /// The writer's epoch.
+    fn epoch(&self) -> u64;
+    /// Sets the writer's epoch.
+    fn set_epoch(&mut self, epoch: u64);
+}
+
+/// The single live writer of a blackboard, holding one of its [`SLOTS`] entries.
+///
+/// Why slots: in iceoryx2 0.10 a blackboard entry remembers that it has a producer in shared
+/// memory, and the cleanup after a `kill -9` frees the dead writer's port but not that mark, so
+/// while the other side keeps the service open, a restarted writer could never write that entry
+/// again. Each incarnation therefore takes the first entry nobody produces into, and stamps its
+/// values with its epoch; readers follow the newest epoch. The port is kept alive with the
+/// entry: dropping an iceoryx2 `Writer` removes its port tag, and the cleanup after a `kill -9`
+/// then cannot free the port's registration.
+pub struct Writer<T: Stamped> {
+    entry: EntryHandleMut<Svc, Key, T>,
+    epoch: u64,
+    slot: usize,
+    _port: iceoryx2::port::writer::Writer<Svc, Key>,
+}
+
+impl<T: Stamped> Writer<T> {
+    /// Replaces the slot's value, stamped with this writer's epoch (a seqlock write: no
+    /// allocation, no waiting).
+    pub fn update_with_copy(&self, mut value: T) {
+        value.set_epoch(self.epoch);
+        self.entry.update_with_copy(value);
+    }
+
+    /// This writer's epoch (its start time), stamped on every value.
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    /// The slot this writer took (0 unless earlier writers were killed).
+    pub fn slot(&self) -> usize {
+        self.slot
+    }
+}
+
+/// A reader of a blackboard's slots that follows the newest writer (see [`Writer`]).
+pub struct Reader<T: Stamped> {
+    entries: Vec<EntryHandle<Svc, Key, T>>,
+    current: usize,
+    _port: iceoryx2::port::reader::Reader<Svc, Key>,
+}
+
+impl<T: Stamped> Reader<T> {
+    /// The value in the slot of the newest writer seen so far (one entry read, no allocation).
+    pub fn get(&self) -> T {
+        *self.entries[self.current].get()
+    }
+
+    /// Reads every slot and follows the one with the newest epoch (a restarted writer); returns
+    /// its value. [`SLOTS`] entry reads, no allocation.
+    pub fn rescan(&mut self) -> T {
+        let mut best = *self.entries[self.current].get();
+        for (i, e) in self.entries.iter().enumerate() {
+            let v = *e.get();
+            if v.epoch() > best.epoch() {
+                best = v;
+                self.current = i;
+            }
+        }
+        best
+    }
+}
 
 /// A notifier on an event service.
 pub type EventNotifier = Notifier<Svc>;
@@ -83,6 +153,8 @@ pub struct Connection {
 impl Connection {
     /// A node named `<role>-<robot>`, after removing what killed processes left behind.
     pub fn new(names: &Names, role: &str) -> Result<Connection, ConnectError> {
+        // iceoryx2's own diagnostics: warnings by default, more with IOX2_LOG_LEVEL=debug.
+        set_log_level_from_env_or(LogLevel::Warn);
         let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
         // An explicit default config: the same in every process, and no "no config file" notice.
         let node = NodeBuilder::new()
@@ -138,13 +210,11 @@ impl Connection {
                 ) => last_open = format!("{e:?}"),
                 Err(e) => return Err(ipc_err(format!("opening {service}"), e)),
             }
-            match self
-                .node
-                .service_builder(&name)
-                .blackboard_creator::<Key>()
-                .add::<T>(0, initial)
-                .create()
-            {
+            let mut creator = self.node.service_builder(&name).blackboard_creator::<Key>();
+            for slot in 0..SLOTS as Key {
+                creator = creator.add::<T>(slot, initial);
+            }
+            match creator.create() {
                 Ok(f) => return Ok(f),
                 Err(
                     e @ (BlackboardCreateError::AlreadyExists
@@ -161,16 +231,13 @@ impl Connection {
         ))
     }
 
-    /// The single writer of blackboard `service`'s entry.
-    pub fn writer<T>(
+    /// The single live writer of blackboard `service`, on the first free slot.
+    pub fn writer<T: Stamped>(
         &self,
         factory: &BlackboardFactory<Svc, Key>,
         service: &str,
-    ) -> Result<Writer<T>, ConnectError>
-    where
-        T: ZeroCopySend + Copy + fmt::Debug + 'static,
-    {
-        let writer = match factory.writer_builder().create() {
+    ) -> Result<Writer<T>, ConnectError> {
+        let port = match factory.writer_builder().create() {
             Ok(w) => w,
             Err(WriterCreateError::ExceedsMaxSupportedWriters) => {
                 return Err(ConnectError::AlreadyWritten {
@@ -179,29 +246,46 @@ impl Connection {
             }
             Err(e) => return Err(ipc_err(format!("writer of {service}"), e)),
         };
-        let entry = writer
-            .entry::<T>(&0)
-            .map_err(|e| ipc_err(format!("entry of {service}"), e))?;
-        // The entry handle keeps the writer's shared state alive.
-        Ok(entry)
+        for slot in 0..SLOTS {
+            if let Ok(entry) = port.entry::<T>(&(slot as Key)) {
+                return Ok(Writer {
+                    entry,
+                    epoch: crate::monotonic_ns(),
+                    slot,
+                    _port: port,
+                });
+            }
+        }
+        Err(ipc_err(
+            format!("writer of {service}"),
+            format!(
+                "all {SLOTS} slots are held by killed writers; stop every jservo process of \
+                 this robot once to reset the service"
+            ),
+        ))
     }
 
-    /// A reader of blackboard `service`'s entry.
-    pub fn reader<T>(
+    /// A reader of blackboard `service`, following its newest writer.
+    pub fn reader<T: Stamped>(
         &self,
         factory: &BlackboardFactory<Svc, Key>,
         service: &str,
-    ) -> Result<Reader<T>, ConnectError>
-    where
-        T: ZeroCopySend + Copy + fmt::Debug + 'static,
-    {
-        let reader = factory
+    ) -> Result<Reader<T>, ConnectError> {
+        let port = factory
             .reader_builder()
             .create()
             .map_err(|e| ipc_err(format!("reader of {service}"), e))?;
-        reader
-            .entry::<T>(&0)
-            .map_err(|e| ipc_err(format!("entry of {service}"), e))
+        let entries = (0..SLOTS as Key)
+            .map(|slot| port.entry::<T>(&slot))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| ipc_err(format!("entry of {service}"), e))?;
+        let mut reader = Reader {
+            entries,
+            current: 0,
+            _port: port,
+        };
+        reader.rescan();
+        Ok(reader)
     }
 
     /// The event service `service`, opened or created.

@@ -41,8 +41,10 @@ pub mod flags {
 /// Daemon → plant: the joint-rate command of one control period.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Command.v1")]
+#[type_name("jservo.Command.v2")]
 pub struct Command {
+    /// The writing daemon's epoch (set by [`connect::Writer`]); a new daemon has a newer one.
+    pub epoch: u64,
     /// Increases by one per command; 0 = no command yet.
     pub seq: u64,
     /// The daemon's CLOCK_MONOTONIC time when the command was written, ns.
@@ -60,6 +62,7 @@ pub struct Command {
 impl Command {
     /// The value the blackboard holds before the first command.
     pub const NONE: Command = Command {
+        epoch: 0,
         seq: 0,
         time_ns: 0,
         period_ns: 0,
@@ -72,12 +75,16 @@ impl Command {
 /// Plant → daemon: what the robot did and where its tip is.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v1")]
+#[type_name("jservo.Measurement.v2")]
 pub struct Measurement {
+    /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
+    pub epoch: u64,
     /// Increases by one per measurement; 0 = no measurement yet. A gap means one was missed.
     pub seq: u64,
     /// The command this measurement answers (0 before the first).
     pub cmd_seq: u64,
+    /// The epoch of the daemon whose command it answers (0 before the first).
+    pub cmd_epoch: u64,
     /// The plant's CLOCK_MONOTONIC time when it was written, ns.
     pub time_ns: u64,
     /// Measured tip position, in the measurement frame, metres.
@@ -95,8 +102,10 @@ pub struct Measurement {
 impl Measurement {
     /// The value the blackboard holds before the plant's first measurement.
     pub const NONE: Measurement = Measurement {
+        epoch: 0,
         seq: 0,
         cmd_seq: 0,
+        cmd_epoch: 0,
         time_ns: 0,
         tip: [0.0; 3],
         q: [0.0; JOINTS],
@@ -112,6 +121,24 @@ impl Measurement {
             .chain(&self.q)
             .chain(&self.executed)
             .all(|v| v.is_finite())
+    }
+}
+
+impl connect::Stamped for Command {
+    fn epoch(&self) -> u64 {
+        self.epoch
+    }
+    fn set_epoch(&mut self, epoch: u64) {
+        self.epoch = epoch;
+    }
+}
+
+impl connect::Stamped for Measurement {
+    fn epoch(&self) -> u64 {
+        self.epoch
+    }
+    fn set_epoch(&mut self, epoch: u64) {
+        self.epoch = epoch;
     }
 }
 
@@ -225,10 +252,10 @@ mod tests {
 
     #[test]
     fn messages_have_a_stable_layout() {
-        assert_eq!(std::mem::size_of::<Command>(), 8 * 3 + 8 + 8 * JOINTS);
+        assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 3 + 8 * 3 + 16 * JOINTS + 8
+            8 * 5 + 8 * 3 + 16 * JOINTS + 8
         );
         let mut m = Measurement::NONE;
         assert!(m.is_finite());

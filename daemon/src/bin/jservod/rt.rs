@@ -218,7 +218,7 @@ pub fn run(
     mut events: rtrb::Producer<Event>,
     ready: Sender<Setup>,
 ) -> Option<Report> {
-    let (conn, writer, reader, notifier) = match setup(&cfg.names) {
+    let (conn, writer, mut reader, notifier) = match setup(&cfg.names) {
         Ok(parts) => parts,
         Err(e) => {
             let _ = ready.send(Setup::Failed(format!("{e:#}")));
@@ -236,7 +236,9 @@ pub fn run(
     let ts = period as f64 * 1e-9;
     let mut counters = Counters::default();
     let mut state = State::WaitingForPlant;
-    let mut last_meas_seq = reader.get().seq;
+    let epoch = writer.epoch();
+    let first = reader.rescan();
+    let mut last_meas = (first.epoch, first.seq);
     let mut last_tip: Option<Vector3<f64>> = None;
     let mut misses: u32 = 0;
     let mut cmd_seq = 0u64;
@@ -264,12 +266,18 @@ pub fn run(
         let step = counters.steps;
 
         // 1. The newest measurement, if it is new and believable.
-        let m = *reader.get();
+        let is_new = |m: &Measurement| m.seq != 0 && (m.epoch, m.seq) != last_meas;
+        let mut m = reader.get();
+        if !is_new(&m) {
+            // Nothing new in the slot we follow: a restarted plant writes another one.
+            m = reader.rescan();
+        }
         let mut fresh = None;
-        if m.seq != last_meas_seq && m.seq != 0 {
+        if is_new(&m) {
+            let ours = m.cmd_epoch == epoch;
             let why = if !m.is_finite() {
                 Some(Rejection::NotFinite)
-            } else if m.cmd_seq > cmd_seq {
+            } else if ours && m.cmd_seq > cmd_seq {
                 Some(Rejection::FutureCommand)
             } else {
                 let t = Vector3::from(m.tip);
@@ -283,7 +291,7 @@ pub fn run(
                 Some(why) => {
                     counters.rejected += 1;
                     let _ = events.push(Event::Rejected { step, why });
-                    last_meas_seq = m.seq;
+                    last_meas = (m.epoch, m.seq);
                 }
                 None => fresh = Some(m),
             }
@@ -293,8 +301,11 @@ pub fn run(
         let mut run_mode = mode::HOLD;
         match fresh {
             Some(m) => {
-                let gap = m.seq != last_meas_seq + 1;
-                last_meas_seq = m.seq;
+                // The executed rates pair with the tip change only for consecutive measurements
+                // that answer this daemon's commands.
+                let gap =
+                    (m.epoch, m.seq) != (last_meas.0, last_meas.1 + 1) || m.cmd_epoch != epoch;
+                last_meas = (m.epoch, m.seq);
                 tip = Vector3::from(m.tip);
                 let q = SVector::<f64, YOUBOT_DOF>::from_column_slice(&m.q);
                 let watchdog = m.flags & flags::WATCHDOG != 0;
@@ -302,7 +313,7 @@ pub fn run(
                     let _ = events.push(Event::PlantWatchdog { step });
                 }
                 plant_watchdog = watchdog;
-                if m.cmd_seq > rtt_seq && m.cmd_seq != 0 {
+                if m.cmd_epoch == epoch && m.cmd_seq > rtt_seq {
                     let (seq, t) = sent[(m.cmd_seq % SENT_RING as u64) as usize];
                     if seq == m.cmd_seq {
                         timing

@@ -1,0 +1,255 @@
+//! The real-time loop: the real `jservod` and `jservo-plant sim` processes over real iceoryx2
+//! shared memory, each test under its own robot name. Tests assert behaviour and counts, never a
+//! latency (these VMs stall for milliseconds).
+
+use jservo_tests::{robot, scratch, Proc};
+
+/// Kp 2 instead of the paper's 0.7 so that 1 mm is reached in ~3.6 s instead of ~10 s.
+const FAST: [&str; 4] = ["--goto", "1,0.75,0.25", "--kp", "2"];
+
+fn plant(robot: &str) -> Proc {
+    let p = Proc::spawn("jservo-plant", &["sim", "--robot", robot]);
+    p.expect("ready, waiting for commands", 10.0);
+    p
+}
+
+fn stop(p: &mut Proc) -> i32 {
+    p.signal(libc::SIGINT);
+    p.wait(10.0)
+}
+
+#[test]
+fn regulation_over_shared_memory_reaches_the_target() {
+    let r = robot("reg");
+    let dir = scratch("hgrm");
+    let hgrm = dir.to_str().unwrap();
+    let mut d = Proc::spawn(
+        "jservod",
+        &[
+            &["--robot", &r, "--duration", "7", "--hgrm-dir", hgrm][..],
+            &FAST,
+        ]
+        .concat(),
+    );
+    d.expect("waiting for the plant", 10.0);
+    let mut p = plant(&r);
+    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
+    let err = d.summary_value("final error");
+    assert!(err < 1e-3, "final error {err} m\n{}", d.stdout());
+    assert_eq!(d.summary_value("estimator resets"), 0.0);
+    assert!(d.summary_value("estimator updates") > 3000.0);
+    assert!(d.stdout().contains("the last command was a hold"));
+    // The plant's watchdog notices that the daemon stopped commanding.
+    p.expect("watchdog: no command", 5.0);
+    assert_eq!(stop(&mut p), 0, "{}", p.stderr());
+    assert!(p.summary_value("  commands applied") > 3000.0);
+
+    // The summary table and the .hgrm files.
+    let out = d.stdout();
+    for series in [
+        "wake-up latency",
+        "step compute",
+        "cmd→meas round trip",
+        "period",
+    ] {
+        let line = out.lines().find(|l| l.starts_with(series)).expect(series);
+        assert_eq!(
+            line.split_whitespace().count() - series.split(' ').count(),
+            7,
+            "{line}"
+        );
+    }
+    let steps = d.summary_value("steps") as u64;
+    for name in ["wake", "compute", "round_trip", "period"] {
+        let text = std::fs::read_to_string(dir.join(format!("{name}.hgrm"))).expect(name);
+        let rows: Vec<Vec<f64>> = text
+            .lines()
+            .skip(2)
+            .take_while(|l| !l.starts_with('#'))
+            .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert!(rows.len() > 10, "{name}.hgrm has {} rows", rows.len());
+        for w in rows.windows(2) {
+            assert!(
+                w[1][0] >= w[0][0] && w[1][1] >= w[0][1],
+                "{name}.hgrm not monotonic"
+            );
+        }
+        let last = rows.last().unwrap();
+        assert_eq!(last[1], 1.0, "{name}.hgrm must end at percentile 1");
+        assert!(text.contains("#[Max     =") && text.contains("Total count"));
+        let total = last[2] as u64;
+        match name {
+            "wake" | "compute" => assert_eq!(total, steps),
+            "period" => assert_eq!(total, steps - 1),
+            _ => assert!(total > steps / 2, "round trips {total} of {steps} steps"),
+        }
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn the_control_thread_does_not_allocate_over_10000_moving_steps() {
+    let r = robot("alloc");
+    // Tracking keeps the robot moving and the estimator updating; 2 kHz for 6.5 s gives
+    // ~13,000 steps, of which >= 10,000 after warm-up.
+    let mut d = Proc::spawn(
+        "jservod",
+        &[
+            "--robot",
+            &r,
+            "--track",
+            "paper",
+            "--rate",
+            "2000",
+            "--duration",
+            "6.5",
+        ],
+    );
+    d.expect("waiting for the plant", 10.0);
+    let mut p = plant(&r);
+    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
+    let steps = d.summary_value("steps");
+    let updates = d.summary_value("estimator updates");
+    assert!(steps >= 10_500.0, "only {steps} steps");
+    assert!(updates >= 10_000.0, "only {updates} estimator updates");
+    let out = d.stdout();
+    assert!(
+        out.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{out}"
+    );
+    assert_eq!(stop(&mut p), 0);
+    assert!(
+        p.stdout()
+            .contains("loop allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        p.stdout()
+    );
+}
+
+#[test]
+fn killing_the_plant_gives_plant_lost_and_a_new_plant_converges() {
+    let r = robot("kp");
+    let mut d = Proc::spawn("jservod", &[&["--robot", &r][..], &FAST].concat());
+    d.expect("waiting for the plant", 10.0);
+    let mut p1 = plant(&r);
+    d.expect("plant connected", 10.0);
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    p1.kill9();
+    d.expect("plant-lost", 10.0);
+    // The daemon keeps running without a plant.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let mut p2 = plant(&r);
+    d.expect("plant back", 10.0);
+    std::thread::sleep(std::time::Duration::from_secs(6));
+    assert_eq!(stop(&mut d), 0, "{}", d.stderr());
+    let err = d.summary_value("final error");
+    assert!(
+        err < 1e-3,
+        "final error {err} after the new plant\n{}",
+        d.stdout()
+    );
+    assert_eq!(d.summary_value("plant losses"), 1.0);
+    assert!(d.summary_value("missed measurements") >= 20.0);
+    assert_eq!(stop(&mut p2), 0);
+}
+
+#[test]
+fn killing_the_daemon_trips_the_watchdog_and_a_new_daemon_takes_over() {
+    let r = robot("kd");
+    let mut p = plant(&r);
+    let mut d1 = Proc::spawn("jservod", &[&["--robot", &r][..], &FAST].concat());
+    d1.expect("plant connected", 10.0);
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    d1.kill9();
+    p.expect("watchdog: no command", 5.0);
+    let mut d2 = Proc::spawn(
+        "jservod",
+        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
+    );
+    assert_eq!(d2.wait(30.0), 0, "{}", d2.stderr());
+    assert!(d2.stderr().contains("plant connected"), "{}", d2.stderr());
+    let err = d2.summary_value("final error");
+    assert!(
+        err < 1e-3,
+        "final error {err} under the new daemon\n{}",
+        d2.stdout()
+    );
+    p.expect("commands resumed", 1.0);
+    assert_eq!(stop(&mut p), 0);
+    assert!(p.summary_value("  watchdog stops") >= 1.0);
+}
+
+#[test]
+fn a_second_daemon_for_the_same_robot_is_refused() {
+    let r = robot("two");
+    let mut d1 = Proc::spawn("jservod", &["--robot", &r]);
+    d1.expect("waiting for the plant", 10.0);
+    let mut d2 = Proc::spawn("jservod", &["--robot", &r]);
+    assert_eq!(d2.wait(10.0), 1);
+    assert!(
+        d2.stderr().contains("another jservod is already running"),
+        "{}",
+        d2.stderr()
+    );
+    // The first one is unharmed and stops cleanly (it never saw a plant).
+    assert_eq!(stop(&mut d1), 0, "{}", d1.stderr());
+    assert!(d1
+        .stdout()
+        .contains("final state           waiting-for-plant"));
+}
+
+/// Runs daemon and plant without the privileges SCHED_FIFO and mlockall need: as root, with
+/// every capability dropped (`setpriv`); as a normal user, as is.
+#[test]
+fn without_rt_privileges_both_run_and_say_what_was_refused() {
+    // SAFETY: plain syscall.
+    let root = unsafe { libc::geteuid() } == 0;
+    let prefix: &[&str] = if root {
+        &["setpriv", "--inh-caps=-all", "--bounding-set=-all", "--"]
+    } else {
+        &[]
+    };
+    let r = robot("norts");
+    let mut d = Proc::spawn_with(
+        prefix,
+        "jservod",
+        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
+    );
+    d.expect("waiting for the plant", 10.0);
+    let mut p = Proc::spawn_with(prefix, "jservo-plant", &["sim", "--robot", &r]);
+    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
+    let err = d.stderr();
+    assert!(
+        err.contains("warning: SCHED_FIFO priority 80 refused"),
+        "expected a SCHED_FIFO warning:\n{err}"
+    );
+    assert_eq!(
+        err.matches("SCHED_FIFO").count(),
+        1,
+        "one warning per refusal:\n{err}"
+    );
+    assert!(d.summary_value("final error") < 1e-3, "{}", d.stdout());
+    assert!(
+        p.stderr()
+            .contains("warning: SCHED_FIFO priority 79 refused"),
+        "{}",
+        p.stderr()
+    );
+    assert_eq!(stop(&mut p), 0);
+}
+
+#[test]
+fn no_rt_asks_for_nothing_and_a_plantless_daemon_stops_cleanly() {
+    let r = robot("nort");
+    let mut d = Proc::spawn("jservod", &["--robot", &r, "--no-rt", "--duration", "1"]);
+    assert_eq!(d.wait(10.0), 0, "{}", d.stderr());
+    assert!(!d.stderr().contains("warning"), "{}", d.stderr());
+    let out = d.stdout();
+    assert!(
+        out.contains("final state           waiting-for-plant"),
+        "{out}"
+    );
+    assert!(out.contains("not measured (warm-up not reached)"), "{out}");
+    assert!(d.summary_value("steps") > 500.0);
+}
