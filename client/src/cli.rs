@@ -52,6 +52,27 @@ pub enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The paper's experiments in real time: jservod + jservo-plant sim as two processes over
+    /// shared memory, regulation then tracking, with progress and a summary (~30 s).
+    #[command(after_help = EXIT_CODES)]
+    Demo(DemoArgs),
+}
+
+/// `jservo demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Robot name for the demo's services (keep it apart from a running system).
+    #[arg(long, default_value = "youbot-demo")]
+    pub robot: String,
+    /// Seconds of the regulation phase (the paper's P law needs ~10 s to reach 1 mm).
+    #[arg(long, default_value_t = 15.0, value_parser = positive)]
+    pub regulation_s: f64,
+    /// Seconds of the tracking phase (one period of the paper's path is 10 s).
+    #[arg(long, default_value_t = 10.0, value_parser = positive)]
+    pub tracking_s: f64,
+    /// Do not ask for SCHED_FIFO and locked memory.
+    #[arg(long)]
+    pub no_rt: bool,
 }
 
 /// The paper's experiments, by name.
@@ -190,6 +211,16 @@ pub fn finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A finite number > 0.
+pub fn positive(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be > 0"))
+    }
+}
+
 /// `X,Y,Z` with three finite numbers.
 pub fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = s.split(',').collect();
@@ -283,6 +314,8 @@ mod tests {
             &["sim", "--delay-steps", "-1"],
             &["sim", "--plant-model", "ur5"],
             &["bench", "step", "--steps", "5"],
+            &["demo", "--regulation-s", "0"],
+            &["demo", "--tracking-s", "nan"],
             &["plot"],
             &["frobnicate"],
         ] {

@@ -17,6 +17,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => command::sim::run(args),
         Command::Plot(args) => command::plot::run(args),
         Command::Bench(BenchCommand::Step(args)) => command::bench::step(args),
+        Command::Demo(args) => command::demo::run(args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -253,3 +253,24 @@ fn no_rt_asks_for_nothing_and_a_plantless_daemon_stops_cleanly() {
     assert!(out.contains("not measured (warm-up not reached)"), "{out}");
     assert!(d.summary_value("steps") > 500.0);
 }
+
+#[test]
+fn after_both_are_killed_a_fresh_pair_starts_over_the_stale_resources() {
+    let r = robot("both");
+    let mut d1 = Proc::spawn("jservod", &["--robot", &r]);
+    d1.expect("waiting for the plant", 10.0);
+    let mut p1 = plant(&r);
+    d1.expect("plant connected", 10.0);
+    d1.kill9();
+    p1.kill9();
+    // Nothing of the old pair is alive; its shared memory is left behind.
+    let mut d2 = Proc::spawn(
+        "jservod",
+        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
+    );
+    d2.expect("waiting for the plant", 10.0);
+    let mut p2 = plant(&r);
+    assert_eq!(d2.wait(30.0), 0, "{}", d2.stderr());
+    assert!(d2.summary_value("final error") < 1e-3, "{}", d2.stdout());
+    assert_eq!(stop(&mut p2), 0);
+}

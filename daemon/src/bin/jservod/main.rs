@@ -100,6 +100,9 @@ struct Cli {
     /// Stop by itself after this many seconds (as if Ctrl-C were pressed).
     #[arg(long, value_name = "S", value_parser = positive)]
     duration: Option<f64>,
+    /// Print the state and tip error once a second on stderr.
+    #[arg(long)]
+    progress: bool,
 }
 
 fn finite(s: &str) -> Result<f64, String> {
@@ -236,9 +239,11 @@ fn run(cli: Cli) -> Result<()> {
         },
     };
     let thread_stop = Arc::clone(&rt_stop);
+    let live = Arc::new(rt::Live::default());
+    let thread_live = Arc::clone(&live);
     let handle = std::thread::Builder::new()
         .name("jservo-rt".into())
-        .spawn(move || rt::run(cfg, thread_stop, producer, ready_tx))
+        .spawn(move || rt::run(cfg, thread_stop, thread_live, producer, ready_tx))
         .context("starting the control thread")?;
     match ready_rx.recv() {
         Ok(Setup::Ready { warnings, cleaned }) => {
@@ -271,9 +276,24 @@ fn run(cli: Cli) -> Result<()> {
 
     let started = Instant::now();
     let limit = cli.duration.map(Duration::from_secs_f64);
+    let mut next_progress = 1.0;
     while !stop.load(Ordering::Relaxed) && !handle.is_finished() {
         while let Ok(e) = consumer.pop() {
             print_event(&e);
+        }
+        let t = started.elapsed().as_secs_f64();
+        if cli.progress && t >= next_progress {
+            next_progress += 1.0;
+            let state = live.state();
+            if state == rt::State::WaitingForPlant {
+                eprintln!("jservod: t = {t:5.1} s  {}", state.as_str());
+            } else {
+                eprintln!(
+                    "jservod: t = {t:5.1} s  {:<17} error {:.4e} m",
+                    state.as_str(),
+                    live.error()
+                );
+            }
         }
         if limit.is_some_and(|d| started.elapsed() >= d) {
             break;
@@ -315,6 +335,10 @@ fn run(cli: Cli) -> Result<()> {
         "final error           {:.3e} m",
         (report.target - report.tip).norm()
     );
+    match c.rms_error_after_1s() {
+        Some(rms) => println!("rms error after 1 s   {rms:.3e} m"),
+        None => println!("rms error after 1 s   - (ran less than 1 s with a plant)"),
+    }
     match report.allocations {
         Some((a, f)) => println!("rt allocations        {a} allocs, {f} frees after warm-up"),
         None => println!("rt allocations        not measured (warm-up not reached)"),

@@ -6,7 +6,7 @@
 //! locks and never prints: what the other threads should know goes through a wait-free ring
 //! ([`Event`]) and the final [`Report`].
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::mpsc::Sender;
 use std::sync::Arc;
 
@@ -42,13 +42,14 @@ pub enum Goal {
 
 /// The loop's states, as reported.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
 pub enum State {
     /// No measurement from a plant yet.
-    WaitingForPlant,
+    WaitingForPlant = 0,
     /// Measurements arrive; the controller drives the robot.
-    Running,
+    Running = 1,
     /// Measurements stopped for `lost_after` steps: zero rates are commanded.
-    PlantLost,
+    PlantLost = 2,
 }
 
 impl State {
@@ -117,6 +118,34 @@ pub enum Event {
     },
 }
 
+/// The loop's latest state for other threads: plain atomics, written every step (a few relaxed
+/// stores), read whenever convenient. Values are consistent per field, not across fields.
+#[derive(Default)]
+pub struct Live {
+    /// Steps so far.
+    pub steps: AtomicU64,
+    /// Tip error norm, f64 bits.
+    pub error_bits: AtomicU64,
+    /// `State` as u8 (0 waiting, 1 running, 2 plant-lost).
+    pub state: AtomicU8,
+}
+
+impl Live {
+    /// Tip error norm, metres.
+    pub fn error(&self) -> f64 {
+        f64::from_bits(self.error_bits.load(Ordering::Relaxed))
+    }
+
+    /// The loop state.
+    pub fn state(&self) -> State {
+        match self.state.load(Ordering::Relaxed) {
+            1 => State::Running,
+            2 => State::PlantLost,
+            _ => State::WaitingForPlant,
+        }
+    }
+}
+
 /// Everything the loop needs, built before it starts.
 pub struct LoopConfig {
     /// Service names.
@@ -152,6 +181,17 @@ pub struct Counters {
     pub resets: u64,
     /// Times the plant was declared lost.
     pub losses: u64,
+    /// Sum of squared error norms over steps at least 1 s after the plant connected.
+    pub err_sq_after_1s: f64,
+    /// Steps in that sum.
+    pub n_after_1s: u64,
+}
+
+impl Counters {
+    /// RMS tip error from 1 s after the plant connected (None before that).
+    pub fn rms_error_after_1s(&self) -> Option<f64> {
+        (self.n_after_1s > 0).then(|| (self.err_sq_after_1s / self.n_after_1s as f64).sqrt())
+    }
 }
 
 /// What the loop hands back when it stops.
@@ -215,6 +255,7 @@ fn setup(
 pub fn run(
     mut cfg: LoopConfig,
     stop: Arc<AtomicBool>,
+    live: Arc<Live>,
     mut events: rtrb::Producer<Event>,
     ready: Sender<Setup>,
 ) -> Option<Report> {
@@ -350,6 +391,11 @@ pub fn run(
                     Goal::HoldStart => unreachable!("replaced at connection"),
                 };
                 target = setpoint.position;
+                if wake - track_start_ns >= 1_000_000_000 {
+                    let e = (target - tip).norm_squared();
+                    counters.err_sq_after_1s += e;
+                    counters.n_after_1s += 1;
+                }
                 let out = cfg.servo.step(
                     &ServoInput {
                         tip,
@@ -407,11 +453,16 @@ pub fn run(
         cmd.mode = run_mode;
         cmd.omega.copy_from_slice(omega.as_slice());
         writer.update_with_copy(cmd);
+        // Compute time ends with the command written; the wake-up syscall is not computation.
+        timing.compute.saturating_record(monotonic_ns() - wake);
         connect::notify(&notifier);
         sent[(cmd_seq % SENT_RING as u64) as usize] = (cmd_seq, now);
         let done = monotonic_ns();
-        timing.compute.saturating_record(done - wake);
         counters.steps += 1;
+        live.steps.store(counters.steps, Ordering::Relaxed);
+        live.error_bits
+            .store((target - tip).norm().to_bits(), Ordering::Relaxed);
+        live.state.store(state as u8, Ordering::Relaxed);
 
         if !armed && counters.steps >= WARMUP_STEPS && state == State::Running {
             armed = true;

@@ -14,7 +14,7 @@ const HIGHEST_NS: u64 = 60_000_000_000;
 pub struct Timing {
     /// Actual wake-up minus deadline.
     pub wake: Histogram<u64>,
-    /// Wake-up to command written.
+    /// Wake-up to command written (before the plant is notified).
     pub compute: Histogram<u64>,
     /// Command written to the plant's measurement that answers it.
     pub round_trip: Histogram<u64>,

@@ -1,0 +1,68 @@
+//! A plant that lies: this test plays the plant over the real shared memory (through the wire
+//! contract) and feeds the real `jservod` non-finite and impossible measurements. The daemon
+//! must reject each one, keep running, and stop cleanly.
+
+use std::time::{Duration, Instant};
+
+use jservo_tests::{robot, Proc};
+use jservo_wire::connect::Connection;
+use jservo_wire::{Command, Measurement, Names};
+
+#[test]
+fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
+    let r = robot("liar");
+    let mut d = Proc::spawn("jservod", &["--robot", &r, "--no-rt"]);
+    d.expect("waiting for the plant", 10.0);
+
+    let names = Names::new(&r).unwrap();
+    let conn = Connection::new(&names, "fake-plant").unwrap();
+    let meas_bb = conn
+        .blackboard(&names.measurement(), Measurement::NONE)
+        .unwrap();
+    let cmd_bb = conn.blackboard(&names.command(), Command::NONE).unwrap();
+    let writer = conn
+        .writer::<Measurement>(&meas_bb, &names.measurement())
+        .unwrap();
+    let mut commands = conn.reader::<Command>(&cmd_bb, &names.command()).unwrap();
+
+    // Answer every command for 1.5 s with a still robot at home, except for three lies.
+    let mut m = Measurement::NONE;
+    m.tip = [0.143, 0.0, 0.648];
+    let mut last = (0, 0);
+    let start = Instant::now();
+    let mut answered = 0u64;
+    while start.elapsed() < Duration::from_millis(1500) {
+        let c = commands.rescan();
+        if c.seq != 0 && (c.epoch, c.seq) != last {
+            last = (c.epoch, c.seq);
+            answered += 1;
+            m.seq += 1;
+            m.cmd_seq = c.seq;
+            m.cmd_epoch = c.epoch;
+            let mut sent = m;
+            match answered {
+                300 => sent.tip[0] = f64::NAN,
+                400 => sent.q[4] = f64::INFINITY,
+                500 => sent.tip[2] += 3.0,        // 3 m in one millisecond
+                600 => sent.cmd_seq += 1_000_000, // answers a command never sent
+                _ => {}
+            }
+            writer.update_with_copy(sent);
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    assert!(answered > 700, "the daemon sent only {answered} commands");
+    d.expect("plant connected", 1.0);
+    d.expect("measurement rejected", 1.0);
+    assert_eq!(d.stderr().matches("NotFinite").count(), 2, "{}", d.stderr());
+    assert!(d.stderr().contains("Jump"), "{}", d.stderr());
+    assert!(d.stderr().contains("FutureCommand"), "{}", d.stderr());
+
+    d.signal(libc::SIGINT);
+    assert_eq!(d.wait(10.0), 0, "{}", d.stderr());
+    assert_eq!(d.summary_value("rejected measurements"), 4.0);
+    assert_eq!(d.summary_value("estimator resets"), 0.0);
+    // The robot was told to hold still at the end, and nothing non-finite reached a command.
+    let c = commands.rescan();
+    assert!(c.omega.iter().all(|w| *w == 0.0), "{c:?}");
+}
