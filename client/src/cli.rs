@@ -15,12 +15,17 @@ pub mod exit {
     pub const FAILED: u8 = 1;
     /// Usage error: a flag or value clap or our validation refused.
     pub const USAGE: u8 = 2;
+    /// No daemon runs for the robot (or it does not answer).
+    pub const NO_DAEMON: u8 = 3;
     /// A simulation ran but its control diverged and was stopped.
     pub const DIVERGED: u8 = 4;
+    /// `goto --wait`: the tip did not get within tolerance before the timeout.
+    pub const TIMEOUT: u8 = 5;
 }
 
-const EXIT_CODES: &str = "Exit codes: 0 ok, 1 failed (I/O, unreadable input), \
-2 usage error (bad flag or value), 4 simulation diverged (stopped safely, results still printed).";
+const EXIT_CODES: &str = "Exit codes: 0 ok, 1 failed or rejected by the daemon (the reason is \
+printed; nothing changed), 2 usage error (bad flag or value), 3 no daemon running for the robot, \
+4 simulation diverged (stopped safely, results still printed), 5 `goto --wait` timed out.";
 
 /// jservo: task-space control of a robot whose Jacobian is learned online.
 ///
@@ -52,10 +57,251 @@ pub enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Start jservod and jservo-plant sim in the background for --robot, wait until they are
+    /// connected, print their PIDs and log files.
+    #[command(after_help = EXIT_CODES)]
+    Up(UpArgs),
+    /// Stop the processes `jservo up` started (the daemon's summary stays in its log).
+    #[command(after_help = EXIT_CODES)]
+    Down(DownArgs),
+    /// The daemon's state, tip, target, error, estimator, gains and counters.
+    #[command(after_help = EXIT_CODES)]
+    Status(StatusArgs),
+    /// A live view of the status, ~10 times a second, until Ctrl-C.
+    #[command(after_help = EXIT_CODES)]
+    Watch(RobotArg),
+    /// Move the tip to X Y Z (metres, in the measurement frame).
+    #[command(after_help = EXIT_CODES, allow_negative_numbers = true)]
+    Goto(GotoArgs),
+    /// Follow a trajectory: the paper's path, or a horizontal circle.
+    #[command(after_help = EXIT_CODES)]
+    Track(TrackArgs),
+    /// Stop where the tip is now.
+    #[command(after_help = EXIT_CODES)]
+    Hold(RobotArg),
+    /// Set the proportional gain(s), 1/s.
+    #[command(after_help = EXIT_CODES)]
+    Gains(GainsArgs),
+    /// Switch the Jacobian estimator (it starts from the current estimate).
+    #[command(after_help = EXIT_CODES)]
+    Estimator(EstimatorArgs),
+    /// Restart the estimator from the nominal Jacobian at the current pose.
+    #[command(after_help = EXIT_CODES)]
+    ResetEstimator(RobotArg),
+    /// Turn the velocity feed-forward on or off.
+    #[command(after_help = EXIT_CODES)]
+    Feedforward(FeedforwardArgs),
+    /// The daemon's timing histograms now (since start or the last --reset).
+    #[command(after_help = EXIT_CODES)]
+    Stats(StatsArgs),
     /// The paper's experiments in real time: jservod + jservo-plant sim as two processes over
     /// shared memory, regulation then tracking, with progress and a summary (~30 s).
     #[command(after_help = EXIT_CODES)]
     Demo(DemoArgs),
+}
+
+/// `--robot` alone.
+#[derive(Debug, Args)]
+pub struct RobotArg {
+    /// Robot name (the services live under `jservo/<robot>/`).
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// `jservo down`.
+#[derive(Debug, Args)]
+pub struct DownArgs {
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+    /// The --run-dir given to `jservo up`, if any.
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+}
+
+/// `jservo up`.
+#[derive(Debug, Args)]
+pub struct UpArgs {
+    /// Robot name (the services live under `jservo/<robot>/`).
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+    /// Daemon: control rate, Hz (50..=10000).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(50..=10_000))]
+    pub rate: u32,
+    /// Daemon: Jacobian estimator.
+    #[arg(long, default_value = "stkf", value_parser = parse_estimator)]
+    pub estimator: EstimatorKind,
+    /// Daemon: start by driving the tip to X,Y,Z.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, conflicts_with = "track_paper")]
+    pub goto: Option<[f64; 3]>,
+    /// Daemon: start by following the paper's path.
+    #[arg(long)]
+    pub track_paper: bool,
+    /// Daemon: proportional gain, one value or KX,KY,KZ [default: 0.7; 1.75 with --track-paper].
+    #[arg(long, value_parser = parse_gains)]
+    pub kp: Option<[f64; 3]>,
+    /// Daemon: add the desired velocity to the command.
+    #[arg(long)]
+    pub feedforward: bool,
+    /// Daemon: the kinematic model the controller believes in.
+    #[arg(long, default_value = "youbot-paper")]
+    pub nominal_model: ModelKind,
+    /// Both: skip SCHED_FIFO, memory locking and pinning.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Plant: stop the robot after this many ms without a command.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    pub watchdog_ms: u64,
+    /// Plant: how the simulated robot and its sensor really are.
+    #[command(flatten)]
+    pub plant: PlantArgs,
+    /// Plant: seed of the measurement noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Directory for logs and PID files [default: <tmp>/jservo-<uid>/<robot>].
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+}
+
+/// `jservo status`.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `jservo goto`.
+#[derive(Debug, Args)]
+pub struct GotoArgs {
+    /// Target x, metres.
+    #[arg(value_parser = finite)]
+    pub x: f64,
+    /// Target y, metres.
+    #[arg(value_parser = finite)]
+    pub y: f64,
+    /// Target z, metres.
+    #[arg(value_parser = finite)]
+    pub z: f64,
+    /// Return only when the tip is within --tolerance of the target (exit 0) or --timeout passed
+    /// (exit 5).
+    #[arg(long)]
+    pub wait: bool,
+    /// With --wait: distance that counts as arrived, metres.
+    #[arg(long, default_value_t = 1e-3, value_parser = positive)]
+    pub tolerance: f64,
+    /// With --wait: give up after this many seconds.
+    #[arg(long, default_value_t = 30.0, value_parser = positive)]
+    pub timeout: f64,
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// Trajectories by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TrackName {
+    /// The paper's double loop (eq. 26).
+    Paper,
+    /// A horizontal circle (--center, --radius, --period).
+    Circle,
+}
+
+/// `jservo track`.
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// Which trajectory.
+    #[arg(value_enum)]
+    pub name: TrackName,
+    /// Circle centre, metres.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0.5,0,0.3")]
+    pub center: [f64; 3],
+    /// Circle radius, metres.
+    #[arg(long, default_value_t = 0.2, value_parser = positive)]
+    pub radius: f64,
+    /// Seconds per loop.
+    #[arg(long, default_value_t = 5.0, value_parser = positive)]
+    pub period: f64,
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// `jservo gains`.
+#[derive(Debug, Args)]
+pub struct GainsArgs {
+    /// Proportional gain: one value for all axes, or KX,KY,KZ (1/s).
+    #[arg(long, value_parser = parse_gains)]
+    pub kp: [f64; 3],
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// `jservo estimator`.
+#[derive(Debug, Args)]
+pub struct EstimatorArgs {
+    /// stkf, stkf-paper, kf, broyden or model.
+    #[arg(value_parser = parse_estimator)]
+    pub kind: EstimatorKind,
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// On or off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OnOff {
+    /// Enable.
+    On,
+    /// Disable.
+    Off,
+}
+
+/// `jservo feedforward`.
+#[derive(Debug, Args)]
+pub struct FeedforwardArgs {
+    /// on or off.
+    #[arg(value_enum)]
+    pub state: OnOff,
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// `jservo stats`.
+#[derive(Debug, Args)]
+pub struct StatsArgs {
+    /// Also write the histograms as .hgrm files into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub hgrm_dir: Option<PathBuf>,
+    /// Reset the histograms after reading them.
+    #[arg(long)]
+    pub reset: bool,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot name.
+    #[arg(long, default_value = "youbot")]
+    pub robot: String,
+}
+
+/// Gains: `K` or `KX,KY,KZ`, each finite, > 0 and <= the controller's limit.
+pub fn parse_gains(s: &str) -> Result<[f64; 3], String> {
+    let v = if s.contains(',') {
+        parse_vec3(s)?
+    } else {
+        [finite(s)?; 3]
+    };
+    let max = jservo_daemon::controller::MAX_KP;
+    if v.iter().all(|k| *k > 0.0 && *k <= max) {
+        Ok(v)
+    } else {
+        Err(format!("gains must be > 0 and <= {max} 1/s, got `{s}`"))
+    }
 }
 
 /// `jservo demo`.

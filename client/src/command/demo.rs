@@ -1,14 +1,16 @@
-//! `jservo demo`: the paper's two experiments in real time, on the real daemon and plant
-//! processes over shared memory, with a progress display and a summary at the end.
+//! `jservo demo`: `up`, the paper's regulation in real time with a progress display, then its
+//! tracking scenario, a summary, and `down`. The real daemon and plant processes over shared
+//! memory, driven through the same control requests an operator would send.
 
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use jservo_wire::control::{code, kind, ControlRequest, Status};
 
-use crate::cli::{exit, DemoArgs};
+use crate::cli::{exit, DemoArgs, PlantArgs, UpArgs};
+use crate::command::link::Link;
+use crate::command::updown;
 
 /// `jservod` or `jservo-plant`, found next to the running `jservo`.
 pub fn sibling(name: &str) -> Result<PathBuf> {
@@ -20,165 +22,119 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
     if !path.is_file() {
         bail!(
             "{name} not found next to jservo (looked for {}); build the whole workspace: \
-             cargo build --release",
+             cargo build --release --workspace",
             path.display()
         );
     }
     Ok(path)
 }
 
-struct Running {
-    child: Child,
-    stdout: Option<JoinHandle<Vec<String>>>,
+fn send(link: &Link, req: ControlRequest) -> Result<()> {
+    let r = link.request(req)?;
+    if r.code != code::ACCEPTED {
+        bail!("the daemon refused a demo step: {}", r.message());
+    }
+    Ok(())
 }
 
-/// Starts `path args`, echoing its stderr lines prefixed with `tag`, collecting its stdout.
-fn start(path: &PathBuf, args: &[String], tag: &'static str) -> Result<Running> {
-    let mut child = Command::new(path)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .with_context(|| format!("cannot start {}", path.display()))?;
-    let err = child.stderr.take().expect("piped stderr");
-    std::thread::spawn(move || {
-        let prefix = format!("{tag}: ");
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            eprintln!("  [{tag}] {}", line.strip_prefix(&prefix).unwrap_or(&line));
+/// Watches the status for `secs`, printing the error once a second; returns the last status.
+fn phase(link: &Link, secs: f64) -> Result<Status> {
+    let start = Instant::now();
+    let mut next = 0.0;
+    let mut st = link.status()?;
+    while start.elapsed().as_secs_f64() < secs {
+        st = link.status()?;
+        let t = start.elapsed().as_secs_f64();
+        if t >= next {
+            next += 1.0;
+            let bar = ((st.error_m.max(1e-6).log10() + 6.0) * 6.0).clamp(0.0, 48.0) as usize;
+            println!(
+                "  t = {t:5.1} s  {:<10} error {:.3e} m  {}",
+                st.state_name(),
+                st.error_m,
+                "#".repeat(bar)
+            );
         }
-    });
-    let out = child.stdout.take().expect("piped stdout");
-    let stdout = Some(std::thread::spawn(move || {
-        BufReader::new(out).lines().map_while(Result::ok).collect()
-    }));
-    Ok(Running { child, stdout })
-}
-
-impl Running {
-    fn finish(&mut self) -> Result<(i32, Vec<String>)> {
-        let status = self.child.wait()?;
-        let out = self
-            .stdout
-            .take()
-            .map(|h| h.join().unwrap_or_default())
-            .unwrap_or_default();
-        Ok((status.code().unwrap_or(-1), out))
+        std::thread::sleep(Duration::from_millis(50));
     }
-
-    fn interrupt(&mut self) {
-        // SAFETY: plain syscall on our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-fn value<'a>(lines: &'a [String], label: &str) -> Option<&'a str> {
-    lines
-        .iter()
-        .find(|l| l.starts_with(label))
-        .map(|l| l[label.len()..].trim())
+    Ok(st)
 }
 
 /// Runs the demo; returns the exit code.
 pub fn run(args: &DemoArgs) -> Result<u8> {
-    let jservod = sibling("jservod")?;
-    let plant_bin = sibling("jservo-plant")?;
-    let robot = args.robot.clone();
-    let mut common = vec!["--robot".to_owned(), robot.clone(), "--progress".to_owned()];
-    if args.no_rt {
-        common.push("--no-rt".to_owned());
-    }
-    let mut plant_args = vec!["sim".to_owned(), "--robot".to_owned(), robot.clone()];
-    if args.no_rt {
-        plant_args.push("--no-rt".to_owned());
-    }
-
+    let up = UpArgs {
+        robot: args.robot.clone(),
+        rate: 1000,
+        estimator: jservo_daemon::estimator::EstimatorKind::Stkf,
+        goto: None,
+        track_paper: false,
+        kp: Some([0.7; 3]),
+        feedforward: false,
+        nominal_model: jservo_plant::ModelKind::YoubotPaper,
+        no_rt: args.no_rt,
+        watchdog_ms: 20,
+        plant: PlantArgs {
+            plant_model: jservo_plant::ModelKind::YoubotPaper,
+            noise_m: 0.0,
+            sensor_yaw_deg: 0.0,
+            sensor_offset: [0.0; 3],
+            delay_steps: 0,
+        },
+        seed: 1,
+        run_dir: None,
+    };
     println!(
         "jservo demo: jservod + jservo-plant sim as two processes over iceoryx2 shared memory"
     );
-    println!("  robot `{robot}`, 1 kHz, estimator stkf (the paper's STKF, covariance bounded)\n");
-    let mut plant = start(&plant_bin, &plant_args, "jservo-plant")?;
-
-    let phases = [
-        (
-            "regulation",
-            "home -> [1, 0.75, 0.25], Kp 0.7 (the paper's Fig. 4-5)",
-            vec![
-                "--goto",
-                "1,0.75,0.25",
-                "--duration",
-                &args.regulation_s.to_string(),
-            ]
-            .into_iter()
-            .map(String::from)
-            .collect::<Vec<_>>(),
-        ),
-        (
-            "tracking",
-            "the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)",
-            vec![
-                "--track",
-                "paper",
-                "--duration",
-                &args.tracking_s.to_string(),
-            ]
-            .into_iter()
-            .map(String::from)
-            .collect(),
-        ),
-    ];
-    let mut results = Vec::new();
-    for (name, what, extra) in &phases {
-        println!("== {name}: {what}");
-        let mut argv = common.clone();
-        argv.extend(extra.iter().cloned());
-        let mut daemon = start(&jservod, &argv, "jservod")?;
-        let (code, out) = daemon.finish()?;
-        if code != 0 {
-            plant.interrupt();
-            bail!("jservod exited with code {code} during {name}");
-        }
-        println!();
-        for l in &out {
+    println!(
+        "  robot `{}`, 1 kHz, estimator stkf (the paper's STKF, covariance bounded)",
+        args.robot
+    );
+    let started = updown::start(&up)?;
+    println!(
+        "  jservod pid {}, jservo-plant pid {}, logs in {}\n",
+        started.daemon_pid,
+        started.plant_pid,
+        started.dir.display()
+    );
+    let result = (|| -> Result<(Status, Status)> {
+        let link = Link::new(&args.robot)?;
+        println!("== regulation: home -> [1, 0.75, 0.25], Kp 0.7 (the paper's Fig. 4-5)");
+        send(&link, ControlRequest::new(kind::GOTO, &[1.0, 0.75, 0.25]))?;
+        let reg = phase(&link, args.regulation_s)?;
+        println!("\n== tracking: the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)");
+        send(&link, ControlRequest::new(kind::GAINS, &[1.75; 3]))?;
+        send(&link, ControlRequest::new(kind::FEEDFORWARD, &[1.0]))?;
+        send(&link, ControlRequest::new(kind::TRACK_PAPER, &[]))?;
+        let track = phase(&link, args.tracking_s)?;
+        Ok((reg, track))
+    })();
+    let summary = updown::stop(&started.dir)?.unwrap_or_default();
+    let (reg, track) = result?;
+    println!("\n== the daemon's shutdown summary\n");
+    for l in summary.lines() {
+        println!("  {l}");
+    }
+    println!("\n== summary");
+    println!(
+        "  regulation  final error {:.3e} m after {:.1} s",
+        reg.error_m, reg.goal_age_s
+    );
+    println!(
+        "  tracking    RMS error after the first second {:.3e} m, final error {:.3e} m",
+        track.rms_error_since_goal_m, track.error_m
+    );
+    println!(
+        "  loop        {} steps, {} overruns, {} missed measurements, {} estimator resets",
+        track.steps, track.overruns, track.misses, track.resets
+    );
+    for l in summary.lines() {
+        if l.starts_with("wake-up latency")
+            || l.starts_with("cmd→meas")
+            || l.starts_with("rt allocations")
+        {
             println!("  {l}");
         }
-        println!();
-        results.push((*name, out));
-    }
-    plant.interrupt();
-    let (_, plant_out) = plant.finish()?;
-
-    println!("== summary");
-    for (name, out) in &results {
-        println!(
-            "  {name:<11} final error {:>12}   rms error after 1 s {:>12}   overruns {:>4} of {} steps   misses {}",
-            value(out, "final error").unwrap_or("?"),
-            value(out, "rms error after 1 s").unwrap_or("?"),
-            value(out, "overruns").unwrap_or("?"),
-            value(out, "steps").unwrap_or("?"),
-            value(out, "missed measurements").unwrap_or("?"),
-        );
-        if let Some(line) = out.iter().find(|l| l.starts_with("wake-up latency")) {
-            println!("              {line}");
-        }
-        if let Some(line) = out.iter().find(|l| l.starts_with("cmd→meas round trip")) {
-            println!("              {line}");
-        }
-        if let Some(v) = value(out, "rt allocations") {
-            println!("              control-thread allocations: {v}");
-        }
-    }
-    if let Some(v) = value(&plant_out, "  loop allocations") {
-        println!("  plant loop allocations: {v}");
     }
     println!(
         "  (timing columns: p50 p90 p99 p99.9 p99.99 max count, µs; VM figures vary run to run)"

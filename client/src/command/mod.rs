@@ -2,8 +2,11 @@
 
 pub mod bench;
 pub mod demo;
+pub mod link;
+pub mod ops;
 pub mod plot;
 pub mod sim;
+pub mod updown;
 
 /// A value that parsed but cannot be used: reported like a clap usage error (exit code 2).
 #[derive(Debug)]
@@ -16,3 +19,30 @@ impl std::fmt::Display for UsageError {
 }
 
 impl std::error::Error for UsageError {}
+
+/// A failure with its own exit code (rejected: 1, no daemon: 3, timeout: 5).
+#[derive(Debug)]
+pub struct Exit {
+    /// Exit code.
+    pub code: u8,
+    /// One line for stderr.
+    pub message: String,
+}
+
+impl Exit {
+    /// A failure with `code` and `message`.
+    pub fn new(code: u8, message: impl Into<String>) -> Exit {
+        Exit {
+            code,
+            message: message.into(),
+        }
+    }
+}
+
+impl std::fmt::Display for Exit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for Exit {}

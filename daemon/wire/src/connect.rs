@@ -13,7 +13,18 @@ use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOp
 use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 
+use crate::control::{ControlRequest, ControlResponse};
 use crate::Names;
+
+/// The daemon's control server port.
+pub type ControlServer =
+    iceoryx2::port::server::Server<Svc, ControlRequest, (), ControlResponse, ()>;
+/// A client's port to the control server.
+pub type ControlClient =
+    iceoryx2::port::client::Client<Svc, ControlRequest, (), ControlResponse, ()>;
+
+/// Clients the control service accepts at once.
+pub const MAX_CLIENTS: usize = 64;
 
 /// The iceoryx2 service flavour every jservo process uses (inter-process, single-threaded ports).
 pub type Svc = ipc::Service;
@@ -286,6 +297,69 @@ impl Connection {
         };
         reader.rescan();
         Ok(reader)
+    }
+
+    /// Opens blackboard `service` only if it exists (clients never create the daemon's
+    /// services): `Ok(None)` when nobody has created it.
+    pub fn open_blackboard(
+        &self,
+        service: &str,
+    ) -> Result<Option<BlackboardFactory<Svc, Key>>, ConnectError> {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| ipc_err(format!("service name {service}"), e))?;
+        match self
+            .node
+            .service_builder(&name)
+            .blackboard_opener::<Key>()
+            .open()
+        {
+            Ok(f) => Ok(Some(f)),
+            Err(BlackboardOpenError::DoesNotExist) => Ok(None),
+            Err(e) => Err(ipc_err(format!("opening {service}"), e)),
+        }
+    }
+
+    /// The daemon's control server on `service` (creating the service).
+    pub fn control_server(&self, service: &str) -> Result<ControlServer, ConnectError> {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| ipc_err(format!("service name {service}"), e))?;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .request_response::<ControlRequest, ControlResponse>()
+            .max_clients(MAX_CLIENTS)
+            .max_active_requests_per_client(4)
+            .open_or_create()
+            .map_err(|e| ipc_err(format!("creating {service}"), e))?;
+        factory
+            .server_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("server of {service}"), e))
+    }
+
+    /// A client of the control server on `service`; `Ok(None)` when no daemon created it.
+    pub fn control_client(&self, service: &str) -> Result<Option<ControlClient>, ConnectError> {
+        use iceoryx2::service::builder::request_response::RequestResponseOpenError;
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| ipc_err(format!("service name {service}"), e))?;
+        let factory = match self
+            .node
+            .service_builder(&name)
+            .request_response::<ControlRequest, ControlResponse>()
+            .open()
+        {
+            Ok(f) => f,
+            Err(RequestResponseOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ipc_err(format!("opening {service}"), e)),
+        };
+        factory
+            .client_builder()
+            .create()
+            .map(Some)
+            .map_err(|e| ipc_err(format!("client of {service}"), e))
     }
 
     /// The event service `service`, opened or created.

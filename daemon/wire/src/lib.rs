@@ -13,6 +13,7 @@
 
 pub mod alloc_count;
 pub mod connect;
+pub mod control;
 pub mod rt;
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -199,6 +200,16 @@ impl Names {
     /// Event service: "a new command was written" (daemon → plant).
     pub fn command_event(&self) -> String {
         format!("jservo/{}/command-event", self.robot)
+    }
+
+    /// Request-response service of the daemon's control server.
+    pub fn control(&self) -> String {
+        format!("jservo/{}/control", self.robot)
+    }
+
+    /// Blackboard holding the daemon's latest [`control::Status`].
+    pub fn status(&self) -> String {
+        format!("jservo/{}/status", self.robot)
     }
 
     /// iceoryx2 node name of a process with role `role` (`jservod`, `plant`, ...).

@@ -4,6 +4,7 @@
 //! what that thread reports through a wait-free ring, and on SIGINT/SIGTERM (or after
 //! `--duration`) stops it, prints the timing summary and writes the `.hgrm` files.
 
+mod control;
 mod rt;
 mod stats;
 
@@ -184,10 +185,11 @@ fn print_event(e: &Event) {
 fn run(cli: Cli) -> Result<()> {
     let names = Names::new(&cli.robot)?;
     let nominal_model = cli.nominal_model.build();
+    let workspace = Workspace::for_youbot(&nominal_model);
     let goal = match (cli.goto, cli.track) {
         (Some(p), _) => {
             let p = Vector3::from(p);
-            Workspace::for_youbot(&nominal_model)
+            workspace
                 .check(&p)
                 .map_err(|e| anyhow!("--goto refused: {e}"))?;
             Goal::Point(p)
@@ -224,6 +226,16 @@ fn run(cli: Cli) -> Result<()> {
             .context("installing signal handlers")?;
     }
     let (producer, mut consumer) = rtrb::RingBuffer::<Event>::new(1024);
+    let (controls_tx, controls_rx) = rtrb::RingBuffer::<rt::ControlMsg>::new(64);
+    let (acks_tx, acks_rx) = rtrb::RingBuffer::<rt::Ack>::new(64);
+    // 16 s of samples at 1 kHz: the server drains every millisecond.
+    let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
+    let channels = rt::Channels {
+        events: producer,
+        controls: controls_rx,
+        acks: acks_tx,
+        samples: samples_tx,
+    };
     let (ready_tx, ready_rx) = mpsc::channel();
     let cfg = LoopConfig {
         names: names.clone(),
@@ -243,7 +255,7 @@ fn run(cli: Cli) -> Result<()> {
     let thread_live = Arc::clone(&live);
     let handle = std::thread::Builder::new()
         .name("jservo-rt".into())
-        .spawn(move || rt::run(cfg, thread_stop, thread_live, producer, ready_tx))
+        .spawn(move || rt::run(cfg, thread_stop, thread_live, channels, ready_tx))
         .context("starting the control thread")?;
     match ready_rx.recv() {
         Ok(Setup::Ready { warnings, cleaned }) => {
@@ -260,6 +272,18 @@ fn run(cli: Cli) -> Result<()> {
         }
         Err(_) => bail!("the control thread died during setup"),
     }
+    let server = control::Server {
+        names: names.clone(),
+        workspace,
+        controls: controls_tx,
+        acks: acks_rx,
+        samples: samples_rx,
+        stop: Arc::clone(&rt_stop),
+    };
+    let server = std::thread::Builder::new()
+        .name("jservo-control".into())
+        .spawn(move || server.run())
+        .context("starting the control server thread")?;
     eprintln!(
         "jservod: robot `{}` at {} Hz, estimator {}, {}; waiting for the plant \
          (jservo-plant sim --robot {})",
@@ -301,6 +325,11 @@ fn run(cli: Cli) -> Result<()> {
         std::thread::sleep(Duration::from_millis(10));
     }
     rt_stop.store(true, Ordering::Relaxed);
+    match server.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => eprintln!("jservod: warning: the control server failed: {e:#}"),
+        Err(_) => eprintln!("jservod: warning: the control server panicked"),
+    }
     let report = handle
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))?

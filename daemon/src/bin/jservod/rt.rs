@@ -11,10 +11,12 @@ use std::sync::mpsc::Sender;
 use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
+use jservo_daemon::estimator::EstimatorKind;
 use jservo_daemon::servo::{Servo, ServoInput};
 use jservo_daemon::trajectory::Trajectory;
 use jservo_plant::{Kinematics, YOUBOT_DOF};
 use jservo_wire::connect::{self, ConnectError, Connection};
+use jservo_wire::control::{goal, Status};
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, flags, mode, monotonic_ns, Command, Measurement, Names};
 use nalgebra::{SVector, Vector3};
@@ -224,18 +226,20 @@ pub enum Setup {
     Failed(String),
 }
 
-fn setup(
-    names: &Names,
-) -> Result<(
-    Connection,
-    connect::Writer<Command>,
-    connect::Reader<Measurement>,
-    connect::EventNotifier,
-)> {
+/// The control thread's IPC ports, created before the loop.
+struct Ports {
+    conn: Connection,
+    commands: connect::Writer<Command>,
+    measurements: connect::Reader<Measurement>,
+    status: connect::Writer<Status>,
+    notifier: connect::EventNotifier,
+}
+
+fn setup(names: &Names) -> Result<Ports> {
     let conn = Connection::new(names, "jservod").context("connecting to iceoryx2")?;
     let cmd_bb = conn.blackboard(&names.command(), Command::NONE)?;
     let meas_bb = conn.blackboard(&names.measurement(), Measurement::NONE)?;
-    let writer = match conn.writer::<Command>(&cmd_bb, &names.command()) {
+    let commands = match conn.writer::<Command>(&cmd_bb, &names.command()) {
         Err(ConnectError::AlreadyWritten { .. }) => {
             return Err(anyhow!(
                 "another jservod is already running for robot `{}` (stop it first, or use --robot)",
@@ -244,11 +248,83 @@ fn setup(
         }
         other => other?,
     };
-    let reader = conn.reader::<Measurement>(&meas_bb, &names.measurement())?;
+    let measurements = conn.reader::<Measurement>(&meas_bb, &names.measurement())?;
+    let status_bb = conn.blackboard(&names.status(), Status::NONE)?;
+    let status = conn.writer::<Status>(&status_bb, &names.status())?;
     let event = conn.event(&names.command_event())?;
     let notifier = conn.notifier(&event)?;
     // The factories may drop: entry handles and ports keep their services alive.
-    Ok((conn, writer, reader, notifier))
+    Ok(Ports {
+        conn,
+        commands,
+        measurements,
+        status,
+        notifier,
+    })
+}
+
+/// A change an operator asked for, validated by the control server, applied by the loop at the
+/// start of its next step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Change {
+    /// New fixed target.
+    Goto(Vector3<f64>),
+    /// Follow a path from now.
+    Track(Trajectory),
+    /// Stay where the tip is.
+    Hold,
+    /// New proportional gains.
+    Gains(Vector3<f64>),
+    /// Another estimator, starting from the current estimate.
+    Estimator(EstimatorKind),
+    /// The estimator restarted from the nominal Jacobian at the current pose.
+    ResetEstimator,
+    /// Feed-forward on or off.
+    Feedforward(bool),
+}
+
+/// A change with the id its acknowledgement carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlMsg {
+    /// Request id.
+    pub id: u64,
+    /// What to change.
+    pub change: Change,
+}
+
+/// The loop applied change `id` at `step`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ack {
+    /// Request id.
+    pub id: u64,
+    /// Step at which it took effect.
+    pub step: u64,
+}
+
+/// One step's timing, streamed to the control server for `jservo stats` (ns; `u64::MAX` =
+/// no value this step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sample {
+    /// Wake-up latency.
+    pub wake: u64,
+    /// Compute time.
+    pub compute: u64,
+    /// Round trip completed this step.
+    pub round_trip: u64,
+    /// Period since the previous wake-up.
+    pub period: u64,
+}
+
+/// The loop's channels to the other threads (all wait-free SPSC rings).
+pub struct Channels {
+    /// Events to log.
+    pub events: rtrb::Producer<Event>,
+    /// Changes from the control server.
+    pub controls: rtrb::Consumer<ControlMsg>,
+    /// Acknowledgements to the control server.
+    pub acks: rtrb::Producer<Ack>,
+    /// Timing samples to the control server.
+    pub samples: rtrb::Producer<Sample>,
 }
 
 /// Runs the control loop on the calling thread until `stop` is set.
@@ -256,10 +332,10 @@ pub fn run(
     mut cfg: LoopConfig,
     stop: Arc<AtomicBool>,
     live: Arc<Live>,
-    mut events: rtrb::Producer<Event>,
+    mut ch: Channels,
     ready: Sender<Setup>,
 ) -> Option<Report> {
-    let (conn, writer, mut reader, notifier) = match setup(&cfg.names) {
+    let mut ports = match setup(&cfg.names) {
         Ok(parts) => parts,
         Err(e) => {
             let _ = ready.send(Setup::Failed(format!("{e:#}")));
@@ -270,15 +346,16 @@ pub fn run(
     let mut timing = Timing::new();
     let _ = ready.send(Setup::Ready {
         warnings,
-        cleaned: conn.cleaned_dead_nodes,
+        cleaned: ports.conn.cleaned_dead_nodes,
     });
+    let events = &mut ch.events;
 
     let period = cfg.period_ns;
     let ts = period as f64 * 1e-9;
     let mut counters = Counters::default();
     let mut state = State::WaitingForPlant;
-    let epoch = writer.epoch();
-    let first = reader.rescan();
+    let epoch = ports.commands.epoch();
+    let first = ports.measurements.rescan();
     let mut last_meas = (first.epoch, first.seq);
     let mut last_tip: Option<Vector3<f64>> = None;
     let mut misses: u32 = 0;
@@ -290,6 +367,10 @@ pub fn run(
     let mut target = Vector3::zeros();
     let mut goal = cfg.goal;
     let mut track_start_ns = 0u64;
+    let mut connected_ns = 0u64;
+    let mut goal_err = (0.0f64, 0u64);
+    let mut last_q = SVector::<f64, YOUBOT_DOF>::zeros();
+    let started_ns = monotonic_ns();
     let mut plant_watchdog = false;
     let mut armed = false;
     let mut resets_seen = 0u64;
@@ -303,15 +384,58 @@ pub fn run(
         if prev_wake != 0 {
             timing.period.saturating_record(wake - prev_wake);
         }
+        let period_sample = if prev_wake != 0 {
+            wake - prev_wake
+        } else {
+            u64::MAX
+        };
         prev_wake = wake;
         let step = counters.steps;
+        let mut rtt_sample = u64::MAX;
+
+        // 0. Operators' changes, validated by the control server.
+        while let Ok(msg) = ch.controls.pop() {
+            match msg.change {
+                Change::Goto(p) => goal = Goal::Point(p),
+                Change::Track(tr) => goal = Goal::Track(tr),
+                Change::Hold => {
+                    goal = if state == State::WaitingForPlant {
+                        Goal::HoldStart
+                    } else {
+                        Goal::Point(tip)
+                    }
+                }
+                Change::Gains(kp) => {
+                    let mut c = *cfg.servo.controller();
+                    c.kp = kp;
+                    cfg.servo.set_controller(c);
+                }
+                Change::Estimator(kind) => cfg.servo.switch_estimator(kind),
+                Change::ResetEstimator => {
+                    cfg.servo.restart_estimator(cfg.nominal.jacobian(&last_q))
+                }
+                Change::Feedforward(on) => {
+                    let mut c = *cfg.servo.controller();
+                    c.feedforward = on;
+                    cfg.servo.set_controller(c);
+                }
+            }
+            if matches!(
+                msg.change,
+                Change::Goto(_) | Change::Track(_) | Change::Hold
+            ) {
+                track_start_ns = wake;
+                goal_err = (0.0, 0);
+            }
+            let _ = ch.acks.push(Ack { id: msg.id, step });
+        }
 
         // 1. The newest measurement, if it is new and believable.
         let is_new = |m: &Measurement| m.seq != 0 && (m.epoch, m.seq) != last_meas;
-        let mut m = reader.get();
+        let mut m = ports.measurements.get();
         if !is_new(&m) {
             // Nothing new in the slot we follow: a restarted plant writes another one.
-            m = reader.rescan();
+            m = ports.measurements.rescan();
         }
         let mut fresh = None;
         if is_new(&m) {
@@ -349,6 +473,7 @@ pub fn run(
                 last_meas = (m.epoch, m.seq);
                 tip = Vector3::from(m.tip);
                 let q = SVector::<f64, YOUBOT_DOF>::from_column_slice(&m.q);
+                last_q = q;
                 let watchdog = m.flags & flags::WATCHDOG != 0;
                 if watchdog && !plant_watchdog {
                     let _ = events.push(Event::PlantWatchdog { step });
@@ -357,9 +482,8 @@ pub fn run(
                 if m.cmd_epoch == epoch && m.cmd_seq > rtt_seq {
                     let (seq, t) = sent[(m.cmd_seq % SENT_RING as u64) as usize];
                     if seq == m.cmd_seq {
-                        timing
-                            .round_trip
-                            .saturating_record(m.time_ns.saturating_sub(t));
+                        rtt_sample = m.time_ns.saturating_sub(t);
+                        timing.round_trip.saturating_record(rtt_sample);
                     }
                     rtt_seq = m.cmd_seq;
                 }
@@ -370,6 +494,7 @@ pub fn run(
                             goal = Goal::Point(tip);
                         }
                         track_start_ns = wake;
+                        connected_ns = wake;
                         let _ = events.push(Event::PlantConnected { step, tip: m.tip });
                     }
                     State::PlantLost => {
@@ -391,10 +516,14 @@ pub fn run(
                     Goal::HoldStart => unreachable!("replaced at connection"),
                 };
                 target = setpoint.position;
-                if wake - track_start_ns >= 1_000_000_000 {
+                if wake - connected_ns >= 1_000_000_000 {
                     let e = (target - tip).norm_squared();
                     counters.err_sq_after_1s += e;
                     counters.n_after_1s += 1;
+                }
+                if wake - track_start_ns >= 1_000_000_000 {
+                    goal_err.0 += (target - tip).norm_squared();
+                    goal_err.1 += 1;
                 }
                 let out = cfg.servo.step(
                     &ServoInput {
@@ -452,10 +581,11 @@ pub fn run(
         cmd.period_ns = period;
         cmd.mode = run_mode;
         cmd.omega.copy_from_slice(omega.as_slice());
-        writer.update_with_copy(cmd);
+        ports.commands.update_with_copy(cmd);
         // Compute time ends with the command written; the wake-up syscall is not computation.
-        timing.compute.saturating_record(monotonic_ns() - wake);
-        connect::notify(&notifier);
+        let compute = monotonic_ns() - wake;
+        timing.compute.saturating_record(compute);
+        connect::notify(&ports.notifier);
         sent[(cmd_seq % SENT_RING as u64) as usize] = (cmd_seq, now);
         let done = monotonic_ns();
         counters.steps += 1;
@@ -463,6 +593,51 @@ pub fn run(
         live.error_bits
             .store((target - tip).norm().to_bits(), Ordering::Relaxed);
         live.state.store(state as u8, Ordering::Relaxed);
+        let _ = ch.samples.push(Sample {
+            wake: wake.saturating_sub(deadline),
+            compute,
+            round_trip: rtt_sample,
+            period: period_sample,
+        });
+        let diag = cfg.servo.estimator().diagnostics();
+        let ctl = cfg.servo.controller();
+        let mut st = Status::NONE;
+        st.steps = counters.steps;
+        st.time_ns = done;
+        st.started_ns = started_ns;
+        st.state = state as u32;
+        st.estimator = EstimatorKind::ALL
+            .iter()
+            .position(|k| *k == cfg.servo.estimator().kind())
+            .unwrap_or(0) as u32;
+        st.goal = match goal {
+            Goal::HoldStart => goal::NONE,
+            Goal::Point(_) => goal::POINT,
+            Goal::Track(Trajectory::Paper { .. }) => goal::PAPER,
+            Goal::Track(_) => goal::CIRCLE,
+        };
+        st.feedforward = u32::from(ctl.feedforward);
+        st.rate_hz = 1e9 / period as f64;
+        st.tip = [tip.x, tip.y, tip.z];
+        st.target = [target.x, target.y, target.z];
+        st.error_m = (target - tip).norm();
+        st.rms_error_since_goal_m = if goal_err.1 > 0 {
+            (goal_err.0 / goal_err.1 as f64).sqrt()
+        } else {
+            0.0
+        };
+        st.goal_age_s = wake.saturating_sub(track_start_ns) as f64 * 1e-9;
+        st.kp = [ctl.kp.x, ctl.kp.y, ctl.kp.z];
+        st.lambda = diag.lambda;
+        st.trace_p = diag.trace_p;
+        st.innovation_norm = diag.innovation.norm();
+        st.resets = diag.resets;
+        st.updates = counters.updates;
+        st.overruns = counters.overruns;
+        st.misses = counters.misses;
+        st.rejected = counters.rejected;
+        st.losses = counters.losses;
+        ports.status.update_with_copy(st);
 
         if !armed && counters.steps >= WARMUP_STEPS && state == State::Running {
             armed = true;
@@ -487,9 +662,8 @@ pub fn run(
     cmd.seq = cmd_seq;
     cmd.time_ns = monotonic_ns();
     cmd.period_ns = period;
-    writer.update_with_copy(cmd);
-    connect::notify(&notifier);
-    drop(conn);
+    ports.commands.update_with_copy(cmd);
+    connect::notify(&ports.notifier);
     Some(Report {
         timing,
         counters,

@@ -1,0 +1,101 @@
+//! The client's connection to a running daemon: the status blackboard (read directly, the
+//! daemon is not involved) and the control service (request, then wait for the answer).
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use jservo_wire::connect::Connection;
+use jservo_wire::control::{code, ControlRequest, ControlResponse, Status};
+use jservo_wire::{monotonic_ns, Names};
+
+use crate::cli::exit;
+use crate::command::{Exit, UsageError};
+
+/// How long a request may take before the daemon counts as not answering.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+/// A status older than this means the daemon is not running its loop.
+const STALE_NS: u64 = 2_000_000_000;
+
+/// A client's link to the daemon of one robot.
+pub struct Link {
+    conn: Connection,
+    names: Names,
+}
+
+fn no_daemon(names: &Names, why: &str) -> anyhow::Error {
+    Exit::new(
+        exit::NO_DAEMON,
+        format!(
+            "{why} for robot `{}`; start one with `jservo up --robot {}`",
+            names.robot(),
+            names.robot()
+        ),
+    )
+    .into()
+}
+
+impl Link {
+    /// Connects to iceoryx2 for `robot` (cheap; finds out nothing about the daemon yet).
+    pub fn new(robot: &str) -> Result<Link> {
+        let names = Names::new(robot).map_err(|e| UsageError(e.to_string()))?;
+        let conn = Connection::new(&names, "jservo")?;
+        Ok(Link { conn, names })
+    }
+
+    /// The daemon's latest status, or exit code 3 if there is no live daemon.
+    pub fn status(&self) -> Result<Status> {
+        let Some(bb) = self.conn.open_blackboard(&self.names.status())? else {
+            return Err(no_daemon(&self.names, "no jservod is running"));
+        };
+        let mut reader = self.conn.reader::<Status>(&bb, &self.names.status())?;
+        let st = reader.rescan();
+        if st.steps == 0 {
+            return Err(no_daemon(&self.names, "jservod has not started its loop"));
+        }
+        let age = monotonic_ns().saturating_sub(st.time_ns);
+        if age > STALE_NS {
+            return Err(no_daemon(
+                &self.names,
+                &format!(
+                    "jservod is not running its loop (last status {:.1} s ago)",
+                    age as f64 * 1e-9
+                ),
+            ));
+        }
+        Ok(st)
+    }
+
+    /// Sends `req` and waits for the answer; exit code 3 if nobody answers.
+    pub fn request(&self, req: ControlRequest) -> Result<ControlResponse> {
+        let Some(client) = self.conn.control_client(&self.names.control())? else {
+            return Err(no_daemon(&self.names, "no jservod is running"));
+        };
+        let pending = client
+            .send_copy(req)
+            .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
+        let until = Instant::now() + ANSWER_TIMEOUT;
+        loop {
+            if let Some(resp) = pending
+                .receive()
+                .map_err(|e| anyhow::anyhow!("cannot receive the answer: {e:?}"))?
+            {
+                return Ok(*resp.payload());
+            }
+            if Instant::now() >= until {
+                return Err(no_daemon(&self.names, "jservod did not answer within 2 s"));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Sends `req`; prints the daemon's "accepted" message, or turns a rejection into exit 1.
+    pub fn change(&self, req: ControlRequest) -> Result<ControlResponse> {
+        let resp = self.request(req)?;
+        if resp.code == code::ACCEPTED {
+            println!("accepted: {} (from step {})", resp.message(), resp.step);
+            Ok(resp)
+        } else {
+            Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into())
+        }
+    }
+}
