@@ -588,6 +588,107 @@ mod tests {
     }
 
     #[test]
+    fn operator_commands_parse() {
+        let c = parse(&[
+            "goto",
+            "1",
+            "-0.5",
+            "0.25",
+            "--wait",
+            "--tolerance",
+            "0.002",
+            "--robot",
+            "r",
+        ])
+        .unwrap();
+        let Command::Goto(g) = c.command else {
+            panic!("not goto")
+        };
+        assert_eq!(
+            (g.x, g.y, g.z, g.wait, g.tolerance),
+            (1.0, -0.5, 0.25, true, 0.002)
+        );
+        assert_eq!(g.robot, "r");
+        let Command::Track(t) = parse(&["track", "circle", "--radius", "0.3"])
+            .unwrap()
+            .command
+        else {
+            panic!("not track")
+        };
+        assert_eq!(
+            (t.name, t.radius, t.center),
+            (TrackName::Circle, 0.3, [0.5, 0.0, 0.3])
+        );
+        let Command::Gains(k) = parse(&["gains", "--kp", "1,2,3"]).unwrap().command else {
+            panic!("not gains")
+        };
+        assert_eq!(k.kp, [1.0, 2.0, 3.0]);
+        let Command::Gains(k) = parse(&["gains", "--kp", "2"]).unwrap().command else {
+            panic!("not gains")
+        };
+        assert_eq!(k.kp, [2.0; 3]);
+        let Command::Estimator(e) = parse(&["estimator", "broyden"]).unwrap().command else {
+            panic!("not estimator")
+        };
+        assert_eq!(e.kind, EstimatorKind::Broyden);
+        let Command::Feedforward(f) = parse(&["feedforward", "off"]).unwrap().command else {
+            panic!("not feedforward")
+        };
+        assert_eq!(f.state, OnOff::Off);
+        let Command::Stats(s) = parse(&["stats", "--reset", "--hgrm-dir", "d"])
+            .unwrap()
+            .command
+        else {
+            panic!("not stats")
+        };
+        assert!(s.reset && s.hgrm_dir == Some(PathBuf::from("d")));
+        let Command::Up(u) = parse(&["up", "--goto", "1,0.75,0.25", "--kp", "2", "--no-rt"])
+            .unwrap()
+            .command
+        else {
+            panic!("not up")
+        };
+        assert_eq!(
+            (u.goto, u.kp, u.no_rt),
+            (Some([1.0, 0.75, 0.25]), Some([2.0; 3]), true)
+        );
+        for ok in [
+            &["status", "--json"][..],
+            &["watch"],
+            &["hold"],
+            &["reset-estimator"],
+            &["down"],
+            &["demo", "--no-rt"],
+        ] {
+            assert!(parse(ok).is_ok(), "{ok:?}");
+        }
+    }
+
+    #[test]
+    fn operator_commands_refuse_bad_values() {
+        for bad in [
+            &["goto", "1", "2"][..],
+            &["goto", "nan", "0", "0.3"],
+            &["goto", "1", "inf", "0.3"],
+            &["goto", "1", "0", "0.3", "--tolerance", "0"],
+            &["goto", "1", "0", "0.3", "--timeout", "-1"],
+            &["track", "spiral"],
+            &["track", "circle", "--radius", "0"],
+            &["track", "circle", "--center", "1,2"],
+            &["gains", "--kp", "0"],
+            &["gains", "--kp", "1,2"],
+            &["gains", "--kp", "1e9"],
+            &["gains"],
+            &["estimator", "ekf"],
+            &["feedforward", "maybe"],
+            &["up", "--rate", "5"],
+            &["up", "--goto", "1,2,3", "--track-paper"],
+        ] {
+            assert!(parse(bad).is_err(), "{bad:?} should be refused");
+        }
+    }
+
+    #[test]
     fn every_argument_has_help() {
         use clap::CommandFactory;
         fn check(cmd: &clap::Command) {

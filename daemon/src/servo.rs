@@ -38,6 +38,8 @@ pub struct Servo<const N: usize> {
     setup: EstimatorSetup<N>,
     controller: ControllerConfig<N>,
     prev_tip: Option<Vector3<f64>>,
+    /// Resets of estimators this servo has replaced, plus requested restarts.
+    retired_resets: u64,
 }
 
 impl<const N: usize> Servo<N> {
@@ -53,12 +55,18 @@ impl<const N: usize> Servo<N> {
             setup,
             controller,
             prev_tip: None,
+            retired_resets: 0,
         }
     }
 
     /// The estimator.
     pub fn estimator(&self) -> &Estimator<N> {
         &self.estimator
+    }
+
+    /// Estimator resets over the servo's life (runaways, requested restarts), across switches.
+    pub fn resets(&self) -> u64 {
+        self.retired_resets + self.estimator.diagnostics().resets
     }
 
     /// The controller's settings.
@@ -73,13 +81,21 @@ impl<const N: usize> Servo<N> {
 
     /// Switches estimator; the new one starts from the current estimate. Does not allocate.
     pub fn switch_estimator(&mut self, kind: EstimatorKind) {
+        self.retired_resets += self.estimator.diagnostics().resets;
         let j = *self.estimator.jacobian();
         self.estimator = Estimator::new(kind, &self.setup, j);
     }
 
-    /// Restarts the estimator from `j0` (e.g. the nominal Jacobian at the first measured pose).
-    /// Does not allocate.
+    /// Restarts the estimator from `j0` (e.g. the nominal Jacobian at the current pose); counted
+    /// as a reset. Does not allocate.
     pub fn restart_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
+        self.retired_resets += self.estimator.diagnostics().resets + 1;
+        self.start_estimator(j0);
+    }
+
+    /// Starts the estimator afresh from `j0` without counting a reset (at start-up, when the
+    /// first measured pose is known). Does not allocate.
+    pub fn start_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
         let kind = self.estimator.kind();
         self.estimator = Estimator::new(kind, &self.setup, j0);
         self.prev_tip = None;

@@ -489,7 +489,7 @@ pub fn run(
                 }
                 match state {
                     State::WaitingForPlant => {
-                        cfg.servo.restart_estimator(cfg.nominal.jacobian(&q));
+                        cfg.servo.start_estimator(cfg.nominal.jacobian(&q));
                         if goal == Goal::HoldStart {
                             goal = Goal::Point(tip);
                         }
@@ -538,7 +538,7 @@ pub fn run(
                 if out.outcome == jservo_daemon::estimator::Outcome::Updated {
                     counters.updates += 1;
                 }
-                let resets = cfg.servo.estimator().diagnostics().resets;
+                let resets = cfg.servo.resets();
                 if resets != resets_seen {
                     resets_seen = resets;
                     counters.resets = resets;
@@ -631,7 +631,7 @@ pub fn run(
         st.lambda = diag.lambda;
         st.trace_p = diag.trace_p;
         st.innovation_norm = diag.innovation.norm();
-        st.resets = diag.resets;
+        st.resets = cfg.servo.resets();
         st.updates = counters.updates;
         st.overruns = counters.overruns;
         st.misses = counters.misses;
