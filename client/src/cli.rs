@@ -426,6 +426,77 @@ pub enum BenchCommand {
     /// 24-state Kalman filter measured in the same run, and how it grows with the joint count.
     #[command(after_help = EXIT_CODES)]
     Step(BenchStepArgs),
+    /// Wake-up latency, step compute and command round trip of jservod + jservo-plant, next to
+    /// a cyclictest-style timer loop, Debian's cyclictest (if installed) and a raw iceoryx2
+    /// ping-pong measured in the same run with the same settings; reports ratios.
+    ///
+    /// Runs five series of --duration seconds per placement (timer, cyclictest, ping-pong,
+    /// product, product with --spin-us), so the default of both placements takes about
+    /// 10 x --duration. Absolute figures on a VM drift between runs; compare the ratios.
+    #[command(after_help = EXIT_CODES)]
+    Latency(LatencyArgs),
+    /// The far end of the ping-pong baseline (started by `bench latency`).
+    #[command(hide = true)]
+    Pong(PongArgs),
+}
+
+/// Where the two processes run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Placement {
+    /// Both on CPU 0 (cheap wake-ups: no idle CPU to wake).
+    SameCore,
+    /// Daemon (and ping) on CPU 0, plant (and pong) on CPU 1.
+    Split,
+}
+
+/// `jservo bench latency`.
+#[derive(Debug, Args)]
+pub struct LatencyArgs {
+    /// Seconds per series.
+    #[arg(long, default_value_t = 10.0, value_parser = positive)]
+    pub duration: f64,
+    /// Loop rate, Hz (50..=10000).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(50..=10_000))]
+    pub rate: u32,
+    /// Only this placement [default: both].
+    #[arg(long, value_enum)]
+    pub placement: Option<Placement>,
+    /// The spin margin of the spin series, µs (jservod --spin-us).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..=200))]
+    pub spin_us: u64,
+    /// SCHED_FIFO priority of the loops (the peers run one below).
+    #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(2..=99))]
+    pub priority: u8,
+    /// Without SCHED_FIFO and memory locking (as an unprivileged user gets).
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the .hgrm files, the JSON and PNG percentile plots here.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Hold /dev/cpu_dma_latency at 0 µs during the whole run (no deep CPU idle states: faster
+    /// wake-ups for every series alike, more power). Needs root.
+    #[arg(long)]
+    pub cpu_dma_latency_0: bool,
+}
+
+/// `jservo bench pong`.
+#[derive(Debug, Args)]
+pub struct PongArgs {
+    /// Service prefix.
+    #[arg(long)]
+    pub robot: String,
+    /// CPU to pin to.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority.
+    #[arg(long, default_value_t = 79)]
+    pub priority: u8,
+    /// No real-time settings.
+    #[arg(long)]
+    pub no_rt: bool,
 }
 
 /// `jservo bench step`.

@@ -17,6 +17,8 @@ fn main() -> ExitCode {
         Command::Sim(args) => command::sim::run(args),
         Command::Plot(args) => command::plot::run(args),
         Command::Bench(BenchCommand::Step(args)) => command::bench::step(args),
+        Command::Bench(BenchCommand::Latency(args)) => command::latency::latency(args),
+        Command::Bench(BenchCommand::Pong(args)) => command::latency::pong(args),
         Command::Demo(args) => command::demo::run(args),
         Command::Up(args) => command::updown::up(args),
         Command::Down(args) => command::updown::down(args),

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod latency;
 pub mod link;
 pub mod ops;
 pub mod plot;

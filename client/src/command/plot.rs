@@ -249,9 +249,14 @@ fn joint_names(run: &Run) -> Vec<String> {
     names.into_iter().map(|(_, n)| n).collect()
 }
 
+/// Makes the compiled-in font plotters' "sans-serif" (idempotent).
+pub fn register_font() {
+    let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+}
+
 /// Renders every figure of `run` into `dir`; returns the files written.
 pub fn render(run: &Run, dir: &Path) -> Result<Vec<PathBuf>> {
-    let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    register_font();
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut written = Vec::new();
     let mut out = |name: &str, title: &str, panels: Vec<Panel>| -> Result<()> {

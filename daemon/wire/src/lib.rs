@@ -14,6 +14,7 @@
 pub mod alloc_count;
 pub mod connect;
 pub mod control;
+pub mod hist;
 pub mod rt;
 
 use iceoryx2::prelude::ZeroCopySend;

@@ -104,6 +104,22 @@ struct Cli {
     /// Print the state and tip error once a second on stderr.
     #[arg(long)]
     progress: bool,
+    /// Wake this many µs before each deadline and spin to it (0..=200; 0 = plain sleep). Buys a
+    /// lower, steadier wake-up latency for CPU time.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=200))]
+    spin_us: u64,
+    /// At shutdown, also write the summary (percentiles, counters, CPU use) as JSON here.
+    #[arg(long, value_name = "FILE")]
+    summary_json: Option<PathBuf>,
+}
+
+/// CPU seconds (user + system) this process has used.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage fills a zeroed struct.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
 fn finite(s: &str) -> Result<f64, String> {
@@ -249,6 +265,7 @@ fn run(cli: Cli) -> Result<()> {
             priority: cli.priority,
             cpu: cli.cpu,
         },
+        spin_ns: cli.spin_us * 1000,
     };
     let thread_stop = Arc::clone(&rt_stop);
     let live = Arc::new(rt::Live::default());
@@ -371,6 +388,49 @@ fn run(cli: Cli) -> Result<()> {
     match report.allocations {
         Some((a, f)) => println!("rt allocations        {a} allocs, {f} frees after warm-up"),
         None => println!("rt allocations        not measured (warm-up not reached)"),
+    }
+    let cpu = cpu_seconds();
+    println!(
+        "cpu use               {:.1} % of one core ({cpu:.2} s)",
+        100.0 * cpu / uptime
+    );
+    if let Some(path) = &cli.summary_json {
+        let series: serde_json::Map<String, serde_json::Value> = report
+            .timing
+            .series()
+            .iter()
+            .map(|(file, _, h)| {
+                let mut m = serde_json::Map::new();
+                for (q, name) in stats::QUANTILES {
+                    let v = if h.is_empty() {
+                        0.0
+                    } else {
+                        h.value_at_quantile(q) as f64 / 1000.0
+                    };
+                    m.insert(format!("{}_us", name.replace('.', "_")), v.into());
+                }
+                m.insert("max_us".into(), (h.max() as f64 / 1000.0).into());
+                m.insert("count".into(), h.len().into());
+                (file.to_string(), serde_json::Value::Object(m))
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "series": series,
+            "steps": c.steps,
+            "overruns": c.overruns,
+            "misses": c.misses,
+            "rejected": c.rejected,
+            "estimator_updates": c.updates,
+            "estimator_resets": c.resets,
+            "final_error_m": (report.target - report.tip).norm(),
+            "rms_error_after_1s_m": c.rms_error_after_1s(),
+            "rt_allocations": report.allocations.map(|(a, f)| serde_json::json!({"allocs": a, "frees": f})),
+            "uptime_s": uptime,
+            "cpu_s": cpu,
+            "spin_us": cli.spin_us,
+        });
+        std::fs::write(path, doc.to_string())
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(dir) = &cli.hgrm_dir {
         let files = stats::write_hgrm(&report.timing, dir)

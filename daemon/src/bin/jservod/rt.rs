@@ -164,6 +164,8 @@ pub struct LoopConfig {
     pub goal: Goal,
     /// Real-time settings of the thread.
     pub rt: RtOptions,
+    /// Sleep until this long before each deadline, then spin to it (0 = plain sleep), ns.
+    pub spin_ns: u64,
 }
 
 /// Counters of the run.
@@ -378,12 +380,17 @@ pub fn run(
     let mut deadline = monotonic_ns() + period;
     let mut prev_wake = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        rt::sleep_until(deadline);
-        let wake = monotonic_ns();
-        timing.wake.saturating_record(wake.saturating_sub(deadline));
-        if prev_wake != 0 {
-            timing.period.saturating_record(wake - prev_wake);
+        if cfg.spin_ns == 0 {
+            rt::sleep_until(deadline);
+        } else {
+            // Sleep to a margin before the deadline, then spin the rest: bounded by the margin,
+            // so SCHED_FIFO throttling never bites.
+            rt::sleep_until(deadline.saturating_sub(cfg.spin_ns));
+            while monotonic_ns() < deadline {
+                std::hint::spin_loop();
+            }
         }
+        let wake = monotonic_ns();
         let period_sample = if prev_wake != 0 {
             wake - prev_wake
         } else {
@@ -483,7 +490,6 @@ pub fn run(
                     let (seq, t) = sent[(m.cmd_seq % SENT_RING as u64) as usize];
                     if seq == m.cmd_seq {
                         rtt_sample = m.time_ns.saturating_sub(t);
-                        timing.round_trip.saturating_record(rtt_sample);
                     }
                     rtt_seq = m.cmd_seq;
                 }
@@ -584,8 +590,17 @@ pub fn run(
         ports.commands.update_with_copy(cmd);
         // Compute time ends with the command written; the wake-up syscall is not computation.
         let compute = monotonic_ns() - wake;
-        timing.compute.saturating_record(compute);
         connect::notify(&ports.notifier);
+        // Statistics after the command is out: the histograms' large count arrays cost cache
+        // misses that do not belong in the step.
+        timing.wake.saturating_record(wake.saturating_sub(deadline));
+        if period_sample != u64::MAX {
+            timing.period.saturating_record(period_sample);
+        }
+        if rtt_sample != u64::MAX {
+            timing.round_trip.saturating_record(rtt_sample);
+        }
+        timing.compute.saturating_record(compute);
         sent[(cmd_seq % SENT_RING as u64) as usize] = (cmd_seq, now);
         let done = monotonic_ns();
         counters.steps += 1;

@@ -7,7 +7,9 @@ use std::path::Path;
 
 use hdrhistogram::Histogram;
 
-/// Largest recordable value: 60 s in ns (larger values saturate).
+/// Largest recordable value: 60 s in ns (larger values saturate). Two significant digits (1 %
+/// resolution) keep each histogram's count array at ~50 KB instead of ~400 KB with three: the
+/// control thread records into four of them every step, and their cache footprint showed.
 const HIGHEST_NS: u64 = 60_000_000_000;
 
 /// The four timing series of the control loop, all in nanoseconds.
@@ -25,7 +27,7 @@ pub struct Timing {
 impl Timing {
     /// All four histograms, allocated now.
     pub fn new() -> Timing {
-        let h = || Histogram::<u64>::new_with_bounds(1, HIGHEST_NS, 3).expect("valid bounds");
+        let h = || Histogram::<u64>::new_with_bounds(1, HIGHEST_NS, 2).expect("valid bounds");
         Timing {
             wake: h(),
             compute: h(),
@@ -45,18 +47,7 @@ impl Timing {
     }
 }
 
-/// Quantiles of the summary table.
-pub const QUANTILES: [(f64, &str); 5] = [
-    (0.5, "p50"),
-    (0.9, "p90"),
-    (0.99, "p99"),
-    (0.999, "p99.9"),
-    (0.9999, "p99.99"),
-];
-
-fn us(ns: u64) -> f64 {
-    ns as f64 / 1000.0
-}
+pub use jservo_wire::hist::QUANTILES;
 
 /// The shutdown table: one row per series, values in µs.
 pub fn table(t: &Timing) -> String {
@@ -68,74 +59,21 @@ pub fn table(t: &Timing) -> String {
     let _ = writeln!(s, "{:>11}{:>10}", "max", "count");
     for (_, name, h) in t.series() {
         let _ = write!(s, "{name:<22}");
-        for (q, _) in QUANTILES {
+        let p = jservo_wire::hist::percentiles_us(h);
+        for v in &p[..5] {
             if h.is_empty() {
                 let _ = write!(s, "{:>10}", "-");
             } else {
-                let _ = write!(s, "{:>10.1}", us(h.value_at_quantile(q)));
+                let _ = write!(s, "{v:>10.1}");
             }
         }
         let max = if h.is_empty() {
             "-".to_owned()
         } else {
-            format!("{:.1}", us(h.max()))
+            format!("{:.1}", p[5])
         };
         let _ = writeln!(s, "{max:>11}{:>10}", h.len());
     }
-    s
-}
-
-/// `h` in HdrHistogram's percentile-distribution format, values in µs (as the Java tool prints
-/// with an output value unit scaling ratio of 1000), so the usual `.hgrm` plotters read it.
-pub fn hgrm(h: &Histogram<u64>) -> String {
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:>12} {:>14} {:>10} {:>14}\n",
-        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
-    );
-    let mut total = 0u64;
-    if !h.is_empty() {
-        for v in h.iter_quantiles(5) {
-            total += v.count_since_last_iteration();
-            let q = v.quantile_iterated_to();
-            if q < 1.0 {
-                let _ = writeln!(
-                    s,
-                    "{:>12.3} {:>2.12} {:>10} {:>14.2}",
-                    us(v.value_iterated_to()),
-                    q,
-                    total,
-                    1.0 / (1.0 - q)
-                );
-            } else {
-                let _ = writeln!(
-                    s,
-                    "{:>12.3} {:>2.12} {:>10}",
-                    us(v.value_iterated_to()),
-                    q,
-                    total
-                );
-            }
-        }
-    }
-    let (mean, sd, max) = if h.is_empty() {
-        (0.0, 0.0, 0.0)
-    } else {
-        (h.mean() / 1000.0, h.stdev() / 1000.0, us(h.max()))
-    };
-    let _ = writeln!(s, "#[Mean    = {mean:>12.3}, StdDeviation   = {sd:>12.3}]");
-    let _ = writeln!(
-        s,
-        "#[Max     = {max:>12.3}, Total count    = {:>12}]",
-        h.len()
-    );
-    let _ = writeln!(
-        s,
-        "#[Buckets = {:>12}, SubBuckets     = {:>12}]",
-        h.buckets(),
-        2048
-    );
     s
 }
 
@@ -145,7 +83,7 @@ pub fn write_hgrm(t: &Timing, dir: &Path) -> std::io::Result<Vec<std::path::Path
     let mut out = Vec::new();
     for (file, _, h) in t.series() {
         let path = dir.join(format!("{file}.hgrm"));
-        std::fs::write(&path, hgrm(h))?;
+        std::fs::write(&path, jservo_wire::hist::hgrm(h))?;
         out.push(path);
     }
     Ok(out)
@@ -162,7 +100,7 @@ mod tests {
             t.wake.saturating_record(v * 1000);
         }
         t.wake.saturating_record(u64::MAX);
-        let text = hgrm(&t.wake);
+        let text = jservo_wire::hist::hgrm(&t.wake);
         let rows: Vec<Vec<f64>> = text
             .lines()
             .skip(2)
