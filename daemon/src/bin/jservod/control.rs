@@ -181,12 +181,7 @@ impl Server {
         }
         let mut resp = ControlResponse::new(code::ACCEPTED, &msg);
         for (slot, (_, _, h)) in resp.stats.iter_mut().zip(timing.series()) {
-            if !h.is_empty() {
-                for (i, (q, _)) in stats::QUANTILES.iter().enumerate() {
-                    slot[i] = h.value_at_quantile(*q) as f64 / 1000.0;
-                }
-                slot[5] = h.max() as f64 / 1000.0;
-            }
+            slot[..6].copy_from_slice(&jservo_wire::hist::percentiles_us(h));
             slot[6] = h.len() as f64;
         }
         if reset == 1.0 {

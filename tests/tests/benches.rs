@@ -1,0 +1,85 @@
+//! The benchmarks and the demo run end to end on a fresh build (behaviour only: what they report
+//! is not judged here, these VMs are too noisy for timing assertions).
+
+use jservo_tests::{code, robot, run, scratch, stderr, stdout};
+
+#[test]
+fn bench_latency_reports_every_series_and_ratio() {
+    let dir = scratch("benchlat");
+    let o = run(
+        "jservo",
+        &[
+            "bench",
+            "latency",
+            "--duration",
+            "0.5",
+            "--placement",
+            "split",
+            "--json",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let p = &v["placements"][0];
+    assert_eq!(p["placement"], "split");
+    for path in [
+        "/timer/wake/p50_us",
+        "/ipc/round_trip/p99_us",
+        "/product/wake/p50_us",
+        "/product/compute/p99_us",
+        "/product/round_trip/p50_us",
+        "/product/period/count",
+        "/product_spin/wake/p50_us",
+        "/ratios/wake_p50_product_over_timer",
+        "/ratios/round_trip_p50_product_over_ipc",
+        "/goals/spin_wake_p50_under_5us",
+    ] {
+        assert!(p.pointer(path).is_some(), "no {path} in {p}");
+    }
+    assert!(p.pointer("/product/steps").unwrap().as_u64().unwrap() > 300);
+    for f in [
+        "timer-split.hgrm",
+        "ipc-split.hgrm",
+        "product-split/wake.hgrm",
+        "latency-split.png",
+    ] {
+        assert!(dir.join(f).exists(), "{f} not written");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
+    let r = robot("demo");
+    let o = run(
+        "jservo",
+        &[
+            "demo",
+            "--robot",
+            &r,
+            "--regulation-s",
+            "3",
+            "--tracking-s",
+            "2",
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let out = stdout(&o);
+    for want in [
+        "== regulation",
+        "== tracking",
+        "== summary",
+        "final error",
+        "RMS error",
+        "rt allocations",
+    ] {
+        assert!(out.contains(want), "demo output lacks {want}:\n{out}");
+    }
+    // `down` ran: no daemon is left for the robot.
+    let s = run("jservo", &["status", "--robot", &r], "");
+    assert_eq!(code(&s), 3, "{}", stderr(&s));
+}
