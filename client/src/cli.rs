@@ -515,41 +515,7 @@ fn parse_estimator(s: &str) -> Result<EstimatorKind, String> {
         .map_err(|e: jservo_daemon::estimator::UnknownEstimator| e.to_string())
 }
 
-/// A finite number (clap's f64 parser also takes NaN and inf).
-pub fn finite(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number"))?;
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(format!("`{s}` is not a finite number"))
-    }
-}
-
-/// A finite number > 0.
-pub fn positive(s: &str) -> Result<f64, String> {
-    let v = finite(s)?;
-    if v > 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("`{s}` must be > 0"))
-    }
-}
-
-/// `X,Y,Z` with three finite numbers.
-pub fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let parts: Vec<&str> = s.split(',').collect();
-    if parts.len() != 3 {
-        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
-    }
-    let mut v = [0.0; 3];
-    for (slot, part) in v.iter_mut().zip(parts) {
-        *slot = finite(part)?;
-    }
-    Ok(v)
-}
+pub use jservo_wire::args::{finite, positive, vec3 as parse_vec3};
 
 #[cfg(test)]
 mod tests {

@@ -89,24 +89,7 @@ struct SimArgs {
     no_rt: bool,
 }
 
-fn finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        _ => Err(format!("`{s}` is not a finite number")),
-    }
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let parts: Vec<&str> = s.split(',').collect();
-    if parts.len() != 3 {
-        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
-    }
-    let mut v = [0.0; 3];
-    for (slot, p) in v.iter_mut().zip(parts) {
-        *slot = finite(p)?;
-    }
-    Ok(v)
-}
+use jservo_wire::args::{finite, vec3 as parse_vec3};
 
 fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     use anyhow::Context;

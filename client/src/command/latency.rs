@@ -56,12 +56,9 @@ where
                 rt::sleep_until(deadline);
                 h.saturating_record(monotonic_ns().saturating_sub(deadline));
                 f();
-                deadline += period;
-                let now = monotonic_ns();
-                if now > deadline {
-                    missed += 1;
-                    deadline += ((now - deadline) / period + 1) * period;
-                }
+                let (next, overran) = rt::next_deadline(deadline, period, monotonic_ns());
+                deadline = next;
+                missed += u64::from(overran);
             }
             (h, missed)
         })?
@@ -245,12 +242,9 @@ fn ping_pong(args: &LatencyArgs, placement: Placement, tag: &str) -> Result<(His
             writer.update_with_copy(c);
             connect::notify(&notifier);
             sent[(seq % 64) as usize] = (seq, now);
-            deadline += period;
-            let now = monotonic_ns();
-            if now > deadline {
-                missed += 1;
-                deadline += ((now - deadline) / period + 1) * period;
-            }
+            let (next, overran) = rt::next_deadline(deadline, period, monotonic_ns());
+            deadline = next;
+            missed += u64::from(overran);
         }
         Ok((rtt, missed))
     })

@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod alloc_count;
+pub mod args;
 pub mod connect;
 pub mod control;
 pub mod hist;

@@ -122,33 +122,7 @@ fn cpu_seconds() -> f64 {
     tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
-fn finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        _ => Err(format!("`{s}` is not a finite number")),
-    }
-}
-
-fn positive(s: &str) -> Result<f64, String> {
-    let v = finite(s)?;
-    if v > 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("`{s}` must be > 0"))
-    }
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let parts: Vec<&str> = s.split(',').collect();
-    if parts.len() != 3 {
-        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
-    }
-    let mut v = [0.0; 3];
-    for (slot, p) in v.iter_mut().zip(parts) {
-        *slot = finite(p)?;
-    }
-    Ok(v)
-}
+use jservo_wire::args::{finite, positive, vec3 as parse_vec3};
 
 fn parse_gain(s: &str) -> Result<[f64; 3], String> {
     let v = if s.contains(',') {

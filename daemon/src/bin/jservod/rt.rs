@@ -661,12 +661,9 @@ pub fn run(
         }
 
         // 4. The next deadline: fixed period; after an overrun, the next one still ahead.
-        deadline += period;
-        if done > deadline {
-            counters.overruns += 1;
-            let behind = (done - deadline) / period + 1;
-            deadline += behind * period;
-        }
+        let (next, overran) = rt::next_deadline(deadline, period, done);
+        deadline = next;
+        counters.overruns += u64::from(overran);
     }
     alloc_count::arm(false);
     let allocations = armed.then(alloc_count::counts);
