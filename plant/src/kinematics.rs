@@ -473,6 +473,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::approx_constant)] // the table's rounded values, on purpose
     fn limits_are_the_documented_ones() {
         let l = &YOUBOT_LIMITS;
         assert!(l[0].contains(1e9) && l[2].contains(-1e9));

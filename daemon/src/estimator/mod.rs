@@ -170,6 +170,9 @@ impl<const N: usize> ModelJacobian<N> {
 }
 
 /// One of the estimators, dispatched without allocation.
+// The Kalman variant is far larger than the others; boxing it would put a pointer chase (and an
+// allocation at every switch) on the control path, so the enum stays flat.
+#[allow(clippy::large_enum_variant)]
 pub enum Estimator<const N: usize> {
     /// `stkf`, `stkf-paper` or `kf`.
     Kalman(Kalman<N>),
