@@ -151,6 +151,13 @@ fn killing_the_plant_gives_plant_lost_and_a_new_plant_converges() {
     );
     assert_eq!(d.summary_value("plant losses"), 1.0);
     assert!(d.summary_value("missed measurements") >= 20.0);
+    // Steps with a connected plant stay allocation-free; the reconnection itself is booked apart.
+    assert!(
+        d.stdout()
+            .contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        d.stdout()
+    );
     assert_eq!(stop(&mut p2), 0);
 }
 

@@ -1,12 +1,12 @@
 //! Zero heap allocations per step in the core: every estimator, the controller, and the simulated
 //! plant, counted by a global allocator over thousands of steps after warm-up.
 //!
-//! Only allocations made on the measuring thread while it is armed are counted, so the test
-//! harness's own threads cannot disturb the count.
+//! Only allocations made on the measuring thread while it is armed are counted, in thread-local
+//! counters, so neither the harness's threads nor the other test running in parallel can
+//! disturb the count.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use jservo_daemon::controller::ControllerConfig;
@@ -16,29 +16,38 @@ use jservo_daemon::trajectory::Trajectory;
 use jservo_plant::{Kinematics, PlantOptions, SimPlant, Youbot, YoubotQ};
 
 struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static FREES: AtomicU64 = AtomicU64::new(0);
 thread_local! {
     static ARMED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+    static FREES: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count(cell: &'static std::thread::LocalKey<Cell<u64>>) {
+    if ARMED.with(|a| a.get()) {
+        cell.with(|c| c.set(c.get() + 1));
+    }
+}
+
+fn counted() -> (u64, u64) {
+    (ALLOCS.with(|c| c.get()), FREES.with(|c| c.get()))
+}
+
+fn reset() {
+    ALLOCS.with(|c| c.set(0));
+    FREES.with(|c| c.set(0));
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.with(|a| a.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
+        count(&ALLOCS);
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if ARMED.with(|a| a.get()) {
-            FREES.fetch_add(1, Ordering::Relaxed);
-        }
+        count(&FREES);
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        if ARMED.with(|a| a.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
+        count(&ALLOCS);
         unsafe { System.realloc(ptr, layout, size) }
     }
 }
@@ -89,8 +98,7 @@ fn every_estimator_step_is_allocation_free() {
         for k in 0..500 {
             step(k, &mut executed);
         }
-        ALLOCS.store(0, Ordering::SeqCst);
-        FREES.store(0, Ordering::SeqCst);
+        reset();
         ARMED.with(|a| a.set(true));
         for k in 500..10_500 {
             if step(k, &mut executed) == jservo_daemon::estimator::Outcome::Updated {
@@ -98,7 +106,7 @@ fn every_estimator_step_is_allocation_free() {
             }
         }
         ARMED.with(|a| a.set(false));
-        let (allocs, frees) = (ALLOCS.load(Ordering::SeqCst), FREES.load(Ordering::SeqCst));
+        let (allocs, frees) = counted();
         assert_eq!(
             (allocs, frees),
             (0, 0),
@@ -113,19 +121,16 @@ fn every_estimator_step_is_allocation_free() {
         servo.switch_estimator(EstimatorKind::Kf);
         servo.switch_estimator(kind);
         ARMED.with(|a| a.set(false));
-        assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "{kind}: switch allocated");
+        assert_eq!(counted().0, 0, "{kind}: switch allocated");
     }
 }
 
 #[test]
 fn the_counter_sees_an_allocation() {
-    ALLOCS.store(0, Ordering::SeqCst);
+    reset();
     ARMED.with(|a| a.set(true));
     let v: Vec<u8> = std::hint::black_box(Vec::with_capacity(16));
     ARMED.with(|a| a.set(false));
     drop(v);
-    assert!(
-        ALLOCS.load(Ordering::SeqCst) >= 1,
-        "the counting allocator must count"
-    );
+    assert!(counted().0 >= 1, "the counting allocator must count");
 }

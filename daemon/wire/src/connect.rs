@@ -214,9 +214,12 @@ impl Connection {
             {
                 Ok(f) => return Ok(f),
                 Err(BlackboardOpenError::DoesNotExist) => {}
+                // Transient while another process is creating or removing the service (both
+                // sides start at once): retry, within the 2 s bound below.
                 Err(
                     e @ (BlackboardOpenError::HangsInCreation
                     | BlackboardOpenError::IsMarkedForDestruction
+                    | BlackboardOpenError::ServiceInCorruptedState
                     | BlackboardOpenError::InternalFailure),
                 ) => last_open = format!("{e:?}"),
                 Err(e) => return Err(ipc_err(format!("opening {service}"), e)),
@@ -230,6 +233,7 @@ impl Connection {
                 Err(
                     e @ (BlackboardCreateError::AlreadyExists
                     | BlackboardCreateError::IsBeingCreatedByAnotherInstance
+                    | BlackboardCreateError::ServiceInCorruptedState
                     | BlackboardCreateError::HangsInCreation),
                 ) => last_create = format!("{e:?}"),
                 Err(e) => return Err(ipc_err(format!("creating {service}"), e)),

@@ -360,7 +360,16 @@ fn run(cli: Cli) -> Result<()> {
         None => println!("rms error after 1 s   - (ran less than 1 s with a plant)"),
     }
     match report.allocations {
-        Some((a, f)) => println!("rt allocations        {a} allocs, {f} frees after warm-up"),
+        Some((a, f)) => {
+            println!("rt allocations        {a} allocs, {f} frees after warm-up");
+            let (ra, rf) = report.reconnect_allocations;
+            if ra + rf > 0 {
+                println!(
+                    "                      ({ra} allocs, {rf} frees more in steps without a plant's \
+                     answer: iceoryx2's notifier dropping or adding a listener)"
+                );
+            }
+        }
         None => println!("rt allocations        not measured (warm-up not reached)"),
     }
     let cpu = cpu_seconds();
@@ -399,6 +408,7 @@ fn run(cli: Cli) -> Result<()> {
             "final_error_m": (report.target - report.tip).norm(),
             "rms_error_after_1s_m": c.rms_error_after_1s(),
             "rt_allocations": report.allocations.map(|(a, f)| serde_json::json!({"allocs": a, "frees": f})),
+            "rt_reconnect_allocations": {"allocs": report.reconnect_allocations.0, "frees": report.reconnect_allocations.1},
             "uptime_s": uptime,
             "cpu_s": cpu,
             "spin_us": cli.spin_us,

@@ -210,8 +210,12 @@ pub struct Report {
     pub tip: Vector3<f64>,
     /// Target at the end.
     pub target: Vector3<f64>,
-    /// Allocations and frees on this thread after warm-up (None: warm-up not reached).
+    /// Allocations and frees on this thread after warm-up in steps that ran with a connected
+    /// plant (None: warm-up not reached).
     pub allocations: Option<(u64, u64)>,
+    /// Allocations and frees after warm-up in steps without a connected plant (iceoryx2's
+    /// notifier allocates once when a new plant's listener appears).
+    pub reconnect_allocations: (u64, u64),
 }
 
 /// Sent once from the control thread when setup is done (or failed).
@@ -376,6 +380,7 @@ pub fn run(
     let mut plant_watchdog = false;
     let mut armed = false;
     let mut resets_seen = 0u64;
+    let mut reconnect_allocs = (0u64, 0u64);
 
     let mut deadline = monotonic_ns() + period;
     let mut prev_wake = 0u64;
@@ -398,6 +403,8 @@ pub fn run(
         };
         prev_wake = wake;
         let step = counters.steps;
+        let state_at_wake = state;
+        let allocs_at_wake = alloc_count::counts();
         let mut rtt_sample = u64::MAX;
 
         // 0. Operators' changes, validated by the control server.
@@ -470,6 +477,7 @@ pub fn run(
         }
 
         // 2. Estimate and control, or hold.
+        let got_measurement = fresh.is_some();
         let mut run_mode = mode::HOLD;
         match fresh {
             Some(m) => {
@@ -654,6 +662,15 @@ pub fn run(
         st.losses = counters.losses;
         ports.status.update_with_copy(st);
 
+        if armed && (state_at_wake != State::Running || state != State::Running || !got_measurement)
+        {
+            // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a dead
+            // listener's connection, and its first notification to a new listener allocates):
+            // book steps without a plant's answer apart from the steady state.
+            let now = alloc_count::counts();
+            reconnect_allocs.0 += now.0 - allocs_at_wake.0;
+            reconnect_allocs.1 += now.1 - allocs_at_wake.1;
+        }
         if !armed && counters.steps >= WARMUP_STEPS && state == State::Running {
             armed = true;
             alloc_count::arm(true);
@@ -666,7 +683,10 @@ pub fn run(
         counters.overruns += u64::from(overran);
     }
     alloc_count::arm(false);
-    let allocations = armed.then(alloc_count::counts);
+    let allocations = armed.then(|| {
+        let (a, f) = alloc_count::counts();
+        (a - reconnect_allocs.0, f - reconnect_allocs.1)
+    });
 
     // Stop the robot before leaving.
     cmd_seq += 1;
@@ -683,5 +703,6 @@ pub fn run(
         tip,
         target,
         allocations,
+        reconnect_allocations: reconnect_allocs,
     })
 }
