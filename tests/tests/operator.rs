@@ -226,6 +226,38 @@ fn bad_input_is_refused_and_changes_nothing() {
 }
 
 #[test]
+fn thirty_watchers_at_once_all_see_the_status() {
+    let up = Up::new("many", &[]);
+    // Thirty live views re-read the status every 100 ms: far more readers and nodes at once
+    // than iceoryx2's defaults (8 readers, 20 nodes per service) allow.
+    let children: Vec<_> = (0..30)
+        .map(|_| {
+            std::process::Command::new(jservo_tests::bin("jservo"))
+                .args(["watch", "--robot", &up.robot])
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(2500));
+    for mut c in children {
+        let still_watching = c.try_wait().unwrap().is_none();
+        // SAFETY: plain syscall on our own child.
+        unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+        let o = c.wait_with_output().unwrap();
+        assert!(
+            still_watching,
+            "a watcher gave up: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let o = up.jservo(&["gains", "--kp", "0.7"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(up.status()["state"], "running");
+}
+
+#[test]
 fn without_a_daemon_every_command_says_so_quickly() {
     let r = robot("nobody");
     for args in [

@@ -224,7 +224,14 @@ impl Connection {
                 ) => last_open = format!("{e:?}"),
                 Err(e) => return Err(ipc_err(format!("opening {service}"), e)),
             }
-            let mut creator = self.node.service_builder(&name).blackboard_creator::<Key>();
+            // Many operators' clients may read the status at once (the defaults are 8 readers
+            // and 20 nodes).
+            let mut creator = self
+                .node
+                .service_builder(&name)
+                .blackboard_creator::<Key>()
+                .max_readers(MAX_CLIENTS)
+                .max_nodes(2 * MAX_CLIENTS);
             for slot in 0..SLOTS as Key {
                 creator = creator.add::<T>(slot, initial);
             }
@@ -334,6 +341,7 @@ impl Connection {
             .service_builder(&name)
             .request_response::<ControlRequest, ControlResponse>()
             .max_clients(MAX_CLIENTS)
+            .max_nodes(2 * MAX_CLIENTS)
             .max_active_requests_per_client(4)
             .open_or_create()
             .map_err(|e| ipc_err(format!("creating {service}"), e))?;
