@@ -31,8 +31,13 @@ printed; nothing changed), 2 usage error (bad flag or value), 3 no daemon runnin
 ///
 /// A Strong Tracking Kalman Filter estimates the 3×n tip Jacobian from executed joint rates and
 /// measured tip velocities; a proportional law drives the tip through the estimate's damped
-/// pseudo-inverse. `sim` runs the paper's experiments offline, `plot` draws them, `bench`
-/// measures the step cost.
+/// pseudo-inverse. The real-time daemon `jservod` and the plant process `jservo-plant` exchange
+/// commands and measurements over iceoryx2 shared memory.
+///
+/// Start here: `jservo demo` (the paper's experiments in real time). Operate a robot with `up`,
+/// `status`, `watch`, `goto`, `track`, `hold`, `gains`, `estimator`, `stats`, `down`. Study the
+/// method offline with `sim` and `plot`; measure with `bench step` and `bench latency`.
+/// Every command takes `--robot NAME` (default `youbot`) where it talks to a daemon.
 #[derive(Debug, Parser)]
 #[command(name = "jservo", version, about, long_about, after_help = EXIT_CODES)]
 pub struct Cli {
