@@ -321,7 +321,22 @@ fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
     assert!(after.kp.iter().all(|k| k.is_finite() && *k > 0.0));
     assert!(after.target.iter().all(|v| v.is_finite()));
     assert!(after.tip.iter().all(|v| v.is_finite()));
-    // A client that dies mid-request leaves nothing behind: the daemon still answers.
+    // Clients that give up mid-request (send, then drop the pending answer unread) leave
+    // nothing behind either.
+    {
+        let names = Names::new(&up.robot).unwrap();
+        let conn = Connection::new(&names, "quitter").unwrap();
+        let client = conn
+            .control_client(&names.control())
+            .unwrap()
+            .expect("daemon");
+        for _ in 0..200 {
+            if let Ok(pending) = client.send_copy(ControlRequest::new(kind::PING, &[])) {
+                drop(pending);
+            }
+        }
+    }
+    // A client process killed mid-command leaves nothing behind: the daemon still answers.
     let mut client = std::process::Command::new(jservo_tests::bin("jservo"))
         .args([
             "goto",
