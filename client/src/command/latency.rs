@@ -235,11 +235,13 @@ fn ping_pong(args: &LatencyArgs, placement: Placement, tag: &str) -> Result<(His
             }
             seq += 1;
             let now = monotonic_ns();
-            let mut c = Cmd::NONE;
-            c.seq = seq;
-            c.time_ns = now;
-            c.period_ns = period;
-            writer.update_with_copy(c);
+            writer.update_with_copy(Cmd::new(
+                seq,
+                now,
+                period,
+                jservo_wire::mode::HOLD,
+                [0.0; 8],
+            ));
             connect::notify(&notifier);
             sent[(seq % 64) as usize] = (seq, now);
             let (next, overran) = rt::next_deadline(deadline, period, monotonic_ns());

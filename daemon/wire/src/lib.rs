@@ -63,6 +63,19 @@ pub struct Command {
 }
 
 impl Command {
+    /// Command `seq`, written at `time_ns`, meant for one `period_ns`, in `mode` with rates
+    /// `omega` (the epoch is stamped by the writer).
+    pub fn new(seq: u64, time_ns: u64, period_ns: u64, mode: u32, omega: [f64; JOINTS]) -> Command {
+        Command {
+            seq,
+            time_ns,
+            period_ns,
+            mode,
+            omega,
+            ..Command::NONE
+        }
+    }
+
     /// The value the blackboard holds before the first command.
     pub const NONE: Command = Command {
         epoch: 0,

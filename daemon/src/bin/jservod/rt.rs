@@ -589,13 +589,11 @@ pub fn run(
         // 3. The command.
         cmd_seq += 1;
         let now = monotonic_ns();
-        let mut cmd = Command::NONE;
-        cmd.seq = cmd_seq;
-        cmd.time_ns = now;
-        cmd.period_ns = period;
-        cmd.mode = run_mode;
-        cmd.omega.copy_from_slice(omega.as_slice());
-        ports.commands.update_with_copy(cmd);
+        let mut rates = [0.0; YOUBOT_DOF];
+        rates.copy_from_slice(omega.as_slice());
+        ports
+            .commands
+            .update_with_copy(Command::new(cmd_seq, now, period, run_mode, rates));
         // Compute time ends with the command written; the wake-up syscall is not computation.
         let compute = monotonic_ns() - wake;
         connect::notify(&ports.notifier);
@@ -690,11 +688,14 @@ pub fn run(
 
     // Stop the robot before leaving.
     cmd_seq += 1;
-    let mut cmd = Command::NONE;
-    cmd.seq = cmd_seq;
-    cmd.time_ns = monotonic_ns();
-    cmd.period_ns = period;
-    ports.commands.update_with_copy(cmd);
+    let hold = Command::new(
+        cmd_seq,
+        monotonic_ns(),
+        period,
+        mode::HOLD,
+        [0.0; YOUBOT_DOF],
+    );
+    ports.commands.update_with_copy(hold);
     connect::notify(&ports.notifier);
     Some(Report {
         timing,
