@@ -164,13 +164,20 @@ pub struct Connection {
 impl Connection {
     /// A node named `<role>-<robot>`, after removing what killed processes left behind.
     pub fn new(names: &Names, role: &str) -> Result<Connection, ConnectError> {
+        // Load the global config (a user's iceoryx2.toml if there is one, else the defaults)
+        // once, quietly: iceoryx2 otherwise warns "No config file was loaded" on stderr the
+        // first time anything asks for it, e.g. in the middle of a dead-node cleanup.
+        static QUIET_CONFIG: std::sync::Once = std::sync::Once::new();
+        QUIET_CONFIG.call_once(|| {
+            set_log_level(LogLevel::Error);
+            let _ = Config::global_config();
+        });
         // iceoryx2's own diagnostics: warnings by default, more with IOX2_LOG_LEVEL=debug.
         set_log_level_from_env_or(LogLevel::Warn);
         let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
-        // An explicit default config: the same in every process, and no "no config file" notice.
         let node = NodeBuilder::new()
             .name(&name)
-            .config(&Config::default())
+            .config(Config::global_config())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node", e))?;
