@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use jservo_daemon::estimator::EstimatorKind;
 use jservo_daemon::offline::Scenario;
 use jservo_plant::ModelKind;
+pub use jservo_plant::PlantArgs;
 
 /// Exit codes, as documented in `--help` and the README.
 pub mod exit {
@@ -392,26 +393,6 @@ pub struct SimArgs {
     /// `stkf` only: cap on the diagonal of P, as a multiple of P0.
     #[arg(long, value_parser = finite)]
     pub filter_bound: Option<f64>,
-}
-
-/// Options of the simulated plant (shared with `jservo-plant sim`).
-#[derive(Debug, Args)]
-pub struct PlantArgs {
-    /// Kinematic model of the simulated robot: youbot-paper or youbot (URDF chain).
-    #[arg(long, default_value = "youbot-paper")]
-    pub plant_model: ModelKind,
-    /// Standard deviation of the tip measurement noise per axis, metres.
-    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = finite)]
-    pub noise_m: f64,
-    /// The tip is measured in a frame rotated by this angle about z (uncalibrated sensor).
-    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = finite)]
-    pub sensor_yaw_deg: f64,
-    /// Origin of the measurement frame, metres.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0,0,0")]
-    pub sensor_offset: [f64; 3],
-    /// The measurement lags the robot by this many control steps.
-    #[arg(long, default_value_t = 0, value_name = "N")]
-    pub delay_steps: usize,
 }
 
 /// `jservo plot`.

@@ -6,9 +6,11 @@
 
 pub mod kinematics;
 pub mod kinematics_cli;
+pub mod plant_args;
 pub mod robot;
 pub mod sim;
 
 pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
+pub use plant_args::PlantArgs;
 pub use robot::{Robot, RobotState};
 pub use sim::{PlantOptions, SensorFrame, SimPlant};

@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Args, Parser, Subcommand};
-use jservo_plant::{kinematics_cli, ModelKind, PlantOptions, SimPlant, YoubotQ};
+use jservo_plant::{kinematics_cli, ModelKind, PlantArgs, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::rt::RtOptions;
 use jservo_wire::Names;
@@ -60,21 +60,9 @@ struct SimArgs {
     /// Stop the robot after this many milliseconds without a command.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
     watchdog_ms: u64,
-    /// Kinematic model of the simulated robot: youbot-paper or youbot (URDF chain).
-    #[arg(long, default_value = "youbot-paper")]
-    plant_model: ModelKind,
-    /// Standard deviation of the tip measurement noise per axis, metres.
-    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = finite)]
-    noise_m: f64,
-    /// The tip is measured in a frame rotated by this angle about z (uncalibrated sensor).
-    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = finite)]
-    sensor_yaw_deg: f64,
-    /// Origin of the measurement frame, metres.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0,0,0")]
-    sensor_offset: [f64; 3],
-    /// The measurement lags the robot by this many commands.
-    #[arg(long, default_value_t = 0, value_name = "N")]
-    delay_steps: usize,
+    /// How the simulated robot and its sensor really are.
+    #[command(flatten)]
+    plant: PlantArgs,
     /// Seed of the measurement noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -89,19 +77,10 @@ struct SimArgs {
     no_rt: bool,
 }
 
-use jservo_wire::args::{finite, vec3 as parse_vec3};
-
 fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     use anyhow::Context;
     let names = Names::new(&args.robot)?;
-    let options = PlantOptions {
-        model: args.plant_model,
-        noise_m: args.noise_m,
-        sensor_yaw_deg: args.sensor_yaw_deg,
-        sensor_offset: args.sensor_offset,
-        delay_steps: args.delay_steps,
-        seed: args.seed,
-    };
+    let options = args.plant.options(args.seed);
     let mut plant = SimPlant::new(Box::new(options.model.build()), YoubotQ::zeros(), &options)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -73,13 +73,7 @@ pub fn run(args: &DemoArgs) -> Result<u8> {
         nominal_model: jservo_plant::ModelKind::YoubotPaper,
         no_rt: args.no_rt,
         watchdog_ms: 20,
-        plant: PlantArgs {
-            plant_model: jservo_plant::ModelKind::YoubotPaper,
-            noise_m: 0.0,
-            sensor_yaw_deg: 0.0,
-            sensor_offset: [0.0; 3],
-            delay_steps: 0,
-        },
+        plant: PlantArgs::default(),
         seed: 1,
         run_dir: None,
     };

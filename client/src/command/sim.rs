@@ -5,7 +5,7 @@ use std::io::{BufWriter, Write};
 
 use anyhow::{Context, Result};
 use jservo_daemon::offline::{self, SimSpec, StepRecord, Summary};
-use jservo_plant::{kinematics::YOUBOT_JOINT_NAMES, PlantOptions, YOUBOT_DOF};
+use jservo_plant::{kinematics::YOUBOT_JOINT_NAMES, YOUBOT_DOF};
 use serde_json::json;
 
 use crate::cli::{exit, SimArgs};
@@ -21,14 +21,7 @@ pub fn spec(args: &SimArgs) -> SimSpec {
     spec.feedforward = args.feedforward;
     spec.max_rate = args.max_rate;
     spec.nominal = args.nominal_model;
-    spec.plant = PlantOptions {
-        model: args.plant.plant_model,
-        noise_m: args.plant.noise_m,
-        sensor_yaw_deg: args.plant.sensor_yaw_deg,
-        sensor_offset: args.plant.sensor_offset,
-        delay_steps: args.plant.delay_steps,
-        seed: args.seed,
-    };
+    spec.plant = args.plant.options(args.seed);
     if let Some(r) = args.filter_r {
         spec.kalman.r = r;
     }

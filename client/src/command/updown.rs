@@ -89,19 +89,10 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         args.robot.clone(),
         "--watchdog-ms".to_owned(),
         args.watchdog_ms.to_string(),
-        "--plant-model".to_owned(),
-        args.plant.plant_model.to_string(),
-        "--noise-m".to_owned(),
-        args.plant.noise_m.to_string(),
-        "--sensor-yaw-deg".to_owned(),
-        args.plant.sensor_yaw_deg.to_string(),
-        "--sensor-offset".to_owned(),
-        args.plant.sensor_offset.map(|v| v.to_string()).join(","),
-        "--delay-steps".to_owned(),
-        args.plant.delay_steps.to_string(),
         "--seed".to_owned(),
         args.seed.to_string(),
     ];
+    p.extend(args.plant.to_flags());
     let mut d = vec![
         "--robot".to_owned(),
         args.robot.clone(),
