@@ -20,6 +20,16 @@ impl Lcg {
     }
 }
 
+/// Default tuning, the paper model as nominal, 1 kHz.
+fn setup() -> EstimatorSetup<YOUBOT_DOF> {
+    EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: std::sync::Arc::new(Youbot::paper()),
+        ts: 1e-3,
+    }
+}
+
 fn obs(omega: YoubotQ, v: Vector3<f64>) -> Observation<YOUBOT_DOF> {
     Observation {
         omega,
@@ -68,12 +78,7 @@ fn filters_learn_a_constant_jacobian() {
     ] {
         let mut rng = Lcg(9);
         let j_true = SMatrix::<f64, 3, YOUBOT_DOF>::from_fn(|_, _| rng.next());
-        let setup = EstimatorSetup {
-            kalman: KalmanConfig::default(),
-            broyden_gain: 1.0,
-            nominal: std::sync::Arc::new(Youbot::paper()),
-            ts: 1e-3,
-        };
+        let setup = setup();
         let mut e = Estimator::new(kind, &setup, SMatrix::zeros());
         for _ in 0..2000 {
             let w: YoubotQ = rng.vec(1.0);
@@ -88,12 +93,7 @@ fn filters_learn_a_constant_jacobian() {
 
 #[test]
 fn no_excitation_skips_and_changes_nothing() {
-    let setup = EstimatorSetup {
-        kalman: KalmanConfig::default(),
-        broyden_gain: 1.0,
-        nominal: std::sync::Arc::new(Youbot::paper()),
-        ts: 1e-3,
-    };
+    let setup = setup();
     for kind in [
         EstimatorKind::Stkf,
         EstimatorKind::StkfPaper,
@@ -117,12 +117,7 @@ fn no_excitation_skips_and_changes_nothing() {
 
 #[test]
 fn non_finite_input_is_skipped_for_every_estimator() {
-    let setup = EstimatorSetup {
-        kalman: KalmanConfig::default(),
-        broyden_gain: 1.0,
-        nominal: std::sync::Arc::new(Youbot::paper()),
-        ts: 1e-3,
-    };
+    let setup = setup();
     for kind in EstimatorKind::ALL {
         let mut e = Estimator::new(kind, &setup, SMatrix::from_element(0.1));
         let mut w = YoubotQ::repeat(0.1);
@@ -198,12 +193,7 @@ fn bounded_filter_keeps_its_covariance_bounded() {
 #[test]
 fn model_estimator_follows_the_nominal_jacobian() {
     let m = Youbot::paper();
-    let setup = EstimatorSetup {
-        kalman: KalmanConfig::default(),
-        broyden_gain: 1.0,
-        nominal: std::sync::Arc::new(m.clone()),
-        ts: 1e-3,
-    };
+    let setup = setup();
     let mut e = Estimator::new(EstimatorKind::Model, &setup, SMatrix::zeros());
     let mut q = YoubotQ::zeros();
     q[4] = 0.4;
