@@ -3,10 +3,12 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use jservo_daemon::estimator::EstimatorKind;
-use jservo_daemon::offline::Scenario;
-use jservo_plant::ModelKind;
-pub use jservo_plant::PlantArgs;
+use jservo_core::defaults;
+use jservo_core::estimator::EstimatorKind;
+use jservo_core::offline::Scenario;
+use jservo_flags::args::seconds;
+use jservo_flags::parse::{finite, gains, named, positive, vec3};
+pub use jservo_flags::{ControlArgs, PlantArgs, RobotArgs, UpArgs};
 
 /// Exit codes, as documented in `--help` and the README.
 pub mod exit {
@@ -22,11 +24,15 @@ pub mod exit {
     pub const DIVERGED: u8 = 4;
     /// `goto --wait`: the tip did not get within tolerance before the timeout.
     pub const TIMEOUT: u8 = 5;
+    /// Interrupted (Ctrl-C); what the command started was stopped.
+    pub const INTERRUPTED: u8 = 130;
 }
 
-const EXIT_CODES: &str = "Exit codes: 0 ok, 1 failed or rejected by the daemon (the reason is \
-printed; nothing changed), 2 usage error (bad flag or value), 3 no daemon running for the robot, \
-4 simulation diverged (stopped safely, results still printed), 5 `goto --wait` timed out.";
+const EXIT_CODES: &str = "Exit codes: 0 ok (also when stdout is closed early, e.g. by `head`), \
+1 failed or rejected by the daemon (the reason is printed; nothing changed), 2 usage error (bad \
+flag, value or config file), 3 no daemon running for the robot, 4 simulation diverged (stopped \
+safely, results still printed), 5 `goto --wait` timed out, 130 interrupted (`demo` stops what it \
+started).";
 
 /// jservo: task-space control of a robot whose Jacobian is learned online.
 ///
@@ -38,7 +44,8 @@ printed; nothing changed), 2 usage error (bad flag or value), 3 no daemon runnin
 /// Start here: `jservo demo` (the paper's experiments in real time). Operate a robot with `up`,
 /// `status`, `watch`, `goto`, `track`, `hold`, `gains`, `estimator`, `stats`, `down`. Study the
 /// method offline with `sim` and `plot`; measure with `bench step` and `bench latency`.
-/// Every command takes `--robot NAME` (default `youbot`) where it talks to a daemon.
+/// Every command takes `--robot NAME` (default `youbot`) where it talks to a daemon; `up`,
+/// `jservod` and `jservo-plant sim` also read a config file (`jservo config --default`).
 #[derive(Debug, Parser)]
 #[command(name = "jservo", version, about, long_about, after_help = EXIT_CODES)]
 pub struct Cli {
@@ -63,8 +70,12 @@ pub enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
-    /// Start jservod and jservo-plant sim in the background for --robot, wait until they are
-    /// connected, print their PIDs and log files.
+    /// Start jservod and jservo-plant sim in the background for --robot, wait until the daemon
+    /// runs, the plant answers and the control service replies, print their PIDs and logs.
+    ///
+    /// Takes every flag of both `jservod` and `jservo-plant sim`, under the same names, and
+    /// `--config FILE` (a flag given here wins over the file). A flag value either program
+    /// would refuse is refused here, before anything starts.
     #[command(after_help = EXIT_CODES)]
     Up(UpArgs),
     /// Stop the processes `jservo up` started (the daemon's summary stays in its log).
@@ -73,9 +84,10 @@ pub enum Command {
     /// The daemon's state, tip, target, error, estimator, gains and counters.
     #[command(after_help = EXIT_CODES)]
     Status(StatusArgs),
-    /// A live view of the status, ~10 times a second, until Ctrl-C.
+    /// A live view of the status, ~10 times a second, until Ctrl-C (one plain line per update
+    /// when stdout is not a terminal).
     #[command(after_help = EXIT_CODES)]
-    Watch(RobotArg),
+    Watch(RobotArgs),
     /// Move the tip to X Y Z (metres, in the measurement frame).
     #[command(after_help = EXIT_CODES, allow_negative_numbers = true)]
     Goto(GotoArgs),
@@ -84,7 +96,7 @@ pub enum Command {
     Track(TrackArgs),
     /// Stop where the tip is now.
     #[command(after_help = EXIT_CODES)]
-    Hold(RobotArg),
+    Hold(RobotArgs),
     /// Set the proportional gain(s), 1/s.
     #[command(after_help = EXIT_CODES)]
     Gains(GainsArgs),
@@ -93,7 +105,7 @@ pub enum Command {
     Estimator(EstimatorArgs),
     /// Restart the estimator from the nominal Jacobian at the current pose.
     #[command(after_help = EXIT_CODES)]
-    ResetEstimator(RobotArg),
+    ResetEstimator(RobotArgs),
     /// Turn the velocity feed-forward on or off.
     #[command(after_help = EXIT_CODES)]
     Feedforward(FeedforwardArgs),
@@ -104,77 +116,36 @@ pub enum Command {
     /// shared memory, regulation then tracking, with progress and a summary (~30 s).
     #[command(after_help = EXIT_CODES)]
     Demo(DemoArgs),
+    /// The config file `jservod`, `jservo-plant sim` and `jservo up` read with --config.
+    #[command(after_help = EXIT_CODES)]
+    Config(ConfigArgs),
 }
 
-/// `--robot` alone.
+/// `jservo config`.
 #[derive(Debug, Args)]
-pub struct RobotArg {
-    /// Robot name (the services live under `jservo/<robot>/`).
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+pub struct ConfigArgs {
+    /// Print a file with every key, commented out at its default.
+    #[arg(long)]
+    pub default: bool,
 }
 
 /// `jservo down`.
 #[derive(Debug, Args)]
 pub struct DownArgs {
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
-    /// The --run-dir given to `jservo up`, if any.
-    #[arg(long)]
-    pub run_dir: Option<PathBuf>,
-}
-
-/// `jservo up`.
-#[derive(Debug, Args)]
-pub struct UpArgs {
-    /// Robot name (the services live under `jservo/<robot>/`).
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
-    /// Daemon: control rate, Hz (50..=10000).
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(50..=10_000))]
-    pub rate: u32,
-    /// Daemon: Jacobian estimator.
-    #[arg(long, default_value = "stkf", value_parser = parse_estimator)]
-    pub estimator: EstimatorKind,
-    /// Daemon: start by driving the tip to X,Y,Z.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, conflicts_with = "track_paper")]
-    pub goto: Option<[f64; 3]>,
-    /// Daemon: start by following the paper's path.
-    #[arg(long)]
-    pub track_paper: bool,
-    /// Daemon: proportional gain, one value or KX,KY,KZ [default: 0.7; 1.75 with --track-paper].
-    #[arg(long, value_parser = parse_gains)]
-    pub kp: Option<[f64; 3]>,
-    /// Daemon: add the desired velocity to the command.
-    #[arg(long)]
-    pub feedforward: bool,
-    /// Daemon: the kinematic model the controller believes in.
-    #[arg(long, default_value = "youbot-paper")]
-    pub nominal_model: ModelKind,
-    /// Both: skip SCHED_FIFO, memory locking and pinning.
-    #[arg(long)]
-    pub no_rt: bool,
-    /// Plant: stop the robot after this many ms without a command.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
-    pub watchdog_ms: u64,
-    /// Plant: how the simulated robot and its sensor really are.
+    /// The robot.
     #[command(flatten)]
-    pub plant: PlantArgs,
-    /// Plant: seed of the measurement noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Directory for logs and PID files [default: <tmp>/jservo-<uid>/<robot>].
-    #[arg(long)]
+    pub robot: RobotArgs,
+    /// The --run-dir given to `jservo up`, if any.
+    #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
 }
 
 /// `jservo status`.
 #[derive(Debug, Args)]
 pub struct StatusArgs {
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -200,11 +171,11 @@ pub struct GotoArgs {
     #[arg(long, default_value_t = 1e-3, value_parser = positive)]
     pub tolerance: f64,
     /// With --wait: give up after this many seconds.
-    #[arg(long, default_value_t = 30.0, value_parser = positive)]
+    #[arg(long, default_value_t = 30.0, value_parser = seconds)]
     pub timeout: f64,
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// Trajectories by name.
@@ -223,39 +194,40 @@ pub struct TrackArgs {
     #[arg(value_enum)]
     pub name: TrackName,
     /// Circle centre, metres.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, default_value = "0.5,0,0.3")]
+    #[arg(long, value_name = "X,Y,Z", value_parser = vec3, default_value = "0.5,0,0.3",
+          allow_negative_numbers = true)]
     pub center: [f64; 3],
     /// Circle radius, metres.
     #[arg(long, default_value_t = 0.2, value_parser = positive)]
     pub radius: f64,
     /// Seconds per loop.
-    #[arg(long, default_value_t = 5.0, value_parser = positive)]
+    #[arg(long, default_value_t = 5.0, value_parser = seconds)]
     pub period: f64,
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// `jservo gains`.
 #[derive(Debug, Args)]
 pub struct GainsArgs {
     /// Proportional gain: one value for all axes, or KX,KY,KZ (1/s).
-    #[arg(long, value_parser = parse_gains)]
+    #[arg(long, value_name = "K|KX,KY,KZ", value_parser = gains)]
     pub kp: [f64; 3],
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// `jservo estimator`.
 #[derive(Debug, Args)]
 pub struct EstimatorArgs {
-    /// stkf, stkf-paper, kf, broyden or model.
-    #[arg(value_parser = parse_estimator)]
+    /// The estimator.
+    #[arg(value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES))]
     pub kind: EstimatorKind,
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// On or off.
@@ -273,9 +245,9 @@ pub struct FeedforwardArgs {
     /// on or off.
     #[arg(value_enum)]
     pub state: OnOff,
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// `jservo stats`.
@@ -290,37 +262,23 @@ pub struct StatsArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Robot name.
-    #[arg(long, default_value = "youbot")]
-    pub robot: String,
-}
-
-/// Gains: `K` or `KX,KY,KZ`, each finite, > 0 and <= the controller's limit.
-pub fn parse_gains(s: &str) -> Result<[f64; 3], String> {
-    let v = if s.contains(',') {
-        parse_vec3(s)?
-    } else {
-        [finite(s)?; 3]
-    };
-    let max = jservo_daemon::controller::MAX_KP;
-    if v.iter().all(|k| *k > 0.0 && *k <= max) {
-        Ok(v)
-    } else {
-        Err(format!("gains must be > 0 and <= {max} 1/s, got `{s}`"))
-    }
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// `jservo demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
     /// Robot name for the demo's services (keep it apart from a running system).
-    #[arg(long, default_value = "youbot-demo")]
+    #[arg(long, default_value = defaults::DEMO_ROBOT, value_name = "NAME",
+          value_parser = jservo_flags::args::robot)]
     pub robot: String,
     /// Seconds of the regulation phase (the paper's P law needs ~10 s to reach 1 mm).
-    #[arg(long, default_value_t = 15.0, value_parser = positive)]
+    #[arg(long, default_value_t = 15.0, value_parser = seconds)]
     pub regulation_s: f64,
     /// Seconds of the tracking phase (one period of the paper's path is 10 s).
-    #[arg(long, default_value_t = 10.0, value_parser = positive)]
+    #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub tracking_s: f64,
     /// Do not ask for SCHED_FIFO and locked memory.
     #[arg(long)]
@@ -351,48 +309,24 @@ pub struct SimArgs {
     /// Which experiment.
     #[arg(long, value_enum, default_value = "regulation")]
     pub scenario: ScenarioArg,
-    /// Jacobian estimator: stkf (bounded, default), stkf-paper, kf, broyden, model.
-    #[arg(long, default_value = "stkf", value_parser = parse_estimator)]
-    pub estimator: EstimatorKind,
     /// Control rate in Hz (10..100000).
-    #[arg(long, default_value_t = 1000.0, value_parser = finite)]
+    #[arg(long, default_value_t = f64::from(defaults::RATE_HZ), value_parser = finite)]
     pub rate: f64,
     /// Simulated seconds [default: 15 for regulation, 10 for tracking].
-    #[arg(long, value_parser = finite)]
+    #[arg(long, value_name = "S", value_parser = seconds)]
     pub duration: Option<f64>,
-    /// Proportional gain in 1/s [default: 0.7 regulation, 1.75 tracking].
-    #[arg(long, value_parser = finite)]
-    pub kp: Option<f64>,
-    /// Add the desired tip velocity to the command (the paper's law has none).
-    #[arg(long)]
-    pub feedforward: bool,
-    /// Joint-rate limit on every joint, m/s or rad/s.
-    #[arg(long, default_value_t = jservo_daemon::offline::DEFAULT_MAX_RATE, value_parser = finite)]
-    pub max_rate: f64,
-    /// Seed of the measurement noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Estimator and controller: the same flags as `jservod`'s.
+    #[command(flatten)]
+    pub control: ControlArgs,
+    /// How the simulated robot really is: the same flags as `jservo-plant sim`'s.
+    #[command(flatten)]
+    pub plant: PlantArgs,
     /// Write every step to this CSV file (for `jservo plot`).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
     /// Print one JSON object with the results instead of the human summary.
     #[arg(long)]
     pub json: bool,
-    /// How the simulated robot really is.
-    #[command(flatten)]
-    pub plant: PlantArgs,
-    /// Kinematic model the controller believes in (initial Ĵ, and the `model` estimator).
-    #[arg(long, default_value = "youbot-paper")]
-    pub nominal_model: ModelKind,
-    /// Kalman filters: measurement noise R on the tip velocity, (m/s)².
-    #[arg(long, value_parser = finite)]
-    pub filter_r: Option<f64>,
-    /// Kalman filters: initial covariance P0.
-    #[arg(long, value_parser = finite)]
-    pub filter_p0: Option<f64>,
-    /// `stkf` only: cap on the diagonal of P, as a multiple of P0.
-    #[arg(long, value_parser = finite)]
-    pub filter_bound: Option<f64>,
 }
 
 /// `jservo plot`.
@@ -496,16 +430,10 @@ pub struct BenchStepArgs {
     pub json: bool,
 }
 
-fn parse_estimator(s: &str) -> Result<EstimatorKind, String> {
-    s.parse()
-        .map_err(|e: jservo_daemon::estimator::UnknownEstimator| e.to_string())
-}
-
-pub use jservo_wire::args::{finite, positive, vec3 as parse_vec3};
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jservo_model::ModelKind;
 
     fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
         Cli::try_parse_from(std::iter::once("jservo").chain(args.iter().copied()))
@@ -517,12 +445,12 @@ mod tests {
             panic!("not sim")
         };
         assert_eq!(a.scenario, ScenarioArg::Regulation);
-        assert_eq!(a.estimator, EstimatorKind::Stkf);
+        assert_eq!(a.control.estimator, EstimatorKind::Stkf);
         assert_eq!(a.rate, 1000.0);
         assert_eq!(a.duration, None);
-        assert!(!a.feedforward && !a.json);
+        assert!(!a.control.feedforward && !a.json);
         assert_eq!(a.plant.plant_model, ModelKind::YoubotPaper);
-        assert_eq!(a.nominal_model, ModelKind::YoubotPaper);
+        assert_eq!(a.control.nominal_model, ModelKind::YoubotPaper);
     }
 
     #[test]
@@ -563,9 +491,13 @@ mod tests {
             panic!("not sim")
         };
         assert_eq!(a.scenario, ScenarioArg::Tracking);
-        assert_eq!(a.estimator, EstimatorKind::StkfPaper);
-        assert_eq!((a.rate, a.duration, a.kp), (100.0, Some(3.0), Some(2.0)));
-        assert!(a.feedforward && a.json);
+        assert_eq!(a.control.estimator, EstimatorKind::StkfPaper);
+        assert_eq!(
+            (a.rate, a.duration, a.control.kp),
+            (100.0, Some(3.0), Some([2.0; 3]))
+        );
+        assert!(a.control.feedforward && a.json);
+        assert_eq!(a.plant.seed, 9);
         assert_eq!(a.plant.sensor_offset, [0.1, -0.2, 0.0]);
         assert_eq!(a.plant.delay_steps, 2);
         assert_eq!(a.plant.plant_model, ModelKind::Youbot);
@@ -582,6 +514,8 @@ mod tests {
             &["sim", "--sensor-offset", "1,2,x"],
             &["sim", "--delay-steps", "-1"],
             &["sim", "--plant-model", "ur5"],
+            &["sim", "--kp", "1,2"],
+            &["sim", "--filter-bound", "0.5"],
             &["bench", "step", "--steps", "5"],
             &["demo", "--regulation-s", "0"],
             &["demo", "--tracking-s", "nan"],
@@ -631,7 +565,7 @@ mod tests {
             (g.x, g.y, g.z, g.wait, g.tolerance),
             (1.0, -0.5, 0.25, true, 0.002)
         );
-        assert_eq!(g.robot, "r");
+        assert_eq!(g.robot.robot, "r");
         let Command::Track(t) = parse(&["track", "circle", "--radius", "0.3"])
             .unwrap()
             .command
@@ -672,9 +606,35 @@ mod tests {
             panic!("not up")
         };
         assert_eq!(
-            (u.goto, u.kp, u.no_rt),
+            (u.daemon.goto, u.daemon.control.kp, u.shared.no_rt),
             (Some([1.0, 0.75, 0.25]), Some([2.0; 3]), true)
         );
+        // Every flag of both processes, under the same names.
+        for flag in [
+            &["up", "--priority", "70", "--plant-priority", "60"][..],
+            &["up", "--cpu", "0", "--plant-cpu", "1", "--lost-after", "5"],
+            &[
+                "up",
+                "--max-rate",
+                "2",
+                "--spin-us",
+                "10",
+                "--hgrm-dir",
+                "d",
+            ],
+            &[
+                "up",
+                "--filter-r",
+                "1e-5",
+                "--watchdog-ms",
+                "50",
+                "--track",
+                "paper",
+            ],
+            &["up", "--sensor-yaw-deg", "-30", "--config", "f.toml"],
+        ] {
+            assert!(parse(flag).is_ok(), "{flag:?}");
+        }
         for ok in [
             &["status", "--json"][..],
             &["watch"],
@@ -682,6 +642,8 @@ mod tests {
             &["reset-estimator"],
             &["down"],
             &["demo", "--no-rt"],
+            &["config", "--default"],
+            &["sim", "--kp", "1,2,3"],
         ] {
             assert!(parse(ok).is_ok(), "{ok:?}");
         }
@@ -705,7 +667,10 @@ mod tests {
             &["estimator", "ekf"],
             &["feedforward", "maybe"],
             &["up", "--rate", "5"],
-            &["up", "--goto", "1,2,3", "--track-paper"],
+            &["up", "--goto", "1,2,3", "--track", "paper"],
+            &["up", "--noise-m=-1"],
+            &["up", "--robot", "a/b"],
+            &["goto", "1", "0", "0.3", "--wait", "--timeout", "1e300"],
         ] {
             assert!(parse(bad).is_err(), "{bad:?} should be refused");
         }

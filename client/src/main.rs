@@ -3,16 +3,36 @@
 mod cli;
 mod command;
 
-use std::io::ErrorKind;
+use std::ffi::OsString;
 use std::process::ExitCode;
 
 use clap::Parser;
+use jservo_wire::control::RequestKind;
+use jservo_wire::report;
 
 use cli::{exit, BenchCommand, Cli, Command};
 use command::{Exit, UsageError};
 
+fn config(args: &cli::ConfigArgs) -> anyhow::Result<u8> {
+    if !args.default {
+        return Err(UsageError(
+            "say what to print: `jservo config --default` prints a file with every key".into(),
+        )
+        .into());
+    }
+    jservo_wire::out!("{}", jservo_flags::config::template());
+    Ok(exit::OK)
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let mut cli = Cli::parse();
+    if let Command::Up(up) = &mut cli.command {
+        if let Some(file) = up.shared.config.clone() {
+            let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
+            *up = jservo_flags::config::parse_with_file("jservo up", &tail, &file)
+                .unwrap_or_else(|e| e.exit());
+        }
+    }
     let result = match &cli.command {
         Command::Sim(args) => command::sim::run(args),
         Command::Plot(args) => command::plot::run(args),
@@ -24,13 +44,14 @@ fn main() -> ExitCode {
         Command::Down(args) => command::updown::down(args),
         Command::Status(args) => command::ops::status(args),
         Command::Watch(args) => command::ops::watch(&args.robot),
+        Command::Config(args) => config(args),
         Command::Goto(args) => command::ops::goto(args),
         Command::Track(args) => command::ops::track(args),
-        Command::Hold(args) => command::ops::simple(&args.robot, command::ops::Simple::Hold),
+        Command::Hold(args) => command::ops::simple(&args.robot, RequestKind::Hold),
         Command::Gains(args) => command::ops::gains(args),
         Command::Estimator(args) => command::ops::estimator(args),
         Command::ResetEstimator(args) => {
-            command::ops::simple(&args.robot, command::ops::Simple::ResetEstimator)
+            command::ops::simple(&args.robot, RequestKind::ResetEstimator)
         }
         Command::Feedforward(args) => command::ops::feedforward(args),
         Command::Stats(args) => command::ops::stats(args),
@@ -38,10 +59,8 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            if let Some(io) = e.downcast_ref::<std::io::Error>() {
-                if io.kind() == ErrorKind::BrokenPipe {
-                    return ExitCode::from(exit::OK);
-                }
+            if report::is_broken_pipe(e.as_ref()) {
+                return ExitCode::from(exit::OK);
             }
             if let Some(x) = e.downcast_ref::<Exit>() {
                 eprintln!("jservo: {x}");

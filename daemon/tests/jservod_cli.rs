@@ -44,6 +44,34 @@ fn bad_flags_exit_2_and_unreachable_targets_exit_1() {
     let err = String::from_utf8(o.stderr).unwrap();
     assert!(err.contains("below the floor"), "{err}");
     let o = jservod(&["--robot", "bad/name"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2), "a bad name is a usage error");
     assert!(String::from_utf8(o.stderr).unwrap().contains("robot name"));
+}
+
+#[test]
+fn a_config_file_is_read_and_its_mistakes_are_usage_errors() {
+    let dir = std::env::temp_dir().join(format!("jservod-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bad.toml");
+    for (text, want) in [
+        ("rate = 500\nnosie-m = 1\n", "unknown key `nosie-m`"),
+        ("rate = 5\n", "key `rate`"),
+        ("goto = [1, 0, -0.5]\n", "below the floor"),
+    ] {
+        std::fs::write(&file, text).unwrap();
+        let o = jservod(&[
+            "--config",
+            file.to_str().unwrap(),
+            "--robot",
+            "never-started",
+        ]);
+        let err = String::from_utf8(o.stderr).unwrap();
+        let want_code = if want == "below the floor" { 1 } else { 2 };
+        assert_eq!(o.status.code(), Some(want_code), "{text}: {err}");
+        assert!(err.contains(want), "{text}: {err}");
+        if want_code == 2 {
+            assert!(err.contains("bad.toml"), "names the file: {err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }

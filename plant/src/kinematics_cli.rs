@@ -6,7 +6,7 @@ use std::io::{self, BufRead, Write};
 
 use serde::Deserialize;
 
-use crate::kinematics::{Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
+use jservo_model::{Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

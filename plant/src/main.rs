@@ -1,17 +1,20 @@
 //! `jservo-plant`: the robot side of jservo as its own process.
 
+mod kinematics_cli;
 mod process;
 
+use std::ffi::OsString;
 use std::io::{self, ErrorKind};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use clap::{Args, Parser, Subcommand};
-use jservo_plant::{kinematics_cli, ModelKind, PlantArgs, SimPlant, YoubotQ};
+use clap::{Parser, Subcommand};
+use jservo_flags::PlantSimArgs;
+use jservo_model::{ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::rt::RtOptions;
-use jservo_wire::Names;
+use jservo_wire::{outln, report, Names};
 
 /// Counts allocations of the loop thread after warm-up (reported at exit).
 #[global_allocator]
@@ -22,7 +25,7 @@ static ALLOC: CountingAlloc = CountingAlloc;
 #[command(name = "jservo-plant", version, about)]
 #[command(
     after_help = "Exit codes: 0 ok, 1 failure (some input line failed, I/O or IPC error, \
-another plant already runs for the robot), 2 usage error."
+another plant already runs for the robot), 2 usage error (a bad flag, value or config file)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -39,7 +42,8 @@ enum Command {
     /// processed; blank lines are skipped. Exit code 1 if any line failed.
     Kinematics {
         /// Kinematic model: `youbot-paper` (home tip [0.143, 0, 0.648]) or `youbot` (URDF chain).
-        #[arg(long, default_value = "youbot-paper")]
+        #[arg(long, default_value_t = ModelKind::DEFAULT,
+              value_parser = jservo_flags::parse::named::<ModelKind>(&ModelKind::NAMES))]
         model: ModelKind,
     },
     /// Run the simulated youBot as a process that `jservod` drives over shared memory.
@@ -48,39 +52,13 @@ enum Command {
     /// the joint limits), then publishes the new measurement. With no command for
     /// --watchdog-ms it stops the robot and says so; it resumes when commands return.
     /// Stop it with Ctrl-C or SIGTERM.
-    Sim(SimArgs),
+    Sim(PlantSimArgs),
 }
 
-/// `jservo-plant sim`.
-#[derive(Debug, Args)]
-struct SimArgs {
-    /// Robot name: the services live under `jservo/<robot>/`; must match the daemon's.
-    #[arg(long, default_value = "youbot")]
-    robot: String,
-    /// Stop the robot after this many milliseconds without a command.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=60_000))]
-    watchdog_ms: u64,
-    /// How the simulated robot and its sensor really are.
-    #[command(flatten)]
-    plant: PlantArgs,
-    /// Seed of the measurement noise.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// SCHED_FIFO priority of the loop thread (1..99; below the daemon's 80 by default).
-    #[arg(long, default_value_t = 79, value_parser = clap::value_parser!(u8).range(1..=99))]
-    priority: u8,
-    /// Pin the loop thread to this CPU.
-    #[arg(long)]
-    cpu: Option<usize>,
-    /// Skip memory locking, SCHED_FIFO and pinning.
-    #[arg(long)]
-    no_rt: bool,
-}
-
-fn run_sim(args: SimArgs) -> anyhow::Result<()> {
+fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
     use anyhow::Context;
-    let names = Names::new(&args.robot)?;
-    let options = args.plant.options(args.seed);
+    let names = Names::new(&args.shared.robot)?;
+    let options = args.plant.options();
     let mut plant = SimPlant::new(Box::new(options.model.build()), YoubotQ::zeros(), &options)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -89,11 +67,11 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     }
     let loop_opts = process::LoopOptions {
         names,
-        watchdog_ns: args.watchdog_ms * 1_000_000,
+        watchdog_ns: args.process.watchdog_ms * 1_000_000,
         rt: RtOptions {
-            disabled: args.no_rt,
-            priority: args.priority,
-            cpu: args.cpu,
+            disabled: args.shared.no_rt,
+            priority: args.process.plant_priority,
+            cpu: args.process.plant_cpu,
         },
     };
     let summary = std::thread::Builder::new()
@@ -102,14 +80,14 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         .context("starting the loop thread")?
         .join()
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
-    println!("jservo-plant: stopped");
-    println!("  commands applied        {}", summary.commands);
-    println!("  commands refused        {}", summary.refused);
-    println!("  watchdog stops          {}", summary.watchdog_trips);
-    println!("  joint clamps            {}", summary.clamped);
+    outln!("jservo-plant: stopped");
+    outln!("  commands applied        {}", summary.commands);
+    outln!("  commands refused        {}", summary.refused);
+    outln!("  watchdog stops          {}", summary.watchdog_trips);
+    outln!("  joint clamps            {}", summary.clamped);
     match summary.allocations {
-        Some((a, f)) => println!("  loop allocations        {a} allocs, {f} frees after warm-up"),
-        None => println!("  loop allocations        not measured (warm-up not finished)"),
+        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
+        None => outln!("  loop allocations        not measured (warm-up not finished)"),
     }
     Ok(())
 }
@@ -117,13 +95,21 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Sim(args) => match run_sim(args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("jservo-plant: error: {e:#}");
-                ExitCode::from(1)
+        Command::Sim(mut args) => {
+            if let Some(file) = args.shared.config.clone() {
+                let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
+                args = jservo_flags::config::parse_with_file("jservo-plant sim", &tail, &file)
+                    .unwrap_or_else(|e| e.exit());
             }
-        },
+            match run_sim(args) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("jservo-plant: error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         Command::Kinematics { model } => {
             let stdin = io::stdin().lock();
             let stdout = io::BufWriter::new(io::stdout().lock());

@@ -11,11 +11,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
-use jservo_plant::{Robot, YOUBOT_DOF};
+use jservo_model::{Robot, RobotState, YOUBOT_DOF};
 use jservo_wire::connect::{self, Connection};
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{
-    alloc_count, flags, mode, monotonic_ns, wait_readable, Command, Measurement, Names,
+    alloc_count, flags, monotonic_ns, wait_readable, Command, Measurement, Mode, Names,
 };
 use nalgebra::SVector;
 
@@ -52,7 +52,7 @@ pub struct LoopSummary {
 fn measurement<const N: usize>(
     seq: u64,
     cmd: &Command,
-    state: &jservo_plant::RobotState<N>,
+    state: &RobotState<N>,
     executed: &SVector<f64, N>,
     flag_bits: u32,
 ) -> Measurement {
@@ -156,10 +156,11 @@ pub fn run(
             }
             let period_ok = (100_000..=100_000_000).contains(&cmd.period_ns);
             let finite = cmd.omega.iter().all(|w| w.is_finite());
-            let omega = if cmd.mode == mode::RUN && period_ok && finite {
+            let run = cmd.mode() == Ok(Mode::Run);
+            let omega = if run && period_ok && finite {
                 SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
             } else {
-                if cmd.mode == mode::RUN {
+                if run {
                     summary.refused += 1;
                 }
                 SVector::zeros()

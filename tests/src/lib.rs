@@ -9,6 +9,16 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use jservo_wire::connect::{Connection, Reader};
+use jservo_wire::control::Status;
+use jservo_wire::Names;
+
+/// How long a test waits for a condition before it fails: generous, because these VMs stall
+/// for tens of milliseconds at a time and CI runs tests in parallel on two cores. A test that
+/// waits this long has found a bug, not a slow machine.
+pub const PATIENCE: Duration = Duration::from_secs(90);
 
 /// Path of one of the project's executables (`jservo`, `jservo-plant`, `jservod`).
 pub fn bin(name: &str) -> PathBuf {
@@ -33,7 +43,8 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// Runs `name args...` with `stdin` as its standard input and waits for it.
+/// Runs `name args...` with `stdin` as its standard input and waits for it (killing it and
+/// failing the test if it runs longer than [`PATIENCE`]: a hang is a bug).
 pub fn run(name: &str, args: &[&str], stdin: &str) -> Output {
     let mut child = Command::new(bin(name))
         .args(args)
@@ -42,13 +53,38 @@ pub fn run(name: &str, args: &[&str], stdin: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(stdin.as_bytes())
-        .expect("write stdin");
-    child.wait_with_output().expect("wait")
+    let mut input = child.stdin.take().expect("stdin");
+    let text = stdin.as_bytes().to_vec();
+    let feeder = std::thread::spawn(move || {
+        let _ = input.write_all(&text);
+    });
+    let read = |mut pipe: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            let _ = pipe.read_to_end(&mut buf);
+            buf
+        })
+    };
+    let out = read(Box::new(child.stdout.take().expect("stdout")));
+    let err = read(Box::new(child.stderr.take().expect("stderr")));
+    let until = Instant::now() + PATIENCE;
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            break s;
+        }
+        if Instant::now() >= until {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{name} {args:?} still running after {PATIENCE:?}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let _ = feeder.join();
+    Output {
+        status,
+        stdout: out.join().expect("stdout reader"),
+        stderr: err.join().expect("stderr reader"),
+    }
 }
 
 /// Standard output as text.
@@ -173,9 +209,9 @@ impl Proc {
         self.out.lock().unwrap().join("\n")
     }
 
-    /// Waits until a line of stdout or stderr contains `needle`. Panics after `secs`.
-    pub fn expect(&self, needle: &str, secs: f64) {
-        let until = std::time::Instant::now() + std::time::Duration::from_secs_f64(secs);
+    /// Waits until a line of stdout or stderr contains `needle` (at most [`PATIENCE`]).
+    pub fn expect(&self, needle: &str) {
+        let until = Instant::now() + PATIENCE;
         loop {
             let seen = self.out.lock().unwrap().iter().any(|l| l.contains(needle))
                 || self.err.lock().unwrap().iter().any(|l| l.contains(needle));
@@ -183,12 +219,12 @@ impl Proc {
                 return;
             }
             assert!(
-                std::time::Instant::now() < until,
-                "no `{needle}` within {secs} s.\nstdout:\n{}\nstderr:\n{}",
+                Instant::now() < until,
+                "no `{needle}` within {PATIENCE:?}.\nstdout:\n{}\nstderr:\n{}",
                 self.stdout(),
                 self.stderr()
             );
-            std::thread::sleep(std::time::Duration::from_millis(20));
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
 
@@ -198,23 +234,23 @@ impl Proc {
         unsafe { libc::kill(self.pid(), sig) };
     }
 
-    /// Waits for the exit (killing it after `secs`) and for its output to be read; returns the
-    /// exit code.
-    pub fn wait(&mut self, secs: f64) -> i32 {
-        let until = std::time::Instant::now() + std::time::Duration::from_secs_f64(secs);
+    /// Waits for the exit (killing it after [`PATIENCE`]) and for its output to be read;
+    /// returns the exit code.
+    pub fn wait(&mut self) -> i32 {
+        let until = Instant::now() + PATIENCE;
         let status = loop {
             if let Some(s) = self.child.try_wait().expect("try_wait") {
                 break s;
             }
-            if std::time::Instant::now() >= until {
+            if Instant::now() >= until {
                 let _ = self.child.kill();
                 panic!(
-                    "still running after {secs} s.\nstdout:\n{}\nstderr:\n{}",
+                    "still running after {PATIENCE:?}.\nstdout:\n{}\nstderr:\n{}",
                     self.stdout(),
                     self.stderr()
                 );
             }
-            std::thread::sleep(std::time::Duration::from_millis(20));
+            std::thread::sleep(Duration::from_millis(10));
         };
         for r in self.readers.drain(..) {
             let _ = r.join();
@@ -223,6 +259,12 @@ impl Proc {
         status
             .code()
             .unwrap_or_else(|| panic!("killed by a signal.\nstderr:\n{}", self.stderr()))
+    }
+
+    /// SIGINT, then wait for the exit; returns the exit code.
+    pub fn stop(&mut self) -> i32 {
+        self.signal(libc::SIGINT);
+        self.wait()
     }
 
     /// SIGKILL, and reap.
@@ -253,5 +295,65 @@ impl Drop for Proc {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+    }
+}
+
+/// A reader of one robot's status blackboard, as `jservo status` reads it.
+pub struct StatusReader {
+    conn: Connection,
+    names: Names,
+    reader: Option<Reader<Status>>,
+}
+
+impl StatusReader {
+    /// For `robot` (nothing is opened until the daemon has created its services).
+    pub fn new(robot: &str) -> StatusReader {
+        let names = Names::new(robot).expect("robot name");
+        let conn = Connection::new(&names, "test-status").expect("iceoryx2 node");
+        StatusReader {
+            conn,
+            names,
+            reader: None,
+        }
+    }
+
+    /// The newest status, if a daemon has published one.
+    pub fn get(&mut self) -> Option<Status> {
+        if self.reader.is_none() {
+            let bb = self.conn.open_blackboard(&self.names.status()).ok()??;
+            self.reader = self.conn.reader::<Status>(&bb, &self.names.status()).ok();
+        }
+        let st = self.reader.as_mut()?.rescan();
+        (st.steps > 0).then_some(st)
+    }
+
+    /// Polls until `cond` holds for a status newer than the call (at most [`PATIENCE`]); returns
+    /// that status. Panics with the last status seen and `what`.
+    pub fn wait(&mut self, what: &str, mut cond: impl FnMut(&Status) -> bool) -> Status {
+        let since = jservo_wire::monotonic_ns();
+        let until = Instant::now() + PATIENCE;
+        let mut last = None;
+        loop {
+            if let Some(st) = self.get() {
+                if st.time_ns > since && cond(&st) {
+                    return st;
+                }
+                last = Some(st);
+            }
+            assert!(
+                Instant::now() < until,
+                "waited {PATIENCE:?} for {what}; last status: {last:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// Polls `cond` every 10 ms until it holds (at most [`PATIENCE`]); panics with `what`.
+pub fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
+    let until = Instant::now() + PATIENCE;
+    while !cond() {
+        assert!(Instant::now() < until, "waited {PATIENCE:?} for {what}");
+        std::thread::sleep(Duration::from_millis(10));
     }
 }

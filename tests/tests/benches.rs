@@ -73,12 +73,20 @@ fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
         "== regulation",
         "== tracking",
         "== summary",
-        "final error",
-        "RMS error",
-        "rt allocations",
+        "error_m",
+        "steady_rms_error_m",
+        "rt allocations 0 allocs, 0 frees",
     ] {
         assert!(out.contains(want), "demo output lacks {want}:\n{out}");
     }
+    // One figure of each kind: no second error, RMS or step count from another source.
+    let summary = out.split("== summary").nth(1).unwrap();
+    assert_eq!(summary.matches("steps").count(), 1, "{summary}");
+    assert_eq!(
+        summary.matches("steady_rms_error_m").count(),
+        1,
+        "{summary}"
+    );
     // `down` ran: no daemon is left for the robot.
     let s = run("jservo", &["status", "--robot", &r], "");
     assert_eq!(code(&s), 3, "{}", stderr(&s));

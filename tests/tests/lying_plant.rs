@@ -2,9 +2,9 @@
 //! contract) and feeds the real `jservod` non-finite and impossible measurements. The daemon
 //! must reject each one, keep running, and stop cleanly.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use jservo_tests::{robot, Proc};
+use jservo_tests::{robot, wait_until, Proc};
 use jservo_wire::connect::Connection;
 use jservo_wire::{Command, Measurement, Names};
 
@@ -12,7 +12,7 @@ use jservo_wire::{Command, Measurement, Names};
 fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
     let r = robot("liar");
     let mut d = Proc::spawn("jservod", &["--robot", &r, "--no-rt"]);
-    d.expect("waiting for the plant", 10.0);
+    d.expect("waiting for the plant");
 
     let names = Names::new(&r).unwrap();
     let conn = Connection::new(&names, "fake-plant").unwrap();
@@ -25,13 +25,12 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
         .unwrap();
     let mut commands = conn.reader::<Command>(&cmd_bb, &names.command()).unwrap();
 
-    // Answer every command for 1.5 s with a still robot at home, except for three lies.
+    // Answer 700 commands with a still robot at home, lying four times.
     let mut m = Measurement::NONE;
     m.tip = [0.143, 0.0, 0.648];
     let mut last = (0, 0);
-    let start = Instant::now();
     let mut answered = 0u64;
-    while start.elapsed() < Duration::from_millis(1500) {
+    wait_until("700 commands answered", || {
         let c = commands.rescan();
         if c.seq != 0 && (c.epoch, c.seq) != last {
             last = (c.epoch, c.seq);
@@ -50,16 +49,14 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
             writer.update_with_copy(sent);
         }
         std::thread::sleep(Duration::from_micros(200));
-    }
-    assert!(answered > 700, "the daemon sent only {answered} commands");
-    d.expect("plant connected", 1.0);
-    d.expect("measurement rejected", 1.0);
+        answered >= 700
+    });
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+    // Everything the loop reported is printed by the time it has stopped.
+    assert!(d.stderr().contains("plant connected"), "{}", d.stderr());
     assert_eq!(d.stderr().matches("NotFinite").count(), 2, "{}", d.stderr());
     assert!(d.stderr().contains("Jump"), "{}", d.stderr());
     assert!(d.stderr().contains("FutureCommand"), "{}", d.stderr());
-
-    d.signal(libc::SIGINT);
-    assert_eq!(d.wait(10.0), 0, "{}", d.stderr());
     assert_eq!(d.summary_value("rejected measurements"), 4.0);
     assert_eq!(d.summary_value("estimator resets"), 0.0);
     // The robot was told to hold still at the end, and nothing non-finite reached a command.

@@ -14,7 +14,7 @@ fn regulation_reaches_the_target_for_stkf_kf_and_model() {
     for est in ["stkf", "kf", "model"] {
         let v = sim_json(&["--estimator", est]);
         assert_eq!(v["diverged"], false, "{est}");
-        let e = num(&v, "final_error_m");
+        let e = num(&v, "error_m");
         assert!(e < 1e-4, "{est}: final error {e}");
         assert!(
             v["time_to_1mm_s"].as_f64().is_some(),
@@ -29,7 +29,9 @@ fn regulation_reaches_the_target_for_stkf_kf_and_model() {
 fn json_has_every_documented_key() {
     let v = sim_json(&["--duration", "0.5"]);
     for key in [
-        "final_error_m",
+        "error_m",
+        "steady_rms_error_m",
+        "settle_s",
         "time_to_1mm_s",
         "rms_error_after_1s_m",
         "max_error_after_1s_m",
@@ -110,10 +112,7 @@ fn an_uncalibrated_sensor_defeats_the_model_but_not_the_stkf() {
         model["diverged"], true,
         "a 100° frame error should defeat the model"
     );
-    let reg = median_over_seeds(
-        &[&yaw[..], &["--estimator", "stkf"]].concat(),
-        "final_error_m",
-    );
+    let reg = median_over_seeds(&[&yaw[..], &["--estimator", "stkf"]].concat(), "error_m");
     assert!(
         reg < 1e-3,
         "stkf regulation with a 100° sensor frame: median final error {reg}"
@@ -144,7 +143,7 @@ fn same_seed_same_run() {
     let b = sim_json(&args);
     assert_eq!(a, b);
     let c = sim_json(&["--noise-m", "1e-5", "--seed", "8", "--duration", "2"]);
-    assert_ne!(a["final_error_m"], c["final_error_m"]);
+    assert_ne!(a["error_m"], c["error_m"]);
 }
 
 #[test]

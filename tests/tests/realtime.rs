@@ -1,21 +1,28 @@
 //! The real-time loop: the real `jservod` and `jservo-plant sim` processes over real iceoryx2
-//! shared memory, each test under its own robot name. Tests assert behaviour and counts, never a
-//! latency (these VMs stall for milliseconds).
+//! shared memory, each test under its own robot name. Tests wait for conditions in the status
+//! (never for a fixed time) and assert behaviour and counts, never a latency: these VMs stall
+//! for milliseconds.
 
-use jservo_tests::{robot, scratch, Proc};
+use jservo_core::supervisor::LoopState;
+use jservo_tests::{robot, scratch, Proc, StatusReader};
 
 /// Kp 2 instead of the paper's 0.7 so that 1 mm is reached in ~3.6 s instead of ~10 s.
 const FAST: [&str; 4] = ["--goto", "1,0.75,0.25", "--kp", "2"];
 
 fn plant(robot: &str) -> Proc {
     let p = Proc::spawn("jservo-plant", &["sim", "--robot", robot]);
-    p.expect("ready, waiting for commands", 10.0);
+    p.expect("ready, waiting for commands");
     p
 }
 
-fn stop(p: &mut Proc) -> i32 {
-    p.signal(libc::SIGINT);
-    p.wait(10.0)
+fn daemon(robot: &str, extra: &[&str]) -> Proc {
+    let d = Proc::spawn("jservod", &[&["--robot", robot][..], extra].concat());
+    d.expect("waiting for the plant");
+    d
+}
+
+fn running(st: &jservo_wire::control::Status) -> bool {
+    st.state() == Ok(LoopState::Running)
 }
 
 #[test]
@@ -23,26 +30,20 @@ fn regulation_over_shared_memory_reaches_the_target() {
     let r = robot("reg");
     let dir = scratch("hgrm");
     let hgrm = dir.to_str().unwrap();
-    let mut d = Proc::spawn(
-        "jservod",
-        &[
-            &["--robot", &r, "--duration", "7", "--hgrm-dir", hgrm][..],
-            &FAST,
-        ]
-        .concat(),
-    );
-    d.expect("waiting for the plant", 10.0);
+    let mut d = daemon(&r, &[&["--hgrm-dir", hgrm][..], &FAST].concat());
     let mut p = plant(&r);
-    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
+    let mut status = StatusReader::new(&r);
+    status.wait("the tip within 1 mm", |st| running(st) && st.error_m < 1e-3);
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
     let err = d.summary_value("final error");
     assert!(err < 1e-3, "final error {err} m\n{}", d.stdout());
     assert_eq!(d.summary_value("estimator resets"), 0.0);
-    assert!(d.summary_value("estimator updates") > 3000.0);
+    assert!(d.summary_value("estimator updates") > 1000.0);
     assert!(d.stdout().contains("the last command was a hold"));
     // The plant's watchdog notices that the daemon stopped commanding.
-    p.expect("watchdog: no command", 5.0);
-    assert_eq!(stop(&mut p), 0, "{}", p.stderr());
-    assert!(p.summary_value("  commands applied") > 3000.0);
+    p.expect("watchdog: no command");
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+    assert!(p.summary_value("  commands applied") > 1000.0);
 
     // The summary table and the .hgrm files.
     let out = d.stdout();
@@ -91,34 +92,21 @@ fn regulation_over_shared_memory_reaches_the_target() {
 #[test]
 fn the_control_thread_does_not_allocate_over_10000_moving_steps() {
     let r = robot("alloc");
-    // Tracking keeps the robot moving and the estimator updating; 2 kHz for 6.5 s gives
-    // ~13,000 steps, of which >= 10,000 after warm-up.
-    let mut d = Proc::spawn(
-        "jservod",
-        &[
-            "--robot",
-            &r,
-            "--track",
-            "paper",
-            "--rate",
-            "2000",
-            "--duration",
-            "6.5",
-        ],
-    );
-    d.expect("waiting for the plant", 10.0);
+    // Tracking keeps the robot moving and the estimator updating; 2 kHz.
+    let mut d = daemon(&r, &["--track", "paper", "--rate", "2000"]);
     let mut p = plant(&r);
-    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
-    let steps = d.summary_value("steps");
+    let mut status = StatusReader::new(&r);
+    // Warm-up is 500 steps: 10,500 updates leave >= 10,000 counted moving steps.
+    status.wait("10,500 estimator updates", |st| st.updates >= 10_500);
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
     let updates = d.summary_value("estimator updates");
-    assert!(steps >= 10_500.0, "only {steps} steps");
-    assert!(updates >= 10_000.0, "only {updates} estimator updates");
+    assert!(updates >= 10_500.0, "only {updates} estimator updates");
     let out = d.stdout();
     assert!(
         out.contains("rt allocations        0 allocs, 0 frees after warm-up"),
         "{out}"
     );
-    assert_eq!(stop(&mut p), 0);
+    assert_eq!(p.stop(), 0);
     assert!(
         p.stdout()
             .contains("loop allocations        0 allocs, 0 frees after warm-up"),
@@ -130,77 +118,103 @@ fn the_control_thread_does_not_allocate_over_10000_moving_steps() {
 #[test]
 fn killing_the_plant_gives_plant_lost_and_a_new_plant_converges() {
     let r = robot("kp");
-    let mut d = Proc::spawn("jservod", &[&["--robot", &r][..], &FAST].concat());
-    d.expect("waiting for the plant", 10.0);
+    let mut d = daemon(&r, &FAST);
     let mut p1 = plant(&r);
-    d.expect("plant connected", 10.0);
-    std::thread::sleep(std::time::Duration::from_millis(800));
+    let mut status = StatusReader::new(&r);
+    status.wait("the robot moving", |st| running(st) && st.updates > 500);
     p1.kill9();
-    d.expect("plant-lost", 10.0);
-    // The daemon keeps running without a plant.
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    status.wait("plant-lost", |st| st.state() == Ok(LoopState::PlantLost));
+    // The daemon keeps stepping without a plant.
+    let lost = status.get().unwrap().steps;
+    status.wait("steps without a plant", |st| st.steps > lost + 100);
     let mut p2 = plant(&r);
-    d.expect("plant back", 10.0);
-    std::thread::sleep(std::time::Duration::from_secs(6));
-    assert_eq!(stop(&mut d), 0, "{}", d.stderr());
+    d.expect("plant back");
+    status.wait("the tip within 1 mm under the new plant", |st| {
+        running(st) && st.error_m < 1e-3
+    });
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
     let err = d.summary_value("final error");
-    assert!(
-        err < 1e-3,
-        "final error {err} after the new plant\n{}",
-        d.stdout()
-    );
+    assert!(err < 1e-3, "final error {err}\n{}", d.stdout());
     assert_eq!(d.summary_value("plant losses"), 1.0);
     assert!(d.summary_value("missed measurements") >= 20.0);
-    // Steps with a connected plant stay allocation-free; the reconnection itself is booked apart.
+    // Steps with a connected plant stay allocation-free; the reconnection is booked apart.
     assert!(
         d.stdout()
             .contains("rt allocations        0 allocs, 0 frees after warm-up"),
         "{}",
         d.stdout()
     );
-    assert_eq!(stop(&mut p2), 0);
+    assert_eq!(p2.stop(), 0);
 }
 
 #[test]
 fn killing_the_daemon_trips_the_watchdog_and_a_new_daemon_takes_over() {
     let r = robot("kd");
     let mut p = plant(&r);
-    let mut d1 = Proc::spawn("jservod", &[&["--robot", &r][..], &FAST].concat());
-    d1.expect("plant connected", 10.0);
-    std::thread::sleep(std::time::Duration::from_millis(800));
+    let mut d1 = daemon(&r, &FAST);
+    d1.expect("plant connected");
+    let mut status = StatusReader::new(&r);
+    status.wait("the robot moving", |st| running(st) && st.updates > 500);
     d1.kill9();
-    p.expect("watchdog: no command", 5.0);
-    let mut d2 = Proc::spawn(
-        "jservod",
-        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
-    );
-    assert_eq!(d2.wait(30.0), 0, "{}", d2.stderr());
-    assert!(d2.stderr().contains("plant connected"), "{}", d2.stderr());
+    p.expect("watchdog: no command");
+    let mut d2 = daemon(&r, &FAST);
+    d2.expect("plant connected");
+    status.wait("the tip within 1 mm under the new daemon", |st| {
+        running(st) && st.error_m < 1e-3
+    });
+    assert_eq!(d2.stop(), 0, "{}", d2.stderr());
     let err = d2.summary_value("final error");
-    assert!(
-        err < 1e-3,
-        "final error {err} under the new daemon\n{}",
-        d2.stdout()
-    );
-    p.expect("commands resumed", 1.0);
-    assert_eq!(stop(&mut p), 0);
+    assert!(err < 1e-3, "final error {err}\n{}", d2.stdout());
+    p.expect("commands resumed");
+    assert_eq!(p.stop(), 0);
     assert!(p.summary_value("  watchdog stops") >= 1.0);
+}
+
+/// Either side can be `kill -9`ed and restarted any number of times while the other runs:
+/// iceoryx2 keeps a killed writer's blackboard entry blocked, which once limited restarts to 8.
+#[test]
+fn thirty_kill_9_restarts_of_each_side_alternating() {
+    let r = robot("restarts");
+    // Tracking keeps the robot moving, so every new pair of processes learns from the start.
+    let track = ["--track", "paper"];
+    let mut d = daemon(&r, &track);
+    let mut p = plant(&r);
+    let mut status = StatusReader::new(&r);
+    for round in 0..30 {
+        // The plant: the daemon keeps running and learns from the new one.
+        let before = status.wait("a plant answering", |st| running(st) && st.updates > 100);
+        p.kill9();
+        p = plant(&r);
+        status.wait(
+            &format!("round {round}: the restarted plant answering"),
+            |st| running(st) && st.updates > before.updates + 100,
+        );
+        // The daemon: the plant keeps running and follows the new one.
+        d.kill9();
+        d = daemon(&r, &track);
+        d.expect("plant connected");
+        status.wait(&format!("round {round}: the new daemon learning"), |st| {
+            st.epoch != before.epoch && running(st) && st.updates > 100
+        });
+    }
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+    assert!(d.summary_value("estimator updates") > 100.0);
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
 }
 
 #[test]
 fn a_second_daemon_for_the_same_robot_is_refused() {
     let r = robot("two");
-    let mut d1 = Proc::spawn("jservod", &["--robot", &r]);
-    d1.expect("waiting for the plant", 10.0);
+    let mut d1 = daemon(&r, &[]);
     let mut d2 = Proc::spawn("jservod", &["--robot", &r]);
-    assert_eq!(d2.wait(10.0), 1);
+    assert_eq!(d2.wait(), 1);
     assert!(
         d2.stderr().contains("another jservod is already running"),
         "{}",
         d2.stderr()
     );
     // The first one is unharmed and stops cleanly (it never saw a plant).
-    assert_eq!(stop(&mut d1), 0, "{}", d1.stderr());
+    assert_eq!(d1.stop(), 0, "{}", d1.stderr());
     assert!(d1
         .stdout()
         .contains("final state           waiting-for-plant"));
@@ -218,14 +232,12 @@ fn without_rt_privileges_both_run_and_say_what_was_refused() {
         &[]
     };
     let r = robot("norts");
-    let mut d = Proc::spawn_with(
-        prefix,
-        "jservod",
-        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
-    );
-    d.expect("waiting for the plant", 10.0);
+    let mut d = Proc::spawn_with(prefix, "jservod", &[&["--robot", &r][..], &FAST].concat());
+    d.expect("waiting for the plant");
     let mut p = Proc::spawn_with(prefix, "jservo-plant", &["sim", "--robot", &r]);
-    assert_eq!(d.wait(30.0), 0, "{}", d.stderr());
+    let mut status = StatusReader::new(&r);
+    status.wait("the tip within 1 mm", |st| running(st) && st.error_m < 1e-3);
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
     let err = d.stderr();
     assert!(
         err.contains("warning: SCHED_FIFO priority 80 refused"),
@@ -243,14 +255,15 @@ fn without_rt_privileges_both_run_and_say_what_was_refused() {
         "{}",
         p.stderr()
     );
-    assert_eq!(stop(&mut p), 0);
+    assert_eq!(p.stop(), 0);
 }
 
 #[test]
 fn no_rt_asks_for_nothing_and_a_plantless_daemon_stops_cleanly() {
     let r = robot("nort");
-    let mut d = Proc::spawn("jservod", &["--robot", &r, "--no-rt", "--duration", "1"]);
-    assert_eq!(d.wait(10.0), 0, "{}", d.stderr());
+    let mut d = daemon(&r, &["--no-rt"]);
+    StatusReader::new(&r).wait("600 steps", |st| st.steps > 600);
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
     assert!(!d.stderr().contains("warning"), "{}", d.stderr());
     let out = d.stdout();
     assert!(
@@ -258,26 +271,37 @@ fn no_rt_asks_for_nothing_and_a_plantless_daemon_stops_cleanly() {
         "{out}"
     );
     assert!(out.contains("not measured (warm-up not reached)"), "{out}");
-    assert!(d.summary_value("steps") > 500.0);
+    assert!(d.summary_value("steps") > 600.0);
 }
 
 #[test]
 fn after_both_are_killed_a_fresh_pair_starts_over_the_stale_resources() {
     let r = robot("both");
-    let mut d1 = Proc::spawn("jservod", &["--robot", &r]);
-    d1.expect("waiting for the plant", 10.0);
+    let mut d1 = daemon(&r, &[]);
     let mut p1 = plant(&r);
-    d1.expect("plant connected", 10.0);
+    d1.expect("plant connected");
     d1.kill9();
     p1.kill9();
     // Nothing of the old pair is alive; its shared memory is left behind.
-    let mut d2 = Proc::spawn(
-        "jservod",
-        &[&["--robot", &r, "--duration", "6"][..], &FAST].concat(),
-    );
-    d2.expect("waiting for the plant", 10.0);
+    let mut d2 = daemon(&r, &FAST);
     let mut p2 = plant(&r);
-    assert_eq!(d2.wait(30.0), 0, "{}", d2.stderr());
+    StatusReader::new(&r).wait("the tip within 1 mm", |st| running(st) && st.error_m < 1e-3);
+    assert_eq!(d2.stop(), 0, "{}", d2.stderr());
     assert!(d2.summary_value("final error") < 1e-3, "{}", d2.stdout());
-    assert_eq!(stop(&mut p2), 0);
+    assert_eq!(p2.stop(), 0);
+}
+
+#[test]
+fn status_carries_the_joints_the_plant_measured() {
+    let r = robot("joints");
+    let mut d = daemon(&r, &FAST);
+    let mut p = plant(&r);
+    let st = StatusReader::new(&r).wait("the arm moving", |st| {
+        running(st) && st.qdot.iter().any(|v| *v != 0.0)
+    });
+    // The paper's model: the base moves towards the target (q = [x, y, phi, q1..q5]).
+    assert!(st.q[0] > 0.0 && st.q[1] > 0.0, "{:?}", st.q);
+    assert!(st.q.iter().chain(&st.qdot).all(|v| v.is_finite()));
+    assert_eq!(d.stop(), 0);
+    assert_eq!(p.stop(), 0);
 }

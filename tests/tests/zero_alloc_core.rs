@@ -1,136 +1,203 @@
-//! Zero heap allocations per step in the core: every estimator, the controller, and the simulated
-//! plant, counted by a global allocator over thousands of steps after warm-up.
+//! Zero heap allocations per step in the core: the control loop's state machine (validation,
+//! every estimator, the controller, operators' changes) and the simulated plant, counted by the
+//! counting allocator the binaries install, over 10,000 steps after warm-up.
 //!
-//! Only allocations made on the measuring thread while it is armed are counted, in thread-local
-//! counters, so neither the harness's threads nor the other test running in parallel can
-//! disturb the count.
+//! The allocator counts only on threads that armed it, so neither the harness's threads nor
+//! the other test running in parallel can disturb the count.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 
-use jservo_daemon::controller::ControllerConfig;
-use jservo_daemon::estimator::{EstimatorKind, EstimatorSetup, KalmanConfig};
-use jservo_daemon::servo::{Servo, ServoInput};
-use jservo_daemon::trajectory::Trajectory;
-use jservo_plant::{Kinematics, PlantOptions, SimPlant, Youbot, YoubotQ};
-
-struct Counting;
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-    static FREES: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count(cell: &'static std::thread::LocalKey<Cell<u64>>) {
-    if ARMED.with(|a| a.get()) {
-        cell.with(|c| c.set(c.get() + 1));
-    }
-}
-
-fn counted() -> (u64, u64) {
-    (ALLOCS.with(|c| c.get()), FREES.with(|c| c.get()))
-}
-
-fn reset() {
-    ALLOCS.with(|c| c.set(0));
-    FREES.with(|c| c.set(0));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count(&ALLOCS);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        count(&FREES);
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        count(&ALLOCS);
-        unsafe { System.realloc(ptr, layout, size) }
-    }
-}
+use jservo_core::controller::ControllerConfig;
+use jservo_core::estimator::{EstimatorKind, EstimatorSetup, KalmanConfig};
+use jservo_core::servo::Servo;
+use jservo_core::supervisor::{
+    Change, ControlMsg, Goal, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
+};
+use jservo_core::trajectory::Trajectory;
+use jservo_model::{Kinematics, PlantOptions, SimPlant, Youbot, YoubotQ, YOUBOT_DOF};
+use jservo_wire::alloc_count::{self, CountingAlloc};
+use nalgebra::{SVector, Vector3};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
-#[test]
-fn every_estimator_step_is_allocation_free() {
-    let ts = 1e-3;
-    for kind in EstimatorKind::ALL {
-        let nominal: Arc<dyn Kinematics<8>> = Arc::new(Youbot::paper());
+const PERIOD: u64 = 1_000_000;
+
+/// Allocations and frees made by `f` on this thread.
+fn counted(f: impl FnOnce()) -> (u64, u64) {
+    let before = alloc_count::counts();
+    alloc_count::arm(true);
+    f();
+    alloc_count::arm(false);
+    let after = alloc_count::counts();
+    (after.0 - before.0, after.1 - before.1)
+}
+
+struct Loop {
+    sup: Supervisor<YOUBOT_DOF>,
+    plant: SimPlant<YOUBOT_DOF>,
+    now: u64,
+    seq: u64,
+    last: Option<StepOutput<YOUBOT_DOF>>,
+}
+
+impl Loop {
+    fn new(kind: EstimatorKind) -> Loop {
+        let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
         let setup = EstimatorSetup {
             kalman: KalmanConfig::default(),
             broyden_gain: 1.0,
             nominal: Arc::clone(&nominal),
-            ts,
+            ts: PERIOD as f64 * 1e-9,
         };
         let mut controller = ControllerConfig::new(1.75, 5.0);
         controller.feedforward = true;
-        let mut servo = Servo::new(kind, setup, controller, nominal.jacobian(&YoubotQ::zeros()));
+        let servo = Servo::new(kind, setup, controller, nominal.jacobian(&YoubotQ::zeros()));
+        let cfg = SupervisorConfig {
+            period_ns: PERIOD,
+            lost_after: 20,
+            max_tip_speed: 20.0,
+            settle_s: 3.0,
+        };
         let options = PlantOptions {
             noise_m: 1e-5,
             sensor_yaw_deg: 30.0,
             delay_steps: 1,
             ..PlantOptions::default()
         };
-        let mut plant =
-            SimPlant::new(Box::new(Youbot::paper()), YoubotQ::zeros(), &options).unwrap();
-        let path = Trajectory::PAPER;
-        let mut executed = YoubotQ::zeros();
-        let mut updates = 0;
-        let mut step = |k: u64, executed: &mut YoubotQ| {
-            let sp = path.sample(k as f64 * ts);
-            let out = servo.step(
-                &ServoInput {
-                    tip: plant.measure(),
-                    q: *plant.q(),
-                    executed: *executed,
-                    target: sp.position,
-                    target_velocity: sp.velocity,
-                },
-                ts,
-            );
-            *executed = plant.apply(&out.control.omega, ts).executed;
-            out.outcome
-        };
-        for k in 0..500 {
-            step(k, &mut executed);
+        Loop {
+            sup: Supervisor::new(cfg, servo, nominal, Goal::Track(Trajectory::PAPER), 9, 0),
+            plant: SimPlant::new(Box::new(Youbot::paper()), YoubotQ::zeros(), &options).unwrap(),
+            now: 0,
+            seq: 0,
+            last: None,
         }
-        reset();
-        ARMED.with(|a| a.set(true));
-        for k in 500..10_500 {
-            if step(k, &mut executed) == jservo_daemon::estimator::Outcome::Updated {
-                updates += 1;
+    }
+
+    /// The plant applies the last command, answers, and the loop steps on it with `changes`.
+    fn step(&mut self, changes: &[ControlMsg]) {
+        let (cmd_seq, executed) = match self.last {
+            Some(out) => {
+                let c = out.command;
+                let w = if c.mode == Mode::Run {
+                    SVector::from(c.omega)
+                } else {
+                    SVector::zeros()
+                };
+                let applied = self.plant.apply(&w, PERIOD as f64 * 1e-9);
+                let mut e = [0.0; YOUBOT_DOF];
+                e.copy_from_slice(applied.executed.as_slice());
+                (c.seq, e)
             }
+            None => (0, [0.0; YOUBOT_DOF]),
+        };
+        self.seq += 1;
+        let mut q = [0.0; YOUBOT_DOF];
+        q.copy_from_slice(self.plant.q().as_slice());
+        let reading = Reading {
+            epoch: 1,
+            seq: self.seq,
+            cmd_epoch: if cmd_seq == 0 { 0 } else { 9 },
+            cmd_seq,
+            tip: self.plant.measure().into(),
+            q,
+            executed,
+            watchdog: false,
+        };
+        self.now = self.sup.deadline();
+        let out = self
+            .sup
+            .step(self.now, Some(&reading), changes.iter().copied(), |_| {});
+        self.sup.finish(self.now + 1000);
+        std::hint::black_box(self.sup.status());
+        self.last = Some(out);
+    }
+}
+
+#[test]
+fn every_estimator_step_is_allocation_free() {
+    for kind in EstimatorKind::ALL {
+        let mut l = Loop::new(kind);
+        for _ in 0..500 {
+            l.step(&[]);
         }
-        ARMED.with(|a| a.set(false));
-        let (allocs, frees) = counted();
+        let updates = l.sup.counters().updates;
+        let (allocs, frees) = counted(|| {
+            for _ in 0..10_000 {
+                l.step(&[]);
+            }
+        });
         assert_eq!(
             (allocs, frees),
             (0, 0),
             "{kind}: allocations in 10,000 steps"
         );
+        let updates = l.sup.counters().updates - updates;
         assert!(
             updates > 9_000,
             "{kind}: only {updates} updates: the test must exercise them"
         );
-        // Switching estimator is allocation-free too (it happens on the control thread).
-        ARMED.with(|a| a.set(true));
-        servo.switch_estimator(EstimatorKind::Kf);
-        servo.switch_estimator(kind);
-        ARMED.with(|a| a.set(false));
-        assert_eq!(counted().0, 0, "{kind}: switch allocated");
+        // Operators' changes are applied on the control thread: allocation-free too.
+        let changes = [
+            ControlMsg {
+                id: 1,
+                change: Change::Estimator(EstimatorKind::Kf),
+            },
+            ControlMsg {
+                id: 2,
+                change: Change::Estimator(kind),
+            },
+            ControlMsg {
+                id: 3,
+                change: Change::Gains(Vector3::new(1.0, 2.0, 3.0)),
+            },
+            ControlMsg {
+                id: 4,
+                change: Change::Goto(Vector3::new(0.5, 0.2, 0.3)),
+            },
+            ControlMsg {
+                id: 5,
+                change: Change::ResetEstimator,
+            },
+            ControlMsg {
+                id: 6,
+                change: Change::Track(Trajectory::PAPER),
+            },
+            ControlMsg {
+                id: 7,
+                change: Change::Hold,
+            },
+            ControlMsg {
+                id: 8,
+                change: Change::Feedforward(false),
+            },
+        ];
+        let (allocs, _) = counted(|| l.step(&changes));
+        assert_eq!(allocs, 0, "{kind}: applying changes allocated");
+        // Missed readings, a lost plant and its return: the rules' other paths.
+        let (allocs, _) = counted(|| {
+            for _ in 0..30 {
+                let now = l.sup.deadline();
+                l.sup.step(now, None, [], |_| {});
+                l.sup.finish(now + 1000);
+            }
+            l.last = None;
+            for _ in 0..100 {
+                l.step(&[]);
+            }
+        });
+        assert_eq!(allocs, 0, "{kind}: loss and recovery allocated");
     }
 }
 
 #[test]
 fn the_counter_sees_an_allocation() {
-    reset();
-    ARMED.with(|a| a.set(true));
-    let v: Vec<u8> = std::hint::black_box(Vec::with_capacity(16));
-    ARMED.with(|a| a.set(false));
-    drop(v);
-    assert!(counted().0 >= 1, "the counting allocator must count");
+    let (allocs, frees) = counted(|| {
+        let v: Vec<u8> = std::hint::black_box(Vec::with_capacity(16));
+        drop(v);
+    });
+    assert!(
+        allocs >= 1 && frees >= 1,
+        "the counting allocator must count"
+    );
 }

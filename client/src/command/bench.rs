@@ -6,12 +6,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
-use jservo_daemon::controller::{control, ControllerConfig};
-use jservo_daemon::estimator::dense::DenseKalman;
-use jservo_daemon::estimator::{
+use jservo_core::controller::{control, ControllerConfig};
+use jservo_core::estimator::dense::DenseKalman;
+use jservo_core::estimator::{
     Estimator, EstimatorKind, EstimatorSetup, KalmanConfig, Observation, Variant,
 };
-use jservo_plant::{Kinematics, Youbot, YOUBOT_DOF};
+use jservo_model::{Kinematics, Youbot, YOUBOT_DOF};
+use jservo_wire::outln;
 use nalgebra::{SMatrix, SVector, Vector3};
 use serde_json::json;
 
@@ -118,7 +119,7 @@ fn dense<const N: usize, const M: usize>(steps: u64) -> f64 {
 }
 
 /// A planar chain of N unit links, so `model` can be timed at any joint count.
-struct Planar<const N: usize>([&'static str; N], [jservo_plant::JointLimit; N]);
+struct Planar<const N: usize>([&'static str; N], [jservo_model::JointLimit; N]);
 
 impl<const N: usize> Kinematics<N> for Planar<N> {
     fn name(&self) -> &'static str {
@@ -127,7 +128,7 @@ impl<const N: usize> Kinematics<N> for Planar<N> {
     fn joint_names(&self) -> &[&'static str; N] {
         &self.0
     }
-    fn limits(&self) -> &[jservo_plant::JointLimit; N] {
+    fn limits(&self) -> &[jservo_model::JointLimit; N] {
         &self.1
     }
     fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64> {
@@ -155,7 +156,7 @@ impl<const N: usize> Kinematics<N> for Planar<N> {
 }
 
 fn planar<const N: usize>() -> Arc<dyn Kinematics<N>> {
-    Arc::new(Planar(["joint"; N], [jservo_plant::JointLimit::FREE; N]))
+    Arc::new(Planar(["joint"; N], [jservo_model::JointLimit::FREE; N]))
 }
 
 /// Runs `jservo bench step`; returns the exit code.
@@ -199,29 +200,32 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
                 "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
             })).collect::<Vec<_>>(),
         });
-        println!("{out}");
+        outln!("{out}");
         return Ok(exit::OK);
     }
-    println!("One step = estimator update + controller (DLS pseudo-inverse, rate limits).");
-    println!(
+    outln!("One step = estimator update + controller (DLS pseudo-inverse, rate limits).");
+    outln!(
         "Median of {BATCHES} batches of {steps} steps; absolute figures vary with the machine.\n"
     );
-    println!("{:<22} {:>10}", "estimator (8 DOF)", "ns/step");
+    outln!("{:<22} {:>10}", "estimator (8 DOF)", "ns/step");
     for (kind, ns) in &at8 {
-        println!("{kind:<22} {ns:>10.0}");
+        outln!("{kind:<22} {ns:>10.0}");
     }
-    println!(
+    outln!(
         "{:<22} {:>10.0}   ({:.1}x the block-structured stkf)",
         "dense 24-state stkf",
         dense8,
         dense8 / stkf8
     );
-    println!(
+    outln!(
         "\n{:<8} {:>12} {:>12} {:>8}",
-        "joints", "stkf ns", "dense ns", "ratio"
+        "joints",
+        "stkf ns",
+        "dense ns",
+        "ratio"
     );
     for (n, s, d) in scaling {
-        println!("{n:<8} {s:>12.0} {d:>12.0} {:>8.1}", d / s);
+        outln!("{n:<8} {s:>12.0} {d:>12.0} {:>8.1}", d / s);
     }
     Ok(exit::OK)
 }
@@ -232,7 +236,7 @@ mod tests {
 
     #[test]
     fn planar_jacobian_matches_differences() {
-        let m = Planar::<4>(["j"; 4], [jservo_plant::JointLimit::FREE; 4]);
+        let m = Planar::<4>(["j"; 4], [jservo_model::JointLimit::FREE; 4]);
         let q = SVector::<f64, 4>::new(0.3, -0.2, 0.5, 0.1);
         let j = m.jacobian(&q);
         for c in 0..4 {

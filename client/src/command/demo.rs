@@ -1,16 +1,23 @@
 //! `jservo demo`: `up`, the paper's regulation in real time with a progress display, then its
 //! tracking scenario, a summary, and `down`. The real daemon and plant processes over shared
-//! memory, driven through the same control requests an operator would send.
+//! memory, driven through the same control requests an operator would send. Ctrl-C stops both
+//! processes before the demo exits.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use jservo_wire::control::{code, kind, ControlRequest, Status};
+use jservo_core::defaults;
+use jservo_flags::config::defaults_of;
+use jservo_wire::control::{ControlRequest, RequestKind, Status};
+use jservo_wire::outln;
+use serde_json::Value;
 
-use crate::cli::{exit, DemoArgs, PlantArgs, UpArgs};
+use crate::cli::{exit, DemoArgs, UpArgs};
 use crate::command::link::Link;
-use crate::command::updown;
+use crate::command::{updown, Exit};
 
 /// `jservod` or `jservo-plant`, found next to the running `jservo`.
 pub fn sibling(name: &str) -> Result<PathBuf> {
@@ -31,24 +38,30 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
 
 fn send(link: &Link, req: ControlRequest) -> Result<()> {
     let r = link.request(req)?;
-    if r.code != code::ACCEPTED {
+    if !r.accepted() {
         bail!("the daemon refused a demo step: {}", r.message());
     }
     Ok(())
 }
 
 /// Watches the status for `secs`, printing the error once a second; returns the last status.
-fn phase(link: &Link, secs: f64) -> Result<Status> {
+fn phase(link: &Link, secs: f64, interrupted: &AtomicBool) -> Result<Status> {
     let start = Instant::now();
     let mut next = 0.0;
     let mut st = link.status()?;
     while start.elapsed().as_secs_f64() < secs {
+        if interrupted.load(Ordering::Relaxed) {
+            bail!(Exit::new(
+                exit::INTERRUPTED,
+                "interrupted: daemon and plant stopped"
+            ));
+        }
         st = link.status()?;
         let t = start.elapsed().as_secs_f64();
         if t >= next {
             next += 1.0;
             let bar = ((st.error_m.max(1e-6).log10() + 6.0) * 6.0).clamp(0.0, 48.0) as usize;
-            println!(
+            outln!(
                 "  t = {t:5.1} s  {:<10} error {:.3e} m  {}",
                 st.state_name(),
                 st.error_m,
@@ -60,78 +73,116 @@ fn phase(link: &Link, secs: f64) -> Result<Status> {
     Ok(st)
 }
 
+/// The demo's settings: `jservo up`'s defaults, the paper's regulation gain, a summary file.
+fn up_args(args: &DemoArgs) -> UpArgs {
+    let mut up: UpArgs = defaults_of();
+    up.shared.robot = args.robot.clone();
+    up.shared.no_rt = args.no_rt;
+    up.daemon.control.kp = Some([defaults::KP_REGULATION; 3]);
+    up
+}
+
 /// Runs the demo; returns the exit code.
 pub fn run(args: &DemoArgs) -> Result<u8> {
-    let up = UpArgs {
-        robot: args.robot.clone(),
-        rate: 1000,
-        estimator: jservo_daemon::estimator::EstimatorKind::Stkf,
-        goto: None,
-        track_paper: false,
-        kp: Some([0.7; 3]),
-        feedforward: false,
-        nominal_model: jservo_plant::ModelKind::YoubotPaper,
-        no_rt: args.no_rt,
-        watchdog_ms: 20,
-        plant: PlantArgs::default(),
-        seed: 1,
-        run_dir: None,
-    };
-    println!(
-        "jservo demo: jservod + jservo-plant sim as two processes over iceoryx2 shared memory"
-    );
-    println!(
-        "  robot `{}`, 1 kHz, estimator stkf (the paper's STKF, covariance bounded)",
-        args.robot
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&interrupted))
+            .context("installing signal handlers")?;
+    }
+    let mut up = up_args(args);
+    let dir = updown::default_run_dir(&args.robot);
+    let summary_path = dir.join("summary.json");
+    up.daemon.summary_json = Some(summary_path.clone());
+    outln!("jservo demo: jservod + jservo-plant sim as two processes over iceoryx2 shared memory");
+    outln!(
+        "  robot `{}`, {} Hz, estimator {} (the paper's STKF, covariance bounded)",
+        args.robot,
+        up.daemon.rate,
+        up.daemon.control.estimator
     );
     let started = updown::start(&up)?;
-    println!(
+    outln!(
         "  jservod pid {}, jservo-plant pid {}, logs in {}\n",
-        started.daemon_pid,
-        started.plant_pid,
+        started.daemon.id(),
+        started.plant.id(),
         started.dir.display()
     );
     let result = (|| -> Result<(Status, Status)> {
         let link = Link::new(&args.robot)?;
-        println!("== regulation: home -> [1, 0.75, 0.25], Kp 0.7 (the paper's Fig. 4-5)");
-        send(&link, ControlRequest::new(kind::GOTO, &[1.0, 0.75, 0.25]))?;
-        let reg = phase(&link, args.regulation_s)?;
-        println!("\n== tracking: the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)");
-        send(&link, ControlRequest::new(kind::GAINS, &[1.75; 3]))?;
-        send(&link, ControlRequest::new(kind::FEEDFORWARD, &[1.0]))?;
-        send(&link, ControlRequest::new(kind::TRACK_PAPER, &[]))?;
-        let track = phase(&link, args.tracking_s)?;
+        outln!("== regulation: home -> [1, 0.75, 0.25], Kp 0.7 (the paper's Fig. 4-5)");
+        send(
+            &link,
+            ControlRequest::new(RequestKind::Goto, &jservo_core::trajectory::PAPER_TARGET),
+        )?;
+        let reg = phase(&link, args.regulation_s, &interrupted)?;
+        outln!("\n== tracking: the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)");
+        send(
+            &link,
+            ControlRequest::new(RequestKind::Gains, &[defaults::KP_TRACKING; 3]),
+        )?;
+        send(&link, ControlRequest::new(RequestKind::Feedforward, &[1.0]))?;
+        send(&link, ControlRequest::new(RequestKind::TrackPaper, &[]))?;
+        let track = phase(&link, args.tracking_s, &interrupted)?;
         Ok((reg, track))
     })();
-    let summary = updown::stop(&started.dir)?.unwrap_or_default();
+    // Whatever happened, both processes stop before the demo ends.
+    updown::stop(&started.dir)?;
     let (reg, track) = result?;
-    println!("\n== the daemon's shutdown summary\n");
-    for l in summary.lines() {
-        println!("  {l}");
+    let loop_json: Value = std::fs::read_to_string(&summary_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null);
+    outln!("\n== summary (figures as `jservo status` and the daemon's summary name them)");
+    outln!(
+        "  regulation  error_m {:.3e} m after {:.1} s",
+        reg.error_m,
+        reg.goal_age_s
+    );
+    let steady = track
+        .steady_rms_error()
+        .map_or("-".to_owned(), |v| format!("{v:.3e} m"));
+    outln!(
+        "  tracking    steady_rms_error_m {steady} (from {} s after the path started to \
+         {:.1} s), error_m {:.3e} m",
+        track.settle_s,
+        track.goal_age_s,
+        track.error_m
+    );
+    let n = |k: &str| {
+        loop_json[k]
+            .as_u64()
+            .map_or("?".to_owned(), |v| v.to_string())
+    };
+    outln!(
+        "  loop        steps {}, overruns {}, misses {}, rejected {}, estimator resets {}",
+        n("steps"),
+        n("overruns"),
+        n("misses"),
+        n("rejected"),
+        n("estimator_resets")
+    );
+    match loop_json["rt_allocations"].as_object() {
+        Some(a) => outln!(
+            "  rt allocations {} allocs, {} frees after warm-up (control thread, counted)",
+            a["allocs"],
+            a["frees"]
+        ),
+        None => outln!("  rt allocations not measured"),
     }
-    println!("\n== summary");
-    println!(
-        "  regulation  final error {:.3e} m after {:.1} s",
-        reg.error_m, reg.goal_age_s
-    );
-    println!(
-        "  tracking    RMS error after the first second {:.3e} m, final error {:.3e} m",
-        track.rms_error_since_goal_m, track.error_m
-    );
-    println!(
-        "  loop        {} steps, {} overruns, {} missed measurements, {} estimator resets",
-        track.steps, track.overruns, track.misses, track.resets
-    );
-    for l in summary.lines() {
-        if l.starts_with("wake-up latency")
-            || l.starts_with("cmd→meas")
-            || l.starts_with("rt allocations")
-        {
-            println!("  {l}");
-        }
+    for (key, name) in [
+        ("wake", "wake-up latency"),
+        ("round_trip", "cmd→meas round trip"),
+    ] {
+        let s = &loop_json["series"][key];
+        let p = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+        outln!(
+            "  {name:<20} p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs ({} samples)",
+            p("p50_us"),
+            p("p99_us"),
+            p("max_us"),
+            s["count"]
+        );
     }
-    println!(
-        "  (timing columns: p50 p90 p99 p99.9 p99.99 max count, µs; VM figures vary run to run)"
-    );
+    outln!("  (VM timing varies from run to run; the daemon's full summary is in its log)");
     Ok(exit::OK)
 }

@@ -12,24 +12,22 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use hdrhistogram::Histogram;
+use jservo_flags::config::defaults_of;
+use jservo_flags::{JservodArgs, PlantSimArgs, TrackArg};
 use jservo_wire::connect::{self, Connection};
-use jservo_wire::hist::{hgrm, percentiles_us};
+use jservo_wire::hist::{hgrm, histogram, percentiles_us, SentRing};
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{monotonic_ns, wait_readable, Command as Cmd, Measurement, Names};
+use jservo_wire::{
+    monotonic_ns, outln, report, wait_readable, Command as Cmd, Measurement, Mode, Names,
+};
 use serde_json::{json, Value};
 
 use crate::cli::{exit, LatencyArgs, Placement, PongArgs};
 use crate::command::demo::sibling;
 
-fn histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 60_000_000_000, 2).expect("valid bounds")
-}
-
-/// Percentiles as JSON, µs.
+/// Percentiles as JSON, µs, under the keys every JSON uses.
 fn series_json(h: &Histogram<u64>) -> Value {
-    let p = percentiles_us(h);
-    json!({"p50_us": p[0], "p90_us": p[1], "p99_us": p[2], "p99_9_us": p[3], "p99_99_us": p[4],
-           "max_us": p[5], "count": h.len()})
+    report::series(&jservo_wire::hist::report(h))
 }
 
 /// Runs `f(deadline, period)` once per period for `duration_s` on a thread with `rt`; returns
@@ -139,7 +137,7 @@ pub fn pong(args: &PongArgs) -> Result<u8> {
         priority: args.priority,
         cpu: args.cpu,
     });
-    println!("ready");
+    outln!("ready");
     let mut last = (0, 0);
     let mut seq = 0;
     while !stop.load(Ordering::Relaxed) {
@@ -216,34 +214,26 @@ fn ping_pong(args: &LatencyArgs, placement: Placement, tag: &str) -> Result<(His
         let notifier = conn.notifier(&conn.event(&names.command_event())?)?;
         let _ = rt::setup_current_thread(&rt_opts);
         let mut rtt = histogram();
-        let mut sent = [(0u64, 0u64); 64];
-        let (mut seq, mut last) = (0u64, 0u64);
+        let mut sent = SentRing::default();
+        let mut seq = 0u64;
         let mut deadline = monotonic_ns() + period;
         let mut missed = 0;
         for _ in 0..(duration * f64::from(rate)) as u64 {
             rt::sleep_until(deadline);
             let mut m = reader.get();
-            if m.cmd_seq <= last {
+            if m.cmd_epoch != writer.epoch() {
                 m = reader.rescan();
             }
-            if m.cmd_epoch == writer.epoch() && m.cmd_seq > last {
-                let (s, t) = sent[(m.cmd_seq % 64) as usize];
-                if s == m.cmd_seq {
-                    rtt.saturating_record(m.time_ns.saturating_sub(t));
+            if m.cmd_epoch == writer.epoch() {
+                if let Some(t) = sent.answered(m.cmd_seq, m.time_ns) {
+                    rtt.saturating_record(t);
                 }
-                last = m.cmd_seq;
             }
             seq += 1;
             let now = monotonic_ns();
-            writer.update_with_copy(Cmd::new(
-                seq,
-                now,
-                period,
-                jservo_wire::mode::HOLD,
-                [0.0; 8],
-            ));
+            writer.update_with_copy(Cmd::new(seq, now, period, Mode::Hold, [0.0; 8]));
             connect::notify(&notifier);
-            sent[(seq % 64) as usize] = (seq, now);
+            sent.sent(seq, now);
             let (next, overran) = rt::next_deadline(deadline, period, monotonic_ns());
             deadline = next;
             missed += u64::from(overran);
@@ -269,46 +259,30 @@ fn product(
     let (c0, c1) = cpus(placement);
     let robot = format!("bench{}-{tag}", std::process::id());
     let json_path = out.join(format!("product-{tag}.json"));
-    let mut plant_args = vec![
-        "sim".to_owned(),
-        "--robot".to_owned(),
-        robot.clone(),
-        "--cpu".to_owned(),
-        c1.to_string(),
-        "--priority".to_owned(),
-        args.priority.saturating_sub(1).max(1).to_string(),
-    ];
-    let mut daemon_args = vec![
-        "--robot".to_owned(),
-        robot,
-        "--track".to_owned(),
-        "paper".to_owned(),
-        "--rate".to_owned(),
-        args.rate.to_string(),
-        "--duration".to_owned(),
-        args.duration.to_string(),
-        "--cpu".to_owned(),
-        c0.to_string(),
-        "--priority".to_owned(),
-        args.priority.to_string(),
-        "--spin-us".to_owned(),
-        spin_us.to_string(),
-        "--summary-json".to_owned(),
-        json_path.display().to_string(),
-        "--hgrm-dir".to_owned(),
-        out.join(format!("product-{tag}")).display().to_string(),
-    ];
-    if args.no_rt {
-        plant_args.push("--no-rt".to_owned());
-        daemon_args.push("--no-rt".to_owned());
-    }
+    let mut plant: PlantSimArgs = defaults_of();
+    plant.shared.robot = robot.clone();
+    plant.shared.no_rt = args.no_rt;
+    plant.process.plant_cpu = Some(c1);
+    plant.process.plant_priority = args.priority.saturating_sub(1).max(1);
+    let mut daemon: JservodArgs = defaults_of();
+    daemon.shared = plant.shared.clone();
+    let d = &mut daemon.daemon;
+    d.track = Some(TrackArg::Paper);
+    d.rate = args.rate;
+    d.duration = Some(args.duration);
+    d.cpu = Some(c0);
+    d.priority = args.priority;
+    d.spin_us = spin_us;
+    d.summary_json = Some(json_path.clone());
+    d.hgrm_dir = Some(out.join(format!("product-{tag}")));
     let mut plant = Command::new(sibling("jservo-plant")?)
-        .args(&plant_args)
+        .arg("sim")
+        .args(plant.to_flags())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()?;
     let status = Command::new(sibling("jservod")?)
-        .args(&daemon_args)
+        .args(daemon.to_flags())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()?;
@@ -423,20 +397,26 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
     }))
 }
 
-fn print_table(r: &Value) {
+fn print_table(r: &Value) -> Result<()> {
     let name = r["placement"].as_str().unwrap_or("?");
-    println!("\n== {name}");
-    println!(
+    outln!("\n== {name}");
+    outln!(
         "{:<34}{:>10}{:>10}{:>10}{:>10}{:>11}{:>9}",
-        "series [µs]", "p50", "p90", "p99", "p99.9", "max", "count"
+        "series [µs]",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "max",
+        "count"
     );
-    let row = |label: &str, v: &Value| {
+    let row = |label: &str, v: &Value| -> Result<()> {
         if v.is_null() {
-            println!("{label:<34}  (not available)");
-            return;
+            outln!("{label:<34}  (not available)");
+            return Ok(());
         }
         let g = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-        println!(
+        outln!(
             "{label:<34}{:>10.1}{:>10.1}{:>10.1}{:>10.1}{:>11.1}{:>9}",
             g("p50_us"),
             g("p90_us"),
@@ -445,22 +425,23 @@ fn print_table(r: &Value) {
             g("max_us"),
             g("count") as u64
         );
+        Ok(())
     };
-    row("timer baseline: wake-up", &r["timer"]["wake"]);
-    row("cyclictest: wake-up", &r["cyclictest"]["wake"]);
-    row("iceoryx2 ping-pong: round trip", &r["ipc"]["round_trip"]);
-    row("jservod: wake-up", &r["product"]["wake"]);
-    row("jservod: step compute", &r["product"]["compute"]);
-    row("jservod: cmd→meas round trip", &r["product"]["round_trip"]);
-    row("jservod: period", &r["product"]["period"]);
+    row("timer baseline: wake-up", &r["timer"]["wake"])?;
+    row("cyclictest: wake-up", &r["cyclictest"]["wake"])?;
+    row("iceoryx2 ping-pong: round trip", &r["ipc"]["round_trip"])?;
+    row("jservod: wake-up", &r["product"]["wake"])?;
+    row("jservod: step compute", &r["product"]["compute"])?;
+    row("jservod: cmd→meas round trip", &r["product"]["round_trip"])?;
+    row("jservod: period", &r["product"]["period"])?;
     row(
         &format!(
             "jservod --spin-us {}: wake-up",
             r["product_spin"]["spin_us"]
         ),
         &r["product_spin"]["wake"],
-    );
-    println!(
+    )?;
+    outln!(
         "missed deadlines: timer {}, jservod {} (spin {}); missed measurements {}; \
          CPU {:.1} % plain, {:.1} % with spin",
         r["timer"]["missed"],
@@ -470,21 +451,22 @@ fn print_table(r: &Value) {
         r["product"]["cpu_percent"].as_f64().unwrap_or(0.0),
         r["product_spin"]["cpu_percent"].as_f64().unwrap_or(0.0),
     );
-    println!("ratios (product ÷ baseline of this run):");
+    outln!("ratios (product ÷ baseline of this run):");
     if let Some(obj) = r["ratios"].as_object() {
         for (k, v) in obj {
             match v.as_f64() {
-                Some(x) => println!("  {k:<40} {x:.3}"),
-                None => println!("  {k:<40} -"),
+                Some(x) => outln!("  {k:<40} {x:.3}"),
+                None => outln!("  {k:<40} -"),
             }
         }
     }
-    println!("goals:");
+    outln!("goals:");
     if let Some(obj) = r["goals"].as_object() {
         for (k, v) in obj {
-            println!("  {k:<40} {}", if v == true { "met" } else { "missed" });
+            outln!("  {k:<40} {}", if v == true { "met" } else { "missed" });
         }
     }
+    Ok(())
 }
 
 /// Runs `jservo bench latency`; returns the exit code.
@@ -528,9 +510,9 @@ pub fn latency(args: &LatencyArgs) -> Result<u8> {
         plot(&doc, &out)?;
     }
     if args.json {
-        println!("{doc}");
+        outln!("{doc}");
     } else {
-        println!(
+        outln!(
             "jservo bench latency: {} Hz, {} s per series, SCHED_FIFO {} {}",
             args.rate,
             args.duration,
@@ -542,9 +524,9 @@ pub fn latency(args: &LatencyArgs) -> Result<u8> {
             }
         );
         for r in doc["placements"].as_array().into_iter().flatten() {
-            print_table(r);
+            print_table(r)?;
         }
-        println!(
+        outln!(
             "\nfiles (.hgrm, JSON{}) in {}",
             if args.out.is_some() { ", PNG" } else { "" },
             out.display()

@@ -5,8 +5,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use jservo_wire::connect::Connection;
-use jservo_wire::control::{code, ControlRequest, ControlResponse, Status};
-use jservo_wire::{monotonic_ns, Names};
+use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status};
+use jservo_wire::{monotonic_ns, outln, Names};
 
 use crate::cli::exit;
 use crate::command::{Exit, UsageError};
@@ -88,11 +88,17 @@ impl Link {
         }
     }
 
+    /// Whether the daemon's control service answers a ping now.
+    pub fn answers(&self) -> bool {
+        self.request(ControlRequest::new(RequestKind::Ping, &[]))
+            .is_ok_and(|r| r.accepted())
+    }
+
     /// Sends `req`; prints the daemon's "accepted" message, or turns a rejection into exit 1.
     pub fn change(&self, req: ControlRequest) -> Result<ControlResponse> {
         let resp = self.request(req)?;
-        if resp.code == code::ACCEPTED {
-            println!("accepted: {} (from step {})", resp.message(), resp.step);
+        if resp.accepted() {
+            outln!("accepted: {} (from step {})", resp.message(), resp.step);
             Ok(resp)
         } else {
             Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into())

@@ -2,12 +2,13 @@
 //! change (`goto`, `track`, `hold`, `gains`, `estimator`, `reset-estimator`, `feedforward`).
 //! Values are checked here (clap parsers) and again by the daemon, whose answer is final.
 
+use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use jservo_daemon::estimator::EstimatorKind;
-use jservo_wire::control::{goal, kind, ControlRequest, Status};
-use jservo_wire::monotonic_ns;
+use jservo_core::supervisor::GoalKind;
+use jservo_wire::control::{ControlRequest, RequestKind, Status};
+use jservo_wire::{monotonic_ns, out, outln, report};
 use serde_json::json;
 
 use crate::cli::{
@@ -17,51 +18,30 @@ use crate::cli::{
 use crate::command::link::Link;
 use crate::command::{Exit, UsageError};
 
-fn estimator_name(st: &Status) -> &'static str {
-    EstimatorKind::ALL
-        .get(st.estimator as usize)
-        .map_or("?", |k| k.as_str())
-}
-
 fn goal_name(st: &Status) -> &'static str {
-    match st.goal {
-        goal::POINT => "point",
-        goal::PAPER => "paper path",
-        goal::CIRCLE => "circle",
-        _ => "hold start",
+    match st.goal() {
+        Ok(GoalKind::Point) => "point",
+        Ok(GoalKind::Paper) => "paper path",
+        Ok(GoalKind::Circle) => "circle",
+        Ok(GoalKind::HoldStart) => "hold start",
+        Err(_) => "?",
     }
-}
-
-/// The status as the documented JSON object.
-pub fn status_json(st: &Status) -> serde_json::Value {
-    json!({
-        "state": st.state_name(),
-        "tip": st.tip,
-        "target": st.target,
-        "error_m": st.error_m,
-        "estimator": estimator_name(st),
-        "kp": st.kp,
-        "feedforward": st.feedforward == 1,
-        "goal": goal_name(st),
-        "goal_age_s": st.goal_age_s,
-        "rms_error_since_goal_m": st.rms_error_since_goal_m,
-        "lambda": st.lambda,
-        "trace_p": st.trace_p,
-        "innovation_norm": st.innovation_norm,
-        "estimator_resets": st.resets,
-        "estimator_updates": st.updates,
-        "steps": st.steps,
-        "overruns": st.overruns,
-        "misses": st.misses,
-        "rejected": st.rejected,
-        "plant_losses": st.losses,
-        "rate_hz": st.rate_hz,
-        "uptime_s": st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9,
-    })
 }
 
 fn v3(v: &[f64; 3]) -> String {
     format!("[{:>9.5}, {:>9.5}, {:>9.5}]", v[0], v[1], v[2])
+}
+
+fn joints(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:>7.3}")).collect();
+    format!("[{}]", parts.join(","))
+}
+
+fn steady(st: &Status) -> String {
+    match st.steady_rms_error() {
+        Some(rms) => format!("{rms:.4e} m (from {} s after the goal)", st.settle_s),
+        None => format!("- (the goal is younger than {} s)", st.settle_s),
+    }
 }
 
 /// The status for people.
@@ -71,7 +51,9 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         "robot       {robot}   state {}   uptime {uptime:.1} s   {} Hz\n\
          tip         {}\n\
          target      {}   ({}, for {:.1} s)\n\
-         error       {:.4e} m   rms since goal (after 1 s) {:.4e} m\n\
+         error       {:.4e} m   steady rms {}\n\
+         joints q    {}\n\
+         joints q̇    {}\n\
          estimator   {}   λ {:.3e}   tr P {:.3e}   ‖v‖ {:.3e} m/s   resets {}\n\
          gains       kp [{}, {}, {}]   feed-forward {}\n\
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}",
@@ -82,8 +64,10 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         goal_name(st),
         st.goal_age_s,
         st.error_m,
-        st.rms_error_since_goal_m,
-        estimator_name(st),
+        steady(st),
+        joints(&st.q),
+        joints(&st.qdot),
+        st.estimator().map_or("?", |e| e.as_str()),
         st.lambda,
         st.trace_p,
         st.innovation_norm,
@@ -100,28 +84,50 @@ pub fn status_text(robot: &str, st: &Status) -> String {
     )
 }
 
+/// One line of the status, for a log or a pipe.
+pub fn status_line(st: &Status) -> String {
+    format!(
+        "step {} {} error {:.4e} m tip [{:.5}, {:.5}, {:.5}] target [{:.5}, {:.5}, {:.5}] {}",
+        st.steps,
+        st.state_name(),
+        st.error_m,
+        st.tip[0],
+        st.tip[1],
+        st.tip[2],
+        st.target[0],
+        st.target[1],
+        st.target[2],
+        goal_name(st),
+    )
+}
+
 /// `jservo status`.
 pub fn status(args: &StatusArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
+    let link = Link::new(&args.robot.robot)?;
     let st = link.status()?;
     if args.json {
-        println!("{}", status_json(&st));
+        outln!("{}", report::status(&st));
     } else {
-        println!("{}", status_text(&args.robot, &st));
+        outln!("{}", status_text(&args.robot.robot, &st));
     }
     Ok(exit::OK)
 }
 
-/// `jservo watch`.
+/// `jservo watch`: a redrawn screen on a terminal, one plain line per update elsewhere.
 pub fn watch(robot: &str) -> Result<u8> {
     let link = Link::new(robot)?;
+    let tty = std::io::stdout().is_terminal();
     loop {
         let st = link.status()?;
-        // Clear the screen and go home, then draw.
-        print!(
-            "\x1b[2J\x1b[H{}\n\n(Ctrl-C to stop)\n",
-            status_text(robot, &st)
-        );
+        if tty {
+            // Clear the screen and go home, then draw.
+            out!(
+                "\x1b[2J\x1b[H{}\n\n(Ctrl-C to stop)\n",
+                status_text(robot, &st)
+            );
+        } else {
+            outln!("{}", status_line(&st));
+        }
         use std::io::Write;
         std::io::stdout().flush()?;
         std::thread::sleep(Duration::from_millis(100));
@@ -130,9 +136,9 @@ pub fn watch(robot: &str) -> Result<u8> {
 
 /// `jservo goto`.
 pub fn goto(args: &GotoArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
+    let link = Link::new(&args.robot.robot)?;
     let target = [args.x, args.y, args.z];
-    link.change(ControlRequest::new(kind::GOTO, &target))?;
+    link.change(ControlRequest::new(RequestKind::Goto, &target))?;
     if !args.wait {
         return Ok(exit::OK);
     }
@@ -140,11 +146,13 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
     let sent = monotonic_ns();
     loop {
         let st = link.status()?;
-        let ours = st.goal == goal::POINT && st.target == target && st.time_ns > sent;
+        let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
         if ours && st.error_m <= args.tolerance {
-            println!(
+            outln!(
                 "arrived: error {:.3e} m <= {} m after {:.2} s",
-                st.error_m, args.tolerance, st.goal_age_s
+                st.error_m,
+                args.tolerance,
+                st.goal_age_s
             );
             return Ok(exit::OK);
         }
@@ -167,13 +175,13 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
 
 /// `jservo track`.
 pub fn track(args: &TrackArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
+    let link = Link::new(&args.robot.robot)?;
     let req = match args.name {
-        TrackName::Paper => ControlRequest::new(kind::TRACK_PAPER, &[]),
+        TrackName::Paper => ControlRequest::new(RequestKind::TrackPaper, &[]),
         TrackName::Circle => {
             let c = args.center;
             ControlRequest::new(
-                kind::TRACK_CIRCLE,
+                RequestKind::TrackCircle,
                 &[c[0], c[1], c[2], args.radius, args.period],
             )
         }
@@ -182,36 +190,24 @@ pub fn track(args: &TrackArgs) -> Result<u8> {
     Ok(exit::OK)
 }
 
-/// Commands without arguments.
-pub enum Simple {
-    /// `jservo hold`.
-    Hold,
-    /// `jservo reset-estimator`.
-    ResetEstimator,
-}
-
-/// `jservo hold`, `jservo reset-estimator`.
-pub fn simple(robot: &str, what: Simple) -> Result<u8> {
+/// `jservo hold`, `jservo reset-estimator`: requests without arguments.
+pub fn simple(robot: &str, kind: RequestKind) -> Result<u8> {
     let link = Link::new(robot)?;
-    let k = match what {
-        Simple::Hold => kind::HOLD,
-        Simple::ResetEstimator => kind::RESET_ESTIMATOR,
-    };
-    link.change(ControlRequest::new(k, &[]))?;
+    link.change(ControlRequest::new(kind, &[]))?;
     Ok(exit::OK)
 }
 
 /// `jservo gains`.
 pub fn gains(args: &GainsArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
-    link.change(ControlRequest::new(kind::GAINS, &args.kp))?;
+    let link = Link::new(&args.robot.robot)?;
+    link.change(ControlRequest::new(RequestKind::Gains, &args.kp))?;
     Ok(exit::OK)
 }
 
 /// `jservo estimator`.
 pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
-    let mut req = ControlRequest::new(kind::ESTIMATOR, &[]);
+    let link = Link::new(&args.robot.robot)?;
+    let mut req = ControlRequest::new(RequestKind::Estimator, &[]);
     req.set_text(args.kind.as_str());
     link.change(req)?;
     Ok(exit::OK)
@@ -219,24 +215,24 @@ pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
 
 /// `jservo feedforward`.
 pub fn feedforward(args: &FeedforwardArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
+    let link = Link::new(&args.robot.robot)?;
     let on = if args.state == OnOff::On { 1.0 } else { 0.0 };
-    link.change(ControlRequest::new(kind::FEEDFORWARD, &[on]))?;
+    link.change(ControlRequest::new(RequestKind::Feedforward, &[on]))?;
     Ok(exit::OK)
 }
 
-const SERIES: [&str; 4] = [
-    "wake-up latency",
-    "step compute",
-    "cmd→meas round trip",
-    "period",
+/// The series of `jservo stats`: JSON name and display name.
+const SERIES: [(&str, &str); 4] = [
+    ("wake", "wake-up latency"),
+    ("compute", "step compute"),
+    ("round_trip", "cmd→meas round trip"),
+    ("period", "period"),
 ];
-const COLUMNS: [&str; 7] = ["p50", "p90", "p99", "p99.9", "p99.99", "max", "count"];
 
 /// `jservo stats`.
 pub fn stats(args: &StatsArgs) -> Result<u8> {
-    let link = Link::new(&args.robot)?;
-    let mut req = ControlRequest::new(kind::STATS, &[if args.reset { 1.0 } else { 0.0 }]);
+    let link = Link::new(&args.robot.robot)?;
+    let mut req = ControlRequest::new(RequestKind::Stats, &[if args.reset { 1.0 } else { 0.0 }]);
     if let Some(dir) = &args.hgrm_dir {
         let abs = std::path::absolute(dir)?;
         let text = abs
@@ -247,47 +243,37 @@ pub fn stats(args: &StatsArgs) -> Result<u8> {
         }
     }
     let resp = link.request(req)?;
-    if resp.code != jservo_wire::control::code::ACCEPTED {
+    if !resp.accepted() {
         return Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into());
     }
     if args.json {
         let mut obj = serde_json::Map::new();
-        for (name, s) in ["wake", "compute", "round_trip", "period"]
-            .iter()
-            .zip(resp.stats)
-        {
-            let mut series = serde_json::Map::new();
-            for (col, v) in COLUMNS.iter().zip(s) {
-                series.insert(
-                    format!("{col}{}", if *col == "count" { "" } else { "_us" }),
-                    json!(v),
-                );
-            }
-            obj.insert(name.to_string(), series.into());
+        for ((name, _), s) in SERIES.iter().zip(&resp.stats) {
+            obj.insert(name.to_string(), report::series(s));
         }
         obj.insert("message".into(), json!(resp.message()));
-        println!("{}", serde_json::Value::Object(obj));
+        outln!("{}", serde_json::Value::Object(obj));
         return Ok(exit::OK);
     }
-    println!("{}", resp.message());
-    print!("{:<22}", "series [µs]");
-    for c in COLUMNS {
-        print!("{c:>10}");
+    outln!("{}", resp.message());
+    out!("{:<22}", "series [µs]");
+    for key in jservo_wire::hist::KEYS {
+        out!("{:>10}", key.trim_end_matches("_us").replace('_', "."));
     }
-    println!();
-    for (name, s) in SERIES.iter().zip(resp.stats) {
-        print!("{name:<22}");
+    outln!();
+    for ((_, name), s) in SERIES.iter().zip(resp.stats) {
+        out!("{name:<22}");
         for (i, v) in s.iter().enumerate() {
             if i == 6 {
-                print!("{:>10}", *v as u64);
+                out!("{:>10}", *v as u64);
             } else {
-                print!("{v:>10.1}");
+                out!("{v:>10.1}");
             }
         }
-        println!();
+        outln!();
     }
     if args.reset {
-        println!("(histograms reset)");
+        outln!("(histograms reset)");
     }
     Ok(exit::OK)
 }

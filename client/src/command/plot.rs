@@ -8,6 +8,8 @@ use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use jservo_wire::outln;
+
 use crate::cli::{exit, PlotArgs};
 
 /// The font is compiled in, so plotting needs no system font library.
@@ -237,7 +239,7 @@ fn joint_names(run: &Run) -> Vec<String> {
         .filter_map(|k| k.strip_prefix("q_").map(|n| n.to_owned()))
         .map(|n| {
             (
-                jservo_plant::kinematics::YOUBOT_JOINT_NAMES
+                jservo_model::kinematics::YOUBOT_JOINT_NAMES
                     .iter()
                     .position(|j| *j == n)
                     .unwrap_or(usize::MAX),
@@ -454,7 +456,7 @@ pub fn run(args: &PlotArgs) -> Result<u8> {
         .with_context(|| format!("cannot read {}", args.csv.display()))?;
     let run = Run::parse(&text).with_context(|| format!("{}", args.csv.display()))?;
     for path in render(&run, &args.out)? {
-        println!("{}", path.display());
+        outln!("{}", path.display());
     }
     Ok(exit::OK)
 }

@@ -4,47 +4,29 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 
 use anyhow::{Context, Result};
-use jservo_daemon::offline::{self, SimSpec, StepRecord, Summary};
-use jservo_plant::{kinematics::YOUBOT_JOINT_NAMES, YOUBOT_DOF};
+use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
+use jservo_model::{kinematics::YOUBOT_JOINT_NAMES, YOUBOT_DOF};
+use jservo_wire::outln;
 use serde_json::json;
 
 use crate::cli::{exit, SimArgs};
 use crate::command::UsageError;
 
 /// Builds the run's specification from the flags.
-pub fn spec(args: &SimArgs) -> SimSpec {
-    let scenario = args.scenario.into();
-    let mut spec = SimSpec::paper(scenario, args.estimator);
+pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
+    let scenario: Scenario = args.scenario.into();
+    let c = &args.control;
+    let mut spec = SimSpec::paper(scenario, c.estimator);
     spec.rate_hz = args.rate;
     spec.duration_s = args.duration.unwrap_or(scenario.default_duration());
-    spec.kp = args.kp.unwrap_or(scenario.default_kp());
-    spec.feedforward = args.feedforward;
-    spec.max_rate = args.max_rate;
-    spec.nominal = args.nominal_model;
-    spec.plant = args.plant.options(args.seed);
-    if let Some(r) = args.filter_r {
-        spec.kalman.r = r;
-    }
-    if let Some(p0) = args.filter_p0 {
-        spec.kalman.p0 = p0;
-    }
-    if let Some(b) = args.filter_bound {
-        spec.kalman.bound_factor = b;
-    }
-    spec
-}
-
-fn check_filter(spec: &SimSpec) -> Result<(), UsageError> {
-    let k = &spec.kalman;
-    if !(k.r > 0.0 && k.p0 > 0.0) {
-        return Err(UsageError("--filter-r and --filter-p0 must be > 0".into()));
-    }
-    if !(k.bound_factor >= 1.0) {
-        return Err(UsageError(
-            "--filter-bound must be >= 1 (a multiple of P0)".into(),
-        ));
-    }
-    Ok(())
+    spec.kp = c.kp_or_paper(scenario == Scenario::Tracking);
+    spec.feedforward = c.feedforward;
+    spec.max_rate = c.max_rate;
+    spec.nominal = c.nominal_model;
+    spec.settle_s = c.settle_s;
+    spec.plant = args.plant.options();
+    spec.kalman = c.kalman().map_err(|e| UsageError(e.to_string()))?;
+    Ok(spec)
 }
 
 /// CSV header matching [`write_row`].
@@ -96,6 +78,7 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "duration_s": spec.duration_s,
         "kp": spec.kp,
         "feedforward": spec.feedforward,
+        "settle_s": s.settle_s,
         "plant_model": spec.plant.model.as_str(),
         "nominal_model": spec.nominal.as_str(),
         "noise_m": spec.plant.noise_m,
@@ -103,7 +86,8 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "sensor_offset": spec.plant.sensor_offset,
         "delay_steps": spec.plant.delay_steps,
         "seed": spec.plant.seed,
-        "final_error_m": s.final_error_m,
+        "error_m": s.error_m,
+        "steady_rms_error_m": s.steady_rms_error_m,
         "time_to_1mm_s": s.time_to_1mm_s,
         "rms_error_after_1s_m": s.rms_error_after_1s_m,
         "max_error_after_1s_m": s.max_error_after_1s_m,
@@ -123,13 +107,18 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
     })
 }
 
-fn print_human(spec: &SimSpec, s: &Summary) {
-    println!(
+fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
+    let kp = if spec.kp.iter().all(|k| *k == spec.kp[0]) {
+        spec.kp[0].to_string()
+    } else {
+        format!("{:?}", spec.kp)
+    };
+    outln!(
         "{} with {} at {} Hz, Kp {}{}: {} steps ({:.2} s simulated)",
         spec.scenario.as_str(),
         spec.estimator,
         spec.rate_hz,
-        spec.kp,
+        kp,
         if spec.feedforward {
             ", feed-forward"
         } else {
@@ -139,42 +128,60 @@ fn print_human(spec: &SimSpec, s: &Summary) {
         s.steps as f64 / spec.rate_hz
     );
     if s.diverged {
-        println!(
+        outln!(
             "  DIVERGED: the tip error grew past {} m; the run was stopped there",
             offline::DIVERGENCE_ERROR_M
         );
     }
-    println!("  final error          {:.3e} m", s.final_error_m);
-    match s.time_to_1mm_s {
-        Some(t) => println!("  within 1 mm after    {t:.3} s"),
-        None => println!("  within 1 mm after    never (to the end)"),
+    outln!("  final error          {:.3e} m", s.error_m);
+    match s.steady_rms_error_m {
+        Some(rms) => outln!(
+            "  steady rms error     {rms:.3e} m (from {} s to the end)",
+            s.settle_s
+        ),
+        None => outln!(
+            "  steady rms error     - (the run is shorter than {} s)",
+            s.settle_s
+        ),
     }
-    println!(
+    match s.time_to_1mm_s {
+        Some(t) => outln!("  within 1 mm after    {t:.3} s"),
+        None => outln!("  within 1 mm after    never (to the end)"),
+    }
+    outln!(
         "  error after 1 s      rms {:.3e} m, max {:.3e} m",
-        s.rms_error_after_1s_m, s.max_error_after_1s_m
+        s.rms_error_after_1s_m,
+        s.max_error_after_1s_m
     );
-    println!(
+    outln!(
         "  ‖J − Ĵ‖_F            rms {:.3e}, max {:.3e}, final {:.3e}",
-        s.jacobian_error_fro_rms, s.jacobian_error_fro_max, s.jacobian_error_fro_final
+        s.jacobian_error_fro_rms,
+        s.jacobian_error_fro_max,
+        s.jacobian_error_fro_final
     );
-    println!(
+    outln!(
         "  max trace P          {:.3e}   max λ {:.3e}",
-        s.trace_p_max, s.lambda_max
+        s.trace_p_max,
+        s.lambda_max
     );
-    println!(
+    outln!(
         "  estimator            {} updates, {} skipped, {} resets",
-        s.estimator_updates, s.estimator_skips, s.estimator_resets
+        s.estimator_updates,
+        s.estimator_skips,
+        s.estimator_resets
     );
-    println!(
+    outln!(
         "  joints               {} clamps at limits, max rate {:.3}, {} rate-limited steps",
-        s.joint_clamps, s.max_joint_rate, s.rate_limited_steps
+        s.joint_clamps,
+        s.max_joint_rate,
+        s.rate_limited_steps
     );
+    Ok(())
 }
 
 /// Runs `jservo sim`; returns the exit code.
 pub fn run(args: &SimArgs) -> Result<u8> {
-    let spec = spec(args);
-    check_filter(&spec)?;
+    let spec = spec(args)?;
     let mut csv = match &args.out {
         Some(path) => {
             let file =
@@ -195,9 +202,9 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         w.flush().context("cannot write the CSV file")?;
     }
     if args.json {
-        println!("{}", summary_json(&spec, &summary));
+        outln!("{}", summary_json(&spec, &summary));
     } else {
-        print_human(&spec, &summary);
+        print_human(&spec, &summary)?;
     }
     Ok(if summary.diverged {
         exit::DIVERGED
@@ -215,8 +222,8 @@ mod tests {
         let cols = header().split(',').count();
         assert_eq!(cols, 10 + 2 * YOUBOT_DOF + 2 * 3 * YOUBOT_DOF + 5);
         let spec = SimSpec::paper(
-            jservo_daemon::offline::Scenario::Regulation,
-            jservo_daemon::estimator::EstimatorKind::Stkf,
+            jservo_core::offline::Scenario::Regulation,
+            jservo_core::estimator::EstimatorKind::Stkf,
         );
         let mut rows = Vec::new();
         let mut short = spec.clone();

@@ -1,17 +1,30 @@
 //! `jservo up` / `jservo down`: the daemon and the simulated plant as background processes,
 //! with their logs and PID files in a run directory.
+//!
+//! `up` returns only when the daemon's loop runs with the plant answering *and* its control
+//! service replies, so the next command works at once; a child that exits while `up` waits makes
+//! `up` fail at once with that child's own last words. A PID file holds the PID and the
+//! process's start time, and `down` signals a PID only while the process with that PID still has
+//! that start time: a PID reused by another process is never signalled.
 
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use jservo_core::supervisor::LoopState;
+use jservo_wire::outln;
 
-use crate::cli::{exit, UpArgs};
+use crate::cli::{exit, DownArgs, UpArgs};
 use crate::command::demo::sibling;
 use crate::command::link::Link;
-use crate::command::Exit;
+use crate::command::{Exit, UsageError};
+
+/// How long `up` waits for daemon and plant to connect.
+const START_TIMEOUT: Duration = Duration::from_secs(15);
+/// How long `down` waits for a process to stop after SIGINT before it sends SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(10);
 
 /// Where `up` keeps logs and PID files for `robot` unless told otherwise.
 pub fn default_run_dir(robot: &str) -> PathBuf {
@@ -25,17 +38,37 @@ pub fn default_run_dir(robot: &str) -> PathBuf {
 /// The processes `up` started.
 #[derive(Debug)]
 pub struct Started {
-    /// The daemon's PID.
-    pub daemon_pid: u32,
-    /// The plant's PID.
-    pub plant_pid: u32,
+    /// The daemon.
+    pub daemon: Child,
+    /// The plant.
+    pub plant: Child,
     /// The run directory.
     pub dir: PathBuf,
 }
 
-fn alive(pid: i32) -> bool {
-    // SAFETY: signal 0 only checks for existence.
-    pid > 0 && unsafe { libc::kill(pid, 0) } == 0
+/// What `/proc` says about a PID.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Proc {
+    /// No such process (or only its zombie is left).
+    Gone,
+    /// Alive, started at this many clock ticks after boot.
+    Alive(u64),
+}
+
+fn proc_state(pid: u32) -> Proc {
+    let Ok(stat) = fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return Proc::Gone;
+    };
+    // `pid (comm) state ppid ...`: comm may hold spaces and parentheses, so split after the
+    // last `)`. The start time is field 22, the 20th after the comm.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+        return Proc::Gone;
+    };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    match (fields.first(), fields.get(19).and_then(|t| t.parse().ok())) {
+        (Some(&"Z") | Some(&"X") | None, _) | (_, None) => Proc::Gone,
+        (_, Some(start)) => Proc::Alive(start),
+    }
 }
 
 fn tail(path: &Path, lines: usize) -> String {
@@ -44,35 +77,67 @@ fn tail(path: &Path, lines: usize) -> String {
     all[all.len().saturating_sub(lines)..].join("\n")
 }
 
-fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<u32> {
+fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
     let out = File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
-    let child = {
-        use std::os::unix::process::CommandExt;
-        Command::new(bin)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            // Its own process group: a Ctrl-C in this terminal does not reach it.
-            .process_group(0)
-            .spawn()
-            .with_context(|| format!("cannot start {}", bin.display()))?
-    };
-    Ok(child.id())
+    use std::os::unix::process::CommandExt;
+    Command::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        // Its own process group: a Ctrl-C in this terminal does not reach it.
+        .process_group(0)
+        .spawn()
+        .with_context(|| format!("cannot start {}", bin.display()))
 }
 
-/// Starts daemon and plant for `args`, waits until they are connected.
+fn write_pid(path: &Path, child: &Child) -> Result<()> {
+    let start = match proc_state(child.id()) {
+        Proc::Alive(s) => s,
+        Proc::Gone => 0,
+    };
+    fs::write(path, format!("{} {start}\n", child.id()))
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Stops `child` (our own: SIGINT, then SIGKILL after `grace`) and reaps it.
+fn stop_child(child: &mut Child, grace: Duration) {
+    if child.try_wait().ok().flatten().is_some() {
+        return;
+    }
+    // SAFETY: plain syscall on our own child, which has not been reaped.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let until = Instant::now() + grace;
+    while Instant::now() < until {
+        if child.try_wait().ok().flatten().is_some() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Starts daemon and plant for `args` and waits until they are connected and the control
+/// service answers.
 pub fn start(args: &UpArgs) -> Result<Started> {
+    // Everything either program would refuse, refused now (usage error, nothing started).
+    args.daemon.check().map_err(UsageError)?;
+    args.plant
+        .options()
+        .validate()
+        .map_err(|e| UsageError(e.to_string()))?;
+    let robot = &args.shared.robot;
     let jservod = sibling("jservod")?;
-    let plant = sibling("jservo-plant")?;
-    let link = Link::new(&args.robot)?;
+    let plant_bin = sibling("jservo-plant")?;
+    let link = Link::new(robot)?;
     if link.status().is_ok() {
         return Err(Exit::new(
             exit::FAILED,
             format!(
-                "a jservod already runs for robot `{}`; stop it with `jservo down --robot {}`",
-                args.robot, args.robot
+                "a jservod already runs for robot `{robot}`; stop it with `jservo down --robot \
+                 {robot}`"
             ),
         )
         .into());
@@ -80,67 +145,34 @@ pub fn start(args: &UpArgs) -> Result<Started> {
     let dir = args
         .run_dir
         .clone()
-        .unwrap_or_else(|| default_run_dir(&args.robot));
+        .unwrap_or_else(|| default_run_dir(robot));
     fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
 
-    let mut p = vec![
-        "sim".to_owned(),
-        "--robot".to_owned(),
-        args.robot.clone(),
-        "--watchdog-ms".to_owned(),
-        args.watchdog_ms.to_string(),
-        "--seed".to_owned(),
-        args.seed.to_string(),
-    ];
-    p.extend(args.plant.to_flags());
-    let mut d = vec![
-        "--robot".to_owned(),
-        args.robot.clone(),
-        "--rate".to_owned(),
-        args.rate.to_string(),
-        "--estimator".to_owned(),
-        args.estimator.to_string(),
-        "--nominal-model".to_owned(),
-        args.nominal_model.to_string(),
-    ];
-    if let Some(g) = args.goto {
-        d.push("--goto".to_owned());
-        d.push(g.map(|v| v.to_string()).join(","));
-    }
-    if args.track_paper {
-        d.extend(["--track".to_owned(), "paper".to_owned()]);
-    }
-    if let Some(k) = args.kp {
-        d.push("--kp".to_owned());
-        d.push(k.map(|v| v.to_string()).join(","));
-    }
-    if args.feedforward {
-        d.push("--feedforward".to_owned());
-    }
-    if args.no_rt {
-        d.push("--no-rt".to_owned());
-        p.push("--no-rt".to_owned());
-    }
     let daemon_log = dir.join("jservod.log");
     let plant_log = dir.join("jservo-plant.log");
-    let daemon_pid = spawn(&jservod, &d, &daemon_log)?;
-    let plant_pid = spawn(&plant, &p, &plant_log)?;
-    fs::write(dir.join("jservod.pid"), daemon_pid.to_string())?;
-    fs::write(dir.join("jservo-plant.pid"), plant_pid.to_string())?;
+    let mut plant_args = vec!["sim".to_owned()];
+    plant_args.extend(args.plant_sim().to_flags());
+    let mut started = Started {
+        daemon: spawn(&jservod, &args.jservod().to_flags(), &daemon_log)?,
+        plant: spawn(&plant_bin, &plant_args, &plant_log)?,
+        dir: dir.clone(),
+    };
+    write_pid(&dir.join("jservod.pid"), &started.daemon)?;
+    write_pid(&dir.join("jservo-plant.pid"), &started.plant)?;
 
-    let until = Instant::now() + Duration::from_secs(15);
+    let until = Instant::now() + START_TIMEOUT;
     loop {
-        for (pid, name, log) in [
-            (daemon_pid, "jservod", &daemon_log),
-            (plant_pid, "jservo-plant", &plant_log),
+        for (name, log, exited) in [
+            ("jservod", &daemon_log, started.daemon.try_wait()?),
+            ("jservo-plant", &plant_log, started.plant.try_wait()?),
         ] {
-            if !alive(pid as i32) {
-                let _ = stop_pid(daemon_pid as i32, Duration::from_secs(5));
-                let _ = stop_pid(plant_pid as i32, Duration::from_secs(5));
+            if let Some(status) = exited {
+                stop_child(&mut started.daemon, STOP_GRACE);
+                stop_child(&mut started.plant, STOP_GRACE);
                 return Err(Exit::new(
                     exit::FAILED,
                     format!(
-                        "{name} exited during start-up; its log ({}):\n{}",
+                        "{name} exited during start-up ({status}); its log ({}):\n{}",
                         log.display(),
                         tail(log, 10)
                     ),
@@ -148,85 +180,126 @@ pub fn start(args: &UpArgs) -> Result<Started> {
                 .into());
             }
         }
-        if let Ok(st) = link.status() {
-            if st.state == 1 {
-                break;
-            }
+        let running = link
+            .status()
+            .is_ok_and(|st| st.state() == Ok(LoopState::Running));
+        if running && link.answers() {
+            return Ok(started);
         }
         if Instant::now() >= until {
-            let _ = stop_pid(daemon_pid as i32, Duration::from_secs(5));
-            let _ = stop_pid(plant_pid as i32, Duration::from_secs(5));
+            stop_child(&mut started.daemon, STOP_GRACE);
+            stop_child(&mut started.plant, STOP_GRACE);
             return Err(Exit::new(
                 exit::FAILED,
                 format!(
-                    "daemon and plant did not connect within 15 s; logs in {}",
-                    dir.display()
+                    "daemon and plant did not connect within {} s; logs in {}:\n{}\n{}",
+                    START_TIMEOUT.as_secs(),
+                    dir.display(),
+                    tail(&daemon_log, 5),
+                    tail(&plant_log, 5)
                 ),
             )
             .into());
         }
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(10));
     }
-    Ok(Started {
-        daemon_pid,
-        plant_pid,
-        dir,
-    })
 }
 
 /// `jservo up`.
 pub fn up(args: &UpArgs) -> Result<u8> {
     let s = start(args)?;
-    println!("jservo up: robot `{}` connected", args.robot);
-    println!(
+    let robot = &args.shared.robot;
+    outln!("jservo up: robot `{robot}` connected");
+    outln!(
         "  jservod       pid {:<8} log {}",
-        s.daemon_pid,
+        s.daemon.id(),
         s.dir.join("jservod.log").display()
     );
-    println!(
+    outln!(
         "  jservo-plant  pid {:<8} log {}",
-        s.plant_pid,
+        s.plant.id(),
         s.dir.join("jservo-plant.log").display()
     );
-    println!("  stop with: jservo down --robot {}", args.robot);
+    outln!("  stop with: jservo down --robot {robot}");
     Ok(exit::OK)
 }
 
-/// SIGINT, then wait for the process to go away (SIGKILL after `grace`). True if it was alive.
-fn stop_pid(pid: i32, grace: Duration) -> bool {
-    if !alive(pid) {
-        return false;
+/// What a PID file leads to.
+enum Target {
+    /// No PID file, or its process is gone.
+    Nothing,
+    /// The process `up` started, still running.
+    Ours(i32),
+}
+
+fn target(path: &Path) -> Result<Target> {
+    let Ok(text) = fs::read_to_string(path) else {
+        return Ok(Target::Nothing);
+    };
+    let mut words = text.split_whitespace();
+    let (Some(Ok(pid)), Some(Ok(start))) = (
+        words.next().map(str::parse::<u32>),
+        words.next().map(str::parse::<u64>),
+    ) else {
+        return Err(Exit::new(
+            exit::FAILED,
+            format!(
+                "{} is not a PID file of `jservo up` (expected `PID START-TIME`); not \
+                 signalling anything",
+                path.display()
+            ),
+        )
+        .into());
+    };
+    match proc_state(pid) {
+        Proc::Gone => Ok(Target::Nothing),
+        Proc::Alive(s) if s == start && pid > 1 => Ok(Target::Ours(pid as i32)),
+        Proc::Alive(_) => Err(Exit::new(
+            exit::FAILED,
+            format!(
+                "pid {pid} in {} is no longer the process `jservo up` started (that one \
+                 exited and the PID was reused); not signalling it",
+                path.display()
+            ),
+        )
+        .into()),
     }
-    // SAFETY: plain syscall.
+}
+
+/// SIGINT, then wait for the process to go away (SIGKILL after `grace`).
+fn stop_pid(pid: i32, grace: Duration) {
+    // SAFETY: plain syscall; `pid` was checked to be the process `up` started.
     unsafe { libc::kill(pid, libc::SIGINT) };
     let until = Instant::now() + grace;
-    while alive(pid) && Instant::now() < until {
+    while proc_state(pid as u32) != Proc::Gone {
+        if Instant::now() >= until {
+            // SAFETY: as above.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+            break;
+        }
         // Reap it if it is our own child (after `start` in the same process).
         // SAFETY: non-blocking waitpid on a specific pid.
         unsafe { libc::waitpid(pid, std::ptr::null_mut(), libc::WNOHANG) };
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(5));
     }
-    if alive(pid) {
-        // SAFETY: plain syscall.
-        unsafe { libc::kill(pid, libc::SIGKILL) };
-    }
-    true
 }
 
-fn read_pid(path: &Path) -> Option<i32> {
-    fs::read_to_string(path).ok()?.trim().parse().ok()
-}
-
-/// Stops what `up` started for `robot` in `dir`; returns the daemon's summary from its log.
+/// Stops what `up` started in `dir`; returns the daemon's summary from its log (None: nothing
+/// was running).
 pub fn stop(dir: &Path) -> Result<Option<String>> {
-    let dpid = read_pid(&dir.join("jservod.pid"));
-    let ppid = read_pid(&dir.join("jservo-plant.pid"));
-    let daemon = dpid.is_some_and(|p| stop_pid(p, Duration::from_secs(10)));
+    let daemon = target(&dir.join("jservod.pid"))?;
+    let plant = target(&dir.join("jservo-plant.pid"))?;
+    let mut any = false;
     // The plant after the daemon: the daemon's last command is a hold.
-    let plant = ppid.is_some_and(|p| stop_pid(p, Duration::from_secs(10)));
+    for t in [daemon, plant] {
+        if let Target::Ours(pid) = t {
+            stop_pid(pid, STOP_GRACE);
+            any = true;
+        }
+    }
     let _ = fs::remove_file(dir.join("jservod.pid"));
     let _ = fs::remove_file(dir.join("jservo-plant.pid"));
-    if !daemon && !plant {
+    if !any {
         return Ok(None);
     }
     let log = fs::read_to_string(dir.join("jservod.log")).unwrap_or_default();
@@ -239,9 +312,8 @@ pub fn stop(dir: &Path) -> Result<Option<String>> {
 }
 
 /// `jservo down`.
-pub fn down(args: &crate::cli::DownArgs) -> Result<u8> {
-    let robot = &args.robot;
-    jservo_wire::Names::new(robot).map_err(|e| crate::command::UsageError(e.to_string()))?;
+pub fn down(args: &DownArgs) -> Result<u8> {
+    let robot = &args.robot.robot;
     let dir = args
         .run_dir
         .clone()
@@ -256,9 +328,48 @@ pub fn down(args: &crate::cli::DownArgs) -> Result<u8> {
         )
         .into()),
         Some(summary) => {
-            println!("jservo down: robot `{robot}` stopped; the daemon's summary:\n");
-            println!("{summary}");
+            outln!("jservo down: robot `{robot}` stopped; the daemon's summary:\n");
+            outln!("{summary}");
             Ok(exit::OK)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn proc_knows_this_process_and_not_a_dead_one() {
+        let me = std::process::id();
+        let Proc::Alive(start) = proc_state(me) else {
+            panic!("this process is alive")
+        };
+        assert!(start > 0);
+        let mut child = Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        child.wait().unwrap();
+        assert_eq!(proc_state(pid), Proc::Gone);
+    }
+
+    #[test]
+    fn a_reused_or_garbled_pid_file_is_never_signalled() {
+        let dir = std::env::temp_dir().join(format!("jservo-pidtest-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("x.pid");
+        // This test process, but with another start time: a reused PID.
+        fs::write(&f, format!("{} 1\n", std::process::id())).unwrap();
+        let e = target(&f).err().expect("refused").to_string();
+        assert!(e.contains("no longer the process"), "{e}");
+        fs::write(&f, "garbage\n").unwrap();
+        assert!(target(&f).is_err());
+        fs::write(&f, "4000000 5\n").unwrap();
+        assert!(matches!(target(&f), Ok(Target::Nothing)));
+        let Proc::Alive(start) = proc_state(std::process::id()) else {
+            panic!()
+        };
+        fs::write(&f, format!("{} {start}\n", std::process::id())).unwrap();
+        assert!(matches!(target(&f), Ok(Target::Ours(_))));
+        let _ = fs::remove_dir_all(dir);
     }
 }

@@ -7,7 +7,7 @@ use std::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::reader::EntryHandle;
-use iceoryx2::port::writer::{EntryHandleMut, WriterCreateError};
+use iceoryx2::port::writer::WriterCreateError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
 use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
@@ -30,7 +30,7 @@ pub const MAX_CLIENTS: usize = 64;
 pub type Svc = ipc::Service;
 /// Blackboard key type: every blackboard has one entry, key 0.
 pub type Key = u64;
-/// Entries (slots) per blackboard. Each writer incarnation takes a free slot; see [`Writer`].
+/// Entries (slots) per blackboard. A writer takes the first free one; see [`Writer`].
 pub const SLOTS: usize = 8;
 
 /// A value that carries its writer's epoch (the CLOCK_MONOTONIC time the writer started), so
@@ -42,28 +42,43 @@ pub trait Stamped: Copy + ZeroCopySend + fmt::Debug + 'static {
     fn set_epoch(&mut self, epoch: u64);
 }
 
-/// The single live writer of a blackboard, holding one of its [`SLOTS`] entries.
+/// The single live writer of a blackboard, writing into one of its [`SLOTS`] entries.
 ///
-/// Why slots: in iceoryx2 0.10 a blackboard entry remembers that it has a producer in shared
-/// memory, and the cleanup after a `kill -9` frees the dead writer's port but not that mark, so
-/// while the other side keeps the service open, a restarted writer could never write that entry
-/// again. Each incarnation therefore takes the first entry nobody produces into, and stamps its
-/// values with its epoch; readers follow the newest epoch. The port is kept alive with the
-/// entry: dropping an iceoryx2 `Writer` removes its port tag, and the cleanup after a `kill -9`
-/// then cannot free the port's registration.
+/// **Why it holds the entry only while writing.** In iceoryx2 0.10 a blackboard entry has a
+/// "producer" flag in shared memory that is taken when an `EntryHandleMut` is created and given
+/// back when it is dropped; the cleanup after a `kill -9` frees the dead writer's port but not
+/// that flag (upstream issue eclipse-iceoryx/iceoryx2#2008), so a writer killed while holding an
+/// entry handle blocks that entry for as long as the other side keeps the service open. This
+/// writer therefore takes the entry handle for each write and drops it at once (a lookup, a
+/// compare-and-swap and a store: no allocation, tens of nanoseconds), so a `kill -9` leaves the
+/// entry blocked only if it lands inside one of those few nanoseconds of a period. For that rare
+/// case the blackboard has [`SLOTS`] entries: a writer takes the first one it can write, stamps
+/// its values with its epoch, and readers follow the newest epoch. Restarts are unlimited in
+/// practice: each restart blocks a slot with probability ~1e-4, and only all eight blocked at
+/// once would stop a new writer (it then says so).
+///
+/// The port is kept for the writer's whole life: dropping an iceoryx2 `Writer` removes its port
+/// tag, and the cleanup after a `kill -9` then cannot free the port's registration.
 pub struct Writer<T: Stamped> {
-    entry: EntryHandleMut<Svc, Key, T>,
+    port: iceoryx2::port::writer::Writer<Svc, Key>,
+    key: Key,
     epoch: u64,
-    slot: usize,
-    _port: iceoryx2::port::writer::Writer<Svc, Key>,
+    _value: std::marker::PhantomData<T>,
 }
 
 impl<T: Stamped> Writer<T> {
     /// Replaces the slot's value, stamped with this writer's epoch (a seqlock write: no
-    /// allocation, no waiting).
-    pub fn update_with_copy(&self, mut value: T) {
+    /// allocation, no waiting). False if the entry could not be taken (another handle to it
+    /// exists: never while this process is its only writer).
+    pub fn update_with_copy(&self, mut value: T) -> bool {
         value.set_epoch(self.epoch);
-        self.entry.update_with_copy(value);
+        match self.port.entry::<T>(&self.key) {
+            Ok(entry) => {
+                entry.update_with_copy(value);
+                true
+            }
+            Err(_) => false,
+        }
     }
 
     /// This writer's epoch (its start time), stamped on every value.
@@ -71,9 +86,9 @@ impl<T: Stamped> Writer<T> {
         self.epoch
     }
 
-    /// The slot this writer took (0 unless earlier writers were killed).
+    /// The slot this writer took (0 unless an earlier writer was killed mid-write).
     pub fn slot(&self) -> usize {
-        self.slot
+        self.key as usize
     }
 }
 
@@ -153,6 +168,14 @@ fn ipc_err(what: impl Into<String>, error: impl fmt::Debug) -> ConnectError {
     }
 }
 
+/// The iceoryx2 configuration every jservo node uses: iceoryx2's built-in defaults, given
+/// explicitly, so that no `iceoryx2.toml` in the working directory or the user's home can move
+/// a jservo process into another shared-memory domain. (Built once; nodes keep a reference.)
+pub fn config() -> &'static Config {
+    static CONFIG: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
 /// The connections of one process to one robot.
 pub struct Connection {
     node: Node<Svc>,
@@ -164,11 +187,11 @@ pub struct Connection {
 impl Connection {
     /// A node named `<role>-<robot>`, after removing what killed processes left behind.
     pub fn new(names: &Names, role: &str) -> Result<Connection, ConnectError> {
-        // Load the global config (a user's iceoryx2.toml if there is one, else the defaults)
-        // once, quietly: iceoryx2 otherwise warns "No config file was loaded" on stderr the
-        // first time anything asks for it, e.g. in the middle of a dead-node cleanup.
-        static QUIET_CONFIG: std::sync::Once = std::sync::Once::new();
-        QUIET_CONFIG.call_once(|| {
+        // iceoryx2 falls back to its global config when it cleans up a dead node whose details
+        // are unreadable, and warns "No config file was loaded" on stderr the first time: load
+        // it once, quietly. Our nodes themselves use the explicit `config()`.
+        static QUIET_GLOBAL: std::sync::Once = std::sync::Once::new();
+        QUIET_GLOBAL.call_once(|| {
             set_log_level(LogLevel::Error);
             let _ = Config::global_config();
         });
@@ -177,7 +200,7 @@ impl Connection {
         let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
         let node = NodeBuilder::new()
             .name(&name)
-            .config(Config::global_config())
+            .config(config())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node", e))?;
@@ -275,21 +298,22 @@ impl Connection {
             }
             Err(e) => return Err(ipc_err(format!("writer of {service}"), e)),
         };
-        for slot in 0..SLOTS {
-            if let Ok(entry) = port.entry::<T>(&(slot as Key)) {
+        for key in 0..SLOTS as Key {
+            // Taken and given back at once: only a writer killed mid-write keeps one.
+            if port.entry::<T>(&key).is_ok() {
                 return Ok(Writer {
-                    entry,
+                    port,
+                    key,
                     epoch: crate::monotonic_ns(),
-                    slot,
-                    _port: port,
+                    _value: std::marker::PhantomData,
                 });
             }
         }
         Err(ipc_err(
             format!("writer of {service}"),
             format!(
-                "all {SLOTS} slots are held by killed writers; stop every jservo process of \
-                 this robot once to reset the service"
+                "all {SLOTS} slots are held by writers killed while writing; stop every jservo \
+                 process of this robot once to reset the service"
             ),
         ))
     }

@@ -4,43 +4,50 @@
 //! `jservo/<robot>/status`, read by clients without bothering the daemon).
 
 use iceoryx2::prelude::ZeroCopySend;
+use jservo_core::estimator::EstimatorKind;
+use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
 use crate::connect::Stamped;
+use crate::{UnknownCode, JOINTS};
 
 /// Bytes of text in a request or response.
 pub const TEXT: usize = 240;
 
-/// What a request asks for (`ControlRequest::kind`).
-pub mod kind {
-    /// Is anybody there? (no change)
-    pub const PING: u32 = 1;
-    /// New setpoint `values[0..3]`.
-    pub const GOTO: u32 = 2;
-    /// The paper's tracking path.
-    pub const TRACK_PAPER: u32 = 3;
-    /// A circle: centre `values[0..3]`, radius `values[3]`, period `values[4]`.
-    pub const TRACK_CIRCLE: u32 = 4;
-    /// Stop where the tip is.
-    pub const HOLD: u32 = 5;
-    /// Gains `values[0..3]`.
-    pub const GAINS: u32 = 6;
-    /// Switch estimator to the one named in `text`.
-    pub const ESTIMATOR: u32 = 7;
-    /// Restart the estimator from the nominal Jacobian at the current pose.
-    pub const RESET_ESTIMATOR: u32 = 8;
-    /// Feed-forward on (`values[0]` = 1) or off (0).
-    pub const FEEDFORWARD: u32 = 9;
-    /// Timing percentiles now; `values[0]` = 1 resets them afterwards; a non-empty `text` is a
-    /// directory to write `.hgrm` files into.
-    pub const STATS: u32 = 10;
+jservo_core::named_enum! {
+    /// What a request asks for (`ControlRequest::kind`).
+    pub enum RequestKind: "request kind" {
+        /// Is anybody there? (no change)
+        Ping = 1 => "ping",
+        /// New setpoint `values[0..3]`.
+        Goto = 2 => "goto",
+        /// The paper's tracking path.
+        TrackPaper = 3 => "track-paper",
+        /// A circle: centre `values[0..3]`, radius `values[3]`, period `values[4]`.
+        TrackCircle = 4 => "track-circle",
+        /// Stop where the tip is.
+        Hold = 5 => "hold",
+        /// Gains `values[0..3]`.
+        Gains = 6 => "gains",
+        /// Switch estimator to the one named in `text`.
+        Estimator = 7 => "estimator",
+        /// Restart the estimator from the nominal Jacobian at the current pose.
+        ResetEstimator = 8 => "reset-estimator",
+        /// Feed-forward on (`values[0]` = 1) or off (0).
+        Feedforward = 9 => "feedforward",
+        /// Timing percentiles now; `values[0]` = 1 resets them afterwards; a non-empty `text` is
+        /// a directory to write `.hgrm` files into.
+        Stats = 10 => "stats",
+    }
 }
 
-/// Response codes (`ControlResponse::code`).
-pub mod code {
-    /// Done.
-    pub const ACCEPTED: u32 = 0;
-    /// Refused; nothing changed; `message` says why.
-    pub const REJECTED: u32 = 1;
+jservo_core::named_enum! {
+    /// The daemon's verdict on a request (`ControlResponse::code`).
+    pub enum Verdict: "verdict" {
+        /// Done.
+        Accepted = 0 => "accepted",
+        /// Refused; nothing changed; `message` says why.
+        Rejected = 1 => "rejected",
+    }
 }
 
 /// A client's request.
@@ -48,7 +55,7 @@ pub mod code {
 #[repr(C)]
 #[type_name("jservo.ControlRequest.v1")]
 pub struct ControlRequest {
-    /// One of [`kind`].
+    /// A [`RequestKind`] code (any `u32` may arrive: see [`ControlRequest::kind`]).
     pub kind: u32,
     /// Padding, 0.
     pub reserved: u32,
@@ -77,9 +84,9 @@ impl Default for ControlRequest {
 
 impl ControlRequest {
     /// A request of `kind` with numeric `values` (the rest zero).
-    pub fn new(kind: u32, values: &[f64]) -> ControlRequest {
+    pub fn new(kind: RequestKind, values: &[f64]) -> ControlRequest {
         let mut r = ControlRequest {
-            kind,
+            kind: kind.code(),
             ..ControlRequest::default()
         };
         let n = values.len().min(8);
@@ -96,6 +103,11 @@ impl ControlRequest {
         self.text[..b.len()].copy_from_slice(b);
         self.text_len = b.len() as u32;
         true
+    }
+
+    /// What is asked for; an unknown code is an error.
+    pub fn kind(&self) -> Result<RequestKind, UnknownCode> {
+        RequestKind::try_from(self.kind)
     }
 
     /// The text argument, if it is valid UTF-8 of a valid length.
@@ -117,7 +129,7 @@ pub type SeriesStats = [f64; 7];
 #[repr(C)]
 #[type_name("jservo.ControlResponse.v1")]
 pub struct ControlResponse {
-    /// One of [`code`].
+    /// A [`Verdict`] code.
     pub code: u32,
     /// Length of `message`.
     pub message_len: u32,
@@ -125,14 +137,14 @@ pub struct ControlResponse {
     pub step: u64,
     /// What changed, or why nothing did.
     pub message: [u8; TEXT],
-    /// For [`kind::STATS`]: wake-up, compute, round trip, period.
+    /// For [`RequestKind::Stats`]: wake-up, compute, round trip, period.
     pub stats: [SeriesStats; 4],
 }
 
 impl Default for ControlResponse {
     fn default() -> Self {
         ControlResponse {
-            code: code::REJECTED,
+            code: Verdict::Rejected as u32,
             message_len: 0,
             step: 0,
             message: [0; TEXT],
@@ -142,10 +154,10 @@ impl Default for ControlResponse {
 }
 
 impl ControlResponse {
-    /// An answer with `code` and `message` (cut to [`TEXT`] bytes at a character boundary).
-    pub fn new(code: u32, message: &str) -> ControlResponse {
+    /// An answer with `verdict` and `message` (cut to [`TEXT`] bytes at a character boundary).
+    pub fn new(verdict: Verdict, message: &str) -> ControlResponse {
         let mut r = ControlResponse {
-            code,
+            code: verdict.code(),
             ..ControlResponse::default()
         };
         let mut end = message.len().min(TEXT);
@@ -157,6 +169,11 @@ impl ControlResponse {
         r
     }
 
+    /// Whether the request was accepted (an unknown code counts as rejected).
+    pub fn accepted(&self) -> bool {
+        self.code == Verdict::Accepted as u32
+    }
+
     /// The message text.
     pub fn message(&self) -> &str {
         let n = (self.message_len as usize).min(TEXT);
@@ -164,22 +181,10 @@ impl ControlResponse {
     }
 }
 
-/// Goal kinds in [`Status::goal`].
-pub mod goal {
-    /// Waiting for the first measurement to decide where "here" is.
-    pub const NONE: u32 = 0;
-    /// A fixed point.
-    pub const POINT: u32 = 1;
-    /// The paper's path.
-    pub const PAPER: u32 = 2;
-    /// A circle.
-    pub const CIRCLE: u32 = 3;
-}
-
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v1")]
+#[type_name("jservo.Status.v2")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -189,11 +194,11 @@ pub struct Status {
     pub time_ns: u64,
     /// CLOCK_MONOTONIC when the loop started, ns.
     pub started_ns: u64,
-    /// Loop state: 0 waiting-for-plant, 1 running, 2 plant-lost.
+    /// [`LoopState`] code.
     pub state: u32,
-    /// Estimator index in `jservo_daemon::estimator::EstimatorKind::ALL`.
+    /// [`EstimatorKind`] code.
     pub estimator: u32,
-    /// [`goal`] kind.
+    /// [`GoalKind`] code.
     pub goal: u32,
     /// Feed-forward on (1) or off (0).
     pub feedforward: u32,
@@ -205,8 +210,10 @@ pub struct Status {
     pub target: [f64; 3],
     /// ‖target − tip‖, m.
     pub error_m: f64,
-    /// RMS error from 1 s after the current goal was set (0 before), m.
-    pub rms_error_since_goal_m: f64,
+    /// RMS error from `settle_s` after the goal was set to now, m; NaN before that.
+    pub steady_rms_error_m: f64,
+    /// Start of the steady-state window, seconds after the goal was set.
+    pub settle_s: f64,
     /// Seconds since the current goal was set.
     pub goal_age_s: f64,
     /// Proportional gains.
@@ -217,6 +224,10 @@ pub struct Status {
     pub trace_p: f64,
     /// ‖innovation‖, m/s.
     pub innovation_norm: f64,
+    /// Joint positions last measured.
+    pub q: [f64; JOINTS],
+    /// Joint rates the plant last reports having executed.
+    pub qdot: [f64; JOINTS],
     /// Estimator resets.
     pub resets: u64,
     /// Estimator updates.
@@ -238,20 +249,23 @@ impl Status {
         steps: 0,
         time_ns: 0,
         started_ns: 0,
-        state: 0,
+        state: LoopState::WaitingForPlant as u32,
         estimator: 0,
-        goal: 0,
+        goal: GoalKind::HoldStart as u32,
         feedforward: 0,
         rate_hz: 0.0,
         tip: [0.0; 3],
         target: [0.0; 3],
         error_m: 0.0,
-        rms_error_since_goal_m: 0.0,
+        steady_rms_error_m: f64::NAN,
+        settle_s: 0.0,
         goal_age_s: 0.0,
         kp: [0.0; 3],
         lambda: 1.0,
         trace_p: 0.0,
         innovation_norm: 0.0,
+        q: [0.0; JOINTS],
+        qdot: [0.0; JOINTS],
         resets: 0,
         updates: 0,
         overruns: 0,
@@ -260,13 +274,65 @@ impl Status {
         losses: 0,
     };
 
-    /// The state's name.
-    pub fn state_name(&self) -> &'static str {
-        match self.state {
-            1 => "running",
-            2 => "plant-lost",
-            _ => "waiting-for-plant",
+    /// The control loop's status, as written at `time_ns`.
+    pub fn from_loop(st: &LoopStatus<JOINTS>, time_ns: u64) -> Status {
+        let c = &st.counters;
+        Status {
+            epoch: 0,
+            steps: c.steps,
+            time_ns,
+            started_ns: st.started_ns,
+            state: st.state.code(),
+            estimator: st.estimator.code(),
+            goal: st.goal.code(),
+            feedforward: u32::from(st.feedforward),
+            rate_hz: 1e9 / st.period_ns as f64,
+            tip: st.tip,
+            target: st.target,
+            error_m: st.error_m,
+            steady_rms_error_m: st.steady_rms_error_m.unwrap_or(f64::NAN),
+            settle_s: st.settle_s,
+            goal_age_s: st.goal_age_s,
+            kp: st.kp,
+            lambda: st.lambda,
+            trace_p: st.trace_p,
+            innovation_norm: st.innovation_norm,
+            q: st.q,
+            qdot: st.qdot,
+            resets: c.resets,
+            updates: c.updates,
+            overruns: c.overruns,
+            misses: c.misses,
+            rejected: c.rejected,
+            losses: c.losses,
         }
+    }
+
+    /// The loop state (an unknown code is an error: a daemon of another version, or garbage).
+    pub fn state(&self) -> Result<LoopState, UnknownCode> {
+        LoopState::try_from(self.state)
+    }
+
+    /// The estimator.
+    pub fn estimator(&self) -> Result<EstimatorKind, UnknownCode> {
+        EstimatorKind::try_from(self.estimator)
+    }
+
+    /// The kind of goal.
+    pub fn goal(&self) -> Result<GoalKind, UnknownCode> {
+        GoalKind::try_from(self.goal)
+    }
+
+    /// The steady-state RMS error, if the window has started.
+    pub fn steady_rms_error(&self) -> Option<f64> {
+        self.steady_rms_error_m
+            .is_finite()
+            .then_some(self.steady_rms_error_m)
+    }
+
+    /// The state's name (`?` for an unknown code).
+    pub fn state_name(&self) -> &'static str {
+        self.state().map_or("?", LoopState::as_str)
     }
 }
 
@@ -285,7 +351,7 @@ mod tests {
 
     #[test]
     fn text_round_trips_and_is_bounded() {
-        let mut r = ControlRequest::new(kind::ESTIMATOR, &[]);
+        let mut r = ControlRequest::new(RequestKind::Estimator, &[]);
         assert!(r.set_text("stkf-paper"));
         assert_eq!(r.text(), Some("stkf-paper"));
         assert!(!r.set_text(&"x".repeat(TEXT + 1)));
@@ -294,7 +360,13 @@ mod tests {
         r.text_len = 2;
         r.text[0] = 0xff;
         assert_eq!(r.text(), None, "invalid UTF-8 is no text");
-        let resp = ControlResponse::new(code::REJECTED, &"é".repeat(200));
+        let resp = ControlResponse::new(Verdict::Rejected, &"é".repeat(200));
         assert!(resp.message().len() <= TEXT && resp.message().starts_with('é'));
+        assert!(!resp.accepted());
+        r.kind = 99;
+        assert!(r.kind().is_err());
+        let st = Status::NONE;
+        assert_eq!(st.state(), Ok(LoopState::WaitingForPlant));
+        assert_eq!(st.steady_rms_error(), None);
     }
 }

@@ -1,9 +1,37 @@
-//! HdrHistogram helpers shared by the daemon and the benchmarks: the percentile-distribution
-//! text format (`.hgrm`) and percentile rows.
+//! Timing statistics shared by the daemon and the benchmarks: the one histogram shape every
+//! series uses, the percentiles and the names they are reported under (the same keys in every
+//! JSON), the `.hgrm` text format, and the ring that matches measurements to the commands they
+//! answer (round trips).
 
 use std::fmt::Write as _;
 
 use hdrhistogram::Histogram;
+
+/// Largest recordable value: 60 s in ns (larger values saturate).
+pub const HIGHEST_NS: u64 = 60_000_000_000;
+/// Significant digits: two (1 % resolution) keep a histogram's count array at ~50 KB instead of
+/// ~400 KB with three; the control thread records into four of them every step, and their cache
+/// footprint showed in the step time.
+pub const SIGNIFICANT_DIGITS: u8 = 2;
+
+/// A histogram of nanoseconds from 1 ns to [`HIGHEST_NS`], allocated now and never resized, so
+/// recording never allocates.
+pub fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, HIGHEST_NS, SIGNIFICANT_DIGITS).expect("valid bounds")
+}
+
+/// The keys a timing series is reported under in every JSON (`jservod --summary-json`,
+/// `jservo stats --json`, `jservo bench latency --json`): the [`QUANTILES`], then the maximum
+/// (all in µs), then the number of samples (an integer).
+pub const KEYS: [&str; 7] = [
+    "p50_us",
+    "p90_us",
+    "p99_us",
+    "p99_9_us",
+    "p99_99_us",
+    "max_us",
+    "count",
+];
 
 fn us(ns: u64) -> f64 {
     ns as f64 / 1000.0
@@ -28,6 +56,50 @@ pub fn percentiles_us(h: &Histogram<u64>) -> [f64; 6] {
         out[5] = us(h.max());
     }
     out
+}
+
+/// The values of [`KEYS`] for `h`: percentiles and max in µs, then the count.
+pub fn report(h: &Histogram<u64>) -> [f64; 7] {
+    let p = percentiles_us(h);
+    [p[0], p[1], p[2], p[3], p[4], p[5], h.len() as f64]
+}
+
+/// Remembers when each of the last [`SentRing::LEN`] commands was written, to time the round
+/// trip when the measurement that answers one arrives. Fixed size, no allocation.
+#[derive(Debug, Clone)]
+pub struct SentRing {
+    sent: [(u64, u64); SentRing::LEN],
+    newest_answered: u64,
+}
+
+impl Default for SentRing {
+    fn default() -> Self {
+        SentRing {
+            sent: [(0, 0); SentRing::LEN],
+            newest_answered: 0,
+        }
+    }
+}
+
+impl SentRing {
+    /// Commands remembered.
+    pub const LEN: usize = 64;
+
+    /// Command `seq` was written at `time_ns`.
+    pub fn sent(&mut self, seq: u64, time_ns: u64) {
+        self.sent[(seq % Self::LEN as u64) as usize] = (seq, time_ns);
+    }
+
+    /// A measurement written at `time_ns` answers command `seq`: the round trip in ns, once per
+    /// command, if the command is still remembered.
+    pub fn answered(&mut self, seq: u64, time_ns: u64) -> Option<u64> {
+        if seq <= self.newest_answered {
+            return None;
+        }
+        self.newest_answered = seq;
+        let (s, t) = self.sent[(seq % Self::LEN as u64) as usize];
+        (s == seq).then(|| time_ns.saturating_sub(t))
+    }
 }
 
 /// `h` in HdrHistogram's percentile-distribution format, values in µs (as the Java tool prints
@@ -85,4 +157,38 @@ pub fn hgrm(h: &Histogram<u64>) -> String {
             .exp2() as u64
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_are_timed_once_per_command() {
+        let mut r = SentRing::default();
+        r.sent(1, 100);
+        r.sent(2, 200);
+        assert_eq!(r.answered(1, 150), Some(50));
+        assert_eq!(r.answered(1, 160), None, "already answered");
+        assert_eq!(r.answered(2, 260), Some(60));
+        for s in 3..200 {
+            r.sent(s, s * 100);
+        }
+        assert_eq!(r.answered(100, 10_050), None, "forgotten");
+        assert_eq!(r.answered(199, 19_950), Some(50));
+    }
+
+    #[test]
+    fn reports_use_the_documented_keys() {
+        let mut h = histogram();
+        assert!(!h.is_auto_resize());
+        for v in 1..=1000u64 {
+            h.saturating_record(v * 1000);
+        }
+        h.saturating_record(HIGHEST_NS * 10);
+        let r = report(&h);
+        assert_eq!(r[6], 1001.0);
+        assert!(r[0] > 400.0 && r[0] < 600.0);
+        assert_eq!(KEYS.len(), r.len());
+    }
 }

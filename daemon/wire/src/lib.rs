@@ -12,24 +12,19 @@
 #![warn(missing_docs)]
 
 pub mod alloc_count;
-pub mod args;
 pub mod connect;
 pub mod control;
 pub mod hist;
+pub mod report;
 pub mod rt;
 
 use iceoryx2::prelude::ZeroCopySend;
+pub use jservo_core::ids::UnknownCode;
+pub use jservo_core::supervisor::Mode;
+use jservo_core::supervisor::{self, Reading};
 
 /// Joint slots in every message (the youBot's 8 DOF).
 pub const JOINTS: usize = 8;
-
-/// Command modes.
-pub mod mode {
-    /// Zero rates: the plant must not move.
-    pub const HOLD: u32 = 0;
-    /// Apply the rates.
-    pub const RUN: u32 = 1;
-}
 
 /// Measurement flags.
 pub mod flags {
@@ -54,7 +49,7 @@ pub struct Command {
     pub time_ns: u64,
     /// The control period the rates are meant for, ns (the simulator integrates over it).
     pub period_ns: u64,
-    /// [`mode::HOLD`] or [`mode::RUN`].
+    /// [`Mode`] code.
     pub mode: u32,
     /// Padding, always 0.
     pub reserved: u32,
@@ -65,15 +60,31 @@ pub struct Command {
 impl Command {
     /// Command `seq`, written at `time_ns`, meant for one `period_ns`, in `mode` with rates
     /// `omega` (the epoch is stamped by the writer).
-    pub fn new(seq: u64, time_ns: u64, period_ns: u64, mode: u32, omega: [f64; JOINTS]) -> Command {
+    pub fn new(
+        seq: u64,
+        time_ns: u64,
+        period_ns: u64,
+        mode: Mode,
+        omega: [f64; JOINTS],
+    ) -> Command {
         Command {
             seq,
             time_ns,
             period_ns,
-            mode,
+            mode: mode.code(),
             omega,
             ..Command::NONE
         }
+    }
+
+    /// The control loop's command, written at `time_ns` for one `period_ns`.
+    pub fn from_loop(c: &supervisor::Command<JOINTS>, time_ns: u64, period_ns: u64) -> Command {
+        Command::new(c.seq, time_ns, period_ns, c.mode, c.omega)
+    }
+
+    /// The mode; an unknown code (a peer of another version, garbage) is an error.
+    pub fn mode(&self) -> Result<Mode, UnknownCode> {
+        Mode::try_from(self.mode)
     }
 
     /// The value the blackboard holds before the first command.
@@ -82,7 +93,7 @@ impl Command {
         seq: 0,
         time_ns: 0,
         period_ns: 0,
-        mode: mode::HOLD,
+        mode: Mode::Hold as u32,
         reserved: 0,
         omega: [0.0; JOINTS],
     };
@@ -130,13 +141,18 @@ impl Measurement {
         reserved: 0,
     };
 
-    /// Whether every number is finite.
-    pub fn is_finite(&self) -> bool {
-        self.tip
-            .iter()
-            .chain(&self.q)
-            .chain(&self.executed)
-            .all(|v| v.is_finite())
+    /// The measurement as the control loop reads it.
+    pub fn reading(&self) -> Reading<JOINTS> {
+        Reading {
+            epoch: self.epoch,
+            seq: self.seq,
+            cmd_epoch: self.cmd_epoch,
+            cmd_seq: self.cmd_seq,
+            tip: self.tip,
+            q: self.q,
+            executed: self.executed,
+            watchdog: self.flags & flags::WATCHDOG != 0,
+        }
     }
 }
 
@@ -284,9 +300,14 @@ mod tests {
             8 * 5 + 8 * 3 + 16 * JOINTS + 8
         );
         let mut m = Measurement::NONE;
-        assert!(m.is_finite());
+        assert!(m.reading().is_finite());
         m.q[3] = f64::NAN;
-        assert!(!m.is_finite());
+        m.flags = flags::WATCHDOG;
+        assert!(!m.reading().is_finite() && m.reading().watchdog);
+        let mut c = Command::new(3, 0, 1, Mode::Run, [0.0; JOINTS]);
+        assert_eq!(c.mode(), Ok(Mode::Run));
+        c.mode = 7;
+        assert!(c.mode().is_err());
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Real-time process setup and pacing: memory locking, SCHED_FIFO, CPU affinity, a pre-faulted
-//! stack, and absolute-deadline sleeps. Where the system refuses one of these the process runs
+//! stack, and absolute-deadline sleeps (the deadline arithmetic itself is pure:
+//! [`jservo_core::pacing`]). Where the system refuses one of these the process runs
 //! anyway; each refusal is returned as one warning line.
 
 use thread_priority::{
@@ -104,28 +105,10 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
-/// The deadline after `deadline` for a loop of `period` that finished its step at `now`: the
-/// next one if it is still ahead, otherwise the first one still ahead (no catch-up bursts).
-/// Returns it and whether the step overran.
-pub fn next_deadline(deadline: u64, period: u64, now: u64) -> (u64, bool) {
-    let next = deadline + period;
-    if now > next {
-        (next + ((now - next) / period + 1) * period, true)
-    } else {
-        (next, false)
-    }
-}
+pub use jservo_core::pacing::next_deadline;
 
 #[cfg(test)]
 mod tests {
-    #[test]
-    fn overruns_resynchronise_to_the_next_deadline_ahead() {
-        assert_eq!(super::next_deadline(1000, 100, 1050), (1100, false));
-        assert_eq!(super::next_deadline(1000, 100, 1100), (1100, false));
-        assert_eq!(super::next_deadline(1000, 100, 1101), (1200, true));
-        assert_eq!(super::next_deadline(1000, 100, 1750), (1800, true));
-    }
-
     use super::*;
 
     #[test]

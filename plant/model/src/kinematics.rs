@@ -1,7 +1,7 @@
 //! Kinematic models: forward kinematics and the analytic 3×n position Jacobian of a robot tip.
 //!
 //! Pure maths: no I/O, no allocation after construction. The youBot models follow
-//! `shared/youbot-kinematics.md` exactly: `q = [x, y, phi, q1, q2, q3, q4, q5]`, arm zero = candle,
+//! `docs/youbot.md` exactly: `q = [x, y, phi, q1, q2, q3, q4, q5]`, arm zero = candle,
 //! `q2..q4` positive tilt the arm towards the base's +x.
 
 use std::fmt;
@@ -76,13 +76,14 @@ pub enum ModelKind {
 impl ModelKind {
     /// Every built-in model, in the order `--help` lists them.
     pub const ALL: [ModelKind; 2] = [ModelKind::YoubotPaper, ModelKind::Youbot];
+    /// The model used unless another is chosen: the one that reproduces the paper.
+    pub const DEFAULT: ModelKind = ModelKind::YoubotPaper;
+    /// Their command-line names, in the same order.
+    pub const NAMES: [&'static str; 2] = ["youbot-paper", "youbot"];
 
     /// The model's command-line name.
     pub fn as_str(self) -> &'static str {
-        match self {
-            ModelKind::YoubotPaper => "youbot-paper",
-            ModelKind::Youbot => "youbot",
-        }
+        Self::NAMES[self as usize]
     }
 
     /// The model's kinematics.
@@ -108,8 +109,9 @@ impl fmt::Display for UnknownModel {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "unknown model `{}` (expected one of: youbot-paper, youbot)",
-            self.0
+            "unknown model `{}` (expected one of: {})",
+            self.0,
+            ModelKind::NAMES.join(", ")
         )
     }
 }
@@ -126,7 +128,7 @@ impl FromStr for ModelKind {
     }
 }
 
-/// Geometric parameters of the closed-form youBot chain (see `shared/youbot-kinematics.md`).
+/// Geometric parameters of the closed-form youBot chain (see `docs/youbot.md`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct YoubotParams {
     /// Height of the base frame above world z = 0.

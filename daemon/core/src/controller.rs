@@ -29,8 +29,7 @@ pub struct ControllerConfig<const N: usize> {
 }
 
 impl<const N: usize> ControllerConfig<N> {
-    /// The paper's regulation setting: Kp 0.7 on each axis, no feed-forward, and generous rate
-    /// limits of `max_rate` on every joint.
+    /// Gain `kp` on each axis, no feed-forward, and rate limits of `max_rate` on every joint.
     pub fn new(kp: f64, max_rate: f64) -> Self {
         ControllerConfig {
             kp: Vector3::repeat(kp),
@@ -50,9 +49,8 @@ impl<const N: usize> ControllerConfig<N> {
         {
             return Err(ConfigError::Gain);
         }
-        if !(self.dls_epsilon.is_finite() && self.dls_epsilon > 0.0)
-            || !(self.dls_mu_max.is_finite() && self.dls_mu_max > 0.0)
-        {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(self.dls_epsilon) || !positive(self.dls_mu_max) {
             return Err(ConfigError::Damping);
         }
         if !self.rate_limits.iter().all(|r| r.is_finite() && *r > 0.0) {
@@ -174,7 +172,7 @@ pub fn control<const N: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jservo_plant::{Kinematics, Youbot, YoubotQ};
+    use jservo_model::{Kinematics, Youbot, YoubotQ};
 
     #[test]
     fn eigenvalues_match_nalgebra() {

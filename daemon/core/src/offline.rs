@@ -5,12 +5,14 @@
 use std::fmt;
 use std::sync::Arc;
 
-use jservo_plant::sim::PlantOptionError;
-use jservo_plant::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
+use jservo_model::sim::PlantOptionError;
+use jservo_model::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
 use nalgebra::{SMatrix, Vector3};
 
 use crate::controller::{ConfigError, ControllerConfig};
+use crate::defaults;
 use crate::estimator::{EstimatorKind, EstimatorSetup, KalmanConfig};
+use crate::metrics::GoalStats;
 use crate::servo::{Servo, ServoInput};
 use crate::trajectory::{Trajectory, PAPER_TARGET};
 
@@ -42,8 +44,8 @@ impl Scenario {
     /// The paper's gain for this scenario.
     pub fn default_kp(self) -> f64 {
         match self {
-            Scenario::Regulation => 0.7,
-            Scenario::Tracking => 1.75,
+            Scenario::Regulation => defaults::KP_REGULATION,
+            Scenario::Tracking => defaults::KP_TRACKING,
         }
     }
 
@@ -75,8 +77,8 @@ pub struct SimSpec {
     pub rate_hz: f64,
     /// Simulated time, seconds.
     pub duration_s: f64,
-    /// Proportional gain, 1/s.
-    pub kp: f64,
+    /// Proportional gains per task axis, 1/s.
+    pub kp: [f64; 3],
     /// Add the desired velocity to the command.
     pub feedforward: bool,
     /// Joint-rate limit on every joint (m/s, rad/s).
@@ -87,6 +89,8 @@ pub struct SimSpec {
     pub nominal: ModelKind,
     /// Filter tuning.
     pub kalman: KalmanConfig,
+    /// The steady-state error window starts this many seconds into the run.
+    pub settle_s: f64,
 }
 
 impl SimSpec {
@@ -95,20 +99,18 @@ impl SimSpec {
         SimSpec {
             scenario,
             estimator,
-            rate_hz: 1000.0,
+            rate_hz: f64::from(defaults::RATE_HZ),
             duration_s: scenario.default_duration(),
-            kp: scenario.default_kp(),
+            kp: [scenario.default_kp(); 3],
             feedforward: false,
-            max_rate: DEFAULT_MAX_RATE,
+            max_rate: defaults::MAX_RATE,
             plant: PlantOptions::default(),
-            nominal: ModelKind::YoubotPaper,
+            nominal: defaults::MODEL,
             kalman: KalmanConfig::default(),
+            settle_s: defaults::SETTLE_S,
         }
     }
 }
-
-/// Default joint-rate limit: loose enough that the paper's scenarios never hit it.
-pub const DEFAULT_MAX_RATE: f64 = 5.0;
 
 /// Why a run could not start.
 #[derive(Debug, Clone, PartialEq)]
@@ -117,6 +119,8 @@ pub enum SimError {
     Rate(f64),
     /// Duration not finite, ≤ 0 or above [`MAX_DURATION_S`].
     Duration(f64),
+    /// Settling time not finite or negative.
+    Settle(f64),
     /// A controller setting.
     Controller(ConfigError),
     /// A plant option.
@@ -134,6 +138,7 @@ impl fmt::Display for SimError {
             SimError::Duration(d) => {
                 write!(f, "duration must be > 0 and <= {MAX_DURATION_S} s, got {d}")
             }
+            SimError::Settle(s) => write!(f, "settling time must be finite and >= 0 s, got {s}"),
             SimError::Controller(e) => e.fmt(f),
             SimError::Plant(e) => e.fmt(f),
         }
@@ -175,7 +180,11 @@ pub struct StepRecord {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
     /// True tip error at the end, metres.
-    pub final_error_m: f64,
+    pub error_m: f64,
+    /// RMS of the true tip error from `settle_s` to the end (None if the run was shorter).
+    pub steady_rms_error_m: Option<f64>,
+    /// Start of the steady-state window, seconds.
+    pub settle_s: f64,
     /// Time after which the error stayed below 1 mm to the end, seconds (None if it did not).
     pub time_to_1mm_s: Option<f64>,
     /// RMS of the error norm after the first second.
@@ -227,8 +236,12 @@ pub fn run<E>(
     {
         return Err(SimError::Duration(spec.duration_s));
     }
+    if !(spec.settle_s.is_finite() && spec.settle_s >= 0.0) {
+        return Err(SimError::Settle(spec.settle_s));
+    }
     let ts = 1.0 / spec.rate_hz;
-    let mut controller = ControllerConfig::<YOUBOT_DOF>::new(spec.kp, spec.max_rate);
+    let mut controller = ControllerConfig::<YOUBOT_DOF>::new(spec.kp[0], spec.max_rate);
+    controller.kp = Vector3::from(spec.kp);
     controller.feedforward = spec.feedforward;
     controller.validate().map_err(SimError::Controller)?;
 
@@ -248,6 +261,7 @@ pub fn run<E>(
 
     let steps = (spec.duration_s * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
+    let mut stats = GoalStats::new(spec.settle_s);
     let mut executed = YoubotQ::zeros();
     let mut diverged = false;
     let mut done = 0;
@@ -284,6 +298,7 @@ pub fn run<E>(
             trace_p: diag.trace_p,
         };
         acc.add(&record, out.control.rate_scale < 1.0);
+        stats.add(t, error.norm());
         if let Err(e) = observer(&record) {
             return Ok(Err(e));
         }
@@ -300,7 +315,9 @@ pub fn run<E>(
     let diag = servo.estimator().diagnostics();
     let j_final = (plant.true_jacobian() - servo.estimator().jacobian()).norm();
     Ok(Ok(Summary {
-        final_error_m: final_error,
+        error_m: final_error,
+        steady_rms_error_m: stats.steady_rms(),
+        settle_s: spec.settle_s,
         time_to_1mm_s: (!diverged && final_error < 1e-3)
             .then(|| acc.last_above_1mm.map_or(0.0, |k| (k + 1) as f64 * ts)),
         rms_error_after_1s_m: (acc.sum_sq_err_after_1s / acc.n_after_1s.max(1) as f64).sqrt(),
@@ -338,7 +355,7 @@ struct Accumulator {
 impl Accumulator {
     fn add(&mut self, r: &StepRecord, rate_limited: bool) {
         let e = r.error.norm();
-        if !(e < 1e-3) {
+        if e >= 1e-3 || e.is_nan() {
             self.last_above_1mm = Some(r.k);
         }
         if r.t >= 1.0 {

@@ -9,82 +9,27 @@ mod broyden;
 pub mod dense;
 pub mod kalman;
 
-use std::fmt;
-use std::str::FromStr;
 use std::sync::Arc;
 
-use jservo_plant::Kinematics;
+use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, Vector3};
 
 pub use broyden::Broyden;
-pub use kalman::{Kalman, KalmanConfig, Variant};
+pub use kalman::{FilterError, Kalman, KalmanConfig, Variant};
 
-/// The estimators a user can choose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum EstimatorKind {
-    /// Strong Tracking Kalman Filter with bounded covariance (default).
-    Stkf,
-    /// The paper's STKF: only the fixes it cannot run without, no bound on P.
-    StkfPaper,
-    /// Conventional Kalman filter (λ = 1, fixed Q).
-    Kf,
-    /// Rank-one Broyden update.
-    Broyden,
-    /// No estimation: the nominal model's analytic Jacobian at the measured joints.
-    Model,
-}
-
-impl EstimatorKind {
-    /// Every estimator, in the order tables list them.
-    pub const ALL: [EstimatorKind; 5] = [
-        EstimatorKind::Stkf,
-        EstimatorKind::StkfPaper,
-        EstimatorKind::Kf,
-        EstimatorKind::Broyden,
-        EstimatorKind::Model,
-    ];
-
-    /// The estimator's command-line name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            EstimatorKind::Stkf => "stkf",
-            EstimatorKind::StkfPaper => "stkf-paper",
-            EstimatorKind::Kf => "kf",
-            EstimatorKind::Broyden => "broyden",
-            EstimatorKind::Model => "model",
-        }
-    }
-}
-
-impl fmt::Display for EstimatorKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// Error for an unknown estimator name.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct UnknownEstimator(pub String);
-
-impl fmt::Display for UnknownEstimator {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "unknown estimator `{}` (expected one of: stkf, stkf-paper, kf, broyden, model)",
-            self.0
-        )
-    }
-}
-
-impl std::error::Error for UnknownEstimator {}
-
-impl FromStr for EstimatorKind {
-    type Err = UnknownEstimator;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        EstimatorKind::ALL
-            .into_iter()
-            .find(|k| k.as_str() == s)
-            .ok_or_else(|| UnknownEstimator(s.to_owned()))
+crate::named_enum! {
+    /// The estimators a user can choose. The code is what the status carries on the wire.
+    pub enum EstimatorKind: "estimator" {
+        /// Strong Tracking Kalman Filter with bounded covariance (default).
+        Stkf = 0 => "stkf",
+        /// The paper's STKF: only the fixes it cannot run without, no bound on P.
+        StkfPaper = 1 => "stkf-paper",
+        /// Conventional Kalman filter (λ = 1, fixed Q).
+        Kf = 2 => "kf",
+        /// Rank-one Broyden update.
+        Broyden = 3 => "broyden",
+        /// No estimation: the nominal model's analytic Jacobian at the measured joints.
+        Model = 4 => "model",
     }
 }
 

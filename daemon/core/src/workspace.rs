@@ -3,7 +3,7 @@
 
 use std::fmt;
 
-use jservo_plant::{Kinematics, Youbot, YoubotQ};
+use jservo_model::{Kinematics, Youbot, YoubotQ};
 use nalgebra::Vector3;
 
 /// Largest default distance from the origin along x and y, metres (the base is mobile).

@@ -21,7 +21,8 @@
 //! `A ← P⁻ − K (S − Ĉ) Kᵀ`, instead of two. This is what `jservo bench step` measures against the
 //! dense textbook filter in [`super::dense`], which the tests check it against to 1e-8.
 //!
-//! The strong-tracking parts follow `shared/stkf-notes.md`: fading factor
+//! The strong-tracking parts follow the standard strong tracking filter as `docs/estimators.md`
+//! reads the paper: fading factor
 //! `λ = max(1, tr N / tr M)` with `N = V − H Q Hᵀ − β R`, `M = H P Hᵀ`, applied in the prediction
 //! `P⁻ = λ P + Q`, and the adaptive process noise `Q = K Ĉ Kᵀ` from a window of innovations.
 //!
@@ -42,6 +43,10 @@
 //! Because the update only shrinks P, the bound on `P⁻` bounds the posterior too, and the gain is
 //! always computed from a bounded covariance (a near-zero ω can no longer produce a huge gain).
 
+// The block algebra indexes blocks by their row and column in the 3×3 grid, as the equations
+// above do; iterator chains over several grids at once would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use super::{Diagnostics, Observation, Outcome};
@@ -60,7 +65,7 @@ pub enum Variant {
     Kf,
 }
 
-/// Tuning of the Kalman-filter estimators. Defaults from `shared/stkf-notes.md`.
+/// Tuning of the Kalman-filter estimators. Defaults: see `docs/estimators.md`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KalmanConfig {
     /// Initial covariance `P0 = p0 · I`.
@@ -101,6 +106,49 @@ impl Default for KalmanConfig {
         }
     }
 }
+
+impl KalmanConfig {
+    /// Checks the settings a user can give (`--filter-*`); the filter never runs with a value
+    /// it cannot use.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        if !(self.r.is_finite() && self.r > 0.0) {
+            return Err(FilterError::R(self.r));
+        }
+        if !(self.p0.is_finite() && self.p0 > 0.0) {
+            return Err(FilterError::P0(self.p0));
+        }
+        if !(self.bound_factor.is_finite() && self.bound_factor >= 1.0) {
+            return Err(FilterError::Bound(self.bound_factor));
+        }
+        Ok(())
+    }
+}
+
+/// A filter setting that cannot be used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FilterError {
+    /// R must be finite and > 0.
+    R(f64),
+    /// P0 must be finite and > 0.
+    P0(f64),
+    /// The bound must be finite and >= 1 (a multiple of P0).
+    Bound(f64),
+}
+
+impl std::fmt::Display for FilterError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FilterError::R(v) => write!(f, "filter R must be finite and > 0, got {v}"),
+            FilterError::P0(v) => write!(f, "filter P0 must be finite and > 0, got {v}"),
+            FilterError::Bound(v) => write!(
+                f,
+                "filter bound must be finite and >= 1 (a multiple of P0), got {v}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for FilterError {}
 
 type Block<const N: usize> = SMatrix<f64, N, N>;
 type Factor<const N: usize> = SMatrix<f64, N, 3>;

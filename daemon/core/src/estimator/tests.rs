@@ -2,7 +2,7 @@
 
 use super::dense::DenseKalman;
 use super::*;
-use jservo_plant::{Youbot, YoubotQ, YOUBOT_DOF};
+use jservo_model::{Youbot, YoubotQ, YOUBOT_DOF};
 use nalgebra::{SMatrix, SVector, Vector3};
 
 /// Deterministic pseudo-random numbers in [-1, 1).
@@ -134,8 +134,10 @@ fn non_finite_input_is_skipped_for_every_estimator() {
 
 #[test]
 fn runaway_resets_to_the_initial_jacobian() {
-    let mut cfg = KalmanConfig::default();
-    cfg.max_jacobian_entry = 10.0;
+    let cfg = KalmanConfig {
+        max_jacobian_entry: 10.0,
+        ..KalmanConfig::default()
+    };
     let j0 = SMatrix::<f64, 3, YOUBOT_DOF>::from_element(0.2);
     let mut k = Kalman::new(Variant::StkfPaper, cfg, j0, 1e-3);
     // A lying sensor: absurd velocities drive the estimate past the runaway bound.

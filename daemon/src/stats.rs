@@ -1,16 +1,14 @@
-//! Timing statistics: preallocated HdrHistograms (fixed bounds, no resizing, recording never
-//! allocates), the shutdown table, and `.hgrm` export in HdrHistogram's percentile-distribution
-//! text format.
+//! Timing statistics: the loop's four series in preallocated HdrHistograms (the shape is
+//! [`jservo_wire::hist::histogram`]: fixed bounds, never resized, recording never allocates),
+//! the shutdown table, and `.hgrm` export.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use hdrhistogram::Histogram;
+use jservo_wire::hist::{self, histogram, QUANTILES};
 
-/// Largest recordable value: 60 s in ns (larger values saturate). Two significant digits (1 %
-/// resolution) keep each histogram's count array at ~50 KB instead of ~400 KB with three: the
-/// control thread records into four of them every step, and their cache footprint showed.
-const HIGHEST_NS: u64 = 60_000_000_000;
+use crate::rt::Sample;
 
 /// The four timing series of the control loop, all in nanoseconds.
 pub struct Timing {
@@ -27,12 +25,35 @@ pub struct Timing {
 impl Timing {
     /// All four histograms, allocated now.
     pub fn new() -> Timing {
-        let h = || Histogram::<u64>::new_with_bounds(1, HIGHEST_NS, 2).expect("valid bounds");
         Timing {
-            wake: h(),
-            compute: h(),
-            round_trip: h(),
-            period: h(),
+            wake: histogram(),
+            compute: histogram(),
+            round_trip: histogram(),
+            period: histogram(),
+        }
+    }
+
+    /// Adds one step's sample (no allocation).
+    pub fn record(&mut self, s: &Sample) {
+        self.wake.saturating_record(s.wake);
+        self.compute.saturating_record(s.compute);
+        if s.round_trip != u64::MAX {
+            self.round_trip.saturating_record(s.round_trip);
+        }
+        if s.period != u64::MAX {
+            self.period.saturating_record(s.period);
+        }
+    }
+
+    /// Empties every series.
+    pub fn reset(&mut self) {
+        for h in [
+            &mut self.wake,
+            &mut self.compute,
+            &mut self.round_trip,
+            &mut self.period,
+        ] {
+            h.reset();
         }
     }
 
@@ -47,8 +68,6 @@ impl Timing {
     }
 }
 
-pub use jservo_wire::hist::QUANTILES;
-
 /// The shutdown table: one row per series, values in µs.
 pub fn table(t: &Timing) -> String {
     let mut s = String::new();
@@ -59,7 +78,7 @@ pub fn table(t: &Timing) -> String {
     let _ = writeln!(s, "{:>11}{:>10}", "max", "count");
     for (_, name, h) in t.series() {
         let _ = write!(s, "{name:<22}");
-        let p = jservo_wire::hist::percentiles_us(h);
+        let p = hist::percentiles_us(h);
         for v in &p[..5] {
             if h.is_empty() {
                 let _ = write!(s, "{:>10}", "-");
@@ -83,7 +102,7 @@ pub fn write_hgrm(t: &Timing, dir: &Path) -> std::io::Result<Vec<std::path::Path
     let mut out = Vec::new();
     for (file, _, h) in t.series() {
         let path = dir.join(format!("{file}.hgrm"));
-        std::fs::write(&path, jservo_wire::hist::hgrm(h))?;
+        std::fs::write(&path, hist::hgrm(h))?;
         out.push(path);
     }
     Ok(out)
@@ -100,7 +119,7 @@ mod tests {
             t.wake.saturating_record(v * 1000);
         }
         t.wake.saturating_record(u64::MAX);
-        let text = jservo_wire::hist::hgrm(&t.wake);
+        let text = hist::hgrm(&t.wake);
         let rows: Vec<Vec<f64>> = text
             .lines()
             .skip(2)
@@ -122,7 +141,7 @@ mod tests {
     fn recording_never_resizes() {
         let mut t = Timing::new();
         assert!(!t.period.is_auto_resize());
-        t.period.saturating_record(HIGHEST_NS * 10);
+        t.period.saturating_record(hist::HIGHEST_NS * 10);
         assert_eq!(t.period.len(), 1);
     }
 }

@@ -1,0 +1,39 @@
+//! Every default value of the system, defined once. The flags (`jservo_flags`), the config file
+//! template, the offline simulator and the daemon all read them from here, so a default shown
+//! by `--help` is the default that runs. (Filter tuning defaults are
+//! [`KalmanConfig::default`](crate::estimator::KalmanConfig).)
+
+use crate::estimator::EstimatorKind;
+use jservo_model::ModelKind;
+
+/// Robot name: services live under `jservo/<robot>/`.
+pub const ROBOT: &str = "youbot";
+/// Robot name `jservo demo` uses, apart from a running system.
+pub const DEMO_ROBOT: &str = "youbot-demo";
+/// Control rate, Hz.
+pub const RATE_HZ: u32 = 1000;
+/// Proportional gain of the paper's regulation scenario, 1/s.
+pub const KP_REGULATION: f64 = 0.7;
+/// Proportional gain of the paper's tracking scenario, 1/s.
+pub const KP_TRACKING: f64 = 1.75;
+/// Joint-rate limit on every joint, m/s or rad/s: loose enough that the paper's scenarios
+/// never reach it.
+pub const MAX_RATE: f64 = 5.0;
+/// Estimator.
+pub const ESTIMATOR: EstimatorKind = EstimatorKind::Stkf;
+/// Kinematic model of the simulated robot and of the controller's belief.
+pub const MODEL: ModelKind = ModelKind::DEFAULT;
+/// Consecutive steps without a fresh measurement before the plant counts as lost.
+pub const LOST_AFTER: u32 = 20;
+/// SCHED_FIFO priority of the daemon's control thread.
+pub const DAEMON_PRIORITY: u8 = 80;
+/// SCHED_FIFO priority of the plant's loop thread (below the daemon's).
+pub const PLANT_PRIORITY: u8 = 79;
+/// The plant stops the robot after this long without a command, ms.
+pub const WATCHDOG_MS: u64 = 20;
+/// Seed of the simulated sensor noise.
+pub const SEED: u64 = 1;
+/// Seconds after a goal is set before its steady-state error statistics start.
+pub const SETTLE_S: f64 = 3.0;
+/// Fastest tip speed a measurement may imply, m/s; a faster jump is refused as a lie.
+pub const MAX_TIP_SPEED: f64 = 20.0;

@@ -1,0 +1,436 @@
+//! The loop's rules on a fake clock: time is a counter, the plant a [`SimPlant`] answering each
+//! command, and every rule of the module documentation is driven through its edge cases.
+
+use super::*;
+use crate::controller::ControllerConfig;
+use crate::estimator::{EstimatorSetup, KalmanConfig};
+use crate::trajectory::PAPER_TARGET;
+use jservo_model::{PlantOptions, SimPlant, Youbot, YoubotQ, YOUBOT_DOF};
+
+const N: usize = YOUBOT_DOF;
+const PERIOD: u64 = 1_000_000;
+const START: u64 = 5_000_000_000;
+/// This daemon's command epoch.
+const EPOCH: u64 = 77;
+const LOST_AFTER: u32 = 5;
+
+struct Rig {
+    sup: Supervisor<N>,
+    plant: SimPlant<N>,
+    /// The plant's reading sequence and epoch.
+    seq: u64,
+    plant_epoch: u64,
+    now: u64,
+    events: Vec<Event>,
+    /// The last step's output: what the plant applies next.
+    last: Option<StepOutput<N>>,
+}
+
+fn rig(goal: Goal) -> Rig {
+    let nominal: Arc<dyn Kinematics<N>> = Arc::new(Youbot::paper());
+    let setup = EstimatorSetup {
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: Arc::clone(&nominal),
+        ts: PERIOD as f64 * 1e-9,
+    };
+    let servo = Servo::new(
+        EstimatorKind::Stkf,
+        setup,
+        ControllerConfig::new(2.0, 5.0),
+        nominal.jacobian(&YoubotQ::zeros()),
+    );
+    let cfg = SupervisorConfig {
+        period_ns: PERIOD,
+        lost_after: LOST_AFTER,
+        max_tip_speed: 20.0,
+        settle_s: 1.0,
+    };
+    let plant = SimPlant::new(
+        Box::new(Youbot::paper()),
+        YoubotQ::zeros(),
+        &PlantOptions::default(),
+    )
+    .unwrap();
+    Rig {
+        sup: Supervisor::new(cfg, servo, nominal, goal, EPOCH, START),
+        plant,
+        seq: 0,
+        plant_epoch: 1,
+        now: START,
+        events: Vec::new(),
+        last: None,
+    }
+}
+
+impl Rig {
+    /// What the plant would answer now (to the last command it applied, `cmd_seq`).
+    fn reading(&mut self, cmd_seq: u64, executed: [f64; N]) -> Reading<N> {
+        self.seq += 1;
+        let tip = self.plant.measure();
+        let mut q = [0.0; N];
+        q.copy_from_slice(self.plant.q().as_slice());
+        Reading {
+            epoch: self.plant_epoch,
+            seq: self.seq,
+            cmd_epoch: if cmd_seq == 0 { 0 } else { EPOCH },
+            cmd_seq,
+            tip: tip.into(),
+            q,
+            executed,
+            watchdog: false,
+        }
+    }
+
+    /// One step at the next deadline with `reading` and `changes`; returns the output.
+    fn step_with(&mut self, reading: Option<Reading<N>>, changes: &[ControlMsg]) -> StepOutput<N> {
+        self.now = self.sup.deadline();
+        let events = &mut self.events;
+        let out = self
+            .sup
+            .step(self.now, reading.as_ref(), changes.iter().copied(), |e| {
+                events.push(e)
+            });
+        assert!(
+            !self.sup.finish(self.now + 10_000),
+            "no overrun on a fake clock"
+        );
+        self.last = Some(out);
+        out
+    }
+
+    /// Steps `n` times with the plant answering every command; returns the last output.
+    fn run(&mut self, n: usize) -> StepOutput<N> {
+        for _ in 0..n {
+            let r = self.answer();
+            self.step_with(Some(r), &[]);
+        }
+        self.last.unwrap()
+    }
+
+    /// The plant applies the last command (if any) for one period, then reads.
+    fn answer(&mut self) -> Reading<N> {
+        let Some(out) = self.last else {
+            return self.reading(0, [0.0; N]);
+        };
+        let c = out.command;
+        let omega = if c.mode == Mode::Run {
+            SVector::<f64, N>::from(c.omega)
+        } else {
+            SVector::zeros()
+        };
+        let applied = self.plant.apply(&omega, PERIOD as f64 * 1e-9);
+        let mut executed = [0.0; N];
+        executed.copy_from_slice(applied.executed.as_slice());
+        self.reading(c.seq, executed)
+    }
+
+    fn count(&self, f: impl Fn(&Event) -> bool) -> usize {
+        self.events.iter().filter(|e| f(e)).count()
+    }
+}
+
+fn msg(id: u64, change: Change) -> ControlMsg {
+    ControlMsg { id, change }
+}
+
+#[test]
+fn without_a_plant_it_waits_and_commands_nothing() {
+    let mut r = rig(Goal::HoldStart);
+    for _ in 0..50 {
+        let out = r.step_with(None, &[]);
+        assert_eq!(out.command.mode, Mode::Hold);
+        assert_eq!(out.command.omega, [0.0; N]);
+        assert!(!out.fresh);
+    }
+    let st = r.sup.status();
+    assert_eq!(st.state, LoopState::WaitingForPlant);
+    assert_eq!(st.counters.steps, 50);
+    assert_eq!(st.counters.misses, 0, "no plant is not a miss");
+    assert_eq!(st.goal, GoalKind::HoldStart);
+    assert!(r.events.is_empty());
+}
+
+#[test]
+fn the_first_reading_connects_and_holding_the_start_keeps_the_tip_still() {
+    let mut r = rig(Goal::HoldStart);
+    r.step_with(None, &[]);
+    let first = r.reading(0, [0.0; N]);
+    let out = r.step_with(Some(first), &[]);
+    assert!(out.fresh);
+    assert_eq!(
+        r.events,
+        vec![Event::PlantConnected {
+            step: 1,
+            tip: first.tip
+        }]
+    );
+    let st = r.sup.status();
+    assert_eq!(st.state, LoopState::Running);
+    assert_eq!(st.goal, GoalKind::Point);
+    assert_eq!(st.target, first.tip, "hold-start becomes the first tip");
+    assert!(st.error_m < 1e-12);
+    r.run(200);
+    assert!(r.sup.status().error_m < 1e-9);
+}
+
+#[test]
+fn goto_is_acknowledged_with_its_step_and_regulation_converges() {
+    let mut r = rig(Goal::HoldStart);
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    let target = Vector3::from(PAPER_TARGET);
+    let r1 = r.answer();
+    r.step_with(Some(r1), &[msg(7, Change::Goto(target))]);
+    assert!(r.events.contains(&Event::Applied { id: 7, step: 1 }));
+    let st = r.sup.status();
+    assert_eq!(st.goal, GoalKind::Point);
+    assert_eq!(st.target, PAPER_TARGET);
+    assert!(st.steady_rms_error_m.is_none(), "before settle_s");
+    // Kp 2: from 1.2 m to well below 1 mm in 8 simulated seconds.
+    r.run(8000);
+    let st = r.sup.status();
+    assert!(st.error_m < 1e-4, "error {}", st.error_m);
+    assert!(st.counters.updates > 5000, "{:?}", st.counters);
+    assert_eq!(st.counters.misses, 0);
+    assert!(
+        st.steady_rms_error_m.unwrap() > st.error_m,
+        "the window includes the approach"
+    );
+    assert!((st.goal_age_s - 8.0).abs() < 0.01, "{}", st.goal_age_s);
+    assert_eq!(st.q, {
+        let mut q = [0.0; N];
+        q.copy_from_slice(r.plant.q().as_slice());
+        q
+    });
+    assert!(st.qdot.iter().any(|v| *v != 0.0) || st.error_m < 1e-6);
+}
+
+#[test]
+fn misses_hold_the_last_command_then_the_plant_is_lost_then_it_comes_back() {
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    let moving = r.run(100);
+    assert_eq!(moving.command.mode, Mode::Run);
+    assert!(moving.command.omega.iter().any(|w| *w != 0.0));
+    // Readings stop: the last command is repeated for lost_after − 1 steps.
+    for k in 1..LOST_AFTER {
+        let out = r.step_with(None, &[]);
+        assert_eq!(out.command.mode, Mode::Run, "miss {k}");
+        assert_eq!(out.command.omega, moving.command.omega, "miss {k}");
+    }
+    let lost_step = r.sup.counters().steps;
+    let out = r.step_with(None, &[]);
+    assert_eq!(out.command.mode, Mode::Hold);
+    assert_eq!(out.command.omega, [0.0; N]);
+    assert!(r.events.contains(&Event::PlantLost { step: lost_step }));
+    assert_eq!(r.sup.state(), LoopState::PlantLost);
+    // More silence: still holding, no more misses counted than while running.
+    for _ in 0..30 {
+        assert_eq!(r.step_with(None, &[]).command.mode, Mode::Hold);
+    }
+    let c = *r.sup.counters();
+    assert_eq!((c.misses, c.losses), (u64::from(LOST_AFTER), 1));
+    // A reading returns: back to running, without pairing the old motion with the new tip.
+    let updates = c.updates;
+    let back = r.reading(out.command.seq, [0.0; N]);
+    let back_step = r.sup.counters().steps;
+    let out = r.step_with(Some(back), &[]);
+    assert!(r.events.contains(&Event::PlantBack { step: back_step }));
+    assert_eq!(r.sup.state(), LoopState::Running);
+    assert_eq!(
+        r.sup.counters().updates,
+        updates,
+        "no update across the gap"
+    );
+    assert_eq!(out.command.mode, Mode::Run);
+}
+
+#[test]
+fn refused_readings_are_counted_as_misses_and_never_move_the_robot() {
+    let mut r = rig(Goal::HoldStart);
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    r.run(50);
+    type Lie = fn(&mut Reading<N>);
+    let cases: [(Lie, Rejection); 4] = [
+        (|m| m.tip[0] = f64::NAN, Rejection::NotFinite),
+        (|m| m.executed[3] = f64::INFINITY, Rejection::NotFinite),
+        (|m| m.tip[2] += 3.0, Rejection::Jump),
+        (|m| m.cmd_seq += 1_000_000, Rejection::FutureCommand),
+    ];
+    for (i, (lie, why)) in cases.iter().enumerate() {
+        let mut m = r.answer();
+        lie(&mut m);
+        let step = r.sup.counters().steps;
+        let out = r.step_with(Some(m), &[]);
+        assert!(!out.fresh, "case {i}");
+        assert!(
+            r.events.contains(&Event::Rejected { step, why: *why }),
+            "case {i}: {:?}",
+            r.events
+        );
+        assert!(out.command.omega.iter().all(|w| w.is_finite()));
+        assert_eq!(r.sup.counters().rejected, i as u64 + 1);
+        // The same reading again is not new: a plain miss, not a second rejection.
+        r.step_with(Some(m), &[]);
+        assert_eq!(r.sup.counters().rejected, i as u64 + 1);
+        r.run(10);
+    }
+    assert_eq!(
+        r.sup.counters().misses,
+        8,
+        "each refused reading and its repeat"
+    );
+    assert_eq!(r.sup.state(), LoopState::Running);
+    let st = r.sup.status();
+    assert!(st.tip.iter().all(|v| v.is_finite()));
+    assert!(st.q.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn a_gap_in_the_readings_skips_one_estimator_update() {
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    r.run(100);
+    let before = r.sup.counters().updates;
+    let mut m = r.answer();
+    m.seq += 1; // one reading was lost on the way
+    r.seq = m.seq;
+    let out = r.step_with(Some(m), &[]);
+    assert!(out.fresh, "a gap is not a lie");
+    assert_eq!(r.sup.counters().updates, before, "no update across the gap");
+    r.run(1);
+    assert_eq!(r.sup.counters().updates, before + 1);
+}
+
+#[test]
+fn a_restarted_plant_is_followed_by_its_epoch() {
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    r.run(100);
+    // A new plant incarnation starts its sequence over, answering nothing of ours yet.
+    r.plant_epoch = 2;
+    r.seq = 0;
+    let fresh = r.reading(0, [0.0; N]);
+    assert!(r.sup.is_new(&fresh));
+    let out = r.step_with(Some(fresh), &[]);
+    assert!(out.fresh);
+    let updates = r.sup.counters().updates;
+    r.run(5);
+    assert!(r.sup.counters().updates > updates, "learning resumes");
+}
+
+#[test]
+fn the_watchdog_flag_is_reported_once_per_trip() {
+    let mut r = rig(Goal::HoldStart);
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    for k in 0..10 {
+        let mut m = r.answer();
+        m.watchdog = (3..6).contains(&k) || k == 8;
+        r.step_with(Some(m), &[]);
+    }
+    assert_eq!(r.count(|e| matches!(e, Event::PlantWatchdog { .. })), 2);
+    assert!(!r.sup.status().plant_watchdog);
+}
+
+#[test]
+fn overruns_are_counted_and_the_next_deadline_is_ahead() {
+    let mut r = rig(Goal::HoldStart);
+    let d0 = r.sup.deadline();
+    assert_eq!(d0, START + PERIOD);
+    r.sup.step(d0, None, [], |_| {});
+    assert!(!r.sup.finish(d0 + PERIOD / 2));
+    assert_eq!(r.sup.deadline(), d0 + PERIOD);
+    let d1 = r.sup.deadline();
+    r.sup.step(d1, None, [], |_| {});
+    // A 3.5-period stall: the overrun is counted once and no step is made up for.
+    assert!(r.sup.finish(d1 + 3 * PERIOD + PERIOD / 2));
+    assert_eq!(r.sup.deadline(), d1 + 4 * PERIOD);
+    assert_eq!(r.sup.counters().overruns, 1);
+}
+
+#[test]
+fn every_change_applies_and_is_acknowledged_in_order() {
+    let mut r = rig(Goal::HoldStart);
+    // Hold while waiting keeps hold-start.
+    r.step_with(None, &[msg(1, Change::Hold)]);
+    assert_eq!(r.sup.status().goal, GoalKind::HoldStart);
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    let m = r.answer();
+    let changes = [
+        msg(2, Change::Gains(Vector3::new(1.0, 2.0, 3.0))),
+        msg(3, Change::Feedforward(true)),
+        msg(4, Change::Estimator(EstimatorKind::Kf)),
+        msg(5, Change::Track(Trajectory::PAPER)),
+    ];
+    r.step_with(Some(m), &changes);
+    let applied: Vec<u64> = r
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Applied { id, step: 2 } => Some(*id),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(applied, vec![2, 3, 4, 5]);
+    let st = r.sup.status();
+    assert_eq!(st.kp, [1.0, 2.0, 3.0]);
+    assert!(st.feedforward);
+    assert_eq!(st.estimator, EstimatorKind::Kf);
+    assert_eq!(st.goal, GoalKind::Paper);
+    // The path starts at the step the goal was set.
+    let start = Trajectory::PAPER.sample(0.0).position;
+    assert!((Vector3::from(st.target) - start).norm() < 1e-12);
+    r.run(500);
+    let later = Trajectory::PAPER.sample(0.5).position;
+    assert!((Vector3::from(r.sup.status().target) - later).norm() < 0.01);
+    // A requested reset is counted and reported.
+    r.run(1);
+    let m = r.answer();
+    r.step_with(Some(m), &[msg(6, Change::ResetEstimator)]);
+    assert_eq!(r.sup.counters().resets, 1);
+    assert!(r.events.contains(&Event::EstimatorReset { total: 1 }));
+    // Hold while running: the tip becomes the target.
+    r.run(1);
+    let tip_before = r.sup.status().tip;
+    let m = r.answer();
+    r.step_with(Some(m), &[msg(8, Change::Hold)]);
+    let st = r.sup.status();
+    assert_eq!(st.goal, GoalKind::Point);
+    assert_eq!(st.target, tip_before, "the tip when the hold arrived");
+}
+
+#[test]
+fn the_final_hold_is_zero_and_follows_the_last_command() {
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    let last = r.run(50);
+    let hold = r.sup.final_hold();
+    assert_eq!(hold.seq, last.command.seq + 1);
+    assert_eq!((hold.mode, hold.omega), (Mode::Hold, [0.0; N]));
+}
+
+#[test]
+fn codes_round_trip_and_garbage_is_refused() {
+    for s in LoopState::ALL {
+        assert_eq!(LoopState::try_from(s.code()), Ok(s));
+        assert_eq!(s.as_str().parse::<LoopState>().unwrap(), s);
+    }
+    for g in GoalKind::ALL {
+        assert_eq!(GoalKind::try_from(g.code()), Ok(g));
+    }
+    for k in EstimatorKind::ALL {
+        assert_eq!(EstimatorKind::try_from(k.code()), Ok(k));
+    }
+    assert!(LoopState::try_from(3).is_err());
+    assert!(Mode::try_from(u32::MAX).is_err());
+    let e = "ekf".parse::<EstimatorKind>().unwrap_err().to_string();
+    assert!(e.contains("stkf, stkf-paper, kf, broyden, model"), "{e}");
+}

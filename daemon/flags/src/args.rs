@@ -1,0 +1,475 @@
+//! The flag groups. Each flag is declared once, in one of these structs; the binaries flatten
+//! the groups they take (`jservod`: shared + daemon; `jservo-plant sim`: shared + plant +
+//! plant process; `jservo up`: all of them; `jservo sim`: control + plant), so a flag has the
+//! same name, default, parser and help everywhere. Each group's `to_flags` writes it back as
+//! `--name=value` words (negative numbers included) for a process that starts another.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use jservo_core::controller::{ConfigError, ControllerConfig};
+use jservo_core::defaults;
+use jservo_core::estimator::{EstimatorKind, FilterError, KalmanConfig};
+use jservo_core::supervisor::Goal;
+use jservo_core::trajectory::Trajectory;
+use jservo_core::workspace::Workspace;
+use jservo_model::sim::MAX_DELAY_STEPS;
+use jservo_model::{ModelKind, PlantOptions};
+use nalgebra::Vector3;
+
+use crate::parse::{self, num, num3};
+
+/// Longest duration or timeout any flag accepts, seconds (~116 days): a bound, so that no
+/// value a user can type overflows a clock.
+pub const MAX_SECONDS: f64 = 1e7;
+
+/// A duration in seconds: finite, > 0 and <= [`MAX_SECONDS`].
+pub fn seconds(s: &str) -> Result<f64, String> {
+    let v = parse::positive(s)?;
+    if v <= MAX_SECONDS {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is longer than {MAX_SECONDS} s"))
+    }
+}
+
+/// A robot name (the iceoryx2 service prefix): 1..=32 of `A-Z a-z 0-9 - _`.
+pub fn robot(s: &str) -> Result<String, String> {
+    jservo_wire::Names::new(s)
+        .map(|n| n.robot().to_owned())
+        .map_err(|e| e.to_string())
+}
+
+fn push(out: &mut Vec<String>, name: &str, value: impl std::fmt::Display) {
+    out.push(format!("--{name}={value}"));
+}
+
+fn push_opt<T: std::fmt::Display>(out: &mut Vec<String>, name: &str, value: &Option<T>) {
+    if let Some(v) = value {
+        push(out, name, v);
+    }
+}
+
+fn push_flag(out: &mut Vec<String>, name: &str, on: bool) {
+    if on {
+        out.push(format!("--{name}"));
+    }
+}
+
+/// `--robot` alone, for the operator's commands.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct RobotArgs {
+    /// Robot name: the services live under `jservo/<robot>/`.
+    #[arg(long, default_value = defaults::ROBOT, value_name = "NAME", value_parser = robot)]
+    pub robot: String,
+}
+
+/// Flags of both processes (`jservod` and `jservo-plant sim`), given once to `jservo up`.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct SharedArgs {
+    /// Robot name: the services live under `jservo/<robot>/`; daemon and plant must agree.
+    #[arg(long, default_value = defaults::ROBOT, value_name = "NAME", value_parser = robot)]
+    pub robot: String,
+    /// Skip memory locking, SCHED_FIFO and pinning.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Read flags from this TOML file: the keys are the flags' names without `--` (see
+    /// `jservo config --default`); flags on the command line win over the file.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
+impl SharedArgs {
+    /// As `--name=value` words (`--config` is not passed on: the caller has read it).
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push(&mut out, "robot", &self.robot);
+        push_flag(&mut out, "no-rt", self.no_rt);
+        out
+    }
+}
+
+/// How the estimator and the controller are set up: the same flags for the daemon and the
+/// offline simulator.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct ControlArgs {
+    /// Jacobian estimator.
+    #[arg(long, default_value_t = defaults::ESTIMATOR,
+          value_parser = parse::named::<EstimatorKind>(&EstimatorKind::NAMES))]
+    pub estimator: EstimatorKind,
+    /// Proportional gain, 1/s: one value or KX,KY,KZ [default: 0.7 for a point, 1.75 for the
+    /// paper's path].
+    #[arg(long, value_name = "K|KX,KY,KZ", value_parser = parse::gains)]
+    pub kp: Option<[f64; 3]>,
+    /// Add the desired tip velocity to the command (the paper's law has none; `jservod --track`
+    /// turns it on by itself).
+    #[arg(long)]
+    pub feedforward: bool,
+    /// Kinematic model the controller believes in (the initial Ĵ, the `model` estimator, the
+    /// workspace check).
+    #[arg(long, default_value_t = defaults::MODEL,
+          value_parser = parse::named::<ModelKind>(&ModelKind::NAMES))]
+    pub nominal_model: ModelKind,
+    /// Joint-rate limit on every joint, m/s or rad/s.
+    #[arg(long, default_value_t = defaults::MAX_RATE, value_name = "RATE",
+          value_parser = parse::positive)]
+    pub max_rate: f64,
+    /// The steady-state error (`steady_rms_error_m`) is the RMS error from this many seconds
+    /// after a goal is set, to now.
+    #[arg(long, default_value_t = defaults::SETTLE_S, value_name = "S",
+          value_parser = parse::non_negative)]
+    pub settle_s: f64,
+    /// Kalman filters: measurement noise R on the tip velocity, (m/s)².
+    #[arg(long, default_value_t = KalmanConfig::default().r, value_name = "R",
+          value_parser = parse::positive)]
+    pub filter_r: f64,
+    /// Kalman filters: initial covariance P0.
+    #[arg(long, default_value_t = KalmanConfig::default().p0, value_name = "P0",
+          value_parser = parse::positive)]
+    pub filter_p0: f64,
+    /// `stkf` only: cap on the diagonal of P, as a multiple of P0 (>= 1).
+    #[arg(long, default_value_t = KalmanConfig::default().bound_factor, value_name = "FACTOR",
+          value_parser = parse::at_least_one)]
+    pub filter_bound: f64,
+}
+
+impl ControlArgs {
+    /// The gains: as given, or the paper's for a point (regulation) or a path (tracking).
+    pub fn kp_or_paper(&self, tracking: bool) -> [f64; 3] {
+        self.kp.unwrap_or(
+            [if tracking {
+                defaults::KP_TRACKING
+            } else {
+                defaults::KP_REGULATION
+            }; 3],
+        )
+    }
+
+    /// The filter settings, checked.
+    pub fn kalman(&self) -> Result<KalmanConfig, FilterError> {
+        let k = KalmanConfig {
+            r: self.filter_r,
+            p0: self.filter_p0,
+            bound_factor: self.filter_bound,
+            ..KalmanConfig::default()
+        };
+        k.validate().map(|()| k)
+    }
+
+    /// The controller settings for a point (`tracking` false) or a path, checked.
+    pub fn controller<const N: usize>(
+        &self,
+        tracking: bool,
+        feedforward: bool,
+    ) -> Result<ControllerConfig<N>, ConfigError> {
+        let mut c = ControllerConfig::<N>::new(defaults::KP_REGULATION, self.max_rate);
+        c.kp = Vector3::from(self.kp_or_paper(tracking));
+        c.feedforward = feedforward;
+        c.validate().map(|()| c)
+    }
+
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push(&mut out, "estimator", self.estimator);
+        push_opt(&mut out, "kp", &self.kp.as_ref().map(num3));
+        push_flag(&mut out, "feedforward", self.feedforward);
+        push(&mut out, "nominal-model", self.nominal_model);
+        push(&mut out, "max-rate", num(self.max_rate));
+        push(&mut out, "settle-s", num(self.settle_s));
+        push(&mut out, "filter-r", num(self.filter_r));
+        push(&mut out, "filter-p0", num(self.filter_p0));
+        push(&mut out, "filter-bound", num(self.filter_bound));
+        out
+    }
+}
+
+/// Trajectories `jservod` can start with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TrackArg {
+    /// The paper's double loop (eq. 26), 10 s per two loops.
+    Paper,
+}
+
+/// The daemon's own flags.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct DaemonArgs {
+    /// Estimator and controller.
+    #[command(flatten)]
+    pub control: ControlArgs,
+    /// Control rate in Hz (50..=10000).
+    #[arg(long, default_value_t = defaults::RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(50..=10_000))]
+    pub rate: u32,
+    /// SCHED_FIFO priority of the control thread (1..=99).
+    #[arg(long, default_value_t = defaults::DAEMON_PRIORITY,
+          value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub priority: u8,
+    /// Pin the control thread to this CPU.
+    #[arg(long, value_name = "CPU")]
+    pub cpu: Option<usize>,
+    /// Start by driving the tip to X,Y,Z (metres, measurement frame).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, conflicts_with = "track",
+          allow_negative_numbers = true)]
+    pub goto: Option<[f64; 3]>,
+    /// Start by following a trajectory (with the paper's tracking gain and feed-forward unless
+    /// --kp is given).
+    #[arg(long, value_enum)]
+    pub track: Option<TrackArg>,
+    /// Consecutive steps without a fresh measurement before the plant is declared lost and zero
+    /// rates are commanded.
+    #[arg(long, default_value_t = defaults::LOST_AFTER, value_name = "STEPS",
+          value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub lost_after: u32,
+    /// Wake this many µs before each deadline and spin to it (0..=200; 0 = plain sleep). Buys a
+    /// lower, steadier wake-up latency for CPU time.
+    #[arg(long, default_value_t = 0, value_name = "US",
+          value_parser = clap::value_parser!(u64).range(0..=200))]
+    pub spin_us: u64,
+    /// Write wake.hgrm, compute.hgrm, round_trip.hgrm and period.hgrm here at shutdown.
+    #[arg(long, value_name = "DIR")]
+    pub hgrm_dir: Option<PathBuf>,
+    /// At shutdown, also write the summary (percentiles, counters, CPU use) as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub summary_json: Option<PathBuf>,
+    /// Stop by itself after this many seconds (as if Ctrl-C were pressed).
+    #[arg(long, value_name = "S", value_parser = seconds)]
+    pub duration: Option<f64>,
+    /// Print the state and tip error once a second on stderr.
+    #[arg(long)]
+    pub progress: bool,
+}
+
+impl DaemonArgs {
+    /// Whether the daemon starts on a path.
+    pub fn tracking(&self) -> bool {
+        self.track.is_some()
+    }
+
+    /// The start-up goal, with the target checked against `workspace`.
+    pub fn goal(&self, workspace: &Workspace) -> Result<Goal, String> {
+        match (self.goto, self.track) {
+            (Some(p), _) => {
+                let p = Vector3::from(p);
+                workspace
+                    .check(&p)
+                    .map_err(|e| format!("--goto refused: {e}"))?;
+                Ok(Goal::Point(p))
+            }
+            (None, Some(TrackArg::Paper)) => Ok(Goal::Track(Trajectory::PAPER)),
+            (None, None) => Ok(Goal::HoldStart),
+        }
+    }
+
+    /// The controller settings (the paper's tracking gain and feed-forward with `--track`).
+    pub fn controller<const N: usize>(&self) -> Result<ControllerConfig<N>, ConfigError> {
+        let tracking = self.tracking();
+        self.control
+            .controller(tracking, self.control.feedforward || tracking)
+    }
+
+    /// Control period, ns.
+    pub fn period_ns(&self) -> u64 {
+        1_000_000_000 / u64::from(self.rate)
+    }
+
+    /// Everything the daemon would refuse at start, checked now (for `jservo up`, before it
+    /// starts anything).
+    pub fn check(&self) -> Result<(), String> {
+        self.goal(&Workspace::for_youbot(&self.control.nominal_model.build()))?;
+        self.controller::<8>().map_err(|e| e.to_string())?;
+        self.control.kalman().map_err(|e| e.to_string())?;
+        Ok(())
+    }
+
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = self.control.to_flags();
+        push(&mut out, "rate", self.rate);
+        push(&mut out, "priority", self.priority);
+        push_opt(&mut out, "cpu", &self.cpu);
+        push_opt(&mut out, "goto", &self.goto.as_ref().map(num3));
+        if let Some(TrackArg::Paper) = self.track {
+            push(&mut out, "track", "paper");
+        }
+        push(&mut out, "lost-after", self.lost_after);
+        push(&mut out, "spin-us", self.spin_us);
+        push_opt(
+            &mut out,
+            "hgrm-dir",
+            &self.hgrm_dir.as_ref().map(|p| p.display()),
+        );
+        push_opt(
+            &mut out,
+            "summary-json",
+            &self.summary_json.as_ref().map(|p| p.display()),
+        );
+        push_opt(&mut out, "duration", &self.duration.map(num));
+        push_flag(&mut out, "progress", self.progress);
+        out
+    }
+}
+
+/// How the simulated robot and its sensor really are (`jservo sim`, `jservo-plant sim`,
+/// `jservo up`).
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantArgs {
+    /// Kinematic model of the simulated robot.
+    #[arg(long, default_value_t = defaults::MODEL,
+          value_parser = parse::named::<ModelKind>(&ModelKind::NAMES))]
+    pub plant_model: ModelKind,
+    /// Standard deviation of the tip measurement noise per axis, metres.
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = parse::non_negative)]
+    pub noise_m: f64,
+    /// The tip is measured in a frame rotated by this angle about z (an uncalibrated sensor).
+    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = parse::finite,
+          allow_negative_numbers = true)]
+    pub sensor_yaw_deg: f64,
+    /// Origin of the measurement frame, metres.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, default_value = "0,0,0",
+          allow_negative_numbers = true)]
+    pub sensor_offset: [f64; 3],
+    /// The measurement lags the robot by this many control steps.
+    #[arg(long, default_value_t = 0, value_name = "N",
+          value_parser = clap::value_parser!(u64).range(0..=MAX_DELAY_STEPS as u64))]
+    pub delay_steps: u64,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = defaults::SEED)]
+    pub seed: u64,
+}
+
+impl PlantArgs {
+    /// The simulator's options.
+    pub fn options(&self) -> PlantOptions {
+        PlantOptions {
+            model: self.plant_model,
+            noise_m: self.noise_m,
+            sensor_yaw_deg: self.sensor_yaw_deg,
+            sensor_offset: self.sensor_offset,
+            delay_steps: self.delay_steps as usize,
+            seed: self.seed,
+        }
+    }
+
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push(&mut out, "plant-model", self.plant_model);
+        push(&mut out, "noise-m", num(self.noise_m));
+        push(&mut out, "sensor-yaw-deg", num(self.sensor_yaw_deg));
+        push(&mut out, "sensor-offset", num3(&self.sensor_offset));
+        push(&mut out, "delay-steps", self.delay_steps);
+        push(&mut out, "seed", self.seed);
+        out
+    }
+}
+
+/// The plant process's own flags.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantProcessArgs {
+    /// Stop the robot after this many milliseconds without a command.
+    #[arg(long, default_value_t = defaults::WATCHDOG_MS, value_name = "MS",
+          value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    pub watchdog_ms: u64,
+    /// SCHED_FIFO priority of the plant's loop thread (1..=99; below the daemon's).
+    #[arg(long, default_value_t = defaults::PLANT_PRIORITY,
+          value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub plant_priority: u8,
+    /// Pin the plant's loop thread to this CPU.
+    #[arg(long, value_name = "CPU")]
+    pub plant_cpu: Option<usize>,
+}
+
+impl PlantProcessArgs {
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push(&mut out, "watchdog-ms", self.watchdog_ms);
+        push(&mut out, "plant-priority", self.plant_priority);
+        push_opt(&mut out, "plant-cpu", &self.plant_cpu);
+        out
+    }
+}
+
+/// Everything `jservod` takes.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct JservodArgs {
+    /// Shared with the plant.
+    #[command(flatten)]
+    pub shared: SharedArgs,
+    /// The daemon's own.
+    #[command(flatten)]
+    pub daemon: DaemonArgs,
+}
+
+impl JservodArgs {
+    /// The command line of a `jservod` with these settings.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = self.shared.to_flags();
+        out.extend(self.daemon.to_flags());
+        out
+    }
+}
+
+/// Everything `jservo-plant sim` takes.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantSimArgs {
+    /// Shared with the daemon.
+    #[command(flatten)]
+    pub shared: SharedArgs,
+    /// The simulated robot.
+    #[command(flatten)]
+    pub plant: PlantArgs,
+    /// The process.
+    #[command(flatten)]
+    pub process: PlantProcessArgs,
+}
+
+impl PlantSimArgs {
+    /// The command line of a `jservo-plant sim` with these settings (after `sim`).
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = self.shared.to_flags();
+        out.extend(self.plant.to_flags());
+        out.extend(self.process.to_flags());
+        out
+    }
+}
+
+/// Everything `jservo up` takes: every flag of both processes, under the same names.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct UpArgs {
+    /// Shared by both processes.
+    #[command(flatten)]
+    pub shared: SharedArgs,
+    /// The daemon's.
+    #[command(flatten)]
+    pub daemon: DaemonArgs,
+    /// The simulated robot's.
+    #[command(flatten)]
+    pub plant: PlantArgs,
+    /// The plant process's.
+    #[command(flatten)]
+    pub process: PlantProcessArgs,
+    /// Directory for logs and PID files [default: <tmp>/jservo-<uid>/<robot>].
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+}
+
+impl UpArgs {
+    /// The daemon's part.
+    pub fn jservod(&self) -> JservodArgs {
+        JservodArgs {
+            shared: self.shared.clone(),
+            daemon: self.daemon.clone(),
+        }
+    }
+
+    /// The plant's part.
+    pub fn plant_sim(&self) -> PlantSimArgs {
+        PlantSimArgs {
+            shared: self.shared.clone(),
+            plant: self.plant.clone(),
+            process: self.process.clone(),
+        }
+    }
+}

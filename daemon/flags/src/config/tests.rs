@@ -1,0 +1,211 @@
+use std::ffi::OsString;
+
+use super::*;
+use crate::args::{JservodArgs, PlantSimArgs, TrackArg};
+
+fn words(w: &[&str]) -> Vec<OsString> {
+    w.iter().map(OsString::from).collect()
+}
+
+fn parse<A: Args + FromArgMatches>(w: &[&str]) -> A {
+    let m = command_of::<A>("t")
+        .try_get_matches_from(std::iter::once("t").chain(w.iter().copied()))
+        .unwrap_or_else(|e| panic!("{w:?}: {e}"));
+    A::from_arg_matches(&m).unwrap()
+}
+
+fn file(tag: &str, text: &str) -> std::path::PathBuf {
+    let p = std::env::temp_dir().join(format!("jservo-flags-{tag}-{}.toml", std::process::id()));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Every flag of `jservo up` set away from its default, by name: the test fails when a flag is
+/// added without being listed here (and so without being checked to pass through `to_flags`).
+const EVERY_FLAG: &[&str] = &[
+    "--robot=r2",
+    "--no-rt",
+    "--estimator=kf",
+    "--kp=1,2,3",
+    "--feedforward",
+    "--nominal-model=youbot",
+    "--max-rate=2.5",
+    "--settle-s=1.5",
+    "--filter-r=2e-6",
+    "--filter-p0=0.5",
+    "--filter-bound=3",
+    "--rate=500",
+    "--priority=70",
+    "--cpu=1",
+    "--goto=1,-0.75,0.25",
+    "--lost-after=7",
+    "--spin-us=20",
+    "--hgrm-dir=/tmp/h",
+    "--summary-json=/tmp/s.json",
+    "--duration=12.5",
+    "--progress",
+    "--plant-model=youbot",
+    "--noise-m=1e-4",
+    "--sensor-yaw-deg=-30",
+    "--sensor-offset=0.1,-0.2,0",
+    "--delay-steps=2",
+    "--seed=9",
+    "--watchdog-ms=50",
+    "--plant-priority=60",
+    "--plant-cpu=0",
+    "--run-dir=/tmp/run",
+    "--config=/tmp/c.toml",
+];
+
+#[test]
+fn every_flag_passes_through_to_flags_unchanged() {
+    let up: UpArgs = parse(EVERY_FLAG);
+    // `--track` is the alternative to `--goto`: checked below.
+    let named: Vec<&str> = EVERY_FLAG
+        .iter()
+        .map(|w| w.trim_start_matches("--").split('=').next().unwrap())
+        .chain(["track"])
+        .collect();
+    for key in all_keys() {
+        assert!(
+            named.contains(&key.as_str()),
+            "--{key} is not in EVERY_FLAG"
+        );
+    }
+    // What `jservo up` hands each child parses back to the same settings.
+    let d = up.jservod();
+    let back: JservodArgs = parse(&d.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(back.daemon, d.daemon);
+    assert_eq!(back.shared.robot, "r2");
+    assert!(back.shared.no_rt);
+    assert_eq!(back.shared.config, None, "the file is read by the caller");
+    let p = up.plant_sim();
+    let back: PlantSimArgs = parse(&p.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!((&back.plant, &back.process), (&p.plant, &p.process));
+    // Negative values travel as `--name=value`, never as a separate word.
+    assert!(p
+        .plant
+        .to_flags()
+        .contains(&"--sensor-yaw-deg=-30".to_owned()));
+    // --track instead of --goto.
+    let t: JservodArgs = parse(&["--track", "paper"]);
+    let back: JservodArgs = parse(&t.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(back.daemon.track, Some(TrackArg::Paper));
+}
+
+#[test]
+fn defaults_come_from_the_declarations() {
+    let d: DaemonArgs = defaults_of();
+    assert_eq!(d.rate, jservo_core::defaults::RATE_HZ);
+    assert_eq!(d.control.estimator, jservo_core::defaults::ESTIMATOR);
+    assert_eq!(d.lost_after, jservo_core::defaults::LOST_AFTER);
+    assert_eq!(d.control.kp_or_paper(false), [0.7; 3]);
+    assert_eq!(d.control.kp_or_paper(true), [1.75; 3]);
+    let p: PlantProcessArgs = defaults_of();
+    assert_eq!(p.plant_priority, jservo_core::defaults::PLANT_PRIORITY);
+    let k = d.control.kalman().unwrap();
+    assert_eq!(k, jservo_core::estimator::KalmanConfig::default());
+}
+
+#[test]
+fn the_file_sets_flags_and_the_command_line_wins() {
+    let f = file(
+        "merge",
+        "rate = 500\nkp = [1, 2, 3]\nfeedforward = true\ngoto = \"1,0.75,0.25\"\n\
+         noise-m = 1e-4   # a plant key: jservod leaves it\nno-rt = true\n",
+    );
+    let a: JservodArgs = parse_with_file("jservod", &words(&["--rate", "200"]), &f).unwrap();
+    assert_eq!(a.daemon.rate, 200, "the flag wins");
+    assert_eq!(a.daemon.control.kp, Some([1.0, 2.0, 3.0]));
+    assert!(a.daemon.control.feedforward && a.shared.no_rt);
+    assert_eq!(a.daemon.goto, Some([1.0, 0.75, 0.25]));
+    // A flag that conflicts with a file key replaces it.
+    let a: JservodArgs = parse_with_file("jservod", &words(&["--track", "paper"]), &f).unwrap();
+    assert_eq!(
+        (a.daemon.goto, a.daemon.track),
+        (None, Some(TrackArg::Paper))
+    );
+    // The plant takes its key from the same file and leaves the daemon's.
+    let p: PlantSimArgs = parse_with_file("sim", &[], &f).unwrap();
+    assert_eq!(p.plant.noise_m, 1e-4);
+    assert!(p.shared.no_rt);
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn unknown_keys_and_bad_values_name_the_key_and_the_file() {
+    for (tag, text, want) in [
+        ("typo", "nosie-m = 1e-4\n", "unknown key `nosie-m`"),
+        ("neg", "noise-m = -1\n", "key `noise-m`"),
+        ("nan", "rate = 5\n", "key `rate`"),
+        (
+            "switch",
+            "no-rt = 1\n",
+            "key `no-rt`: must be true or false",
+        ),
+        ("bool", "rate = true\n", "key `rate`: must be a value"),
+        (
+            "table",
+            "[rate]\nx = 1\n",
+            "key `rate`: must be a value, not a table",
+        ),
+        ("syntax", "rate = = 3\n", "config file"),
+    ] {
+        let f = file(tag, text);
+        let e = parse_with_file::<PlantSimArgs>("sim", &[], &f)
+            .and_then(|_| parse_with_file::<JservodArgs>("jservod", &[], &f))
+            .expect_err(tag)
+            .to_string();
+        assert!(e.contains(want), "{tag}: {e}");
+        assert!(
+            e.contains(&f.display().to_string()),
+            "{tag}: names the file: {e}"
+        );
+        let _ = std::fs::remove_file(f);
+    }
+    let e = parse_with_file::<JservodArgs>("jservod", &[], Path::new("/nonexistent.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cannot read the config file /nonexistent.toml"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_template_lists_every_key_and_uncommented_gives_the_defaults() {
+    let t = template();
+    for key in all_keys() {
+        if key == "config" {
+            continue;
+        }
+        assert!(t.contains(&format!("\n#{key} = ")), "template lacks {key}");
+    }
+    assert!(
+        toml::from_str::<toml::Table>(&t).unwrap().is_empty(),
+        "all commented out"
+    );
+    // Uncomment every key that has a default: the file parses and changes nothing.
+    let mut on = String::new();
+    let mut no_default = false;
+    for line in t.lines() {
+        if line == "# (no default)" {
+            no_default = true;
+        } else if let Some(setting) = line
+            .strip_prefix('#')
+            .filter(|l| !l.starts_with([' ', '-']))
+        {
+            if !no_default && !setting.is_empty() {
+                on.push_str(setting);
+                on.push('\n');
+            }
+            no_default = false;
+        }
+    }
+    let f = file("template", &on);
+    let up: UpArgs = parse_with_file("up", &[], &f).unwrap_or_else(|e| panic!("{e}\n{on}"));
+    let mut want: UpArgs = defaults_of();
+    want.shared.config = None;
+    assert_eq!(up, want, "{on}");
+    let _ = std::fs::remove_file(f);
+}

@@ -1,0 +1,123 @@
+//! The value parsers every flag uses, one per kind of value: numbers must be finite, vectors
+//! have exactly three components, gains are in the controller's range, names are one of a
+//! closed list (shown in `--help` and in the error).
+
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use jservo_core::controller::MAX_KP;
+
+/// A finite number (clap's own f64 parser also takes NaN and inf).
+pub fn finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err(format!("`{s}` is not a finite number")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
+}
+
+/// A finite number > 0.
+pub fn positive(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be > 0"))
+    }
+}
+
+/// A finite number >= 0.
+pub fn non_negative(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be >= 0"))
+    }
+}
+
+/// A finite number >= 1.
+pub fn at_least_one(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v >= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be >= 1"))
+    }
+}
+
+/// `X,Y,Z`: three finite numbers.
+pub fn vec3(s: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        return Err(format!("expected X,Y,Z (three numbers), got `{s}`"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, part) in v.iter_mut().zip(parts) {
+        *slot = finite(part)?;
+    }
+    Ok(v)
+}
+
+/// Proportional gains: `K` (every axis) or `KX,KY,KZ`, each > 0 and <= the controller's limit.
+pub fn gains(s: &str) -> Result<[f64; 3], String> {
+    let v = if s.contains(',') {
+        vec3(s)?
+    } else {
+        [finite(s)?; 3]
+    };
+    if v.iter().all(|k| *k > 0.0 && *k <= MAX_KP) {
+        Ok(v)
+    } else {
+        Err(format!("gains must be > 0 and <= {MAX_KP} 1/s, got `{s}`"))
+    }
+}
+
+/// One of `names`, parsed into `T` (clap lists the names in `--help` and in the error).
+pub fn named<T>(names: &'static [&'static str]) -> impl TypedValueParser<Value = T>
+where
+    T: std::str::FromStr + Clone + Send + Sync + 'static,
+    T::Err: std::fmt::Debug,
+{
+    PossibleValuesParser::new(names).map(|s| s.parse::<T>().expect("a listed name parses"))
+}
+
+/// `v` as a flag value: the shortest text that parses back to the same number.
+pub fn num(v: f64) -> String {
+    v.to_string()
+}
+
+/// `[x, y, z]` as `X,Y,Z`.
+pub fn num3(v: &[f64; 3]) -> String {
+    v.map(num).join(",")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parsers_refuse_what_cannot_be_used() {
+        assert_eq!(finite(" 2.5 "), Ok(2.5));
+        for bad in ["nan", "inf", "-inf", "x", ""] {
+            assert!(finite(bad).is_err(), "{bad}");
+        }
+        assert!(positive("0").is_err() && positive("-1").is_err() && positive("1e-9").is_ok());
+        assert!(non_negative("-1e-9").is_err() && non_negative("0").is_ok());
+        assert_eq!(vec3("1,-2,3e-1"), Ok([1.0, -2.0, 0.3]));
+        for bad in ["1,2", "1,2,3,4", "1,nan,3", "a,b,c"] {
+            assert!(vec3(bad).is_err(), "{bad}");
+        }
+        assert_eq!(gains("2"), Ok([2.0; 3]));
+        assert_eq!(gains("1,2,3"), Ok([1.0, 2.0, 3.0]));
+        for bad in ["0", "-1", "1,2", "1e9", "1,inf,1"] {
+            assert!(gains(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn numbers_round_trip_through_their_flag_text() {
+        for v in [0.1, 1e-4, -30.0, 1.0 / 3.0, 5e-324, 1e300] {
+            assert_eq!(finite(&num(v)), Ok(v));
+        }
+        assert_eq!(vec3(&num3(&[0.1, -0.2, 1e-9])), Ok([0.1, -0.2, 1e-9]));
+    }
+}

@@ -1,0 +1,455 @@
+//! `jservod`: the real-time control daemon.
+//!
+//! Start-up order, so that "running" in the status means a client can talk to it: the control
+//! thread `jservo-rt` opens the robot's services (refusing if another daemon runs), then the
+//! control server `jservo-control` creates the request service, and only then does the loop
+//! start. The main thread prints what the loop reports through a wait-free ring, and on
+//! SIGINT/SIGTERM (or after `--duration`) stops both, prints the summary and writes the `.hgrm`
+//! files.
+
+mod control;
+mod rt;
+mod stats;
+
+use std::ffi::OsString;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Parser;
+use jservo_core::defaults;
+use jservo_core::estimator::EstimatorSetup;
+use jservo_core::servo::Servo;
+use jservo_core::supervisor::{Event, Goal, LoopState, Supervisor, SupervisorConfig};
+use jservo_core::workspace::Workspace;
+use jservo_flags::JservodArgs;
+use jservo_model::{Kinematics, YoubotQ};
+use jservo_wire::alloc_count::CountingAlloc;
+use jservo_wire::control::Status;
+use jservo_wire::rt::RtOptions;
+use jservo_wire::{monotonic_ns, outln, report, Names, JOINTS};
+
+use rt::{Note, Setup};
+
+/// Counts the control thread's allocations after warm-up (printed in the summary).
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+const EXIT_CODES: &str = "Exit codes: 0 clean stop (SIGINT, SIGTERM or --duration), \
+1 failure (IPC error, another jservod already runs for this robot, control thread died), \
+2 usage error (a bad flag, value or config file).";
+
+/// jservod: the real-time task-space controller with online Jacobian estimation.
+///
+/// Runs a fixed-rate loop (absolute deadlines on CLOCK_MONOTONIC) that reads the plant's newest
+/// tip measurement from shared memory, updates the Jacobian estimate, and writes the joint-rate
+/// command, with zero heap allocations per step. Under SCHED_FIFO with locked memory where the
+/// system allows it (one warning per refusal otherwise). Start a plant with `jservo-plant sim`
+/// for the same --robot, or both with `jservo up`. Ctrl-C stops it cleanly and prints the
+/// summary and the timing statistics.
+#[derive(Debug, Parser)]
+#[command(name = "jservod", version, about, long_about, after_help = EXIT_CODES)]
+struct Cli {
+    #[command(flatten)]
+    args: JservodArgs,
+}
+
+/// CPU seconds (user + system) this process has used.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage fills a zeroed struct.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+fn print_note(n: &Note) {
+    let Note::Loop(e) = *n else {
+        if let Note::Armed { step } = n {
+            eprintln!(
+                "jservod: warm-up done at step {step}; counting control-thread allocations from \
+                 here"
+            );
+        }
+        return;
+    };
+    match e {
+        Event::PlantConnected { step, tip } => eprintln!(
+            "jservod: plant connected at step {step}, tip [{:.4}, {:.4}, {:.4}]",
+            tip[0], tip[1], tip[2]
+        ),
+        Event::PlantLost { step } => {
+            eprintln!("jservod: plant-lost at step {step}: no measurement, commanding zero rates")
+        }
+        Event::PlantBack { step } => eprintln!("jservod: plant back at step {step}, resuming"),
+        Event::Rejected { step, why } => {
+            eprintln!("jservod: measurement rejected at step {step}: {why:?}")
+        }
+        Event::PlantWatchdog { step } => {
+            eprintln!("jservod: the plant reports its watchdog stopped the robot (step {step})")
+        }
+        Event::EstimatorReset { total } => {
+            eprintln!("jservod: estimator reset to its initial Jacobian ({total} so far)")
+        }
+        Event::Applied { .. } => {}
+    }
+}
+
+fn describe(goal: &Goal) -> String {
+    match goal {
+        Goal::HoldStart => "holding the start position".to_owned(),
+        Goal::Point(p) => format!("going to [{}, {}, {}]", p.x, p.y, p.z),
+        Goal::Track(_) => "tracking the paper's path".to_owned(),
+    }
+}
+
+fn run(args: JservodArgs) -> Result<()> {
+    let JservodArgs { shared, daemon } = args;
+    let names = Names::new(&shared.robot)?;
+    let nominal_model = daemon.control.nominal_model.build();
+    let workspace = Workspace::for_youbot(&nominal_model);
+    let goal = daemon.goal(&workspace).map_err(|e| anyhow!(e))?;
+    let controller = daemon.controller::<JOINTS>().map_err(|e| anyhow!("{e}"))?;
+    let kalman = daemon.control.kalman().map_err(|e| anyhow!("{e}"))?;
+    let period_ns = daemon.period_ns();
+    let nominal: Arc<dyn Kinematics<JOINTS>> = Arc::new(nominal_model);
+    let setup = EstimatorSetup {
+        kalman,
+        broyden_gain: 1.0,
+        nominal: Arc::clone(&nominal),
+        ts: period_ns as f64 * 1e-9,
+    };
+    let servo = Servo::new(
+        daemon.control.estimator,
+        setup,
+        controller,
+        nominal.jacobian(&YoubotQ::zeros()),
+    );
+    let sup_cfg = SupervisorConfig {
+        period_ns,
+        lost_after: daemon.lost_after,
+        max_tip_speed: defaults::MAX_TIP_SPEED,
+        settle_s: daemon.control.settle_s,
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let rt_stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let (notes_tx, mut notes) = rtrb::RingBuffer::<Note>::new(1024);
+    let (controls_tx, controls_rx) = rtrb::RingBuffer::new(64);
+    let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
+    // 16 s of samples at 1 kHz: the server drains every millisecond.
+    let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
+    let channels = rt::Channels {
+        notes: notes_tx,
+        controls: controls_rx,
+        acks: acks_tx,
+        samples: samples_tx,
+    };
+    let pacing = rt::Pacing {
+        rt: RtOptions {
+            disabled: shared.no_rt,
+            priority: daemon.priority,
+            cpu: daemon.cpu,
+        },
+        spin_ns: daemon.spin_us * 1000,
+    };
+
+    // 1. The control thread opens the robot's services, then waits for the go.
+    let (setup_tx, setup_rx) = mpsc::channel();
+    let (go_tx, go_rx) = mpsc::channel::<bool>();
+    let live = Arc::new(rt::Live::default());
+    let handle = {
+        let (names, stop, live) = (names.clone(), Arc::clone(&rt_stop), Arc::clone(&live));
+        std::thread::Builder::new()
+            .name("jservo-rt".into())
+            .spawn(move || {
+                let ports = match rt::Ports::open(&names) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        let _ = setup_tx.send(Setup::Failed(format!("{e:#}")));
+                        return None;
+                    }
+                };
+                let _ = setup_tx.send(Setup::Opened);
+                if go_rx.recv() != Ok(true) {
+                    return None;
+                }
+                let sup =
+                    Supervisor::new(sup_cfg, servo, nominal, goal, ports.epoch(), monotonic_ns());
+                Some(rt::run(sup, ports, pacing, stop, live, channels, setup_tx))
+            })
+            .context("starting the control thread")?
+    };
+    match setup_rx.recv() {
+        Ok(Setup::Opened) => {}
+        Ok(Setup::Failed(e)) => {
+            let _ = handle.join();
+            bail!("{e}");
+        }
+        _ => bail!("the control thread died during setup"),
+    }
+    // 2. The control server creates the request service.
+    let server = control::Server {
+        names: names.clone(),
+        workspace,
+        controls: controls_tx,
+        acks: acks_rx,
+        samples: samples_rx,
+        stop: Arc::clone(&rt_stop),
+    };
+    let (server_tx, server_rx) = mpsc::channel();
+    let server = std::thread::Builder::new()
+        .name("jservo-control".into())
+        .spawn(move || -> Result<()> {
+            let (_conn, port) = match control::Server::open(&server.names) {
+                Ok(p) => p,
+                Err(e) => {
+                    let _ = server_tx.send(Err(format!("{e:#}")));
+                    return Ok(());
+                }
+            };
+            let _ = server_tx.send(Ok(()));
+            server.run(port)
+        })
+        .context("starting the control server thread")?;
+    match server_rx.recv() {
+        Ok(Ok(())) => {}
+        failed => {
+            let _ = go_tx.send(false);
+            let _ = handle.join();
+            let _ = server.join();
+            bail!(
+                "the control server could not start: {}",
+                failed.map_or_else(|_| "it died".to_owned(), |r| r.unwrap_err())
+            );
+        }
+    }
+    // 3. The loop.
+    let _ = go_tx.send(true);
+    match setup_rx.recv() {
+        Ok(Setup::Ready { warnings, cleaned }) => {
+            if cleaned > 0 {
+                eprintln!("jservod: removed stale resources of {cleaned} dead process(es)");
+            }
+            for w in warnings {
+                eprintln!("jservod: warning: {w}");
+            }
+        }
+        _ => bail!("the control thread died during setup"),
+    }
+    eprintln!(
+        "jservod: robot `{}` at {} Hz, estimator {}, {}; waiting for the plant \
+         (jservo-plant sim --robot {})",
+        names.robot(),
+        daemon.rate,
+        daemon.control.estimator,
+        describe(&goal),
+        names.robot()
+    );
+
+    let started = Instant::now();
+    let limit = daemon.duration.map(Duration::from_secs_f64);
+    let mut next_progress = 1.0;
+    while !stop.load(Ordering::Relaxed) && !handle.is_finished() {
+        while let Ok(n) = notes.pop() {
+            print_note(&n);
+        }
+        let t = started.elapsed().as_secs_f64();
+        if daemon.progress && t >= next_progress {
+            next_progress += 1.0;
+            let state = live.state();
+            if state == LoopState::WaitingForPlant {
+                eprintln!("jservod: t = {t:5.1} s  {state}");
+            } else {
+                eprintln!(
+                    "jservod: t = {t:5.1} s  {:<17} error {:.4e} m",
+                    state.as_str(),
+                    live.error()
+                );
+            }
+        }
+        if limit.is_some_and(|d| started.elapsed() >= d) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    rt_stop.store(true, Ordering::Relaxed);
+    match server.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => eprintln!("jservod: warning: the control server failed: {e:#}"),
+        Err(_) => eprintln!("jservod: warning: the control server panicked"),
+    }
+    let report = handle
+        .join()
+        .map_err(|_| anyhow!("the control thread panicked"))?
+        .ok_or_else(|| anyhow!("the control thread ended without a report"))?;
+    while let Ok(n) = notes.pop() {
+        print_note(&n);
+    }
+    summary(&daemon, &report, started.elapsed().as_secs_f64())
+}
+
+/// The shutdown summary on stdout, and the JSON and `.hgrm` files if asked for.
+fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) -> Result<()> {
+    let st = Status::from_loop(&report.status, monotonic_ns());
+    let c = &report.status.counters;
+    outln!("jservod: stopped after {uptime:.1} s; the last command was a hold");
+    outln!();
+    jservo_wire::out!("{}", stats::table(&report.timing));
+    outln!();
+    outln!("steps                 {}", c.steps);
+    outln!("overruns              {}", c.overruns);
+    outln!("missed measurements   {}", c.misses);
+    outln!("rejected measurements {}", c.rejected);
+    outln!("plant losses          {}", c.losses);
+    outln!("estimator updates     {}", c.updates);
+    outln!("estimator resets      {}", c.resets);
+    outln!("final state           {}", st.state_name());
+    outln!(
+        "goal                  {} for {:.1} s",
+        st.goal().map_or("?", |g| g.as_str()),
+        st.goal_age_s
+    );
+    let v3 = |v: &[f64; 3]| format!("[{:.5}, {:.5}, {:.5}]", v[0], v[1], v[2]);
+    outln!("final tip             {}", v3(&st.tip));
+    outln!("final target          {}", v3(&st.target));
+    outln!("final error           {:.3e} m", st.error_m);
+    match st.steady_rms_error() {
+        Some(rms) => outln!(
+            "steady rms error      {rms:.3e} m (from {} s after the goal was set)",
+            st.settle_s
+        ),
+        None => outln!(
+            "steady rms error      - (the goal is younger than {} s)",
+            st.settle_s
+        ),
+    }
+    match report.allocations {
+        Some((a, f)) => {
+            outln!("rt allocations        {a} allocs, {f} frees after warm-up");
+            let (ra, rf) = report.reconnect_allocations;
+            if ra + rf > 0 {
+                outln!(
+                    "                      ({ra} allocs, {rf} frees more in steps without a \
+                     plant's answer: iceoryx2's notifier dropping or adding a listener)"
+                );
+            }
+        }
+        None => outln!("rt allocations        not measured (warm-up not reached)"),
+    }
+    let cpu = cpu_seconds();
+    outln!(
+        "cpu use               {:.1} % of one core ({cpu:.2} s)",
+        100.0 * cpu / uptime
+    );
+    if let Some(path) = &daemon.summary_json {
+        let series: serde_json::Map<String, serde_json::Value> = report
+            .timing
+            .series()
+            .iter()
+            .map(|(file, _, h)| {
+                (
+                    file.to_string(),
+                    report::series(&jservo_wire::hist::report(h)),
+                )
+            })
+            .collect();
+        let mut doc = report::status(&st);
+        let extra = serde_json::json!({
+            "series": series,
+            "rt_allocations": report.allocations.map(|(a, f)| serde_json::json!({"allocs": a, "frees": f})),
+            "rt_reconnect_allocations": {"allocs": report.reconnect_allocations.0, "frees": report.reconnect_allocations.1},
+            "uptime_s": uptime,
+            "cpu_s": cpu,
+            "spin_us": daemon.spin_us,
+        });
+        for (k, v) in extra.as_object().expect("an object") {
+            doc[k] = v.clone();
+        }
+        std::fs::write(path, doc.to_string())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(dir) = &daemon.hgrm_dir {
+        let files = stats::write_hgrm(&report.timing, dir)
+            .with_context(|| format!("writing histograms to {}", dir.display()))?;
+        for f in files {
+            outln!("wrote {}", f.display());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let mut cli = Cli::parse();
+    if let Some(file) = cli.args.shared.config.clone() {
+        let tail: Vec<OsString> = std::env::args_os().skip(1).collect();
+        cli.args = jservo_flags::config::parse_with_file("jservod", &tail, &file)
+            .unwrap_or_else(|e| e.exit());
+    }
+    match run(cli.args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("jservod: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("jservod").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn defaults_and_flags() {
+        let c = parse(&[]).unwrap().args;
+        assert_eq!(
+            (c.daemon.rate, c.daemon.priority, c.daemon.lost_after),
+            (1000, 80, 20)
+        );
+        assert_eq!(c.daemon.control.estimator, defaults::ESTIMATOR);
+        let c = parse(&["--goto", "1,0.75,0.25", "--kp", "1,2,3", "--robot", "r1"])
+            .unwrap()
+            .args;
+        assert_eq!(c.daemon.goto, Some([1.0, 0.75, 0.25]));
+        assert_eq!(c.daemon.control.kp, Some([1.0, 2.0, 3.0]));
+        assert_eq!(
+            parse(&["--kp", "0.5"]).unwrap().args.daemon.control.kp,
+            Some([0.5; 3])
+        );
+        assert!(parse(&["--track", "paper"]).unwrap().args.daemon.tracking());
+    }
+
+    #[test]
+    fn bad_flags_are_refused() {
+        for args in [
+            &["--rate", "10"][..],
+            &["--rate", "20000"],
+            &["--priority", "0"],
+            &["--priority", "100"],
+            &["--goto", "1,2"],
+            &["--goto", "nan,0,0"],
+            &["--kp", "-1"],
+            &["--kp", "1,inf,1"],
+            &["--estimator", "ekf"],
+            &["--goto", "1,0,0.3", "--track", "paper"],
+            &["--max-rate", "0"],
+            &["--lost-after", "0"],
+            &["--duration", "1e300"],
+            &["--robot", "bad/name"],
+            &["--filter-bound", "0.5"],
+        ] {
+            assert!(parse(args).is_err(), "{args:?}");
+        }
+    }
+}

@@ -1,0 +1,120 @@
+//! How figures are reported, defined once: the JSON of a [`Status`] (`jservo status --json`,
+//! the daemon's `--summary-json`, `jservo demo`), of a timing series (the same keys in every
+//! JSON: [`crate::hist::KEYS`]), and stdout printing that ends a command quietly when its
+//! reader has gone ([`outln!`](crate::outln)).
+
+use serde_json::{json, Map, Value};
+
+use crate::control::Status;
+use crate::hist::KEYS;
+
+/// A timing series' report (`[p50, p90, p99, p99.9, p99.99, max, count]`, see
+/// [`crate::hist::report`]) as JSON: µs values, and the count as an integer.
+pub fn series(values: &[f64; 7]) -> Value {
+    let mut m = Map::new();
+    for (key, v) in KEYS.iter().zip(values) {
+        let v = if *key == "count" {
+            json!(*v as u64)
+        } else {
+            json!(v)
+        };
+        m.insert((*key).to_owned(), v);
+    }
+    Value::Object(m)
+}
+
+/// The status as the documented JSON object; every count is an integer, a figure that does
+/// not exist yet is `null`.
+pub fn status(st: &Status) -> Value {
+    json!({
+        "state": st.state_name(),
+        "tip": st.tip,
+        "target": st.target,
+        "error_m": st.error_m,
+        "steady_rms_error_m": st.steady_rms_error(),
+        "settle_s": st.settle_s,
+        "goal": st.goal().map_or("?", |g| g.as_str()),
+        "goal_age_s": st.goal_age_s,
+        "estimator": st.estimator().map_or("?", |e| e.as_str()),
+        "kp": st.kp,
+        "feedforward": st.feedforward == 1,
+        "q": st.q,
+        "qdot": st.qdot,
+        "lambda": st.lambda,
+        "trace_p": st.trace_p,
+        "innovation_norm": st.innovation_norm,
+        "estimator_resets": st.resets,
+        "estimator_updates": st.updates,
+        "steps": st.steps,
+        "overruns": st.overruns,
+        "misses": st.misses,
+        "rejected": st.rejected,
+        "plant_losses": st.losses,
+        "rate_hz": st.rate_hz,
+        "uptime_s": st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9,
+    })
+}
+
+/// `println!` that hands the write error back (with `?`) instead of panicking, so that a closed
+/// stdout (`jservo sim | head -c 10`) ends a command quietly: the binaries turn a broken pipe
+/// into exit code 0.
+#[macro_export]
+macro_rules! outln {
+    () => {{
+        use ::std::io::Write as _;
+        writeln!(::std::io::stdout())?
+    }};
+    ($($arg:tt)*) => {{
+        use ::std::io::Write as _;
+        writeln!(::std::io::stdout(), $($arg)*)?
+    }};
+}
+
+/// `print!` that hands the write error back; see [`outln!`](crate::outln).
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use ::std::io::Write as _;
+        write!(::std::io::stdout(), $($arg)*)?
+    }};
+}
+
+/// Whether `e` (or what caused it) is a write to a closed pipe.
+pub fn is_broken_pipe(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(err) = cur {
+        if let Some(io) = err.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::BrokenPipe {
+                return true;
+            }
+        }
+        cur = err.source();
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_are_integers_and_missing_figures_null() {
+        let v = series(&[1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 42.0]);
+        assert_eq!(v["count"], json!(42));
+        assert!(v["count"].is_u64());
+        assert_eq!(v["p99_9_us"], json!(4.0));
+        let s = status(&Status::NONE);
+        assert!(s["steady_rms_error_m"].is_null());
+        assert!(s["steps"].is_u64() && s["misses"].is_u64());
+        assert_eq!(s["q"].as_array().unwrap().len(), crate::JOINTS);
+        assert_eq!(s["state"], "waiting-for-plant");
+    }
+
+    #[test]
+    fn broken_pipes_are_recognised_through_wrappers() {
+        let e = std::io::Error::new(std::io::ErrorKind::BrokenPipe, "gone");
+        assert!(is_broken_pipe(&e));
+        let other = std::io::Error::other("disk full");
+        assert!(!is_broken_pipe(&other));
+    }
+}

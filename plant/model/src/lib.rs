@@ -1,0 +1,15 @@
+//! The robot side of jservo as pure maths: kinematic models, the simulated plant, and the
+//! [`Robot`] trait the plant process is written against.
+//!
+//! **Architecture Invariant:** nothing here reads a clock, does I/O or starts a thread; time is
+//! the step length passed in, randomness a seeded generator. The crate depends on no IPC, CLI,
+//! serialisation or OS crate (checked by `tests/tests/architecture.rs`).
+#![warn(missing_docs)]
+
+pub mod kinematics;
+pub mod robot;
+pub mod sim;
+
+pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
+pub use robot::{Robot, RobotState};
+pub use sim::{PlantOptions, SensorFrame, SimPlant};
