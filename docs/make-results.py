@@ -69,7 +69,7 @@ def main():
                     ]
                     rms = [r["rms_error_after_1s_m"] for r in runs]
                     div = sum(r["diverged"] for r in runs)
-                    print(f"| {scen} | {rate} | {est} | {fmt(cell(runs, 'final_error_m'))} "
+                    print(f"| {scen} | {rate} | {est} | {fmt(cell(runs, 'error_m'))} "
                           f"| {fmt(statistics.median(rms))} ({fmt(min(rms))}..{fmt(max(rms))}) "
                           f"| {fmt(cell(runs, 'jacobian_error_fro_max'))} "
                           f"| {fmt(cell(runs, 'jacobian_error_fro_rms'))} "

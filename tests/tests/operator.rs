@@ -264,10 +264,14 @@ fn thirty_watchers_at_once_all_see_the_status() {
         })
         .collect();
     for (r, mut c) in readers.into_iter().zip(children) {
+        // Five lines read, then the pipe closes: the watcher ends quietly with exit 0.
         let lines = r.join().unwrap();
-        // SAFETY: plain syscall on our own child.
-        unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
-        let _ = c.wait();
+        let status = c.wait().unwrap();
+        assert_eq!(
+            status.code(),
+            Some(0),
+            "a watcher whose reader left: {status}"
+        );
         assert_eq!(lines.len(), 5, "a watcher gave up: {lines:?}");
         for l in &lines {
             assert!(!l.contains('\x1b'), "escape codes in a pipe: {l:?}");

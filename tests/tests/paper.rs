@@ -158,3 +158,25 @@ fn a_diverging_run_stops_safely_and_says_so() {
     assert!(out.contains("DIVERGED"), "{out}");
     assert!(!jservo_tests::stderr(&o).contains("panicked"));
 }
+
+/// `steady_rms_error_m` means the same as in `jservo status` and the daemon's summary: the RMS
+/// error from `settle_s` after the goal was set (the start of a simulated run) to the end.
+#[test]
+fn the_steady_state_window_is_stated_and_honoured() {
+    let v = sim_json(&["--scenario", "tracking", "--feedforward"]);
+    assert_eq!(num(&v, "settle_s"), 3.0);
+    let steady = num(&v, "steady_rms_error_m");
+    let after_1s = num(&v, "rms_error_after_1s_m");
+    assert!(steady > 0.0 && steady < 0.03, "steady RMS {steady}");
+    assert!(
+        steady <= after_1s,
+        "the later window leaves the approach out: {steady} vs {after_1s}"
+    );
+    let short = sim_json(&["--duration", "2"]);
+    assert!(
+        short["steady_rms_error_m"].is_null(),
+        "a 2 s run has no steady state: {short}"
+    );
+    let early = sim_json(&["--duration", "2", "--settle-s", "1"]);
+    assert!(num(&early, "steady_rms_error_m") > 0.0);
+}

@@ -1,0 +1,115 @@
+//! Output discipline: a command whose reader goes away (`jservo sim | head -c 10`) ends quietly
+//! with exit 0, never a panic; `jservo config --default` prints a file the programs accept.
+
+use std::io::{Read, Write};
+use std::process::{Command, Stdio};
+
+use jservo_tests::{bin, code, run, scratch, stderr, stdout};
+
+/// Runs `name args`, reads `keep` bytes of its stdout, closes the pipe, and returns the exit
+/// code and stderr.
+fn closed_early(name: &str, args: &[&str], stdin: &str, keep: usize) -> (i32, String) {
+    let mut child = Command::new(bin(name))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut input = child.stdin.take().unwrap();
+    let text = stdin.to_owned();
+    let feeder = std::thread::spawn(move || {
+        let _ = input.write_all(text.as_bytes());
+    });
+    let mut out = child.stdout.take().unwrap();
+    let mut buf = vec![0u8; keep];
+    let _ = out.read_exact(&mut buf);
+    drop(out);
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    let status = child.wait().unwrap();
+    let _ = feeder.join();
+    (status.code().expect("exited, not killed by a signal"), err)
+}
+
+#[test]
+fn a_closed_stdout_ends_every_command_quietly_with_exit_0() {
+    let many_lines = "{\"q\":[0,0,0,0,0.5,0,0,0]}\n".repeat(20_000);
+    for (name, args, input) in [
+        ("jservo", &["sim", "--duration", "3"][..], ""),
+        ("jservo", &["sim", "--duration", "3", "--json"], ""),
+        ("jservo", &["config", "--default"], ""),
+        ("jservo", &["--help"], ""),
+        ("jservod", &["--help"], ""),
+        ("jservo-plant", &["kinematics"], many_lines.as_str()),
+    ] {
+        for keep in [0, 10] {
+            let (code, err) = closed_early(name, args, input, keep);
+            assert_eq!(code, 0, "{name} {args:?} (read {keep} bytes): {err}");
+            assert!(!err.contains("panicked"), "{name} {args:?}: {err}");
+            assert!(err.trim().is_empty(), "{name} {args:?} said: {err}");
+        }
+    }
+}
+
+#[test]
+fn config_default_prints_every_key_commented_out() {
+    let o = run("jservo", &["config", "--default"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let text = stdout(&o);
+    let table: toml::Table = text.parse().expect("the template is TOML");
+    assert!(table.is_empty(), "every key is commented out");
+    for key in [
+        "rate",
+        "estimator",
+        "noise-m",
+        "plant-priority",
+        "watchdog-ms",
+        "run-dir",
+    ] {
+        assert!(text.contains(&format!("\n#{key} = ")), "lacks {key}");
+    }
+    // Every key that has a default, uncommented: jservod takes the file (its own keys, and
+    // leaves the plant's) and runs.
+    let mut on = String::new();
+    let mut no_default = false;
+    for line in text.lines() {
+        if line == "# (no default)" {
+            no_default = true;
+        } else if let Some(setting) = line
+            .strip_prefix('#')
+            .filter(|l| !l.starts_with([' ', '-']))
+        {
+            if !no_default && !setting.is_empty() {
+                on.push_str(setting);
+                on.push('\n');
+            }
+            no_default = false;
+        }
+    }
+    let dir = scratch("template");
+    let file = dir.join("all.toml");
+    std::fs::write(&file, &on).unwrap();
+    let robot = jservo_tests::robot("template");
+    let o = run(
+        "jservod",
+        &[
+            "--config",
+            file.to_str().unwrap(),
+            "--robot",
+            &robot,
+            "--no-rt",
+            "--duration",
+            "0.2",
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}\n{on}", stderr(&o));
+    assert!(stdout(&o).contains("jservod: stopped"), "{}", stdout(&o));
+    let _ = std::fs::remove_dir_all(dir);
+}
