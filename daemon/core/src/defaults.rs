@@ -1,7 +1,8 @@
 //! Every default value of the system, defined once. The flags (`jservo_flags`), the config file
 //! template, the offline simulator and the daemon all read them from here, so a default shown
 //! by `--help` is the default that runs. (Filter tuning defaults are
-//! [`KalmanConfig::default`](crate::estimator::KalmanConfig).)
+//! [`KalmanConfig::default`](crate::estimator::KalmanConfig); the simulated robot's and its
+//! sensor's are `jservo_model::PlantOptions::default`.)
 
 use crate::estimator::EstimatorKind;
 use jservo_model::ModelKind;
@@ -31,8 +32,6 @@ pub const DAEMON_PRIORITY: u8 = 80;
 pub const PLANT_PRIORITY: u8 = 79;
 /// The plant stops the robot after this long without a command, ms.
 pub const WATCHDOG_MS: u64 = 20;
-/// Seed of the simulated sensor noise.
-pub const SEED: u64 = 1;
 /// Seconds after a goal is set before its steady-state error statistics start.
 pub const SETTLE_S: f64 = 3.0;
 /// Fastest tip speed a measurement may imply, m/s; a faster jump is refused as a lie.

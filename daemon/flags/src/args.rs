@@ -315,26 +315,28 @@ impl DaemonArgs {
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct PlantArgs {
     /// Kinematic model of the simulated robot.
-    #[arg(long, default_value_t = defaults::MODEL,
+    #[arg(long, default_value_t = PlantOptions::default().model,
           value_parser = parse::named::<ModelKind>(&ModelKind::NAMES))]
     pub plant_model: ModelKind,
     /// Standard deviation of the tip measurement noise per axis, metres.
-    #[arg(long, default_value_t = 0.0, value_name = "SIGMA", value_parser = parse::non_negative)]
+    #[arg(long, default_value_t = PlantOptions::default().noise_m, value_name = "SIGMA",
+          value_parser = parse::non_negative)]
     pub noise_m: f64,
     /// The tip is measured in a frame rotated by this angle about z (an uncalibrated sensor).
-    #[arg(long, default_value_t = 0.0, value_name = "DEG", value_parser = parse::finite,
-          allow_negative_numbers = true)]
+    #[arg(long, default_value_t = PlantOptions::default().sensor_yaw_deg, value_name = "DEG",
+          value_parser = parse::finite, allow_negative_numbers = true)]
     pub sensor_yaw_deg: f64,
     /// Origin of the measurement frame, metres.
+    // (PlantOptions::default's, as text: `defaults_come_from_the_declarations` checks they agree.)
     #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, default_value = "0,0,0",
           allow_negative_numbers = true)]
     pub sensor_offset: [f64; 3],
     /// The measurement lags the robot by this many control steps.
-    #[arg(long, default_value_t = 0, value_name = "N",
+    #[arg(long, default_value_t = PlantOptions::default().delay_steps as u64, value_name = "N",
           value_parser = clap::value_parser!(u64).range(0..=MAX_DELAY_STEPS as u64))]
     pub delay_steps: u64,
     /// Seed of the measurement noise.
-    #[arg(long, default_value_t = defaults::SEED)]
+    #[arg(long, default_value_t = PlantOptions::default().seed)]
     pub seed: u64,
 }
 

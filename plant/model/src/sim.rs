@@ -36,7 +36,7 @@ pub struct PlantOptions {
 impl Default for PlantOptions {
     fn default() -> Self {
         PlantOptions {
-            model: ModelKind::YoubotPaper,
+            model: ModelKind::DEFAULT,
             noise_m: 0.0,
             sensor_yaw_deg: 0.0,
             sensor_offset: [0.0; 3],

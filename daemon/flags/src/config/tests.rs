@@ -105,6 +105,8 @@ fn defaults_come_from_the_declarations() {
     assert_eq!(p.plant_priority, jservo_core::defaults::PLANT_PRIORITY);
     let k = d.control.kalman().unwrap();
     assert_eq!(k, jservo_core::estimator::KalmanConfig::default());
+    let plant: crate::PlantArgs = defaults_of();
+    assert_eq!(plant.options(), jservo_model::PlantOptions::default());
 }
 
 #[test]
