@@ -74,24 +74,19 @@ fn config_default_prints_every_key_commented_out() {
     ] {
         assert!(text.contains(&format!("\n#{key} = ")), "lacks {key}");
     }
-    // Every key that has a default, uncommented: jservod takes the file (its own keys, and
-    // leaves the plant's) and runs.
-    let mut on = String::new();
-    let mut no_default = false;
-    for line in text.lines() {
-        if line == "# (no default)" {
-            no_default = true;
-        } else if let Some(setting) = line
-            .strip_prefix('#')
-            .filter(|l| !l.starts_with([' ', '-']))
-        {
-            if !no_default && !setting.is_empty() {
-                on.push_str(setting);
-                on.push('\n');
-            }
-            no_default = false;
-        }
-    }
+    // Keys of both processes uncommented as printed: jservod takes its own and leaves the
+    // plant's. (That every key uncommented gives the defaults is jservo-flags' unit test.)
+    let on: String = text
+        .lines()
+        .filter_map(|l| l.strip_prefix('#'))
+        .filter(|l| {
+            ["rate = ", "estimator = ", "noise-m = ", "sensor-offset = "]
+                .iter()
+                .any(|k| l.starts_with(k))
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(on.lines().count(), 4, "{on}");
     let dir = scratch("template");
     let file = dir.join("all.toml");
     std::fs::write(&file, &on).unwrap();
