@@ -343,7 +343,8 @@ pub struct PlotArgs {
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Cost of one estimator + controller step for each estimator at 8 DOF, next to a dense
-    /// 24-state Kalman filter measured in the same run, and how it grows with the joint count.
+    /// 27-state Kalman filter measured in the same run (and the paper's velocity form), and how
+    /// it grows with the joint count.
     #[command(after_help = EXIT_CODES)]
     Step(BenchStepArgs),
     /// Wake-up latency, step compute and command round trip of jservod + jservo-plant, next to

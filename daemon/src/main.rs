@@ -111,11 +111,12 @@ fn run(args: JservodArgs) -> Result<()> {
     let nominal_model = daemon.control.nominal_model.build();
     let workspace = Workspace::for_youbot(&nominal_model);
     let goal = daemon.goal(&workspace).map_err(|e| anyhow!(e))?;
-    let controller = daemon.controller::<JOINTS>().map_err(|e| anyhow!("{e}"))?;
+    let controller = daemon.controller().map_err(|e| anyhow!("{e}"))?;
     let kalman = daemon.control.kalman().map_err(|e| anyhow!("{e}"))?;
     let period_ns = daemon.period_ns();
     let nominal: Arc<dyn Kinematics<JOINTS>> = Arc::new(nominal_model);
     let setup = EstimatorSetup {
+        anchored: daemon.control.anchored(),
         kalman,
         broyden_gain: 1.0,
         nominal: Arc::clone(&nominal),
@@ -126,12 +127,14 @@ fn run(args: JservodArgs) -> Result<()> {
         setup,
         controller,
         nominal.jacobian(&YoubotQ::zeros()),
+        daemon.control.stamp_latency_s(),
     );
     let sup_cfg = SupervisorConfig {
         period_ns,
         lost_after: daemon.lost_after,
         max_tip_speed: defaults::MAX_TIP_SPEED,
         settle_s: daemon.control.settle_s,
+        excite_s: daemon.control.excite_s,
     };
 
     let stop = Arc::new(AtomicBool::new(false));

@@ -48,11 +48,12 @@ enum Command {
     },
     /// Run the simulated youBot as a process that `jservod` drives over shared memory.
     ///
-    /// On each command it applies the joint rates for the period the command names (clamped at
-    /// the joint limits), then publishes the new measurement. With no command for
+    /// It holds the latest command and integrates it over the time that really passes (through
+    /// the drives' lag and limits, clamped at the joint limits), and publishes the encoders and
+    /// the newest camera frame, each stamped on CLOCK_MONOTONIC. With no command for
     /// --watchdog-ms it stops the robot and says so; it resumes when commands return.
     /// Stop it with Ctrl-C or SIGTERM.
-    Sim(PlantSimArgs),
+    Sim(Box<PlantSimArgs>),
 }
 
 fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
@@ -98,10 +99,10 @@ fn main() -> ExitCode {
         Command::Sim(mut args) => {
             if let Some(file) = args.shared.config.clone() {
                 let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
-                args = jservo_flags::config::parse_with_file("jservo-plant sim", &tail, &file)
+                *args = jservo_flags::config::parse_with_file("jservo-plant sim", &tail, &file)
                     .unwrap_or_else(|e| e.exit());
             }
-            match run_sim(args) {
+            match run_sim(*args) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
                 Err(e) => {

@@ -2,10 +2,12 @@
 //! iceoryx2 shared memory.
 //!
 //! One loop thread (`jservo-plant`): wait for the command event (or the watchdog deadline) with
-//! `ppoll`, read the newest command, apply it for the period it names, write the measurement.
-//! Its timing follows the daemon's; the simulation needs no clock of its own. If no command comes
-//! for `--watchdog-ms`, the robot is stopped and the measurement flagged `WATCHDOG` until commands
-//! return.
+//! `ppoll`; on each wake-up, run the robot up to now under the command in force (the real time
+//! since the last wake-up, as real drives do), then take the newest command and write the
+//! measurement: the encoders now, and the sensor's newest frame with the time it was captured.
+//! The robot's clock runs on CLOCK_MONOTONIC from the loop's start, so every stamp is on the
+//! daemon's clock too. If no command comes for `--watchdog-ms`, the robot is stopped and the
+//! measurement flagged `WATCHDOG` until commands return.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -23,6 +25,9 @@ use nalgebra::SVector;
 const WARMUP_COMMANDS: u64 = 200;
 /// Longest single wait, so a stop request is seen promptly even without commands.
 const MAX_WAIT_NS: u64 = 20_000_000;
+/// Longest stretch the robot is run in one piece, seconds (a stalled host is not a reason to
+/// integrate one rate for a second).
+const MAX_STEP_S: f64 = 0.1;
 
 /// Settings of the loop.
 pub struct LoopOptions {
@@ -54,14 +59,19 @@ fn measurement<const N: usize>(
     cmd: &Command,
     state: &RobotState<N>,
     executed: &SVector<f64, N>,
+    t0: u64,
     flag_bits: u32,
 ) -> Measurement {
+    let ns = |t: f64| t0 + (t.max(0.0) * 1e9).round() as u64;
     let mut m = Measurement::NONE;
     m.seq = seq;
     m.cmd_seq = cmd.seq;
     m.cmd_epoch = cmd.epoch;
-    m.time_ns = monotonic_ns();
-    m.tip = [state.tip.x, state.tip.y, state.tip.z];
+    m.time_ns = ns(state.time);
+    let f = &state.frame;
+    m.tip = [f.tip.x, f.tip.y, f.tip.z];
+    m.tip_seq = f.seq;
+    m.tip_time_ns = if f.seq == 0 { 0 } else { ns(f.time) };
     for i in 0..N.min(m.q.len()) {
         m.q[i] = state.q[i];
         m.executed[i] = executed[i];
@@ -108,15 +118,19 @@ pub fn run(
     } else {
         0
     };
-    let mut seq = 1;
+    // The robot's clock, seconds since it started, maps onto CLOCK_MONOTONIC from here.
     let mut state = robot.read();
+    let t0 = monotonic_ns().saturating_sub((state.time * 1e9) as u64);
+    let mut seq = 1;
     // Whatever the board holds now is old: a new command (epoch, seq) starts the run.
     let mut last_cmd = commands.rescan();
+    let mut published = state;
     writer.update_with_copy(measurement(
         seq,
         &last_cmd,
         &state,
         &SVector::zeros(),
+        t0,
         simulated_flag,
     ));
     eprintln!(
@@ -126,6 +140,7 @@ pub fn run(
     );
 
     let mut summary = LoopSummary::default();
+    let mut held = SVector::<f64, YOUBOT_DOF>::zeros();
     let mut last_cmd_time = monotonic_ns();
     let mut watchdog = false;
     let mut armed = false;
@@ -140,13 +155,24 @@ pub fn run(
         };
         wait_readable(fd, wait);
         connect::drain(&listener);
+        // 1. The robot runs up to now under the command in force.
+        let now = monotonic_ns();
+        let mut behind = now.saturating_sub(t0) as f64 * 1e-9 - robot.read().time;
+        let mut clamped = 0;
+        while behind > 0.0 {
+            let dt = behind.min(MAX_STEP_S);
+            clamped += robot.apply(&held, dt).clamped_joints;
+            behind -= dt;
+        }
+        summary.clamped += u64::from(clamped);
+        // 2. The newest command.
         let is_new = |c: &Command| c.seq != 0 && (c.epoch, c.seq) != (last_cmd.epoch, last_cmd.seq);
         let mut cmd = commands.get();
         if !is_new(&cmd) {
             // Nothing new from the daemon we follow: a restarted daemon writes another slot.
             cmd = commands.rescan();
         }
-        let now = monotonic_ns();
+        let mut publish = None;
         if is_new(&cmd) {
             last_cmd = cmd;
             last_cmd_time = now;
@@ -154,10 +180,9 @@ pub fn run(
                 watchdog = false;
                 eprintln!("jservo-plant: commands resumed");
             }
-            let period_ok = (100_000..=100_000_000).contains(&cmd.period_ns);
             let finite = cmd.omega.iter().all(|w| w.is_finite());
             let run = cmd.mode() == Ok(Mode::Run);
-            let omega = if run && period_ok && finite {
+            held = if run && finite {
                 SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
             } else {
                 if run {
@@ -165,21 +190,8 @@ pub fn run(
                 }
                 SVector::zeros()
             };
-            let dt = if period_ok {
-                cmd.period_ns as f64 * 1e-9
-            } else {
-                0.0
-            };
-            let applied = robot.apply(&omega, dt);
-            summary.clamped += u64::from(applied.clamped_joints);
             summary.commands += 1;
-            state = robot.read();
-            let mut bits = simulated_flag;
-            if applied.clamped_joints > 0 {
-                bits |= flags::CLAMPED;
-            }
-            seq += 1;
-            writer.update_with_copy(measurement(seq, &cmd, &state, &applied.executed, bits));
+            publish = Some(simulated_flag);
             if !armed && summary.commands >= WARMUP_COMMANDS {
                 armed = true;
                 alloc_count::arm(true);
@@ -187,19 +199,29 @@ pub fn run(
         } else if !watchdog && now >= last_cmd_time + opts.watchdog_ns {
             watchdog = true;
             summary.watchdog_trips += 1;
+            held = SVector::zeros();
             robot.stop();
-            seq += 1;
-            writer.update_with_copy(measurement(
-                seq,
-                &last_cmd,
-                &state,
-                &SVector::zeros(),
-                simulated_flag | flags::WATCHDOG,
-            ));
+            publish = Some(simulated_flag | flags::WATCHDOG);
             eprintln!(
                 "jservo-plant: watchdog: no command for {} ms, robot stopped",
                 opts.watchdog_ns / 1_000_000
             );
+        }
+        // 3. What the encoders and the sensor say now.
+        if let Some(mut bits) = publish {
+            state = robot.read();
+            let dt = state.time - published.time;
+            let executed = if dt > 0.0 {
+                (state.q - published.q) / dt
+            } else {
+                SVector::zeros()
+            };
+            if clamped > 0 {
+                bits |= flags::CLAMPED;
+            }
+            seq += 1;
+            writer.update_with_copy(measurement(seq, &last_cmd, &state, &executed, t0, bits));
+            published = state;
         }
     }
     alloc_count::arm(false);

@@ -38,6 +38,10 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
             m.seq += 1;
             m.cmd_seq = c.seq;
             m.cmd_epoch = c.epoch;
+            // A new frame with every answer, captured now.
+            m.time_ns = jservo_wire::monotonic_ns();
+            m.tip_seq = m.seq;
+            m.tip_time_ns = m.time_ns;
             let mut sent = m;
             match answered {
                 300 => sent.tip[0] = f64::NAN,

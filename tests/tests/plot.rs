@@ -28,7 +28,8 @@ fn sim_csv_then_plot_writes_every_figure() {
     ] {
         assert!(header.contains(&col), "CSV lacks column {col}");
     }
-    assert_eq!(lines.count(), 2000, "one row per step");
+    // One row per step: the 1 s start-up excitation (negative times), then the 2 s asked for.
+    assert_eq!(lines.count(), 3000, "one row per step");
 
     let figs = dir.join("figs");
     let o = run(

@@ -8,7 +8,7 @@
 use std::sync::Arc;
 
 use jservo_core::controller::ControllerConfig;
-use jservo_core::estimator::{EstimatorKind, EstimatorSetup, KalmanConfig};
+use jservo_core::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
 use jservo_core::servo::Servo;
 use jservo_core::supervisor::{
     Change, ControlMsg, Goal, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
@@ -45,6 +45,10 @@ impl Loop {
     fn new(kind: EstimatorKind) -> Loop {
         let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
         let setup = EstimatorSetup {
+            anchored: AnchoredConfig {
+                sigma: 1e-4,
+                ..AnchoredConfig::default()
+            },
             kalman: KalmanConfig::default(),
             broyden_gain: 1.0,
             nominal: Arc::clone(&nominal),
@@ -52,17 +56,33 @@ impl Loop {
         };
         let mut controller = ControllerConfig::new(1.75, 5.0);
         controller.feedforward = true;
-        let servo = Servo::new(kind, setup, controller, nominal.jacobian(&YoubotQ::zeros()));
+        let servo = Servo::new(
+            kind,
+            setup,
+            controller,
+            nominal.jacobian(&YoubotQ::zeros()),
+            0.0,
+        );
         let cfg = SupervisorConfig {
             period_ns: PERIOD,
             lost_after: 20,
             max_tip_speed: 20.0,
             settle_s: 3.0,
+            // The start-up excitation runs too (its steps allocate nothing either).
+            excite_s: 1.0,
         };
+        // A real sensor: a 250 Hz camera, 8 ms late with jitter, noisy, with outliers and
+        // dropped frames, on lagging drives with noisy encoders.
         let options = PlantOptions {
-            noise_m: 1e-5,
+            noise_m: 1e-4,
             sensor_yaw_deg: 30.0,
-            delay_steps: 1,
+            sensor_rate_hz: 250.0,
+            sensor_latency_s: 0.008,
+            sensor_jitter_s: 0.002,
+            outlier_prob: 0.01,
+            dropout_prob: 0.02,
+            actuator_tau_s: 0.01,
+            encoder_noise_rad: 1e-5,
             ..PlantOptions::default()
         };
         Loop {
@@ -93,15 +113,20 @@ impl Loop {
         };
         self.seq += 1;
         let mut q = [0.0; YOUBOT_DOF];
-        q.copy_from_slice(self.plant.q().as_slice());
+        q.copy_from_slice(self.plant.encoders().as_slice());
+        let frame = self.plant.frame();
+        let ns = |t: f64| (t * 1e9).round() as u64;
         let reading = Reading {
             epoch: 1,
             seq: self.seq,
             cmd_epoch: if cmd_seq == 0 { 0 } else { 9 },
             cmd_seq,
-            tip: self.plant.measure().into(),
+            time_ns: ns(self.plant.time()),
             q,
             executed,
+            tip: frame.tip.into(),
+            tip_time_ns: ns(frame.time),
+            tip_seq: frame.seq,
             watchdog: false,
         };
         self.now = self.sup.deadline();
@@ -133,8 +158,15 @@ fn every_estimator_step_is_allocation_free() {
             "{kind}: allocations in 10,000 steps"
         );
         let updates = l.sup.counters().updates - updates;
+        // 250 frames a second over 10 s (the velocity-pair estimators use fewer: they wait
+        // for motion above the noise).
+        let want = if matches!(kind, EstimatorKind::StkfPaper | EstimatorKind::Broyden) {
+            200
+        } else {
+            2_000
+        };
         assert!(
-            updates > 9_000,
+            updates > want,
             "{kind}: only {updates} updates: the test must exercise them"
         );
         // Operators' changes are applied on the control thread: allocation-free too.

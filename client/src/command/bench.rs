@@ -9,7 +9,8 @@ use anyhow::Result;
 use jservo_core::controller::{control, ControllerConfig};
 use jservo_core::estimator::dense::DenseKalman;
 use jservo_core::estimator::{
-    Estimator, EstimatorKind, EstimatorSetup, KalmanConfig, Observation, Variant,
+    AnchoredConfig, AnchoredVariant, DenseAnchored, Estimator, EstimatorKind, EstimatorSetup,
+    KalmanConfig, Observation, Sample, Variant,
 };
 use jservo_model::{Kinematics, Youbot, YOUBOT_DOF};
 use jservo_wire::outln;
@@ -25,6 +26,7 @@ const BATCHES: usize = 5;
 
 struct Data<const N: usize> {
     obs: Vec<Observation<N>>,
+    samples: Vec<Sample<N>>,
     j_true: SMatrix<f64, 3, N>,
 }
 
@@ -52,7 +54,24 @@ fn data<const N: usize>() -> Data<N> {
             }
         })
         .collect();
-    Data { obs, j_true }
+    // A random walk of the joints seen by a 0.1 mm sensor, one sample per millisecond.
+    let mut q = SVector::<f64, N>::zeros();
+    let samples = (0..SAMPLES)
+        .map(|k| {
+            q += SVector::<f64, N>::from_fn(|_, _| 3e-4 * unit(&mut s));
+            let noise = Vector3::from_fn(|_, _| 1e-4 * unit(&mut s));
+            Sample {
+                tip: j_true * q + noise,
+                q,
+                time: k as f64 * 1e-3,
+            }
+        })
+        .collect();
+    Data {
+        obs,
+        samples,
+        j_true,
+    }
 }
 
 /// Median ns per call of `step(k)` over [`BATCHES`] batches of `steps` calls.
@@ -76,6 +95,14 @@ fn error_of<const N: usize>(j: &SMatrix<f64, 3, N>, d: &Data<N>, k: usize) -> Ve
     (d.j_true - j) * d.obs[k % SAMPLES].omega * 0.01 + Vector3::new(0.1, -0.05, 0.02)
 }
 
+/// The samples, replayed forever: each pass moves the joints back to the start in one sample
+/// (a large Δq the filter takes in its stride), so the filter never runs out of data.
+fn sample_at<const N: usize>(d: &Data<N>, k: usize) -> Sample<N> {
+    let mut s = d.samples[k % SAMPLES];
+    s.time += (k / SAMPLES) as f64 * SAMPLES as f64 * 1e-3;
+    s
+}
+
 /// One full step (update + controller) of estimator `kind` at N joints, ns.
 fn structured<const N: usize>(
     kind: EstimatorKind,
@@ -84,6 +111,7 @@ fn structured<const N: usize>(
 ) -> f64 {
     let d = data::<N>();
     let setup = EstimatorSetup {
+        anchored: AnchoredConfig::default(),
         kalman: KalmanConfig::default(),
         broyden_gain: 1.0,
         nominal,
@@ -92,30 +120,60 @@ fn structured<const N: usize>(
     let cfg = ControllerConfig::<N>::new(0.7, 5.0);
     let mut est = Estimator::new(kind, &setup, SMatrix::zeros());
     time(steps, |k| {
-        let o = &d.obs[k % SAMPLES];
-        black_box(est.update(black_box(o)));
+        black_box(est.update(black_box(&sample_at(&d, k))));
         let e = error_of(est.jacobian(), &d, k);
         black_box(control(&cfg, est.jacobian(), &e, &Vector3::zeros()));
     })
 }
 
-/// The same step with the dense textbook filter (`M = 3N` states), ns.
-fn dense<const N: usize, const M: usize>(steps: u64) -> f64 {
+/// The same step with the dense textbook anchored filter (`S = 3 + 3N` states), ns.
+fn dense<const N: usize, const S: usize>(steps: u64) -> f64 {
     let d = data::<N>();
     let cfg = ControllerConfig::<N>::new(0.7, 5.0);
-    let mut f = DenseKalman::<N, M>::new(
-        Variant::Stkf,
-        KalmanConfig::default(),
+    let mut f = DenseAnchored::<N, S>::new(
+        AnchoredVariant::Stkf,
+        AnchoredConfig::default(),
         SMatrix::zeros(),
-        1e-3,
     );
     time(steps, |k| {
-        let o = &d.obs[k % SAMPLES];
-        black_box(f.update(black_box(&o.omega), black_box(&o.tip_velocity)));
+        let s = sample_at(&d, k);
+        black_box(f.update(black_box(&s.tip), black_box(&s.q)));
         let j = f.jacobian();
         let e = error_of(&j, &d, k);
         black_box(control(&cfg, &j, &e, &Vector3::zeros()));
     })
+}
+
+/// The paper's velocity-form filter, block-structured and dense (`M = 3N` states), on the same
+/// velocity observations: ns per step of each.
+fn velocity_form<const N: usize, const M: usize>(steps: u64) -> (f64, f64) {
+    let d = data::<N>();
+    let cfg = ControllerConfig::<N>::new(0.7, 5.0);
+    let mut block = jservo_core::estimator::Kalman::<N>::new(
+        Variant::StkfPaper,
+        KalmanConfig::default(),
+        SMatrix::zeros(),
+        1e-3,
+    );
+    let b = time(steps, |k| {
+        black_box(block.update(black_box(&d.obs[k % SAMPLES])));
+        let e = error_of(block.jacobian(), &d, k);
+        black_box(control(&cfg, block.jacobian(), &e, &Vector3::zeros()));
+    });
+    let mut dense = DenseKalman::<N, M>::new(
+        Variant::StkfPaper,
+        KalmanConfig::default(),
+        SMatrix::zeros(),
+        1e-3,
+    );
+    let dn = time(steps, |k| {
+        let o = &d.obs[k % SAMPLES];
+        black_box(dense.update(black_box(&o.omega), black_box(&o.tip_velocity)));
+        let j = dense.jacobian();
+        let e = error_of(&j, &d, k);
+        black_box(control(&cfg, &j, &e, &Vector3::zeros()));
+    });
+    (b, dn)
 }
 
 /// A planar chain of N unit links, so `model` can be timed at any joint count.
@@ -170,19 +228,20 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
             structured::<YOUBOT_DOF>(kind, steps, Arc::clone(&youbot)),
         ));
     }
-    let dense8 = dense::<8, 24>(steps);
+    let dense8 = dense::<8, 27>(steps);
     let stkf8 = at8[0].1;
+    let (paper_block8, paper_dense8) = velocity_form::<8, 24>(steps);
     let scaling = [
         (
             4,
             structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
-            dense::<4, 12>(steps),
+            dense::<4, 15>(steps),
         ),
         (8, stkf8, dense8),
         (
             16,
             structured::<16>(EstimatorKind::Stkf, steps, planar::<16>()),
-            dense::<16, 48>(steps / 4),
+            dense::<16, 51>(steps / 4),
         ),
     ];
     if args.json {
@@ -196,6 +255,8 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
             "ns_per_step": per,
             "dense_stkf_ns": dense8,
             "dense_over_stkf": dense8 / stkf8,
+            "velocity_form": {"block_ns": paper_block8, "dense_ns": paper_dense8,
+                              "dense_over_block": paper_dense8 / paper_block8},
             "scaling": scaling.iter().map(|(n, s, d)| json!({
                 "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
             })).collect::<Vec<_>>(),
@@ -213,9 +274,16 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     }
     outln!(
         "{:<22} {:>10.0}   ({:.1}x the block-structured stkf)",
-        "dense 24-state stkf",
+        "dense 27-state stkf",
         dense8,
         dense8 / stkf8
+    );
+    outln!(
+        "{:<22} {:>10.0}   (the paper's velocity form: block {:.0} ns, dense {:.1}x)",
+        "dense 24-state paper",
+        paper_dense8,
+        paper_block8,
+        paper_dense8 / paper_block8
     );
     outln!(
         "\n{:<8} {:>12} {:>12} {:>8}",

@@ -25,7 +25,14 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.nominal = c.nominal_model;
     spec.settle_s = c.settle_s;
     spec.plant = args.plant.options();
+    spec.plant
+        .validate()
+        .map_err(|e| UsageError(e.to_string()))?;
     spec.kalman = c.kalman().map_err(|e| UsageError(e.to_string()))?;
+    spec.anchored = c.anchored();
+    spec.stamp_latency_s = c.stamp_latency_s();
+    spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
+    spec.excite_s = c.excite_s;
     Ok(spec)
 }
 
@@ -71,7 +78,7 @@ fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
 
 /// The run's results as the documented JSON object.
 pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
-    json!({
+    let mut doc = json!({
         "scenario": spec.scenario.as_str(),
         "estimator": spec.estimator.as_str(),
         "rate_hz": spec.rate_hz,
@@ -85,7 +92,21 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "sensor_yaw_deg": spec.plant.sensor_yaw_deg,
         "sensor_offset": spec.plant.sensor_offset,
         "delay_steps": spec.plant.delay_steps,
+        "sensor_rate_hz": spec.plant.sensor_rate_hz,
+        "sensor_latency_ms": spec.plant.sensor_latency_s * 1e3,
+        "sensor_jitter_ms": spec.plant.sensor_jitter_s * 1e3,
+        "outlier_prob": spec.plant.outlier_prob,
+        "dropout_prob": spec.plant.dropout_prob,
+        "actuator_tau_ms": spec.plant.actuator_tau_s * 1e3,
+        "encoder_noise_rad": spec.plant.encoder_noise_rad,
+        "ideal_drives": spec.plant.ideal_drives,
+        "sensor_noise_m": if spec.anchored.adapt_sigma { json!("auto") } else { json!(spec.anchored.sigma) },
+        "stamp_latency_ms": spec.stamp_latency_s * 1e3,
+        "posture_gain": spec.posture_gain,
+        "excite_s": spec.excite_s,
         "seed": spec.plant.seed,
+    });
+    let results = json!({
         "error_m": s.error_m,
         "steady_rms_error_m": s.steady_rms_error_m,
         "time_to_1mm_s": s.time_to_1mm_s,
@@ -99,12 +120,19 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "estimator_resets": s.estimator_resets,
         "estimator_updates": s.estimator_updates,
         "estimator_skips": s.estimator_skips,
+        "estimator_rejections": s.estimator_rejections,
+        "frames_dropped": s.frames_dropped,
         "joint_clamps": s.joint_clamps,
+        "joint_limited": s.joint_limited,
         "max_joint_rate": s.max_joint_rate,
         "rate_limited_steps": s.rate_limited_steps,
         "steps": s.steps,
         "diverged": s.diverged,
-    })
+    });
+    for (k, v) in results.as_object().expect("an object") {
+        doc[k] = v.clone();
+    }
+    doc
 }
 
 fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
@@ -228,11 +256,14 @@ mod tests {
         let mut rows = Vec::new();
         let mut short = spec.clone();
         short.duration_s = 0.003;
+        short.excite_s = 0.002;
         offline::run(&short, |r| write_row(&mut rows, r))
             .unwrap()
             .unwrap();
         let text = String::from_utf8(rows).unwrap();
-        assert_eq!(text.lines().count(), 3);
+        // The excitation's steps are written too (with negative task times).
+        assert_eq!(text.lines().count(), 5);
+        assert!(text.starts_with('-'), "{text}");
         for line in text.lines() {
             assert_eq!(line.split(',').count(), cols);
         }

@@ -1,17 +1,22 @@
-//! The task-space controller: `ω = Ĵ⁺ (ẋd + Kp e)` through a damped least-squares inverse, with
-//! joint-rate limits.
+//! The task-space controller: `ω = Ĵ⁺ (ẋd + Kp e)` through a damped, weighted least-squares
+//! inverse, with joint-rate limits.
 //!
-//! The damped inverse is `Ĵᵀ (Ĵ Ĵᵀ + μ² I)⁻¹` with `μ² = (1 − (σ_min/ε)²) μ_max²` when the
-//! smallest singular value σ_min of Ĵ is below ε, and 0 otherwise (Nakamura / Maciejewski): away
-//! from singularities it is the exact pseudo-inverse, at the youBot's singular home pose it stays
-//! finite. Rates are limited by scaling the whole vector, so the tip direction is kept.
+//! The inverse is `W Ĵᵀ (Ĵ W Ĵᵀ + μ² I)⁻¹` with `W = diag((limitᵢ / max limit)²)`, so that each
+//! joint takes a share of the motion in proportion to the speed it can reach (the base's 0.8 m/s
+//! against the arm's 1.57 rad/s), and `μ² = (1 − (σ_min/ε)²) μ_max²` when the smallest singular
+//! value σ_min of `Ĵ W^½` is below ε, 0 otherwise (Nakamura / Maciejewski): away from
+//! singularities it is the exact weighted pseudo-inverse, at the youBot's singular home pose it
+//! stays finite. Rates are limited by scaling the whole vector, so the tip direction is kept.
 
 use std::fmt;
 
+use jservo_model::JointLimit;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Largest accepted proportional gain, 1/s.
 pub const MAX_KP: f64 = 1000.0;
+/// A joint this close to a position limit (rad or m) counts as at it.
+pub const AT_LIMIT: f64 = 1e-3;
 
 /// Controller tuning.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,6 +31,12 @@ pub struct ControllerConfig<const N: usize> {
     pub dls_mu_max: f64,
     /// Largest joint rate per joint (m/s or rad/s).
     pub rate_limits: SVector<f64, N>,
+    /// Gain of the posture task in the null space, 1/s (0: the paper's law, nothing else).
+    pub posture_gain: f64,
+    /// The posture the redundant joints drift back to.
+    pub posture: SVector<f64, N>,
+    /// Which joints the posture holds (0: free).
+    pub posture_weights: SVector<f64, N>,
 }
 
 impl<const N: usize> ControllerConfig<N> {
@@ -37,6 +48,25 @@ impl<const N: usize> ControllerConfig<N> {
             dls_epsilon: 0.05,
             dls_mu_max: 0.05,
             rate_limits: SVector::<f64, N>::repeat(max_rate),
+            posture_gain: 0.0,
+            posture: SVector::zeros(),
+            posture_weights: SVector::zeros(),
+        }
+    }
+
+    /// Holds the redundant joints near `posture` (weights: which joints) with `gain`.
+    pub fn with_posture(mut self, gain: f64, posture: [f64; N], weights: [f64; N]) -> Self {
+        self.posture_gain = gain;
+        self.posture = SVector::from(posture);
+        self.posture_weights = SVector::from(weights);
+        self
+    }
+
+    /// Lowers each joint's rate limit to `limits` where that is smaller (the drives' speed
+    /// limits: a command the drives cannot follow bends the tip's path).
+    pub fn limit_rates(&mut self, limits: &[f64; N]) {
+        for (r, l) in self.rate_limits.iter_mut().zip(limits) {
+            *r = r.min(*l);
         }
     }
 
@@ -56,6 +86,9 @@ impl<const N: usize> ControllerConfig<N> {
         if !self.rate_limits.iter().all(|r| r.is_finite() && *r > 0.0) {
             return Err(ConfigError::RateLimit);
         }
+        if !(self.posture_gain.is_finite() && (0.0..=MAX_KP).contains(&self.posture_gain)) {
+            return Err(ConfigError::Posture);
+        }
         Ok(())
     }
 }
@@ -69,6 +102,8 @@ pub enum ConfigError {
     Damping,
     /// Rate limits must be finite and > 0.
     RateLimit,
+    /// The posture gain must be finite, >= 0 and <= [`MAX_KP`].
+    Posture,
 }
 
 impl fmt::Display for ConfigError {
@@ -77,6 +112,10 @@ impl fmt::Display for ConfigError {
             ConfigError::Gain => write!(f, "Kp must be finite, > 0 and <= {MAX_KP} 1/s"),
             ConfigError::Damping => f.write_str("damping parameters must be finite and > 0"),
             ConfigError::RateLimit => f.write_str("joint-rate limits must be finite and > 0"),
+            ConfigError::Posture => write!(
+                f,
+                "the posture gain must be finite, >= 0 and <= {MAX_KP} 1/s"
+            ),
         }
     }
 }
@@ -92,8 +131,25 @@ pub struct Control<const N: usize> {
     pub damping: f64,
     /// Factor the rates were scaled by to respect the limits (1 = not limited).
     pub rate_scale: f64,
-    /// The command could not be computed from finite numbers: zero rates were commanded.
+    /// The command could not be computed from finite numbers (or there is no tip yet): zero
+    /// rates were commanded.
     pub held: bool,
+    /// Joints left out of the inverse because they sit at a position limit the command would
+    /// push them into.
+    pub blocked_joints: u32,
+}
+
+impl<const N: usize> Control<N> {
+    /// Zero rates.
+    pub fn hold() -> Control<N> {
+        Control {
+            omega: SVector::zeros(),
+            damping: 0.0,
+            rate_scale: 1.0,
+            held: true,
+            blocked_joints: 0,
+        }
+    }
 }
 
 /// Eigenvalues of a symmetric 3×3 matrix, smallest first (closed form, no iteration).
@@ -123,17 +179,31 @@ pub fn control<const N: usize>(
     error: &Vector3<f64>,
     desired_velocity: &Vector3<f64>,
 ) -> Control<N> {
-    let held = Control {
-        omega: SVector::<f64, N>::zeros(),
-        damping: 0.0,
-        rate_scale: 1.0,
-        held: true,
-    };
+    control_with(config, j_hat, error, desired_velocity, &SVector::zeros())
+}
+
+/// [`control`] plus `null`, a joint motion projected into the null space of Ĵ,
+/// `(I − Ĵ⁺ Ĵ) null`, so that it moves the redundant joints without moving the tip (as far as
+/// Ĵ knows). Pure and allocation-free.
+pub fn control_with<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    error: &Vector3<f64>,
+    desired_velocity: &Vector3<f64>,
+    null: &SVector<f64, N>,
+) -> Control<N> {
+    let held = Control::hold();
     let mut task = config.kp.component_mul(error);
     if config.feedforward {
         task += desired_velocity;
     }
-    let jjt = j_hat * j_hat.transpose();
+    // Joints weighted by their rate limits, W = diag((limitᵢ / max limit)²): the inverse
+    // minimises Σ (ωᵢ / limitᵢ)², so each joint does a share of the motion in proportion to what
+    // it can do (equal limits: W = I, the plain damped pseudo-inverse).
+    let top = config.rate_limits.max();
+    let w = config.rate_limits.map(|l| (l / top).powi(2));
+    let jw = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)] * w[c]);
+    let jjt = jw * j_hat.transpose();
     if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
         return held;
     }
@@ -147,7 +217,10 @@ pub fn control<const N: usize>(
     let Some(chol) = (jjt + Matrix3::identity() * damping).cholesky() else {
         return held;
     };
-    let mut omega = j_hat.transpose() * chol.solve(&task);
+    let mut omega = jw.transpose() * chol.solve(&task);
+    if null.iter().any(|v| *v != 0.0) {
+        omega += null - jw.transpose() * chol.solve(&(j_hat * null));
+    }
     let mut rate_scale = 1.0f64;
     for i in 0..N {
         let a = omega[i].abs();
@@ -166,7 +239,47 @@ pub fn control<const N: usize>(
         damping,
         rate_scale,
         held: false,
+        blocked_joints: 0,
     }
+}
+
+/// [`control`], with the joints at a position limit that the command would push further left
+/// out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
+/// stop moves nothing, and leaving it in lets the other joints wait for it. Pure and
+/// allocation-free.
+pub fn control_limited<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    error: &Vector3<f64>,
+    desired_velocity: &Vector3<f64>,
+    q: &SVector<f64, N>,
+    limits: &[JointLimit; N],
+) -> Control<N> {
+    let null = if config.posture_gain > 0.0 {
+        (config.posture - q).component_mul(&config.posture_weights) * config.posture_gain
+    } else {
+        SVector::zeros()
+    };
+    let first = control_with(config, j_hat, error, desired_velocity, &null);
+    if first.held {
+        return first;
+    }
+    let mut j = *j_hat;
+    let mut blocked = 0;
+    for i in 0..N {
+        let low = q[i] <= limits[i].lower + AT_LIMIT && first.omega[i] < 0.0;
+        let high = q[i] >= limits[i].upper - AT_LIMIT && first.omega[i] > 0.0;
+        if low || high {
+            j.column_mut(i).fill(0.0);
+            blocked += 1;
+        }
+    }
+    if blocked == 0 {
+        return first;
+    }
+    let mut c = control_with(config, &j, error, desired_velocity, &null);
+    c.blocked_joints = blocked;
+    c
 }
 
 #[cfg(test)]
@@ -257,6 +370,36 @@ mod tests {
         let mut bad = j;
         bad[(0, 0)] = f64::INFINITY;
         assert!(control(&cfg, &bad, &Vector3::x(), &Vector3::zeros()).held);
+    }
+
+    #[test]
+    fn a_joint_at_its_stop_leaves_the_inverse() {
+        let m = Youbot::paper();
+        let mut q = YoubotQ::zeros();
+        q[4] = 0.6;
+        q[5] = 0.4;
+        let j = m.jacobian(&q);
+        let cfg = ControllerConfig::new(1.0, 100.0);
+        let e = Vector3::new(0.1, -0.2, 0.05);
+        let free = control_limited(&cfg, &j, &e, &Vector3::zeros(), &q, m.limits());
+        assert_eq!(free.blocked_joints, 0);
+        assert_eq!(free, control(&cfg, &j, &e, &Vector3::zeros()));
+        // Put q2 at its upper stop, in the direction the free command drives it.
+        let i = 4;
+        let lim = m.limits()[i];
+        q[i] = if free.omega[i] > 0.0 {
+            lim.upper
+        } else {
+            lim.lower
+        };
+        let j = m.jacobian(&q);
+        let c = control_limited(&cfg, &j, &e, &Vector3::zeros(), &q, m.limits());
+        if control(&cfg, &j, &e, &Vector3::zeros()).omega[i].signum() == free.omega[i].signum() {
+            assert_eq!(c.blocked_joints, 1);
+            assert_eq!(c.omega[i], 0.0);
+            // The others still make the tip move as asked.
+            assert!((j * c.omega - e).norm() < 1e-9, "{}", j * c.omega);
+        }
     }
 
     #[test]

@@ -34,5 +34,14 @@ pub const PLANT_PRIORITY: u8 = 79;
 pub const WATCHDOG_MS: u64 = 20;
 /// Seconds after a goal is set before its steady-state error statistics start.
 pub const SETTLE_S: f64 = 3.0;
+/// Gain of the null-space posture task on a point goal, 1/s: none, the paper's law. On a fixed
+/// point the redundant joints stop when the tip does, and with a learned Ĵ the posture motion
+/// leaks into the task (measured: the camera case ends 1e-4 m off with 1.0, 5e-5 m with none).
+pub const POSTURE_GAIN_REGULATION: f64 = 0.0;
+/// Gain of the null-space posture task on a path, 1/s: on a long path the redundant joints
+/// otherwise wander through the null space a learned Ĵ gets wrong, to the joints' stops.
+pub const POSTURE_GAIN_TRACKING: f64 = 1.0;
+/// Seconds of joint excitation before the task clock starts (see `excitation`).
+pub const EXCITE_S: f64 = 1.0;
 /// Fastest tip speed a measurement may imply, m/s; a faster jump is refused as a lie.
 pub const MAX_TIP_SPEED: f64 = 20.0;

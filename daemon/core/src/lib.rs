@@ -15,6 +15,8 @@ pub mod ids;
 pub mod controller;
 pub mod defaults;
 pub mod estimator;
+pub mod excitation;
+pub mod history;
 pub mod metrics;
 pub mod offline;
 pub mod pacing;

@@ -1,19 +1,22 @@
-//! The offline simulator: estimator + controller + simulated plant in one loop on simulated
-//! time. Deterministic for a given seed, much faster than real time, and pure: each step is
-//! handed to an observer (the client writes it to CSV), nothing here does I/O.
+//! The offline simulator: the control loop's state machine ([`Supervisor`]) and the simulated
+//! plant in one loop on simulated time, with the same rules as the real-time daemon (frame
+//! alignment, frame checks, hold before the first frame). Deterministic for a given seed, much
+//! faster than real time, and pure: each step is handed to an observer (the client writes it to
+//! CSV), nothing here does I/O.
 
 use std::fmt;
 use std::sync::Arc;
 
 use jservo_model::sim::PlantOptionError;
 use jservo_model::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::controller::{ConfigError, ControllerConfig};
 use crate::defaults;
-use crate::estimator::{EstimatorKind, EstimatorSetup, KalmanConfig};
+use crate::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
 use crate::metrics::GoalStats;
-use crate::servo::{Servo, ServoInput};
+use crate::servo::Servo;
+use crate::supervisor::{Goal, Mode, Reading, Supervisor, SupervisorConfig};
 use crate::trajectory::{Trajectory, PAPER_TARGET};
 
 /// A run is declared diverged when the true tip error exceeds this, metres.
@@ -87,10 +90,20 @@ pub struct SimSpec {
     pub plant: PlantOptions,
     /// The model the controller believes in.
     pub nominal: ModelKind,
-    /// Filter tuning.
+    /// Tuning of `stkf-paper`.
     pub kalman: KalmanConfig,
+    /// Tuning of `stkf` and `kf` (and the sensor noise every estimator assumes).
+    pub anchored: AnchoredConfig,
+    /// The sensor's stamps are late by this much, seconds (the loop corrects for it).
+    pub stamp_latency_s: f64,
     /// The steady-state error window starts this many seconds into the run.
     pub settle_s: f64,
+    /// Gain of the null-space posture task, 1/s (0: the paper's law alone).
+    pub posture_gain: f64,
+    /// Excite every joint for this long before the task clock starts, s (0: none; see
+    /// [`crate::excitation`]). The run is this much longer; every figure counts from the task's
+    /// start.
+    pub excite_s: f64,
 }
 
 impl SimSpec {
@@ -107,7 +120,14 @@ impl SimSpec {
             plant: PlantOptions::default(),
             nominal: defaults::MODEL,
             kalman: KalmanConfig::default(),
+            anchored: AnchoredConfig::default(),
+            stamp_latency_s: 0.0,
             settle_s: defaults::SETTLE_S,
+            posture_gain: match scenario {
+                Scenario::Regulation => defaults::POSTURE_GAIN_REGULATION,
+                Scenario::Tracking => defaults::POSTURE_GAIN_TRACKING,
+            },
+            excite_s: defaults::EXCITE_S,
         }
     }
 }
@@ -121,6 +141,8 @@ pub enum SimError {
     Duration(f64),
     /// Settling time not finite or negative.
     Settle(f64),
+    /// Excitation not finite, negative or above [`crate::excitation::MAX_S`].
+    Excite(f64),
     /// A controller setting.
     Controller(ConfigError),
     /// A plant option.
@@ -139,6 +161,11 @@ impl fmt::Display for SimError {
                 write!(f, "duration must be > 0 and <= {MAX_DURATION_S} s, got {d}")
             }
             SimError::Settle(s) => write!(f, "settling time must be finite and >= 0 s, got {s}"),
+            SimError::Excite(s) => write!(
+                f,
+                "excitation must be finite and within 0..={} s, got {s}",
+                crate::excitation::MAX_S
+            ),
             SimError::Controller(e) => e.fmt(f),
             SimError::Plant(e) => e.fmt(f),
         }
@@ -152,11 +179,11 @@ impl std::error::Error for SimError {}
 pub struct StepRecord {
     /// Step index.
     pub k: u64,
-    /// Simulated time, seconds.
+    /// Task time, seconds (negative during the start-up excitation).
     pub t: f64,
     /// Desired tip.
     pub desired: Vector3<f64>,
-    /// Measured tip (what the controller saw).
+    /// The tip the controller steered on (the last frame carried forward with Ĵ).
     pub measured: Vector3<f64>,
     /// True error `desired − true tip` (no noise, no delay).
     pub error: Vector3<f64>,
@@ -207,8 +234,14 @@ pub struct Summary {
     pub estimator_updates: u64,
     /// Estimator updates skipped.
     pub estimator_skips: u64,
-    /// Joint-steps stopped at a limit.
+    /// Frames the estimator refused as outliers.
+    pub estimator_rejections: u64,
+    /// Frames the sensor lost (gaps in their numbers).
+    pub frames_dropped: u64,
+    /// Joint-steps stopped at a position limit.
     pub joint_clamps: u64,
+    /// Joint-steps whose command exceeded a speed or acceleration limit of the drives.
+    pub joint_limited: u64,
     /// Largest commanded joint rate (any joint).
     pub max_joint_rate: f64,
     /// Steps that hit the joint-rate limit.
@@ -239,87 +272,135 @@ pub fn run<E>(
     if !(spec.settle_s.is_finite() && spec.settle_s >= 0.0) {
         return Err(SimError::Settle(spec.settle_s));
     }
-    let ts = 1.0 / spec.rate_hz;
+    if !(spec.excite_s.is_finite() && (0.0..=crate::excitation::MAX_S).contains(&spec.excite_s)) {
+        return Err(SimError::Excite(spec.excite_s));
+    }
+    let period_ns = (1e9 / spec.rate_hz).round() as u64;
+    let ts = period_ns as f64 * 1e-9;
+    let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
     let mut controller = ControllerConfig::<YOUBOT_DOF>::new(spec.kp[0], spec.max_rate);
     controller.kp = Vector3::from(spec.kp);
     controller.feedforward = spec.feedforward;
+    controller.limit_rates(&nominal.velocity_limits());
+    let (posture, weights) = nominal.posture();
+    let controller = controller.with_posture(spec.posture_gain, posture, weights);
     controller.validate().map_err(SimError::Controller)?;
 
     let q0 = YoubotQ::zeros();
     let mut plant = SimPlant::new(Box::new(spec.plant.model.build()), q0, &spec.plant)
         .map_err(SimError::Plant)?;
-    let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
     let j0 = nominal.jacobian(&q0);
     let setup = EstimatorSetup {
+        anchored: spec.anchored,
         kalman: spec.kalman,
         broyden_gain: 1.0,
-        nominal,
+        nominal: Arc::clone(&nominal),
         ts,
     };
-    let mut servo = Servo::new(spec.estimator, setup, controller, j0);
+    let servo = Servo::new(spec.estimator, setup, controller, j0, spec.stamp_latency_s);
     let trajectory = spec.scenario.trajectory();
+    let goal = match trajectory {
+        Trajectory::Point(p) => Goal::Point(p),
+        path => Goal::Track(path),
+    };
+    let cfg = SupervisorConfig {
+        period_ns,
+        lost_after: defaults::LOST_AFTER,
+        max_tip_speed: defaults::MAX_TIP_SPEED,
+        settle_s: spec.settle_s,
+        excite_s: spec.excite_s,
+    };
+    // The loop's clock is the plant's: both start at 0.
+    let mut sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0);
 
-    let steps = (spec.duration_s * spec.rate_hz).round() as u64;
+    let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
     let mut executed = YoubotQ::zeros();
+    let mut last_cmd = 0;
     let mut diverged = false;
     let mut done = 0;
+    let ns = |t: f64| (t * 1e9).round().max(0.0) as u64;
     for k in 0..steps {
-        let t = k as f64 * ts;
-        let setpoint = trajectory.sample(t);
-        let measured = plant.measure();
-        let out = servo.step(
-            &ServoInput {
-                tip: measured,
-                q: *plant.q(),
-                executed,
-                target: setpoint.position,
-                target_velocity: setpoint.velocity,
-            },
-            ts,
-        );
-        let error = setpoint.position - plant.true_tip();
-        let j_hat = *servo.estimator().jacobian();
-        let j_true = plant.true_jacobian();
-        let diag = servo.estimator().diagnostics();
+        let now = k * period_ns;
+        // Task time: negative while the excitation runs.
+        let t = k as f64 * ts - spec.excite_s;
+        let frame = plant.frame();
+        let mut q = [0.0; YOUBOT_DOF];
+        q.copy_from_slice(plant.encoders().as_slice());
+        let mut rates = [0.0; YOUBOT_DOF];
+        rates.copy_from_slice(executed.as_slice());
+        let reading = Reading {
+            epoch: 1,
+            seq: k + 1,
+            cmd_epoch: u64::from(last_cmd != 0),
+            cmd_seq: last_cmd,
+            time_ns: ns(plant.time()),
+            q,
+            executed: rates,
+            tip: frame.tip.into(),
+            tip_time_ns: ns(frame.time),
+            tip_seq: frame.seq,
+            watchdog: false,
+        };
+        let out = sup.step(now, Some(&reading), [], |_| {});
+        sup.finish(now);
+        last_cmd = out.command.seq;
+        let st = sup.status();
+        let desired = Vector3::from(st.target);
+        let error = desired - plant.true_tip();
+        let estimator = sup.servo().estimator();
+        let diag = estimator.diagnostics();
+        let omega = if out.command.mode == Mode::Run {
+            SVector::from(out.command.omega)
+        } else {
+            YoubotQ::zeros()
+        };
         let record = StepRecord {
             k,
             t,
-            desired: setpoint.position,
-            measured,
+            desired,
+            measured: Vector3::from(st.tip),
             error,
             q: *plant.q(),
-            omega: out.control.omega,
-            j_hat,
-            j_true,
+            omega,
+            j_hat: *estimator.jacobian(),
+            j_true: plant.true_jacobian(),
             innovation: diag.innovation,
             lambda: diag.lambda,
             trace_p: diag.trace_p,
         };
-        acc.add(&record, out.control.rate_scale < 1.0);
-        stats.add(t, error.norm());
+        let rate_limited = omega
+            .iter()
+            .zip(sup.servo().controller().rate_limits.iter())
+            .any(|(w, lim)| w.abs() >= lim * (1.0 - 1e-12));
+        if t >= 0.0 {
+            acc.add(&record, rate_limited);
+            stats.add(t, error.norm());
+        }
         if let Err(e) = observer(&record) {
             return Ok(Err(e));
         }
         done = k + 1;
         let e = error.norm();
-        if !e.is_finite() || e > DIVERGENCE_ERROR_M || out.control.held {
+        if !e.is_finite() || e > DIVERGENCE_ERROR_M {
             diverged = true;
             break;
         }
-        executed = plant.apply(&out.control.omega, ts).executed;
+        executed = plant.apply(&omega, ts).executed;
     }
-    let t_end = done as f64 * ts;
+    let t_end = done as f64 * ts - spec.excite_s;
     let final_error = (trajectory.sample(t_end).position - plant.true_tip()).norm();
-    let diag = servo.estimator().diagnostics();
-    let j_final = (plant.true_jacobian() - servo.estimator().jacobian()).norm();
+    let estimator = sup.servo().estimator();
+    let diag = estimator.diagnostics();
+    let frames = sup.servo().frames();
+    let j_final = (plant.true_jacobian() - estimator.jacobian()).norm();
     Ok(Ok(Summary {
         error_m: final_error,
         steady_rms_error_m: stats.steady_rms(),
         settle_s: spec.settle_s,
         time_to_1mm_s: (!diverged && final_error < 1e-3)
-            .then(|| acc.last_above_1mm.map_or(0.0, |k| (k + 1) as f64 * ts)),
+            .then(|| acc.last_above_1mm.map_or(0.0, |t| t + ts)),
         rms_error_after_1s_m: (acc.sum_sq_err_after_1s / acc.n_after_1s.max(1) as f64).sqrt(),
         max_error_after_1s_m: acc.max_err_after_1s,
         jacobian_error_fro_max: acc.max_jerr,
@@ -327,10 +408,13 @@ pub fn run<E>(
         jacobian_error_fro_final: j_final,
         trace_p_max: acc.max_trace_p,
         lambda_max: acc.max_lambda,
-        estimator_resets: diag.resets,
+        estimator_resets: sup.servo().resets(),
         estimator_updates: diag.updates,
         estimator_skips: diag.skips,
+        estimator_rejections: frames.rejected,
+        frames_dropped: frames.dropped,
         joint_clamps: plant.clamps(),
+        joint_limited: plant.limited(),
         max_joint_rate: acc.max_rate,
         rate_limited_steps: acc.rate_limited,
         steps: done,
@@ -340,7 +424,8 @@ pub fn run<E>(
 
 #[derive(Default)]
 struct Accumulator {
-    last_above_1mm: Option<u64>,
+    /// Task time of the last step 1 mm or more off.
+    last_above_1mm: Option<f64>,
     sum_sq_err_after_1s: f64,
     n_after_1s: u64,
     max_err_after_1s: f64,
@@ -356,7 +441,7 @@ impl Accumulator {
     fn add(&mut self, r: &StepRecord, rate_limited: bool) {
         let e = r.error.norm();
         if e >= 1e-3 || e.is_nan() {
-            self.last_above_1mm = Some(r.k);
+            self.last_above_1mm = Some(r.t);
         }
         if r.t >= 1.0 {
             self.sum_sq_err_after_1s += e * e;

@@ -1,20 +1,40 @@
-//! One control step: estimate the Jacobian from what the robot did, then command joint rates
-//! towards the setpoint. The daemon's real-time loop and the offline simulator both drive this.
+//! One control step: learn the Jacobian from what the robot did, then command joint rates
+//! towards the setpoint. The daemon's control loop and the offline simulator both drive this
+//! (through [`crate::supervisor::Supervisor`]).
+//!
+//! Each step brings the encoders' newest reading and the sensor's newest tip frame. The joint
+//! readings go into a [`History`]; a frame not seen before is paired with the joint positions
+//! at the instant it was captured (its stamp minus the sensor's known stamp latency), and that
+//! time-aligned [`Sample`] goes to the estimator. Between frames, and for the time a frame
+//! spent on its way, the controller steers on the tip predicted from the last frame,
+//! `x̂ = p + Ĵ (q_now − q_frame)`, so a slow or late sensor delays nothing but the learning.
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::controller::{control, Control, ControllerConfig};
-use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, Observation, Outcome};
+use crate::controller::{control_limited, Control, ControllerConfig};
+use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, Outcome, Sample};
+use crate::history::History;
+
+/// A tip frame as the loop receives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TipFrame {
+    /// The measured tip, in the frame targets are given in.
+    pub tip: Vector3<f64>,
+    /// When it was captured, as stamped (seconds, the loop's clock).
+    pub time: f64,
+    /// Frame number, increasing; a gap means frames were lost.
+    pub seq: u64,
+}
 
 /// What one step knows about the robot and the goal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServoInput<const N: usize> {
-    /// Measured tip position, in the frame targets are given in.
-    pub tip: Vector3<f64>,
-    /// Measured joint positions.
+    /// When the encoders were read, seconds (the loop's clock).
+    pub time: f64,
+    /// The encoders' joint positions.
     pub q: SVector<f64, N>,
-    /// Joint rates the robot executed during the period that just ended.
-    pub executed: SVector<f64, N>,
+    /// The sensor's newest frame (one already used, or none yet, is fine).
+    pub frame: Option<TipFrame>,
     /// Desired tip position.
     pub target: Vector3<f64>,
     /// Desired tip velocity (used with feed-forward).
@@ -26,35 +46,61 @@ pub struct ServoInput<const N: usize> {
 pub struct ServoOutput<const N: usize> {
     /// The joint-rate command and how it was formed.
     pub control: Control<N>,
+    /// The tip now, as the loop believes it (None before the first frame: the command holds).
+    pub tip: Option<Vector3<f64>>,
     /// Position error `target − tip`.
     pub error: Vector3<f64>,
-    /// What the estimator did.
+    /// What the estimator did with this step's frame (`Skipped` without a new frame).
     pub outcome: Outcome,
 }
 
-/// Estimator + controller, with the memory one step needs of the previous one.
+/// What the frames did so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameCounts {
+    /// Frames given to the estimator.
+    pub used: u64,
+    /// Frames never received (gaps in their numbers).
+    pub dropped: u64,
+    /// Frames captured before the oldest joint reading remembered: not aligned, not used.
+    pub unaligned: u64,
+    /// Frames the estimator refused as outliers.
+    pub rejected: u64,
+}
+
+/// Estimator + controller, with the memory the alignment needs.
 pub struct Servo<const N: usize> {
     estimator: Estimator<N>,
     setup: EstimatorSetup<N>,
     controller: ControllerConfig<N>,
-    prev_tip: Option<Vector3<f64>>,
+    history: History<N>,
+    last_frame: u64,
+    /// The last frame's tip (filtered where the estimator keeps one) and joints.
+    anchor: Option<(Vector3<f64>, SVector<f64, N>)>,
+    stamp_latency_s: f64,
+    frames: FrameCounts,
     /// Resets of estimators this servo has replaced, plus requested restarts.
     retired_resets: u64,
 }
 
 impl<const N: usize> Servo<N> {
-    /// A servo whose estimator starts from `j0` (usually the nominal Jacobian at the start pose).
+    /// A servo whose estimator starts from `j0` (usually the nominal Jacobian at the start
+    /// pose), for a sensor whose stamps are `stamp_latency_s` late.
     pub fn new(
         kind: EstimatorKind,
         setup: EstimatorSetup<N>,
         controller: ControllerConfig<N>,
         j0: SMatrix<f64, 3, N>,
+        stamp_latency_s: f64,
     ) -> Self {
         Servo {
             estimator: Estimator::new(kind, &setup, j0),
             setup,
             controller,
-            prev_tip: None,
+            history: History::new(),
+            last_frame: 0,
+            anchor: None,
+            stamp_latency_s,
+            frames: FrameCounts::default(),
             retired_resets: 0,
         }
     }
@@ -67,6 +113,11 @@ impl<const N: usize> Servo<N> {
     /// Estimator resets over the servo's life (runaways, requested restarts), across switches.
     pub fn resets(&self) -> u64 {
         self.retired_resets + self.estimator.diagnostics().resets
+    }
+
+    /// What the frames did so far.
+    pub fn frames(&self) -> &FrameCounts {
+        &self.frames
     }
 
     /// The controller's settings.
@@ -90,44 +141,77 @@ impl<const N: usize> Servo<N> {
     /// as a reset. Does not allocate.
     pub fn restart_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
         self.retired_resets += self.estimator.diagnostics().resets + 1;
-        self.start_estimator(j0);
+        let kind = self.estimator.kind();
+        self.estimator = Estimator::new(kind, &self.setup, j0);
     }
 
-    /// Starts the estimator afresh from `j0` without counting a reset (at start-up, when the
-    /// first measured pose is known). Does not allocate.
+    /// Starts afresh from `j0` without counting a reset (when a plant connects and the first
+    /// measured pose is known). Does not allocate.
     pub fn start_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
         let kind = self.estimator.kind();
         self.estimator = Estimator::new(kind, &self.setup, j0);
-        self.prev_tip = None;
+        self.forget_motion();
     }
 
-    /// Forgets the previous tip, so the next step does not difference across a gap
-    /// (after lost measurements).
+    /// Forgets the joints' history and the last frame, so nothing is paired across a gap in
+    /// the readings (or with another plant's): the command holds until the next frame.
     pub fn forget_motion(&mut self) {
-        self.prev_tip = None;
+        self.history.clear();
+        self.estimator.forget();
+        self.anchor = None;
+        self.last_frame = 0;
     }
 
-    /// One step: update the estimate with the last period's motion, then compute the command.
-    pub fn step(&mut self, input: &ServoInput<N>, ts: f64) -> ServoOutput<N> {
-        let error = input.target - input.tip;
-        let finite = input.tip.iter().all(|v| v.is_finite());
-        let outcome = match (self.prev_tip, finite) {
-            (Some(prev), true) => self.estimator.update(&Observation {
-                omega: input.executed,
-                tip_velocity: (input.tip - prev) / ts,
-                q: input.q,
-            }),
-            _ => Outcome::Skipped,
+    /// One step: learn from a new frame if there is one, then compute the command.
+    pub fn step(&mut self, input: &ServoInput<N>) -> ServoOutput<N> {
+        self.history.push(input.time, input.q);
+        let mut outcome = Outcome::Skipped;
+        if let Some(f) = input.frame.filter(|f| f.seq > self.last_frame) {
+            if self.last_frame != 0 {
+                self.frames.dropped += f.seq - self.last_frame - 1;
+            }
+            self.last_frame = f.seq;
+            let t = f.time - self.stamp_latency_s;
+            match self.history.at_time(t) {
+                Some(q) => {
+                    outcome = self.estimator.update(&Sample {
+                        tip: f.tip,
+                        q,
+                        time: t,
+                    });
+                    self.frames.used += 1;
+                    if outcome == Outcome::Rejected {
+                        self.frames.rejected += 1;
+                    }
+                    let p = self.estimator.position().unwrap_or(f.tip);
+                    self.anchor = Some((p, q));
+                }
+                None => self.frames.unaligned += 1,
+            }
+        }
+        let j_hat = *self.estimator.jacobian();
+        let tip = self.anchor.map(|(p, qa)| p + j_hat * (input.q - qa));
+        let Some(now) = tip else {
+            return ServoOutput {
+                control: Control::hold(),
+                tip: None,
+                error: Vector3::zeros(),
+                outcome,
+            };
         };
-        self.prev_tip = finite.then_some(input.tip);
-        let control = control(
+        let error = input.target - now;
+        let limits = self.setup.nominal.limits();
+        let control = control_limited(
             &self.controller,
-            self.estimator.jacobian(),
+            &j_hat,
             &error,
             &input.target_velocity,
+            &input.q,
+            limits,
         );
         ServoOutput {
             control,
+            tip,
             error,
             outcome,
         }

@@ -18,9 +18,10 @@ use jservo_model::Kinematics;
 use nalgebra::{SVector, Vector3};
 
 use crate::estimator::{EstimatorKind, Outcome};
+use crate::excitation::Excitation;
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
-use crate::servo::{Servo, ServoInput};
+use crate::servo::{Servo, ServoInput, TipFrame};
 use crate::trajectory::{Setpoint, Trajectory};
 
 crate::named_enum! {
@@ -83,7 +84,8 @@ impl Goal {
     }
 }
 
-/// One reading of the plant, as the wire carries it.
+/// One reading of the plant, as the wire carries it. Times are on the loop's clock
+/// (CLOCK_MONOTONIC, ns, for daemon and plant alike).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading<const N: usize> {
     /// The writing plant's epoch (a restarted plant has a newer one).
@@ -94,24 +96,27 @@ pub struct Reading<const N: usize> {
     pub cmd_epoch: u64,
     /// The command this answers.
     pub cmd_seq: u64,
-    /// Measured tip, in the measurement frame.
-    pub tip: [f64; 3],
-    /// Joint positions.
+    /// When the plant read its encoders, ns.
+    pub time_ns: u64,
+    /// Joint positions from the encoders.
     pub q: [f64; N],
-    /// Joint rates executed since the previous reading.
+    /// Joint rates executed since the previous reading (encoder differences).
     pub executed: [f64; N],
+    /// The sensor's newest tip frame, in the measurement frame.
+    pub tip: [f64; 3],
+    /// When that frame was captured, ns.
+    pub tip_time_ns: u64,
+    /// Its number, from 1; 0: no frame yet.
+    pub tip_seq: u64,
     /// The plant's watchdog stopped the robot.
     pub watchdog: bool,
 }
 
 impl<const N: usize> Reading<N> {
-    /// Whether every number is finite.
+    /// Whether every number is finite (the tip only once there is a frame).
     pub fn is_finite(&self) -> bool {
-        self.tip
-            .iter()
-            .chain(&self.q)
-            .chain(&self.executed)
-            .all(|v| v.is_finite())
+        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite());
+        tip_ok && self.q.iter().chain(&self.executed).all(|v| v.is_finite())
     }
 }
 
@@ -120,7 +125,8 @@ impl<const N: usize> Reading<N> {
 pub enum Rejection {
     /// NaN or infinite numbers.
     NotFinite,
-    /// The tip moved faster than the configured tip speed limit.
+    /// The tip frame moved faster than the configured tip speed limit since the previous
+    /// frame (the frame alone is refused; the joints' reading is used).
     Jump,
     /// It claims to answer a command that was never sent.
     FutureCommand,
@@ -174,7 +180,8 @@ pub enum Event {
         /// Step index.
         step: u64,
     },
-    /// A reading was refused (and counted as a miss).
+    /// A reading (or only its tip frame: `Jump`) was refused; a refused reading counts as a
+    /// miss.
     Rejected {
         /// Step index.
         step: u64,
@@ -211,6 +218,10 @@ pub struct SupervisorConfig {
     pub max_tip_speed: f64,
     /// Steady-state statistics start this long after a goal is set, s.
     pub settle_s: f64,
+    /// Excite every joint for this long when the plant first answers, before the start-up
+    /// goal's clock starts (0: none; see [`crate::excitation`]). Not for a hold-start goal:
+    /// a loop asked for nothing does not move the robot.
+    pub excite_s: f64,
 }
 
 /// Counters of the run.
@@ -222,7 +233,7 @@ pub struct Counters {
     pub overruns: u64,
     /// Steps without a fresh, valid reading while a plant was connected.
     pub misses: u64,
-    /// Readings refused (also counted in `misses`).
+    /// Readings refused (also counted in `misses`), and tip frames refused as jumps.
     pub rejected: u64,
     /// Estimator updates applied.
     pub updates: u64,
@@ -273,7 +284,7 @@ pub struct LoopStatus<const N: usize> {
     pub feedforward: bool,
     /// Proportional gains, 1/s.
     pub kp: [f64; 3],
-    /// Last measured tip.
+    /// The tip now, as the loop believes it (the last frame carried forward with Ĵ).
     pub tip: [f64; 3],
     /// Current target.
     pub target: [f64; 3],
@@ -283,8 +294,10 @@ pub struct LoopStatus<const N: usize> {
     pub steady_rms_error_m: Option<f64>,
     /// Start of the steady-state window, seconds after the goal was set.
     pub settle_s: f64,
-    /// Seconds since the goal was set.
+    /// Seconds since the goal was set (negative while the start-up excitation runs).
     pub goal_age_s: f64,
+    /// The start-up excitation is running (the goal waits for it).
+    pub exciting: bool,
     /// Last measured joint positions.
     pub q: [f64; N],
     /// Joint rates the plant last reports having executed.
@@ -315,7 +328,8 @@ pub struct Supervisor<const N: usize> {
     now_ns: u64,
     /// (epoch, seq) of the last reading consumed (used or refused).
     last_reading: (u64, u64),
-    last_tip: Option<Vector3<f64>>,
+    /// The last tip frame believed: tip, capture time (ns), number.
+    last_frame: Option<(Vector3<f64>, u64, u64)>,
     misses: u32,
     cmd_seq: u64,
     omega: SVector<f64, N>,
@@ -324,6 +338,8 @@ pub struct Supervisor<const N: usize> {
     q: [f64; N],
     qdot: [f64; N],
     goal_start_ns: u64,
+    excitation: Excitation<N>,
+    excite_start_ns: u64,
     stats: GoalStats,
     plant_watchdog: bool,
     resets_seen: u64,
@@ -354,7 +370,7 @@ impl<const N: usize> Supervisor<N> {
             started_ns: start_ns,
             now_ns: start_ns,
             last_reading: (0, 0),
-            last_tip: None,
+            last_frame: None,
             misses: 0,
             cmd_seq: 0,
             omega: SVector::zeros(),
@@ -363,6 +379,8 @@ impl<const N: usize> Supervisor<N> {
             q: [0.0; N],
             qdot: [0.0; N],
             goal_start_ns: start_ns,
+            excitation: Excitation::none(),
+            excite_start_ns: start_ns,
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
             resets_seen: 0,
@@ -427,6 +445,8 @@ impl<const N: usize> Supervisor<N> {
             }
         }
         if matches!(change, Change::Goto(_) | Change::Track(_) | Change::Hold) {
+            // An operator's goal starts now, ending any start-up excitation.
+            self.excitation = Excitation::none();
             self.goal_start_ns = self.now_ns;
             self.stats.reset();
         }
@@ -439,11 +459,33 @@ impl<const N: usize> Supervisor<N> {
         if r.cmd_epoch == self.epoch && r.cmd_seq > self.cmd_seq {
             return Some(Rejection::FutureCommand);
         }
-        let allowed = self.cfg.max_tip_speed * self.ts * f64::from(1 + self.misses);
-        match self.last_tip {
-            Some(prev) if (Vector3::from(r.tip) - prev).norm() > allowed => Some(Rejection::Jump),
-            _ => None,
+        None
+    }
+
+    /// The reading's frame if it is new and believable (`Err`: it jumped).
+    fn frame(&self, r: &Reading<N>) -> Result<Option<TipFrame>, Rejection> {
+        if r.tip_seq == 0 {
+            return Ok(None);
         }
+        let tip = Vector3::from(r.tip);
+        if let Some((prev, t, seq)) = self.last_frame {
+            if r.tip_seq > seq {
+                let dt = (r.tip_time_ns.saturating_sub(t) as f64 * 1e-9).max(self.ts);
+                if (tip - prev).norm() > self.cfg.max_tip_speed * dt {
+                    return Err(Rejection::Jump);
+                }
+            }
+        }
+        Ok(Some(TipFrame {
+            tip,
+            time: self.secs(r.tip_time_ns),
+            seq: r.tip_seq,
+        }))
+    }
+
+    /// A time on the loop's clock as seconds since the loop started.
+    fn secs(&self, ns: u64) -> f64 {
+        (i128::from(ns) - i128::from(self.started_ns)) as f64 * 1e-9
     }
 
     fn setpoint(&self, now: u64) -> Setpoint {
@@ -453,7 +495,7 @@ impl<const N: usize> Supervisor<N> {
                 velocity: Vector3::zeros(),
             },
             Goal::Track(tr) => tr.sample(now.saturating_sub(self.goal_start_ns) as f64 * 1e-9),
-            // Replaced by the tip at the first reading; never sampled before it.
+            // Replaced by the tip at the first frame; until then the command holds.
             Goal::HoldStart => Setpoint {
                 position: self.tip,
                 velocity: Vector3::zeros(),
@@ -505,7 +547,7 @@ impl<const N: usize> Supervisor<N> {
                     if self.misses >= self.cfg.lost_after {
                         self.state = LoopState::PlantLost;
                         // A plant that comes back may start anywhere: no jump check then.
-                        self.last_tip = None;
+                        self.last_frame = None;
                         self.counters.losses += 1;
                         events(Event::PlantLost { step });
                     } else {
@@ -536,12 +578,11 @@ impl<const N: usize> Supervisor<N> {
 
     /// Estimate and control with a fresh reading; returns the command mode.
     fn run(&mut self, now: u64, step: u64, r: &Reading<N>, events: &mut impl FnMut(Event)) -> Mode {
-        // The executed rates pair with the tip change only for consecutive readings that
-        // answer this daemon's commands.
+        // Joint motion pairs with tip motion only across consecutive readings that answer
+        // this daemon's commands.
         let gap = (r.epoch, r.seq) != (self.last_reading.0, self.last_reading.1 + 1)
             || r.cmd_epoch != self.epoch;
         self.last_reading = (r.epoch, r.seq);
-        self.tip = Vector3::from(r.tip);
         self.q = r.q;
         self.qdot = r.executed;
         let q = SVector::<f64, N>::from_column_slice(&r.q);
@@ -552,10 +593,20 @@ impl<const N: usize> Supervisor<N> {
         match self.state {
             LoopState::WaitingForPlant => {
                 self.servo.start_estimator(self.nominal.jacobian(&q));
-                if self.goal == Goal::HoldStart {
-                    self.goal = Goal::Point(self.tip);
-                }
                 self.goal_start_ns = now;
+                if self.goal != Goal::HoldStart {
+                    let m = &self.nominal;
+                    self.excitation = Excitation::new(
+                        self.cfg.excite_s,
+                        &q,
+                        m.posture(),
+                        &m.velocity_limits(),
+                        &m.acceleration_limits(),
+                        m.limits(),
+                    );
+                    self.excite_start_ns = now;
+                    self.goal_start_ns = now + (self.excitation.duration_s() * 1e9).round() as u64;
+                }
                 self.stats.reset();
                 events(Event::PlantConnected { step, tip: r.tip });
             }
@@ -568,21 +619,47 @@ impl<const N: usize> Supervisor<N> {
         }
         self.state = LoopState::Running;
         self.misses = 0;
-        self.last_tip = Some(self.tip);
+        let frame = match self.frame(r) {
+            Ok(f) => f,
+            Err(why) => {
+                self.counters.rejected += 1;
+                events(Event::Rejected { step, why });
+                None
+            }
+        };
+        if let Some(f) = frame {
+            if self.last_frame.is_none_or(|(_, _, seq)| f.seq > seq) {
+                self.last_frame = Some((f.tip, r.tip_time_ns, f.seq));
+            }
+        }
+        let hold_start = self.goal == Goal::HoldStart;
         let sp = self.setpoint(now);
-        self.target = sp.position;
-        let age = now.saturating_sub(self.goal_start_ns) as f64 * 1e-9;
-        self.stats.add(age, (self.target - self.tip).norm());
-        let out = self.servo.step(
-            &ServoInput {
-                tip: self.tip,
-                q,
-                executed: SVector::from_column_slice(&r.executed),
-                target: sp.position,
-                target_velocity: sp.velocity,
-            },
-            self.ts,
-        );
+        let out = self.servo.step(&ServoInput {
+            time: self.secs(r.time_ns),
+            q,
+            frame,
+            target: sp.position,
+            target_velocity: sp.velocity,
+        });
+        if let Some(tip) = out.tip {
+            self.tip = tip;
+            if self.goal == Goal::HoldStart {
+                // Where the first frame finds the tip.
+                self.goal = Goal::Point(tip);
+            }
+        }
+        self.target = if hold_start || self.goal == Goal::HoldStart {
+            // Hold-start resolves to the tip the first frame shows (or stays where it is).
+            self.tip
+        } else {
+            sp.position
+        };
+        let excite_t = now.saturating_sub(self.excite_start_ns) as f64 * 1e-9;
+        let exciting = self.excitation.active(excite_t) && now < self.goal_start_ns;
+        if out.tip.is_some() && !exciting {
+            let age = now.saturating_sub(self.goal_start_ns) as f64 * 1e-9;
+            self.stats.add(age, (self.target - self.tip).norm());
+        }
         if out.outcome == Outcome::Updated {
             self.counters.updates += 1;
         }
@@ -592,10 +669,15 @@ impl<const N: usize> Supervisor<N> {
             self.counters.resets = resets;
             events(Event::EstimatorReset { total: resets });
         }
-        self.omega = out.control.omega;
-        if out.control.held {
+        if out.control.held || hold_start {
+            // No command before the goal is known (the first frame sets a hold-start goal).
+            self.omega = SVector::zeros();
             Mode::Hold
+        } else if exciting {
+            self.omega = self.excitation.rates(excite_t);
+            Mode::Run
         } else {
+            self.omega = out.control.omega;
             Mode::Run
         }
     }
@@ -640,7 +722,11 @@ impl<const N: usize> Supervisor<N> {
             error_m: (self.target - self.tip).norm(),
             steady_rms_error_m: self.stats.steady_rms(),
             settle_s: self.stats.settle_s(),
-            goal_age_s: self.now_ns.saturating_sub(self.goal_start_ns) as f64 * 1e-9,
+            goal_age_s: (i128::from(self.now_ns) - i128::from(self.goal_start_ns)) as f64 * 1e-9,
+            exciting: self.now_ns < self.goal_start_ns
+                && self
+                    .excitation
+                    .active(self.now_ns.saturating_sub(self.excite_start_ns) as f64 * 1e-9),
             q: self.q,
             qdot: self.qdot,
             lambda: diag.lambda,

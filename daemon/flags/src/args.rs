@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 use jservo_core::controller::{ConfigError, ControllerConfig};
 use jservo_core::defaults;
-use jservo_core::estimator::{EstimatorKind, FilterError, KalmanConfig};
+use jservo_core::estimator::{AnchoredConfig, EstimatorKind, FilterError, KalmanConfig};
 use jservo_core::supervisor::Goal;
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
@@ -131,6 +131,32 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = KalmanConfig::default().bound_factor, value_name = "FACTOR",
           value_parser = parse::at_least_one)]
     pub filter_bound: f64,
+    /// The tip sensor's noise (standard deviation per axis, metres), or `auto`: `stkf` and `kf`
+    /// estimate it from their innovations (starting from 0.1 mm); the velocity pairs of
+    /// `stkf-paper` and `broyden` wait for motion above it.
+    #[arg(long, default_value = "auto", value_name = "SIGMA|auto",
+          value_parser = parse::positive_or_auto)]
+    pub sensor_noise_m: parse::Setting,
+    /// The sensor's time stamps are this late (a camera that stamps arrival instead of capture):
+    /// frames are paired with the joints this much earlier than stamped.
+    #[arg(long, default_value_t = 0.0, value_name = "MS", value_parser = parse::non_negative)]
+    pub stamp_latency_ms: f64,
+    /// Chi-square gate on each frame's normalised innovation (`stkf`, `kf`; 0 = no gate): a
+    /// frame scoring above it is refused as an outlier.
+    #[arg(long, default_value_t = AnchoredConfig::default().gate, value_name = "CHI2",
+          value_parser = parse::non_negative)]
+    pub outlier_gate: f64,
+    /// Gain of the posture task in the Jacobian's null space, 1/s (0 = the paper's law): the
+    /// redundant joints drift back to the robot's comfortable posture instead of wherever the
+    /// path left them [default: 0 for a point, 1 for a path].
+    #[arg(long, value_name = "GAIN", value_parser = parse::non_negative)]
+    pub posture_gain: Option<f64>,
+    /// Before the start-up goal, move every joint for this many seconds (whole sine periods,
+    /// back to the start pose), so that the estimator has seen each one move before it steers
+    /// (0 = start at once; never for a loop started without a goal).
+    #[arg(long, default_value_t = defaults::EXCITE_S, value_name = "S",
+          value_parser = parse::excite_seconds)]
+    pub excite_s: f64,
 }
 
 impl ControlArgs {
@@ -145,7 +171,16 @@ impl ControlArgs {
         )
     }
 
-    /// The filter settings, checked.
+    /// The posture gain: as given, or the default for a point (none) or a path.
+    pub fn posture_gain_or_default(&self, tracking: bool) -> f64 {
+        self.posture_gain.unwrap_or(if tracking {
+            defaults::POSTURE_GAIN_TRACKING
+        } else {
+            defaults::POSTURE_GAIN_REGULATION
+        })
+    }
+
+    /// The paper filter's settings, checked.
     pub fn kalman(&self) -> Result<KalmanConfig, FilterError> {
         let k = KalmanConfig {
             r: self.filter_r,
@@ -156,15 +191,40 @@ impl ControlArgs {
         k.validate().map(|()| k)
     }
 
-    /// The controller settings for a point (`tracking` false) or a path, checked.
+    /// The anchored filters' settings (`--filter-p0` and `--filter-bound` apply to them too).
+    pub fn anchored(&self) -> AnchoredConfig {
+        AnchoredConfig {
+            p0: self.filter_p0,
+            bound_factor: self.filter_bound,
+            sigma: match self.sensor_noise_m {
+                parse::Setting::Fixed(v) => v,
+                parse::Setting::Auto => AnchoredConfig::default().sigma,
+            },
+            adapt_sigma: self.sensor_noise_m == parse::Setting::Auto,
+            gate: self.outlier_gate,
+            ..AnchoredConfig::default()
+        }
+    }
+
+    /// The stamp latency, seconds.
+    pub fn stamp_latency_s(&self) -> f64 {
+        self.stamp_latency_ms * 1e-3
+    }
+
+    /// The controller settings for a point (`tracking` false) or a path, checked: rates no
+    /// faster than `model`'s drives, the posture task towards `model`'s posture.
     pub fn controller<const N: usize>(
         &self,
         tracking: bool,
         feedforward: bool,
+        model: &dyn jservo_model::Kinematics<N>,
     ) -> Result<ControllerConfig<N>, ConfigError> {
-        let mut c = ControllerConfig::<N>::new(defaults::KP_REGULATION, self.max_rate);
+        let (posture, weights) = model.posture();
+        let mut c = ControllerConfig::<N>::new(defaults::KP_REGULATION, self.max_rate)
+            .with_posture(self.posture_gain_or_default(tracking), posture, weights);
         c.kp = Vector3::from(self.kp_or_paper(tracking));
         c.feedforward = feedforward;
+        c.limit_rates(&model.velocity_limits());
         c.validate().map(|()| c)
     }
 
@@ -180,6 +240,11 @@ impl ControlArgs {
         push(&mut out, "filter-r", num(self.filter_r));
         push(&mut out, "filter-p0", num(self.filter_p0));
         push(&mut out, "filter-bound", num(self.filter_bound));
+        push(&mut out, "sensor-noise-m", self.sensor_noise_m);
+        push(&mut out, "stamp-latency-ms", num(self.stamp_latency_ms));
+        push(&mut out, "outlier-gate", num(self.outlier_gate));
+        push_opt(&mut out, "posture-gain", &self.posture_gain.map(num));
+        push(&mut out, "excite-s", num(self.excite_s));
         out
     }
 }
@@ -261,11 +326,13 @@ impl DaemonArgs {
         }
     }
 
-    /// The controller settings (the paper's tracking gain and feed-forward with `--track`).
-    pub fn controller<const N: usize>(&self) -> Result<ControllerConfig<N>, ConfigError> {
+    /// The controller settings (the paper's tracking gain and feed-forward with `--track`),
+    /// rate limits and posture from the nominal model.
+    pub fn controller(&self) -> Result<ControllerConfig<8>, ConfigError> {
         let tracking = self.tracking();
+        let model = self.control.nominal_model.build();
         self.control
-            .controller(tracking, self.control.feedforward || tracking)
+            .controller(tracking, self.control.feedforward || tracking, &model)
     }
 
     /// Control period, ns.
@@ -277,7 +344,7 @@ impl DaemonArgs {
     /// starts anything).
     pub fn check(&self) -> Result<(), String> {
         self.goal(&Workspace::for_youbot(&self.control.nominal_model.build()))?;
-        self.controller::<8>().map_err(|e| e.to_string())?;
+        self.controller().map_err(|e| e.to_string())?;
         self.control.kalman().map_err(|e| e.to_string())?;
         Ok(())
     }
@@ -331,10 +398,43 @@ pub struct PlantArgs {
     #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, default_value = "0,0,0",
           allow_negative_numbers = true)]
     pub sensor_offset: [f64; 3],
-    /// The measurement lags the robot by this many control steps.
+    /// The measurement lags the robot by this many control steps (on top of the latency).
     #[arg(long, default_value_t = PlantOptions::default().delay_steps as u64, value_name = "N",
           value_parser = clap::value_parser!(u64).range(0..=MAX_DELAY_STEPS as u64))]
     pub delay_steps: u64,
+    /// Tip frames per second (a camera: 30..250 Hz; 0 = a frame every control step).
+    #[arg(long, default_value_t = PlantOptions::default().sensor_rate_hz, value_name = "HZ",
+          value_parser = parse::non_negative)]
+    pub sensor_rate: f64,
+    /// Each frame arrives this long after it was captured (it is stamped with its capture time).
+    #[arg(long, default_value_t = PlantOptions::default().sensor_latency_s * 1e3,
+          value_name = "MS", value_parser = parse::non_negative)]
+    pub sensor_latency_ms: f64,
+    /// Each frame arrives up to this much later still (uniform; frames stay in order).
+    #[arg(long, default_value_t = PlantOptions::default().sensor_jitter_s * 1e3,
+          value_name = "MS", value_parser = parse::non_negative)]
+    pub sensor_jitter_ms: f64,
+    /// Probability that a frame is off by 5 cm or more.
+    #[arg(long, default_value_t = PlantOptions::default().outlier_prob, value_name = "P",
+          value_parser = parse::non_negative)]
+    pub outlier_prob: f64,
+    /// Probability that a frame is lost.
+    #[arg(long, default_value_t = PlantOptions::default().dropout_prob, value_name = "P",
+          value_parser = parse::non_negative)]
+    pub dropout_prob: f64,
+    /// Each joint follows its rate command as a first-order lag with this time constant (the
+    /// drives' speed and acceleration limits apply always).
+    #[arg(long, default_value_t = PlantOptions::default().actuator_tau_s * 1e3,
+          value_name = "MS", value_parser = parse::non_negative)]
+    pub actuator_tau_ms: f64,
+    /// Standard deviation of the encoders' noise, rad (m on the base's linear joints).
+    #[arg(long, default_value_t = PlantOptions::default().encoder_noise_rad, value_name = "R",
+          value_parser = parse::non_negative)]
+    pub encoder_noise_rad: f64,
+    /// Drives without speed or acceleration limits: the paper's idealised robot (the model's
+    /// limits are in docs/youbot.md; position limits still apply).
+    #[arg(long)]
+    pub ideal_drives: bool,
     /// Seed of the measurement noise.
     #[arg(long, default_value_t = PlantOptions::default().seed)]
     pub seed: u64,
@@ -349,6 +449,14 @@ impl PlantArgs {
             sensor_yaw_deg: self.sensor_yaw_deg,
             sensor_offset: self.sensor_offset,
             delay_steps: self.delay_steps as usize,
+            sensor_rate_hz: self.sensor_rate,
+            sensor_latency_s: self.sensor_latency_ms * 1e-3,
+            sensor_jitter_s: self.sensor_jitter_ms * 1e-3,
+            outlier_prob: self.outlier_prob,
+            dropout_prob: self.dropout_prob,
+            actuator_tau_s: self.actuator_tau_ms * 1e-3,
+            encoder_noise_rad: self.encoder_noise_rad,
+            ideal_drives: self.ideal_drives,
             seed: self.seed,
         }
     }
@@ -361,6 +469,14 @@ impl PlantArgs {
         push(&mut out, "sensor-yaw-deg", num(self.sensor_yaw_deg));
         push(&mut out, "sensor-offset", num3(&self.sensor_offset));
         push(&mut out, "delay-steps", self.delay_steps);
+        push(&mut out, "sensor-rate", num(self.sensor_rate));
+        push(&mut out, "sensor-latency-ms", num(self.sensor_latency_ms));
+        push(&mut out, "sensor-jitter-ms", num(self.sensor_jitter_ms));
+        push(&mut out, "outlier-prob", num(self.outlier_prob));
+        push(&mut out, "dropout-prob", num(self.dropout_prob));
+        push(&mut out, "actuator-tau-ms", num(self.actuator_tau_ms));
+        push(&mut out, "encoder-noise-rad", num(self.encoder_noise_rad));
+        push_flag(&mut out, "ideal-drives", self.ideal_drives);
         push(&mut out, "seed", self.seed);
         out
     }

@@ -34,6 +34,17 @@ pub fn non_negative(s: &str) -> Result<f64, String> {
     }
 }
 
+/// An excitation length, seconds: 0..=`excitation::MAX_S`.
+pub fn excite_seconds(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    let max = jservo_core::excitation::MAX_S;
+    if (0.0..=max).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be within 0..={max} s"))
+    }
+}
+
 /// A finite number >= 1.
 pub fn at_least_one(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
@@ -41,6 +52,33 @@ pub fn at_least_one(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("`{s}` must be >= 1"))
+    }
+}
+
+/// A value that is either given or estimated by the program.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Setting {
+    /// The program estimates it.
+    Auto,
+    /// As given.
+    Fixed(f64),
+}
+
+impl std::fmt::Display for Setting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Setting::Auto => f.write_str("auto"),
+            Setting::Fixed(v) => f.write_str(&num(*v)),
+        }
+    }
+}
+
+/// `auto`, or a finite number > 0.
+pub fn positive_or_auto(s: &str) -> Result<Setting, String> {
+    if s.trim() == "auto" {
+        Ok(Setting::Auto)
+    } else {
+        positive(s).map(Setting::Fixed)
     }
 }
 

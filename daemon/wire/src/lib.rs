@@ -99,10 +99,11 @@ impl Command {
     };
 }
 
-/// Plant → daemon: what the robot did and where its tip is.
+/// Plant → daemon: what the robot did and where its tip is. Times are CLOCK_MONOTONIC, which
+/// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v2")]
+#[type_name("jservo.Measurement.v3")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -112,13 +113,17 @@ pub struct Measurement {
     pub cmd_seq: u64,
     /// The epoch of the daemon whose command it answers (0 before the first).
     pub cmd_epoch: u64,
-    /// The plant's CLOCK_MONOTONIC time when it was written, ns.
+    /// When the plant read its encoders (and wrote this), ns.
     pub time_ns: u64,
-    /// Measured tip position, in the measurement frame, metres.
+    /// The sensor's newest tip frame, in the measurement frame, metres.
     pub tip: [f64; 3],
-    /// Joint positions.
+    /// When that frame was captured, ns.
+    pub tip_time_ns: u64,
+    /// Its number, from 1 (a gap: frames lost); 0 = no frame yet.
+    pub tip_seq: u64,
+    /// Joint positions from the encoders.
     pub q: [f64; JOINTS],
-    /// Joint rates actually executed since the previous measurement (after clamping).
+    /// Joint rates executed since the previous measurement (encoder differences).
     pub executed: [f64; JOINTS],
     /// [`flags`] bits.
     pub flags: u32,
@@ -135,6 +140,8 @@ impl Measurement {
         cmd_epoch: 0,
         time_ns: 0,
         tip: [0.0; 3],
+        tip_time_ns: 0,
+        tip_seq: 0,
         q: [0.0; JOINTS],
         executed: [0.0; JOINTS],
         flags: 0,
@@ -148,9 +155,12 @@ impl Measurement {
             seq: self.seq,
             cmd_epoch: self.cmd_epoch,
             cmd_seq: self.cmd_seq,
-            tip: self.tip,
+            time_ns: self.time_ns,
             q: self.q,
             executed: self.executed,
+            tip: self.tip,
+            tip_time_ns: self.tip_time_ns,
+            tip_seq: self.tip_seq,
             watchdog: self.flags & flags::WATCHDOG != 0,
         }
     }
@@ -297,10 +307,18 @@ mod tests {
         assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 5 + 8 * 3 + 16 * JOINTS + 8
+            8 * 5 + 8 * 3 + 8 * 2 + 16 * JOINTS + 8
         );
         let mut m = Measurement::NONE;
         assert!(m.reading().is_finite());
+        m.tip[0] = f64::NAN;
+        assert!(
+            m.reading().is_finite(),
+            "no frame yet: its tip is not looked at"
+        );
+        m.tip_seq = 1;
+        assert!(!m.reading().is_finite());
+        m.tip[0] = 0.0;
         m.q[3] = f64::NAN;
         m.flags = flags::WATCHDOG;
         assert!(!m.reading().is_finite() && m.reading().watchdog);

@@ -58,6 +58,19 @@ pub trait Kinematics<const N: usize>: Send + Sync {
     fn joint_names(&self) -> &[&'static str; N];
     /// Joint position limits, in joint-vector order.
     fn limits(&self) -> &[JointLimit; N];
+    /// Largest joint speed the drives reach, m/s or rad/s, in joint-vector order.
+    fn velocity_limits(&self) -> [f64; N] {
+        [f64::INFINITY; N]
+    }
+    /// Largest joint acceleration the drives reach, m/s² or rad/s², in joint-vector order.
+    fn acceleration_limits(&self) -> [f64; N] {
+        [f64::INFINITY; N]
+    }
+    /// A comfortable posture for the redundant joints to drift back to, and which joints take
+    /// part (weight 0: free, e.g. a mobile base); none by default.
+    fn posture(&self) -> ([f64; N], [f64; N]) {
+        ([0.0; N], [0.0; N])
+    }
     /// Tip position in the world frame.
     fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64>;
     /// Position Jacobian `∂p/∂q` (rows x, y, z), analytic.
@@ -172,6 +185,32 @@ pub const YOUBOT_LIMITS: [JointLimit; YOUBOT_DOF] = [
     JointLimit::deg(-167.5, 167.5),
 ];
 
+/// Joint speed limits, m/s and rad/s: the base's 0.8 m/s is KUKA's figure for the omnidirectional
+/// platform, its yaw rate our choice (a 0.5 m reach then sweeps at 0.75 m/s); every arm joint
+/// 90°/s, KUKA's figure for the arm.
+pub const YOUBOT_VELOCITY_LIMITS: [f64; YOUBOT_DOF] = [
+    0.8,
+    0.8,
+    1.5,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_2,
+];
+
+/// Joint acceleration limits, m/s² and rad/s² (our choice: KUKA gives none; the base's 1.5 m/s²
+/// is what its wheels transmit without slipping on a smooth floor, the arm's 6 rad/s² reaches
+/// full speed in a quarter second).
+pub const YOUBOT_ACCELERATION_LIMITS: [f64; YOUBOT_DOF] = [1.5, 1.5, 3.0, 6.0, 6.0, 6.0, 6.0, 6.0];
+
+/// The youBot's comfortable posture: the arm bent forward, the tip ~0.26 m above the floor at
+/// ~0.3 m reach (the middle of the paper's working heights), far from every joint limit and
+/// from the stretched arm's singularity.
+pub const YOUBOT_POSTURE: [f64; YOUBOT_DOF] = [0.0, 0.0, 0.0, 0.0, 0.6, 1.2, 0.6, 0.0];
+/// Which joints the posture holds: the arm's; the base (x, y, yaw) is free to go anywhere.
+pub const YOUBOT_POSTURE_WEIGHTS: [f64; YOUBOT_DOF] = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+
 /// A youBot kinematic model: holonomic base (x, y, yaw) carrying the 5-DOF arm.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Youbot {
@@ -271,6 +310,18 @@ impl Kinematics<YOUBOT_DOF> for Youbot {
 
     fn limits(&self) -> &[JointLimit; YOUBOT_DOF] {
         &YOUBOT_LIMITS
+    }
+
+    fn velocity_limits(&self) -> [f64; YOUBOT_DOF] {
+        YOUBOT_VELOCITY_LIMITS
+    }
+
+    fn acceleration_limits(&self) -> [f64; YOUBOT_DOF] {
+        YOUBOT_ACCELERATION_LIMITS
+    }
+
+    fn posture(&self) -> ([f64; YOUBOT_DOF], [f64; YOUBOT_DOF]) {
+        (YOUBOT_POSTURE, YOUBOT_POSTURE_WEIGHTS)
     }
 
     fn forward(&self, q: &YoubotQ) -> Vector3<f64> {

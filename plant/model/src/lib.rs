@@ -12,4 +12,4 @@ pub mod sim;
 
 pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
 pub use robot::{Robot, RobotState};
-pub use sim::{PlantOptions, SensorFrame, SimPlant};
+pub use sim::{Frame, PlantOptions, SensorFrame, SimPlant};

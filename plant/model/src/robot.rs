@@ -4,17 +4,20 @@
 //! apply a joint-rate command for one period, stop. A hardware adapter is a second
 //! implementation of this trait (see `docs/hardware-adapter.md`); [`SimPlant`] is the first.
 
-use nalgebra::{SVector, Vector3};
+use nalgebra::SVector;
 
-use crate::sim::{Applied, SimPlant};
+use crate::sim::{Applied, Frame, SimPlant};
 
 /// What the robot reports after a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotState<const N: usize> {
-    /// Tip position as the external sensor measures it (measurement frame).
-    pub tip: Vector3<f64>,
-    /// Joint positions from the encoders.
+    /// The newest tip frame of the external sensor (measurement frame), with the time it was
+    /// captured at on the robot's clock (seconds since the robot started).
+    pub frame: Frame,
+    /// Joint positions from the encoders, now.
     pub q: SVector<f64, N>,
+    /// The robot's clock now, seconds since it started.
+    pub time: f64,
 }
 
 /// A robot the plant process can drive.
@@ -22,7 +25,7 @@ pub trait Robot<const N: usize> {
     /// The current measurement.
     fn read(&mut self) -> RobotState<N>;
     /// Executes joint rates `omega` for `dt` seconds and reports what was really executed
-    /// (after limits). Must treat non-finite rates as zero.
+    /// (from the encoders, after limits and lag). Must treat non-finite rates as zero.
     fn apply(&mut self, omega: &SVector<f64, N>, dt: f64) -> Applied<N>;
     /// Stops all motion now (watchdog, shutdown).
     fn stop(&mut self);
@@ -33,8 +36,9 @@ pub trait Robot<const N: usize> {
 impl<const N: usize> Robot<N> for SimPlant<N> {
     fn read(&mut self) -> RobotState<N> {
         RobotState {
-            tip: self.measure(),
-            q: *self.q(),
+            frame: self.frame(),
+            q: *self.encoders(),
+            time: self.time(),
         }
     }
 
@@ -43,7 +47,7 @@ impl<const N: usize> Robot<N> for SimPlant<N> {
     }
 
     fn stop(&mut self) {
-        // A kinematic robot moves only while rates are applied: nothing to do.
+        self.halt();
     }
 
     fn is_simulated(&self) -> bool {

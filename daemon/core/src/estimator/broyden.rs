@@ -38,6 +38,11 @@ impl<const N: usize> Broyden<N> {
         &self.diag
     }
 
+    /// Counts a sample that could not be used.
+    pub fn count_skip(&mut self) {
+        self.diag.skips += 1;
+    }
+
     /// Back to the initial Jacobian (counted).
     pub fn reset(&mut self) {
         self.j = self.j0;

@@ -301,6 +301,11 @@ impl<const N: usize> Kalman<N> {
         &self.diag
     }
 
+    /// Counts a sample that could not be used.
+    pub fn count_skip(&mut self) {
+        self.diag.skips += 1;
+    }
+
     /// Block (i, j) of the posterior covariance P: row i of J against row j.
     pub fn covariance_block(&self, i: usize, j: usize) -> SMatrix<f64, N, N> {
         let a = if i <= j {

@@ -1,10 +1,14 @@
-//! Online Jacobian estimators: from executed joint rates and measured tip velocities to an
-//! estimate `Ĵ` of the 3×n tip Jacobian.
+//! Online Jacobian estimators: from time-aligned samples (a tip frame and the joint positions at
+//! the instant it was captured) to an estimate `Ĵ` of the 3×n tip Jacobian.
 //!
-//! All estimators use fixed-size storage and never allocate in [`Estimator::update`]. Each one
-//! skips the update when the joint rate carries no information, detects a non-finite or runaway
-//! state and resets to its initial Jacobian (counted), and reports [`Diagnostics`].
+//! `stkf` and `kf` are the anchored filters of [`anchored`] (the tip position in the state, each
+//! reading used once). `stkf-paper` is the paper's filter on the velocity it measures,
+//! `Υ = Δx/Δt` with `ω = Δq/Δt` over the interval between two frames ([`Pairing`]); `broyden`
+//! takes the same pairs. All use fixed-size storage and never allocate in
+//! [`Estimator::update`]; each one detects a non-finite or runaway state and resets to its
+//! initial Jacobian (counted), and reports [`Diagnostics`].
 
+pub mod anchored;
 mod broyden;
 pub mod dense;
 pub mod kalman;
@@ -14,17 +18,21 @@ use std::sync::Arc;
 use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, Vector3};
 
+pub use anchored::{Anchored, AnchoredConfig, AnchoredVariant};
 pub use broyden::Broyden;
+pub use dense::DenseAnchored;
 pub use kalman::{FilterError, Kalman, KalmanConfig, Variant};
 
 crate::named_enum! {
     /// The estimators a user can choose. The code is what the status carries on the wire.
     pub enum EstimatorKind: "estimator" {
-        /// Strong Tracking Kalman Filter with bounded covariance (default).
+        /// Strong Tracking Kalman Filter, tip position in the state, bounded covariance
+        /// (default).
         Stkf = 0 => "stkf",
-        /// The paper's STKF: only the fixes it cannot run without, no bound on P.
+        /// The paper's STKF on measured tip velocities: only the fixes it cannot run without,
+        /// no bound on P.
         StkfPaper = 1 => "stkf-paper",
-        /// Conventional Kalman filter (λ = 1, fixed Q).
+        /// Conventional Kalman filter (λ = 1), tip position in the state.
         Kf = 2 => "kf",
         /// Rank-one Broyden update.
         Broyden = 3 => "broyden",
@@ -53,11 +61,86 @@ impl<const N: usize> Observation<N> {
     }
 }
 
+/// One time-aligned sample: a tip frame and where the joints were when it was captured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample<const N: usize> {
+    /// The measured tip, in the measurement frame.
+    pub tip: Vector3<f64>,
+    /// The joint positions at the instant the tip was captured.
+    pub q: SVector<f64, N>,
+    /// That instant, seconds (any fixed origin).
+    pub time: f64,
+}
+
+impl<const N: usize> Sample<N> {
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.tip.iter().chain(self.q.iter()).all(|v| v.is_finite()) && self.time.is_finite()
+    }
+}
+
+/// Turns samples into the velocity observations of the paper's filter and Broyden's update:
+/// `Υ = Δx/Δt`, `ω = Δq/Δt` between the last sample used and a new one, taken only when the
+/// joints have moved enough since that sample for the tip motion to stand above the sensor's
+/// noise (`max(‖Ĵ Δq‖, ‖Δx‖) ≥ 4 σ`, and `‖Δq‖ / Δt` above the minimum rate), so pairs never
+/// overlap and a slow or still robot accumulates motion instead of feeding noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pairing<const N: usize> {
+    start: Option<Sample<N>>,
+    sigma: f64,
+    min_rate: f64,
+}
+
+impl<const N: usize> Pairing<N> {
+    /// Pairs for a sensor of noise `sigma` (m), ignoring rates below `min_rate`.
+    pub fn new(sigma: f64, min_rate: f64) -> Self {
+        Pairing {
+            start: None,
+            sigma,
+            min_rate,
+        }
+    }
+
+    /// The observation from the pair start to `s` (and `s` becomes the next start), or `None`
+    /// while the motion since the start is within the noise.
+    pub fn observe(&mut self, s: &Sample<N>, j_hat: &SMatrix<f64, 3, N>) -> Option<Observation<N>> {
+        let Some(start) = self.start else {
+            self.start = Some(*s);
+            return None;
+        };
+        let dt = s.time - start.time;
+        let dq = s.q - start.q;
+        // Not forward in time (or NaN): nothing to pair.
+        if dt.is_nan() || dt <= 0.0 {
+            return None;
+        }
+        // The motion the estimate predicts, or the motion measured (an estimate that is still
+        // zero predicts none).
+        let motion = (j_hat * dq).norm().max((s.tip - start.tip).norm());
+        if motion < 4.0 * self.sigma || dq.norm() / dt < self.min_rate {
+            return None;
+        }
+        self.start = Some(*s);
+        Some(Observation {
+            omega: dq / dt,
+            tip_velocity: (s.tip - start.tip) / dt,
+            q: s.q,
+        })
+    }
+
+    /// Forgets the pair start (after a gap).
+    pub fn forget(&mut self) {
+        self.start = None;
+    }
+}
+
 /// What one update did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
     /// The estimate was updated.
     Updated,
+    /// The sample was refused as an outlier (chi-square gate); the state kept its prediction.
+    Rejected,
     /// No information in this step (or non-finite input): nothing changed.
     Skipped,
     /// The state became non-finite or ran away and was reset to the initial Jacobian.
@@ -67,8 +150,15 @@ pub enum Outcome {
 /// Diagnostics every estimator exposes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Diagnostics {
-    /// Latest innovation `Υ − Ĵ ω`, m/s.
+    /// Latest innovation: the tip's surprise, `z − (p + Ĵ Δq)` in m for the anchored filters,
+    /// `Υ − Ĵ ω` in m/s for the velocity-form ones.
     pub innovation: Vector3<f64>,
+    /// Normalised innovation squared of the latest sample (anchored filters; 0 otherwise).
+    pub nis: f64,
+    /// The sensor noise the filter works with, metres (estimated online by default).
+    pub sigma: f64,
+    /// Samples refused as outliers.
+    pub rejections: u64,
     /// Latest fading factor λ (1 for filters without one).
     pub lambda: f64,
     /// Trace of the covariance P (0 for estimators without one).
@@ -85,6 +175,9 @@ impl Default for Diagnostics {
     fn default() -> Self {
         Diagnostics {
             innovation: Vector3::zeros(),
+            nis: 0.0,
+            sigma: 0.0,
+            rejections: 0,
             lambda: 1.0,
             trace_p: 0.0,
             updates: 0,
@@ -98,31 +191,33 @@ impl Default for Diagnostics {
 pub struct ModelJacobian<const N: usize> {
     kin: Arc<dyn Kinematics<N>>,
     j: SMatrix<f64, 3, N>,
+    last: Option<Sample<N>>,
     diag: Diagnostics,
 }
 
 impl<const N: usize> ModelJacobian<N> {
-    fn update(&mut self, obs: &Observation<N>) -> Outcome {
-        if !obs.is_finite() {
-            self.diag.skips += 1;
-            return Outcome::Skipped;
+    fn update(&mut self, s: &Sample<N>) -> Outcome {
+        if let Some(last) = self.last {
+            self.diag.innovation = (s.tip - last.tip) - self.j * (s.q - last.q);
         }
-        self.diag.innovation = obs.tip_velocity - self.j * obs.omega;
-        self.j = self.kin.jacobian(&obs.q);
+        self.j = self.kin.jacobian(&s.q);
+        self.last = Some(*s);
         self.diag.updates += 1;
         Outcome::Updated
     }
 }
 
 /// One of the estimators, dispatched without allocation.
-// The Kalman variant is far larger than the others; boxing it would put a pointer chase (and an
+// The anchored filter is far larger than the others; boxing it would put a pointer chase (and an
 // allocation at every switch) on the control path, so the enum stays flat.
 #[allow(clippy::large_enum_variant)]
 pub enum Estimator<const N: usize> {
-    /// `stkf`, `stkf-paper` or `kf`.
-    Kalman(Kalman<N>),
-    /// `broyden`.
-    Broyden(Broyden<N>),
+    /// `stkf` or `kf`.
+    Anchored(Anchored<3, N>),
+    /// `stkf-paper`, on velocity pairs.
+    Kalman(Pairing<N>, Kalman<N>),
+    /// `broyden`, on velocity pairs.
+    Broyden(Pairing<N>, Broyden<N>),
     /// `model`.
     Model(ModelJacobian<N>),
 }
@@ -130,33 +225,46 @@ pub enum Estimator<const N: usize> {
 /// Everything needed to build any estimator.
 #[derive(Clone)]
 pub struct EstimatorSetup<const N: usize> {
-    /// Filter tuning (used by the Kalman filters and for the excitation threshold).
+    /// Tuning of `stkf` and `kf` (its `sigma` is the sensor noise every estimator assumes).
+    pub anchored: AnchoredConfig,
+    /// Tuning of `stkf-paper` (and the minimum joint rate of the velocity pairs).
     pub kalman: KalmanConfig,
     /// Broyden gain γ.
     pub broyden_gain: f64,
     /// The nominal model, for `model`.
     pub nominal: Arc<dyn Kinematics<N>>,
-    /// Sampling time, seconds.
+    /// Nominal sampling time, seconds (the paper's filter's process noise is per step).
     pub ts: f64,
 }
 
 impl<const N: usize> Estimator<N> {
     /// Builds estimator `kind` starting from Jacobian `j0`.
     pub fn new(kind: EstimatorKind, setup: &EstimatorSetup<N>, j0: SMatrix<f64, 3, N>) -> Self {
-        let kalman = |variant| Estimator::Kalman(Kalman::new(variant, setup.kalman, j0, setup.ts));
+        let pairing = || Pairing::new(setup.anchored.sigma, setup.kalman.min_excitation);
         match kind {
-            EstimatorKind::Stkf => kalman(Variant::Stkf),
-            EstimatorKind::StkfPaper => kalman(Variant::StkfPaper),
-            EstimatorKind::Kf => kalman(Variant::Kf),
-            EstimatorKind::Broyden => Estimator::Broyden(Broyden::new(
-                j0,
-                setup.broyden_gain,
-                setup.kalman.min_excitation,
-                setup.kalman.max_jacobian_entry,
-            )),
+            EstimatorKind::Stkf => {
+                Estimator::Anchored(Anchored::new(AnchoredVariant::Stkf, setup.anchored, j0))
+            }
+            EstimatorKind::Kf => {
+                Estimator::Anchored(Anchored::new(AnchoredVariant::Kf, setup.anchored, j0))
+            }
+            EstimatorKind::StkfPaper => Estimator::Kalman(
+                pairing(),
+                Kalman::new(Variant::StkfPaper, setup.kalman, j0, setup.ts),
+            ),
+            EstimatorKind::Broyden => Estimator::Broyden(
+                pairing(),
+                Broyden::new(
+                    j0,
+                    setup.broyden_gain,
+                    setup.kalman.min_excitation,
+                    setup.kalman.max_jacobian_entry,
+                ),
+            ),
             EstimatorKind::Model => Estimator::Model(ModelJacobian {
                 kin: Arc::clone(&setup.nominal),
                 j: j0,
+                last: None,
                 diag: Diagnostics::default(),
             }),
         }
@@ -165,30 +273,68 @@ impl<const N: usize> Estimator<N> {
     /// Which estimator this is.
     pub fn kind(&self) -> EstimatorKind {
         match self {
-            Estimator::Kalman(k) => match k.variant() {
-                Variant::Stkf => EstimatorKind::Stkf,
-                Variant::StkfPaper => EstimatorKind::StkfPaper,
-                Variant::Kf => EstimatorKind::Kf,
+            Estimator::Anchored(a) => match a.variant() {
+                AnchoredVariant::Stkf => EstimatorKind::Stkf,
+                AnchoredVariant::Kf => EstimatorKind::Kf,
             },
-            Estimator::Broyden(_) => EstimatorKind::Broyden,
+            Estimator::Kalman(..) => EstimatorKind::StkfPaper,
+            Estimator::Broyden(..) => EstimatorKind::Broyden,
             Estimator::Model(_) => EstimatorKind::Model,
         }
     }
 
-    /// One estimation step. Never allocates.
-    pub fn update(&mut self, obs: &Observation<N>) -> Outcome {
+    /// One time-aligned sample. Never allocates.
+    pub fn update(&mut self, s: &Sample<N>) -> Outcome {
+        if !s.is_finite() {
+            self.skip();
+            return Outcome::Skipped;
+        }
         match self {
-            Estimator::Kalman(k) => k.update(obs),
-            Estimator::Broyden(b) => b.update(obs),
-            Estimator::Model(m) => m.update(obs),
+            Estimator::Anchored(a) => a.update(&s.tip, &s.q),
+            Estimator::Kalman(pairs, k) => match pairs.observe(s, k.jacobian()) {
+                Some(obs) => k.update(&obs),
+                None => Outcome::Skipped,
+            },
+            Estimator::Broyden(pairs, b) => match pairs.observe(s, b.jacobian()) {
+                Some(obs) => b.update(&obs),
+                None => Outcome::Skipped,
+            },
+            Estimator::Model(m) => m.update(s),
+        }
+    }
+
+    fn skip(&mut self) {
+        match self {
+            Estimator::Anchored(_) => {}
+            Estimator::Kalman(_, k) => k.count_skip(),
+            Estimator::Broyden(_, b) => b.count_skip(),
+            Estimator::Model(m) => m.diag.skips += 1,
+        }
+    }
+
+    /// Forgets the last sample (after a gap in the readings): the next one starts afresh.
+    pub fn forget(&mut self) {
+        match self {
+            Estimator::Anchored(a) => a.forget(),
+            Estimator::Kalman(pairs, _) | Estimator::Broyden(pairs, _) => pairs.forget(),
+            Estimator::Model(m) => m.last = None,
+        }
+    }
+
+    /// The filtered tip position at the last sample, where the estimator keeps one.
+    pub fn position(&self) -> Option<Vector3<f64>> {
+        match self {
+            Estimator::Anchored(a) => a.position().copied(),
+            _ => None,
         }
     }
 
     /// The current estimate `Ĵ`.
     pub fn jacobian(&self) -> &SMatrix<f64, 3, N> {
         match self {
-            Estimator::Kalman(k) => k.jacobian(),
-            Estimator::Broyden(b) => b.jacobian(),
+            Estimator::Anchored(a) => a.jacobian(),
+            Estimator::Kalman(_, k) => k.jacobian(),
+            Estimator::Broyden(_, b) => b.jacobian(),
             Estimator::Model(m) => &m.j,
         }
     }
@@ -196,8 +342,9 @@ impl<const N: usize> Estimator<N> {
     /// Diagnostics of the latest step.
     pub fn diagnostics(&self) -> &Diagnostics {
         match self {
-            Estimator::Kalman(k) => k.diagnostics(),
-            Estimator::Broyden(b) => b.diagnostics(),
+            Estimator::Anchored(a) => a.diagnostics(),
+            Estimator::Kalman(_, k) => k.diagnostics(),
+            Estimator::Broyden(_, b) => b.diagnostics(),
             Estimator::Model(m) => &m.diag,
         }
     }
@@ -205,8 +352,9 @@ impl<const N: usize> Estimator<N> {
     /// Back to the initial Jacobian (counted as a reset).
     pub fn reset(&mut self) {
         match self {
-            Estimator::Kalman(k) => k.reset(),
-            Estimator::Broyden(b) => b.reset(),
+            Estimator::Anchored(a) => a.reset(),
+            Estimator::Kalman(_, k) => k.reset(),
+            Estimator::Broyden(_, b) => b.reset(),
             Estimator::Model(m) => m.diag.resets += 1,
         }
     }

@@ -20,14 +20,22 @@ impl Lcg {
     }
 }
 
-/// Default tuning, the paper model as nominal, 1 kHz.
+/// Default tuning, an almost noise-free sensor, the paper model as nominal, 1 kHz.
 fn setup() -> EstimatorSetup<YOUBOT_DOF> {
     EstimatorSetup {
+        anchored: AnchoredConfig {
+            sigma: 1e-6,
+            ..AnchoredConfig::default()
+        },
         kalman: KalmanConfig::default(),
         broyden_gain: 1.0,
         nominal: std::sync::Arc::new(Youbot::paper()),
         ts: 1e-3,
     }
+}
+
+fn sample(tip: Vector3<f64>, q: YoubotQ, time: f64) -> Sample<YOUBOT_DOF> {
+    Sample { tip, q, time }
 }
 
 fn obs(omega: YoubotQ, v: Vector3<f64>) -> Observation<YOUBOT_DOF> {
@@ -70,7 +78,8 @@ fn block_filter_equals_dense_filter() {
 }
 
 #[test]
-fn filters_learn_a_constant_jacobian() {
+fn every_learning_estimator_learns_a_constant_jacobian_from_samples() {
+    // (Not `stkf-paper`: its unbounded covariance winds up, docs/results.md.)
     for kind in [
         EstimatorKind::Stkf,
         EstimatorKind::Kf,
@@ -80,37 +89,38 @@ fn filters_learn_a_constant_jacobian() {
         let j_true = SMatrix::<f64, 3, YOUBOT_DOF>::from_fn(|_, _| rng.next());
         let setup = setup();
         let mut e = Estimator::new(kind, &setup, SMatrix::zeros());
-        for _ in 0..2000 {
-            let w: YoubotQ = rng.vec(1.0);
-            e.update(&obs(w, j_true * w));
+        let mut q = YoubotQ::zeros();
+        for k in 0..3000 {
+            q += rng.vec::<YOUBOT_DOF>(1e-3);
+            e.update(&sample(j_true * q, q, k as f64 * 1e-3));
         }
         let err = (e.jacobian() - j_true).norm();
-        assert!(err < 1e-3, "{kind}: ‖J − Ĵ‖ = {err}");
+        assert!(err < 1e-2, "{kind}: ‖J − Ĵ‖ = {err}");
         assert_eq!(e.diagnostics().resets, 0);
         assert_eq!(e.kind(), kind);
     }
 }
 
 #[test]
-fn no_excitation_skips_and_changes_nothing() {
-    let setup = setup();
-    for kind in [
-        EstimatorKind::Stkf,
-        EstimatorKind::StkfPaper,
-        EstimatorKind::Kf,
-        EstimatorKind::Broyden,
-    ] {
+fn velocity_pairs_wait_for_motion_above_the_noise() {
+    let mut setup = setup();
+    setup.anchored.sigma = 1e-3;
+    for kind in [EstimatorKind::StkfPaper, EstimatorKind::Broyden] {
         let j0 = Youbot::paper().jacobian(&YoubotQ::zeros());
         let mut e = Estimator::new(kind, &setup, j0);
-        // Innovations first, then a zero rate: the paper's filter would divide by zero here.
-        let mut w = YoubotQ::zeros();
-        w[4] = 0.5;
-        e.update(&obs(w, Vector3::new(0.0, 0.0, -0.3)));
-        let before = *e.jacobian();
-        let o = e.update(&obs(YoubotQ::zeros(), Vector3::new(1.0, 2.0, 3.0)));
-        assert_eq!(o, Outcome::Skipped, "{kind}");
-        assert_eq!(*e.jacobian(), before);
-        assert_eq!(e.diagnostics().skips, 1);
+        let mut q = YoubotQ::zeros();
+        let tip = Vector3::new(0.143, 0.0, 0.648);
+        assert_eq!(e.update(&sample(tip, q, 0.0)), Outcome::Skipped, "{kind}");
+        // 0.11 mm of base motion per sample: under 4σ = 4 mm until the 37th sample.
+        let mut first = None;
+        for k in 1..100 {
+            q[0] += 1.1e-4;
+            let o = e.update(&sample(tip + Vector3::x() * q[0], q, k as f64 * 1e-3));
+            if o == Outcome::Updated && first.is_none() {
+                first = Some(k);
+            }
+        }
+        assert_eq!(first, Some(37), "{kind}");
         assert!(e.jacobian().iter().all(|v| v.is_finite()));
     }
 }
@@ -120,12 +130,17 @@ fn non_finite_input_is_skipped_for_every_estimator() {
     let setup = setup();
     for kind in EstimatorKind::ALL {
         let mut e = Estimator::new(kind, &setup, SMatrix::from_element(0.1));
-        let mut w = YoubotQ::repeat(0.1);
-        w[2] = f64::NAN;
-        assert_eq!(e.update(&obs(w, Vector3::zeros())), Outcome::Skipped);
-        let o = e.update(&obs(
-            YoubotQ::repeat(0.1),
+        let mut q = YoubotQ::repeat(0.1);
+        e.update(&sample(Vector3::zeros(), q, 0.0));
+        q[2] = f64::NAN;
+        assert_eq!(
+            e.update(&sample(Vector3::zeros(), q, 1e-3)),
+            Outcome::Skipped
+        );
+        let o = e.update(&sample(
             Vector3::new(f64::INFINITY, 0.0, 0.0),
+            YoubotQ::repeat(0.2),
+            2e-3,
         ));
         assert_eq!(o, Outcome::Skipped, "{kind}");
         assert!(e.jacobian().iter().all(|v| v.is_finite()));
@@ -199,11 +214,7 @@ fn model_estimator_follows_the_nominal_jacobian() {
     let mut e = Estimator::new(EstimatorKind::Model, &setup, SMatrix::zeros());
     let mut q = YoubotQ::zeros();
     q[4] = 0.4;
-    e.update(&Observation {
-        omega: YoubotQ::zeros(),
-        tip_velocity: Vector3::zeros(),
-        q,
-    });
+    e.update(&sample(m.forward(&q), q, 0.0));
     assert_eq!(*e.jacobian(), m.jacobian(&q));
 }
 

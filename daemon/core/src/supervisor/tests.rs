@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::controller::ControllerConfig;
-use crate::estimator::{EstimatorSetup, KalmanConfig};
+use crate::estimator::{AnchoredConfig, EstimatorSetup, KalmanConfig};
 use crate::trajectory::PAPER_TARGET;
 use jservo_model::{PlantOptions, SimPlant, Youbot, YoubotQ, YOUBOT_DOF};
 
@@ -27,8 +27,14 @@ struct Rig {
 }
 
 fn rig(goal: Goal) -> Rig {
+    rig_with(goal, 0.0)
+}
+
+/// A rig whose loop excites the joints for `excite_s` before its start-up goal.
+fn rig_with(goal: Goal, excite_s: f64) -> Rig {
     let nominal: Arc<dyn Kinematics<N>> = Arc::new(Youbot::paper());
     let setup = EstimatorSetup {
+        anchored: AnchoredConfig::default(),
         kalman: KalmanConfig::default(),
         broyden_gain: 1.0,
         nominal: Arc::clone(&nominal),
@@ -39,12 +45,14 @@ fn rig(goal: Goal) -> Rig {
         setup,
         ControllerConfig::new(2.0, 5.0),
         nominal.jacobian(&YoubotQ::zeros()),
+        0.0,
     );
     let cfg = SupervisorConfig {
         period_ns: PERIOD,
         lost_after: LOST_AFTER,
         max_tip_speed: 20.0,
         settle_s: 1.0,
+        excite_s,
     };
     let plant = SimPlant::new(
         Box::new(Youbot::paper()),
@@ -64,20 +72,25 @@ fn rig(goal: Goal) -> Rig {
 }
 
 impl Rig {
-    /// What the plant would answer now (to the last command it applied, `cmd_seq`).
+    /// What the plant would answer now (to the last command it applied, `cmd_seq`). The
+    /// plant's clock runs on the loop's, from START.
     fn reading(&mut self, cmd_seq: u64, executed: [f64; N]) -> Reading<N> {
         self.seq += 1;
-        let tip = self.plant.measure();
+        let frame = self.plant.frame();
         let mut q = [0.0; N];
-        q.copy_from_slice(self.plant.q().as_slice());
+        q.copy_from_slice(self.plant.encoders().as_slice());
+        let ns = |t: f64| START + (t * 1e9).round() as u64;
         Reading {
             epoch: self.plant_epoch,
             seq: self.seq,
             cmd_epoch: if cmd_seq == 0 { 0 } else { EPOCH },
             cmd_seq,
-            tip: tip.into(),
+            time_ns: ns(self.plant.time()),
             q,
             executed,
+            tip: frame.tip.into(),
+            tip_time_ns: ns(frame.time),
+            tip_seq: frame.seq,
             watchdog: false,
         }
     }
@@ -257,7 +270,7 @@ fn refused_readings_are_counted_as_misses_and_never_move_the_robot() {
     let cases: [(Lie, Rejection); 4] = [
         (|m| m.tip[0] = f64::NAN, Rejection::NotFinite),
         (|m| m.executed[3] = f64::INFINITY, Rejection::NotFinite),
-        (|m| m.tip[2] += 3.0, Rejection::Jump),
+        (|m| m.tip[2] += 3.0, Rejection::Jump), // the frame alone is refused
         (|m| m.cmd_seq += 1_000_000, Rejection::FutureCommand),
     ];
     for (i, (lie, why)) in cases.iter().enumerate() {
@@ -265,7 +278,7 @@ fn refused_readings_are_counted_as_misses_and_never_move_the_robot() {
         lie(&mut m);
         let step = r.sup.counters().steps;
         let out = r.step_with(Some(m), &[]);
-        assert!(!out.fresh, "case {i}");
+        assert_eq!(out.fresh, *why == Rejection::Jump, "case {i}");
         assert!(
             r.events.contains(&Event::Rejected { step, why: *why }),
             "case {i}: {:?}",
@@ -278,11 +291,9 @@ fn refused_readings_are_counted_as_misses_and_never_move_the_robot() {
         assert_eq!(r.sup.counters().rejected, i as u64 + 1);
         r.run(10);
     }
-    assert_eq!(
-        r.sup.counters().misses,
-        8,
-        "each refused reading and its repeat"
-    );
+    // Each refused reading and its repeat; the jumping frame's reading was used, its repeat
+    // was not new.
+    assert_eq!(r.sup.counters().misses, 7);
     assert_eq!(r.sup.state(), LoopState::Running);
     let st = r.sup.status();
     assert!(st.tip.iter().all(|v| v.is_finite()));
@@ -433,4 +444,54 @@ fn codes_round_trip_and_garbage_is_refused() {
     assert!(Mode::try_from(u32::MAX).is_err());
     let e = "ekf".parse::<EstimatorKind>().unwrap_err().to_string();
     assert!(e.contains("stkf, stkf-paper, kf, broyden, model"), "{e}");
+}
+
+#[test]
+fn the_start_up_excitation_moves_every_joint_before_the_goal_starts() {
+    let mut r = rig_with(Goal::Point(Vector3::from(PAPER_TARGET)), 0.5);
+    r.run(100);
+    let st = r.sup.status();
+    assert!(st.exciting, "excitation runs first");
+    assert!(
+        st.goal_age_s < 0.0,
+        "the goal's clock waits: {}",
+        st.goal_age_s
+    );
+    assert!(st.steady_rms_error_m.is_none());
+    let moved = r.plant.q().map(f64::abs);
+    assert!(
+        moved.iter().all(|m| *m > 1e-4),
+        "every joint moves: {moved}"
+    );
+    r.run(450);
+    let st = r.sup.status();
+    assert!(!st.exciting, "over after 0.5 s");
+    assert!(st.goal_age_s >= 0.0);
+    assert_eq!(st.counters.resets, 0);
+}
+
+#[test]
+fn no_excitation_without_a_goal_and_an_operator_goal_ends_it() {
+    let mut r = rig_with(Goal::HoldStart, 0.5);
+    r.run(50);
+    assert!(
+        !r.sup.status().exciting,
+        "a loop asked for nothing does not move the robot"
+    );
+    assert_eq!(*r.plant.q(), YoubotQ::zeros());
+
+    let mut r = rig_with(Goal::Point(Vector3::from(PAPER_TARGET)), 0.5);
+    r.run(50);
+    assert!(r.sup.status().exciting);
+    let msg = ControlMsg {
+        id: 1,
+        change: Change::Goto(Vector3::from(PAPER_TARGET)),
+    };
+    let a = r.answer();
+    r.step_with(Some(a), &[msg]);
+    let st = r.sup.status();
+    assert!(
+        !st.exciting && st.goal_age_s >= 0.0,
+        "the operator's goal starts now"
+    );
 }
