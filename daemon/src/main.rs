@@ -21,6 +21,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use jservo_core::defaults;
 use jservo_core::estimator::EstimatorSetup;
+use jservo_core::health::Health;
 use jservo_core::servo::Servo;
 use jservo_core::supervisor::{Event, Goal, LoopState, Supervisor, SupervisorConfig};
 use jservo_core::workspace::Workspace;
@@ -76,10 +77,13 @@ fn print_note(n: &Note) {
         return;
     };
     match e {
-        Event::PlantConnected { step, tip } => eprintln!(
-            "jservod: plant connected at step {step}, tip [{:.4}, {:.4}, {:.4}]",
-            tip[0], tip[1], tip[2]
-        ),
+        Event::PlantConnected { step, tip } => match tip {
+            Some(t) => eprintln!(
+                "jservod: plant connected at step {step}, tip [{:.4}, {:.4}, {:.4}]",
+                t[0], t[1], t[2]
+            ),
+            None => eprintln!("jservod: plant connected at step {step}, no tip frame yet"),
+        },
         Event::PlantLost { step } => {
             eprintln!("jservod: plant-lost at step {step}: no measurement, commanding zero rates")
         }
@@ -93,6 +97,18 @@ fn print_note(n: &Note) {
         Event::EstimatorReset { total } => {
             eprintln!("jservod: estimator reset to its initial Jacobian ({total} so far)")
         }
+        Event::Health { step, health } => match health {
+            Health::Ok => eprintln!("jservod: estimator healthy again at step {step}"),
+            Health::InnovationsHigh => eprintln!(
+                "jservod: WARNING estimator unhealthy at step {step}: the tip frames keep \
+                 disagreeing with the estimate (innovations high); do not trust the tip it \
+                 reports"
+            ),
+            Health::Singular => eprintln!(
+                "jservod: WARNING estimator unhealthy at step {step}: the estimated Jacobian has \
+                 lost rank short of the goal; part of the task is out of reach"
+            ),
+        },
         Event::Applied { .. } => {}
     }
 }

@@ -86,6 +86,15 @@ fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
     outln!("  commands refused        {}", summary.refused);
     outln!("  watchdog stops          {}", summary.watchdog_trips);
     outln!("  joint clamps            {}", summary.clamped);
+    if let Some(t) = summary.true_tip {
+        outln!(
+            "  true tip                [{:.6}, {:.6}, {:.6}] m (the simulation's truth, not the \
+             sensor's)",
+            t[0],
+            t[1],
+            t[2]
+        );
+    }
     match summary.allocations {
         Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
         None => outln!("  loop allocations        not measured (warm-up not finished)"),

@@ -52,6 +52,8 @@ pub struct LoopSummary {
     pub clamped: u64,
     /// Allocations and frees on the loop thread after warm-up (None if warm-up never ended).
     pub allocations: Option<(u64, u64)>,
+    /// Where the tip really was at the end (a simulation's truth; None for hardware).
+    pub true_tip: Option<[f64; 3]>,
 }
 
 fn measurement<const N: usize>(
@@ -226,6 +228,7 @@ pub fn run(
     }
     alloc_count::arm(false);
     robot.stop();
+    summary.true_tip = robot.true_tip().map(Into::into);
     if armed {
         summary.allocations = Some(alloc_count::counts());
     }

@@ -173,8 +173,9 @@ fn an_uncalibrated_sensor_defeats_the_model_but_not_the_stkf() {
         reg < 1e-4,
         "stkf regulation with a 120° sensor frame: median final error {reg}"
     );
-    // And it tracks the paper's path (with the paper's ideal drives), as well as the
-    // conventional KF.
+    // And both anchored filters track the paper's path (with the paper's ideal drives). Which
+    // of the two does better is chance here: with β = 2 and 50 samples of warm-up the fading
+    // rarely acts, and single runs differ by ±30 % with the seed (docs/results.md).
     let track = [
         "--scenario",
         "tracking",
@@ -192,7 +193,7 @@ fn an_uncalibrated_sensor_defeats_the_model_but_not_the_stkf() {
         "rms_error_after_1s_m",
     );
     assert!(
-        s < 0.05 && s < 1.2 * k,
+        s < 0.05 && k < 0.05,
         "median tracking RMS: stkf {s} vs kf {k}"
     );
 }

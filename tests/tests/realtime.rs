@@ -3,8 +3,9 @@
 //! (never for a fixed time) and assert behaviour and counts, never a latency: these VMs stall
 //! for milliseconds.
 
+use jservo_core::health::Health;
 use jservo_core::supervisor::LoopState;
-use jservo_tests::{robot, scratch, Proc, StatusReader};
+use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader};
 
 /// Kp 2 instead of the paper's 0.7 so that 1 mm is reached in ~3.6 s instead of ~10 s.
 const FAST: [&str; 4] = ["--goto", "1,0.75,0.25", "--kp", "2"];
@@ -304,4 +305,85 @@ fn status_carries_the_joints_the_plant_measured() {
     assert!(st.q.iter().chain(&st.qdot).all(|v| v.is_finite()));
     assert_eq!(d.stop(), 0);
     assert_eq!(p.stop(), 0);
+}
+
+/// The camera case live: `jservo-plant sim` with a 100 Hz camera 20 ms late and 0.5 mm noisy,
+/// drives with a 20 ms lag; the daemon sees the tip only through that camera.
+#[test]
+fn through_a_camera_the_real_loop_regulates_to_a_tenth_of_a_millimetre() {
+    let r = robot("camera");
+    let mut d = daemon(&r, &[]);
+    let p = Proc::spawn(
+        "jservo-plant",
+        &[
+            "sim",
+            "--robot",
+            &r,
+            "--sensor-rate",
+            "100",
+            "--sensor-latency-ms",
+            "20",
+            "--noise-m",
+            "5e-4",
+            "--actuator-tau-ms",
+            "20",
+        ],
+    );
+    p.expect("ready, waiting for commands");
+    let mut p = p;
+    let mut status = StatusReader::new(&r);
+    status.wait("running", running);
+    let o = run(
+        "jservo",
+        &[
+            "goto",
+            "1",
+            "0.75",
+            "0.25",
+            "--wait",
+            "--tolerance",
+            "0.002",
+            "--robot",
+            &r,
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("arrived"), "{}", stdout(&o));
+    // Then on to the paper's 0.1 mm, as the loop sees it through the camera, and 3 s more.
+    let st = status.wait("the estimated error below 0.1 mm", |st| st.error_m < 1e-4);
+    let until = st.goal_age_s + 3.0;
+    let st = status.wait("3 s more", |st| st.goal_age_s >= until);
+    assert_eq!(st.health(), Ok(Health::Ok), "{}", d.stderr());
+    assert!(st.frames_used > 500, "{} frames used", st.frames_used);
+    assert!(
+        (st.sensor_sigma_m / 5e-4 - 1.0).abs() < 0.3,
+        "σ {}",
+        st.sensor_sigma_m
+    );
+    // The daemon first, so that the plant's watchdog stops the robot where the loop left it.
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+    assert!(
+        d.stdout()
+            .contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        d.stdout()
+    );
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+    let out = p.stdout();
+    let line = out
+        .lines()
+        .find(|l| l.contains("true tip"))
+        .expect("the plant prints the truth");
+    let inside = &line[line.find('[').unwrap() + 1..line.find(']').unwrap()];
+    let tip: Vec<f64> = inside
+        .split(',')
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    let err = ((tip[0] - 1.0).powi(2) + (tip[1] - 0.75).powi(2) + (tip[2] - 0.25).powi(2)).sqrt();
+    assert!(err <= 1e-4, "the plant's true error {err} m\n{out}");
+    assert!(
+        out.contains("loop allocations        0 allocs, 0 frees after warm-up"),
+        "{out}"
+    );
 }

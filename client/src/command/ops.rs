@@ -6,6 +6,7 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
+use jservo_core::health::Health;
 use jservo_core::supervisor::GoalKind;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
 use jservo_wire::{monotonic_ns, out, outln, report};
@@ -37,6 +38,15 @@ fn joints(v: &[f64]) -> String {
     format!("[{}]", parts.join(","))
 }
 
+fn health_name(st: &Status) -> String {
+    let h = st.health().map_or("?", |h| h.as_str());
+    if st.exciting == 1 {
+        format!("{h} (exciting the joints before the goal)")
+    } else {
+        h.to_owned()
+    }
+}
+
 fn steady(st: &Status) -> String {
     match st.steady_rms_error() {
         Some(rms) => format!("{rms:.4e} m (from {} s after the goal)", st.settle_s),
@@ -54,7 +64,9 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          error       {:.4e} m   steady rms {}\n\
          joints q    {}\n\
          joints q̇    {}\n\
-         estimator   {}   λ {:.3e}   tr P {:.3e}   ‖v‖ {:.3e} m/s   resets {}\n\
+         estimator   {}   λ {:.3e}   tr P {:.3e}   ‖ν‖ {:.3e}   resets {}\n\
+         health      {}   NIS mean {:.2} (3 = consistent)   σ {:.2e} m   unhealthy {:.1} s\n\
+         frames      used {}   dropped {}   unaligned {}   refused as outliers {}\n\
          gains       kp [{}, {}, {}]   feed-forward {}\n\
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}",
         st.state_name(),
@@ -72,6 +84,14 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.trace_p,
         st.innovation_norm,
         st.resets,
+        health_name(st),
+        st.nis_mean,
+        st.sensor_sigma_m,
+        st.unhealthy_s,
+        st.frames_used,
+        st.frames_dropped,
+        st.frames_unaligned,
+        st.estimator_rejections,
         st.kp[0],
         st.kp[1],
         st.kp[2],
@@ -87,7 +107,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
 /// One line of the status, for a log or a pipe.
 pub fn status_line(st: &Status) -> String {
     format!(
-        "step {} {} error {:.4e} m tip [{:.5}, {:.5}, {:.5}] target [{:.5}, {:.5}, {:.5}] {}",
+        "step {} {} error {:.4e} m tip [{:.5}, {:.5}, {:.5}] target [{:.5}, {:.5}, {:.5}] {}{}",
         st.steps,
         st.state_name(),
         st.error_m,
@@ -98,6 +118,11 @@ pub fn status_line(st: &Status) -> String {
         st.target[1],
         st.target[2],
         goal_name(st),
+        match st.health() {
+            Ok(Health::Ok) => String::new(),
+            Ok(h) => format!(" UNHEALTHY {h}"),
+            Err(_) => " health ?".to_owned(),
+        },
     )
 }
 

@@ -4,6 +4,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 
 use anyhow::{Context, Result};
+use jservo_core::health::Health;
 use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
 use jservo_model::{kinematics::YOUBOT_JOINT_NAMES, YOUBOT_DOF};
 use jservo_wire::outln;
@@ -122,6 +123,9 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "estimator_skips": s.estimator_skips,
         "estimator_rejections": s.estimator_rejections,
         "frames_dropped": s.frames_dropped,
+        "estimator_health": s.estimator_health.as_str(),
+        "unhealthy_s": s.unhealthy_s,
+        "sensor_sigma_m": s.sensor_sigma_m,
         "joint_clamps": s.joint_clamps,
         "joint_limited": s.joint_limited,
         "max_joint_rate": s.max_joint_rate,
@@ -159,6 +163,19 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
         outln!(
             "  DIVERGED: the tip error grew past {} m; the run was stopped there",
             offline::DIVERGENCE_ERROR_M
+        );
+    }
+    if s.estimator_health != Health::Ok {
+        outln!(
+            "  UNHEALTHY estimator at the end: {} ({:.1} s unhealthy in all); see `jservo sim \
+             --help`",
+            s.estimator_health,
+            s.unhealthy_s
+        );
+    } else if s.unhealthy_s > 0.0 {
+        outln!(
+            "  estimator was unhealthy for {:.1} s (healthy at the end)",
+            s.unhealthy_s
         );
     }
     outln!("  final error          {:.3e} m", s.error_m);

@@ -238,6 +238,12 @@ pub struct Summary {
     pub estimator_rejections: u64,
     /// Frames the sensor lost (gaps in their numbers).
     pub frames_dropped: u64,
+    /// The estimate's health at the end (see [`crate::health`]).
+    pub estimator_health: crate::health::Health,
+    /// Seconds the estimate was unhealthy in all.
+    pub unhealthy_s: f64,
+    /// The sensor noise the estimator ended up working with, m.
+    pub sensor_sigma_m: f64,
     /// Joint-steps stopped at a position limit.
     pub joint_clamps: u64,
     /// Joint-steps whose command exceeded a speed or acceleration limit of the drives.
@@ -413,6 +419,9 @@ pub fn run<E>(
         estimator_skips: diag.skips,
         estimator_rejections: frames.rejected,
         frames_dropped: frames.dropped,
+        estimator_health: sup.status().health,
+        unhealthy_s: sup.status().unhealthy_s,
+        sensor_sigma_m: diag.sigma,
         joint_clamps: plant.clamps(),
         joint_limited: plant.limited(),
         max_joint_rate: acc.max_rate,

@@ -19,6 +19,7 @@ use nalgebra::{SVector, Vector3};
 
 use crate::estimator::{EstimatorKind, Outcome};
 use crate::excitation::Excitation;
+use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
 use crate::servo::{Servo, ServoInput, TipFrame};
@@ -167,8 +168,8 @@ pub enum Event {
     PlantConnected {
         /// Step index.
         step: u64,
-        /// The tip then.
-        tip: [f64; 3],
+        /// The tip then (None: the sensor has sent no frame yet).
+        tip: Option<[f64; 3]>,
     },
     /// Readings stopped for `lost_after` steps; zero rates commanded from this step.
     PlantLost {
@@ -197,6 +198,13 @@ pub enum Event {
     EstimatorReset {
         /// Resets so far.
         total: u64,
+    },
+    /// The estimate's health changed (see [`crate::health`]).
+    Health {
+        /// Step index.
+        step: u64,
+        /// The new health.
+        health: Health,
     },
     /// Change `id` took effect at `step`.
     Applied {
@@ -298,6 +306,23 @@ pub struct LoopStatus<const N: usize> {
     pub goal_age_s: f64,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
+    /// Whether the estimate can be trusted.
+    pub health: Health,
+    /// Seconds the estimate has been unhealthy in all.
+    pub unhealthy_s: f64,
+    /// Running mean of the normalised innovation squared (3 when consistent; 0 for
+    /// estimators without one).
+    pub nis_mean: f64,
+    /// The sensor noise the estimator works with, m.
+    pub sensor_sigma_m: f64,
+    /// Frames refused by the estimator's outlier gate.
+    pub estimator_rejections: u64,
+    /// Frames the estimator used.
+    pub frames_used: u64,
+    /// Frames that never arrived (gaps in their numbers).
+    pub frames_dropped: u64,
+    /// Frames older than the joint history (not paired).
+    pub frames_unaligned: u64,
     /// Last measured joint positions.
     pub q: [f64; N],
     /// Joint rates the plant last reports having executed.
@@ -340,6 +365,7 @@ pub struct Supervisor<const N: usize> {
     goal_start_ns: u64,
     excitation: Excitation<N>,
     excite_start_ns: u64,
+    health: HealthMonitor,
     stats: GoalStats,
     plant_watchdog: bool,
     resets_seen: u64,
@@ -381,6 +407,7 @@ impl<const N: usize> Supervisor<N> {
             goal_start_ns: start_ns,
             excitation: Excitation::none(),
             excite_start_ns: start_ns,
+            health: HealthMonitor::default(),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
             resets_seen: 0,
@@ -438,10 +465,14 @@ impl<const N: usize> Supervisor<N> {
                 ctl.feedforward = on;
                 self.servo.set_controller(ctl);
             }
-            Change::Estimator(kind) => self.servo.switch_estimator(kind),
+            Change::Estimator(kind) => {
+                self.servo.switch_estimator(kind);
+                self.health.reset();
+            }
             Change::ResetEstimator => {
                 let q = SVector::<f64, N>::from_column_slice(&self.q);
                 self.servo.restart_estimator(self.nominal.jacobian(&q));
+                self.health.reset();
             }
         }
         if matches!(change, Change::Goto(_) | Change::Track(_) | Change::Hold) {
@@ -608,7 +639,10 @@ impl<const N: usize> Supervisor<N> {
                     self.goal_start_ns = now + (self.excitation.duration_s() * 1e9).round() as u64;
                 }
                 self.stats.reset();
-                events(Event::PlantConnected { step, tip: r.tip });
+                events(Event::PlantConnected {
+                    step,
+                    tip: (r.tip_seq != 0).then_some(r.tip),
+                });
             }
             LoopState::PlantLost => {
                 self.servo.forget_motion();
@@ -663,6 +697,20 @@ impl<const N: usize> Supervisor<N> {
         if out.outcome == Outcome::Updated {
             self.counters.updates += 1;
         }
+        let before = self.health.health();
+        let diag = self.servo.estimator().diagnostics();
+        let nis = (out.outcome == Outcome::Updated && diag.nis > 0.0).then_some(diag.nis);
+        let pinned = diag.sigma >= crate::estimator::anchored::SIGMA_RANGE.1 * 0.999;
+        let j_hat = *self.servo.estimator().jacobian();
+        let err = if exciting {
+            0.0
+        } else {
+            (self.target - self.tip).norm()
+        };
+        let health = self.health.update(self.secs(now), nis, pinned, &j_hat, err);
+        if health != before {
+            events(Event::Health { step, health });
+        }
         let resets = self.servo.resets();
         if resets != self.resets_seen {
             self.resets_seen = resets;
@@ -706,6 +754,7 @@ impl<const N: usize> Supervisor<N> {
     /// Everything reportable, as of the last step.
     pub fn status(&self) -> LoopStatus<N> {
         let diag = self.servo.estimator().diagnostics();
+        let frames = self.servo.frames();
         let ctl = self.servo.controller();
         LoopStatus {
             counters: self.counters,
@@ -733,6 +782,14 @@ impl<const N: usize> Supervisor<N> {
             trace_p: diag.trace_p,
             innovation_norm: diag.innovation.norm(),
             plant_watchdog: self.plant_watchdog,
+            health: self.health.health(),
+            unhealthy_s: self.health.unhealthy_s(),
+            nis_mean: self.health.nis_mean(),
+            sensor_sigma_m: diag.sigma,
+            estimator_rejections: frames.rejected,
+            frames_used: frames.used,
+            frames_dropped: frames.dropped,
+            frames_unaligned: frames.unaligned,
         }
     }
 }

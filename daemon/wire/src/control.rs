@@ -5,6 +5,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 use jservo_core::estimator::EstimatorKind;
+use jservo_core::health::Health;
 use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
 use crate::connect::Stamped;
@@ -184,7 +185,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v2")]
+#[type_name("jservo.Status.v3")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -240,6 +241,24 @@ pub struct Status {
     pub rejected: u64,
     /// Plant losses.
     pub losses: u64,
+    /// The start-up excitation is running (1) or not (0).
+    pub exciting: u32,
+    /// [`Health`] code.
+    pub health: u32,
+    /// Seconds the estimate has been unhealthy in all.
+    pub unhealthy_s: f64,
+    /// Running mean of the normalised innovation squared (3 when consistent).
+    pub nis_mean: f64,
+    /// The sensor noise the estimator works with, m.
+    pub sensor_sigma_m: f64,
+    /// Frames refused by the estimator's outlier gate.
+    pub estimator_rejections: u64,
+    /// Frames the estimator used.
+    pub frames_used: u64,
+    /// Frames that never arrived.
+    pub frames_dropped: u64,
+    /// Frames too old to pair with the joint history.
+    pub frames_unaligned: u64,
 }
 
 impl Status {
@@ -272,6 +291,15 @@ impl Status {
         misses: 0,
         rejected: 0,
         losses: 0,
+        exciting: 0,
+        health: Health::Ok as u32,
+        unhealthy_s: 0.0,
+        nis_mean: 0.0,
+        sensor_sigma_m: 0.0,
+        estimator_rejections: 0,
+        frames_used: 0,
+        frames_dropped: 0,
+        frames_unaligned: 0,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -305,7 +333,21 @@ impl Status {
             misses: c.misses,
             rejected: c.rejected,
             losses: c.losses,
+            exciting: u32::from(st.exciting),
+            health: st.health.code(),
+            unhealthy_s: st.unhealthy_s,
+            nis_mean: st.nis_mean,
+            sensor_sigma_m: st.sensor_sigma_m,
+            estimator_rejections: st.estimator_rejections,
+            frames_used: st.frames_used,
+            frames_dropped: st.frames_dropped,
+            frames_unaligned: st.frames_unaligned,
         }
+    }
+
+    /// The estimate's health (an unknown code is an error).
+    pub fn health(&self) -> Result<Health, UnknownCode> {
+        Health::try_from(self.health)
     }
 
     /// The loop state (an unknown code is an error: a daemon of another version, or garbage).

@@ -31,6 +31,11 @@ pub trait Robot<const N: usize> {
     fn stop(&mut self);
     /// Whether the measurements come from a simulation.
     fn is_simulated(&self) -> bool;
+    /// Where the tip really is, if the robot can know it (a simulation; hardware only has its
+    /// sensor: None).
+    fn true_tip(&self) -> Option<nalgebra::Vector3<f64>> {
+        None
+    }
 }
 
 impl<const N: usize> Robot<N> for SimPlant<N> {
@@ -48,6 +53,10 @@ impl<const N: usize> Robot<N> for SimPlant<N> {
 
     fn stop(&mut self) {
         self.halt();
+    }
+
+    fn true_tip(&self) -> Option<nalgebra::Vector3<f64>> {
+        Some(SimPlant::true_tip(self))
     }
 
     fn is_simulated(&self) -> bool {

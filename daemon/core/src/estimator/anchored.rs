@@ -119,6 +119,25 @@ impl Default for AnchoredConfig {
 pub const SIGMA_RANGE: (f64, f64) = (1e-6, 1e-2);
 /// Innovations the noise estimate averages over (an exponential window).
 const SIGMA_WINDOW: f64 = 500.0;
+/// One innovation counts as at most this many times the current variance (about the gate's
+/// share per axis): an outlier cannot inflate σ by itself, while a starting guess 10× too low
+/// is corrected within tens of samples.
+const SIGMA_STEP_CAP: f64 = 9.0;
+/// The noise estimate's first window (samples): no single early innovation decides it.
+const SIGMA_FIRST_WINDOW: f64 = 20.0;
+/// Before `gate_after` updates the gate is this much wider: the statistics are not settled,
+/// but a gross outlier (5 cm against 0.1 mm of noise scores ~10⁵) must not become the
+/// filter's first impression.
+const EARLY_GATE_FACTOR: f64 = 100.0;
+
+/// The gate in force after `updates` updates (0: none).
+pub(crate) fn gate_in_force(cfg: &AnchoredConfig, updates: u64) -> f64 {
+    if updates >= cfg.gate_after {
+        cfg.gate
+    } else {
+        cfg.gate * EARLY_GATE_FACTOR
+    }
+}
 
 type Block<const N: usize> = SMatrix<f64, N, N>;
 
@@ -142,6 +161,8 @@ pub struct Anchored<const M: usize, const N: usize> {
     reanchors: u64,
     /// The measurement variance in use, m² per axis.
     r: f64,
+    /// Innovations the noise estimate has averaged (its window grows to SIGMA_WINDOW).
+    sigma_samples: u64,
     diag: Diagnostics,
 }
 
@@ -165,6 +186,7 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             rejections: 0,
             reanchors: 0,
             r: cfg.sigma.max(1e-9).powi(2),
+            sigma_samples: 0,
             diag: Diagnostics::default(),
         };
         f.restart();
@@ -340,10 +362,24 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             }
         }
         let c = c0;
-        let gated = self.cfg.gate > 0.0
-            && self.diag.updates >= self.cfg.gate_after
-            && self.nis > self.cfg.gate
-            && self.in_a_row < self.cfg.max_rejections;
+        // The innovations' spread beyond what the prediction explains is the sensor's, but it
+        // says so only where the sensor dominates it: while the prediction's own variance is
+        // the larger (a Jacobian still uncertain, a long motion between frames) the difference
+        // of the two is mostly chance, and often negative.
+        if self.cfg.adapt_sigma && ppp.trace() < M as f64 * r {
+            let excess =
+                ((nu.norm_squared() - ppp.trace()) / M as f64).clamp(0.0, SIGMA_STEP_CAP * r);
+            let (lo, hi) = SIGMA_RANGE;
+            // A short window at first, then a long one: the starting guess is forgotten within
+            // tens of samples, later ones move it slowly. Every innovation counts, a refused
+            // one too (capped, it is an outlier's or a too-small σ's sign): otherwise a σ that
+            // fell too low would refuse every frame and never learn otherwise.
+            self.sigma_samples += 1;
+            let window = (self.sigma_samples as f64).clamp(SIGMA_FIRST_WINDOW, SIGMA_WINDOW);
+            self.r = (self.r + (excess - self.r) / window).clamp(lo * lo, hi * hi);
+        }
+        let gate = gate_in_force(&self.cfg, self.diag.updates);
+        let gated = gate > 0.0 && self.nis > gate && self.in_a_row < self.cfg.max_rejections;
         if gated {
             // Keep the prediction; the reading is not believed.
             self.in_a_row += 1;
@@ -357,10 +393,7 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             self.diag.trace_p = self.trace_p();
             return Outcome::Rejected;
         }
-        if self.cfg.gate > 0.0
-            && self.in_a_row >= self.cfg.max_rejections
-            && self.nis > self.cfg.gate
-        {
+        if gate > 0.0 && self.in_a_row >= self.cfg.max_rejections && self.nis > gate {
             // A lasting disagreement: the position estimate is what is wrong (the sensor was
             // moved, or an early outlier got in). Re-anchor it on the measurement; keep the
             // Jacobian.
@@ -374,12 +407,6 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             return Outcome::Skipped;
         }
         self.in_a_row = 0;
-        if self.cfg.adapt_sigma {
-            // The innovations' spread beyond what the prediction explains is the sensor's.
-            let excess = (nu.norm_squared() - ppp.trace()) / M as f64;
-            let (lo, hi) = SIGMA_RANGE;
-            self.r = (self.r + (excess - self.r) / SIGMA_WINDOW).clamp(lo * lo, hi * hi);
-        }
 
         // Fading factor from the innovations taken, applied to the Jacobian's covariance only
         // (D = 0 on the position, which every frame measures): inflating P_pp by a λ of

@@ -237,21 +237,15 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
                 q_j.min((p_max - p0[(k, k)]).max(0.0))
             };
         }
-        if self.cfg.gate > 0.0
-            && self.updates >= self.cfg.gate_after
-            && self.nis > self.cfg.gate
-            && self.in_a_row < self.cfg.max_rejections
-        {
+        let gate = super::anchored::gate_in_force(&self.cfg, self.updates);
+        if gate > 0.0 && self.nis > gate && self.in_a_row < self.cfg.max_rejections {
             self.in_a_row += 1;
             self.lambda = 1.0;
             self.x = x_pred;
             self.p = pm;
             return Some(false);
         }
-        if self.cfg.gate > 0.0
-            && self.in_a_row >= self.cfg.max_rejections
-            && self.nis > self.cfg.gate
-        {
+        if gate > 0.0 && self.in_a_row >= self.cfg.max_rejections && self.nis > gate {
             self.in_a_row = 0;
             self.x = x_pred;
             self.x.fixed_rows_mut::<3>(0).copy_from(z);

@@ -175,7 +175,7 @@ fn the_first_reading_connects_and_holding_the_start_keeps_the_tip_still() {
         r.events,
         vec![Event::PlantConnected {
             step: 1,
-            tip: first.tip
+            tip: Some(first.tip)
         }]
     );
     let st = r.sup.status();

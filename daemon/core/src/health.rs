@@ -1,0 +1,221 @@
+//! Whether the Jacobian estimate can still be trusted, so that a learning estimator never ends
+//! far away in silence.
+//!
+//! Two symptoms, each counted only when it lasts [`PERSIST_S`] (a single bad frame or a pass
+//! through a singular pose is normal):
+//!
+//! - **innovations-high**: the filter's frames keep surprising it. The normalised innovation
+//!   squared (NIS) of a consistent filter averages the task dimension M (χ² with M degrees of
+//!   freedom); its running mean (about the last [`NIS_WINDOW`] updates) above
+//!   [`NIS_FACTOR`]` · M` means the estimate no longer predicts the tip. A noise estimate pinned
+//!   at the top of its range says the same: the filter has explained its errors away as noise.
+//! - **singular**: the estimate has lost rank, `σ_min(Ĵ) < `[`RANK_RATIO`]` · σ_max(Ĵ)`, while
+//!   the goal is not reached (error above [`SINGULAR_ERROR_M`]): some direction of the task is
+//!   then out of the controller's reach.
+//!
+//! Pure: the caller passes the time and the figures.
+
+use nalgebra::SMatrix;
+
+use crate::controller::symmetric_eigenvalues3;
+
+crate::named_enum! {
+    /// The estimate's health.
+    pub enum Health: "estimator health" {
+        /// Nothing wrong.
+        Ok = 0 => "ok",
+        /// The frames have kept surprising the filter.
+        InnovationsHigh = 1 => "innovations-high",
+        /// The estimate has lost rank while the goal is not reached.
+        Singular = 2 => "singular",
+    }
+}
+
+/// How long a symptom must last before it counts, s.
+pub const PERSIST_S: f64 = 3.0;
+/// Updates the NIS mean runs over (exponential window).
+pub const NIS_WINDOW: f64 = 200.0;
+/// The NIS mean's bound, as a multiple of the task dimension.
+pub const NIS_FACTOR: f64 = 10.0;
+/// Rank ratio below which the estimate counts as singular.
+pub const RANK_RATIO: f64 = 1e-3;
+/// The task dimension (rows of Ĵ): a consistent NIS averages this.
+const TASK_DIM: f64 = 3.0;
+/// Error above which a singular estimate matters, m.
+pub const SINGULAR_ERROR_M: f64 = 1e-3;
+
+/// Watches the estimate over time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HealthMonitor {
+    nis_mean: f64,
+    nis_seen: bool,
+    high_since: Option<f64>,
+    singular_since: Option<f64>,
+    health: Health,
+    unhealthy_s: f64,
+    last_t: Option<f64>,
+}
+
+impl Default for HealthMonitor {
+    fn default() -> Self {
+        HealthMonitor {
+            nis_mean: 0.0,
+            nis_seen: false,
+            high_since: None,
+            singular_since: None,
+            health: Health::Ok,
+            unhealthy_s: 0.0,
+            last_t: None,
+        }
+    }
+}
+
+impl HealthMonitor {
+    /// One step at time `t` (s): `nis` of the update this step made (None: no update, or an
+    /// estimator without one), whether the noise estimate is at its upper bound, the estimate,
+    /// and the tip error now.
+    pub fn update<const N: usize>(
+        &mut self,
+        t: f64,
+        nis: Option<f64>,
+        sigma_pinned: bool,
+        j_hat: &SMatrix<f64, 3, N>,
+        error_m: f64,
+    ) -> Health {
+        if let Some(last) = self.last_t {
+            if self.health != Health::Ok && t > last {
+                self.unhealthy_s += t - last;
+            }
+        }
+        self.last_t = Some(t);
+        if let Some(v) = nis.filter(|v| v.is_finite()) {
+            self.nis_mean = if self.nis_seen {
+                self.nis_mean + (v - self.nis_mean) / NIS_WINDOW
+            } else {
+                v
+            };
+            self.nis_seen = true;
+        }
+        let high = sigma_pinned || (self.nis_seen && self.nis_mean > NIS_FACTOR * TASK_DIM);
+        let jjt = j_hat * j_hat.transpose();
+        let ev = symmetric_eigenvalues3(&jjt);
+        // A NaN estimate counts as singular: it is no better.
+        let full_rank = ev[0].max(0.0) >= RANK_RATIO * RANK_RATIO * ev[2];
+        let singular = (ev.iter().any(|v| v.is_nan()) || !full_rank) && error_m > SINGULAR_ERROR_M;
+        let lasting = |since: &mut Option<f64>, on: bool| {
+            if on {
+                t - *since.get_or_insert(t) >= PERSIST_S
+            } else {
+                *since = None;
+                false
+            }
+        };
+        let high = lasting(&mut self.high_since, high);
+        let singular = lasting(&mut self.singular_since, singular);
+        self.health = if high {
+            Health::InnovationsHigh
+        } else if singular {
+            Health::Singular
+        } else {
+            Health::Ok
+        };
+        self.health
+    }
+
+    /// The health as of the last step.
+    pub fn health(&self) -> Health {
+        self.health
+    }
+
+    /// Seconds spent unhealthy so far.
+    pub fn unhealthy_s(&self) -> f64 {
+        self.unhealthy_s
+    }
+
+    /// The running NIS mean (0 before the first update).
+    pub fn nis_mean(&self) -> f64 {
+        self.nis_mean
+    }
+
+    /// Starts over (a new estimator or a restart).
+    pub fn reset(&mut self) {
+        let unhealthy_s = self.unhealthy_s;
+        *self = HealthMonitor {
+            unhealthy_s,
+            ..HealthMonitor::default()
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn good() -> SMatrix<f64, 3, 2> {
+        SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    }
+
+    fn full() -> SMatrix<f64, 3, 3> {
+        SMatrix::<f64, 3, 3>::identity()
+    }
+
+    #[test]
+    fn consistent_innovations_are_healthy_and_lasting_surprise_is_not() {
+        let mut h = HealthMonitor::default();
+        for k in 0..5000 {
+            // χ²(3) averages 3.
+            let nis = [1.0, 3.0, 5.0][k % 3];
+            assert_eq!(
+                h.update(k as f64 * 1e-3, Some(nis), false, &full(), 0.1),
+                Health::Ok
+            );
+        }
+        let mut first_bad = None;
+        for k in 5000..14_000 {
+            let t = k as f64 * 1e-3;
+            if h.update(t, Some(100.0), false, &full(), 0.1) != Health::Ok && first_bad.is_none() {
+                first_bad = Some(t);
+            }
+        }
+        let t = first_bad.expect("flagged");
+        assert!(
+            (t - 5.0 - PERSIST_S).abs() < 0.1,
+            "after the mean rises and lasts: {t}"
+        );
+        assert_eq!(h.health(), Health::InnovationsHigh);
+        assert!(h.unhealthy_s() > 4.0);
+        // Back to normal: the mean decays, the flag clears.
+        for k in 14_000..24_000 {
+            h.update(k as f64 * 1e-3, Some(3.0), false, &full(), 0.1);
+        }
+        assert_eq!(h.health(), Health::Ok);
+    }
+
+    #[test]
+    fn a_pinned_noise_estimate_counts_as_surprise() {
+        let mut h = HealthMonitor::default();
+        for k in 0..4000 {
+            h.update(k as f64 * 1e-3, None, true, &full(), 0.0);
+        }
+        assert_eq!(h.health(), Health::InnovationsHigh);
+    }
+
+    #[test]
+    fn rank_loss_counts_only_while_the_goal_is_not_reached() {
+        let mut h = HealthMonitor::default();
+        for k in 0..3000 {
+            h.update(k as f64 * 1e-3, None, false, &good(), 0.0);
+        }
+        assert_eq!(h.health(), Health::Ok, "rank 2 of 3, but at the goal");
+        for k in 3000..7000 {
+            h.update(k as f64 * 1e-3, None, false, &good(), 0.05);
+        }
+        assert_eq!(h.health(), Health::Singular);
+        let nan = SMatrix::<f64, 3, 2>::repeat(f64::NAN);
+        h.update(7.001, None, false, &nan, 0.05);
+        assert_eq!(h.health(), Health::Singular, "a NaN estimate is no better");
+        h.reset();
+        assert_eq!(h.health(), Health::Ok);
+        assert!(h.unhealthy_s() > 0.9, "the total survives a reset");
+    }
+}

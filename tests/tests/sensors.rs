@@ -1,0 +1,109 @@
+//! The paper's method with the sensor and drives a real robot has, through `jservo sim --json`:
+//! the goals of the real-sensor work that are met, and the failures the loop must report
+//! rather than hide. (The goals it misses are stated, with numbers, in docs/results.md.)
+
+use jservo_tests::{run, sim_json, stdout};
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing or not a number in {v}"))
+}
+
+/// The "camera": 100 Hz, 20 ms late, 0.5 mm noise, drives with a 20 ms lag.
+const CAMERA: [&str; 8] = [
+    "--sensor-rate",
+    "100",
+    "--sensor-latency-ms",
+    "20",
+    "--noise-m",
+    "5e-4",
+    "--actuator-tau-ms",
+    "20",
+];
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// `key` of `args` over seeds 1..=5.
+fn over_seeds(args: &[&str], key: &str) -> Vec<f64> {
+    (1..=5)
+        .map(|seed| {
+            let seed = seed.to_string();
+            let v = sim_json(&[args, &["--seed", &seed]].concat());
+            assert_eq!(v["diverged"], false, "{args:?} seed {seed} diverged");
+            assert_eq!(v["estimator_health"], "ok", "{args:?} seed {seed}: {v}");
+            num(&v, key)
+        })
+        .collect()
+}
+
+#[test]
+fn through_a_camera_the_stkf_regulates_to_a_tenth_of_a_millimetre() {
+    let errors = over_seeds(&CAMERA, "error_m");
+    assert!(median(errors.clone()) <= 1e-4, "final errors {errors:?}");
+    let times = over_seeds(&CAMERA, "time_to_1mm_s");
+    assert!(
+        median(times.clone()) <= 11.0,
+        "within 1 mm after {times:?} s"
+    );
+}
+
+#[test]
+fn through_a_camera_turned_120_degrees_too_where_the_model_fails() {
+    let yawed = [&CAMERA[..], &["--sensor-yaw-deg", "120"]].concat();
+    let errors = over_seeds(&yawed, "error_m");
+    assert!(median(errors.clone()) <= 1e-4, "final errors {errors:?}");
+    let model = sim_json(&[&yawed[..], &["--estimator", "model"]].concat());
+    assert_eq!(
+        model["diverged"], true,
+        "the exact model in the wrong frame: {model}"
+    );
+}
+
+#[test]
+fn the_sensor_noise_is_learned_from_the_innovations() {
+    for sigma in [1e-4, 1e-3] {
+        let s = sigma.to_string();
+        let v = sim_json(&["--noise-m", &s]);
+        let learned = num(&v, "sensor_sigma_m");
+        assert!(
+            (learned / sigma - 1.0).abs() < 0.3,
+            "noise {sigma}: learned {learned}"
+        );
+        assert!(num(&v, "error_m") < 1e-4, "noise {sigma}: {v}");
+    }
+}
+
+#[test]
+fn a_wrong_noise_setting_is_reported_not_hidden() {
+    // Told the sensor is 100 times better than it is, the filter believes the noise and
+    // wanders off; the run says so in the JSON and in words.
+    let args = ["--noise-m", "1e-3", "--sensor-noise-m", "1e-5"];
+    let v = sim_json(&args);
+    assert_eq!(v["estimator_health"], "innovations-high", "{v}");
+    assert!(num(&v, "unhealthy_s") > 1.0);
+    let o = run("jservo", &[&["sim"][..], &args[..]].concat(), "");
+    assert!(stdout(&o).contains("UNHEALTHY"), "{}", stdout(&o));
+}
+
+#[test]
+fn outliers_are_refused_and_counted() {
+    // At 1 kHz a 5 cm outlier is a jump the loop refuses before the filter sees it; at 100 Hz
+    // the jump check allows 20 cm, so the filter's chi-square gate is what stops them.
+    let v = sim_json(&[
+        "--sensor-rate",
+        "100",
+        "--noise-m",
+        "1e-4",
+        "--outlier-prob",
+        "0.05",
+    ]);
+    assert!(num(&v, "estimator_rejections") > 20.0, "{v}");
+    assert!(num(&v, "error_m") < 1e-4, "{v}");
+    let v = sim_json(&["--dropout-prob", "0.2"]);
+    assert!(num(&v, "frames_dropped") > 1000.0, "{v}");
+    assert!(num(&v, "error_m") < 1e-4, "{v}");
+}
