@@ -3,9 +3,10 @@
 
 Usage:  cargo build --release && python3 docs/make-results.py [--jservo PATH] > /tmp/tables.md
 
-Every cell is the median over SEEDS runs that differ only in the seed of a 0.1 µm measurement
-noise (single runs of the hard cases are sensitive to round-off); the spread (min..max) is shown
-where it matters. Python standard library only.
+The paper's idealised robot: drives that follow any rate at once (`--ideal-drives`) and a perfect
+sensor at the loop rate. Every cell is the median over SEEDS runs that differ only in the seed of
+a 0.1 µm measurement noise (single runs of the hard cases are sensitive to round-off); the spread
+(min..max) is shown where it matters. Python standard library only.
 """
 import argparse
 import json
@@ -63,7 +64,7 @@ def main():
                 for est in ESTIMATORS:
                     runs = [
                         sim(a.jservo, scen_args + case_args + [
-                            "--estimator", est, "--rate", str(rate),
+                            "--estimator", est, "--rate", str(rate), "--ideal-drives",
                             "--noise-m", "1e-7", "--seed", str(s)])
                         for s in SEEDS
                     ]
