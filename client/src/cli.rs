@@ -100,7 +100,8 @@ pub enum Command {
     /// Set the proportional gain(s), 1/s.
     #[command(after_help = EXIT_CODES)]
     Gains(GainsArgs),
-    /// Switch the Jacobian estimator (it starts from the current estimate).
+    /// Switch the Jacobian estimator (it starts from the current estimate), or change its
+    /// settings live with --set.
     #[command(after_help = EXIT_CODES)]
     Estimator(EstimatorArgs),
     /// Restart the estimator from the nominal Jacobian at the current pose.
@@ -219,12 +220,24 @@ pub struct GainsArgs {
     pub robot: RobotArgs,
 }
 
+/// A `key=value` filter setting, checked as the daemon checks it.
+fn filter_setting(s: &str) -> Result<String, String> {
+    jservo_core::estimator::FilterChange::parse(s).map(|_| s.to_owned())
+}
+
 /// `jservo estimator`.
 #[derive(Debug, Args)]
 pub struct EstimatorArgs {
-    /// The estimator.
-    #[arg(value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES))]
-    pub kind: EstimatorKind,
+    /// The estimator to switch to (none: keep it).
+    #[arg(value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES),
+          required_unless_present = "set")]
+    pub kind: Option<EstimatorKind>,
+    /// Change a filter setting from the next frame on, for `stkf` and `kf` now and any
+    /// estimator switched to later: `sensor-noise-m=5e-4` (or `=auto`: estimate it),
+    /// `outlier-gate=25.9` (0 = none), `q-motion=0.03`. Repeatable; each change is
+    /// acknowledged on its own, in order.
+    #[arg(long, value_name = "KEY=VALUE", value_parser = filter_setting)]
+    pub set: Vec<String>,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,
@@ -588,7 +601,24 @@ mod tests {
         let Command::Estimator(e) = parse(&["estimator", "broyden"]).unwrap().command else {
             panic!("not estimator")
         };
-        assert_eq!(e.kind, EstimatorKind::Broyden);
+        assert_eq!(e.kind, Some(EstimatorKind::Broyden));
+        let Command::Estimator(e) = parse(&[
+            "estimator",
+            "--set",
+            "outlier-gate=30",
+            "--set",
+            "sensor-noise-m=auto",
+        ])
+        .unwrap()
+        .command
+        else {
+            panic!("not estimator")
+        };
+        assert_eq!(e.kind, None);
+        assert_eq!(e.set, ["outlier-gate=30", "sensor-noise-m=auto"]);
+        assert!(parse(&["estimator"]).is_err(), "a kind or a setting");
+        assert!(parse(&["estimator", "--set", "sensor-noise-m=-1"]).is_err());
+        assert!(parse(&["estimator", "--set", "nonsense=1"]).is_err());
         let Command::Feedforward(f) = parse(&["feedforward", "off"]).unwrap().command else {
             panic!("not feedforward")
         };

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use jservo_core::controller::MAX_KP;
-use jservo_core::estimator::EstimatorKind;
+use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::supervisor::{Change, ControlMsg};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
@@ -114,6 +114,11 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
             let name = req.text().ok_or("the estimator name is not valid UTF-8")?;
             let k: EstimatorKind = name.parse().map_err(|e| format!("{e}"))?;
             (Change::Estimator(k), format!("estimator switched to {k}"))
+        }
+        RequestKind::Filter => {
+            let text = req.text().ok_or("the setting is not valid UTF-8")?;
+            let f = FilterChange::parse(text)?;
+            (Change::Filter(f), format!("filter setting {f}"))
         }
         RequestKind::ResetEstimator => (
             Change::ResetEstimator,

@@ -329,6 +329,34 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
     outln!("plant losses          {}", c.losses);
     outln!("estimator updates     {}", c.updates);
     outln!("estimator resets      {}", c.resets);
+    outln!(
+        "estimator rejections  {} (frames refused as outliers)",
+        st.estimator_rejections
+    );
+    outln!(
+        "frames                {} used, {} dropped, {} unaligned",
+        st.frames_used,
+        st.frames_dropped,
+        st.frames_unaligned
+    );
+    outln!(
+        "sensor noise σ        {:.3e} m (as the estimator works with it)",
+        st.sensor_sigma_m
+    );
+    let health = st.health().unwrap_or(Health::Ok);
+    if health == Health::Ok && st.unhealthy_s == 0.0 {
+        outln!("estimator health      ok");
+    } else {
+        outln!(
+            "estimator health      {}{health} ({:.1} s unhealthy in all)",
+            if health == Health::Ok {
+                ""
+            } else {
+                "UNHEALTHY "
+            },
+            st.unhealthy_s
+        );
+    }
     outln!("final state           {}", st.state_name());
     outln!(
         "goal                  {} for {:.1} s",

@@ -586,3 +586,65 @@ fn up_reads_a_config_file_and_flags_win() {
     );
     assert!(stderr(&o).contains("setup.toml"), "{}", stderr(&o));
 }
+
+/// The filter's settings change live, each acknowledged; a bad one is refused by the client
+/// (usage, exit 2) or, sent raw, by the daemon, and changes nothing.
+#[test]
+fn filter_settings_change_live_and_bad_ones_are_refused() {
+    let up = Up::new("filter", &[]);
+    let o = up.jservo(&[
+        "estimator",
+        "--set",
+        "sensor-noise-m=5e-4",
+        "--set",
+        "outlier-gate=30",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.contains("filter setting sensor-noise-m = 0.0005 m"),
+        "{out}"
+    );
+    assert!(out.contains("filter setting outlier-gate = 30"), "{out}");
+    StatusReader::new(&up.robot).wait("the filter working with σ = 0.5 mm", |st| {
+        st.sensor_sigma_m == 5e-4
+    });
+    for (args, msg) in [
+        (
+            &["estimator", "--set", "sensor-noise-m=0"][..],
+            "must be within",
+        ),
+        (&["estimator", "--set", "q-motion=nan"], "must be within"),
+        (&["estimator", "--set", "gain"], "expected key=value"),
+        (&["estimator", "--set", "beta=2"], "unknown filter setting"),
+    ] {
+        let o = up.jservo(args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(msg), "{args:?}: {}", stderr(&o));
+    }
+    // The daemon checks for itself what a client might not have.
+    let names = Names::new(&up.robot).unwrap();
+    let conn = Connection::new(&names, "raw-filter").unwrap();
+    let client = conn
+        .control_client(&names.control())
+        .unwrap()
+        .expect("daemon");
+    for text in ["q-motion=abc", "sensor-noise-m=1e9", "=", ""] {
+        let mut req = ControlRequest::new(RequestKind::Filter, &[]);
+        req.set_text(text);
+        let pending = client.send_copy(req).unwrap();
+        let until = Instant::now() + Duration::from_secs(30);
+        let resp = loop {
+            if let Some(r) = pending.receive().unwrap() {
+                break *r;
+            }
+            assert!(Instant::now() < until, "no answer");
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        assert!(!resp.accepted(), "`{text}` accepted");
+    }
+    // Back to estimating the noise.
+    let o = up.jservo(&["estimator", "--set", "sensor-noise-m=auto"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(up.status()["state"], "running");
+}

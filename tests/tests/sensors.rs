@@ -107,3 +107,30 @@ fn outliers_are_refused_and_counted() {
     assert!(num(&v, "frames_dropped") > 1000.0, "{v}");
     assert!(num(&v, "error_m") < 1e-4, "{v}");
 }
+
+#[test]
+fn a_camera_that_stamps_on_arrival_is_found_out() {
+    // 30 ms late, and stamped when the frame arrives instead of when it was taken.
+    let late = [
+        "--sensor-rate",
+        "100",
+        "--sensor-latency-ms",
+        "30",
+        "--sensor-stamps-late-ms",
+        "30",
+    ];
+    let v = sim_json(&[&late[..], &["--noise-m", "1e-4"]].concat());
+    let d = num(&v, "stamp_delay_estimate_ms");
+    assert!((d - 30.0).abs() < 3.0, "estimated {d} ms for 30 ms: {v}");
+    // Told the error, the loop corrects it and the estimate is about zero.
+    let v = sim_json(
+        &[
+            &late[..],
+            &["--noise-m", "1e-4", "--stamp-latency-ms", "30"],
+        ]
+        .concat(),
+    );
+    let d = num(&v, "stamp_delay_estimate_ms");
+    assert!(d.abs() < 3.0, "estimated {d} ms after the correction: {v}");
+    assert!(num(&v, "error_m") < 1e-4, "{v}");
+}

@@ -66,7 +66,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          joints q̇    {}\n\
          estimator   {}   λ {:.3e}   tr P {:.3e}   ‖ν‖ {:.3e}   resets {}\n\
          health      {}   NIS mean {:.2} (3 = consistent)   σ {:.2e} m   unhealthy {:.1} s\n\
-         frames      used {}   dropped {}   unaligned {}   refused as outliers {}\n\
+         frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}]   feed-forward {}\n\
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}",
         st.state_name(),
@@ -92,6 +92,10 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.frames_dropped,
         st.frames_unaligned,
         st.estimator_rejections,
+        match st.stamp_delay_estimate() {
+            Some(d) => format!("{d:+.1} ms late (estimated)"),
+            None => "- (estimated once the robot moves)".to_owned(),
+        },
         st.kp[0],
         st.kp[1],
         st.kp[2],
@@ -232,9 +236,16 @@ pub fn gains(args: &GainsArgs) -> Result<u8> {
 /// `jservo estimator`.
 pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    let mut req = ControlRequest::new(RequestKind::Estimator, &[]);
-    req.set_text(args.kind.as_str());
-    link.change(req)?;
+    if let Some(kind) = args.kind {
+        let mut req = ControlRequest::new(RequestKind::Estimator, &[]);
+        req.set_text(kind.as_str());
+        link.change(req)?;
+    }
+    for setting in &args.set {
+        let mut req = ControlRequest::new(RequestKind::Filter, &[]);
+        req.set_text(setting);
+        link.change(req)?;
+    }
     Ok(exit::OK)
 }
 

@@ -244,6 +244,8 @@ pub struct Summary {
     pub unhealthy_s: f64,
     /// The sensor noise the estimator ended up working with, m.
     pub sensor_sigma_m: f64,
+    /// How much earlier than stamped the frames seemed captured, ms (see [`crate::latency`]).
+    pub stamp_delay_estimate_ms: Option<f64>,
     /// Joint-steps stopped at a position limit.
     pub joint_clamps: u64,
     /// Joint-steps whose command exceeded a speed or acceleration limit of the drives.
@@ -422,6 +424,7 @@ pub fn run<E>(
         estimator_health: sup.status().health,
         unhealthy_s: sup.status().unhealthy_s,
         sensor_sigma_m: diag.sigma,
+        stamp_delay_estimate_ms: sup.status().stamp_delay_estimate_ms,
         joint_clamps: plant.clamps(),
         joint_limited: plant.limited(),
         max_joint_rate: acc.max_rate,

@@ -12,8 +12,9 @@
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::controller::{control_limited, Control, ControllerConfig};
-use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, Outcome, Sample};
+use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, FilterChange, Outcome, Sample};
 use crate::history::History;
+use crate::latency::LatencyEstimator;
 
 /// A tip frame as the loop receives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,6 +79,7 @@ pub struct Servo<const N: usize> {
     anchor: Option<(Vector3<f64>, SVector<f64, N>)>,
     stamp_latency_s: f64,
     frames: FrameCounts,
+    latency: Box<LatencyEstimator<N>>,
     /// Resets of estimators this servo has replaced, plus requested restarts.
     retired_resets: u64,
 }
@@ -101,6 +103,7 @@ impl<const N: usize> Servo<N> {
             anchor: None,
             stamp_latency_s,
             frames: FrameCounts::default(),
+            latency: Box::new(LatencyEstimator::new(j0)),
             retired_resets: 0,
         }
     }
@@ -113,6 +116,17 @@ impl<const N: usize> Servo<N> {
     /// Estimator resets over the servo's life (runaways, requested restarts), across switches.
     pub fn resets(&self) -> u64 {
         self.retired_resets + self.estimator.diagnostics().resets
+    }
+
+    /// How much earlier than stamped (after `--stamp-latency-ms`) the frames seem to have been
+    /// captured, s; None until enough frames with motion were seen. See [`crate::latency`].
+    pub fn stamp_delay_estimate_s(&self) -> Option<f64> {
+        self.latency.estimate_s()
+    }
+
+    /// The stamp-delay estimator (its scores, for diagnostics).
+    pub fn latency(&self) -> &LatencyEstimator<N> {
+        &self.latency
     }
 
     /// What the frames did so far.
@@ -128,6 +142,16 @@ impl<const N: usize> Servo<N> {
     /// Replaces the controller settings (validated by the caller).
     pub fn set_controller(&mut self, controller: ControllerConfig<N>) {
         self.controller = controller;
+    }
+
+    /// Changes one filter setting from the next frame on, for the estimator running now (if it
+    /// is `stkf` or `kf`) and for any switched to later. Does not allocate.
+    pub fn set_filter(&mut self, change: FilterChange) {
+        self.setup.anchored = change.apply(&self.setup.anchored);
+        if let Estimator::Anchored(a) = &mut self.estimator {
+            let cfg = change.apply(a.config());
+            a.set_config(cfg);
+        }
     }
 
     /// Switches estimator; the new one starts from the current estimate. Does not allocate.
@@ -150,6 +174,7 @@ impl<const N: usize> Servo<N> {
     pub fn start_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
         let kind = self.estimator.kind();
         self.estimator = Estimator::new(kind, &self.setup, j0);
+        self.latency.restart(j0);
         self.forget_motion();
     }
 
@@ -157,6 +182,7 @@ impl<const N: usize> Servo<N> {
     /// the readings (or with another plant's): the command holds until the next frame.
     pub fn forget_motion(&mut self) {
         self.history.clear();
+        self.latency.forget();
         self.estimator.forget();
         self.anchor = None;
         self.last_frame = 0;
@@ -172,6 +198,7 @@ impl<const N: usize> Servo<N> {
             }
             self.last_frame = f.seq;
             let t = f.time - self.stamp_latency_s;
+            self.latency.observe(t, &f.tip, &self.history);
             match self.history.at_time(t) {
                 Some(q) => {
                     outcome = self.estimator.update(&Sample {

@@ -17,7 +17,7 @@ use std::sync::Arc;
 use jservo_model::Kinematics;
 use nalgebra::{SVector, Vector3};
 
-use crate::estimator::{EstimatorKind, Outcome};
+use crate::estimator::{EstimatorKind, FilterChange, Outcome};
 use crate::excitation::Excitation;
 use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
@@ -150,6 +150,8 @@ pub enum Change {
     ResetEstimator,
     /// Feed-forward on or off.
     Feedforward(bool),
+    /// One filter setting.
+    Filter(FilterChange),
 }
 
 /// A change with the id its acknowledgement carries.
@@ -323,6 +325,9 @@ pub struct LoopStatus<const N: usize> {
     pub frames_dropped: u64,
     /// Frames older than the joint history (not paired).
     pub frames_unaligned: u64,
+    /// How much earlier than stamped the frames seem to have been captured, ms (None until
+    /// enough frames with motion were seen; see [`crate::latency`]).
+    pub stamp_delay_estimate_ms: Option<f64>,
     /// Last measured joint positions.
     pub q: [f64; N],
     /// Joint rates the plant last reports having executed.
@@ -465,6 +470,7 @@ impl<const N: usize> Supervisor<N> {
                 ctl.feedforward = on;
                 self.servo.set_controller(ctl);
             }
+            Change::Filter(f) => self.servo.set_filter(f),
             Change::Estimator(kind) => {
                 self.servo.switch_estimator(kind);
                 self.health.reset();
@@ -790,6 +796,7 @@ impl<const N: usize> Supervisor<N> {
             frames_used: frames.used,
             frames_dropped: frames.dropped,
             frames_unaligned: frames.unaligned,
+            stamp_delay_estimate_ms: self.servo.stamp_delay_estimate_s().map(|s| s * 1e3),
         }
     }
 }

@@ -414,6 +414,12 @@ pub struct PlantArgs {
     #[arg(long, default_value_t = PlantOptions::default().sensor_jitter_s * 1e3,
           value_name = "MS", value_parser = parse::non_negative)]
     pub sensor_jitter_ms: f64,
+    /// Each frame is stamped this much later than it was captured (a sensor that stamps on
+    /// arrival: its latency). The daemon corrects a known error with --stamp-latency-ms and
+    /// estimates an unknown one (`stamp_delay_estimate_ms` in the status).
+    #[arg(long, default_value_t = PlantOptions::default().stamp_late_s * 1e3,
+          value_name = "MS", value_parser = parse::non_negative)]
+    pub sensor_stamps_late_ms: f64,
     /// Probability that a frame is off by 5 cm or more.
     #[arg(long, default_value_t = PlantOptions::default().outlier_prob, value_name = "P",
           value_parser = parse::non_negative)]
@@ -452,6 +458,7 @@ impl PlantArgs {
             sensor_rate_hz: self.sensor_rate,
             sensor_latency_s: self.sensor_latency_ms * 1e-3,
             sensor_jitter_s: self.sensor_jitter_ms * 1e-3,
+            stamp_late_s: self.sensor_stamps_late_ms * 1e-3,
             outlier_prob: self.outlier_prob,
             dropout_prob: self.dropout_prob,
             actuator_tau_s: self.actuator_tau_ms * 1e-3,
@@ -472,6 +479,11 @@ impl PlantArgs {
         push(&mut out, "sensor-rate", num(self.sensor_rate));
         push(&mut out, "sensor-latency-ms", num(self.sensor_latency_ms));
         push(&mut out, "sensor-jitter-ms", num(self.sensor_jitter_ms));
+        push(
+            &mut out,
+            "sensor-stamps-late-ms",
+            num(self.sensor_stamps_late_ms),
+        );
         push(&mut out, "outlier-prob", num(self.outlier_prob));
         push(&mut out, "dropout-prob", num(self.dropout_prob));
         push(&mut out, "actuator-tau-ms", num(self.actuator_tau_ms));

@@ -38,6 +38,8 @@ jservo_core::named_enum! {
         /// Timing percentiles now; `values[0]` = 1 resets them afterwards; a non-empty `text` is
         /// a directory to write `.hgrm` files into.
         Stats = 10 => "stats",
+        /// One filter setting, `text` = `key=value` (see `FilterChange::parse`).
+        Filter = 11 => "filter",
     }
 }
 
@@ -259,6 +261,9 @@ pub struct Status {
     pub frames_dropped: u64,
     /// Frames too old to pair with the joint history.
     pub frames_unaligned: u64,
+    /// How much earlier than stamped the frames seem to have been captured, ms; NaN before
+    /// the estimate exists.
+    pub stamp_delay_estimate_ms: f64,
 }
 
 impl Status {
@@ -300,6 +305,7 @@ impl Status {
         frames_used: 0,
         frames_dropped: 0,
         frames_unaligned: 0,
+        stamp_delay_estimate_ms: f64::NAN,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -342,7 +348,15 @@ impl Status {
             frames_used: st.frames_used,
             frames_dropped: st.frames_dropped,
             frames_unaligned: st.frames_unaligned,
+            stamp_delay_estimate_ms: st.stamp_delay_estimate_ms.unwrap_or(f64::NAN),
         }
+    }
+
+    /// The stamp-delay estimate, ms, once it exists.
+    pub fn stamp_delay_estimate(&self) -> Option<f64> {
+        self.stamp_delay_estimate_ms
+            .is_finite()
+            .then_some(self.stamp_delay_estimate_ms)
     }
 
     /// The estimate's health (an unknown code is an error).

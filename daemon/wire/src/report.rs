@@ -59,6 +59,7 @@ pub fn status(st: &Status) -> Value {
         "frames_used": st.frames_used,
         "frames_dropped": st.frames_dropped,
         "frames_unaligned": st.frames_unaligned,
+        "stamp_delay_estimate_ms": st.stamp_delay_estimate(),
         "rate_hz": st.rate_hz,
         "uptime_s": st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9,
     })

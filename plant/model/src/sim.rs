@@ -52,6 +52,9 @@ pub struct PlantOptions {
     /// On top of the latency, each delivery is late by up to this much (uniform), seconds;
     /// frames still arrive in order.
     pub sensor_jitter_s: f64,
+    /// Each frame's time stamp is this much later than its capture, seconds (a sensor that
+    /// stamps on arrival: the latency; 0: stamps are right).
+    pub stamp_late_s: f64,
     /// Probability that a frame is off by [`OUTLIER_M`] or more.
     pub outlier_prob: f64,
     /// Probability that a frame is lost.
@@ -79,6 +82,7 @@ impl Default for PlantOptions {
             sensor_rate_hz: 0.0,
             sensor_latency_s: 0.0,
             sensor_jitter_s: 0.0,
+            stamp_late_s: 0.0,
             outlier_prob: 0.0,
             dropout_prob: 0.0,
             actuator_tau_s: 0.0,
@@ -192,6 +196,9 @@ impl PlantOptions {
         }
         if !in_range(self.sensor_jitter_s, 0.0, MAX_JITTER_S) {
             return Err(PlantOptionError::Jitter(self.sensor_jitter_s));
+        }
+        if !in_range(self.stamp_late_s, 0.0, MAX_LATENCY_S) {
+            return Err(PlantOptionError::Latency(self.stamp_late_s));
         }
         for (what, p) in [
             ("outlier", self.outlier_prob),
@@ -523,7 +530,7 @@ impl<const N: usize> SimPlant<N> {
         self.flight[slot] = InFlight {
             frame: Frame {
                 tip,
-                time: self.time,
+                time: self.time + self.options.stamp_late_s,
                 seq: self.frame_seq,
             },
             available,

@@ -266,6 +266,21 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.r.sqrt()
     }
 
+    /// The settings in force.
+    pub fn config(&self) -> &AnchoredConfig {
+        &self.cfg
+    }
+
+    /// New settings from the next sample on, the state kept. A changed `sigma` or
+    /// `adapt_sigma` restarts the noise estimate from the new `sigma`.
+    pub fn set_config(&mut self, cfg: AnchoredConfig) {
+        if cfg.sigma != self.cfg.sigma || cfg.adapt_sigma != self.cfg.adapt_sigma {
+            self.r = cfg.sigma.max(1e-9).powi(2);
+            self.sigma_samples = 0;
+        }
+        self.cfg = cfg;
+    }
+
     fn g_at(&self, a: usize, b: usize) -> Block<N> {
         if a <= b {
             self.g[a][b]

@@ -237,6 +237,79 @@ pub struct EstimatorSetup<const N: usize> {
     pub ts: f64,
 }
 
+/// A live change of one filter setting (`jservo estimator --set key=value`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FilterChange {
+    /// The sensor's noise, m (None: estimate it online).
+    SensorNoise(Option<f64>),
+    /// The chi-square gate (0: none).
+    OutlierGate(f64),
+    /// Jacobian process noise per unit of joint motion.
+    QMotion(f64),
+}
+
+/// The keys `FilterChange::parse` knows, for messages and `--help`.
+pub const FILTER_KEYS: &str = "sensor-noise-m (metres or auto), outlier-gate (chi-square, 0 = \
+                               none), q-motion ((m/rad)^2 per rad)";
+
+impl FilterChange {
+    /// `key=value`, checked: a value the filter cannot use is an error naming the key.
+    pub fn parse(text: &str) -> Result<FilterChange, String> {
+        let (key, value) = text
+            .split_once('=')
+            .ok_or_else(|| format!("expected key=value, got `{text}`; keys: {FILTER_KEYS}"))?;
+        let (key, value) = (key.trim(), value.trim());
+        let number = |lo: f64, hi: f64| -> Result<f64, String> {
+            let v: f64 = value
+                .parse()
+                .map_err(|_| format!("{key}: `{value}` is not a number"))?;
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(v)
+            } else {
+                Err(format!("{key} must be within {lo}..={hi}, got {value}"))
+            }
+        };
+        match key {
+            "sensor-noise-m" if value == "auto" => Ok(FilterChange::SensorNoise(None)),
+            "sensor-noise-m" => {
+                let (lo, hi) = anchored::SIGMA_RANGE;
+                number(lo, hi).map(|v| FilterChange::SensorNoise(Some(v)))
+            }
+            "outlier-gate" => number(0.0, 1e9).map(FilterChange::OutlierGate),
+            "q-motion" => number(0.0, 100.0).map(FilterChange::QMotion),
+            _ => Err(format!(
+                "unknown filter setting `{key}`; keys: {FILTER_KEYS}"
+            )),
+        }
+    }
+
+    /// The settings after the change.
+    pub fn apply(self, cfg: &AnchoredConfig) -> AnchoredConfig {
+        let mut c = *cfg;
+        match self {
+            FilterChange::SensorNoise(Some(s)) => {
+                c.sigma = s;
+                c.adapt_sigma = false;
+            }
+            FilterChange::SensorNoise(None) => c.adapt_sigma = true,
+            FilterChange::OutlierGate(g) => c.gate = g,
+            FilterChange::QMotion(q) => c.q_motion = q,
+        }
+        c
+    }
+}
+
+impl std::fmt::Display for FilterChange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FilterChange::SensorNoise(Some(s)) => write!(f, "sensor-noise-m = {s} m"),
+            FilterChange::SensorNoise(None) => write!(f, "sensor-noise-m = auto (estimated)"),
+            FilterChange::OutlierGate(g) => write!(f, "outlier-gate = {g}"),
+            FilterChange::QMotion(q) => write!(f, "q-motion = {q}"),
+        }
+    }
+}
+
 impl<const N: usize> Estimator<N> {
     /// Builds estimator `kind` starting from Jacobian `j0`.
     pub fn new(kind: EstimatorKind, setup: &EstimatorSetup<N>, j0: SMatrix<f64, 3, N>) -> Self {

@@ -57,6 +57,7 @@ const EVERY_FLAG: &[&str] = &[
     "--sensor-rate=100",
     "--sensor-latency-ms=20",
     "--sensor-jitter-ms=2",
+    "--sensor-stamps-late-ms=3",
     "--outlier-prob=0.01",
     "--dropout-prob=0.02",
     "--actuator-tau-ms=20",
