@@ -204,9 +204,45 @@ pub struct TrackArgs {
     /// Seconds per loop.
     #[arg(long, default_value_t = 5.0, value_parser = seconds)]
     pub period: f64,
+    /// Proportional gain on the path, 1/s: one value or KX,KY,KZ, or `keep` the current gains.
+    /// The P law alone lags a moving target by ~v/Kp [default: the paper's tracking gain, 1.75].
+    #[arg(long, value_name = "K|KX,KY,KZ|keep", value_parser = gains_or_keep)]
+    pub kp: Option<KpArg>,
+    /// Feed the path's velocity forward (without it the tip trails the path: ~0.3 m on the
+    /// paper's), or `keep` the current setting.
+    #[arg(long, value_name = "on|off|keep", default_value = "on")]
+    pub feedforward: OnOffKeep,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,
+}
+
+/// On, off, or as it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OnOffKeep {
+    /// On.
+    On,
+    /// Off.
+    Off,
+    /// Unchanged.
+    Keep,
+}
+
+/// Gains to set, or keep the current ones.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum KpArg {
+    /// These gains, 1/s.
+    Gains([f64; 3]),
+    /// The current gains.
+    Keep,
+}
+
+fn gains_or_keep(s: &str) -> Result<KpArg, String> {
+    if s == "keep" {
+        Ok(KpArg::Keep)
+    } else {
+        jservo_flags::parse::gains(s).map(KpArg::Gains)
+    }
 }
 
 /// `jservo gains`.

@@ -53,6 +53,59 @@ fn finite(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite())
 }
 
+/// A path request's change: the path alone, or with the gains `kp` (all zero: keep) and the
+/// feed-forward of `req.text` (`feedforward=on|off`; empty: keep), all taking effect together.
+fn with_settings(
+    req: &ControlRequest,
+    kp: &[f64],
+    path: Trajectory,
+    what: String,
+) -> Result<(Change, String), String> {
+    let text = req.text().ok_or("the settings are not valid UTF-8")?;
+    let ff = match text {
+        "" => None,
+        "feedforward=on" => Some(true),
+        "feedforward=off" => Some(false),
+        other => return Err(format!("expected feedforward=on|off, got `{other}`")),
+    };
+    let keep = kp.iter().all(|k| *k == 0.0);
+    if keep && ff.is_none() {
+        return Ok((
+            Change::Track(path),
+            format!("{what}; gains and feed-forward unchanged"),
+        ));
+    }
+    let gains = Vector3::from_column_slice(kp);
+    if !keep
+        && !gains
+            .iter()
+            .all(|k| k.is_finite() && *k > 0.0 && *k <= MAX_KP)
+    {
+        return Err(format!(
+            "gains must be finite, > 0 and <= {MAX_KP} 1/s, got {}",
+            fmt3(&gains)
+        ));
+    }
+    let kp_text = if keep {
+        "kp unchanged".to_owned()
+    } else {
+        format!("kp {}", fmt3(&gains))
+    };
+    let ff_text = match ff {
+        Some(true) => "feed-forward on",
+        Some(false) => "feed-forward off",
+        None => "feed-forward unchanged",
+    };
+    Ok((
+        Change::TrackWith {
+            path,
+            kp: (!keep).then_some(gains),
+            feedforward: ff,
+        },
+        format!("{what}, with {kp_text} and {ff_text}"),
+    ))
+}
+
 /// The request as a loop change, or why it is refused. `None` means: answered without the loop.
 fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, String)>, String> {
     let v = &req.values;
@@ -64,10 +117,12 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
             ws.check(&p).map_err(|e| e.to_string())?;
             (Change::Goto(p), format!("target set to {}", fmt3(&p)))
         }
-        RequestKind::TrackPaper => (
-            Change::Track(Trajectory::PAPER),
+        RequestKind::TrackPaper => with_settings(
+            req,
+            &v[0..3],
+            Trajectory::PAPER,
             "tracking the paper's path (eq. 26, 10 s per two loops)".to_owned(),
-        ),
+        )?,
         RequestKind::TrackCircle => {
             if !finite(&v[..5]) {
                 return Err("circle parameters must be finite numbers".into());
@@ -87,17 +142,19 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
                 ws.check(&(c + corner))
                     .map_err(|e| format!("the circle leaves the workspace: {e}"))?;
             }
-            (
-                Change::Track(Trajectory::Circle {
+            with_settings(
+                req,
+                &v[5..8],
+                Trajectory::Circle {
                     center: c,
                     radius: r,
                     period,
-                }),
+                },
                 format!(
                     "tracking a circle around {} of radius {r} m, {period} s per loop",
                     fmt3(&c)
                 ),
-            )
+            )?
         }
         RequestKind::Hold => (Change::Hold, "holding the current tip position".to_owned()),
         RequestKind::Gains => {

@@ -149,6 +149,10 @@ fn gains_estimator_feedforward_and_track_switch_live() {
                 "0.2",
                 "--period",
                 "4",
+                "--kp",
+                "keep",
+                "--feedforward",
+                "keep",
             ],
             "circle",
         ),
@@ -166,6 +170,23 @@ fn gains_estimator_feedforward_and_track_switch_live() {
     assert_eq!(st["goal"], "circle");
     assert!(f(&st, "estimator_resets") >= 1.0);
     assert!(f(&st, "steps") > before, "the loop kept running");
+    // `track` without flags runs the path as the paper does: its gain, with feed-forward, and
+    // says so; the settings change in the same step as the goal.
+    let o = up.jservo(&["feedforward", "off"]);
+    assert_eq!(code(&o), 0);
+    let o = up.jservo(&["track", "paper"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("with kp [1.75, 1.75, 1.75] and feed-forward on"),
+        "{}",
+        stdout(&o)
+    );
+    let st = up.status();
+    assert_eq!(st["kp"], serde_json::json!([1.75, 1.75, 1.75]));
+    assert_eq!(st["feedforward"], true);
+    assert_eq!(st["goal"], "paper");
+    let o = up.jservo(&["track", "paper", "--kp", "0"]);
+    assert_eq!(code(&o), 2, "a gain of 0 is a usage error: {}", stderr(&o));
     let o = up.jservo(&["hold"]);
     assert_eq!(code(&o), 0);
     assert_eq!(up.status()["goal"], "point");

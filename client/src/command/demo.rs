@@ -116,12 +116,10 @@ pub fn run(args: &DemoArgs) -> Result<u8> {
         )?;
         let reg = phase(&link, args.regulation_s, &interrupted)?;
         outln!("\n== tracking: the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)");
-        send(
-            &link,
-            ControlRequest::new(RequestKind::Gains, &[defaults::KP_TRACKING; 3]),
-        )?;
-        send(&link, ControlRequest::new(RequestKind::Feedforward, &[1.0]))?;
-        send(&link, ControlRequest::new(RequestKind::TrackPaper, &[]))?;
+        // The path, its gain and the feed-forward in one change, applied in one step.
+        let mut track = ControlRequest::new(RequestKind::TrackPaper, &[defaults::KP_TRACKING; 3]);
+        track.set_text("feedforward=on");
+        send(&link, track)?;
         let track = phase(&link, args.tracking_s, &interrupted)?;
         Ok((reg, track))
     })();

@@ -6,6 +6,7 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
+use jservo_core::defaults;
 use jservo_core::health::Health;
 use jservo_core::supervisor::GoalKind;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
@@ -13,8 +14,8 @@ use jservo_wire::{monotonic_ns, out, outln, report};
 use serde_json::json;
 
 use crate::cli::{
-    exit, EstimatorArgs, FeedforwardArgs, GainsArgs, GotoArgs, OnOff, StatsArgs, StatusArgs,
-    TrackArgs, TrackName,
+    exit, EstimatorArgs, FeedforwardArgs, GainsArgs, GotoArgs, KpArg, OnOff, OnOffKeep, StatsArgs,
+    StatusArgs, TrackArgs, TrackName,
 };
 use crate::command::link::Link;
 use crate::command::{Exit, UsageError};
@@ -205,16 +206,37 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
 /// `jservo track`.
 pub fn track(args: &TrackArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    let req = match args.name {
-        TrackName::Paper => ControlRequest::new(RequestKind::TrackPaper, &[]),
+    // All zero: keep the current gains.
+    let kp = match args.kp {
+        None => [defaults::KP_TRACKING; 3],
+        Some(KpArg::Gains(k)) => k,
+        Some(KpArg::Keep) => [0.0; 3],
+    };
+    let mut req = match args.name {
+        TrackName::Paper => ControlRequest::new(RequestKind::TrackPaper, &kp),
         TrackName::Circle => {
             let c = args.center;
             ControlRequest::new(
                 RequestKind::TrackCircle,
-                &[c[0], c[1], c[2], args.radius, args.period],
+                &[
+                    c[0],
+                    c[1],
+                    c[2],
+                    args.radius,
+                    args.period,
+                    kp[0],
+                    kp[1],
+                    kp[2],
+                ],
             )
         }
     };
+    let ff = match args.feedforward {
+        OnOffKeep::On => "feedforward=on",
+        OnOffKeep::Off => "feedforward=off",
+        OnOffKeep::Keep => "",
+    };
+    req.set_text(ff);
     link.change(req)?;
     Ok(exit::OK)
 }

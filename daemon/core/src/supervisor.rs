@@ -140,6 +140,16 @@ pub enum Change {
     Goto(Vector3<f64>),
     /// Follow a path from now.
     Track(Trajectory),
+    /// Follow a path from now with these gains and feed-forward (None: unchanged), all in the
+    /// same step.
+    TrackWith {
+        /// The path.
+        path: Trajectory,
+        /// Proportional gains, 1/s.
+        kp: Option<Vector3<f64>>,
+        /// Feed-forward of the path's velocity.
+        feedforward: Option<bool>,
+    },
     /// Stay where the tip is.
     Hold,
     /// New proportional gains.
@@ -455,6 +465,16 @@ impl<const N: usize> Supervisor<N> {
         match change {
             Change::Goto(p) => self.goal = Goal::Point(p),
             Change::Track(tr) => self.goal = Goal::Track(tr),
+            Change::TrackWith {
+                path,
+                kp,
+                feedforward,
+            } => {
+                self.goal = Goal::Track(path);
+                ctl.kp = kp.unwrap_or(ctl.kp);
+                ctl.feedforward = feedforward.unwrap_or(ctl.feedforward);
+                self.servo.set_controller(ctl);
+            }
             Change::Hold => {
                 self.goal = if self.state == LoopState::WaitingForPlant {
                     Goal::HoldStart
@@ -481,7 +501,10 @@ impl<const N: usize> Supervisor<N> {
                 self.health.reset();
             }
         }
-        if matches!(change, Change::Goto(_) | Change::Track(_) | Change::Hold) {
+        if matches!(
+            change,
+            Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold
+        ) {
             // An operator's goal starts now, ending any start-up excitation.
             self.excitation = Excitation::none();
             self.goal_start_ns = self.now_ns;

@@ -21,9 +21,11 @@ jservo_core::named_enum! {
         Ping = 1 => "ping",
         /// New setpoint `values[0..3]`.
         Goto = 2 => "goto",
-        /// The paper's tracking path.
+        /// The paper's tracking path; gains `values[0..3]` (all 0: keep the current ones) and
+        /// `text` `feedforward=on|off` (empty: keep).
         TrackPaper = 3 => "track-paper",
-        /// A circle: centre `values[0..3]`, radius `values[3]`, period `values[4]`.
+        /// A circle: centre `values[0..3]`, radius `values[3]`, period `values[4]`; gains
+        /// `values[5..8]` and `text` as for [`RequestKind::TrackPaper`].
         TrackCircle = 4 => "track-circle",
         /// Stop where the tip is.
         Hold = 5 => "hold",
