@@ -24,6 +24,8 @@ pub mod exit {
     pub const DIVERGED: u8 = 4;
     /// `goto --wait`: the tip did not get within tolerance before the timeout.
     pub const TIMEOUT: u8 = 5;
+    /// `goto --wait`: another command replaced the goal before the tip arrived.
+    pub const OVERTAKEN: u8 = 6;
     /// Interrupted (Ctrl-C); what the command started was stopped.
     pub const INTERRUPTED: u8 = 130;
 }
@@ -31,8 +33,8 @@ pub mod exit {
 const EXIT_CODES: &str = "Exit codes: 0 ok (also when stdout is closed early, e.g. by `head`), \
 1 failed or rejected by the daemon (the reason is printed; nothing changed), 2 usage error (bad \
 flag, value or config file), 3 no daemon running for the robot, 4 simulation diverged (stopped \
-safely, results still printed), 5 `goto --wait` timed out, 130 interrupted (`demo` stops what it \
-started).";
+safely, results still printed), 5 `goto --wait` timed out, 6 `goto --wait` overtaken by another \
+goal, 130 interrupted (`demo` stops what it started).";
 
 /// jservo: task-space control of a robot whose Jacobian is learned online.
 ///

@@ -318,7 +318,13 @@ fn run(args: JservodArgs) -> Result<()> {
 fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) -> Result<()> {
     let st = Status::from_loop(&report.status, monotonic_ns());
     let c = &report.status.counters;
-    outln!("jservod: stopped after {uptime:.1} s; the last command was a hold");
+    outln!(
+        "jservod: stopped after {uptime:.1} s, {} with goal {} ({:.1} s old); the robot was \
+         sent a final zero-rate hold",
+        st.state_name(),
+        st.goal().map_or("?", |g| g.as_str()),
+        st.goal_age_s
+    );
     outln!();
     jservo_wire::out!("{}", stats::table(&report.timing));
     outln!();

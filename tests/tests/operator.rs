@@ -669,3 +669,45 @@ fn filter_settings_change_live_and_bad_ones_are_refused() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert_eq!(up.status()["state"], "running");
 }
+
+/// A `goto --wait` whose goal another command replaces returns at once with exit 6, naming the
+/// new goal and the step, instead of waiting out its timeout.
+#[test]
+fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
+    let up = Up::new("overtaken", &[]);
+    let started = Instant::now();
+    let waiting = std::process::Command::new(jservo_tests::bin("jservo"))
+        .args([
+            "goto",
+            "1",
+            "0.75",
+            "0.25",
+            "--wait",
+            "--timeout",
+            "120",
+            "--robot",
+            &up.robot,
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once the waiting goto's goal is in force (the status shows its target), replace it.
+    StatusReader::new(&up.robot).wait("the waiting goto's target in force", |st| {
+        st.target == [1.0, 0.75, 0.25]
+    });
+    let o = up.jservo(&["hold"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let out = waiting.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(6), "{err}");
+    assert!(
+        err.contains("overtaken") && err.contains("at step"),
+        "{err}"
+    );
+    assert!(err.contains("point"), "names the new goal: {err}");
+    assert!(
+        started.elapsed() < Duration::from_secs(60),
+        "did not wait out its timeout"
+    );
+}

@@ -40,7 +40,9 @@ fn regulation_over_shared_memory_reaches_the_target() {
     assert!(err < 1e-3, "final error {err} m\n{}", d.stdout());
     assert_eq!(d.summary_value("estimator resets"), 0.0);
     assert!(d.summary_value("estimator updates") > 1000.0);
-    assert!(d.stdout().contains("the last command was a hold"));
+    // The summary names the goal that was active, and the final hold.
+    assert!(d.stdout().contains("with goal point"), "{}", d.stdout());
+    assert!(d.stdout().contains("sent a final zero-rate hold"));
     // The plant's watchdog notices that the daemon stopped commanding.
     p.expect("watchdog: no command");
     assert_eq!(p.stop(), 0, "{}", p.stderr());

@@ -168,7 +168,7 @@ pub fn watch(robot: &str) -> Result<u8> {
 pub fn goto(args: &GotoArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     let target = [args.x, args.y, args.z];
-    link.change(ControlRequest::new(RequestKind::Goto, &target))?;
+    let ack = link.change(ControlRequest::new(RequestKind::Goto, &target))?;
     if !args.wait {
         return Ok(exit::OK);
     }
@@ -176,6 +176,24 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
     let sent = monotonic_ns();
     loop {
         let st = link.status()?;
+        if st.goal_step > ack.step {
+            return Err(Exit::new(
+                exit::OVERTAKEN,
+                format!(
+                    "overtaken: another command set a new goal ({} {}) at step {}, before the \
+                     tip was within {} m of [{}, {}, {}] (error then {:.3e} m)",
+                    goal_name(&st),
+                    v3(&st.target).trim(),
+                    st.goal_step,
+                    args.tolerance,
+                    target[0],
+                    target[1],
+                    target[2],
+                    st.error_m
+                ),
+            )
+            .into());
+        }
         let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
         if ours && st.error_m <= args.tolerance {
             outln!(

@@ -316,6 +316,9 @@ pub struct LoopStatus<const N: usize> {
     pub settle_s: f64,
     /// Seconds since the goal was set (negative while the start-up excitation runs).
     pub goal_age_s: f64,
+    /// The step the current goal was set at (0: the start-up goal): a client that set a goal
+    /// sees from it whether another has replaced it.
+    pub goal_step: u64,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
     /// Whether the estimate can be trusted.
@@ -380,6 +383,8 @@ pub struct Supervisor<const N: usize> {
     goal_start_ns: u64,
     excitation: Excitation<N>,
     excite_start_ns: u64,
+    /// The step the current goal was set at (0: the start-up goal).
+    goal_step: u64,
     health: HealthMonitor,
     stats: GoalStats,
     plant_watchdog: bool,
@@ -422,6 +427,7 @@ impl<const N: usize> Supervisor<N> {
             goal_start_ns: start_ns,
             excitation: Excitation::none(),
             excite_start_ns: start_ns,
+            goal_step: 0,
             health: HealthMonitor::default(),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
@@ -577,6 +583,12 @@ impl<const N: usize> Supervisor<N> {
 
         // 0. Operators' changes, in the order they came.
         for msg in changes {
+            if matches!(
+                msg.change,
+                Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold
+            ) {
+                self.goal_step = step;
+            }
             self.apply(msg.change);
             events(Event::Applied { id: msg.id, step });
         }
@@ -801,6 +813,7 @@ impl<const N: usize> Supervisor<N> {
             steady_rms_error_m: self.stats.steady_rms(),
             settle_s: self.stats.settle_s(),
             goal_age_s: (i128::from(self.now_ns) - i128::from(self.goal_start_ns)) as f64 * 1e-9,
+            goal_step: self.goal_step,
             exciting: self.now_ns < self.goal_start_ns
                 && self
                     .excitation

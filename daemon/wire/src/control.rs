@@ -221,6 +221,8 @@ pub struct Status {
     pub settle_s: f64,
     /// Seconds since the current goal was set.
     pub goal_age_s: f64,
+    /// The step the current goal was set at (0: the start-up goal).
+    pub goal_step: u64,
     /// Proportional gains.
     pub kp: [f64; 3],
     /// Fading factor λ.
@@ -286,6 +288,7 @@ impl Status {
         steady_rms_error_m: f64::NAN,
         settle_s: 0.0,
         goal_age_s: 0.0,
+        goal_step: 0,
         kp: [0.0; 3],
         lambda: 1.0,
         trace_p: 0.0,
@@ -329,6 +332,7 @@ impl Status {
             steady_rms_error_m: st.steady_rms_error_m.unwrap_or(f64::NAN),
             settle_s: st.settle_s,
             goal_age_s: st.goal_age_s,
+            goal_step: st.goal_step,
             kp: st.kp,
             lambda: st.lambda,
             trace_p: st.trace_p,

@@ -35,6 +35,7 @@ pub fn status(st: &Status) -> Value {
         "settle_s": st.settle_s,
         "goal": st.goal().map_or("?", |g| g.as_str()),
         "goal_age_s": st.goal_age_s,
+        "goal_step": st.goal_step,
         "estimator": st.estimator().map_or("?", |e| e.as_str()),
         "kp": st.kp,
         "feedforward": st.feedforward == 1,
