@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use jservo_core::controller::MAX_KP;
+use jservo_core::controller::{check_gain_for_rate, MAX_KP};
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::supervisor::{Change, ControlMsg};
 use jservo_core::trajectory::Trajectory;
@@ -35,6 +35,8 @@ pub struct Server {
     pub names: Names,
     /// Targets allowed.
     pub workspace: Workspace,
+    /// The loop's rate, Hz (gains are checked against it).
+    pub rate_hz: f64,
     /// Changes to the loop.
     pub controls: rtrb::Producer<ControlMsg>,
     /// The loop's acknowledgements: (request id, step).
@@ -57,6 +59,7 @@ fn finite(values: &[f64]) -> bool {
 /// feed-forward of `req.text` (`feedforward=on|off`; empty: keep), all taking effect together.
 fn with_settings(
     req: &ControlRequest,
+    rate_hz: f64,
     kp: &[f64],
     path: Trajectory,
     what: String,
@@ -86,6 +89,9 @@ fn with_settings(
             fmt3(&gains)
         ));
     }
+    if !keep {
+        check_gain_for_rate(&gains, rate_hz)?;
+    }
     let kp_text = if keep {
         "kp unchanged".to_owned()
     } else {
@@ -107,7 +113,11 @@ fn with_settings(
 }
 
 /// The request as a loop change, or why it is refused. `None` means: answered without the loop.
-fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, String)>, String> {
+fn validate(
+    ws: &Workspace,
+    rate_hz: f64,
+    req: &ControlRequest,
+) -> Result<Option<(Change, String)>, String> {
     let v = &req.values;
     let kind = req.kind().map_err(|e| e.to_string())?;
     let change = match kind {
@@ -119,6 +129,7 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
         }
         RequestKind::TrackPaper => with_settings(
             req,
+            rate_hz,
             &v[0..3],
             Trajectory::PAPER,
             "tracking the paper's path (eq. 26, 10 s per two loops)".to_owned(),
@@ -144,6 +155,7 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
             }
             with_settings(
                 req,
+                rate_hz,
                 &v[5..8],
                 Trajectory::Circle {
                     center: c,
@@ -165,6 +177,7 @@ fn validate(ws: &Workspace, req: &ControlRequest) -> Result<Option<(Change, Stri
                     fmt3(&k)
                 ));
             }
+            check_gain_for_rate(&k, rate_hz)?;
             (Change::Gains(k), format!("kp set to {}", fmt3(&k)))
         }
         RequestKind::Estimator => {
@@ -297,7 +310,7 @@ impl Server {
                         &format!("jservod for robot `{}` is running", self.names.robot()),
                     ),
                     Ok(RequestKind::Stats) => self.stats(&mut timing, &req),
-                    _ => match validate(&self.workspace, &req) {
+                    _ => match validate(&self.workspace, self.rate_hz, &req) {
                         Err(why) => ControlResponse::new(Verdict::Rejected, &why),
                         Ok(None) => ControlResponse::new(Verdict::Rejected, "nothing to do"),
                         Ok(Some((change, what))) => {
@@ -372,22 +385,23 @@ mod tests {
             ),
         ];
         for (req, want) in cases {
-            let err = validate(&ws(), &req).expect_err(want);
+            let err = validate(&ws(), 1000.0, &req).expect_err(want);
             assert!(err.contains(want), "{err} should mention {want}");
         }
         let mut est = ControlRequest::new(RequestKind::Estimator, &[]);
         est.set_text("ekf");
-        assert!(validate(&ws(), &est)
+        assert!(validate(&ws(), 1000.0, &est)
             .unwrap_err()
             .contains("unknown estimator"));
         est.text_len = 100_000;
-        assert!(validate(&ws(), &est).is_err());
+        assert!(validate(&ws(), 1000.0, &est).is_err());
     }
 
     #[test]
     fn good_requests_become_changes() {
         let r = validate(
             &ws(),
+            1000.0,
             &ControlRequest::new(RequestKind::Goto, &[1.0, 0.75, 0.25]),
         )
         .unwrap()
@@ -396,11 +410,11 @@ mod tests {
         let mut est = ControlRequest::new(RequestKind::Estimator, &[]);
         est.set_text("kf");
         assert_eq!(
-            validate(&ws(), &est).unwrap().unwrap().0,
+            validate(&ws(), 1000.0, &est).unwrap().unwrap().0,
             Change::Estimator(EstimatorKind::Kf)
         );
         assert!(
-            validate(&ws(), &ControlRequest::new(RequestKind::Ping, &[]))
+            validate(&ws(), 1000.0, &ControlRequest::new(RequestKind::Ping, &[]))
                 .unwrap()
                 .is_none()
         );

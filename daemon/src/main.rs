@@ -128,6 +128,8 @@ fn run(args: JservodArgs) -> Result<()> {
     let workspace = Workspace::for_youbot(&nominal_model);
     let goal = daemon.goal(&workspace).map_err(|e| anyhow!(e))?;
     let controller = daemon.controller().map_err(|e| anyhow!("{e}"))?;
+    jservo_core::controller::check_gain_for_rate(&controller.kp, f64::from(daemon.rate))
+        .map_err(|e| anyhow!(e))?;
     let kalman = daemon.control.kalman().map_err(|e| anyhow!("{e}"))?;
     let period_ns = daemon.period_ns();
     let nominal: Arc<dyn Kinematics<JOINTS>> = Arc::new(nominal_model);
@@ -217,6 +219,7 @@ fn run(args: JservodArgs) -> Result<()> {
     let server = control::Server {
         names: names.clone(),
         workspace,
+        rate_hz: f64::from(daemon.rate),
         controls: controls_tx,
         acks: acks_rx,
         samples: samples_rx,

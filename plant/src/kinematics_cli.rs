@@ -38,6 +38,24 @@ fn parse_line(line: &str) -> Result<YoubotQ, String> {
     Ok(YoubotQ::from_iterator(req.q))
 }
 
+/// The joints outside the model's limits: the kinematics are still computed (the maths holds
+/// anywhere), but no real robot gets there.
+fn outside_limits(model: &Youbot, q: &YoubotQ) -> Vec<String> {
+    let names = model.joint_names();
+    model
+        .limits()
+        .iter()
+        .enumerate()
+        .filter(|(i, l)| q[*i] < l.lower || q[*i] > l.upper)
+        .map(|(i, l)| {
+            format!(
+                "joint {} = {} is outside its limits [{:.4}, {:.4}]",
+                names[i], q[i], l.lower, l.upper
+            )
+        })
+        .collect()
+}
+
 /// Answers every line of `input` on `output`. Blank lines are skipped. An unreadable or invalid
 /// line gets an error object and the stream goes on; only a failure to write stops it.
 pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::Result<Summary> {
@@ -58,7 +76,13 @@ pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::R
                 let rows: Vec<Vec<f64>> = (0..3)
                     .map(|r| (0..YOUBOT_DOF).map(|c| j[(r, c)]).collect())
                     .collect();
-                serde_json::json!({ "tip": [tip.x, tip.y, tip.z], "jacobian": rows })
+                let mut value =
+                    serde_json::json!({ "tip": [tip.x, tip.y, tip.z], "jacobian": rows });
+                let warnings = outside_limits(model, &q);
+                if !warnings.is_empty() {
+                    value["warnings"] = serde_json::json!(warnings);
+                }
+                value
             }
             Err(reason) => {
                 summary.failed += 1;
@@ -75,6 +99,22 @@ pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_joint_outside_its_limits_is_answered_with_a_warning() {
+        let (v, s) =
+            answer("{\"q\": [0, 0, 0, 99, 0, 0, 0, 0]}\n{\"q\": [0, 0, 0, 0, 0, 0, 0, 0]}\n");
+        assert_eq!(s.ok, 2);
+        let w = v[0]["warnings"].as_array().expect("a warning");
+        assert_eq!(w.len(), 1);
+        let text = w[0].as_str().unwrap();
+        assert!(
+            text.contains("arm_1") && text.contains("99") && text.contains("2.9496"),
+            "{text}"
+        );
+        assert!(v[0]["tip"].is_array(), "still answered");
+        assert!(v[1].get("warnings").is_none(), "home is inside every limit");
+    }
 
     fn answer(input: &str) -> (Vec<serde_json::Value>, Summary) {
         let mut out = Vec::new();

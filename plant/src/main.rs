@@ -39,7 +39,8 @@ enum Command {
     /// Each input line is `{"q": [x, y, phi, q1, q2, q3, q4, q5]}` (metres, radians; arm zero =
     /// candle). Each answer line is `{"tip": [x, y, z], "jacobian": [[8], [8], [8]]}` with rows
     /// x, y, z. An invalid line is answered `{"error": "...", "line": N}` and the rest is still
-    /// processed; blank lines are skipped. Exit code 1 if any line failed.
+    /// processed; blank lines are skipped. Exit code 1 if any line failed. A joint outside the
+    /// model's limits is still answered, with a `"warnings"` list naming it and its limits.
     Kinematics {
         /// Kinematic model: `youbot-paper` (home tip [0.143, 0, 0.648]) or `youbot` (URDF chain).
         #[arg(long, default_value_t = ModelKind::DEFAULT,

@@ -3,6 +3,40 @@
 use jservo_tests::{code, run, scratch, stderr};
 
 #[test]
+fn a_gain_too_high_for_the_rate_says_the_bound_and_why() {
+    let o = run("jservo", &["sim", "--kp", "600"], "");
+    assert_eq!(code(&o), 2);
+    let err = stderr(&o);
+    assert!(
+        err.contains("too high for a 1000 Hz loop") && err.contains("kp <= 500"),
+        "{err}"
+    );
+    // Twice the rate, twice the bound.
+    let o = run(
+        "jservo",
+        &["sim", "--kp", "600", "--rate", "2000", "--duration", "0.1"],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+}
+
+#[test]
+fn kinematics_of_a_joint_beyond_its_limits_come_with_a_warning() {
+    let o = run(
+        "jservo-plant",
+        &["kinematics"],
+        "{\"q\": [0, 0, 0, 99, 0, 0, 0, 0]}\n",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(jservo_tests::stdout(&o).trim()).unwrap();
+    let w = v["warnings"][0].as_str().unwrap_or_default();
+    assert!(
+        w.contains("arm_1") && w.contains("outside its limits"),
+        "{v}"
+    );
+}
+
+#[test]
 fn sim_refuses_bad_values_with_usage_errors() {
     for args in [
         &["sim", "--rate", "NaN"][..],
@@ -14,6 +48,12 @@ fn sim_refuses_bad_values_with_usage_errors() {
         &["sim", "--kp", "0"],
         &["sim", "--kp", "-3"],
         &["sim", "--kp", "inf"],
+        &["sim", "--kp", "600"],
+        &["sim", "--sensor-rate", "0.5"],
+        &["sim", "--outlier-prob", "2"],
+        &["sim", "--excite-s", "11"],
+        &["sim", "--sensor-noise-m", "0"],
+        &["estimator", "--set", "q-motion=-1"],
         &["sim", "--max-rate", "0"],
         &["sim", "--noise-m", "-1"],
         &["sim", "--sensor-offset", "1,2"],

@@ -210,6 +210,8 @@ fn bad_input_is_refused_and_changes_nothing() {
         (&["goto", "1", "0", "3"], 1, "above the arm's reach"),
         (&["goto", "100", "0", "0.3"], 1, "outside the workspace"),
         (&["gains", "--kp", "0"], 2, "gains"),
+        (&["gains", "--kp", "600"], 1, "too high for a 1000 Hz loop"),
+        (&["track", "paper", "--kp", "600"], 1, "kp <= 500"),
         (&["gains", "--kp", "inf"], 2, "finite"),
         (&["estimator", "ekf"], 2, "invalid value 'ekf'"),
         (

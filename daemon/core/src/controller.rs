@@ -15,6 +15,24 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Largest accepted proportional gain, 1/s.
 pub const MAX_KP: f64 = 1000.0;
+
+/// Largest `Kp · Ts` the sampled loop accepts: each step then removes at most half of the
+/// error. A P law on a sampled loop overshoots every step above 1 and diverges above 2; with
+/// the sensor's latency and the drives' lag the real margin is smaller still.
+pub const MAX_KP_TS: f64 = 0.5;
+
+/// Whether the gains `kp` suit a loop at `rate_hz`; the error says the bound and why.
+pub fn check_gain_for_rate(kp: &Vector3<f64>, rate_hz: f64) -> Result<(), String> {
+    let bound = MAX_KP_TS * rate_hz;
+    match kp.iter().find(|k| **k > bound) {
+        Some(k) => Err(format!(
+            "kp {k} is too high for a {rate_hz} Hz loop: Kp·Ts must be <= {MAX_KP_TS} (at most \
+             half the error removed per step; above 1 the sampled loop overshoots every step, \
+             above 2 it diverges), so kp <= {bound} 1/s at this rate"
+        )),
+        None => Ok(()),
+    }
+}
 /// A joint this close to a position limit (rad or m) counts as at it.
 pub const AT_LIMIT: f64 = 1e-3;
 

@@ -145,6 +145,8 @@ pub enum SimError {
     Excite(f64),
     /// A controller setting.
     Controller(ConfigError),
+    /// Gains too high for the rate (the message says the bound).
+    Gain(String),
     /// A plant option.
     Plant(PlantOptionError),
 }
@@ -167,6 +169,7 @@ impl fmt::Display for SimError {
                 crate::excitation::MAX_S
             ),
             SimError::Controller(e) => e.fmt(f),
+            SimError::Gain(e) => f.write_str(e),
             SimError::Plant(e) => e.fmt(f),
         }
     }
@@ -293,6 +296,7 @@ pub fn run<E>(
     let (posture, weights) = nominal.posture();
     let controller = controller.with_posture(spec.posture_gain, posture, weights);
     controller.validate().map_err(SimError::Controller)?;
+    crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 
     let q0 = YoubotQ::zeros();
     let mut plant = SimPlant::new(Box::new(spec.plant.model.build()), q0, &spec.plant)

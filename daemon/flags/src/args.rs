@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
-use jservo_core::controller::{ConfigError, ControllerConfig};
+use jservo_core::controller::{check_gain_for_rate, ConfigError, ControllerConfig};
 use jservo_core::defaults;
 use jservo_core::estimator::{AnchoredConfig, EstimatorKind, FilterError, KalmanConfig};
 use jservo_core::supervisor::Goal;
@@ -344,7 +344,8 @@ impl DaemonArgs {
     /// starts anything).
     pub fn check(&self) -> Result<(), String> {
         self.goal(&Workspace::for_youbot(&self.control.nominal_model.build()))?;
-        self.controller().map_err(|e| e.to_string())?;
+        let c = self.controller().map_err(|e| e.to_string())?;
+        check_gain_for_rate(&c.kp, f64::from(self.rate))?;
         self.control.kalman().map_err(|e| e.to_string())?;
         Ok(())
     }
