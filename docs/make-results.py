@@ -18,7 +18,7 @@ SEEDS = range(1, 6)
 ESTIMATORS = ["stkf", "stkf-paper", "kf", "broyden", "model"]
 SCENARIOS = [
     ("regulation", []),
-    ("tracking", ["--scenario", "tracking"]),
+    ("tracking", ["--scenario", "tracking", "--feedforward", "off"]),
     ("tracking + ff", ["--scenario", "tracking", "--feedforward"]),
 ]
 CASES = [

@@ -36,6 +36,21 @@ flag, value or config file), 3 no daemon running for the robot, 4 simulation div
 safely, results still printed), 5 `goto --wait` timed out, 6 `goto --wait` overtaken by another \
 goal, 130 interrupted (`demo` stops what it started).";
 
+/// What the symbols of `status` and `watch` mean (their help ends with it).
+const STATUS_LEGEND: &str = "What the status shows:
+  q           joint positions from the encoders: the base's x, y in m, its yaw and the arm in rad
+  q̇           the joint rates the plant executed, m/s and rad/s
+  error       distance from the measured tip to the target, with an SI prefix (µm, mm, m)
+  steady rms  the error's RMS from settle_s after the goal on (\"-\" until then)
+  λ           the filter's fading factor: 1 = it trusts its past, larger = it forgets it faster
+  tr P        trace of the filter's covariance: how unsure it is of its Jacobian
+  ‖ν‖         the last innovation: measured minus predicted tip motion
+  NIS         normalised innovation squared, mean: about 3 when the noise model fits the sensor
+  σ           the tip sensor's noise, as the filter assumes it
+  stamps      how late the camera's time stamps are, as the daemon estimates it
+
+Exit codes: 0 ok, 3 no daemon running for the robot (see `jservo --help` for all).";
+
 /// jservo: task-space control of a robot whose Jacobian is learned online.
 ///
 /// A Strong Tracking Kalman Filter estimates the 3×n tip Jacobian from executed joint rates and
@@ -84,11 +99,11 @@ pub enum Command {
     #[command(after_help = EXIT_CODES)]
     Down(DownArgs),
     /// The daemon's state, tip, target, error, estimator, gains and counters.
-    #[command(after_help = EXIT_CODES)]
+    #[command(after_help = STATUS_LEGEND)]
     Status(StatusArgs),
     /// A live view of the status, ~10 times a second, until Ctrl-C (one plain line per update
     /// when stdout is not a terminal).
-    #[command(after_help = EXIT_CODES)]
+    #[command(after_help = STATUS_LEGEND)]
     Watch(RobotArgs),
     /// Move the tip to X Y Z (metres, in the measurement frame).
     #[command(after_help = EXIT_CODES, allow_negative_numbers = true)]
@@ -203,7 +218,9 @@ pub struct TrackArgs {
     /// Circle radius, metres.
     #[arg(long, default_value_t = 0.2, value_parser = positive)]
     pub radius: f64,
-    /// Seconds per loop.
+    /// Seconds per loop. The tip speed 2π·radius/period must stay within what the robot keeps
+    /// up (the youBot's base: 0.8 m/s); the daemon refuses a faster circle and says the period
+    /// that would do.
     #[arg(long, default_value_t = 5.0, value_parser = seconds)]
     pub period: f64,
     /// Proportional gain on the path, 1/s: one value or KX,KY,KZ, or `keep` the current gains.
@@ -500,7 +517,12 @@ mod tests {
         assert_eq!(a.control.estimator, EstimatorKind::Stkf);
         assert_eq!(a.rate, 1000.0);
         assert_eq!(a.duration, None);
-        assert!(!a.control.feedforward && !a.json);
+        // One feed-forward default everywhere: on (it is zero for a still target).
+        assert!(a.control.feedforward && !a.json);
+        let Command::Sim(off) = parse(&["sim", "--feedforward", "off"]).unwrap().command else {
+            panic!("not sim")
+        };
+        assert!(!off.control.feedforward);
         assert_eq!(a.plant.plant_model, ModelKind::YoubotPaper);
         assert_eq!(a.control.nominal_model, ModelKind::YoubotPaper);
     }

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use jservo_core::controller::{check_gain_for_rate, MAX_KP};
 use jservo_core::estimator::{EstimatorKind, FilterChange};
+use jservo_core::human::sig;
 use jservo_core::supervisor::{Change, ControlMsg};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
@@ -26,8 +27,6 @@ use crate::stats::{self, Timing};
 
 /// How long a request waits for the loop to apply it.
 const ACK_TIMEOUT: Duration = Duration::from_millis(500);
-/// Fastest tip speed a circle may ask for, m/s.
-const MAX_CIRCLE_SPEED: f64 = 2.0;
 
 /// What the server needs.
 pub struct Server {
@@ -143,10 +142,16 @@ fn validate(
                 return Err(format!("radius must be > 0 and <= 5 m, got {r}"));
             }
             // Finite (checked above), so `<=` also refuses what `!(> 0)` would.
-            if period <= 0.0 || 2.0 * std::f64::consts::PI * r / period > MAX_CIRCLE_SPEED {
+            let speed = 2.0 * std::f64::consts::PI * r / period;
+            let max = ws.max_sustained_speed;
+            if period <= 0.0 || speed > max {
+                let shortest = 2.0 * std::f64::consts::PI * r / max;
                 return Err(format!(
-                    "period {period} s is too short for radius {r} m (tip speed limit \
-                     {MAX_CIRCLE_SPEED} m/s)"
+                    "a circle of radius {r} m in {period} s needs {} m/s, but the robot can keep \
+                     up at most {max} m/s (its base's speed limit; the arm only adds speed until \
+                     it runs out of reach): use --period >= {} s or a smaller radius",
+                    sig(speed, 3),
+                    sig((shortest * 1000.0).ceil() / 1000.0, 4)
                 ));
             }
             for corner in [Vector3::new(r, r, 0.0), Vector3::new(-r, -r, 0.0)] {
@@ -366,7 +371,12 @@ mod tests {
             ),
             (
                 ControlRequest::new(RequestKind::TrackCircle, &[0.0, 0.0, 0.3, 0.2, 0.1]),
-                "too short",
+                "use --period >= 1.571 s",
+            ),
+            (
+                // 6.28 m/s: the arm could start it, the 0.8 m/s base could never keep it up.
+                ControlRequest::new(RequestKind::TrackCircle, &[0.0, 0.0, 0.3, 5.0, 5.0]),
+                "needs 6.28 m/s, but the robot can keep up at most 0.8 m/s",
             ),
             (
                 ControlRequest::new(RequestKind::TrackCircle, &[0.0, 0.0, 0.3, -1.0, 5.0]),

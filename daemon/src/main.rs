@@ -22,6 +22,7 @@ use clap::Parser;
 use jservo_core::defaults;
 use jservo_core::estimator::EstimatorSetup;
 use jservo_core::health::Health;
+use jservo_core::human::si;
 use jservo_core::servo::Servo;
 use jservo_core::supervisor::{Event, Goal, LoopState, Supervisor, SupervisorConfig};
 use jservo_core::workspace::Workspace;
@@ -130,6 +131,12 @@ fn run(args: JservodArgs) -> Result<()> {
     let controller = daemon.controller().map_err(|e| anyhow!("{e}"))?;
     jservo_core::controller::check_gain_for_rate(&controller.kp, f64::from(daemon.rate))
         .map_err(|e| anyhow!(e))?;
+    if daemon.tracking() && !controller.feedforward {
+        eprintln!(
+            "jservod: hint: {}; drop `--feedforward off` to remove the lag",
+            jservo_core::controller::TRAILING_HINT
+        );
+    }
     let kalman = daemon.control.kalman().map_err(|e| anyhow!("{e}"))?;
     let period_ns = daemon.period_ns();
     let nominal: Arc<dyn Kinematics<JOINTS>> = Arc::new(nominal_model);
@@ -290,9 +297,9 @@ fn run(args: JservodArgs) -> Result<()> {
                 eprintln!("jservod: t = {t:5.1} s  {state}");
             } else {
                 eprintln!(
-                    "jservod: t = {t:5.1} s  {:<17} error {:.4e} m",
+                    "jservod: t = {t:5.1} s  {:<17} error {}",
                     state.as_str(),
-                    live.error()
+                    si(live.error(), "m")
                 );
             }
         }
@@ -349,8 +356,8 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
         st.frames_unaligned
     );
     outln!(
-        "sensor noise σ        {:.3e} m (as the estimator works with it)",
-        st.sensor_sigma_m
+        "sensor noise σ        {} (as the estimator works with it)",
+        si(st.sensor_sigma_m, "m")
     );
     let health = st.health().unwrap_or(Health::Ok);
     if health == Health::Ok && st.unhealthy_s == 0.0 {
@@ -375,10 +382,11 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
     let v3 = |v: &[f64; 3]| format!("[{:.5}, {:.5}, {:.5}]", v[0], v[1], v[2]);
     outln!("final tip             {}", v3(&st.tip));
     outln!("final target          {}", v3(&st.target));
-    outln!("final error           {:.3e} m", st.error_m);
+    outln!("final error           {}", si(st.error_m, "m"));
     match st.steady_rms_error() {
         Some(rms) => outln!(
-            "steady rms error      {rms:.3e} m (from {} s after the goal was set)",
+            "steady rms error      {} (from {} s after the goal was set)",
+            si(rms, "m"),
             st.settle_s
         ),
         None => outln!(

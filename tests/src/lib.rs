@@ -281,10 +281,10 @@ impl Proc {
             .lines()
             .find(|l| l.starts_with(label))
             .unwrap_or_else(|| panic!("no `{label}` line in:\n{out}"));
-        line[label.len()..]
-            .split_whitespace()
-            .next()
-            .and_then(|v| v.parse().ok())
+        // A count (`steps 1200`) or a value with a prefixed unit (`final error 32.1 µm`), read
+        // back in SI units.
+        jservo_core::human::parse_si(&line[label.len()..])
+            .map(|(v, _)| v)
             .unwrap_or_else(|| panic!("no number in `{line}`"))
     }
 }

@@ -91,7 +91,35 @@ fn up_goto_wait_status_down() {
         "{}",
         stdout(&o)
     );
-    assert!(stdout(&o).contains("arrived"), "{}", stdout(&o));
+    // Within 1 mm, said in the unit that fits: `arrived: error 912 µm <= 1 mm after 9.80 s`.
+    let arrived = stdout(&o);
+    assert!(
+        arrived.contains("arrived: error ") && arrived.contains(" <= 1 mm after "),
+        "{arrived}"
+    );
+    assert!(
+        arrived.contains(" µm <=") || arrived.contains(" nm <="),
+        "{arrived}"
+    );
+    // The text status: the error with an SI prefix, no exponent, and where the symbols are told.
+    let o = up.jservo(&["status"]);
+    let text = stdout(&o);
+    let error_line = text.lines().find(|l| l.starts_with("error ")).unwrap();
+    let value = error_line["error".len()..].trim_start();
+    let (metres, unit) = jservo_core::human::parse_si(value).unwrap();
+    assert!(metres < 1e-3 && unit == "m", "{error_line}");
+    assert!(
+        !value.split_whitespace().next().unwrap().contains('e'),
+        "{error_line}"
+    );
+    assert!(text.contains("jservo status --help"), "{text}");
+    let help = stdout(&up.jservo(&["status", "--help"]));
+    for symbol in ["λ", "tr P", "‖ν‖", "NIS", "σ"] {
+        assert!(
+            help.contains(&format!("\n  {symbol} ")),
+            "{symbol} not told in {help}"
+        );
+    }
     let st = up.status();
     for key in [
         "state",
@@ -172,8 +200,14 @@ fn gains_estimator_feedforward_and_track_switch_live() {
     assert!(f(&st, "steps") > before, "the loop kept running");
     // `track` without flags runs the path as the paper does: its gain, with feed-forward, and
     // says so; the settings change in the same step as the goal.
+    // Turning feed-forward off under a moving target gets a hint; on, it does not.
     let o = up.jservo(&["feedforward", "off"]);
     assert_eq!(code(&o), 0);
+    assert!(
+        stderr(&o).contains("hint: feed-forward is off while the target moves"),
+        "{}",
+        stderr(&o)
+    );
     let o = up.jservo(&["track", "paper"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(
@@ -181,6 +215,7 @@ fn gains_estimator_feedforward_and_track_switch_live() {
         "{}",
         stdout(&o)
     );
+    assert!(!stderr(&o).contains("hint"), "{}", stderr(&o));
     let st = up.status();
     assert_eq!(st["kp"], serde_json::json!([1.75, 1.75, 1.75]));
     assert_eq!(st["feedforward"], true);
@@ -217,7 +252,12 @@ fn bad_input_is_refused_and_changes_nothing() {
         (
             &["track", "circle", "--radius", "1", "--period", "0.5"],
             1,
-            "too short",
+            "use --period >= 7.854 s",
+        ),
+        (
+            &["track", "circle", "--radius", "5"],
+            1,
+            "at most 0.8 m/s (its base's speed limit",
         ),
         (
             &[

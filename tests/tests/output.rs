@@ -108,3 +108,58 @@ fn config_default_prints_every_key_commented_out() {
     assert!(stdout(&o).contains("jservod: stopped"), "{}", stdout(&o));
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Summaries for people give lengths with the SI prefix that fits (`142 mm`, `31.7 µm`), never
+/// `1.420e-1 m`; `--json` keeps plain SI numbers.
+#[test]
+fn sim_summary_numbers_carry_units_that_fit() {
+    let o = run("jservo", &["sim", "--duration", "2"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let text = stdout(&o);
+    for label in ["final error", "error after 1 s      rms"] {
+        let line = text
+            .lines()
+            .find(|l| l.trim_start().starts_with(label))
+            .unwrap_or_else(|| panic!("no `{label}` in {text}"));
+        let value = line.trim_start()[label.len()..].trim_start();
+        let (metres, unit) = jservo_core::human::parse_si(value).unwrap();
+        assert_eq!(unit, "m", "{line}");
+        let mantissa: f64 = value.split_whitespace().next().unwrap().parse().unwrap();
+        assert!(
+            (1.0..1000.0).contains(&mantissa.abs()) && !value.contains("e-"),
+            "{line}"
+        );
+        assert!(metres > 0.0 && metres < 2.0, "{line}");
+    }
+    let o = run("jservo", &["sim", "--duration", "2", "--json"], "");
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert!(v["error_m"].is_f64(), "{v}");
+    // One feed-forward default everywhere (on); turned off on a moving target, a hint says
+    // what that costs.
+    assert_eq!(v["feedforward"], true, "{v}");
+    let o = run(
+        "jservo",
+        &[
+            "sim",
+            "--scenario",
+            "tracking",
+            "--duration",
+            "1",
+            "--feedforward",
+            "off",
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("hint: feed-forward is off while the target moves"),
+        "{}",
+        stdout(&o)
+    );
+    let o = run(
+        "jservo",
+        &["sim", "--scenario", "tracking", "--duration", "1"],
+        "",
+    );
+    assert!(!stdout(&o).contains("hint"), "{}", stdout(&o));
+}

@@ -76,7 +76,13 @@ fn tracking_with_feedforward_follows_the_paper_path() {
     assert!(rms < 0.035, "stkf tracking RMS after 1 s: median {rms}");
     // Without feed-forward the P law lags the circle whatever the estimator (~0.29 m).
     let lag = num(
-        &sim_json(&[&IDEAL[..], &["--scenario", "tracking"]].concat()),
+        &sim_json(
+            &[
+                &IDEAL[..],
+                &["--scenario", "tracking", "--feedforward", "off"],
+            ]
+            .concat(),
+        ),
         "rms_error_after_1s_m",
     );
     assert!(lag > 5.0 * rms, "lag {lag} vs feed-forward {rms}");

@@ -23,8 +23,21 @@ fn sim_csv_then_plot_writes_every_figure() {
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    // Every column says its unit (docs/data-files.md lists them).
     for col in [
-        "t", "xd", "x", "ex", "q_arm_1", "w_base_x", "jhat_z7", "j_x0", "vx", "lambda", "trace_p",
+        "t_s",
+        "target_x_m",
+        "tip_x_m",
+        "error_x_m",
+        "q_base_x_m",
+        "q_arm_1_rad",
+        "rate_cmd_base_x_m_per_s",
+        "rate_cmd_arm_1_rad_per_s",
+        "jhat_z_arm_5_m_per_rad",
+        "j_x_base_x_m_per_m",
+        "innovation_x_m",
+        "lambda",
+        "trace_p",
     ] {
         assert!(header.contains(&col), "CSV lacks column {col}");
     }
@@ -60,5 +73,59 @@ fn sim_csv_then_plot_writes_every_figure() {
         assert!(bytes.len() > 10_000, "{name} is suspiciously small");
         assert!(listed.contains(name));
     }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The `model` estimator keeps no covariance and predicts nothing: its filter figure says so (in
+/// the picture and on stdout) instead of being an empty frame.
+#[test]
+fn a_figure_with_nothing_to_show_says_why() {
+    let dir = scratch("plot-model");
+    let csv = dir.join("run.csv");
+    let o = run(
+        "jservo",
+        &[
+            "sim",
+            "--estimator",
+            "model",
+            "--duration",
+            "1",
+            "--out",
+            csv.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let figs = dir.join("figs");
+    let o = run(
+        "jservo",
+        &[
+            "plot",
+            csv.to_str().unwrap(),
+            "--out",
+            figs.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let listed = stdout(&o);
+    let after_filter = listed.split("filter.png").nth(1).unwrap_or_default();
+    assert!(
+        after_filter.contains("nothing to show in `trace P (log)`: tr P is zero throughout"),
+        "{listed}"
+    );
+    assert!(
+        listed.contains("J-hat equals J throughout"),
+        "the model's Ĵ is the truth: {listed}"
+    );
+    // A file from before the columns carried units is refused with what to do.
+    std::fs::write(&csv, "t,x\n0,1\n1,2\n").unwrap();
+    let o = run("jservo", &["plot", csv.to_str().unwrap()], "");
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("re-run `jservo sim --out`"),
+        "{}",
+        stderr(&o)
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use jservo_core::defaults;
+use jservo_core::human::si;
 use jservo_flags::config::defaults_of;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
 use jservo_wire::outln;
@@ -62,9 +63,9 @@ fn phase(link: &Link, secs: f64, interrupted: &AtomicBool) -> Result<Status> {
             next += 1.0;
             let bar = ((st.error_m.max(1e-6).log10() + 6.0) * 6.0).clamp(0.0, 48.0) as usize;
             outln!(
-                "  t = {t:5.1} s  {:<10} error {:.3e} m  {}",
+                "  t = {t:5.1} s  {:<10} error {:>9}  {}",
                 st.state_name(),
-                st.error_m,
+                si(st.error_m, "m").to_string(),
                 "#".repeat(bar)
             );
         }
@@ -132,19 +133,19 @@ pub fn run(args: &DemoArgs) -> Result<u8> {
         .unwrap_or(Value::Null);
     outln!("\n== summary (figures as `jservo status` and the daemon's summary name them)");
     outln!(
-        "  regulation  error_m {:.3e} m after {:.1} s",
-        reg.error_m,
+        "  regulation  error_m {} after {:.1} s",
+        si(reg.error_m, "m"),
         reg.goal_age_s
     );
     let steady = track
         .steady_rms_error()
-        .map_or("-".to_owned(), |v| format!("{v:.3e} m"));
+        .map_or("-".to_owned(), |v| si(v, "m").to_string());
     outln!(
         "  tracking    steady_rms_error_m {steady} (from {} s after the path started to \
-         {:.1} s), error_m {:.3e} m",
+         {:.1} s), error_m {}",
         track.settle_s,
         track.goal_age_s,
-        track.error_m
+        si(track.error_m, "m")
     );
     let n = |k: &str| {
         loop_json[k]

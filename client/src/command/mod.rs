@@ -1,6 +1,7 @@
 //! One module per subcommand; `main.rs` dispatches here.
 
 pub mod bench;
+pub mod columns;
 pub mod demo;
 pub mod latency;
 pub mod link;

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use jservo_core::defaults;
 use jservo_core::health::Health;
+use jservo_core::human::{si, sig};
 use jservo_core::supervisor::GoalKind;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
 use jservo_wire::{monotonic_ns, out, outln, report};
@@ -50,7 +51,7 @@ fn health_name(st: &Status) -> String {
 
 fn steady(st: &Status) -> String {
     match st.steady_rms_error() {
-        Some(rms) => format!("{rms:.4e} m (from {} s after the goal)", st.settle_s),
+        Some(rms) => format!("{} (from {} s after the goal)", si(rms, "m"), st.settle_s),
         None => format!("- (the goal is younger than {} s)", st.settle_s),
     }
 }
@@ -60,46 +61,47 @@ pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
     format!(
         "robot       {robot}   state {}   uptime {uptime:.1} s   {} Hz\n\
-         tip         {}\n\
-         target      {}   ({}, for {:.1} s)\n\
-         error       {:.4e} m   steady rms {}\n\
+         tip         {} m\n\
+         target      {} m   ({}, for {:.1} s)\n\
+         error       {}   steady rms {}\n\
          joints q    {}\n\
          joints q̇    {}\n\
-         estimator   {}   λ {:.3e}   tr P {:.3e}   ‖ν‖ {:.3e}   resets {}\n\
-         health      {}   NIS mean {:.2} (3 = consistent)   σ {:.2e} m   unhealthy {:.1} s\n\
+         estimator   {}   λ {}   tr P {}   ‖ν‖ {}   resets {}\n\
+         health      {}   NIS mean {} (3 = consistent)   σ {}   unhealthy {:.1} s\n\
          frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
-         gains       kp [{}, {}, {}]   feed-forward {}\n\
-         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}",
+         gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
+         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n\
+         (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
         st.rate_hz,
         v3(&st.tip),
         v3(&st.target),
         goal_name(st),
         st.goal_age_s,
-        st.error_m,
+        si(st.error_m, "m"),
         steady(st),
         joints(&st.q),
         joints(&st.qdot),
         st.estimator().map_or("?", |e| e.as_str()),
-        st.lambda,
-        st.trace_p,
-        st.innovation_norm,
+        sig(st.lambda, 3),
+        sig(st.trace_p, 3),
+        si(st.innovation_norm, "m"),
         st.resets,
         health_name(st),
-        st.nis_mean,
-        st.sensor_sigma_m,
+        sig(st.nis_mean, 2),
+        si(st.sensor_sigma_m, "m"),
         st.unhealthy_s,
         st.frames_used,
         st.frames_dropped,
         st.frames_unaligned,
         st.estimator_rejections,
         match st.stamp_delay_estimate() {
-            Some(d) => format!("{d:+.1} ms late (estimated)"),
+            Some(d) => format!("{} late (estimated)", si(d * 1e-3, "s")),
             None => "- (estimated once the robot moves)".to_owned(),
         },
-        st.kp[0],
-        st.kp[1],
-        st.kp[2],
+        sig(st.kp[0], 3),
+        sig(st.kp[1], 3),
+        sig(st.kp[2], 3),
         if st.feedforward == 1 { "on" } else { "off" },
         st.steps,
         st.overruns,
@@ -112,10 +114,10 @@ pub fn status_text(robot: &str, st: &Status) -> String {
 /// One line of the status, for a log or a pipe.
 pub fn status_line(st: &Status) -> String {
     format!(
-        "step {} {} error {:.4e} m tip [{:.5}, {:.5}, {:.5}] target [{:.5}, {:.5}, {:.5}] {}{}",
+        "step {} {} error {} tip [{:.5}, {:.5}, {:.5}] target [{:.5}, {:.5}, {:.5}] {}{}",
         st.steps,
         st.state_name(),
-        st.error_m,
+        si(st.error_m, "m"),
         st.tip[0],
         st.tip[1],
         st.tip[2],
@@ -181,15 +183,15 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
                 exit::OVERTAKEN,
                 format!(
                     "overtaken: another command set a new goal ({} {}) at step {}, before the \
-                     tip was within {} m of [{}, {}, {}] (error then {:.3e} m)",
+                     tip was within {} of [{}, {}, {}] (error then {})",
                     goal_name(&st),
                     v3(&st.target).trim(),
                     st.goal_step,
-                    args.tolerance,
+                    si(args.tolerance, "m"),
                     target[0],
                     target[1],
                     target[2],
-                    st.error_m
+                    si(st.error_m, "m")
                 ),
             )
             .into());
@@ -197,9 +199,9 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
         let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
         if ours && st.error_m <= args.tolerance {
             outln!(
-                "arrived: error {:.3e} m <= {} m after {:.2} s",
-                st.error_m,
-                args.tolerance,
+                "arrived: error {} <= {} after {:.2} s",
+                si(st.error_m, "m"),
+                si(args.tolerance, "m"),
                 st.goal_age_s
             );
             return Ok(exit::OK);
@@ -208,10 +210,10 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
             return Err(Exit::new(
                 exit::TIMEOUT,
                 format!(
-                    "not within {} m after {} s (error {:.3e} m, state {})",
-                    args.tolerance,
+                    "not within {} after {} s (error {}, state {})",
+                    si(args.tolerance, "m"),
                     args.timeout,
-                    st.error_m,
+                    si(st.error_m, "m"),
                     st.state_name()
                 ),
             )
@@ -255,8 +257,29 @@ pub fn track(args: &TrackArgs) -> Result<u8> {
         OnOffKeep::Keep => "",
     };
     req.set_text(ff);
-    link.change(req)?;
+    let ack = link.change(req)?;
+    hint_if_trailing(&link, ack.step)?;
     Ok(exit::OK)
+}
+
+/// Prints the trailing hint if, once the change of step `step` shows in the status, the goal is
+/// a path and feed-forward is off.
+fn hint_if_trailing(link: &Link, step: u64) -> Result<()> {
+    let until = Instant::now() + Duration::from_secs(1);
+    loop {
+        let st = link.status()?;
+        if st.steps > step || Instant::now() >= until {
+            let moving = matches!(st.goal(), Ok(GoalKind::Paper | GoalKind::Circle));
+            if moving && st.feedforward == 0 {
+                eprintln!(
+                    "hint: {}; `jservo feedforward on` removes the lag",
+                    jservo_core::controller::TRAILING_HINT
+                );
+            }
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// `jservo hold`, `jservo reset-estimator`: requests without arguments.
@@ -293,7 +316,8 @@ pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
 pub fn feedforward(args: &FeedforwardArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     let on = if args.state == OnOff::On { 1.0 } else { 0.0 };
-    link.change(ControlRequest::new(RequestKind::Feedforward, &[on]))?;
+    let ack = link.change(ControlRequest::new(RequestKind::Feedforward, &[on]))?;
+    hint_if_trailing(&link, ack.step)?;
     Ok(exit::OK)
 }
 

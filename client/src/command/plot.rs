@@ -1,27 +1,35 @@
 //! `jservo plot`: PNG figures like the paper's Fig. 4–9 from a `jservo sim --out` CSV.
+//!
+//! Every sample is represented: where a series has more samples than the figure has room for,
+//! each bin of samples is drawn as its minimum and its maximum (in the order they occurred), so
+//! a one-step spike shows at its full height. Tick labels are rounded to the axis' step, dashed
+//! curves have dashed legends, and a panel with nothing to draw says why in the picture.
 
 use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
+use jservo_model::YOUBOT_DOF;
 use jservo_wire::outln;
 
 use crate::cli::{exit, PlotArgs};
+use crate::command::columns::{self, AXES};
 
 /// The font is compiled in, so plotting needs no system font library.
 static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
-/// Most points drawn per series; longer runs are thinned evenly.
-const MAX_POINTS: usize = 3000;
+/// Most points drawn per series (the plot is 1100 px wide: two points per pixel column at most).
+const MAX_POINTS: usize = 2000;
 
 /// A parsed run: column name → values.
 pub struct Run {
     columns: HashMap<String, Vec<f64>>,
-    rows: usize,
 }
 
 impl Run {
@@ -30,8 +38,17 @@ impl Run {
         let mut lines = text.lines();
         let header = lines.next().context("the file is empty")?;
         let names: Vec<&str> = header.split(',').map(str::trim).collect();
-        if names.first() != Some(&"t") {
-            bail!("not a jservo sim CSV: the first column must be `t`");
+        if names.first() == Some(&"t") {
+            bail!(
+                "written by an older jservo (columns without units): re-run `jservo sim --out` \
+                 to plot it"
+            );
+        }
+        if names.first() != Some(&columns::TIME) {
+            bail!(
+                "not a jservo sim CSV: the first column must be `{}`",
+                columns::TIME
+            );
         }
         let mut cols: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
         for (i, line) in lines.enumerate() {
@@ -55,13 +72,11 @@ impl Run {
                 col.push(v);
             }
         }
-        let rows = cols[0].len();
-        if rows < 2 {
+        if cols[0].len() < 2 {
             bail!("the file has fewer than two data rows");
         }
         Ok(Run {
             columns: names.iter().map(|n| n.to_string()).zip(cols).collect(),
-            rows,
         })
     }
 
@@ -72,17 +87,58 @@ impl Run {
             .with_context(|| format!("the CSV has no column `{name}`"))
     }
 
-    /// Columns whose names start with `prefix`, in header order is not kept by the map, so the
-    /// caller gives the names.
-    fn points(&self, name: &str) -> Result<Vec<(f64, f64)>> {
-        let t = self.col("t")?;
-        let y = self.col(name)?;
-        let stride = self.rows.div_ceil(MAX_POINTS).max(1);
-        Ok((0..self.rows)
-            .step_by(stride)
-            .map(|i| (t[i], y[i]))
-            .collect())
+    fn has(&self, name: &str) -> bool {
+        self.columns.contains_key(name)
     }
+
+    /// Column `name` against time, every sample represented ([`envelope`]).
+    fn points(&self, name: &str) -> Result<Vec<(f64, f64)>> {
+        Ok(envelope(self.col(columns::TIME)?, self.col(name)?))
+    }
+
+    /// A series computed from the columns row by row, against time.
+    fn derived(&self, f: impl Fn(usize) -> f64) -> Result<Vec<(f64, f64)>> {
+        let t = self.col(columns::TIME)?;
+        let y: Vec<f64> = (0..t.len()).map(f).collect();
+        Ok(envelope(t, &y))
+    }
+}
+
+/// At most [`MAX_POINTS`] points that keep every extreme: the samples are cut into equal bins
+/// and each bin gives its smallest and its largest finite value, in time order. Short series
+/// come back whole.
+pub fn envelope(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
+    let n = t.len().min(y.len());
+    if n <= MAX_POINTS {
+        return (0..n).map(|i| (t[i], y[i])).collect();
+    }
+    let bins = MAX_POINTS / 2;
+    let mut out = Vec::with_capacity(MAX_POINTS);
+    for b in 0..bins {
+        let (lo, hi) = (b * n / bins, (b + 1) * n / bins);
+        let mut min: Option<usize> = None;
+        let mut max: Option<usize> = None;
+        for i in lo..hi {
+            if !y[i].is_finite() {
+                continue;
+            }
+            if min.is_none_or(|m| y[i] < y[m]) {
+                min = Some(i);
+            }
+            if max.is_none_or(|m| y[i] > y[m]) {
+                max = Some(i);
+            }
+        }
+        let (Some(a), Some(c)) = (min, max) else {
+            continue;
+        };
+        let (first, second) = if a <= c { (a, c) } else { (c, a) };
+        out.push((t[first], y[first]));
+        if second != first {
+            out.push((t[second], y[second]));
+        }
+    }
+    out
 }
 
 struct Series {
@@ -96,6 +152,33 @@ struct Panel {
     y_label: String,
     log_y: bool,
     series: Vec<Series>,
+    /// Said in the panel when it has nothing to draw (all zero, or nothing positive on a log
+    /// axis): why that is.
+    if_empty: String,
+}
+
+impl Panel {
+    fn new(y_label: impl Into<String>, log_y: bool, series: Vec<Series>) -> Panel {
+        Panel {
+            y_label: y_label.into(),
+            log_y,
+            series,
+            if_empty: String::new(),
+        }
+    }
+
+    fn if_empty(mut self, why: &str) -> Panel {
+        self.if_empty = why.to_owned();
+        self
+    }
+
+    /// Whether any sample can be drawn and means something.
+    fn has_data(&self) -> bool {
+        self.series
+            .iter()
+            .flat_map(|s| &s.points)
+            .any(|&(_, y)| y.is_finite() && if self.log_y { y > 0.0 } else { y != 0.0 })
+    }
 }
 
 const PALETTE: [RGBColor; 8] = [
@@ -130,27 +213,72 @@ fn y_range(panel: &Panel) -> (f64, f64) {
     if panel.log_y {
         return (lo * 0.5, hi * 2.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9);
+    // A flat series gets a band around it, not a zero-height axis.
+    let pad = ((hi - lo) * 0.05)
+        .max(hi.abs().max(lo.abs()) * 1e-3)
+        .max(1e-12);
     (lo - pad, hi + pad)
 }
 
-/// Short tick labels: no float noise like 0.30000000000000004.
-fn tick(v: f64) -> String {
-    let a = v.abs();
-    if a != 0.0 && !(1e-3..1e4).contains(&a) {
-        format!("{v:.0e}")
+/// A tick label on a linear axis from `lo` to `hi`, rounded to the precision of its ticks
+/// (about ten per axis): `0` for a zero that arithmetic made `-6e-17`, `0.25` not
+/// `0.25000000001`, `1.5e-5` on an axis of micro-metres.
+pub fn tick(v: f64, lo: f64, hi: f64) -> String {
+    let span = (hi - lo).abs();
+    let step = if span > 0.0 {
+        span / 10.0
     } else {
-        let s = format!("{v:.3}");
-        let s = s.trim_end_matches('0').trim_end_matches('.');
-        if s == "-0" {
-            "0".to_owned()
+        v.abs().max(1.0)
+    };
+    // The step's own decimal place, one finer so neighbouring ticks differ.
+    let place = step.log10().floor() as i32 - 1;
+    if v.abs() < step * 1e-6 {
+        return "0".to_owned();
+    }
+    let big = lo.abs().max(hi.abs());
+    if (1e-3..1e5).contains(&big) && place >= -6 {
+        let decimals = (-place).max(0) as usize;
+        let s = format!("{v:.decimals$}");
+        let s = if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_owned()
         } else {
-            s.to_owned()
+            s
+        };
+        return if s == "-0" { "0".to_owned() } else { s };
+    }
+    // Scientific, with as many mantissa digits as the step needs at this magnitude.
+    let mag = v.abs().log10().floor() as i32;
+    let digits = (mag - place).clamp(0, 6) as usize;
+    let s = format!("{v:.digits$e}");
+    match s.split_once('e') {
+        Some((m, e)) if m.contains('.') => {
+            format!("{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
         }
+        _ => s,
     }
 }
 
-fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<()> {
+/// A tick label on a log axis: 1, 2 and 5 times a power of ten are labelled, the other grid
+/// lines are not (plotters puts one at every integer multiple, and 6 7 8 9 10 overlap).
+fn log_tick(v: f64) -> String {
+    let a = v.abs();
+    let mantissa = a / 10f64.powf(a.log10().floor());
+    if ![1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .any(|m| (mantissa - m).abs() < 1e-6 * m)
+    {
+        return String::new();
+    }
+    if (1e-3..1e4).contains(&a) {
+        jservo_core::human::sig(v, 2)
+    } else {
+        format!("{v:.0e}")
+    }
+}
+
+/// Draws `panels` into `path`; returns what the empty panels say.
+fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<Vec<String>> {
+    let mut notes = Vec::new();
     let per_panel = if panels.len() == 1 { 420 } else { 330 };
     let height = per_panel * panels.len() as u32 + 60;
     let root = BitMapBackend::new(path, (1100, height)).into_drawing_area();
@@ -158,28 +286,35 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<()> {
     let root = root.titled(title, ("sans-serif", 26))?;
     let areas = root.split_evenly((panels.len(), 1));
     for (area, panel) in areas.iter().zip(panels) {
+        let t_min = panel
+            .series
+            .iter()
+            .flat_map(|s| s.points.first())
+            .map(|p| p.0)
+            .fold(0.0, f64::min);
         let t_max = panel
             .series
             .iter()
             .flat_map(|s| s.points.last())
             .map(|p| p.0)
             .fold(0.0, f64::max)
-            .max(1e-9);
+            .max(t_min + 1e-9);
         let (lo, hi) = y_range(panel);
+        let empty = !panel.has_data();
         let mut builder = ChartBuilder::on(area);
         builder
             .margin(12)
             .x_label_area_size(40)
-            .y_label_area_size(80);
+            .y_label_area_size(90);
         macro_rules! finish {
-            ($chart:expr) => {{
+            ($chart:expr, $ytick:expr) => {{
                 let mut chart = $chart;
                 chart
                     .configure_mesh()
                     .x_desc("time [s]")
                     .y_desc(panel.y_label.as_str())
-                    .y_label_formatter(&|v: &f64| tick(*v))
-                    .x_label_formatter(&|v: &f64| tick(*v))
+                    .y_label_formatter(&$ytick)
+                    .x_label_formatter(&|v: &f64| tick(*v, t_min, t_max))
                     .label_style(("sans-serif", 15))
                     .axis_desc_style(("sans-serif", 17))
                     .draw()?;
@@ -197,30 +332,60 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<()> {
                         chart.draw_series(LineSeries::new(s.points.iter().copied(), style))?
                     };
                     if !s.label.is_empty() {
-                        let c = s.color;
+                        // The legend's sample is drawn the way the curve is: dashed or solid.
+                        let (c, dashed) = (s.color, s.dashed);
                         anno.label(s.label.as_str()).legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                            let style = c.stroke_width(2);
+                            let (a, b) = ((x, y), (x + 26, y));
+                            if dashed {
+                                DashedPathElement::new(vec![a, b], 8, 5, style).into_dyn()
+                            } else {
+                                PathElement::new(vec![a, b], style).into_dyn()
+                            }
                         });
                     }
                 }
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperRight)
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .label_font(("sans-serif", 13))
-                    .draw()?;
+                if !empty && panel.series.iter().any(|s| !s.label.is_empty()) {
+                    chart
+                        .configure_series_labels()
+                        .position(SeriesLabelPosition::UpperRight)
+                        .background_style(WHITE.mix(0.85))
+                        .border_style(BLACK)
+                        .label_font(("sans-serif", 13))
+                        .draw()?;
+                }
             }};
         }
         if panel.log_y {
-            finish!(builder.build_cartesian_2d(0.0..t_max, (lo..hi).log_scale())?);
+            finish!(
+                builder.build_cartesian_2d(t_min..t_max, (lo..hi).log_scale())?,
+                |v: &f64| log_tick(*v)
+            );
         } else {
-            finish!(builder.build_cartesian_2d(0.0..t_max, lo..hi)?);
+            finish!(
+                builder.build_cartesian_2d(t_min..t_max, lo..hi)?,
+                |v: &f64| tick(*v, lo, hi)
+            );
+        }
+        if empty {
+            let (w, h) = area.dim_in_pixel();
+            let why = if panel.if_empty.is_empty() {
+                "nothing to show: every sample is zero or missing"
+            } else {
+                panel.if_empty.as_str()
+            };
+            notes.push(format!("{}`: {why}", panel.y_label));
+            area.draw_text(
+                why,
+                &("sans-serif", 20).into_font().color(&RGBColor(120, 0, 0)),
+                (90 + 20, (h / 2) as i32),
+            )?;
+            let _ = w;
         }
     }
     root.present()
         .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    Ok(notes)
 }
 
 fn series(run: &Run, name: &str, label: &str, color: RGBColor, dashed: bool) -> Result<Series> {
@@ -232,219 +397,206 @@ fn series(run: &Run, name: &str, label: &str, color: RGBColor, dashed: bool) -> 
     })
 }
 
-fn joint_names(run: &Run) -> Vec<String> {
-    let mut names: Vec<(usize, String)> = run
-        .columns
-        .keys()
-        .filter_map(|k| k.strip_prefix("q_").map(|n| n.to_owned()))
-        .map(|n| {
-            (
-                jservo_model::kinematics::YOUBOT_JOINT_NAMES
-                    .iter()
-                    .position(|j| *j == n)
-                    .unwrap_or(usize::MAX),
-                n,
-            )
-        })
-        .collect();
-    names.sort();
-    names.into_iter().map(|(_, n)| n).collect()
-}
-
 /// Makes the compiled-in font plotters' "sans-serif" (idempotent).
 pub fn register_font() {
     let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
 }
 
-/// Renders every figure of `run` into `dir`; returns the files written.
-pub fn render(run: &Run, dir: &Path) -> Result<Vec<PathBuf>> {
+/// Renders every figure of `run` into `dir`; returns the files written, each with what its
+/// empty panels say (also written into the picture).
+pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
     register_font();
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut written = Vec::new();
     let mut out = |name: &str, title: &str, panels: Vec<Panel>| -> Result<()> {
         let path = dir.join(name);
-        draw(&path, title, &panels)?;
-        written.push(path);
+        let notes = draw(&path, title, &panels)?;
+        written.push((path, notes));
         Ok(())
     };
-    let axes = ["x", "y", "z"];
 
     let mut panels = Vec::new();
-    for (i, a) in axes.iter().enumerate() {
-        panels.push(Panel {
-            y_label: format!("tip {a} [m]"),
-            log_y: false,
-            series: vec![
+    for (i, a) in AXES.iter().enumerate() {
+        panels.push(Panel::new(
+            format!("tip {a} [m]"),
+            false,
+            vec![
                 series(
                     run,
-                    &format!("{a}d"),
-                    &format!("desired {a}"),
+                    &columns::target(a),
+                    &format!("target {a}"),
                     PALETTE[3],
                     true,
                 )?,
-                series(run, a, &format!("measured {a}"), PALETTE[i], false)?,
+                series(
+                    run,
+                    &columns::tip(a),
+                    &format!("measured {a}"),
+                    PALETTE[i],
+                    false,
+                )?,
             ],
-        });
+        ));
     }
-    out("tip.png", "Desired and measured tip position", panels)?;
+    out("tip.png", "Target and measured tip position", panels)?;
 
     let mut err = Vec::new();
-    for (i, a) in axes.iter().enumerate() {
+    for (i, a) in AXES.iter().enumerate() {
         err.push(series(
             run,
-            &format!("e{a}"),
+            &columns::error(a),
             &format!("e{a}"),
             PALETTE[i],
             false,
         )?);
     }
-    let norm: Vec<(f64, f64)> = {
-        let (ex, ey, ez) = (run.points("ex")?, run.points("ey")?, run.points("ez")?);
-        ex.iter()
-            .zip(&ey)
-            .zip(&ez)
-            .map(|((a, b), c)| (a.0, (a.1 * a.1 + b.1 * b.1 + c.1 * c.1).sqrt()))
-            .collect()
-    };
+    let e: Vec<&[f64]> = AXES
+        .iter()
+        .map(|a| run.col(&columns::error(a)))
+        .collect::<Result<_>>()?;
+    let norm =
+        run.derived(|k| (e[0][k] * e[0][k] + e[1][k] * e[1][k] + e[2][k] * e[2][k]).sqrt())?;
     out(
         "error.png",
-        "Tip error (desired − true tip)",
+        "Tip error (target − true tip)",
         vec![
-            Panel {
-                y_label: "error [m]".into(),
-                log_y: false,
-                series: err,
-            },
-            Panel {
-                y_label: "‖e‖ [m] (log)".into(),
-                log_y: true,
-                series: vec![Series {
+            Panel::new("error [m]", false, err).if_empty("no error: the tip sat on the target"),
+            Panel::new(
+                "‖e‖ [m] (log)",
+                true,
+                vec![Series {
                     label: "‖e‖".into(),
                     color: PALETTE[0],
                     dashed: false,
                     points: norm,
                 }],
-            },
+            )
+            .if_empty("no error: the tip sat on the target"),
         ],
     )?;
 
-    let joints = joint_names(run);
-    for (file, prefix, title, unit) in [
-        ("joints.png", "q_", "Joint positions", "q [m, rad]"),
+    for (file, title, unit, name) in [
+        (
+            "joints.png",
+            "Joint positions",
+            "q [m for base_x, base_y; rad]",
+            columns::q as fn(usize) -> String,
+        ),
         (
             "rates.png",
-            "w_",
             "Joint-rate commands (control signals)",
-            "ω [m/s, rad/s]",
+            "rate [m/s for base_x, base_y; rad/s]",
+            columns::rate,
         ),
     ] {
-        let s = joints
-            .iter()
-            .enumerate()
-            .map(|(i, n)| series(run, &format!("{prefix}{n}"), n, PALETTE[i % 8], false))
+        let s = (0..YOUBOT_DOF)
+            .map(|i| series(run, &name(i), YOUBOT_JOINT_NAMES[i], PALETTE[i % 8], false))
             .collect::<Result<Vec<_>>>()?;
-        out(
-            file,
-            title,
-            vec![Panel {
-                y_label: unit.into(),
-                log_y: false,
-                series: s,
-            }],
-        )?;
+        out(file, title, vec![Panel::new(unit, false, s)])?;
     }
 
+    // One panel per task row, one line per joint: the estimate's error Ĵ − J, which is what
+    // the estimator is judged by (16 overlaid curves of J and Ĵ per panel were unreadable).
     let mut jpanels = Vec::new();
-    for a in axes {
+    for a in AXES {
         let mut s = Vec::new();
-        for c in 0..joints.len() {
-            s.push(series(
-                run,
-                &format!("j_{a}{c}"),
-                &joints[c],
-                PALETTE[c % 8],
-                false,
-            )?);
-            s.push(series(
-                run,
-                &format!("jhat_{a}{c}"),
-                "",
-                PALETTE[c % 8],
-                true,
-            )?);
+        for (c, joint) in YOUBOT_JOINT_NAMES.iter().enumerate() {
+            let j = run.col(&columns::jacobian("j", a, c))?;
+            let jh = run.col(&columns::jacobian("jhat", a, c))?;
+            s.push(Series {
+                label: (*joint).to_owned(),
+                color: PALETTE[c % 8],
+                dashed: false,
+                points: run.derived(|k| jh[k] - j[k])?,
+            });
         }
-        jpanels.push(Panel {
-            y_label: format!("row {a}"),
-            log_y: false,
-            series: s,
-        });
+        jpanels.push(
+            Panel::new(format!("row {a}: J-hat − J"), false, s)
+                .if_empty("J-hat equals J throughout (the `model` estimator, or an exact start)"),
+        );
     }
     out(
         "jacobian.png",
-        "Jacobian entries per row: true J (solid) and estimate J-hat (dashed), by joint",
+        "Jacobian estimate minus truth, per entry (m per m or per rad of each joint)",
         jpanels,
     )?;
 
-    let t = run.col("t")?;
-    let stride = run.rows.div_ceil(MAX_POINTS).max(1);
-    let jerr: Vec<(f64, f64)> = (0..run.rows)
-        .step_by(stride)
-        .map(|k| {
-            let mut sum = 0.0;
-            for a in axes {
-                for c in 0..joints.len() {
-                    let j = run.columns[&format!("j_{a}{c}")][k];
-                    let jh = run.columns[&format!("jhat_{a}{c}")][k];
-                    sum += (j - jh) * (j - jh);
-                }
-            }
-            (t[k], sum.sqrt())
+    let pairs: Vec<(&[f64], &[f64])> = AXES
+        .iter()
+        .flat_map(|a| (0..YOUBOT_DOF).map(move |c| (*a, c)))
+        .map(|(a, c)| {
+            Ok((
+                run.col(&columns::jacobian("j", a, c))?,
+                run.col(&columns::jacobian("jhat", a, c))?,
+            ))
         })
-        .collect();
+        .collect::<Result<_>>()?;
+    let jerr = run.derived(|k| {
+        pairs
+            .iter()
+            .map(|(j, jh)| (j[k] - jh[k]) * (j[k] - jh[k]))
+            .sum::<f64>()
+            .sqrt()
+    })?;
     out(
         "jacobian_error.png",
         "Jacobian estimation error",
-        vec![Panel {
-            y_label: "‖J − J-hat‖_F".into(),
-            log_y: false,
-            series: vec![Series {
+        vec![Panel::new(
+            "‖J − J-hat‖_F",
+            false,
+            vec![Series {
                 label: "‖J − J-hat‖_F".into(),
                 color: PALETTE[3],
                 dashed: false,
                 points: jerr,
             }],
-        }],
+        )
+        .if_empty("J-hat equals J throughout (the `model` estimator, or an exact start)")],
     )?;
 
-    let inn = axes
+    let (unit, axis_unit) = if run.has(&columns::innovation("x", "m")) {
+        ("m", "m")
+    } else {
+        ("m_per_s", "m/s")
+    };
+    let inn = AXES
         .iter()
         .enumerate()
-        .map(|(i, a)| series(run, &format!("v{a}"), &format!("v{a}"), PALETTE[i], false))
+        .map(|(i, a)| {
+            series(
+                run,
+                &columns::innovation(a, unit),
+                &format!("ν{a}"),
+                PALETTE[i],
+                false,
+            )
+        })
         .collect::<Result<Vec<_>>>()?;
     out(
         "innovation.png",
-        "Innovation sequence v = Υ − H·J-hat",
-        vec![Panel {
-            y_label: "v [m/s]".into(),
-            log_y: false,
-            series: inn,
-        }],
+        "Innovation: measured minus predicted tip motion",
+        vec![Panel::new(format!("ν [{axis_unit}]"), false, inn)
+            .if_empty("no innovation: this estimator (`model`) predicts nothing")],
     )?;
 
     out(
         "filter.png",
         "Fading factor and covariance",
         vec![
-            Panel {
-                y_label: "λ (log)".into(),
-                log_y: true,
-                series: vec![series(run, "lambda", "λ", PALETTE[4], false)?],
-            },
-            Panel {
-                y_label: "trace P (log)".into(),
-                log_y: true,
-                series: vec![series(run, "trace_p", "tr P", PALETTE[5], false)?],
-            },
+            Panel::new(
+                "λ (log)",
+                true,
+                vec![series(run, columns::LAMBDA, "λ", PALETTE[4], false)?],
+            )
+            .if_empty("no fading factor: this estimator is not a Kalman filter"),
+            Panel::new(
+                "trace P (log)",
+                true,
+                vec![series(run, columns::TRACE_P, "tr P", PALETTE[5], false)?],
+            )
+            .if_empty(
+                "tr P is zero throughout: this estimator keeps no covariance (`model`, `broyden`)",
+            ),
         ],
     )?;
     Ok(written)
@@ -455,8 +607,11 @@ pub fn run(args: &PlotArgs) -> Result<u8> {
     let text = fs::read_to_string(&args.csv)
         .with_context(|| format!("cannot read {}", args.csv.display()))?;
     let run = Run::parse(&text).with_context(|| format!("{}", args.csv.display()))?;
-    for path in render(&run, &args.out)? {
+    for (path, notes) in render(&run, &args.out)? {
         outln!("{}", path.display());
+        for note in notes {
+            outln!("  nothing to show in `{note}");
+        }
     }
     Ok(exit::OK)
 }
@@ -470,9 +625,10 @@ mod tests {
         for (text, want) in [
             ("", "empty"),
             ("a,b\n1,2\n3,4\n", "first column"),
-            ("t,x\n1\n", "fields"),
-            ("t,x\n1,zz\n2,3\n", "not a number"),
-            ("t,x\n1,2\n", "fewer than two"),
+            ("t,x\n1,2\n3,4\n", "older jservo"),
+            ("t_s,x\n1\n", "fields"),
+            ("t_s,x\n1,zz\n2,3\n", "not a number"),
+            ("t_s,x\n1,2\n", "fewer than two"),
         ] {
             let err = Run::parse(text).err().expect(text);
             assert!(format!("{err:#}").contains(want), "{text:?}: {err:#}");
@@ -480,8 +636,41 @@ mod tests {
     }
 
     #[test]
+    fn a_spike_survives_the_envelope_and_the_ends_are_kept() {
+        let n = 100_000;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * 1e-3).collect();
+        let mut y = vec![1.0; n];
+        y[54_321] = 68.7;
+        y[77_777] = -3.0;
+        let e = envelope(&t, &y);
+        assert!(e.len() <= MAX_POINTS, "{}", e.len());
+        let max = e.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+        let min = e.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+        assert_eq!((max, min), (68.7, -3.0));
+        assert!(e.windows(2).all(|w| w[0].0 <= w[1].0), "in time order");
+        assert_eq!(e[0].0, 0.0);
+        // Short series are not touched.
+        assert_eq!(envelope(&t[..10], &y[..10]).len(), 10);
+    }
+
+    #[test]
+    fn ticks_are_rounded_to_the_axis_step() {
+        assert_eq!(tick(-6e-17, -0.5, 0.5), "0");
+        assert_eq!(tick(0.30000000000000004, 0.0, 1.0), "0.3");
+        assert_eq!(tick(0.25, 0.0, 1.0), "0.25");
+        assert_eq!(tick(1.5e-5, 0.0, 4e-5), "1.5e-5");
+        assert_eq!(tick(2e-5, 0.0, 4e-5), "2e-5");
+        assert_eq!(tick(12.0, 0.0, 20.0), "12");
+        assert_eq!(tick(1.2345, 1.2, 1.3), "1.234");
+        assert_eq!(log_tick(1e-6), "1e-6");
+        assert_eq!(log_tick(0.5), "0.5");
+        assert_eq!(log_tick(20.0), "20");
+        assert_eq!(log_tick(7.0), "", "only 1, 2, 5 per decade");
+    }
+
+    #[test]
     fn missing_columns_are_named() {
-        let run = Run::parse("t,x\n0,1\n1,2\n").unwrap();
+        let run = Run::parse("t_s,x\n0,1\n1,2\n").unwrap();
         let dir = std::env::temp_dir().join(format!("jservo-plot-test-{}", std::process::id()));
         let err = render(&run, &dir).err().unwrap();
         assert!(format!("{err:#}").contains("no column"), "{err:#}");

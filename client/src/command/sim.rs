@@ -4,14 +4,16 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 
 use anyhow::{Context, Result};
+use jservo_core::estimator::EstimatorKind;
 use jservo_core::health::Health;
+use jservo_core::human::{si, sig};
 use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
-use jservo_model::{kinematics::YOUBOT_JOINT_NAMES, YOUBOT_DOF};
+use jservo_model::YOUBOT_DOF;
 use jservo_wire::outln;
 use serde_json::json;
 
 use crate::cli::{exit, SimArgs};
-use crate::command::UsageError;
+use crate::command::{columns, UsageError};
 
 /// Builds the run's specification from the flags.
 pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
@@ -37,23 +39,16 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     Ok(spec)
 }
 
-/// CSV header matching [`write_row`].
-fn header() -> String {
-    let mut cols: Vec<String> = ["t", "xd", "yd", "zd", "x", "y", "z", "ex", "ey", "ez"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    cols.extend(YOUBOT_JOINT_NAMES.iter().map(|n| format!("q_{n}")));
-    cols.extend(YOUBOT_JOINT_NAMES.iter().map(|n| format!("w_{n}")));
-    for prefix in ["jhat", "j"] {
-        for r in ["x", "y", "z"] {
-            cols.extend((0..YOUBOT_DOF).map(|c| format!("{prefix}_{r}{c}")));
-        }
+/// The innovation's unit in the CSV: the anchored filters compare positions, the velocity-form
+/// ones velocities.
+fn innovation_unit(kind: EstimatorKind) -> &'static str {
+    match kind {
+        EstimatorKind::StkfPaper | EstimatorKind::Broyden => "m_per_s",
+        EstimatorKind::Stkf | EstimatorKind::Kf | EstimatorKind::Model => "m",
     }
-    cols.extend(["vx", "vy", "vz", "lambda", "trace_p"].map(String::from));
-    cols.join(",")
 }
 
+/// Writes one row in the order of [`columns::header`].
 fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
     write!(out, "{}", r.t)?;
     let vectors = [&r.desired, &r.measured, &r.error];
@@ -161,6 +156,12 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
         s.steps,
         s.steps as f64 / spec.rate_hz
     );
+    if spec.scenario == Scenario::Tracking && !spec.feedforward {
+        outln!(
+            "  hint: {}; drop `--feedforward off` to remove the lag",
+            jservo_core::controller::TRAILING_HINT
+        );
+    }
     if s.diverged {
         outln!(
             "  DIVERGED: the tip error grew past {} m; the run was stopped there",
@@ -180,10 +181,11 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
             s.unhealthy_s
         );
     }
-    outln!("  final error          {:.3e} m", s.error_m);
+    outln!("  final error          {}", si(s.error_m, "m"));
     match s.steady_rms_error_m {
         Some(rms) => outln!(
-            "  steady rms error     {rms:.3e} m (from {} s to the end)",
+            "  steady rms error     {} (from {} s to the end)",
+            si(rms, "m"),
             s.settle_s
         ),
         None => outln!(
@@ -196,20 +198,20 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
         None => outln!("  within 1 mm after    never (to the end)"),
     }
     outln!(
-        "  error after 1 s      rms {:.3e} m, max {:.3e} m",
-        s.rms_error_after_1s_m,
-        s.max_error_after_1s_m
+        "  error after 1 s      rms {}, max {}",
+        si(s.rms_error_after_1s_m, "m"),
+        si(s.max_error_after_1s_m, "m")
     );
     outln!(
-        "  ‖J − Ĵ‖_F            rms {:.3e}, max {:.3e}, final {:.3e}",
-        s.jacobian_error_fro_rms,
-        s.jacobian_error_fro_max,
-        s.jacobian_error_fro_final
+        "  ‖J − Ĵ‖_F            rms {}, max {}, final {} (m per unit of joint motion)",
+        sig(s.jacobian_error_fro_rms, 3),
+        sig(s.jacobian_error_fro_max, 3),
+        sig(s.jacobian_error_fro_final, 3)
     );
     outln!(
-        "  max trace P          {:.3e}   max λ {:.3e}",
-        s.trace_p_max,
-        s.lambda_max
+        "  max trace P          {}   max λ {} (λ: the STKF's fading factor, 1 = none)",
+        sig(s.trace_p_max, 3),
+        sig(s.lambda_max, 3)
     );
     outln!(
         "  estimator            {} updates, {} skipped, {} resets",
@@ -218,7 +220,8 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
         s.estimator_resets
     );
     outln!(
-        "  joints               {} clamps at limits, max rate {:.3}, {} rate-limited steps",
+        "  joints               {} clamps at limits, max rate {:.3} (rad/s or m/s), {} \
+         rate-limited steps",
         s.joint_clamps,
         s.max_joint_rate,
         s.rate_limited_steps
@@ -234,7 +237,8 @@ pub fn run(args: &SimArgs) -> Result<u8> {
             let file =
                 File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
             let mut w = BufWriter::new(file);
-            writeln!(w, "{}", header())?;
+            let header = columns::header(innovation_unit(spec.estimator));
+            writeln!(w, "{}", header.join(","))?;
             Some(w)
         }
         None => None,
@@ -266,7 +270,7 @@ mod tests {
 
     #[test]
     fn header_and_row_have_the_same_width() {
-        let cols = header().split(',').count();
+        let cols = columns::header("m").len();
         assert_eq!(cols, 10 + 2 * YOUBOT_DOF + 2 * 3 * YOUBOT_DOF + 5);
         let spec = SimSpec::paper(
             jservo_core::offline::Scenario::Regulation,

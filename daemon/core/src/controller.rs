@@ -33,6 +33,10 @@ pub fn check_gain_for_rate(kp: &Vector3<f64>, rate_hz: f64) -> Result<(), String
         None => Ok(()),
     }
 }
+/// What a moving target without feed-forward gets told (each program adds its own remedy).
+pub const TRAILING_HINT: &str = "feed-forward is off while the target moves: the P law alone \
+trails it by about speed/Kp (~0.3 m on the paper's path)";
+
 /// A joint this close to a position limit (rad or m) counts as at it.
 pub const AT_LIMIT: f64 = 1e-3;
 

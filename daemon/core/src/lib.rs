@@ -18,6 +18,7 @@ pub mod estimator;
 pub mod excitation;
 pub mod health;
 pub mod history;
+pub mod human;
 pub mod latency;
 pub mod metrics;
 pub mod offline;

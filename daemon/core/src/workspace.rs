@@ -16,6 +16,10 @@ pub struct Workspace {
     pub min: Vector3<f64>,
     /// Highest corner.
     pub max: Vector3<f64>,
+    /// Fastest horizontal tip speed the robot can keep up indefinitely, m/s: what a path that
+    /// never stops (a circle) may ask for. The arm can add speed only until it runs out of
+    /// reach, so for a mobile robot this is the base's own speed limit.
+    pub max_sustained_speed: f64,
 }
 
 /// Why a target was refused.
@@ -60,9 +64,12 @@ impl Workspace {
         let top = model.forward(&YoubotQ::zeros()).z;
         // The floor is 0.084 m below the base frame; `base_h` is the base's height above z = 0.
         let floor = model.params.base_h - 0.084;
+        let v = model.velocity_limits();
         Workspace {
             min: Vector3::new(-DEFAULT_HORIZONTAL_M, -DEFAULT_HORIZONTAL_M, floor),
             max: Vector3::new(DEFAULT_HORIZONTAL_M, DEFAULT_HORIZONTAL_M, top),
+            // A circle needs every horizontal direction in turn: the slower base axis bounds it.
+            max_sustained_speed: v[0].min(v[1]),
         }
     }
 

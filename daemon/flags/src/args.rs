@@ -101,9 +101,12 @@ pub struct ControlArgs {
     /// paper's path].
     #[arg(long, value_name = "K|KX,KY,KZ", value_parser = parse::gains)]
     pub kp: Option<[f64; 3]>,
-    /// Add the desired tip velocity to the command (the paper's law has none; `jservod --track`
-    /// turns it on by itself).
-    #[arg(long)]
+    /// Add the target's velocity to the command, `on` or `off`. It changes nothing for a
+    /// still target; on a moving one the P law alone trails by about speed/Kp (0.3 m on the
+    /// paper's path), so it is on everywhere unless turned off (`--feedforward` alone: on).
+    #[arg(long, value_name = "on|off", default_value = "on", default_missing_value = "on",
+          num_args = 0..=1, value_parser = parse::on_off,
+          action = clap::ArgAction::Set)]
     pub feedforward: bool,
     /// Kinematic model the controller believes in (the initial Ĵ, the `model` estimator, the
     /// workspace check).
@@ -233,7 +236,11 @@ impl ControlArgs {
         let mut out = Vec::new();
         push(&mut out, "estimator", self.estimator);
         push_opt(&mut out, "kp", &self.kp.as_ref().map(num3));
-        push_flag(&mut out, "feedforward", self.feedforward);
+        push(
+            &mut out,
+            "feedforward",
+            if self.feedforward { "on" } else { "off" },
+        );
         push(&mut out, "nominal-model", self.nominal_model);
         push(&mut out, "max-rate", num(self.max_rate));
         push(&mut out, "settle-s", num(self.settle_s));
@@ -326,13 +333,13 @@ impl DaemonArgs {
         }
     }
 
-    /// The controller settings (the paper's tracking gain and feed-forward with `--track`),
+    /// The controller settings (the paper's tracking gain with `--track`),
     /// rate limits and posture from the nominal model.
     pub fn controller(&self) -> Result<ControllerConfig<8>, ConfigError> {
         let tracking = self.tracking();
         let model = self.control.nominal_model.build();
         self.control
-            .controller(tracking, self.control.feedforward || tracking, &model)
+            .controller(tracking, self.control.feedforward, &model)
     }
 
     /// Control period, ns.

@@ -116,8 +116,10 @@ fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>
             (None, true) => continue,
             (Some(v), true) if v.is_empty() => format!("--{key}"),
             (_, true) => return Err(bad("must be true or false".to_owned())),
+            // A flag with a value may still take true/false (`feedforward = false`): its
+            // parser decides below.
             (None, false) | (Some(_), false) if value.is_bool() => {
-                return Err(bad("must be a value, not true/false".to_owned()))
+                format!("--{key}={}", value.as_bool().unwrap_or_default())
             }
             (Some(v), false) => format!("--{key}={v}"),
             (None, false) => unreachable!("only booleans give no value"),
@@ -133,6 +135,9 @@ fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>
                 .next()
                 .unwrap_or("")
                 .trim_start_matches("error: ");
+            if value.is_bool() {
+                return Err(bad(format!("must be a value, not true/false ({why})")));
+            }
             return Err(bad(why.to_owned()));
         }
         words.push(word);

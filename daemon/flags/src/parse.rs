@@ -82,6 +82,15 @@ pub fn positive_or_auto(s: &str) -> Result<Setting, String> {
     }
 }
 
+/// `on` or `off` (also `true`/`false`, as a config file may say it).
+pub fn on_off(s: &str) -> Result<bool, String> {
+    match s {
+        "on" | "true" => Ok(true),
+        "off" | "false" => Ok(false),
+        _ => Err(format!("`{s}` is neither on nor off")),
+    }
+}
+
 /// `X,Y,Z`: three finite numbers.
 pub fn vec3(s: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = s.split(',').collect();

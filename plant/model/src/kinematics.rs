@@ -173,6 +173,10 @@ pub const YOUBOT_JOINT_NAMES: [&str; YOUBOT_DOF] = [
     "base_x", "base_y", "base_yaw", "arm_1", "arm_2", "arm_3", "arm_4", "arm_5",
 ];
 
+/// Each joint's position unit: the base translates along x and y (m), everything else turns.
+pub const YOUBOT_JOINT_UNITS: [&str; YOUBOT_DOF] =
+    ["m", "m", "rad", "rad", "rad", "rad", "rad", "rad"];
+
 /// Joint limits in the `q` convention (candle = 0), shared by both models.
 pub const YOUBOT_LIMITS: [JointLimit; YOUBOT_DOF] = [
     JointLimit::FREE,

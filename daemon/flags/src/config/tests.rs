@@ -134,6 +134,12 @@ fn the_file_sets_flags_and_the_command_line_wins() {
     assert_eq!(a.daemon.rate, 200, "the flag wins");
     assert_eq!(a.daemon.control.kp, Some([1.0, 2.0, 3.0]));
     assert!(a.daemon.control.feedforward && a.shared.no_rt);
+    // Feed-forward is on by default, so a file must be able to turn it off either way.
+    for text in ["feedforward = false\n", "feedforward = \"off\"\n"] {
+        let off = file("ff-off", text);
+        let a: JservodArgs = parse_with_file("jservod", &[], &off).unwrap();
+        assert!(!a.daemon.control.feedforward, "{text}");
+    }
     assert_eq!(a.daemon.goto, Some([1.0, 0.75, 0.25]));
     // A flag that conflicts with a file key replaces it.
     let a: JservodArgs = parse_with_file("jservod", &words(&["--track", "paper"]), &f).unwrap();
