@@ -63,6 +63,10 @@ Exit codes: 0 ok, 3 no daemon running for the robot (see `jservo --help` for all
 /// method offline with `sim` and `plot`; measure with `bench step` and `bench latency`.
 /// Every command takes `--robot NAME` (default `youbot`) where it talks to a daemon; `up`,
 /// `jservod` and `jservo-plant sim` also read a config file (`jservo config --default`).
+///
+/// Jobs that take more than a second (`sim`, `bench step`, `up`, `down`) show their progress
+/// on stderr when it is a terminal; `JSERVO_PROGRESS=always` shows it in a pipe too (plain
+/// lines), `JSERVO_PROGRESS=never` hides it. Stdout (`--json` included) never carries it.
 #[derive(Debug, Parser)]
 #[command(name = "jservo", version, about, long_about, after_help = EXIT_CODES)]
 pub struct Cli {

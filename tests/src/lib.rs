@@ -46,8 +46,14 @@ pub fn bin(name: &str) -> PathBuf {
 /// Runs `name args...` with `stdin` as its standard input and waits for it (killing it and
 /// failing the test if it runs longer than [`PATIENCE`]: a hang is a bug).
 pub fn run(name: &str, args: &[&str], stdin: &str) -> Output {
+    run_env(name, args, stdin, &[])
+}
+
+/// [`run`] with extra environment variables.
+pub fn run_env(name: &str, args: &[&str], stdin: &str, env: &[(&str, &str)]) -> Output {
     let mut child = Command::new(bin(name))
         .args(args)
+        .envs(env.iter().copied())
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -163,3 +163,32 @@ fn sim_summary_numbers_carry_units_that_fit() {
     );
     assert!(!stdout(&o).contains("hint"), "{}", stdout(&o));
 }
+
+/// Long jobs say how far they are on stderr (on a terminal, or when asked with
+/// `JSERVO_PROGRESS=always`); a pipe gets nothing extra, and stdout's JSON is never touched.
+#[test]
+fn long_jobs_report_progress_on_stderr_only() {
+    let args = ["bench", "step", "--steps", "2000", "--json"];
+    let o = jservo_tests::run_env("jservo", &args, "", &[("JSERVO_PROGRESS", "always")]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert!(v["ns_per_step"]["stkf"].is_f64(), "{v}");
+    let err = stderr(&o);
+    assert!(
+        err.lines()
+            .any(|l| l.starts_with("jservo bench step: ") && l.contains("% done")),
+        "{err}"
+    );
+    // Not a terminal and not asked: nothing on stderr.
+    let o = run("jservo", &args, "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(stderr(&o), "", "progress in a pipe");
+    let o = jservo_tests::run_env(
+        "jservo",
+        &["sim", "--duration", "1", "--json"],
+        "",
+        &[("JSERVO_PROGRESS", "always")],
+    );
+    assert!(stderr(&o).contains("jservo sim: "), "{}", stderr(&o));
+    assert!(serde_json::from_str::<serde_json::Value>(stdout(&o).trim()).is_ok());
+}

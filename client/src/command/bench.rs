@@ -14,6 +14,8 @@ use jservo_core::estimator::{
 };
 use jservo_model::{Kinematics, Youbot, YOUBOT_DOF};
 use jservo_wire::outln;
+
+use crate::command::progress::Progress;
 use nalgebra::{SMatrix, SVector, Vector3};
 use serde_json::json;
 
@@ -221,28 +223,42 @@ fn planar<const N: usize>() -> Arc<dyn Kinematics<N>> {
 pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let steps = args.steps;
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
+    // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
+    let stages = EstimatorKind::ALL.len() as f64 + 6.0;
+    let mut progress = Progress::start("jservo bench step");
+    let mut done = 0.0;
+    let mut stage = |p: &mut Progress, what: &str| {
+        p.tick(Some(done / stages), what);
+        done += 1.0;
+    };
     let mut at8 = Vec::new();
     for kind in EstimatorKind::ALL {
+        stage(&mut progress, kind.as_str());
         at8.push((
             kind.as_str(),
             structured::<YOUBOT_DOF>(kind, steps, Arc::clone(&youbot)),
         ));
     }
+    stage(&mut progress, "dense STKF");
     let dense8 = dense::<8, 27>(steps);
     let stkf8 = at8[0].1;
+    stage(&mut progress, "velocity form");
     let (paper_block8, paper_dense8) = velocity_form::<8, 24>(steps);
+    stage(&mut progress, "4 joints");
+    let four = (
+        structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
+        dense::<4, 15>(steps),
+    );
+    stage(&mut progress, "16 joints");
+    let sixteen = (
+        structured::<16>(EstimatorKind::Stkf, steps, planar::<16>()),
+        dense::<16, 51>(steps / 4),
+    );
+    progress.finish();
     let scaling = [
-        (
-            4,
-            structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
-            dense::<4, 15>(steps),
-        ),
+        (4, four.0, four.1),
         (8, stkf8, dense8),
-        (
-            16,
-            structured::<16>(EstimatorKind::Stkf, steps, planar::<16>()),
-            dense::<16, 51>(steps / 4),
-        ),
+        (16, sixteen.0, sixteen.1),
     ];
     if args.json {
         let per: serde_json::Map<String, serde_json::Value> = at8

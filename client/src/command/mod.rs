@@ -7,6 +7,7 @@ pub mod latency;
 pub mod link;
 pub mod ops;
 pub mod plot;
+pub mod progress;
 pub mod sim;
 pub mod updown;
 

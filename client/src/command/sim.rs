@@ -13,6 +13,7 @@ use jservo_wire::outln;
 use serde_json::json;
 
 use crate::cli::{exit, SimArgs};
+use crate::command::progress::Progress;
 use crate::command::{columns, UsageError};
 
 /// Builds the run's specification from the flags.
@@ -243,11 +244,17 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         }
         None => None,
     };
-    let outcome = offline::run(&spec, |r| match csv.as_mut() {
-        Some(w) => write_row(w, r),
-        None => Ok(()),
+    let mut progress = Progress::start("jservo sim");
+    let total = spec.duration_s + spec.excite_s;
+    let outcome = offline::run(&spec, |r| {
+        progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+        match csv.as_mut() {
+            Some(w) => write_row(w, r),
+            None => Ok(()),
+        }
     })
     .map_err(|e| UsageError(e.to_string()))?;
+    progress.finish();
     let summary = outcome.context("cannot write the CSV file")?;
     if let Some(mut w) = csv {
         w.flush().context("cannot write the CSV file")?;

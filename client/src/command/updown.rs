@@ -19,6 +19,7 @@ use jservo_wire::outln;
 use crate::cli::{exit, DownArgs, UpArgs};
 use crate::command::demo::sibling;
 use crate::command::link::Link;
+use crate::command::progress::Progress;
 use crate::command::{Exit, UsageError};
 
 /// How long `up` waits for daemon and plant to connect.
@@ -161,7 +162,9 @@ pub fn start(args: &UpArgs) -> Result<Started> {
     write_pid(&dir.join("jservo-plant.pid"), &started.plant)?;
 
     let until = Instant::now() + START_TIMEOUT;
+    let mut progress = Progress::start("jservo up");
     loop {
+        progress.tick(None, "waiting for daemon and plant to connect");
         for (name, log, exited) in [
             ("jservod", &daemon_log, started.daemon.try_wait()?),
             ("jservo-plant", &plant_log, started.plant.try_wait()?),
@@ -267,11 +270,13 @@ fn target(path: &Path) -> Result<Target> {
 }
 
 /// SIGINT, then wait for the process to go away (SIGKILL after `grace`).
-fn stop_pid(pid: i32, grace: Duration) {
+fn stop_pid(pid: i32, grace: Duration, progress: &mut Progress, name: &str) {
     // SAFETY: plain syscall; `pid` was checked to be the process `up` started.
     unsafe { libc::kill(pid, libc::SIGINT) };
     let until = Instant::now() + grace;
+    let doing = format!("waiting for {name} (pid {pid}) to stop");
     while proc_state(pid as u32) != Proc::Gone {
+        progress.tick(None, &doing);
         if Instant::now() >= until {
             // SAFETY: as above.
             unsafe { libc::kill(pid, libc::SIGKILL) };
@@ -290,13 +295,15 @@ pub fn stop(dir: &Path) -> Result<Option<String>> {
     let daemon = target(&dir.join("jservod.pid"))?;
     let plant = target(&dir.join("jservo-plant.pid"))?;
     let mut any = false;
+    let mut progress = Progress::start("jservo down");
     // The plant after the daemon: the daemon's last command is a hold.
-    for t in [daemon, plant] {
+    for (t, name) in [(daemon, "jservod"), (plant, "jservo-plant")] {
         if let Target::Ours(pid) = t {
-            stop_pid(pid, STOP_GRACE);
+            stop_pid(pid, STOP_GRACE, &mut progress, name);
             any = true;
         }
     }
+    progress.finish();
     let _ = fs::remove_file(dir.join("jservod.pid"));
     let _ = fs::remove_file(dir.join("jservo-plant.pid"));
     if !any {
