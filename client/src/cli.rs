@@ -176,15 +176,16 @@ pub struct StatusArgs {
 /// `jservo goto`.
 #[derive(Debug, Args)]
 pub struct GotoArgs {
-    /// Target x, metres.
+    /// Target x, metres; or the whole target as X,Y,Z (as `jservod --goto` and `up --goto`
+    /// take it).
+    #[arg(value_name = "X|X,Y,Z", value_parser = coord, allow_hyphen_values = true)]
+    x: Coord,
+    /// Target y, metres (not with X,Y,Z).
     #[arg(value_parser = finite)]
-    pub x: f64,
-    /// Target y, metres.
+    y: Option<f64>,
+    /// Target z, metres (not with X,Y,Z).
     #[arg(value_parser = finite)]
-    pub y: f64,
-    /// Target z, metres.
-    #[arg(value_parser = finite)]
-    pub z: f64,
+    z: Option<f64>,
     /// Return only when the tip is within --tolerance of the target (exit 0) or --timeout passed
     /// (exit 5).
     #[arg(long)]
@@ -198,6 +199,48 @@ pub struct GotoArgs {
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,
+}
+
+/// `goto`'s first word: one coordinate or all three.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Coord {
+    One(f64),
+    Three([f64; 3]),
+}
+
+fn coord(s: &str) -> Result<Coord, String> {
+    if s.contains(',') {
+        vec3(s).map(Coord::Three)
+    } else {
+        finite(s).map(Coord::One)
+    }
+}
+
+impl GotoArgs {
+    /// The target, from `X Y Z` or `X,Y,Z`; the error says which shape was expected.
+    pub fn target(&self) -> Result<[f64; 3], String> {
+        match (self.x, self.y, self.z) {
+            (Coord::One(x), Some(y), Some(z)) => Ok([x, y, z]),
+            (Coord::Three(p), None, None) => Ok(p),
+            (Coord::Three(_), _, _) => Err("give the target as X,Y,Z or as X Y Z, not both".into()),
+            (Coord::One(_), _, _) => {
+                Err("the target needs three coordinates: X Y Z or X,Y,Z (metres)".into())
+            }
+        }
+    }
+}
+
+impl Cli {
+    /// What clap cannot check alone (a target given as `X Y Z` or `X,Y,Z`), as a usage error.
+    pub fn checked(self) -> Result<Cli, clap::Error> {
+        if let Command::Goto(g) = &self.command {
+            if let Err(why) = g.target() {
+                use clap::CommandFactory;
+                return Err(Cli::command().error(clap::error::ErrorKind::ValueValidation, why));
+            }
+        }
+        Ok(self)
+    }
 }
 
 /// Trajectories by name.
@@ -509,7 +552,7 @@ mod tests {
     use jservo_model::ModelKind;
 
     fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
-        Cli::try_parse_from(std::iter::once("jservo").chain(args.iter().copied()))
+        Cli::try_parse_from(std::iter::once("jservo").chain(args.iter().copied()))?.checked()
     }
 
     #[test]
@@ -640,10 +683,24 @@ mod tests {
             panic!("not goto")
         };
         assert_eq!(
-            (g.x, g.y, g.z, g.wait, g.tolerance),
-            (1.0, -0.5, 0.25, true, 0.002)
+            (g.target(), g.wait, g.tolerance),
+            (Ok([1.0, -0.5, 0.25]), true, 0.002)
         );
+        // The same target as one word, the way `jservod --goto` takes it.
         assert_eq!(g.robot.robot, "r");
+        let Command::Goto(g) = parse(&["goto", "1,-0.5,0.25"]).unwrap().command else {
+            panic!("not goto")
+        };
+        assert_eq!(g.target(), Ok([1.0, -0.5, 0.25]));
+        for (words, want) in [
+            (&["goto", "-1,0,0.3"][..], [-1.0, 0.0, 0.3]),
+            (&["goto", "--wait", "-1", "0", "0.3"], [-1.0, 0.0, 0.3]),
+        ] {
+            let Command::Goto(g) = parse(words).unwrap().command else {
+                panic!("not goto")
+            };
+            assert_eq!(g.target(), Ok(want), "{words:?}");
+        }
         let Command::Track(t) = parse(&["track", "circle", "--radius", "0.3"])
             .unwrap()
             .command
@@ -748,6 +805,8 @@ mod tests {
     fn operator_commands_refuse_bad_values() {
         for bad in [
             &["goto", "1", "2"][..],
+            &["goto", "1,2"],
+            &["goto", "1,2,3", "4"],
             &["goto", "nan", "0", "0.3"],
             &["goto", "1", "inf", "0.3"],
             &["goto", "1", "0", "0.3", "--tolerance", "0"],

@@ -25,7 +25,7 @@ fn config(args: &cli::ConfigArgs) -> anyhow::Result<u8> {
 }
 
 fn main() -> ExitCode {
-    let mut cli = Cli::parse();
+    let mut cli = Cli::parse().checked().unwrap_or_else(|e| e.exit());
     if let Command::Up(up) = &mut cli.command {
         if let Some(file) = up.shared.config.clone() {
             let tail: Vec<OsString> = std::env::args_os().skip(2).collect();

@@ -596,23 +596,31 @@ fn plot(doc: &Value, out: &Path) -> Result<()> {
             .flat_map(|(_, p)| p.iter().map(|q| q.1))
             .fold(1.0, f64::max)
             * 2.0;
+        // The axis ends one decade past the deepest percentile recorded, not at a fixed 99.999 %.
+        let x_max = series
+            .iter()
+            .flat_map(|(_, p)| p.iter().map(|q| q.0))
+            .fold(10.0, f64::max);
+        let x_max = 10f64.powf(x_max.log10().ceil());
         let mut chart = ChartBuilder::on(&root)
             .caption(
                 format!("Latency by percentile, {name} placement"),
                 ("sans-serif", 24),
             )
             .margin(15)
+            .margin_right(45)
             .x_label_area_size(45)
             .y_label_area_size(70)
-            .build_cartesian_2d((1.0..1e5).log_scale(), (0.1..y_max).log_scale())?;
+            .build_cartesian_2d((1.0..x_max).log_scale(), (0.1..y_max).log_scale())?;
         chart
             .configure_mesh()
             .x_desc("percentile")
-            .y_desc("latency [µs]")
+            .y_desc("latency [µs] (below 0.1 µs drawn at 0.1)")
             .x_label_formatter(&|x: &f64| {
                 let p = 100.0 * (1.0 - 1.0 / x);
                 format!("{}%", (p * 1000.0).round() / 1000.0)
             })
+            .y_label_formatter(&|y: &f64| crate::command::plot::log_tick(*y))
             .label_style(("sans-serif", 14))
             .axis_desc_style(("sans-serif", 16))
             .draw()?;

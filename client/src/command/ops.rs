@@ -169,7 +169,7 @@ pub fn watch(robot: &str) -> Result<u8> {
 /// `jservo goto`.
 pub fn goto(args: &GotoArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    let target = [args.x, args.y, args.z];
+    let target = args.target().map_err(UsageError)?;
     let ack = link.change(ControlRequest::new(RequestKind::Goto, &target))?;
     if !args.wait {
         return Ok(exit::OK);

@@ -260,7 +260,7 @@ pub fn tick(v: f64, lo: f64, hi: f64) -> String {
 
 /// A tick label on a log axis: 1, 2 and 5 times a power of ten are labelled, the other grid
 /// lines are not (plotters puts one at every integer multiple, and 6 7 8 9 10 overlap).
-fn log_tick(v: f64) -> String {
+pub fn log_tick(v: f64) -> String {
     let a = v.abs();
     let mantissa = a / 10f64.powf(a.log10().floor());
     if ![1.0, 2.0, 5.0, 10.0]
