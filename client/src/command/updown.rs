@@ -29,11 +29,65 @@ const STOP_GRACE: Duration = Duration::from_secs(10);
 
 /// Where `up` keeps logs and PID files for `robot` unless told otherwise.
 pub fn default_run_dir(robot: &str) -> PathBuf {
-    // SAFETY: plain syscall.
-    let uid = unsafe { libc::getuid() };
-    std::env::temp_dir()
-        .join(format!("jservo-{uid}"))
-        .join(robot)
+    runtime_base().join(robot)
+}
+
+/// Where run directories live: `$XDG_RUNTIME_DIR/jservo` when that is set and is the user's own
+/// directory (a tmpfs only the user can enter), else the user's private `/tmp/jservo-<uid>`.
+fn runtime_base() -> PathBuf {
+    use std::os::unix::fs::MetadataExt;
+    if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+        let ours = fs::symlink_metadata(&xdg)
+            .is_ok_and(|m| m.is_dir() && m.uid() == jservo_wire::domain::uid());
+        if xdg.is_absolute() && ours {
+            return xdg.join("jservo");
+        }
+    }
+    PathBuf::from(format!("/tmp/jservo-{}", jservo_wire::domain::uid()))
+}
+
+/// Makes `dir` and its parent private directories of the user (0700, owner checked, no
+/// symlink): nobody else may plant a log symlink or swap a PID file there.
+fn private_run_dir(dir: &Path) -> Result<()> {
+    let private = |d: &Path| {
+        jservo_wire::domain::private_dir(d)
+            .map_err(|e| anyhow::Error::from(Exit::new(exit::FAILED, e.0)))
+    };
+    let base = runtime_base();
+    if dir.starts_with(&base) {
+        // The default place: the base is made private too.
+        private(&base)?;
+    } else if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+        // A --run-dir of the user's choosing: its parent is theirs to keep as they like.
+        fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    private(dir)
+}
+
+/// Opens `path` for writing, created `0600`, never through a symlink.
+fn create_private(path: &Path) -> std::io::Result<File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)
+}
+
+/// Reads `path`, never through a symlink.
+fn read_private(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut text = String::new();
+    fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)?
+        .read_to_string(&mut text)?;
+    Ok(text)
 }
 
 /// The processes `up` started.
@@ -73,13 +127,13 @@ fn proc_state(pid: u32) -> Proc {
 }
 
 fn tail(path: &Path, lines: usize) -> String {
-    let text = fs::read_to_string(path).unwrap_or_default();
+    let text = read_private(path).unwrap_or_default();
     let all: Vec<&str> = text.lines().collect();
     all[all.len().saturating_sub(lines)..].join("\n")
 }
 
 fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child> {
-    let out = File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    let out = create_private(log).with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
     use std::os::unix::process::CommandExt;
     Command::new(bin)
@@ -98,7 +152,9 @@ fn write_pid(path: &Path, child: &Child) -> Result<()> {
         Proc::Alive(s) => s,
         Proc::Gone => 0,
     };
-    fs::write(path, format!("{} {start}\n", child.id()))
+    use std::io::Write;
+    create_private(path)
+        .and_then(|mut f| f.write_all(format!("{} {start}\n", child.id()).as_bytes()))
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
@@ -147,7 +203,7 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         .run_dir
         .clone()
         .unwrap_or_else(|| default_run_dir(robot));
-    fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    private_run_dir(&dir)?;
 
     let daemon_log = dir.join("jservod.log");
     let plant_log = dir.join("jservo-plant.log");
@@ -236,8 +292,19 @@ enum Target {
 }
 
 fn target(path: &Path) -> Result<Target> {
-    let Ok(text) = fs::read_to_string(path) else {
-        return Ok(Target::Nothing);
+    let text = match read_private(path) {
+        Ok(t) => t,
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => {
+            return Err(Exit::new(
+                exit::FAILED,
+                format!(
+                    "{} is a symlink, not a PID file of `jservo up`; not signalling anything",
+                    path.display()
+                ),
+            )
+            .into())
+        }
+        Err(_) => return Ok(Target::Nothing),
     };
     let mut words = text.split_whitespace();
     let (Some(Ok(pid)), Some(Ok(start))) = (
@@ -309,7 +376,7 @@ pub fn stop(dir: &Path) -> Result<Option<String>> {
     if !any {
         return Ok(None);
     }
-    let log = fs::read_to_string(dir.join("jservod.log")).unwrap_or_default();
+    let log = read_private(&dir.join("jservod.log")).unwrap_or_default();
     let summary = log
         .lines()
         .skip_while(|l| !l.starts_with("jservod: stopped"))

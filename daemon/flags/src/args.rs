@@ -588,7 +588,8 @@ pub struct UpArgs {
     /// The plant process's.
     #[command(flatten)]
     pub process: PlantProcessArgs,
-    /// Directory for logs and PID files [default: <tmp>/jservo-<uid>/<robot>].
+    /// Directory for logs and PID files, made private (0700, owner checked, no symlinks
+    /// followed) [default: $XDG_RUNTIME_DIR/jservo/<robot>, else /tmp/jservo-<uid>/<robot>].
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
 }

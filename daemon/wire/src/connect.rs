@@ -146,6 +146,8 @@ pub enum ConnectError {
         /// iceoryx2's error, as text.
         error: String,
     },
+    /// The shared-memory domain is not safe to use (a file of another user, an open directory).
+    Domain(crate::domain::DomainError),
 }
 
 impl fmt::Display for ConnectError {
@@ -155,6 +157,7 @@ impl fmt::Display for ConnectError {
                 write!(f, "`{service}` already has a live writer")
             }
             ConnectError::Ipc { what, error } => write!(f, "{what}: {error}"),
+            ConnectError::Domain(e) => write!(f, "{e}"),
         }
     }
 }
@@ -168,14 +171,6 @@ fn ipc_err(what: impl Into<String>, error: impl fmt::Debug) -> ConnectError {
     }
 }
 
-/// The iceoryx2 configuration every jservo node uses: iceoryx2's built-in defaults, given
-/// explicitly, so that no `iceoryx2.toml` in the working directory or the user's home can move
-/// a jservo process into another shared-memory domain. (Built once; nodes keep a reference.)
-pub fn config() -> &'static Config {
-    static CONFIG: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
-    CONFIG.get_or_init(Config::default)
-}
-
 /// The connections of one process to one robot.
 pub struct Connection {
     node: Node<Svc>,
@@ -187,24 +182,21 @@ pub struct Connection {
 impl Connection {
     /// A node named `<role>-<robot>`, after removing what killed processes left behind.
     pub fn new(names: &Names, role: &str) -> Result<Connection, ConnectError> {
-        // iceoryx2 falls back to its global config when it cleans up a dead node whose details
-        // are unreadable, and warns "No config file was loaded" on stderr the first time: load
-        // it once, quietly. Our nodes themselves use the explicit `config()`.
-        static QUIET_GLOBAL: std::sync::Once = std::sync::Once::new();
-        QUIET_GLOBAL.call_once(|| {
-            set_log_level(LogLevel::Error);
-            let _ = Config::global_config();
-        });
         // iceoryx2's own diagnostics: warnings by default, more with IOX2_LOG_LEVEL=debug.
         set_log_level_from_env_or(LogLevel::Warn);
+        // The user's own domain (files checked; iceoryx2's global configuration pinned to it,
+        // so nothing is read from the working directory).
+        let domain = crate::domain::domain().map_err(ConnectError::Domain)?;
         let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
         let node = NodeBuilder::new()
             .name(&name)
-            .config(config())
+            .config(&domain.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node", e))?;
         let cleaned = node.try_cleanup_dead_nodes().cleanups;
+        // The node may just have created iceoryx2's management segment, `rw-rw-rw-`: close it.
+        domain.check_files().map_err(ConnectError::Domain)?;
         Ok(Connection {
             node,
             names: names.clone(),

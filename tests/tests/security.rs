@@ -1,0 +1,270 @@
+//! The shared-memory domain is the user's own: no file another user may write, nothing read
+//! from the working directory, planted files refused with a clear error. The hostile-user parts
+//! run as `nobody` (uid 65534) when the tests run as root, and say why they are skipped
+//! otherwise.
+
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use jservo_tests::{bin, code, robot, run, run_env, scratch, stderr, stdout};
+use jservo_wire::domain;
+
+const NOBODY: u32 = 65534;
+
+fn up(robot: &str, dir: &Path, env: &[(&str, &str)]) -> Output {
+    run_env(
+        "jservo",
+        &[
+            "up",
+            "--robot",
+            robot,
+            "--run-dir",
+            dir.to_str().unwrap(),
+            "--no-rt",
+        ],
+        "",
+        env,
+    )
+}
+
+fn down(robot: &str, dir: &Path, env: &[(&str, &str)]) {
+    let o = run_env(
+        "jservo",
+        &["down", "--robot", robot, "--run-dir", dir.to_str().unwrap()],
+        "",
+        env,
+    );
+    assert_eq!(code(&o), 0, "down: {}", stderr(&o));
+}
+
+/// Every file under `dir`, recursively (symlinks not followed).
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        out.push(p.clone());
+        if e.file_type().is_ok_and(|t| t.is_dir()) {
+            walk(&p, out);
+        }
+    }
+}
+
+fn as_nobody(cmd: &mut Command) -> &mut Command {
+    cmd.uid(NOBODY).gid(NOBODY).env_remove("JSERVO_DOMAIN")
+}
+
+/// Whether this test can act as another user: root, and `nobody` can run the binaries.
+fn nobody_available() -> Result<(), String> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return Err("not root: cannot act as another user".into());
+    }
+    match as_nobody(&mut Command::new(bin("jservo")))
+        .arg("--version")
+        .output()
+    {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(format!("nobody cannot run jservo: {}", stderr(&o))),
+        Err(e) => Err(format!("nobody cannot run jservo: {e}")),
+    }
+}
+
+#[test]
+fn no_file_of_the_domain_is_open_to_other_users() {
+    let r = robot("sec");
+    let dir = scratch("sec");
+    let o = up(&r, &dir, &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let d = domain::domain().expect("the test's own domain");
+    let meta = std::fs::symlink_metadata(&d.private_dir).unwrap();
+    assert!(
+        meta.is_dir() && meta.mode() & 0o777 == 0o700,
+        "{:o}",
+        meta.mode()
+    );
+    let mut files = d.shm_files();
+    assert!(
+        files
+            .iter()
+            .any(|f| f.to_string_lossy().ends_with(".global_mgmt")),
+        "iceoryx2's management segment is in the domain: {files:?}"
+    );
+    walk(&d.root, &mut files);
+    for f in &files {
+        // Other tests' nodes come and go meanwhile: a file that vanished is no finding.
+        let Ok(m) = std::fs::symlink_metadata(f) else {
+            continue;
+        };
+        assert_eq!(m.uid(), domain::uid(), "{} is not ours", f.display());
+        assert_eq!(
+            m.mode() & 0o022,
+            0,
+            "{} is writable by group or others ({:o})",
+            f.display(),
+            m.permissions().mode()
+        );
+    }
+    println!("{} files checked", files.len());
+
+    // A config file in the working directory does not move a client into another domain.
+    let cwd = scratch("sec-cwd");
+    std::fs::create_dir_all(cwd.join("config")).unwrap();
+    std::fs::write(
+        cwd.join("config/iceoryx2.toml"),
+        "[global]\nroot-path = \"/tmp/elsewhere/\"\nprefix = \"evil_\"\n",
+    )
+    .unwrap();
+    let o = Command::new(bin("jservo"))
+        .args(["status", "--json", "--robot", &r])
+        .current_dir(&cwd)
+        .output()
+        .unwrap();
+    assert_eq!(
+        code(&o),
+        0,
+        "status from a directory with its own iceoryx2.toml: {}",
+        stderr(&o)
+    );
+    assert!(stdout(&o).contains("\"running\""), "{}", stdout(&o));
+
+    match nobody_available() {
+        Err(why) => println!("skipped the other-user part: {why}"),
+        Ok(()) => {
+            // Another user can neither write the management segment (16 junk bytes in it used
+            // to lock every jservo process out) nor reach the daemon.
+            let mgmt = d
+                .shm_files()
+                .into_iter()
+                .find(|f| f.to_string_lossy().ends_with(".global_mgmt"))
+                .unwrap();
+            let o = as_nobody(&mut Command::new("sh"))
+                .args([
+                    "-c",
+                    &format!("printf 0123456789abcdef > '{}'", mgmt.display()),
+                ])
+                .output()
+                .unwrap();
+            assert!(!o.status.success(), "nobody wrote {}", mgmt.display());
+            let o = as_nobody(&mut Command::new(bin("jservo")))
+                .args(["status", "--robot", &r])
+                .current_dir("/")
+                .output()
+                .unwrap();
+            assert_eq!(
+                code(&o),
+                3,
+                "another user reached the daemon: {}",
+                stderr(&o)
+            );
+            // And ours still answers.
+            let o = run("jservo", &["status", "--robot", &r], "");
+            assert_eq!(code(&o), 0, "{}", stderr(&o));
+        }
+    }
+    down(&r, &dir, &[]);
+}
+
+#[test]
+fn a_planted_file_in_the_domain_is_refused_by_name() {
+    // An isolated domain, so that the planted file troubles no other test.
+    let name = format!("t{}-plant", std::process::id());
+    let env = [("JSERVO_DOMAIN", name.as_str())];
+    let prefix = format!("jservo_{}_{name}_", domain::uid());
+    let planted = PathBuf::from(format!(
+        "/dev/shm/{prefix}{}_node.0_10_0.global_mgmt",
+        "0".repeat(40)
+    ));
+    let _ = std::fs::remove_file(&planted);
+    // A symlink works for any user; as root, also a file that another user owns.
+    std::os::unix::fs::symlink("/etc/hostname", &planted).unwrap();
+    let r = robot("planted");
+    let dir = scratch("planted");
+    let o = up(&r, &dir, &env);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains(&planted.display().to_string()) && err.contains("is a symlink"),
+        "{err}"
+    );
+    std::fs::remove_file(&planted).unwrap();
+    if nobody_available().is_ok() {
+        std::fs::write(&planted, b"0123456789abcdef").unwrap();
+        std::os::unix::fs::chown(&planted, Some(NOBODY), Some(NOBODY)).unwrap();
+        let o = run_env("jservo", &["status", "--robot", &r], "", &env);
+        assert_eq!(code(&o), 1, "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("belongs to uid 65534"),
+            "{}",
+            stderr(&o)
+        );
+        std::fs::remove_file(&planted).unwrap();
+    }
+    // Removed, the domain works again without any other cleanup.
+    let o = up(&r, &dir, &env);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = run_env("jservo", &["status", "--json", "--robot", &r], "", &env);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // The isolated domain is not the default one: without the variable nothing runs.
+    let o = run("jservo", &["status", "--robot", &r], "");
+    assert_eq!(code(&o), 3, "{}", stderr(&o));
+    down(&r, &dir, &env);
+}
+
+/// The run directory of `up`/`down` is private and nothing in it is followed through a
+/// symlink: a planted log symlink cannot make `up` overwrite another file, a planted PID file
+/// symlink cannot make `down` signal anything.
+#[test]
+fn the_run_directory_cannot_be_hijacked() {
+    let r = robot("hijack");
+    let base = scratch("hijack");
+    // A run directory that is a symlink is refused by name.
+    let real = base.join("real");
+    std::fs::create_dir(&real).unwrap();
+    let link = base.join("link");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let o = up(&r, &link, &[]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("symlink"), "{}", stderr(&o));
+    // A log symlink to a precious file: `up` fails and the file is untouched.
+    let precious = base.join("precious");
+    std::fs::write(&precious, "keep me\n").unwrap();
+    let dir = base.join("run");
+    std::fs::create_dir(&dir).unwrap();
+    std::os::unix::fs::symlink(&precious, dir.join("jservod.log")).unwrap();
+    let o = up(&r, &dir, &[]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("jservod.log"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&precious).unwrap(), "keep me\n");
+    // An open run directory is closed to others before anything is written into it.
+    std::fs::remove_file(dir.join("jservod.log")).unwrap();
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let o = up(&r, &dir, &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let mode = std::fs::metadata(&dir).unwrap().mode() & 0o777;
+    assert_eq!(mode, 0o700);
+    for f in ["jservod.log", "jservod.pid"] {
+        let m = std::fs::metadata(dir.join(f)).unwrap().mode() & 0o777;
+        assert_eq!(m, 0o600, "{f}");
+    }
+    // A PID file swapped for a symlink: `down` refuses and signals nothing.
+    let pid_file = dir.join("jservod.pid");
+    let saved = std::fs::read_to_string(&pid_file).unwrap();
+    std::fs::remove_file(&pid_file).unwrap();
+    let decoy = base.join("decoy.pid");
+    std::fs::write(&decoy, &saved).unwrap();
+    std::os::unix::fs::symlink(&decoy, &pid_file).unwrap();
+    let o = run(
+        "jservo",
+        &["down", "--robot", &r, "--run-dir", dir.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("is a symlink"), "{}", stderr(&o));
+    let o = run("jservo", &["status", "--robot", &r], "");
+    assert_eq!(code(&o), 0, "the daemon still runs: {}", stderr(&o));
+    // Put back, `down` stops it.
+    std::fs::remove_file(&pid_file).unwrap();
+    std::fs::write(&pid_file, &saved).unwrap();
+    down(&r, &dir, &[]);
+}
