@@ -22,6 +22,7 @@ use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Verdict
 use jservo_wire::Names;
 use nalgebra::Vector3;
 
+use crate::claims::{Claims, Withdrawal};
 use crate::rt::Sample;
 use crate::stats::{self, Timing};
 
@@ -40,6 +41,8 @@ pub struct Server {
     pub controls: rtrb::Producer<ControlMsg>,
     /// The loop's acknowledgements: (request id, step).
     pub acks: rtrb::Consumer<(u64, u64)>,
+    /// Who decides each change's fate: the loop takes it or the server withdraws it.
+    pub claims: Arc<Claims>,
     /// The loop's timing samples.
     pub samples: rtrb::Consumer<Sample>,
     /// Set when the daemon stops.
@@ -265,28 +268,55 @@ impl Server {
     }
 
     fn apply(&mut self, id: u64, change: Change, what: String) -> ControlResponse {
+        self.claims.pending(id);
         if self.controls.push(ControlMsg { id, change }).is_err() {
-            return ControlResponse::new(Verdict::Rejected, "the control loop is busy; try again");
+            // Never sent; withdrawn so that the slot says so too.
+            let _ = self.claims.withdraw(id);
+            return ControlResponse::new(
+                Verdict::Rejected,
+                "the control loop is busy; nothing changed, try again",
+            );
         }
-        let until = Instant::now() + ACK_TIMEOUT;
+        if let Some(r) = self.wait_ack(id, &what, ACK_TIMEOUT) {
+            return r;
+        }
+        match self.claims.withdraw(id) {
+            Withdrawal::Withdrawn => ControlResponse::new(
+                Verdict::Rejected,
+                "the control loop did not take the change within 500 ms; it was withdrawn and \
+                 will not apply (nothing changed)",
+            ),
+            // The loop took it at the last moment: it applies it in the step that took it,
+            // whose acknowledgement is on its way.
+            Withdrawal::AlreadyTaken => {
+                self.wait_ack(id, &what, ACK_TIMEOUT).unwrap_or_else(|| {
+                    let mut r = ControlResponse::new(
+                        Verdict::Accepted,
+                        &format!("{what} (taken by the loop; its step number came late)"),
+                    );
+                    r.step = 0;
+                    r
+                })
+            }
+        }
+    }
+
+    /// The loop's acknowledgement of `id` within `timeout`, as the answer.
+    fn wait_ack(&mut self, id: u64, what: &str, timeout: Duration) -> Option<ControlResponse> {
+        let until = Instant::now() + timeout;
         while Instant::now() < until {
             while let Ok((acked, step)) = self.acks.pop() {
                 if acked == id {
-                    let mut r = ControlResponse::new(Verdict::Accepted, &what);
+                    let mut r = ControlResponse::new(Verdict::Accepted, what);
                     r.step = step;
-                    return r;
+                    return Some(r);
                 }
             }
             std::thread::sleep(Duration::from_micros(200));
         }
-        ControlResponse::new(
-            Verdict::Rejected,
-            "the control loop did not take the change within 500 ms (it may still apply it)",
-        )
+        None
     }
 
-    /// Creates the control service (clients can send requests from now on; they are answered
-    /// once [`Server::run`] runs).
     pub fn open(names: &Names) -> Result<(Connection, ControlServer)> {
         let conn = Connection::new(names, "jservod-control").context("control server node")?;
         let server = conn.control_server(&names.control())?;
@@ -428,5 +458,48 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
+    }
+
+    /// A frozen loop: the server's answer "rejected" is the truth, because the loop, when it
+    /// resumes, finds the change withdrawn and drops it; a loop that takes it in time gets it.
+    #[test]
+    fn a_change_the_loop_did_not_take_is_withdrawn_and_never_applied() {
+        let (controls, mut loop_side) = rtrb::RingBuffer::<ControlMsg>::new(64);
+        let (mut acks_tx, acks) = rtrb::RingBuffer::<(u64, u64)>::new(64);
+        let (_samples_tx, samples) = rtrb::RingBuffer::<Sample>::new(16);
+        let claims = Arc::new(Claims::default());
+        let mut server = Server {
+            names: Names::new("claims-test").unwrap(),
+            workspace: ws(),
+            rate_hz: 1000.0,
+            controls,
+            acks,
+            claims: Arc::clone(&claims),
+            samples,
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        let target = Change::Goto(Vector3::new(1.0, 0.75, 0.25));
+        let r = server.apply(1, target, "target set".into());
+        assert!(!r.accepted());
+        assert!(
+            r.message().contains("withdrawn and will not apply"),
+            "{}",
+            r.message()
+        );
+        // The loop resumes: the change is there, but not for it.
+        let msg = loop_side.pop().unwrap();
+        assert!(!claims.take(msg.id), "a withdrawn change was applied");
+        // A loop that takes the next one and acknowledges it: accepted, with its step.
+        let loop_thread = std::thread::spawn(move || loop {
+            if let Ok(m) = loop_side.pop() {
+                assert!(claims.take(m.id));
+                acks_tx.push((m.id, 42)).unwrap();
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        });
+        let r = server.apply(2, target, "target set".into());
+        loop_thread.join().unwrap();
+        assert_eq!((r.accepted(), r.step), (true, 42));
     }
 }

@@ -7,6 +7,7 @@
 //! SIGINT/SIGTERM (or after `--duration`) stops both, prints the summary and writes the `.hgrm`
 //! files.
 
+mod claims;
 mod control;
 mod rt;
 mod stats;
@@ -173,10 +174,12 @@ fn run(args: JservodArgs) -> Result<()> {
     let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
     // 16 s of samples at 1 kHz: the server drains every millisecond.
     let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
+    let claims = Arc::new(claims::Claims::default());
     let channels = rt::Channels {
         notes: notes_tx,
         controls: controls_rx,
         acks: acks_tx,
+        claims: Arc::clone(&claims),
         samples: samples_tx,
     };
     let pacing = rt::Pacing {
@@ -229,6 +232,7 @@ fn run(args: JservodArgs) -> Result<()> {
         rate_hz: f64::from(daemon.rate),
         controls: controls_tx,
         acks: acks_rx,
+        claims,
         samples: samples_rx,
         stop: Arc::clone(&rt_stop),
     };

@@ -16,6 +16,7 @@ use jservo_wire::hist::SentRing;
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names, JOINTS};
 
+use crate::claims::Claims;
 use crate::stats::Timing;
 
 /// Steps after which the loop is warm and allocations are counted (the first notification to a
@@ -81,6 +82,8 @@ pub struct Channels {
     pub controls: rtrb::Consumer<ControlMsg>,
     /// Acknowledgements to the control server: (request id, step).
     pub acks: rtrb::Producer<(u64, u64)>,
+    /// A change is applied only if the loop takes its claim before the server withdraws it.
+    pub claims: Arc<Claims>,
     /// Timing samples to the control server.
     pub samples: rtrb::Producer<Sample>,
 }
@@ -225,10 +228,17 @@ pub fn run(
         let notes = &mut ch.notes;
         let acks = &mut ch.acks;
         let controls = &mut ch.controls;
+        let claims = &ch.claims;
         let out = sup.step(
             wake,
             Some(&m.reading()),
-            std::iter::from_fn(|| controls.pop().ok()),
+            // A change the server has withdrawn (it answered "rejected") is dropped here.
+            std::iter::from_fn(|| loop {
+                let msg = controls.pop().ok()?;
+                if claims.take(msg.id) {
+                    return Some(msg);
+                }
+            }),
             |e| match e {
                 Event::Applied { id, step } => {
                     let _ = acks.push((id, step));

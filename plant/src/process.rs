@@ -29,6 +29,21 @@ const MAX_WAIT_NS: u64 = 20_000_000;
 /// integrate one rate for a second).
 const MAX_STEP_S: f64 = 0.1;
 
+/// The watchdog waits at least this many of the daemon's command periods.
+pub const WATCHDOG_PERIODS: u64 = 3;
+
+/// The watchdog for a daemon whose commands come every `period_ns` (0: not known yet): the
+/// configured one, or `WATCHDOG_PERIODS` periods if that is longer. A period beyond a second is
+/// no period a control loop runs at and is not trusted to stretch the watchdog.
+pub fn watchdog_for(configured_ns: u64, period_ns: u64) -> u64 {
+    let period = if period_ns <= 1_000_000_000 {
+        period_ns
+    } else {
+        0
+    };
+    configured_ns.max(WATCHDOG_PERIODS * period)
+}
+
 /// Settings of the loop.
 pub struct LoopOptions {
     /// Robot name (service prefix).
@@ -144,6 +159,10 @@ pub fn run(
     let mut summary = LoopSummary::default();
     let mut held = SVector::<f64, YOUBOT_DOF>::zeros();
     let mut last_cmd_time = monotonic_ns();
+    // The watchdog never fires between two commands of a slow loop: at least
+    // WATCHDOG_PERIODS of the period the daemon says it runs at (a 50 Hz loop's 20 ms period
+    // against the default 20 ms gave a stop at every command).
+    let mut watchdog_ns = opts.watchdog_ns;
     let mut watchdog = false;
     let mut armed = false;
     while !stop.load(Ordering::Relaxed) {
@@ -151,7 +170,7 @@ pub fn run(
         let wait = if watchdog {
             MAX_WAIT_NS
         } else {
-            (last_cmd_time + opts.watchdog_ns)
+            (last_cmd_time + watchdog_ns)
                 .saturating_sub(now)
                 .clamp(1, MAX_WAIT_NS)
         };
@@ -178,6 +197,7 @@ pub fn run(
         if is_new(&cmd) {
             last_cmd = cmd;
             last_cmd_time = now;
+            watchdog_ns = watchdog_for(opts.watchdog_ns, cmd.period_ns);
             if watchdog {
                 watchdog = false;
                 eprintln!("jservo-plant: commands resumed");
@@ -198,7 +218,8 @@ pub fn run(
                 armed = true;
                 alloc_count::arm(true);
             }
-        } else if !watchdog && now >= last_cmd_time + opts.watchdog_ns {
+        } else if !watchdog && last_cmd.seq != 0 && now >= last_cmd_time + watchdog_ns {
+            // (Before the first command the joints are held still: nothing to stop.)
             watchdog = true;
             summary.watchdog_trips += 1;
             held = SVector::zeros();
@@ -206,7 +227,7 @@ pub fn run(
             publish = Some(simulated_flag | flags::WATCHDOG);
             eprintln!(
                 "jservo-plant: watchdog: no command for {} ms, robot stopped",
-                opts.watchdog_ns / 1_000_000
+                watchdog_ns / 1_000_000
             );
         }
         // 3. What the encoders and the sensor say now.
@@ -233,4 +254,34 @@ pub fn run(
         summary.allocations = Some(alloc_count::counts());
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_watchdog_outlasts_three_periods_of_a_slow_loop() {
+        let ms = 1_000_000;
+        assert_eq!(
+            watchdog_for(20 * ms, ms),
+            20 * ms,
+            "1 kHz: the configured 20 ms"
+        );
+        assert_eq!(
+            watchdog_for(20 * ms, 20 * ms),
+            60 * ms,
+            "50 Hz: three periods"
+        );
+        assert_eq!(
+            watchdog_for(20 * ms, 0),
+            20 * ms,
+            "before the first command"
+        );
+        assert_eq!(
+            watchdog_for(20 * ms, u64::MAX),
+            20 * ms,
+            "a lying period is ignored"
+        );
+    }
 }

@@ -753,3 +753,26 @@ fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
         "did not wait out its timeout"
     );
 }
+
+/// A 50 Hz loop commands every 20 ms, the plant's default watchdog: the watchdog stretches to
+/// three command periods, so a slow loop runs without a single spurious stop.
+#[test]
+fn a_slow_loop_gets_no_spurious_watchdog_stops() {
+    let mut up = Up::new("slow", &["--rate", "50"]);
+    let until = Instant::now() + Duration::from_secs(60);
+    while f(&up.status(), "steps") < 200.0 {
+        assert!(
+            Instant::now() < until,
+            "the 50 Hz loop did not make 200 steps"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let dir = std::path::PathBuf::from(&up.dir);
+    up.down();
+    let log = std::fs::read_to_string(dir.join("jservo-plant.log")).unwrap();
+    assert!(log.contains("watchdog 20 ms"), "{log}");
+    assert!(
+        log.contains("watchdog stops          0"),
+        "spurious stops at 50 Hz:\n{log}"
+    );
+}

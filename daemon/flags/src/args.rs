@@ -505,7 +505,8 @@ impl PlantArgs {
 /// The plant process's own flags.
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct PlantProcessArgs {
-    /// Stop the robot after this many milliseconds without a command.
+    /// Stop the robot after this many milliseconds without a command (at least three of the
+    /// daemon's command periods: 60 ms for a 50 Hz loop).
     #[arg(long, default_value_t = defaults::WATCHDOG_MS, value_name = "MS",
           value_parser = clap::value_parser!(u64).range(1..=60_000))]
     pub watchdog_ms: u64,
