@@ -320,7 +320,12 @@ fn run(args: JservodArgs) -> Result<()> {
     }
     let report = handle
         .join()
-        .map_err(|_| anyhow!("the control thread panicked"))?
+        .map_err(|_| {
+            anyhow!(
+                "the control thread panicked (its message is above); it sent the robot a final \
+                 zero-rate hold first"
+            )
+        })?
         .ok_or_else(|| anyhow!("the control thread ended without a report"))?;
     while let Ok(n) = notes.pop() {
         print_note(&n);

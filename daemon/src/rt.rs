@@ -204,102 +204,114 @@ pub fn run(
     let mut reconnect_allocs = (0u64, 0u64);
     let mut prev_wake = 0u64;
 
-    while !stop.load(Ordering::Relaxed) {
-        let deadline = sup.deadline();
-        if pacing.spin_ns == 0 {
-            rt::sleep_until(deadline);
-        } else {
-            // Sleep to a margin before the deadline, then spin the rest: bounded by the margin,
-            // so SCHED_FIFO throttling never bites.
-            rt::sleep_until(deadline.saturating_sub(pacing.spin_ns));
-            while monotonic_ns() < deadline {
-                std::hint::spin_loop();
+    let panic_at = jservo_wire::injected_panic_at("jservod");
+    let mut step_count = 0u64;
+    // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
+    // before the panic goes on to the main thread (which reports it).
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        while !stop.load(Ordering::Relaxed) {
+            let deadline = sup.deadline();
+            if pacing.spin_ns == 0 {
+                rt::sleep_until(deadline);
+            } else {
+                // Sleep to a margin before the deadline, then spin the rest: bounded by the margin,
+                // so SCHED_FIFO throttling never bites.
+                rt::sleep_until(deadline.saturating_sub(pacing.spin_ns));
+                while monotonic_ns() < deadline {
+                    std::hint::spin_loop();
+                }
+            }
+            let wake = monotonic_ns();
+            let state_at_wake = sup.state();
+            let allocs_at_wake = alloc_count::counts();
+
+            // The newest measurement: the slot we follow, or a restarted plant's slot.
+            let mut m = measurements.get();
+            if !sup.is_new(&m.reading()) {
+                m = measurements.rescan();
+            }
+            let notes = &mut ch.notes;
+            let acks = &mut ch.acks;
+            let controls = &mut ch.controls;
+            let claims = &ch.claims;
+            let out = sup.step(
+                wake,
+                Some(&m.reading()),
+                // A change the server has withdrawn (it answered "rejected") is dropped here.
+                std::iter::from_fn(|| loop {
+                    let msg = controls.pop().ok()?;
+                    if claims.take(msg.id) {
+                        return Some(msg);
+                    }
+                }),
+                |e| match e {
+                    Event::Applied { id, step } => {
+                        let _ = acks.push((id, step));
+                    }
+                    e => {
+                        let _ = notes.push(Note::Loop(e));
+                    }
+                },
+            );
+            let now = monotonic_ns();
+            commands.update_with_copy(Command::from_loop(&out.command, now, period));
+            // Compute time ends with the command written; the wake-up syscall is not computation.
+            let compute = monotonic_ns() - wake;
+            connect::notify(&notifier);
+            sent.sent(out.command.seq, now);
+            let rtt = if out.fresh && m.cmd_epoch == epoch {
+                sent.answered(m.cmd_seq, m.time_ns)
+            } else {
+                None
+            };
+            // Statistics after the command is out: the histograms' count arrays cost cache misses
+            // that do not belong in the step.
+            let sample = Sample {
+                wake: wake.saturating_sub(deadline),
+                compute,
+                round_trip: rtt.unwrap_or(u64::MAX),
+                period: if prev_wake != 0 {
+                    wake - prev_wake
+                } else {
+                    u64::MAX
+                },
+            };
+            prev_wake = wake;
+            timing.record(&sample);
+            let _ = ch.samples.push(sample);
+            let st = sup.status();
+            let done = monotonic_ns();
+            status.update_with_copy(Status::from_loop(&st, done));
+            live.steps.store(st.counters.steps, Ordering::Relaxed);
+            live.error_bits
+                .store(st.error_m.to_bits(), Ordering::Relaxed);
+            live.state.store(st.state.code() as u8, Ordering::Relaxed);
+
+            let with_plant = state_at_wake == LoopState::Running && st.state == LoopState::Running;
+            if armed && !(with_plant && out.fresh) {
+                // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a dead
+                // listener's connection, and its first notification to a new listener allocates):
+                // book steps without a plant's answer apart from the steady state.
+                let now = alloc_count::counts();
+                reconnect_allocs.0 += now.0 - allocs_at_wake.0;
+                reconnect_allocs.1 += now.1 - allocs_at_wake.1;
+            }
+            if !armed && st.counters.steps >= WARMUP_STEPS && st.state == LoopState::Running {
+                armed = true;
+                alloc_count::arm(true);
+                let _ = ch.notes.push(Note::Armed {
+                    step: st.counters.steps,
+                });
+            }
+            sup.finish(done);
+            step_count += 1;
+            if panic_at == Some(step_count) {
+                panic!(
+                    "injected fault (JSERVO_FAULT): the control loop panics at step {step_count}"
+                );
             }
         }
-        let wake = monotonic_ns();
-        let state_at_wake = sup.state();
-        let allocs_at_wake = alloc_count::counts();
-
-        // The newest measurement: the slot we follow, or a restarted plant's slot.
-        let mut m = measurements.get();
-        if !sup.is_new(&m.reading()) {
-            m = measurements.rescan();
-        }
-        let notes = &mut ch.notes;
-        let acks = &mut ch.acks;
-        let controls = &mut ch.controls;
-        let claims = &ch.claims;
-        let out = sup.step(
-            wake,
-            Some(&m.reading()),
-            // A change the server has withdrawn (it answered "rejected") is dropped here.
-            std::iter::from_fn(|| loop {
-                let msg = controls.pop().ok()?;
-                if claims.take(msg.id) {
-                    return Some(msg);
-                }
-            }),
-            |e| match e {
-                Event::Applied { id, step } => {
-                    let _ = acks.push((id, step));
-                }
-                e => {
-                    let _ = notes.push(Note::Loop(e));
-                }
-            },
-        );
-        let now = monotonic_ns();
-        commands.update_with_copy(Command::from_loop(&out.command, now, period));
-        // Compute time ends with the command written; the wake-up syscall is not computation.
-        let compute = monotonic_ns() - wake;
-        connect::notify(&notifier);
-        sent.sent(out.command.seq, now);
-        let rtt = if out.fresh && m.cmd_epoch == epoch {
-            sent.answered(m.cmd_seq, m.time_ns)
-        } else {
-            None
-        };
-        // Statistics after the command is out: the histograms' count arrays cost cache misses
-        // that do not belong in the step.
-        let sample = Sample {
-            wake: wake.saturating_sub(deadline),
-            compute,
-            round_trip: rtt.unwrap_or(u64::MAX),
-            period: if prev_wake != 0 {
-                wake - prev_wake
-            } else {
-                u64::MAX
-            },
-        };
-        prev_wake = wake;
-        timing.record(&sample);
-        let _ = ch.samples.push(sample);
-        let st = sup.status();
-        let done = monotonic_ns();
-        status.update_with_copy(Status::from_loop(&st, done));
-        live.steps.store(st.counters.steps, Ordering::Relaxed);
-        live.error_bits
-            .store(st.error_m.to_bits(), Ordering::Relaxed);
-        live.state.store(st.state.code() as u8, Ordering::Relaxed);
-
-        let with_plant = state_at_wake == LoopState::Running && st.state == LoopState::Running;
-        if armed && !(with_plant && out.fresh) {
-            // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a dead
-            // listener's connection, and its first notification to a new listener allocates):
-            // book steps without a plant's answer apart from the steady state.
-            let now = alloc_count::counts();
-            reconnect_allocs.0 += now.0 - allocs_at_wake.0;
-            reconnect_allocs.1 += now.1 - allocs_at_wake.1;
-        }
-        if !armed && st.counters.steps >= WARMUP_STEPS && st.state == LoopState::Running {
-            armed = true;
-            alloc_count::arm(true);
-            let _ = ch.notes.push(Note::Armed {
-                step: st.counters.steps,
-            });
-        }
-        sup.finish(done);
-    }
+    }));
     alloc_count::arm(false);
     let allocations = armed.then(|| {
         let (a, f) = alloc_count::counts();
@@ -310,6 +322,9 @@ pub fn run(
     let hold = sup.final_hold();
     commands.update_with_copy(Command::from_loop(&hold, monotonic_ns(), period));
     connect::notify(&notifier);
+    if let Err(panic) = outcome {
+        std::panic::resume_unwind(panic);
+    }
     Report {
         timing,
         status: sup.status(),

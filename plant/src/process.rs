@@ -165,90 +165,104 @@ pub fn run(
     let mut watchdog_ns = opts.watchdog_ns;
     let mut watchdog = false;
     let mut armed = false;
-    while !stop.load(Ordering::Relaxed) {
-        let now = monotonic_ns();
-        let wait = if watchdog {
-            MAX_WAIT_NS
-        } else {
-            (last_cmd_time + watchdog_ns)
-                .saturating_sub(now)
-                .clamp(1, MAX_WAIT_NS)
-        };
-        wait_readable(fd, wait);
-        connect::drain(&listener);
-        // 1. The robot runs up to now under the command in force.
-        let now = monotonic_ns();
-        let mut behind = now.saturating_sub(t0) as f64 * 1e-9 - robot.read().time;
-        let mut clamped = 0;
-        while behind > 0.0 {
-            let dt = behind.min(MAX_STEP_S);
-            clamped += robot.apply(&held, dt).clamped_joints;
-            behind -= dt;
-        }
-        summary.clamped += u64::from(clamped);
-        // 2. The newest command.
-        let is_new = |c: &Command| c.seq != 0 && (c.epoch, c.seq) != (last_cmd.epoch, last_cmd.seq);
-        let mut cmd = commands.get();
-        if !is_new(&cmd) {
-            // Nothing new from the daemon we follow: a restarted daemon writes another slot.
-            cmd = commands.rescan();
-        }
-        let mut publish = None;
-        if is_new(&cmd) {
-            last_cmd = cmd;
-            last_cmd_time = now;
-            watchdog_ns = watchdog_for(opts.watchdog_ns, cmd.period_ns);
-            if watchdog {
-                watchdog = false;
-                eprintln!("jservo-plant: commands resumed");
+    let panic_at = jservo_wire::injected_panic_at("jservo-plant");
+    let mut steps = 0u64;
+    // A panic anywhere in the loop stops the robot first: its last act is a zero command.
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        while !stop.load(Ordering::Relaxed) {
+            steps += 1;
+            if panic_at == Some(steps) {
+                panic!("injected fault (JSERVO_FAULT): the plant's loop panics at step {steps}");
             }
-            let finite = cmd.omega.iter().all(|w| w.is_finite());
-            let run = cmd.mode() == Ok(Mode::Run);
-            held = if run && finite {
-                SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
+            let now = monotonic_ns();
+            let wait = if watchdog {
+                MAX_WAIT_NS
             } else {
-                if run {
-                    summary.refused += 1;
+                (last_cmd_time + watchdog_ns)
+                    .saturating_sub(now)
+                    .clamp(1, MAX_WAIT_NS)
+            };
+            wait_readable(fd, wait);
+            connect::drain(&listener);
+            // 1. The robot runs up to now under the command in force.
+            let now = monotonic_ns();
+            let mut behind = now.saturating_sub(t0) as f64 * 1e-9 - robot.read().time;
+            let mut clamped = 0;
+            while behind > 0.0 {
+                let dt = behind.min(MAX_STEP_S);
+                clamped += robot.apply(&held, dt).clamped_joints;
+                behind -= dt;
+            }
+            summary.clamped += u64::from(clamped);
+            // 2. The newest command.
+            let is_new =
+                |c: &Command| c.seq != 0 && (c.epoch, c.seq) != (last_cmd.epoch, last_cmd.seq);
+            let mut cmd = commands.get();
+            if !is_new(&cmd) {
+                // Nothing new from the daemon we follow: a restarted daemon writes another slot.
+                cmd = commands.rescan();
+            }
+            let mut publish = None;
+            if is_new(&cmd) {
+                last_cmd = cmd;
+                last_cmd_time = now;
+                watchdog_ns = watchdog_for(opts.watchdog_ns, cmd.period_ns);
+                if watchdog {
+                    watchdog = false;
+                    eprintln!("jservo-plant: commands resumed");
                 }
-                SVector::zeros()
-            };
-            summary.commands += 1;
-            publish = Some(simulated_flag);
-            if !armed && summary.commands >= WARMUP_COMMANDS {
-                armed = true;
-                alloc_count::arm(true);
+                let finite = cmd.omega.iter().all(|w| w.is_finite());
+                let run = cmd.mode() == Ok(Mode::Run);
+                held = if run && finite {
+                    SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
+                } else {
+                    if run {
+                        summary.refused += 1;
+                    }
+                    SVector::zeros()
+                };
+                summary.commands += 1;
+                publish = Some(simulated_flag);
+                if !armed && summary.commands >= WARMUP_COMMANDS {
+                    armed = true;
+                    alloc_count::arm(true);
+                }
+            } else if !watchdog && last_cmd.seq != 0 && now >= last_cmd_time + watchdog_ns {
+                // (Before the first command the joints are held still: nothing to stop.)
+                watchdog = true;
+                summary.watchdog_trips += 1;
+                held = SVector::zeros();
+                robot.stop();
+                publish = Some(simulated_flag | flags::WATCHDOG);
+                eprintln!(
+                    "jservo-plant: watchdog: no command for {} ms, robot stopped",
+                    watchdog_ns / 1_000_000
+                );
             }
-        } else if !watchdog && last_cmd.seq != 0 && now >= last_cmd_time + watchdog_ns {
-            // (Before the first command the joints are held still: nothing to stop.)
-            watchdog = true;
-            summary.watchdog_trips += 1;
-            held = SVector::zeros();
-            robot.stop();
-            publish = Some(simulated_flag | flags::WATCHDOG);
-            eprintln!(
-                "jservo-plant: watchdog: no command for {} ms, robot stopped",
-                watchdog_ns / 1_000_000
-            );
-        }
-        // 3. What the encoders and the sensor say now.
-        if let Some(mut bits) = publish {
-            state = robot.read();
-            let dt = state.time - published.time;
-            let executed = if dt > 0.0 {
-                (state.q - published.q) / dt
-            } else {
-                SVector::zeros()
-            };
-            if clamped > 0 {
-                bits |= flags::CLAMPED;
+            // 3. What the encoders and the sensor say now.
+            if let Some(mut bits) = publish {
+                state = robot.read();
+                let dt = state.time - published.time;
+                let executed = if dt > 0.0 {
+                    (state.q - published.q) / dt
+                } else {
+                    SVector::zeros()
+                };
+                if clamped > 0 {
+                    bits |= flags::CLAMPED;
+                }
+                seq += 1;
+                writer.update_with_copy(measurement(seq, &last_cmd, &state, &executed, t0, bits));
+                published = state;
             }
-            seq += 1;
-            writer.update_with_copy(measurement(seq, &last_cmd, &state, &executed, t0, bits));
-            published = state;
         }
-    }
+    }));
     alloc_count::arm(false);
     robot.stop();
+    if let Err(panic) = outcome {
+        eprintln!("jservo-plant: the loop panicked (the message is above); the robot was stopped");
+        std::panic::resume_unwind(panic);
+    }
     summary.true_tip = robot.true_tip().map(Into::into);
     if armed {
         summary.allocations = Some(alloc_count::counts());

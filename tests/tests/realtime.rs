@@ -389,3 +389,54 @@ fn through_a_camera_the_real_loop_regulates_to_a_tenth_of_a_millimetre() {
         "{out}"
     );
 }
+
+/// A panic in the daemon's control loop still stops the robot: the zero-rate hold is written
+/// before the panic reaches the main thread, and a new daemon takes over without cleanup. A
+/// panic in the plant's loop stops its joints first; the daemon holds and carries on with the
+/// next plant. (The panics are injected with JSERVO_FAULT.)
+#[test]
+fn a_panic_on_either_side_leaves_the_robot_stopped_and_restartable() {
+    let r = robot("panic");
+    let mut p = plant(&r);
+    let mut d = Proc::spawn_with(
+        &["env", "JSERVO_FAULT=jservod-panic-at=300"],
+        "jservod",
+        &["--robot", &r, "--goto", "1,0.75,0.25"],
+    );
+    let code_d = d.wait();
+    assert_ne!(code_d, 0, "{}", d.stderr());
+    let err = d.stderr();
+    assert!(err.contains("injected fault"), "{err}");
+    assert!(
+        err.contains("sent the robot a final zero-rate hold first"),
+        "{err}"
+    );
+    // The plant is still there, and a new daemon drives it.
+    let mut d = daemon(&r, &FAST);
+    let mut status = StatusReader::new(&r);
+    status.wait("a new daemon running the plant", |st| {
+        running(st) && st.steps > 100
+    });
+
+    // Now the plant panics: its joints are stopped first, the daemon holds, a new plant is
+    // taken on.
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+    let mut bad = Proc::spawn_with(
+        &["env", "JSERVO_FAULT=jservo-plant-panic-at=200"],
+        "jservo-plant",
+        &["sim", "--robot", &r],
+    );
+    assert_ne!(bad.wait(), 0, "{}", bad.stderr());
+    assert!(
+        bad.stderr().contains("the robot was stopped"),
+        "{}",
+        bad.stderr()
+    );
+    status.wait("the daemon noticing the plant is gone", |st| {
+        st.state() == Ok(LoopState::PlantLost)
+    });
+    let mut p = plant(&r);
+    status.wait("running again with the next plant", running);
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+}

@@ -288,6 +288,15 @@ pub fn wait_readable(fd: i32, timeout_ns: u64) -> bool {
     n > 0 && (pfd.revents & libc::POLLIN) != 0
 }
 
+/// Fault injection for the tests of what a crash leaves behind: `JSERVO_FAULT=<process>-panic-at=<N>`
+/// (`jservod-panic-at=500`, `jservo-plant-panic-at=300`) makes that process's loop panic at its
+/// N-th step. Read once at start; unset, it costs one comparison per step.
+pub fn injected_panic_at(process: &str) -> Option<u64> {
+    let spec = std::env::var("JSERVO_FAULT").ok()?;
+    let n = spec.strip_prefix(process)?.strip_prefix("-panic-at=")?;
+    n.parse().ok()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
