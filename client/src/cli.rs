@@ -118,6 +118,13 @@ pub enum Command {
     /// Stop where the tip is now.
     #[command(after_help = EXIT_CODES)]
     Hold(RobotArgs),
+    /// E-stop: zero joint rates from the next step on, latched until `jservo release`; goals
+    /// are refused meanwhile. The acknowledgement names the step it took effect at.
+    #[command(after_help = EXIT_CODES)]
+    Stop(RobotArgs),
+    /// End an e-stop: the robot holds where it stopped (nothing jumps back to the old goal).
+    #[command(after_help = EXIT_CODES)]
+    Release(RobotArgs),
     /// Set the proportional gain(s), 1/s.
     #[command(after_help = EXIT_CODES)]
     Gains(GainsArgs),

@@ -48,6 +48,8 @@ fn main() -> ExitCode {
         Command::Goto(args) => command::ops::goto(args),
         Command::Track(args) => command::ops::track(args),
         Command::Hold(args) => command::ops::simple(&args.robot, RequestKind::Hold),
+        Command::Stop(args) => command::ops::simple(&args.robot, RequestKind::Stop),
+        Command::Release(args) => command::ops::simple(&args.robot, RequestKind::Release),
         Command::Gains(args) => command::ops::gains(args),
         Command::Estimator(args) => command::ops::estimator(args),
         Command::ResetEstimator(args) => {

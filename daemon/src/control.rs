@@ -45,6 +45,9 @@ pub struct Server {
     pub claims: Arc<Claims>,
     /// The loop's timing samples.
     pub samples: rtrb::Consumer<Sample>,
+    /// The step the e-stop latched at (None: not stopped). Only this server sends `Stop` and
+    /// `Release`, so it knows from their acknowledgements; goals are refused meanwhile.
+    pub stopped: Option<u64>,
     /// Set when the daemon stops.
     pub stop: Arc<AtomicBool>,
 }
@@ -114,6 +117,14 @@ fn with_settings(
     ))
 }
 
+/// Whether `kind` sets a goal that moves the robot (refused while an e-stop is latched).
+fn moves(kind: RequestKind) -> bool {
+    matches!(
+        kind,
+        RequestKind::Goto | RequestKind::TrackPaper | RequestKind::TrackCircle | RequestKind::Hold
+    )
+}
+
 /// The request as a loop change, or why it is refused. `None` means: answered without the loop.
 fn validate(
     ws: &Workspace,
@@ -177,6 +188,14 @@ fn validate(
             )?
         }
         RequestKind::Hold => (Change::Hold, "holding the current tip position".to_owned()),
+        RequestKind::Stop => (
+            Change::Stop,
+            "stopped: zero rates from this step on, until `jservo release`".to_owned(),
+        ),
+        RequestKind::Release => (
+            Change::Release,
+            "released: holding where the tip is (a new goal moves it)".to_owned(),
+        ),
         RequestKind::Gains => {
             let k = Vector3::new(v[0], v[1], v[2]);
             if !k.iter().all(|x| x.is_finite() && *x > 0.0 && *x <= MAX_KP) {
@@ -345,12 +364,35 @@ impl Server {
                         &format!("jservod for robot `{}` is running", self.names.robot()),
                     ),
                     Ok(RequestKind::Stats) => self.stats(&mut timing, &req),
+                    Ok(kind) if moves(kind) && self.stopped.is_some() => {
+                        let step = self.stopped.unwrap_or_default();
+                        ControlResponse::new(
+                            Verdict::Rejected,
+                            &format!(
+                                "the robot is stopped (e-stop latched at step {step}): \
+                                 `jservo release` first; nothing changed"
+                            ),
+                        )
+                    }
+                    Ok(RequestKind::Release) if self.stopped.is_none() => {
+                        ControlResponse::new(Verdict::Accepted, "not stopped: nothing to release")
+                    }
                     _ => match validate(&self.workspace, self.rate_hz, &req) {
                         Err(why) => ControlResponse::new(Verdict::Rejected, &why),
                         Ok(None) => ControlResponse::new(Verdict::Rejected, "nothing to do"),
                         Ok(Some((change, what))) => {
                             next_id += 1;
-                            self.apply(next_id, change, what)
+                            let r = self.apply(next_id, change, what);
+                            if r.accepted() {
+                                match change {
+                                    Change::Stop => {
+                                        self.stopped.get_or_insert(r.step);
+                                    }
+                                    Change::Release => self.stopped = None,
+                                    _ => {}
+                                }
+                            }
+                            r
                         }
                     },
                 };
@@ -476,6 +518,7 @@ mod tests {
             acks,
             claims: Arc::clone(&claims),
             samples,
+            stopped: None,
             stop: Arc::new(AtomicBool::new(false)),
         };
         let target = Change::Goto(Vector3::new(1.0, 0.75, 0.25));

@@ -234,6 +234,7 @@ fn run(args: JservodArgs) -> Result<()> {
         acks: acks_rx,
         claims,
         samples: samples_rx,
+        stopped: None,
         stop: Arc::clone(&rt_stop),
     };
     let (server_tx, server_rx) = mpsc::channel();
@@ -338,9 +339,12 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
     let st = Status::from_loop(&report.status, monotonic_ns());
     let c = &report.status.counters;
     outln!(
-        "jservod: stopped after {uptime:.1} s, {} with goal {} ({:.1} s old); the robot was \
+        "jservod: stopped after {uptime:.1} s, {}{} with goal {} ({:.1} s old); the robot was \
          sent a final zero-rate hold",
         st.state_name(),
+        st.stopped_step().map_or(String::new(), |s| format!(
+            " (e-stop latched since step {s})"
+        )),
         st.goal().map_or("?", |g| g.as_str()),
         st.goal_age_s
     );

@@ -151,8 +151,9 @@ pub fn run(
         simulated_flag,
     ));
     eprintln!(
-        "jservo-plant: robot `{}` ready, waiting for commands (watchdog {} ms)",
+        "jservo-plant: robot `{}` {} (watchdog {} ms)",
         names.robot(),
+        jservo_wire::PLANT_READY,
         opts.watchdog_ns / 1_000_000
     );
 

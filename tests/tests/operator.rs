@@ -485,7 +485,12 @@ fn storm(robot: &str, seed: u64, n: usize) -> (usize, usize) {
         } else {
             // Garbage: random kinds, NaN and huge numbers, random text bytes and lengths.
             let mut q = ControlRequest {
-                kind: (r % 16) as u32,
+                // Any kind but stop and release, which take no values: a random e-stop would
+                // (rightly) halt the robot the test then waits on.
+                kind: match (r % 16) as u32 {
+                    k if k == RequestKind::Stop.code() || k == RequestKind::Release.code() => 99,
+                    k => k,
+                },
                 ..ControlRequest::default()
             };
             for (j, v) in q.values.iter_mut().enumerate() {
@@ -775,4 +780,84 @@ fn a_slow_loop_gets_no_spurious_watchdog_stops() {
         log.contains("watchdog stops          0"),
         "spurious stops at 50 Hz:\n{log}"
     );
+}
+
+fn ack_step(o: &std::process::Output) -> u64 {
+    let out = stdout(o);
+    out.rsplit("(from step ")
+        .next()
+        .and_then(|t| t.trim_end().trim_end_matches(')').parse().ok())
+        .unwrap_or_else(|| panic!("no step in the acknowledgement: {out}"))
+}
+
+/// `jservo stop` latches zero rates in the step its acknowledgement names; goals are refused
+/// until `release`, which holds where the robot stopped; then goals move it again.
+#[test]
+fn stop_latches_zero_rates_until_release() {
+    let up = Up::new("estop", &[]);
+    // Moving: a far target.
+    assert_eq!(code(&up.jservo(&["goto", "3", "2", "0.3"])), 0);
+    let until = Instant::now() + Duration::from_secs(30);
+    while f(&up.status(), "error_m") > 1.0 || up.status()["qdot"][0] == 0.0 {
+        assert!(Instant::now() < until, "the robot did not start moving");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = up.jservo(&["stop"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stdout(&o).contains("stopped: zero rates"), "{}", stdout(&o));
+    let stopped_at = ack_step(&o);
+    let st = up.status();
+    assert_eq!(st["stopped"], true, "{st}");
+    assert_eq!(st["stopped_step"].as_u64(), Some(stopped_at));
+    // The drives come to rest (they decelerate within their limits), then nothing moves.
+    let until = Instant::now() + Duration::from_secs(10);
+    let rest = loop {
+        let st = up.status();
+        let moving = st["qdot"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|v| v.as_f64() != Some(0.0));
+        if !moving {
+            break st;
+        }
+        assert!(Instant::now() < until, "still moving after the stop: {st}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // A goal is refused while stopped, and nothing changes.
+    for args in [
+        &["goto", "1", "0.75", "0.25"][..],
+        &["track", "paper"],
+        &["hold"],
+    ] {
+        let o = up.jservo(args);
+        assert_eq!(code(&o), 1, "{args:?}: {}", stdout(&o));
+        assert!(
+            stderr(&o).contains("stopped (e-stop latched at step"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    for _ in 0..5 {
+        let st = up.status();
+        assert_eq!(st["tip"], rest["tip"], "the tip moved while stopped");
+        assert!(f(&st, "steps") > f(&rest, "steps") - 1.0);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let text = stdout(&up.jservo(&["status"]));
+    assert!(text.contains("STOPPED (e-stop at step"), "{text}");
+    // Release: hold where it stopped (the target is the tip now, not the far goal).
+    let o = up.jservo(&["release"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(ack_step(&o) > stopped_at);
+    let st = up.status();
+    assert_eq!(st["stopped"], false, "{st}");
+    assert_eq!(
+        st["target"], rest["tip"],
+        "resumed at the tip, not the old goal: {st}"
+    );
+    let o = up.jservo(&["release"]);
+    assert!(stdout(&o).contains("not stopped"), "{}", stdout(&o));
+    let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--tolerance", "0.01"]);
+    assert_eq!(code(&o), 0, "moves again after release: {}", stderr(&o));
 }

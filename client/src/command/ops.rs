@@ -60,7 +60,7 @@ fn steady(st: &Status) -> String {
 pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
     format!(
-        "robot       {robot}   state {}   uptime {uptime:.1} s   {} Hz\n\
+        "robot       {robot}   state {}{}   uptime {uptime:.1} s   {} Hz\n\
          tip         {} m\n\
          target      {} m   ({}, for {:.1} s)\n\
          error       {}   steady rms {}\n\
@@ -73,6 +73,10 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n\
          (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
+        match st.stopped_step() {
+            Some(step) => format!(" STOPPED (e-stop at step {step}; `jservo release` resumes)"),
+            None => String::new(),
+        },
         st.rate_hz,
         v3(&st.tip),
         v3(&st.target),
@@ -125,10 +129,11 @@ pub fn status_line(st: &Status) -> String {
         st.target[1],
         st.target[2],
         goal_name(st),
-        match st.health() {
-            Ok(Health::Ok) => String::new(),
-            Ok(h) => format!(" UNHEALTHY {h}"),
-            Err(_) => " health ?".to_owned(),
+        match (st.stopped_step(), st.health()) {
+            (Some(step), _) => format!(" STOPPED at step {step}"),
+            (None, Ok(Health::Ok)) => String::new(),
+            (None, Ok(h)) => format!(" UNHEALTHY {h}"),
+            (None, Err(_)) => " health ?".to_owned(),
         },
     )
 }

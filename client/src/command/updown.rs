@@ -242,7 +242,11 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         let running = link
             .status()
             .is_ok_and(|st| st.state() == Ok(LoopState::Running));
-        if running && link.answers() {
+        // Our own plant must have said it is ready: a daemon running with some other plant of
+        // the robot (ours exiting because that one exists) is no success.
+        let ours_ready =
+            read_private(&plant_log).is_ok_and(|l| l.contains(jservo_wire::PLANT_READY));
+        if running && ours_ready && link.answers() {
             return Ok(started);
         }
         if Instant::now() >= until {

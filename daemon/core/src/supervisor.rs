@@ -162,6 +162,11 @@ pub enum Change {
     Feedforward(bool),
     /// One filter setting.
     Filter(FilterChange),
+    /// E-stop: zero rates from this step on, latched until [`Change::Release`] (goals stay as
+    /// they were but move nothing).
+    Stop,
+    /// End an e-stop: the goal becomes the tip where it is now, so nothing jumps on resume.
+    Release,
 }
 
 /// A change with the id its acknowledgement carries.
@@ -319,6 +324,8 @@ pub struct LoopStatus<const N: usize> {
     /// The step the current goal was set at (0: the start-up goal): a client that set a goal
     /// sees from it whether another has replaced it.
     pub goal_step: u64,
+    /// The step an e-stop latched at (None: not stopped).
+    pub stopped_step: Option<u64>,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
     /// Whether the estimate can be trusted.
@@ -389,6 +396,8 @@ pub struct Supervisor<const N: usize> {
     stats: GoalStats,
     plant_watchdog: bool,
     resets_seen: u64,
+    /// The step an e-stop latched at (None: not stopped).
+    stopped_step: Option<u64>,
 }
 
 impl<const N: usize> Supervisor<N> {
@@ -428,6 +437,7 @@ impl<const N: usize> Supervisor<N> {
             excitation: Excitation::none(),
             excite_start_ns: start_ns,
             goal_step: 0,
+            stopped_step: None,
             health: HealthMonitor::default(),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
@@ -466,9 +476,26 @@ impl<const N: usize> Supervisor<N> {
         r.seq != 0 && (r.epoch, r.seq) != self.last_reading
     }
 
-    fn apply(&mut self, change: Change) {
+    fn apply(&mut self, change: Change, step: u64) {
         let mut ctl = *self.servo.controller();
         match change {
+            Change::Stop => {
+                self.stopped_step.get_or_insert(step);
+            }
+            Change::Release => {
+                if self.stopped_step.take().is_some() {
+                    // Resume from where the robot stopped, not from the goal it had.
+                    self.goal = if self.state == LoopState::WaitingForPlant {
+                        Goal::HoldStart
+                    } else {
+                        Goal::Point(self.tip)
+                    };
+                    self.goal_step = step;
+                    self.excitation = Excitation::none();
+                    self.goal_start_ns = self.now_ns;
+                    self.stats.reset();
+                }
+            }
             Change::Goto(p) => self.goal = Goal::Point(p),
             Change::Track(tr) => self.goal = Goal::Track(tr),
             Change::TrackWith {
@@ -589,7 +616,7 @@ impl<const N: usize> Supervisor<N> {
             ) {
                 self.goal_step = step;
             }
-            self.apply(msg.change);
+            self.apply(msg.change, step);
             events(Event::Applied { id: msg.id, step });
         }
 
@@ -631,6 +658,12 @@ impl<const N: usize> Supervisor<N> {
                     self.omega = SVector::zeros();
                 }
             }
+        }
+
+        // An e-stop overrides everything: zero rates in this very step.
+        if self.stopped_step.is_some() {
+            self.omega = SVector::zeros();
+            mode = Mode::Hold;
         }
 
         // 3. The command.
@@ -814,6 +847,7 @@ impl<const N: usize> Supervisor<N> {
             settle_s: self.stats.settle_s(),
             goal_age_s: (i128::from(self.now_ns) - i128::from(self.goal_start_ns)) as f64 * 1e-9,
             goal_step: self.goal_step,
+            stopped_step: self.stopped_step,
             exciting: self.now_ns < self.goal_start_ns
                 && self
                     .excitation

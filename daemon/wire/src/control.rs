@@ -42,6 +42,10 @@ jservo_core::named_enum! {
         Stats = 10 => "stats",
         /// One filter setting, `text` = `key=value` (see `FilterChange::parse`).
         Filter = 11 => "filter",
+        /// E-stop: zero rates at once, latched until `release`.
+        Stop = 12 => "stop",
+        /// End an e-stop: hold where the tip is.
+        Release = 13 => "release",
     }
 }
 
@@ -189,7 +193,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v3")]
+#[type_name("jservo.Status.v4")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -223,6 +227,8 @@ pub struct Status {
     pub goal_age_s: f64,
     /// The step the current goal was set at (0: the start-up goal).
     pub goal_step: u64,
+    /// The step an e-stop latched at; [`Status::NOT_STOPPED`] when there is none.
+    pub stopped_step: u64,
     /// Proportional gains.
     pub kp: [f64; 3],
     /// Fading factor λ.
@@ -271,6 +277,14 @@ pub struct Status {
 }
 
 impl Status {
+    /// `stopped_step` when no e-stop is latched.
+    pub const NOT_STOPPED: u64 = u64::MAX;
+
+    /// The step the e-stop latched at, if one is.
+    pub fn stopped_step(&self) -> Option<u64> {
+        (self.stopped_step != Status::NOT_STOPPED).then_some(self.stopped_step)
+    }
+
     /// Before the first step.
     pub const NONE: Status = Status {
         epoch: 0,
@@ -289,6 +303,7 @@ impl Status {
         settle_s: 0.0,
         goal_age_s: 0.0,
         goal_step: 0,
+        stopped_step: Status::NOT_STOPPED,
         kp: [0.0; 3],
         lambda: 1.0,
         trace_p: 0.0,
@@ -333,6 +348,7 @@ impl Status {
             settle_s: st.settle_s,
             goal_age_s: st.goal_age_s,
             goal_step: st.goal_step,
+            stopped_step: st.stopped_step.unwrap_or(Status::NOT_STOPPED),
             kp: st.kp,
             lambda: st.lambda,
             trace_p: st.trace_p,

@@ -288,6 +288,10 @@ pub fn wait_readable(fd: i32, timeout_ns: u64) -> bool {
     n > 0 && (pfd.revents & libc::POLLIN) != 0
 }
 
+/// What `jservo-plant` prints on stderr once it serves the robot (`jservo up` waits for it in
+/// the plant's log).
+pub const PLANT_READY: &str = "ready, waiting for commands";
+
 /// Fault injection for the tests of what a crash leaves behind: `JSERVO_FAULT=<process>-panic-at=<N>`
 /// (`jservod-panic-at=500`, `jservo-plant-panic-at=300`) makes that process's loop panic at its
 /// N-th step. Read once at start; unset, it costs one comparison per step.

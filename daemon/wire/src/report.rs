@@ -36,6 +36,8 @@ pub fn status(st: &Status) -> Value {
         "goal": st.goal().map_or("?", |g| g.as_str()),
         "goal_age_s": st.goal_age_s,
         "goal_step": st.goal_step,
+        "stopped": st.stopped_step().is_some(),
+        "stopped_step": st.stopped_step(),
         "estimator": st.estimator().map_or("?", |e| e.as_str()),
         "kp": st.kp,
         "feedforward": st.feedforward == 1,

@@ -495,3 +495,55 @@ fn no_excitation_without_a_goal_and_an_operator_goal_ends_it() {
         "the operator's goal starts now"
     );
 }
+
+#[test]
+fn stop_zeroes_the_command_of_the_step_it_is_acknowledged_in_until_release() {
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let before = r.run(500).command;
+    assert_eq!(before.mode, Mode::Run, "moving before the stop");
+    let moving = before.omega.iter().fold(0.0f64, |m, w| m.max(w.abs()));
+    let a = r.answer();
+    let out = r.step_with(Some(a), &[msg(3, Change::Stop)]);
+    let Some(Event::Applied { step, .. }) = r
+        .events
+        .iter()
+        .rev()
+        .find(|e| matches!(e, Event::Applied { id: 3, .. }))
+        .copied()
+    else {
+        panic!("the stop was not acknowledged")
+    };
+    // The very step that acknowledges it commands nothing.
+    assert_eq!(
+        (out.command.mode, out.command.omega),
+        (Mode::Hold, [0.0; N])
+    );
+    assert_eq!(r.sup.status().stopped_step, Some(step));
+    // Goals and a second stop change nothing while stopped: still zero, still the first step.
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[
+            msg(4, Change::Goto(Vector3::new(0.5, 0.0, 0.3))),
+            msg(5, Change::Stop),
+        ],
+    );
+    for _ in 0..200 {
+        let out = r.run(1);
+        assert_eq!(out.command.omega, [0.0; N]);
+    }
+    assert_eq!(r.sup.status().stopped_step, Some(step));
+    // Release: the goal is the tip where it stopped, so the first command after it is small
+    // (what remains is the posture task's slow drift in the null space, not a jump back).
+    let tip = r.sup.status().tip;
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(6, Change::Release)]);
+    let st = r.sup.status();
+    assert_eq!((st.stopped_step, st.target), (None, tip));
+    let out = r.run(1);
+    let biggest = out.command.omega.iter().fold(0.0f64, |m, w| m.max(w.abs()));
+    assert!(
+        biggest < 0.02 * moving,
+        "no jump on resume: {biggest} vs {moving} before the stop"
+    );
+}
