@@ -138,6 +138,14 @@ pub enum Command {
     /// Turn the velocity feed-forward on or off.
     #[command(after_help = EXIT_CODES)]
     Feedforward(FeedforwardArgs),
+    /// Drive the tip from setpoints on stdin, one per line: `X,Y,Z` or `X,Y,Z,VX,VY,VZ` (CSV),
+    /// or JSON `{"p": [x, y, z], "v": [vx, vy, vz]}` ("v" optional), metres and m/s. Blank lines
+    /// and `#` comments are skipped; a refused line is reported with its number and the stream
+    /// goes on. When the lines stop for longer than jservod's --stream-timeout-ms (100 ms), the
+    /// robot holds where it is. At the end: counts and the latency from reading a line to the
+    /// step that applied it.
+    #[command(after_help = EXIT_CODES)]
+    Stream(StreamArgs),
     /// The daemon's timing histograms now (since start or the last --reset).
     #[command(after_help = EXIT_CODES)]
     Stats(StatsArgs),
@@ -367,6 +375,21 @@ pub struct FeedforwardArgs {
     /// on or off.
     #[arg(value_enum)]
     pub state: OnOff,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// `jservo stream`.
+#[derive(Debug, Args)]
+pub struct StreamArgs {
+    /// Send at most this many setpoints a second (a file read at full speed would otherwise
+    /// go as fast as the daemon answers) [default: as they come].
+    #[arg(long, value_parser = positive)]
+    pub rate: Option<f64>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,

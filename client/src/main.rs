@@ -56,6 +56,7 @@ fn main() -> ExitCode {
             command::ops::simple(&args.robot, RequestKind::ResetEstimator)
         }
         Command::Feedforward(args) => command::ops::feedforward(args),
+        Command::Stream(args) => command::stream::run(args),
         Command::Stats(args) => command::ops::stats(args),
     };
     match result {

@@ -121,7 +121,11 @@ fn with_settings(
 fn moves(kind: RequestKind) -> bool {
     matches!(
         kind,
-        RequestKind::Goto | RequestKind::TrackPaper | RequestKind::TrackCircle | RequestKind::Hold
+        RequestKind::Goto
+            | RequestKind::TrackPaper
+            | RequestKind::TrackCircle
+            | RequestKind::Hold
+            | RequestKind::Stream
     )
 }
 
@@ -188,6 +192,28 @@ fn validate(
             )?
         }
         RequestKind::Hold => (Change::Hold, "holding the current tip position".to_owned()),
+        RequestKind::Stream => {
+            let (p, vel) = (
+                Vector3::new(v[0], v[1], v[2]),
+                Vector3::new(v[3], v[4], v[5]),
+            );
+            ws.check(&p).map_err(|e| e.to_string())?;
+            if !finite(&v[3..6]) || vel.norm() > ws.max_sustained_speed {
+                return Err(format!(
+                    "setpoint velocity {} m/s: must be finite and at most {} m/s (the base's \
+                     speed)",
+                    fmt3(&vel),
+                    ws.max_sustained_speed
+                ));
+            }
+            (
+                Change::Stream {
+                    position: p,
+                    velocity: vel,
+                },
+                "streamed setpoint".to_owned(),
+            )
+        }
         RequestKind::Stop => (
             Change::Stop,
             "stopped: zero rates from this step on, until `jservo release`".to_owned(),

@@ -93,6 +93,9 @@ fn print_note(n: &Note) {
         Event::Rejected { step, why } => {
             eprintln!("jservod: measurement rejected at step {step}: {why:?}")
         }
+        Event::StreamTimeout { step } => eprintln!(
+            "jservod: the setpoint stream went silent (step {step}): holding where the tip is"
+        ),
         Event::PlantWatchdog { step } => {
             eprintln!("jservod: the plant reports its watchdog stopped the robot (step {step})")
         }
@@ -120,6 +123,7 @@ fn describe(goal: &Goal) -> String {
         Goal::HoldStart => "holding the start position".to_owned(),
         Goal::Point(p) => format!("going to [{}, {}, {}]", p.x, p.y, p.z),
         Goal::Track(_) => "tracking the paper's path".to_owned(),
+        Goal::Stream { .. } => "following a stream of setpoints".to_owned(),
     }
 }
 
@@ -161,6 +165,7 @@ fn run(args: JservodArgs) -> Result<()> {
         max_tip_speed: defaults::MAX_TIP_SPEED,
         settle_s: daemon.control.settle_s,
         excite_s: daemon.control.excite_s,
+        stream_timeout_ns: daemon.stream_timeout_ms * 1_000_000,
     };
 
     let stop = Arc::new(AtomicBool::new(false));

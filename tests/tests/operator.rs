@@ -861,3 +861,74 @@ fn stop_latches_zero_rates_until_release() {
     let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--tolerance", "0.01"]);
     assert_eq!(code(&o), 0, "moves again after release: {}", stderr(&o));
 }
+
+/// `jservo stream` drives the tip from stdin: every good line applied, each bad one reported
+/// with its number while the stream goes on; when the lines stop, the loop holds by itself.
+#[test]
+fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
+    let up = Up::new("stream", &[]);
+    let start = up.status()["tip"].clone();
+    let x0 = start[0].as_f64().unwrap();
+    let z0 = start[2].as_f64().unwrap();
+    // 2 s at 200 lines/s from the start tip 0.2 m along x and down, with the velocity.
+    let mut input = String::from("# x, y, z, vx, vy, vz\n");
+    for k in 0..400 {
+        let s = k as f64 / 400.0;
+        if k == 100 {
+            input += "1,2\n"; // line 102: refused, the stream goes on
+        }
+        if k == 200 {
+            input += "{\"p\": [1, nan, 0]}\n"; // line 203: not JSON
+        }
+        input += &format!("{},0,{},0.1,0,-0.05\n", x0 + 0.2 * s, z0 - 0.1 * s);
+    }
+    input += &format!("{{\"p\": [{}, 0, {}]}}\n", x0 + 0.2, z0 - 0.1);
+    let o = run(
+        "jservo",
+        &["stream", "--rate", "200", "--json", "--robot", &up.robot],
+        &input,
+    );
+    assert_eq!(
+        code(&o),
+        1,
+        "a refused line makes the exit 1: {}",
+        stderr(&o)
+    );
+    let err = stderr(&o);
+    assert!(err.contains("line 102: 2 numbers"), "{err}");
+    assert!(err.contains("line 203: not JSON"), "{err}");
+    let v: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(
+        (v["setpoints"].as_u64(), v["applied"].as_u64()),
+        (Some(401), Some(401)),
+        "{v}"
+    );
+    assert_eq!(v["refused"].as_u64(), Some(2), "{v}");
+    assert!(v["latency_p50_us"].as_f64().unwrap() > 0.0, "{v}");
+    println!("stream latency: {v}");
+    // The stream ended: the loop holds where the tip is, without being told.
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let st = up.status();
+        if st["goal"] == "point" {
+            let tip_x = st["tip"][0].as_f64().unwrap();
+            assert!(tip_x > x0 + 0.1, "the tip followed the stream: {st}");
+            break;
+        }
+        assert_eq!(st["goal"], "stream", "{st}");
+        assert!(
+            Instant::now() < until,
+            "the stream's end was never noticed: {st}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Refused while stopped, like any goal.
+    assert_eq!(code(&up.jservo(&["stop"])), 0);
+    let o = run("jservo", &["stream", "--robot", &up.robot], "0.3,0,0.5\n");
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("line 1: rejected: the robot is stopped"),
+        "{}",
+        stderr(&o)
+    );
+}

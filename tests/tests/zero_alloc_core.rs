@@ -70,6 +70,7 @@ impl Loop {
             settle_s: 3.0,
             // The start-up excitation runs too (its steps allocate nothing either).
             excite_s: 1.0,
+            stream_timeout_ns: 100_000_000,
         };
         // A real sensor: a 250 Hz camera, 8 ms late with jitter, noisy, with outliers and
         // dropped frames, on lagging drives with noisy encoders.

@@ -88,6 +88,13 @@ impl Link {
         }
     }
 
+    /// A requester that keeps its client open (for many requests in a row: `jservo stream`).
+    pub fn requester(&self) -> Result<jservo_wire::connect::ControlClient> {
+        self.conn
+            .control_client(&self.names.control())?
+            .ok_or_else(|| no_daemon(&self.names, "no jservod is running"))
+    }
+
     /// Whether the daemon's control service answers a ping now.
     pub fn answers(&self) -> bool {
         self.request(ControlRequest::new(RequestKind::Ping, &[]))

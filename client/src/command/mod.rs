@@ -9,6 +9,7 @@ pub mod ops;
 pub mod plot;
 pub mod progress;
 pub mod sim;
+pub mod stream;
 pub mod updown;
 
 /// A value that parsed but cannot be used: reported like a clap usage error (exit code 2).

@@ -26,6 +26,7 @@ fn goal_name(st: &Status) -> &'static str {
         Ok(GoalKind::Point) => "point",
         Ok(GoalKind::Paper) => "paper path",
         Ok(GoalKind::Circle) => "circle",
+        Ok(GoalKind::Stream) => "stream",
         Ok(GoalKind::HoldStart) => "hold start",
         Err(_) => "?",
     }

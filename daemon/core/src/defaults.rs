@@ -32,6 +32,8 @@ pub const DAEMON_PRIORITY: u8 = 80;
 pub const PLANT_PRIORITY: u8 = 79;
 /// The plant stops the robot after this long without a command, ms.
 pub const WATCHDOG_MS: u64 = 20;
+/// A streamed setpoint older than this ends the stream (the loop holds where the tip is), ms.
+pub const STREAM_TIMEOUT_MS: u64 = 100;
 /// Seconds after a goal is set before its steady-state error statistics start.
 pub const SETTLE_S: f64 = 3.0;
 /// Gain of the null-space posture task on a point goal, 1/s: none, the paper's law. On a fixed

@@ -321,6 +321,7 @@ pub fn run<E>(
         max_tip_speed: defaults::MAX_TIP_SPEED,
         settle_s: spec.settle_s,
         excite_s: spec.excite_s,
+        stream_timeout_ns: defaults::STREAM_TIMEOUT_MS * 1_000_000,
     };
     // The loop's clock is the plant's: both start at 0.
     let mut sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0);

@@ -58,6 +58,8 @@ crate::named_enum! {
         Paper = 2 => "paper",
         /// A circle.
         Circle = 3 => "circle",
+        /// Setpoints streamed by a client (`jservo stream`).
+        Stream = 4 => "stream",
     }
 }
 
@@ -70,6 +72,16 @@ pub enum Goal {
     Point(Vector3<f64>),
     /// Follow a path, from the step the goal was set (or the plant first answered).
     Track(Trajectory),
+    /// Follow setpoints a client streams: the latest one, its velocity fed forward, received
+    /// at `at_ns`; silent for longer than the stream timeout, the loop holds where the tip is.
+    Stream {
+        /// Setpoint, m.
+        position: Vector3<f64>,
+        /// Its velocity, m/s (zero if the stream gives none).
+        velocity: Vector3<f64>,
+        /// When it arrived, ns.
+        at_ns: u64,
+    },
 }
 
 impl Goal {
@@ -81,6 +93,7 @@ impl Goal {
             Goal::Track(Trajectory::Paper { .. }) => GoalKind::Paper,
             Goal::Track(Trajectory::Circle { .. }) => GoalKind::Circle,
             Goal::Track(Trajectory::Point(_)) => GoalKind::Point,
+            Goal::Stream { .. } => GoalKind::Stream,
         }
     }
 }
@@ -162,6 +175,13 @@ pub enum Change {
     Feedforward(bool),
     /// One filter setting.
     Filter(FilterChange),
+    /// A streamed setpoint and its velocity (the stream's first one starts a stream goal).
+    Stream {
+        /// Setpoint, m.
+        position: Vector3<f64>,
+        /// Its velocity, m/s.
+        velocity: Vector3<f64>,
+    },
     /// E-stop: zero rates from this step on, latched until [`Change::Release`] (goals stay as
     /// they were but move nothing).
     Stop,
@@ -206,6 +226,11 @@ pub enum Event {
         /// Why.
         why: Rejection,
     },
+    /// The streamed setpoints stopped coming: the loop holds where the tip is.
+    StreamTimeout {
+        /// Step index.
+        step: u64,
+    },
     /// The plant reports that its watchdog stopped the robot.
     PlantWatchdog {
         /// Step index.
@@ -247,6 +272,9 @@ pub struct SupervisorConfig {
     /// goal's clock starts (0: none; see [`crate::excitation`]). Not for a hold-start goal:
     /// a loop asked for nothing does not move the robot.
     pub excite_s: f64,
+    /// A streamed setpoint older than this ends the stream: the loop holds where the tip is,
+    /// ns.
+    pub stream_timeout_ns: u64,
 }
 
 /// Counters of the run.
@@ -476,7 +504,18 @@ impl<const N: usize> Supervisor<N> {
         r.seq != 0 && (r.epoch, r.seq) != self.last_reading
     }
 
+    /// Whether `change` starts a new goal (a stream starts with its first setpoint; the ones
+    /// after it continue it).
+    fn starts_goal(&self, change: &Change) -> bool {
+        match change {
+            Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold => true,
+            Change::Stream { .. } => !matches!(self.goal, Goal::Stream { .. }),
+            _ => false,
+        }
+    }
+
     fn apply(&mut self, change: Change, step: u64) {
+        let starts = self.starts_goal(&change);
         let mut ctl = *self.servo.controller();
         match change {
             Change::Stop => {
@@ -497,6 +536,13 @@ impl<const N: usize> Supervisor<N> {
                 }
             }
             Change::Goto(p) => self.goal = Goal::Point(p),
+            Change::Stream { position, velocity } => {
+                self.goal = Goal::Stream {
+                    position,
+                    velocity,
+                    at_ns: self.now_ns,
+                }
+            }
             Change::Track(tr) => self.goal = Goal::Track(tr),
             Change::TrackWith {
                 path,
@@ -534,10 +580,7 @@ impl<const N: usize> Supervisor<N> {
                 self.health.reset();
             }
         }
-        if matches!(
-            change,
-            Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold
-        ) {
+        if starts {
             // An operator's goal starts now, ending any start-up excitation.
             self.excitation = Excitation::none();
             self.goal_start_ns = self.now_ns;
@@ -588,6 +631,15 @@ impl<const N: usize> Supervisor<N> {
                 velocity: Vector3::zeros(),
             },
             Goal::Track(tr) => tr.sample(now.saturating_sub(self.goal_start_ns) as f64 * 1e-9),
+            // The latest setpoint, carried forward along its velocity until the next one.
+            Goal::Stream {
+                position,
+                velocity,
+                at_ns,
+            } => Setpoint {
+                position: position + velocity * (now.saturating_sub(at_ns) as f64 * 1e-9),
+                velocity,
+            },
             // Replaced by the tip at the first frame; until then the command holds.
             Goal::HoldStart => Setpoint {
                 position: self.tip,
@@ -610,14 +662,22 @@ impl<const N: usize> Supervisor<N> {
 
         // 0. Operators' changes, in the order they came.
         for msg in changes {
-            if matches!(
-                msg.change,
-                Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold
-            ) {
+            if self.starts_goal(&msg.change) {
                 self.goal_step = step;
             }
             self.apply(msg.change, step);
             events(Event::Applied { id: msg.id, step });
+        }
+        // A stream that went silent: hold where the tip is (the drives slow down within their
+        // acceleration limits).
+        if let Goal::Stream { at_ns, .. } = self.goal {
+            if now.saturating_sub(at_ns) > self.cfg.stream_timeout_ns {
+                self.goal = Goal::Point(self.tip);
+                self.goal_step = step;
+                self.goal_start_ns = now;
+                self.stats.reset();
+                events(Event::StreamTimeout { step });
+            }
         }
 
         // 1. The reading, if it is new and believable.

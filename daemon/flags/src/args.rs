@@ -293,6 +293,11 @@ pub struct DaemonArgs {
     #[arg(long, default_value_t = defaults::LOST_AFTER, value_name = "STEPS",
           value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub lost_after: u32,
+    /// A streamed setpoint (`jservo stream`) older than this ends the stream: the loop holds
+    /// where the tip is, and the drives slow down within their limits.
+    #[arg(long, default_value_t = defaults::STREAM_TIMEOUT_MS, value_name = "MS",
+          value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    pub stream_timeout_ms: u64,
     /// Wake this many µs before each deadline and spin to it (0..=200; 0 = plain sleep). Buys a
     /// lower, steadier wake-up latency for CPU time.
     #[arg(long, default_value_t = 0, value_name = "US",
@@ -368,6 +373,7 @@ impl DaemonArgs {
             push(&mut out, "track", "paper");
         }
         push(&mut out, "lost-after", self.lost_after);
+        push(&mut out, "stream-timeout-ms", self.stream_timeout_ms);
         push(&mut out, "spin-us", self.spin_us);
         push_opt(
             &mut out,

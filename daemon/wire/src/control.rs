@@ -46,6 +46,8 @@ jservo_core::named_enum! {
         Stop = 12 => "stop",
         /// End an e-stop: hold where the tip is.
         Release = 13 => "release",
+        /// A streamed setpoint `values[0..3]` with its velocity `values[3..6]`.
+        Stream = 14 => "stream",
     }
 }
 

@@ -53,6 +53,7 @@ fn rig_with(goal: Goal, excite_s: f64) -> Rig {
         max_tip_speed: 20.0,
         settle_s: 1.0,
         excite_s,
+        stream_timeout_ns: 100_000_000,
     };
     let plant = SimPlant::new(
         Box::new(Youbot::paper()),

@@ -1,0 +1,186 @@
+//! `jservo stream`: setpoints from stdin to the daemon, one request per line, with the
+//! latency from reading a line to the step that applied it.
+
+use std::io::BufRead;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use jservo_wire::control::{ControlRequest, RequestKind};
+use jservo_wire::outln;
+use serde_json::json;
+
+use crate::cli::{exit, StreamArgs};
+use crate::command::link::Link;
+
+/// A setpoint and its velocity.
+type Setpoint = ([f64; 3], [f64; 3]);
+
+/// One line as a setpoint: `X,Y,Z[,VX,VY,VZ]` or `{"p": [..], "v": [..]}`. `Ok(None)`: a
+/// blank line or a comment.
+pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
+    let line = line.trim();
+    if line.is_empty() || line.starts_with('#') {
+        return Ok(None);
+    }
+    let numbers: Vec<f64> = if line.starts_with('{') {
+        let v: serde_json::Value =
+            serde_json::from_str(line).map_err(|e| format!("not JSON: {e}"))?;
+        let three = |key: &str| -> Result<Option<Vec<f64>>, String> {
+            match v.get(key) {
+                None => Ok(None),
+                Some(a) => {
+                    let a = a
+                        .as_array()
+                        .filter(|a| a.len() == 3)
+                        .ok_or(format!("\"{key}\" must be an array of three numbers"))?;
+                    a.iter()
+                        .map(|x| x.as_f64().ok_or(format!("\"{key}\" holds a non-number")))
+                        .collect::<Result<Vec<_>, _>>()
+                        .map(Some)
+                }
+            }
+        };
+        let mut p = three("p")?.ok_or("a JSON setpoint needs \"p\": [x, y, z]")?;
+        p.extend(three("v")?.unwrap_or(vec![0.0; 3]));
+        p
+    } else {
+        line.split(',')
+            .map(|f| {
+                f.trim()
+                    .parse::<f64>()
+                    .map_err(|_| format!("`{}` is not a number", f.trim()))
+            })
+            .collect::<Result<Vec<_>, _>>()?
+    };
+    let numbers = match numbers.len() {
+        3 => [&numbers[..], &[0.0; 3]].concat(),
+        6 => numbers,
+        n => return Err(format!("{n} numbers: expected X,Y,Z or X,Y,Z,VX,VY,VZ")),
+    };
+    if !numbers.iter().all(|x| x.is_finite()) {
+        return Err("every number must be finite".into());
+    }
+    Ok(Some((
+        [numbers[0], numbers[1], numbers[2]],
+        [numbers[3], numbers[4], numbers[5]],
+    )))
+}
+
+/// The `q`-quantile of sorted `v`, µs.
+fn quantile_us(v: &[f64], q: f64) -> Option<f64> {
+    (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize] * 1e6)
+}
+
+/// Runs `jservo stream`; returns the exit code (1 if any line was refused).
+pub fn run(args: &StreamArgs) -> Result<u8> {
+    let link = Link::new(&args.robot.robot)?;
+    let client = link.requester()?;
+    let period = args.rate.map(|r| Duration::from_secs_f64(1.0 / r));
+    let (mut lines, mut applied, mut refused) = (0u64, 0u64, 0u64);
+    let mut latencies = Vec::new();
+    let mut next_send = Instant::now();
+    let stdin = std::io::stdin();
+    for (i, line) in stdin.lock().lines().enumerate() {
+        let n = i + 1;
+        let line = line.with_context(|| format!("reading line {n} of stdin"))?;
+        let mut read_at = Instant::now();
+        let (p, v) = match parse_line(&line) {
+            Ok(None) => continue,
+            Ok(Some(sp)) => sp,
+            Err(why) => {
+                refused += 1;
+                eprintln!("jservo stream: line {n}: {why}");
+                continue;
+            }
+        };
+        lines += 1;
+        if let Some(period) = period {
+            let now = Instant::now();
+            if next_send > now {
+                std::thread::sleep(next_send - now);
+            }
+            next_send = next_send.max(now) + period;
+            // The pacing is ours, not the daemon's: a line "arrives" when it is let through.
+            read_at = read_at.max(Instant::now());
+        }
+        let req = ControlRequest::new(RequestKind::Stream, &[p[0], p[1], p[2], v[0], v[1], v[2]]);
+        let pending = client
+            .send_copy(req)
+            .map_err(|e| anyhow::anyhow!("cannot send line {n}: {e:?}"))?;
+        let until = Instant::now() + Duration::from_secs(2);
+        let resp = loop {
+            if let Some(r) = pending
+                .receive()
+                .map_err(|e| anyhow::anyhow!("cannot receive the answer to line {n}: {e:?}"))?
+            {
+                break *r.payload();
+            }
+            anyhow::ensure!(
+                Instant::now() < until,
+                "jservod did not answer line {n} within 2 s; stopping the stream"
+            );
+            std::thread::sleep(Duration::from_micros(50));
+        };
+        if resp.accepted() {
+            applied += 1;
+            latencies.push(read_at.elapsed().as_secs_f64());
+        } else {
+            refused += 1;
+            eprintln!("jservo stream: line {n}: rejected: {}", resp.message());
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let (p50, p99) = (quantile_us(&latencies, 0.5), quantile_us(&latencies, 0.99));
+    let period_us = link.status().map(|st| 1e6 / st.rate_hz).ok();
+    if args.json {
+        outln!(
+            "{}",
+            json!({"setpoints": lines, "applied": applied, "refused": refused,
+                   "latency_p50_us": p50, "latency_p99_us": p99, "loop_period_us": period_us})
+        );
+    } else {
+        let us = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.0} µs"));
+        outln!(
+            "jservo stream: {lines} setpoints, {applied} applied, {refused} refused; line read → \
+             step that applied it: p50 {}, p99 {} (loop period {})",
+            us(p50),
+            us(p99),
+            us(period_us)
+        );
+    }
+    Ok(if refused == 0 { exit::OK } else { exit::FAILED })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_parse_as_csv_or_json_and_bad_ones_say_why() {
+        assert_eq!(
+            parse_line("1, 0.75, 0.25"),
+            Ok(Some(([1.0, 0.75, 0.25], [0.0; 3])))
+        );
+        assert_eq!(
+            parse_line("1,0,0.3,0.1,0,0"),
+            Ok(Some(([1.0, 0.0, 0.3], [0.1, 0.0, 0.0])))
+        );
+        assert_eq!(
+            parse_line(r#"{"p": [1, 0, 0.3], "v": [0, 0.2, 0]}"#),
+            Ok(Some(([1.0, 0.0, 0.3], [0.0, 0.2, 0.0])))
+        );
+        assert_eq!(parse_line("  # a comment"), Ok(None));
+        assert_eq!(parse_line(""), Ok(None));
+        for (bad, why) in [
+            ("1,2", "2 numbers"),
+            ("1,x,3", "`x` is not a number"),
+            ("1,2,NaN", "finite"),
+            (r#"{"v": [0, 0, 0]}"#, "needs \"p\""),
+            (r#"{"p": [1, 2]}"#, "three numbers"),
+            ("{not json", "not JSON"),
+        ] {
+            let e = parse_line(bad).unwrap_err();
+            assert!(e.contains(why), "{bad}: {e}");
+        }
+    }
+}
