@@ -146,6 +146,11 @@ pub enum Command {
     /// step that applied it.
     #[command(after_help = EXIT_CODES)]
     Stream(StreamArgs),
+    /// The faults the robot's daemon recorded (plant lost, refused measurements, an unhealthy
+    /// estimator, the plant's watchdog, a silent stream, an e-stop), oldest first, each with
+    /// how it clears and what the 50 steps before it did. Kept across daemon restarts.
+    #[command(after_help = EXIT_CODES)]
+    Faults(FaultsArgs),
     /// The daemon's timing histograms now (since start or the last --reset).
     #[command(after_help = EXIT_CODES)]
     Stats(StatsArgs),
@@ -375,6 +380,17 @@ pub struct FeedforwardArgs {
     /// on or off.
     #[arg(value_enum)]
     pub state: OnOff,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// `jservo faults`.
+#[derive(Debug, Args)]
+pub struct FaultsArgs {
+    /// Print every fault with its full history as one JSON array.
+    #[arg(long)]
+    pub json: bool,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,

@@ -57,6 +57,7 @@ fn main() -> ExitCode {
         }
         Command::Feedforward(args) => command::ops::feedforward(args),
         Command::Stream(args) => command::stream::run(args),
+        Command::Faults(args) => command::ops::faults(args),
         Command::Stats(args) => command::ops::stats(args),
     };
     match result {

@@ -22,6 +22,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use jservo_core::defaults;
 use jservo_core::estimator::EstimatorSetup;
+use jservo_core::faults::Fault;
 use jservo_core::health::Health;
 use jservo_core::human::si;
 use jservo_core::servo::Servo;
@@ -93,6 +94,9 @@ fn print_note(n: &Note) {
         Event::Rejected { step, why } => {
             eprintln!("jservod: measurement rejected at step {step}: {why:?}")
         }
+        Event::EStop { step } => {
+            eprintln!("jservod: e-stop at step {step}: zero rates until `jservo release`")
+        }
         Event::StreamTimeout { step } => eprintln!(
             "jservod: the setpoint stream went silent (step {step}): holding where the tip is"
         ),
@@ -115,6 +119,58 @@ fn print_note(n: &Note) {
             ),
         },
         Event::Applied { .. } => {}
+    }
+}
+
+/// Says a fault on stderr and appends it, with its history, to `file` (one JSON line).
+fn record_fault(f: &Fault<JOINTS>, file: &std::path::Path) {
+    let at = f.history.iter().last().map_or(0, |s| s.time_ns);
+    let history: Vec<serde_json::Value> = f
+        .history
+        .iter()
+        .map(|s| {
+            serde_json::json!({
+                "step": s.step,
+                "t_ms": (s.time_ns as f64 - at as f64) * 1e-6,
+                "state": s.state.as_str(),
+                "tip": s.tip,
+                "target": s.target,
+                "error_m": s.error_m,
+                "omega": s.omega,
+            })
+        })
+        .collect();
+    let unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    let line = serde_json::json!({
+        "time_unix_s": unix_s,
+        "kind": f.kind.as_str(),
+        "step": f.step,
+        "recovery": f.kind.recovery(),
+        "history": history,
+    });
+    use std::io::Write;
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(file)
+        .and_then(|mut fh| writeln!(fh, "{line}"));
+    match written {
+        Ok(()) => eprintln!(
+            "jservod: FAULT {} at step {} ({}); the {} steps before it are in {}",
+            f.kind,
+            f.step,
+            f.kind.recovery(),
+            f.history.len(),
+            file.display()
+        ),
+        Err(e) => eprintln!(
+            "jservod: FAULT {} at step {} (cannot write {}: {e})",
+            f.kind,
+            f.step,
+            file.display()
+        ),
     }
 }
 
@@ -175,6 +231,12 @@ fn run(args: JservodArgs) -> Result<()> {
             .context("installing signal handlers")?;
     }
     let (notes_tx, mut notes) = rtrb::RingBuffer::<Note>::new(1024);
+    // Faults are rare and large (their history): a short ring, drained with the notes.
+    let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<JOINTS>>::new(16);
+    let faults_file = jservo_wire::domain::domain()
+        .map_err(|e| anyhow!("{e}"))?
+        .faults_file(&shared.robot)
+        .map_err(|e| anyhow!("{e}"))?;
     let (controls_tx, controls_rx) = rtrb::RingBuffer::new(64);
     let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
     // 16 s of samples at 1 kHz: the server drains every millisecond.
@@ -184,6 +246,7 @@ fn run(args: JservodArgs) -> Result<()> {
         notes: notes_tx,
         controls: controls_rx,
         acks: acks_tx,
+        faults: faults_tx,
         claims: Arc::clone(&claims),
         samples: samples_tx,
     };
@@ -299,6 +362,9 @@ fn run(args: JservodArgs) -> Result<()> {
         while let Ok(n) = notes.pop() {
             print_note(&n);
         }
+        while let Ok(f) = faults.pop() {
+            record_fault(&f, &faults_file);
+        }
         let t = started.elapsed().as_secs_f64();
         if daemon.progress && t >= next_progress {
             next_progress += 1.0;
@@ -335,6 +401,9 @@ fn run(args: JservodArgs) -> Result<()> {
         .ok_or_else(|| anyhow!("the control thread ended without a report"))?;
     while let Ok(n) = notes.pop() {
         print_note(&n);
+    }
+    while let Ok(f) = faults.pop() {
+        record_fault(&f, &faults_file);
     }
     summary(&daemon, &report, started.elapsed().as_secs_f64())
 }

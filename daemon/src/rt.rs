@@ -18,6 +18,7 @@ use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names, JOINTS
 
 use crate::claims::Claims;
 use crate::stats::Timing;
+use jservo_core::faults::{Debounce, Fault, FaultKind, History, StepState};
 
 /// Steps after which the loop is warm and allocations are counted (the first notification to a
 /// newly connected listener allocates inside iceoryx2).
@@ -84,6 +85,8 @@ pub struct Channels {
     pub acks: rtrb::Producer<(u64, u64)>,
     /// A change is applied only if the loop takes its claim before the server withdraws it.
     pub claims: Arc<Claims>,
+    /// Faults with their history, for the main thread to log and write to the faults file.
+    pub faults: rtrb::Producer<Fault<JOINTS>>,
     /// Timing samples to the control server.
     pub samples: rtrb::Producer<Sample>,
 }
@@ -205,6 +208,9 @@ pub fn run(
     let mut prev_wake = 0u64;
 
     let panic_at = jservo_wire::injected_panic_at("jservod");
+    // The last steps, for the faults to carry; and which faults are recorded.
+    let mut history = History::<JOINTS>::default();
+    let mut debounce = Debounce::default();
     let mut step_count = 0u64;
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
     // before the panic goes on to the main thread (which reports it).
@@ -231,6 +237,7 @@ pub fn run(
                 m = measurements.rescan();
             }
             let notes = &mut ch.notes;
+            let faults = &mut ch.faults;
             let acks = &mut ch.acks;
             let controls = &mut ch.controls;
             let claims = &ch.claims;
@@ -249,6 +256,16 @@ pub fn run(
                         let _ = acks.push((id, step));
                     }
                     e => {
+                        if let Some((kind, step)) = FaultKind::of(&e) {
+                            if debounce.admit(kind, step) {
+                                // A full ring drops the fault, never blocks the loop.
+                                let _ = faults.push(Fault {
+                                    kind,
+                                    step,
+                                    history,
+                                });
+                            }
+                        }
                         let _ = notes.push(Note::Loop(e));
                     }
                 },
@@ -286,6 +303,15 @@ pub fn run(
             live.error_bits
                 .store(st.error_m.to_bits(), Ordering::Relaxed);
             live.state.store(st.state.code() as u8, Ordering::Relaxed);
+            history.push(StepState {
+                step: st.counters.steps.saturating_sub(1),
+                time_ns: wake,
+                state: st.state,
+                tip: st.tip,
+                target: st.target,
+                error_m: st.error_m,
+                omega: out.command.omega,
+            });
 
             let with_plant = state_at_wake == LoopState::Running && st.state == LoopState::Running;
             if armed && !(with_plant && out.fresh) {

@@ -932,3 +932,64 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
         stderr(&o)
     );
 }
+
+/// Faults made by real processes are recorded with their history and listed by `jservo
+/// faults`, and the daemon keeps running through them.
+#[test]
+fn faults_are_recorded_with_their_history_and_listed() {
+    let up = Up::new("faults", &[]);
+    // A silent stream, then an e-stop and its release.
+    let o = run(
+        "jservo",
+        &["stream", "--robot", &up.robot],
+        "0.2,0,0.6\n0.21,0,0.6\n",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let until = Instant::now() + Duration::from_secs(30);
+    while up.status()["goal"] != "point" {
+        assert!(Instant::now() < until, "the stream never timed out");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(code(&up.jservo(&["stop"])), 0);
+    assert_eq!(code(&up.jservo(&["release"])), 0);
+    // The plant dies: plant-lost.
+    let pid_text = std::fs::read_to_string(format!("{}/jservo-plant.pid", up.dir)).unwrap();
+    let pid: i32 = pid_text.split_whitespace().next().unwrap().parse().unwrap();
+    // SAFETY: plain syscall on the plant `up` started for this test.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let until = Instant::now() + Duration::from_secs(30);
+    let kinds = loop {
+        let o = up.jservo(&["faults", "--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        let list: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+        let kinds: Vec<String> = list
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["kind"].as_str().unwrap().to_owned())
+            .collect();
+        if kinds.iter().any(|k| k == "plant-lost") {
+            for f in list.as_array().unwrap() {
+                let h = f["history"].as_array().unwrap();
+                assert!(!h.is_empty() && h.len() <= 50, "{f}");
+                assert!(f["recovery"].as_str().unwrap().len() > 10, "{f}");
+            }
+            break kinds;
+        }
+        assert!(Instant::now() < until, "no plant-lost fault: {kinds:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    for want in ["stream-timeout", "e-stop", "plant-lost"] {
+        assert!(
+            kinds.iter().any(|k| k == want),
+            "{want} missing from {kinds:?}"
+        );
+    }
+    let text = stdout(&up.jservo(&["faults"]));
+    assert!(
+        text.contains("needs `jservo release`") && text.contains("before it: "),
+        "{text}"
+    );
+    // Still running (waiting for a plant), answering.
+    assert_eq!(up.status()["state"], "plant-lost");
+}

@@ -15,8 +15,8 @@ use jservo_wire::{monotonic_ns, out, outln, report};
 use serde_json::json;
 
 use crate::cli::{
-    exit, EstimatorArgs, FeedforwardArgs, GainsArgs, GotoArgs, KpArg, OnOff, OnOffKeep, StatsArgs,
-    StatusArgs, TrackArgs, TrackName,
+    exit, EstimatorArgs, FaultsArgs, FeedforwardArgs, GainsArgs, GotoArgs, KpArg, OnOff, OnOffKeep,
+    StatsArgs, StatusArgs, TrackArgs, TrackName,
 };
 use crate::command::link::Link;
 use crate::command::{Exit, UsageError};
@@ -334,6 +334,75 @@ const SERIES: [(&str, &str); 4] = [
     ("round_trip", "cmd→meas round trip"),
     ("period", "period"),
 ];
+
+/// `jservo faults`: what the daemon wrote to the robot's faults file.
+pub fn faults(args: &FaultsArgs) -> Result<u8> {
+    let robot = &args.robot.robot;
+    let domain = jservo_wire::domain::domain().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let file = domain
+        .faults_file(robot)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let text = std::fs::read_to_string(&file).unwrap_or_default();
+    let faults: Vec<serde_json::Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    if args.json {
+        outln!("{}", serde_json::Value::Array(faults));
+        return Ok(exit::OK);
+    }
+    if faults.is_empty() {
+        outln!(
+            "no faults recorded for robot `{robot}` ({})",
+            file.display()
+        );
+        return Ok(exit::OK);
+    }
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    for f in &faults {
+        let history = f["history"].as_array().cloned().unwrap_or_default();
+        let errors: Vec<f64> = history
+            .iter()
+            .filter_map(|s| s["error_m"].as_f64())
+            .collect();
+        let mut states: Vec<&str> = Vec::new();
+        for s in &history {
+            if let Some(st) = s["state"].as_str() {
+                if states.last() != Some(&st) {
+                    states.push(st);
+                }
+            }
+        }
+        let ago = now - f["time_unix_s"].as_f64().unwrap_or(now);
+        outln!(
+            "{:>8} ago  step {:<8} {:<21} {}",
+            format!("{}", si(ago, "s")),
+            f["step"].as_u64().unwrap_or(0),
+            f["kind"].as_str().unwrap_or("?"),
+            f["recovery"].as_str().unwrap_or("")
+        );
+        if let (Some(lo), Some(hi)) = (
+            errors.iter().copied().reduce(f64::min),
+            errors.iter().copied().reduce(f64::max),
+        ) {
+            outln!(
+                "                 before it: {} steps, state {}, error {} to {}",
+                history.len(),
+                states.join(" → "),
+                si(lo, "m"),
+                si(hi, "m")
+            );
+        }
+    }
+    outln!(
+        "({} faults; full histories: jservo faults --json; file {})",
+        faults.len(),
+        file.display()
+    );
+    Ok(exit::OK)
+}
 
 /// `jservo stats`.
 pub fn stats(args: &StatsArgs) -> Result<u8> {

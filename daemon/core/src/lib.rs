@@ -16,6 +16,7 @@ pub mod controller;
 pub mod defaults;
 pub mod estimator;
 pub mod excitation;
+pub mod faults;
 pub mod health;
 pub mod history;
 pub mod human;

@@ -226,6 +226,11 @@ pub enum Event {
         /// Why.
         why: Rejection,
     },
+    /// An operator's e-stop latched (zero rates from this step until release).
+    EStop {
+        /// Step index.
+        step: u64,
+    },
     /// The streamed setpoints stopped coming: the loop holds where the tip is.
     StreamTimeout {
         /// Step index.
@@ -665,8 +670,12 @@ impl<const N: usize> Supervisor<N> {
             if self.starts_goal(&msg.change) {
                 self.goal_step = step;
             }
+            let was_stopped = self.stopped_step.is_some();
             self.apply(msg.change, step);
             events(Event::Applied { id: msg.id, step });
+            if !was_stopped && self.stopped_step.is_some() {
+                events(Event::EStop { step });
+            }
         }
         // A stream that went silent: hold where the tip is (the drives slow down within their
         // acceleration limits).

@@ -223,6 +223,14 @@ impl Domain {
         Ok(())
     }
 
+    /// Where the daemon of `robot` writes its faults (JSON lines; `jservo faults` reads them):
+    /// a private directory beside the iceoryx2 root, made on first use.
+    pub fn faults_file(&self, robot: &str) -> Result<PathBuf, DomainError> {
+        let dir = self.root.with_extension("faults");
+        private_dir(&dir)?;
+        Ok(dir.join(format!("{robot}.jsonl")))
+    }
+
     /// Whether a `/dev/shm` name is one of this domain's: the prefix, then the 40 hex digits
     /// and `_` iceoryx2 puts after it (so that domain `abc`'s files, `jservo_0_abc_…`, are not
     /// the default domain's `jservo_0_…`).
