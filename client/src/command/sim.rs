@@ -36,6 +36,7 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.anchored = c.anchored();
     spec.stamp_latency_s = c.stamp_latency_s();
     spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
+    spec.limit_gain = c.limit_gain;
     spec.excite_s = c.excite_s;
     Ok(spec)
 }
@@ -101,6 +102,7 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "sensor_noise_m": if spec.anchored.adapt_sigma { json!("auto") } else { json!(spec.anchored.sigma) },
         "stamp_latency_ms": spec.stamp_latency_s * 1e3,
         "posture_gain": spec.posture_gain,
+        "limit_gain": spec.limit_gain,
         "excite_s": spec.excite_s,
         "seed": spec.plant.seed,
     });

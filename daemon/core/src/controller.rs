@@ -59,7 +59,14 @@ pub struct ControllerConfig<const N: usize> {
     pub posture: SVector<f64, N>,
     /// Which joints the posture holds (0: free).
     pub posture_weights: SVector<f64, N>,
+    /// Joint-limit avoidance in the null space: a joint inside the band near a position limit
+    /// is pushed away at up to this fraction of its rate limit (0: off).
+    pub limit_gain: f64,
 }
+
+/// The activation band of the joint-limit avoidance: this fraction of each joint's range at
+/// either end.
+pub const LIMIT_BAND: f64 = 0.1;
 
 impl<const N: usize> ControllerConfig<N> {
     /// Gain `kp` on each axis, no feed-forward, and rate limits of `max_rate` on every joint.
@@ -73,6 +80,7 @@ impl<const N: usize> ControllerConfig<N> {
             posture_gain: 0.0,
             posture: SVector::zeros(),
             posture_weights: SVector::zeros(),
+            limit_gain: 0.0,
         }
     }
 
@@ -265,6 +273,32 @@ pub fn control_with<const N: usize>(
     }
 }
 
+/// The null-space motion that pushes joints out of the band near their position limits
+/// ([`LIMIT_BAND`] of the range): zero outside the band, growing linearly to
+/// `limit_gain × rate limit` at the limit itself, away from it (ViSP's activation band).
+pub fn limit_avoidance<const N: usize>(
+    config: &ControllerConfig<N>,
+    q: &SVector<f64, N>,
+    limits: &[JointLimit; N],
+) -> SVector<f64, N> {
+    SVector::from_fn(|i, _| {
+        let l = limits[i];
+        let range = l.upper - l.lower;
+        if !range.is_finite() || range <= 0.0 {
+            return 0.0;
+        }
+        let band = LIMIT_BAND * range;
+        let push = if q[i] > l.upper - band {
+            -(q[i] - (l.upper - band)) / band
+        } else if q[i] < l.lower + band {
+            ((l.lower + band) - q[i]) / band
+        } else {
+            0.0
+        };
+        push.clamp(-1.0, 1.0) * config.limit_gain * config.rate_limits[i]
+    })
+}
+
 /// [`control`], with the joints at a position limit that the command would push further left
 /// out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
 /// stop moves nothing, and leaving it in lets the other joints wait for it. Pure and
@@ -277,11 +311,14 @@ pub fn control_limited<const N: usize>(
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
 ) -> Control<N> {
-    let null = if config.posture_gain > 0.0 {
+    let mut null = if config.posture_gain > 0.0 {
         (config.posture - q).component_mul(&config.posture_weights) * config.posture_gain
     } else {
         SVector::zeros()
     };
+    if config.limit_gain > 0.0 {
+        null += limit_avoidance(config, q, limits);
+    }
     let first = control_with(config, j_hat, error, desired_velocity, &null);
     if first.held {
         return first;
@@ -436,5 +473,45 @@ mod tests {
         let mut c = good;
         c.rate_limits[3] = 0.0;
         assert_eq!(c.validate(), Err(ConfigError::RateLimit));
+    }
+}
+
+#[cfg(test)]
+mod limit_avoidance_tests {
+    use super::*;
+
+    #[test]
+    fn the_push_is_zero_outside_the_band_and_away_from_the_limit_inside_it() {
+        let mut cfg = ControllerConfig::<2>::new(1.0, 2.0);
+        cfg.limit_gain = 0.5;
+        let top = std::f64::consts::FRAC_PI_2;
+        let limits = [
+            JointLimit {
+                lower: -top,
+                upper: top,
+            },
+            JointLimit::FREE,
+        ];
+        let at = |q0: f64| limit_avoidance(&cfg, &SVector::from([q0, 100.0]), &limits);
+        assert_eq!(
+            at(0.0),
+            SVector::<f64, 2>::zeros(),
+            "mid-range and a free joint: nothing"
+        );
+        let near_top = at(top - 0.01);
+        assert!(
+            near_top[0] < 0.0 && near_top[0] > -1.0,
+            "pushed down: {near_top}"
+        );
+        assert!(
+            (at(top)[0] + 1.0).abs() < 1e-12,
+            "at the limit: gain × rate limit"
+        );
+        assert!(at(-top + 0.01)[0] > 0.0, "pushed up from the lower limit");
+        assert!(
+            (at(top + 1.0)[0] + 1.0).abs() < 1e-12,
+            "beyond it: no more than at it"
+        );
+        assert_eq!(at(top)[1], 0.0);
     }
 }

@@ -32,6 +32,9 @@ pub const DAEMON_PRIORITY: u8 = 80;
 pub const PLANT_PRIORITY: u8 = 79;
 /// The plant stops the robot after this long without a command, ms.
 pub const WATCHDOG_MS: u64 = 20;
+/// Joint-limit avoidance in the null space: the push at a limit, as a fraction of the joint's
+/// rate limit (see `controller::limit_avoidance`).
+pub const LIMIT_GAIN: f64 = 0.0;
 /// A streamed setpoint older than this ends the stream (the loop holds where the tip is), ms.
 pub const STREAM_TIMEOUT_MS: u64 = 100;
 /// Seconds after a goal is set before its steady-state error statistics start.

@@ -100,6 +100,8 @@ pub struct SimSpec {
     pub settle_s: f64,
     /// Gain of the null-space posture task, 1/s (0: the paper's law alone).
     pub posture_gain: f64,
+    /// Joint-limit avoidance in the null space (see `controller::limit_avoidance`; 0: off).
+    pub limit_gain: f64,
     /// Excite every joint for this long before the task clock starts, s (0: none; see
     /// [`crate::excitation`]). The run is this much longer; every figure counts from the task's
     /// start.
@@ -127,6 +129,7 @@ impl SimSpec {
                 Scenario::Regulation => defaults::POSTURE_GAIN_REGULATION,
                 Scenario::Tracking => defaults::POSTURE_GAIN_TRACKING,
             },
+            limit_gain: defaults::LIMIT_GAIN,
             excite_s: defaults::EXCITE_S,
         }
     }
@@ -294,7 +297,8 @@ pub fn run<E>(
     controller.feedforward = spec.feedforward;
     controller.limit_rates(&nominal.velocity_limits());
     let (posture, weights) = nominal.posture();
-    let controller = controller.with_posture(spec.posture_gain, posture, weights);
+    let mut controller = controller.with_posture(spec.posture_gain, posture, weights);
+    controller.limit_gain = spec.limit_gain;
     controller.validate().map_err(SimError::Controller)?;
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 

@@ -154,6 +154,12 @@ pub struct ControlArgs {
     /// path left them [default: 0 for a point, 1 for a path].
     #[arg(long, value_name = "GAIN", value_parser = parse::non_negative)]
     pub posture_gain: Option<f64>,
+    /// Joint-limit avoidance in the null space: a joint within 10 % of its range from a
+    /// position limit is pushed away, at up to this fraction of its rate limit at the limit
+    /// itself (0 = off; the tip is not moved, as far as the estimate knows).
+    #[arg(long, default_value_t = defaults::LIMIT_GAIN, value_name = "FRACTION",
+          value_parser = parse::non_negative)]
+    pub limit_gain: f64,
     /// Before the start-up goal, move every joint for this many seconds (whole sine periods,
     /// back to the start pose), so that the estimator has seen each one move before it steers
     /// (0 = start at once; never for a loop started without a goal).
@@ -227,6 +233,7 @@ impl ControlArgs {
             .with_posture(self.posture_gain_or_default(tracking), posture, weights);
         c.kp = Vector3::from(self.kp_or_paper(tracking));
         c.feedforward = feedforward;
+        c.limit_gain = self.limit_gain;
         c.limit_rates(&model.velocity_limits());
         c.validate().map(|()| c)
     }
@@ -251,6 +258,7 @@ impl ControlArgs {
         push(&mut out, "stamp-latency-ms", num(self.stamp_latency_ms));
         push(&mut out, "outlier-gate", num(self.outlier_gate));
         push_opt(&mut out, "posture-gain", &self.posture_gain.map(num));
+        push(&mut out, "limit-gain", num(self.limit_gain));
         push(&mut out, "excite-s", num(self.excite_s));
         out
     }

@@ -44,6 +44,7 @@ const EVERY_FLAG: &[&str] = &[
     "--cpu=1",
     "--goto=1,-0.75,0.25",
     "--lost-after=7",
+    "--limit-gain=0.3",
     "--stream-timeout-ms=250",
     "--spin-us=20",
     "--hgrm-dir=/tmp/h",
