@@ -134,3 +134,17 @@ fn a_camera_that_stamps_on_arrival_is_found_out() {
     assert!(d.abs() < 3.0, "estimated {d} ms after the correction: {v}");
     assert!(num(&v, "error_m") < 1e-4, "{v}");
 }
+
+/// No joint reaches its position limit: the controller takes a joint out of the inverse once
+/// its braking distance (at its drive's acceleration limit, plus a margin) reaches the limit,
+/// so the simulated plant never has to clamp one. Before, the camera tracking case clamped
+/// joints in 11 joint-steps over 8 seeds.
+#[test]
+fn the_controller_never_leaves_a_position_limit_to_the_plant() {
+    for seed in ["4", "6", "9"] {
+        for scenario in ["tracking", "regulation"] {
+            let v = sim_json(&[&CAMERA[..], &["--scenario", scenario, "--seed", seed]].concat());
+            assert_eq!(v["joint_clamps"], 0, "{scenario}, seed {seed}: {v}");
+        }
+    }
+}

@@ -62,7 +62,14 @@ pub struct ControllerConfig<const N: usize> {
     /// Joint-limit avoidance in the null space: a joint inside the band near a position limit
     /// is pushed away at up to this fraction of its rate limit (0: off).
     pub limit_gain: f64,
+    /// The drives' acceleration limits (m/s², rad/s²; infinite: unknown): a joint is taken out
+    /// of the inverse once its braking distance reaches its position limit.
+    pub accel_limits: SVector<f64, N>,
 }
+
+/// Distance kept from every position limit on top of the braking distance (rad or m): the
+/// drives lag their commands (20 ms at 1.57 rad/s is 0.03 rad).
+pub const LIMIT_MARGIN: f64 = 0.05;
 
 /// The activation band of the joint-limit avoidance: this fraction of each joint's range at
 /// either end.
@@ -81,6 +88,7 @@ impl<const N: usize> ControllerConfig<N> {
             posture: SVector::zeros(),
             posture_weights: SVector::zeros(),
             limit_gain: 0.0,
+            accel_limits: SVector::repeat(f64::INFINITY),
         }
     }
 
@@ -326,8 +334,17 @@ pub fn control_limited<const N: usize>(
     let mut j = *j_hat;
     let mut blocked = 0;
     for i in 0..N {
-        let low = q[i] <= limits[i].lower + AT_LIMIT && first.omega[i] < 0.0;
-        let high = q[i] >= limits[i].upper - AT_LIMIT && first.omega[i] > 0.0;
+        // Out of the inverse before the stop, not at it: once the joint could no longer brake
+        // (within its drive's acceleration) short of the limit less the margin.
+        let (w, a) = (first.omega[i], config.accel_limits[i]);
+        let braking = if a.is_finite() && a > 0.0 {
+            w * w / (2.0 * a)
+        } else {
+            0.0
+        };
+        let keep = AT_LIMIT.max(LIMIT_MARGIN) + braking;
+        let low = q[i] <= limits[i].lower + keep && w < 0.0;
+        let high = q[i] >= limits[i].upper - keep && w > 0.0;
         if low || high {
             j.column_mut(i).fill(0.0);
             blocked += 1;

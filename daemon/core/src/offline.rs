@@ -299,6 +299,7 @@ pub fn run<E>(
     let (posture, weights) = nominal.posture();
     let mut controller = controller.with_posture(spec.posture_gain, posture, weights);
     controller.limit_gain = spec.limit_gain;
+    controller.accel_limits = nominal.acceleration_limits().into();
     controller.validate().map_err(SimError::Controller)?;
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 

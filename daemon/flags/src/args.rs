@@ -235,6 +235,7 @@ impl ControlArgs {
         c.feedforward = feedforward;
         c.limit_gain = self.limit_gain;
         c.limit_rates(&model.velocity_limits());
+        c.accel_limits = model.acceleration_limits().into();
         c.validate().map(|()| c)
     }
 
