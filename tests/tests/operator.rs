@@ -795,8 +795,18 @@ fn ack_step(o: &std::process::Output) -> u64 {
 #[test]
 fn stop_latches_zero_rates_until_release() {
     let up = Up::new("estop", &[]);
-    // Moving: a far target.
+    // Moving: a far target. 3.5 m away at Kp 0.7 asks for ~2.5 m/s: the drives' speed limits
+    // shape the command, and the status says so.
     assert_eq!(code(&up.jservo(&["goto", "3", "2", "0.3"])), 0);
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let o = up.jservo(&["status"]);
+        if stdout(&o).contains("rates scaled ×") {
+            break;
+        }
+        assert!(Instant::now() < until, "never rate-limited: {}", stdout(&o));
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let until = Instant::now() + Duration::from_secs(30);
     while f(&up.status(), "error_m") > 1.0 || up.status()["qdot"][0] == 0.0 {
         assert!(Instant::now() < until, "the robot did not start moving");

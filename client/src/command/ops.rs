@@ -57,6 +57,28 @@ fn steady(st: &Status) -> String {
     }
 }
 
+/// Which limit shaped the last command, for people.
+fn limits_text(st: &Status) -> String {
+    let mut parts = Vec::new();
+    if st.rate_scale < 1.0 {
+        parts.push(format!(
+            "rates scaled ×{} to the drives' speed limits",
+            sig(st.rate_scale, 2)
+        ));
+    }
+    if st.joints_at_limit > 0 {
+        parts.push(format!(
+            "{} joint(s) held off a position limit",
+            st.joints_at_limit
+        ));
+    }
+    if parts.is_empty() {
+        "none active".to_owned()
+    } else {
+        parts.join("; ")
+    }
+}
+
 /// The status for people.
 pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
@@ -71,6 +93,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          health      {}   NIS mean {} (3 = consistent)   σ {}   unhealthy {:.1} s\n\
          frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
+         limits      {}\n\
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n\
          (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
@@ -108,6 +131,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         sig(st.kp[1], 3),
         sig(st.kp[2], 3),
         if st.feedforward == 1 { "on" } else { "off" },
+        limits_text(st),
         st.steps,
         st.overruns,
         st.misses,

@@ -359,6 +359,12 @@ pub struct LoopStatus<const N: usize> {
     pub goal_step: u64,
     /// The step an e-stop latched at (None: not stopped).
     pub stopped_step: Option<u64>,
+    /// Which limit shaped the last command: the factor the joint rates were scaled by to stay
+    /// within the drives' speed limits (1: none), and how many joints were left out at their
+    /// braking distance from a position limit.
+    pub rate_scale: f64,
+    /// Joints out of the inverse at a position limit in the last command.
+    pub joints_at_limit: u32,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
     /// Whether the estimate can be trusted.
@@ -431,6 +437,10 @@ pub struct Supervisor<const N: usize> {
     resets_seen: u64,
     /// The step an e-stop latched at (None: not stopped).
     stopped_step: Option<u64>,
+    /// The last command's rate-limit scale (1: not limited) and joints out of the inverse at
+    /// a position limit.
+    rate_scale: f64,
+    joints_at_limit: u32,
 }
 
 impl<const N: usize> Supervisor<N> {
@@ -471,6 +481,8 @@ impl<const N: usize> Supervisor<N> {
             excite_start_ns: start_ns,
             goal_step: 0,
             stopped_step: None,
+            rate_scale: 1.0,
+            joints_at_limit: 0,
             health: HealthMonitor::default(),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
@@ -860,6 +872,8 @@ impl<const N: usize> Supervisor<N> {
             self.counters.resets = resets;
             events(Event::EstimatorReset { total: resets });
         }
+        self.rate_scale = out.control.rate_scale;
+        self.joints_at_limit = out.control.blocked_joints;
         if out.control.held || hold_start {
             // No command before the goal is known (the first frame sets a hold-start goal).
             self.omega = SVector::zeros();
@@ -917,6 +931,8 @@ impl<const N: usize> Supervisor<N> {
             goal_age_s: (i128::from(self.now_ns) - i128::from(self.goal_start_ns)) as f64 * 1e-9,
             goal_step: self.goal_step,
             stopped_step: self.stopped_step,
+            rate_scale: self.rate_scale,
+            joints_at_limit: self.joints_at_limit,
             exciting: self.now_ns < self.goal_start_ns
                 && self
                     .excitation

@@ -195,7 +195,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v4")]
+#[type_name("jservo.Status.v5")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -231,6 +231,14 @@ pub struct Status {
     pub goal_step: u64,
     /// The step an e-stop latched at; [`Status::NOT_STOPPED`] when there is none.
     pub stopped_step: u64,
+    /// The factor the last command's joint rates were scaled by for the drives' speed limits
+    /// (1: not limited).
+    pub rate_scale: f64,
+    /// Joints out of the last command's inverse at their braking distance from a position
+    /// limit.
+    pub joints_at_limit: u32,
+    /// Padding, always 0.
+    pub reserved_limits: u32,
     /// Proportional gains.
     pub kp: [f64; 3],
     /// Fading factor λ.
@@ -306,6 +314,9 @@ impl Status {
         goal_age_s: 0.0,
         goal_step: 0,
         stopped_step: Status::NOT_STOPPED,
+        rate_scale: 1.0,
+        joints_at_limit: 0,
+        reserved_limits: 0,
         kp: [0.0; 3],
         lambda: 1.0,
         trace_p: 0.0,
@@ -351,6 +362,9 @@ impl Status {
             goal_age_s: st.goal_age_s,
             goal_step: st.goal_step,
             stopped_step: st.stopped_step.unwrap_or(Status::NOT_STOPPED),
+            rate_scale: st.rate_scale,
+            joints_at_limit: st.joints_at_limit,
+            reserved_limits: 0,
             kp: st.kp,
             lambda: st.lambda,
             trace_p: st.trace_p,

@@ -38,6 +38,8 @@ pub fn status(st: &Status) -> Value {
         "goal_step": st.goal_step,
         "stopped": st.stopped_step().is_some(),
         "stopped_step": st.stopped_step(),
+        "rate_scale": st.rate_scale,
+        "joints_at_limit": st.joints_at_limit,
         "estimator": st.estimator().map_or("?", |e| e.as_str()),
         "kp": st.kp,
         "feedforward": st.feedforward == 1,
