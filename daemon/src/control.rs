@@ -334,13 +334,12 @@ impl Server {
             // The loop took it at the last moment: it applies it in the step that took it,
             // whose acknowledgement is on its way.
             Withdrawal::AlreadyTaken => {
+                // (Step 0: not known.)
                 self.wait_ack(id, &what, ACK_TIMEOUT).unwrap_or_else(|| {
-                    let mut r = ControlResponse::new(
+                    ControlResponse::new(
                         Verdict::Accepted,
                         &format!("{what} (taken by the loop; its step number came late)"),
-                    );
-                    r.step = 0;
-                    r
+                    )
                 })
             }
         }

@@ -211,7 +211,6 @@ pub fn run(
     // The last steps, for the faults to carry; and which faults are recorded.
     let mut history = History::<JOINTS>::default();
     let mut debounce = Debounce::default();
-    let mut step_count = 0u64;
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
     // before the panic goes on to the main thread (which reports it).
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -330,10 +329,10 @@ pub fn run(
                 });
             }
             sup.finish(done);
-            step_count += 1;
-            if panic_at == Some(step_count) {
+            if panic_at == Some(st.counters.steps) {
                 panic!(
-                    "injected fault (JSERVO_FAULT): the control loop panics at step {step_count}"
+                    "injected fault (JSERVO_FAULT): the control loop panics at step {}",
+                    st.counters.steps
                 );
             }
         }

@@ -1,25 +1,37 @@
 //! `jservo sim --out` then `jservo plot`: a CSV of every step and the paper-like figures.
 
+use std::path::Path;
+
 use jservo_tests::{code, run, scratch, stderr, stdout};
+
+/// `jservo sim ARGS --out CSV`, which must succeed.
+fn sim_to(csv: &Path, args: &[&str]) {
+    let out = ["--out", csv.to_str().unwrap()];
+    let o = run("jservo", &[&["sim"][..], args, &out].concat(), "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+}
+
+/// `jservo plot CSV --out FIGS`, which must succeed; its listing of the figures.
+fn plot(csv: &Path, figs: &Path) -> String {
+    let o = run(
+        "jservo",
+        &[
+            "plot",
+            csv.to_str().unwrap(),
+            "--out",
+            figs.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    stdout(&o)
+}
 
 #[test]
 fn sim_csv_then_plot_writes_every_figure() {
     let dir = scratch("plot");
     let csv = dir.join("run.csv");
-    let o = run(
-        "jservo",
-        &[
-            "sim",
-            "--scenario",
-            "tracking",
-            "--duration",
-            "2",
-            "--out",
-            csv.to_str().unwrap(),
-        ],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    sim_to(&csv, &["--scenario", "tracking", "--duration", "2"]);
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -45,18 +57,7 @@ fn sim_csv_then_plot_writes_every_figure() {
     assert_eq!(lines.count(), 3000, "one row per step");
 
     let figs = dir.join("figs");
-    let o = run(
-        "jservo",
-        &[
-            "plot",
-            csv.to_str().unwrap(),
-            "--out",
-            figs.to_str().unwrap(),
-        ],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let listed = stdout(&o);
+    let listed = plot(&csv, &figs);
     for name in [
         "tip.png",
         "error.png",
@@ -82,33 +83,9 @@ fn sim_csv_then_plot_writes_every_figure() {
 fn a_figure_with_nothing_to_show_says_why() {
     let dir = scratch("plot-model");
     let csv = dir.join("run.csv");
-    let o = run(
-        "jservo",
-        &[
-            "sim",
-            "--estimator",
-            "model",
-            "--duration",
-            "1",
-            "--out",
-            csv.to_str().unwrap(),
-        ],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    sim_to(&csv, &["--estimator", "model", "--duration", "1"]);
     let figs = dir.join("figs");
-    let o = run(
-        "jservo",
-        &[
-            "plot",
-            csv.to_str().unwrap(),
-            "--out",
-            figs.to_str().unwrap(),
-        ],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let listed = stdout(&o);
+    let listed = plot(&csv, &figs);
     let after_filter = listed.split("filter.png").nth(1).unwrap_or_default();
     assert!(
         after_filter.contains("nothing to show in `trace P (log)`: tr P is zero throughout"),

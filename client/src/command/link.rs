@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use jservo_wire::connect::Connection;
+use jservo_wire::connect::{Connection, ControlClient};
 use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status};
 use jservo_wire::{monotonic_ns, outln, Names};
 
@@ -67,9 +67,18 @@ impl Link {
 
     /// Sends `req` and waits for the answer; exit code 3 if nobody answers.
     pub fn request(&self, req: ControlRequest) -> Result<ControlResponse> {
-        let Some(client) = self.conn.control_client(&self.names.control())? else {
-            return Err(no_daemon(&self.names, "no jservod is running"));
-        };
+        let client = self.requester()?;
+        self.ask(&client, req, Duration::from_millis(1))
+    }
+
+    /// Sends `req` on `client` and waits for the answer, looking every `poll`; no answer
+    /// within 2 s is the "no daemon" error.
+    pub fn ask(
+        &self,
+        client: &ControlClient,
+        req: ControlRequest,
+        poll: Duration,
+    ) -> Result<ControlResponse> {
         let pending = client
             .send_copy(req)
             .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
@@ -84,12 +93,12 @@ impl Link {
             if Instant::now() >= until {
                 return Err(no_daemon(&self.names, "jservod did not answer within 2 s"));
             }
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(poll);
         }
     }
 
     /// A requester that keeps its client open (for many requests in a row: `jservo stream`).
-    pub fn requester(&self) -> Result<jservo_wire::connect::ControlClient> {
+    pub fn requester(&self) -> Result<ControlClient> {
         self.conn
             .control_client(&self.names.control())?
             .ok_or_else(|| no_daemon(&self.names, "no jservod is running"))

@@ -368,7 +368,7 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<Vec<String>> {
             );
         }
         if empty {
-            let (w, h) = area.dim_in_pixel();
+            let (_, h) = area.dim_in_pixel();
             let why = if panel.if_empty.is_empty() {
                 "nothing to show: every sample is zero or missing"
             } else {
@@ -380,7 +380,6 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<Vec<String>> {
                 &("sans-serif", 20).into_font().color(&RGBColor(120, 0, 0)),
                 (90 + 20, (h / 2) as i32),
             )?;
-            let _ = w;
         }
     }
     root.present()

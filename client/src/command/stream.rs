@@ -104,23 +104,10 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
             read_at = read_at.max(Instant::now());
         }
         let req = ControlRequest::new(RequestKind::Stream, &[p[0], p[1], p[2], v[0], v[1], v[2]]);
-        let pending = client
-            .send_copy(req)
-            .map_err(|e| anyhow::anyhow!("cannot send line {n}: {e:?}"))?;
-        let until = Instant::now() + Duration::from_secs(2);
-        let resp = loop {
-            if let Some(r) = pending
-                .receive()
-                .map_err(|e| anyhow::anyhow!("cannot receive the answer to line {n}: {e:?}"))?
-            {
-                break *r.payload();
-            }
-            anyhow::ensure!(
-                Instant::now() < until,
-                "jservod did not answer line {n} within 2 s; stopping the stream"
-            );
-            std::thread::sleep(Duration::from_micros(50));
-        };
+        // A fine poll: the answer's delay is what the latency figure measures.
+        let resp = link
+            .ask(&client, req, Duration::from_micros(50))
+            .with_context(|| format!("line {n}; stopping the stream"))?;
         if resp.accepted() {
             applied += 1;
             latencies.push(read_at.elapsed().as_secs_f64());

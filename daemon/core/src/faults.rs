@@ -157,13 +157,15 @@ pub struct Fault<const N: usize> {
 /// Which faults to record: each kind at most once per [`DEBOUNCE_STEPS`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Debounce {
-    last: [Option<u64>; 7],
+    /// The step each kind was last recorded at, in the order of [`FaultKind::ALL`].
+    last: [Option<u64>; FaultKind::ALL.len()],
 }
 
 impl Debounce {
     /// Whether a fault of `kind` at `step` is recorded (and remembers it if so).
     pub fn admit(&mut self, kind: FaultKind, step: u64) -> bool {
-        let slot = &mut self.last[kind.code() as usize % 7];
+        let i = FaultKind::ALL.iter().position(|k| *k == kind).unwrap_or(0);
+        let slot = &mut self.last[i];
         let fresh = slot.is_none_or(|s| step >= s + DEBOUNCE_STEPS);
         if fresh {
             *slot = Some(step);

@@ -527,7 +527,18 @@ impl<const N: usize> Supervisor<N> {
         match change {
             Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold => true,
             Change::Stream { .. } => !matches!(self.goal, Goal::Stream { .. }),
+            // Ending an e-stop starts a hold where the robot stopped.
+            Change::Release => self.stopped_step.is_some(),
             _ => false,
+        }
+    }
+
+    /// Stay where the tip is (where the first frame finds it, before there is one).
+    fn hold_goal(&self) -> Goal {
+        if self.state == LoopState::WaitingForPlant {
+            Goal::HoldStart
+        } else {
+            Goal::Point(self.tip)
         }
     }
 
@@ -541,15 +552,7 @@ impl<const N: usize> Supervisor<N> {
             Change::Release => {
                 if self.stopped_step.take().is_some() {
                     // Resume from where the robot stopped, not from the goal it had.
-                    self.goal = if self.state == LoopState::WaitingForPlant {
-                        Goal::HoldStart
-                    } else {
-                        Goal::Point(self.tip)
-                    };
-                    self.goal_step = step;
-                    self.excitation = Excitation::none();
-                    self.goal_start_ns = self.now_ns;
-                    self.stats.reset();
+                    self.goal = self.hold_goal();
                 }
             }
             Change::Goto(p) => self.goal = Goal::Point(p),
@@ -571,13 +574,7 @@ impl<const N: usize> Supervisor<N> {
                 ctl.feedforward = feedforward.unwrap_or(ctl.feedforward);
                 self.servo.set_controller(ctl);
             }
-            Change::Hold => {
-                self.goal = if self.state == LoopState::WaitingForPlant {
-                    Goal::HoldStart
-                } else {
-                    Goal::Point(self.tip)
-                }
-            }
+            Change::Hold => self.goal = self.hold_goal(),
             Change::Gains(kp) => {
                 ctl.kp = kp;
                 self.servo.set_controller(ctl);
@@ -599,6 +596,7 @@ impl<const N: usize> Supervisor<N> {
         }
         if starts {
             // An operator's goal starts now, ending any start-up excitation.
+            self.goal_step = step;
             self.excitation = Excitation::none();
             self.goal_start_ns = self.now_ns;
             self.stats.reset();
@@ -679,9 +677,6 @@ impl<const N: usize> Supervisor<N> {
 
         // 0. Operators' changes, in the order they came.
         for msg in changes {
-            if self.starts_goal(&msg.change) {
-                self.goal_step = step;
-            }
             let was_stopped = self.stopped_step.is_some();
             self.apply(msg.change, step);
             events(Event::Applied { id: msg.id, step });
@@ -693,10 +688,7 @@ impl<const N: usize> Supervisor<N> {
         // acceleration limits).
         if let Goal::Stream { at_ns, .. } = self.goal {
             if now.saturating_sub(at_ns) > self.cfg.stream_timeout_ns {
-                self.goal = Goal::Point(self.tip);
-                self.goal_step = step;
-                self.goal_start_ns = now;
-                self.stats.reset();
+                self.apply(Change::Hold, step);
                 events(Event::StreamTimeout { step });
             }
         }

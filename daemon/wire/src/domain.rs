@@ -182,18 +182,8 @@ impl Domain {
     /// Every `/dev/shm` file of the domain must be the user's and writable by the user only;
     /// the user's own files that others may write (iceoryx2's management segment) are closed.
     pub fn check_files(&self) -> Result<(), DomainError> {
-        let entries = match std::fs::read_dir(SHM_DIR) {
-            Ok(e) => e,
-            // No /dev/shm: iceoryx2 itself will say what is wrong.
-            Err(_) => return Ok(()),
-        };
-        for entry in entries.flatten() {
-            let name = entry.file_name();
-            let Some(name) = name.to_str() else { continue };
-            if !self.is_ours(name) {
-                continue;
-            }
-            let path = entry.path();
+        // (No /dev/shm: nothing listed, and iceoryx2 itself will say what is wrong.)
+        for path in self.shm_files() {
             let Ok(meta) = std::fs::symlink_metadata(&path) else {
                 continue; // removed meanwhile
             };
