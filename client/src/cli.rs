@@ -85,9 +85,25 @@ pub enum Command {
     /// double loop with Kp 1.75 for 10 s, at 1000 Hz.
     #[command(after_help = EXIT_CODES)]
     Sim(SimArgs),
-    /// Draw the figures of a `jservo sim --out run.csv` file as PNG images.
+    /// Draw the figures of a run as PNG images: a `jservo sim --out run.csv` file, or a
+    /// recording (`jservod --record`, `jservo record`, `jservo sim --record`).
     #[command(after_help = EXIT_CODES)]
     Plot(PlotArgs),
+    /// Record every step of a running daemon to a new MCAP file for --duration seconds, then
+    /// say what the file holds. Open it in Foxglove, draw it with `jservo plot`, re-run an
+    /// estimator on it with `jservo replay`.
+    #[command(after_help = EXIT_CODES)]
+    Record(RecordArgs),
+    /// Re-run an estimator open-loop on a recording's joint and tip data and compare its Ĵ,
+    /// its prediction of the tip's motion and its innovation with the recorded estimator's.
+    ///
+    /// With the recorded estimator and settings the loop is rebuilt from the recorded flags
+    /// and fed the recorded readings and operators' changes at their steps: it reproduces the
+    /// recorded Ĵ bit for bit (the summary says whether it did). With --estimator or --set
+    /// it answers "would this estimator have done better on exactly this run?". Needs a
+    /// recording from the loop's start (`jservod --record` or `jservo sim --record`).
+    #[command(after_help = EXIT_CODES)]
+    Replay(ReplayArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -485,15 +501,73 @@ pub struct SimArgs {
     /// Write every step to this CSV file (for `jservo plot`).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Record every step to this new MCAP file, as `jservod --record` does (Foxglove,
+    /// `jservo plot` and `jservo replay` read it).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Print one JSON object with the results instead of the human summary.
     #[arg(long)]
     pub json: bool,
 }
 
+impl SimArgs {
+    /// The flags that rebuild this run's loop (for a recording's configuration).
+    pub fn to_flags(&self) -> Vec<String> {
+        let scenario = match self.scenario {
+            ScenarioArg::Regulation => "regulation",
+            ScenarioArg::Tracking => "tracking",
+        };
+        let mut out = vec![
+            format!("--scenario={scenario}"),
+            format!("--rate={}", jservo_flags::parse::num(self.rate)),
+        ];
+        if let Some(d) = self.duration {
+            out.push(format!("--duration={}", jservo_flags::parse::num(d)));
+        }
+        out.extend(self.control.to_flags());
+        out.extend(self.plant.to_flags());
+        out
+    }
+}
+
+/// `jservo record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// The new file (never overwritten).
+    #[arg(value_name = "FILE.mcap")]
+    pub file: PathBuf,
+    /// Seconds to record.
+    #[arg(long, value_name = "S", value_parser = seconds)]
+    pub duration: f64,
+    /// Print one JSON object with what the file holds.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// `jservo replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// A recording of `jservod --record` or `jservo sim --record`.
+    #[arg(value_name = "FILE.mcap")]
+    pub file: PathBuf,
+    /// Run this estimator instead of the recorded one.
+    #[arg(long, value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES))]
+    pub estimator: Option<EstimatorKind>,
+    /// A filter setting, `key=value`, from the first step (repeatable; the keys of
+    /// `jservo estimator --set`).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = filter_setting)]
+    pub set: Vec<String>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
 /// `jservo plot`.
 #[derive(Debug, Args)]
 pub struct PlotArgs {
-    /// A CSV file written by `jservo sim --out`.
+    /// A CSV file written by `jservo sim --out`, or an MCAP recording.
+    #[arg(value_name = "FILE.csv|FILE.mcap")]
     pub csv: PathBuf,
     /// Directory for the PNG files (created if missing).
     #[arg(long, default_value = "plots")]

@@ -36,6 +36,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(args) => command::sim::run(args),
         Command::Plot(args) => command::plot::run(args),
+        Command::Record(args) => command::recording::record(args),
+        Command::Replay(args) => command::recording::replay(args),
         Command::Bench(BenchCommand::Step(args)) => command::bench::step(args),
         Command::Bench(BenchCommand::Latency(args)) => command::latency::latency(args),
         Command::Bench(BenchCommand::Pong(args)) => command::latency::pong(args),

@@ -50,6 +50,10 @@ pub struct Server {
     pub stopped: Option<u64>,
     /// Set when the daemon stops.
     pub stop: Arc<AtomicBool>,
+    /// Writes recordings (`jservo record`).
+    pub recorder: Arc<jservo_record::recorder::Recorder>,
+    /// The `/jservo/config` message of a recording of this daemon.
+    pub record_config: Arc<dyn Fn() -> String + Send + Sync>,
 }
 
 fn fmt3(v: &Vector3<f64>) -> String {
@@ -138,7 +142,7 @@ fn validate(
     let v = &req.values;
     let kind = req.kind().map_err(|e| e.to_string())?;
     let change = match kind {
-        RequestKind::Ping | RequestKind::Stats => return Ok(None),
+        RequestKind::Ping | RequestKind::Stats | RequestKind::Record => return Ok(None),
         RequestKind::Goto => {
             let p = Vector3::new(v[0], v[1], v[2]);
             ws.check(&p).map_err(|e| e.to_string())?;
@@ -312,6 +316,54 @@ impl Server {
         resp
     }
 
+    /// Starts or stops a recording (`jservo record`).
+    fn record(&self, req: &ControlRequest) -> ControlResponse {
+        let reject = |why: &str| ControlResponse::new(Verdict::Rejected, why);
+        let Some(path) = req.text() else {
+            return reject("the file name is not UTF-8 text");
+        };
+        if path.is_empty() {
+            return match self.recorder.stop() {
+                Some(o) => ControlResponse::new(Verdict::Accepted, &o.describe()),
+                None => reject("no recording is running"),
+            };
+        }
+        let seconds = req.values[0];
+        if !(seconds.is_finite() && (0.0..=jservo_flags::args::MAX_SECONDS).contains(&seconds)) {
+            return reject(&format!(
+                "the duration must be within 0..={} s, got {seconds}",
+                jservo_flags::args::MAX_SECONDS
+            ));
+        }
+        let path = Path::new(path);
+        if !path.is_absolute() {
+            return reject("the file must be an absolute path (the daemon has its own directory)");
+        }
+        let file = match jservo_record::file::create(path) {
+            Ok(f) => f,
+            Err(e) => return reject(&e.to_string()),
+        };
+        let now = jservo_wire::monotonic_ns();
+        let session = jservo_record::recorder::Session {
+            path: path.to_owned(),
+            file,
+            config: (self.record_config)(),
+            start_ns: now,
+            until_ns: (seconds > 0.0).then(|| now + (seconds * 1e9) as u64),
+        };
+        match self.recorder.start(session) {
+            Ok(()) => ControlResponse::new(
+                Verdict::Accepted,
+                &format!("recording to {}", path.display()),
+            ),
+            Err(e) => {
+                // The file this request created is empty: remove it, nothing is lost.
+                let _ = std::fs::remove_file(path);
+                reject(&e)
+            }
+        }
+    }
+
     fn apply(&mut self, id: u64, change: Change, what: String) -> ControlResponse {
         self.claims.pending(id);
         if self.controls.push(ControlMsg { id, change }).is_err() {
@@ -389,6 +441,7 @@ impl Server {
                         &format!("jservod for robot `{}` is running", self.names.robot()),
                     ),
                     Ok(RequestKind::Stats) => self.stats(&mut timing, &req),
+                    Ok(RequestKind::Record) => self.record(&req),
                     Ok(kind) if moves(kind) && self.stopped.is_some() => {
                         let step = self.stopped.unwrap_or_default();
                         ControlResponse::new(
@@ -545,6 +598,8 @@ mod tests {
             samples,
             stopped: None,
             stop: Arc::new(AtomicBool::new(false)),
+            recorder: Arc::new(jservo_record::recorder::Recorder::new::<8>().unwrap().0),
+            record_config: Arc::new(String::new),
         };
         let target = Change::Goto(Vector3::new(1.0, 0.75, 0.25));
         let r = server.apply(1, target, "target set".into());

@@ -20,16 +20,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
-use jservo_core::defaults;
-use jservo_core::estimator::EstimatorSetup;
 use jservo_core::faults::Fault;
 use jservo_core::health::Health;
 use jservo_core::human::si;
-use jservo_core::servo::Servo;
-use jservo_core::supervisor::{Event, Goal, LoopState, Supervisor, SupervisorConfig};
-use jservo_core::workspace::Workspace;
+use jservo_core::supervisor::{Event, Goal, LoopState};
 use jservo_flags::JservodArgs;
-use jservo_model::{Kinematics, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::control::Status;
 use jservo_wire::rt::RtOptions;
@@ -186,43 +181,42 @@ fn describe(goal: &Goal) -> String {
 fn run(args: JservodArgs) -> Result<()> {
     let JservodArgs { shared, daemon } = args;
     let names = Names::new(&shared.robot)?;
-    let nominal_model = daemon.control.nominal_model.build();
-    let workspace = Workspace::for_youbot(&nominal_model);
-    let goal = daemon.goal(&workspace).map_err(|e| anyhow!(e))?;
-    let controller = daemon.controller().map_err(|e| anyhow!("{e}"))?;
-    jservo_core::controller::check_gain_for_rate(&controller.kp, f64::from(daemon.rate))
-        .map_err(|e| anyhow!(e))?;
-    if daemon.tracking() && !controller.feedforward {
+    let parts = daemon.loop_parts().map_err(|e| anyhow!(e))?;
+    if daemon.tracking() && !parts.feedforward {
         eprintln!(
             "jservod: hint: {}; drop `--feedforward off` to remove the lag",
             jservo_core::controller::TRAILING_HINT
         );
     }
-    let kalman = daemon.control.kalman().map_err(|e| anyhow!("{e}"))?;
-    let period_ns = daemon.period_ns();
-    let nominal: Arc<dyn Kinematics<JOINTS>> = Arc::new(nominal_model);
-    let setup = EstimatorSetup {
-        anchored: daemon.control.anchored(),
-        kalman,
-        broyden_gain: 1.0,
-        nominal: Arc::clone(&nominal),
-        ts: period_ns as f64 * 1e-9,
+    let workspace = parts.workspace;
+    let goal = parts.goal;
+    let (recorder, record_tx) =
+        jservo_record::recorder::Recorder::new::<JOINTS>().context("starting the recorder")?;
+    let recorder = Arc::new(recorder);
+    let record_config = {
+        let argv = JservodArgs {
+            shared: shared.clone(),
+            daemon: daemon.clone(),
+        }
+        .to_flags();
+        let joints = parts.nominal.joint_names().to_vec();
+        let (robot, rate) = (shared.robot.clone(), f64::from(daemon.rate));
+        Arc::new(move || {
+            jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
+        })
     };
-    let servo = Servo::new(
-        daemon.control.estimator,
-        setup,
-        controller,
-        nominal.jacobian(&YoubotQ::zeros()),
-        daemon.control.stamp_latency_s(),
-    );
-    let sup_cfg = SupervisorConfig {
-        period_ns,
-        lost_after: daemon.lost_after,
-        max_tip_speed: defaults::MAX_TIP_SPEED,
-        settle_s: daemon.control.settle_s,
-        excite_s: daemon.control.excite_s,
-        stream_timeout_ns: daemon.stream_timeout_ms * 1_000_000,
-    };
+    if let Some(path) = &daemon.record {
+        let file = jservo_record::file::create(path).map_err(|e| anyhow!("--record: {e}"))?;
+        recorder
+            .start(jservo_record::recorder::Session {
+                path: path.clone(),
+                file,
+                config: record_config(),
+                start_ns: monotonic_ns(),
+                until_ns: None,
+            })
+            .map_err(|e| anyhow!("--record: {e}"))?;
+    }
 
     let stop = Arc::new(AtomicBool::new(false));
     let rt_stop = Arc::new(AtomicBool::new(false));
@@ -249,6 +243,7 @@ fn run(args: JservodArgs) -> Result<()> {
         faults: faults_tx,
         claims: Arc::clone(&claims),
         samples: samples_tx,
+        record: record_tx,
     };
     let pacing = rt::Pacing {
         rt: RtOptions {
@@ -279,8 +274,7 @@ fn run(args: JservodArgs) -> Result<()> {
                 if go_rx.recv() != Ok(true) {
                     return None;
                 }
-                let sup =
-                    Supervisor::new(sup_cfg, servo, nominal, goal, ports.epoch(), monotonic_ns());
+                let sup = parts.supervisor(ports.epoch(), monotonic_ns());
                 Some(rt::run(sup, ports, pacing, stop, live, channels, setup_tx))
             })
             .context("starting the control thread")?
@@ -304,6 +298,8 @@ fn run(args: JservodArgs) -> Result<()> {
         samples: samples_rx,
         stopped: None,
         stop: Arc::clone(&rt_stop),
+        recorder: Arc::clone(&recorder),
+        record_config,
     };
     let (server_tx, server_rx) = mpsc::channel();
     let server = std::thread::Builder::new()
@@ -405,11 +401,22 @@ fn run(args: JservodArgs) -> Result<()> {
     while let Ok(f) = faults.pop() {
         record_fault(&f, &faults_file);
     }
-    summary(&daemon, &report, started.elapsed().as_secs_f64())
+    let recording = recorder.shutdown();
+    summary(
+        &daemon,
+        &report,
+        recording.as_ref(),
+        started.elapsed().as_secs_f64(),
+    )
 }
 
 /// The shutdown summary on stdout, and the JSON and `.hgrm` files if asked for.
-fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) -> Result<()> {
+fn summary(
+    daemon: &jservo_flags::DaemonArgs,
+    report: &rt::Report,
+    recording: Option<&jservo_record::recorder::Outcome>,
+    uptime: f64,
+) -> Result<()> {
     let st = Status::from_loop(&report.status, monotonic_ns());
     let c = &report.status.counters;
     outln!(
@@ -494,6 +501,9 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
         }
         None => outln!("rt allocations        not measured (warm-up not reached)"),
     }
+    if let Some(o) = recording {
+        outln!("recording             {}", o.describe());
+    }
     let cpu = cpu_seconds();
     outln!(
         "cpu use               {:.1} % of one core ({cpu:.2} s)",
@@ -519,6 +529,11 @@ fn summary(daemon: &jservo_flags::DaemonArgs, report: &rt::Report, uptime: f64) 
             "uptime_s": uptime,
             "cpu_s": cpu,
             "spin_us": daemon.spin_us,
+            "recording": recording.map(|o| serde_json::json!({
+                "path": o.path, "steps": o.steps, "dropped": o.dropped,
+                "file_bytes": o.file_bytes, "json_bytes": o.json_bytes,
+                "writer_cpu_s": o.writer_cpu_s, "error": o.error,
+            })),
         });
         for (k, v) in extra.as_object().expect("an object") {
             doc[k] = v.clone();
@@ -556,6 +571,7 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jservo_core::defaults;
 
     fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
         Cli::try_parse_from(std::iter::once("jservod").chain(args.iter().copied()))

@@ -19,6 +19,7 @@ use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names, JOINTS
 use crate::claims::Claims;
 use crate::stats::Timing;
 use jservo_core::faults::{Debounce, Fault, FaultKind, History, StepState};
+use jservo_record::{ControlRecord, EventRecord, Step};
 
 /// Steps after which the loop is warm and allocations are counted (the first notification to a
 /// newly connected listener allocates inside iceoryx2).
@@ -89,6 +90,8 @@ pub struct Channels {
     pub faults: rtrb::Producer<Fault<JOINTS>>,
     /// Timing samples to the control server.
     pub samples: rtrb::Producer<Sample>,
+    /// Steps, changes and events for the recorder (pushed only while it wants them).
+    pub record: jservo_record::recorder::Tx<JOINTS>,
 }
 
 /// What the loop hands back when it stops.
@@ -235,18 +238,31 @@ pub fn run(
             if !sup.is_new(&m.reading()) {
                 m = measurements.rescan();
             }
+            let reading = m.reading();
+            let k = sup.counters().steps;
             let notes = &mut ch.notes;
             let faults = &mut ch.faults;
             let acks = &mut ch.acks;
             let controls = &mut ch.controls;
             let claims = &ch.claims;
+            let record = &mut ch.record;
+            let recording = record.on();
+            let mut recorded_events = [None; 4];
+            let mut n_events = 0;
             let out = sup.step(
                 wake,
-                Some(&m.reading()),
+                Some(&reading),
                 // A change the server has withdrawn (it answered "rejected") is dropped here.
                 std::iter::from_fn(|| loop {
                     let msg = controls.pop().ok()?;
                     if claims.take(msg.id) {
+                        if recording {
+                            record.control(ControlRecord {
+                                step: k,
+                                time_ns: wake,
+                                msg,
+                            });
+                        }
                         return Some(msg);
                     }
                 }),
@@ -255,6 +271,10 @@ pub fn run(
                         let _ = acks.push((id, step));
                     }
                     e => {
+                        if recording && n_events < recorded_events.len() {
+                            recorded_events[n_events] = Some(e);
+                            n_events += 1;
+                        }
                         if let Some((kind, step)) = FaultKind::of(&e) {
                             if debounce.admit(kind, step) {
                                 // A full ring drops the fault, never blocks the loop.
@@ -298,6 +318,24 @@ pub fn run(
             let st = sup.status();
             let done = monotonic_ns();
             status.update_with_copy(Status::from_loop(&st, done));
+            if recording {
+                for event in recorded_events.iter().take(n_events).flatten() {
+                    ch.record.event(EventRecord {
+                        step: k,
+                        time_ns: wake,
+                        event: *event,
+                    });
+                }
+                let mut rec =
+                    Step::capture(&sup, &st, &out, Some(&reading), epoch, deadline, wake, done);
+                rec.timing = Some(jservo_record::Timing {
+                    wake_ns: sample.wake,
+                    compute_ns: sample.compute,
+                    round_trip_ns: rtt,
+                    period_ns: (sample.period != u64::MAX).then_some(sample.period),
+                });
+                ch.record.step(&rec);
+            }
             live.steps.store(st.counters.steps, Ordering::Relaxed);
             live.error_bits
                 .store(st.error_m.to_bits(), Ordering::Relaxed);

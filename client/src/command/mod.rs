@@ -8,6 +8,7 @@ pub mod link;
 pub mod ops;
 pub mod plot;
 pub mod progress;
+pub mod recording;
 pub mod sim;
 pub mod stream;
 pub mod updown;

@@ -14,6 +14,7 @@ use serde_json::json;
 
 use crate::cli::{exit, SimArgs};
 use crate::command::progress::Progress;
+use crate::command::recording::SimRecording;
 use crate::command::{columns, UsageError};
 
 /// Builds the run's specification from the flags.
@@ -246,10 +247,17 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         }
         None => None,
     };
+    let mut recording = match &args.record {
+        Some(path) => Some(SimRecording::create(path, args)?),
+        None => None,
+    };
     let mut progress = Progress::start("jservo sim");
     let total = spec.duration_s + spec.excite_s;
     let outcome = offline::run(&spec, |r| {
         progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+        if let Some(rec) = recording.as_mut() {
+            rec.step(r);
+        }
         match csv.as_mut() {
             Some(w) => write_row(w, r),
             None => Ok(()),
@@ -260,6 +268,9 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     let summary = outcome.context("cannot write the CSV file")?;
     if let Some(mut w) = csv {
         w.flush().context("cannot write the CSV file")?;
+    }
+    if let Some(rec) = recording {
+        eprintln!("jservo sim: {}", rec.finish()?);
     }
     if args.json {
         outln!("{}", summary_json(&spec, &summary));

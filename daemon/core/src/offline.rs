@@ -16,7 +16,9 @@ use crate::defaults;
 use crate::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
 use crate::metrics::GoalStats;
 use crate::servo::Servo;
-use crate::supervisor::{Goal, Mode, Reading, Supervisor, SupervisorConfig};
+use crate::supervisor::{
+    Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
+};
 use crate::trajectory::{Trajectory, PAPER_TARGET};
 
 /// A run is declared diverged when the true tip error exceeds this, metres.
@@ -207,6 +209,16 @@ pub struct StepRecord {
     pub lambda: f64,
     /// Trace of P.
     pub trace_p: f64,
+    /// The loop's clock at this step, ns (the simulated plant's).
+    pub now_ns: u64,
+    /// What the loop was given.
+    pub reading: Reading<YOUBOT_DOF>,
+    /// What it answered.
+    pub output: StepOutput<YOUBOT_DOF>,
+    /// Its status after the step.
+    pub status: LoopStatus<YOUBOT_DOF>,
+    /// The true tip.
+    pub true_tip: Vector3<f64>,
 }
 
 /// The end-of-run figures.
@@ -267,12 +279,9 @@ pub struct Summary {
     pub diverged: bool,
 }
 
-/// Runs one experiment, handing each step to `observer`. An observer error stops the run and is
-/// returned as is.
-pub fn run<E>(
-    spec: &SimSpec,
-    mut observer: impl FnMut(&StepRecord) -> Result<(), E>,
-) -> Result<Result<Summary, E>, SimError> {
+/// The control loop of the run `spec` (checked), as `run` drives it: epoch 1, started at 0 on
+/// the simulated clock. `jservo replay` rebuilds a recorded simulation's loop here.
+pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
     if !(spec.rate_hz.is_finite()
         && spec.rate_hz >= RATE_RANGE_HZ.0
         && spec.rate_hz <= RATE_RANGE_HZ.1)
@@ -304,8 +313,6 @@ pub fn run<E>(
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 
     let q0 = YoubotQ::zeros();
-    let mut plant = SimPlant::new(Box::new(spec.plant.model.build()), q0, &spec.plant)
-        .map_err(SimError::Plant)?;
     let j0 = nominal.jacobian(&q0);
     let setup = EstimatorSetup {
         anchored: spec.anchored,
@@ -329,8 +336,22 @@ pub fn run<E>(
         stream_timeout_ns: defaults::STREAM_TIMEOUT_MS * 1_000_000,
     };
     // The loop's clock is the plant's: both start at 0.
-    let mut sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0);
+    Ok(Supervisor::new(cfg, servo, nominal, goal, 1, 0))
+}
 
+/// Runs one experiment, handing each step to `observer`. An observer error stops the run and is
+/// returned as is.
+pub fn run<E>(
+    spec: &SimSpec,
+    mut observer: impl FnMut(&StepRecord) -> Result<(), E>,
+) -> Result<Result<Summary, E>, SimError> {
+    let mut sup = supervisor(spec)?;
+    let trajectory = spec.scenario.trajectory();
+    let ts = sup.status().period_ns as f64 * 1e-9;
+    let period_ns = sup.status().period_ns;
+    let q0 = YoubotQ::zeros();
+    let mut plant = SimPlant::new(Box::new(spec.plant.model.build()), q0, &spec.plant)
+        .map_err(SimError::Plant)?;
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
@@ -387,6 +408,11 @@ pub fn run<E>(
             innovation: diag.innovation,
             lambda: diag.lambda,
             trace_p: diag.trace_p,
+            now_ns: now,
+            reading,
+            output: out,
+            status: st,
+            true_tip: plant.true_tip(),
         };
         let rate_limited = omega
             .iter()

@@ -5,17 +5,21 @@
 //! `--name=value` words (negative numbers included) for a process that starts another.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use clap::{Args, ValueEnum};
 use jservo_core::controller::{check_gain_for_rate, ConfigError, ControllerConfig};
 use jservo_core::defaults;
-use jservo_core::estimator::{AnchoredConfig, EstimatorKind, FilterError, KalmanConfig};
-use jservo_core::supervisor::Goal;
+use jservo_core::estimator::{
+    AnchoredConfig, EstimatorKind, EstimatorSetup, FilterError, KalmanConfig,
+};
+use jservo_core::servo::Servo;
+use jservo_core::supervisor::{Goal, Supervisor, SupervisorConfig};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
 use jservo_model::sim::MAX_DELAY_STEPS;
-use jservo_model::{ModelKind, PlantOptions};
-use nalgebra::Vector3;
+use jservo_model::{Kinematics, ModelKind, PlantOptions};
+use nalgebra::{SVector, Vector3};
 
 use crate::parse::{self, num, num3};
 
@@ -324,6 +328,40 @@ pub struct DaemonArgs {
     /// Print the state and tip error once a second on stderr.
     #[arg(long)]
     pub progress: bool,
+    /// Record every step to this MCAP file (a new file; Foxglove opens it, `jservo replay`
+    /// and `jservo plot` read it). Written by a thread of its own: the loop only copies.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+}
+
+/// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]).
+pub struct LoopParts {
+    /// The loop's rules.
+    pub config: SupervisorConfig,
+    /// Estimator and controller.
+    pub servo: Servo<8>,
+    /// The nominal model.
+    pub nominal: Arc<dyn Kinematics<8>>,
+    /// The start-up goal.
+    pub goal: Goal,
+    /// Which targets are allowed.
+    pub workspace: Workspace,
+    /// Feed-forward on.
+    pub feedforward: bool,
+}
+
+impl LoopParts {
+    /// The control loop, commanding with `epoch`, started at `start_ns`.
+    pub fn supervisor(self, epoch: u64, start_ns: u64) -> Supervisor<8> {
+        Supervisor::new(
+            self.config,
+            self.servo,
+            self.nominal,
+            self.goal,
+            epoch,
+            start_ns,
+        )
+    }
 }
 
 impl DaemonArgs {
@@ -356,6 +394,50 @@ impl DaemonArgs {
             .controller(tracking, self.control.feedforward, &model)
     }
 
+    /// Everything the control loop is built from, checked (the daemon and `jservo replay`
+    /// build it here, so a recording replays with the loop that ran).
+    pub fn loop_parts(&self) -> Result<LoopParts, String> {
+        let nominal_model = self.control.nominal_model.build();
+        let workspace = Workspace::for_youbot(&nominal_model);
+        let goal = self.goal(&workspace)?;
+        let controller = self.controller().map_err(|e| e.to_string())?;
+        check_gain_for_rate(&controller.kp, f64::from(self.rate))?;
+        let kalman = self.control.kalman().map_err(|e| e.to_string())?;
+        let period_ns = self.period_ns();
+        let feedforward = controller.feedforward;
+        let nominal: Arc<dyn Kinematics<8>> = Arc::new(nominal_model);
+        let setup = EstimatorSetup {
+            anchored: self.control.anchored(),
+            kalman,
+            broyden_gain: 1.0,
+            nominal: Arc::clone(&nominal),
+            ts: period_ns as f64 * 1e-9,
+        };
+        let servo = Servo::new(
+            self.control.estimator,
+            setup,
+            controller,
+            nominal.jacobian(&SVector::zeros()),
+            self.control.stamp_latency_s(),
+        );
+        let config = SupervisorConfig {
+            period_ns,
+            lost_after: self.lost_after,
+            max_tip_speed: defaults::MAX_TIP_SPEED,
+            settle_s: self.control.settle_s,
+            excite_s: self.control.excite_s,
+            stream_timeout_ns: self.stream_timeout_ms * 1_000_000,
+        };
+        Ok(LoopParts {
+            config,
+            servo,
+            nominal,
+            goal,
+            workspace,
+            feedforward,
+        })
+    }
+
     /// Control period, ns.
     pub fn period_ns(&self) -> u64 {
         1_000_000_000 / u64::from(self.rate)
@@ -364,11 +446,7 @@ impl DaemonArgs {
     /// Everything the daemon would refuse at start, checked now (for `jservo up`, before it
     /// starts anything).
     pub fn check(&self) -> Result<(), String> {
-        self.goal(&Workspace::for_youbot(&self.control.nominal_model.build()))?;
-        let c = self.controller().map_err(|e| e.to_string())?;
-        check_gain_for_rate(&c.kp, f64::from(self.rate))?;
-        self.control.kalman().map_err(|e| e.to_string())?;
-        Ok(())
+        self.loop_parts().map(|_| ())
     }
 
     /// As `--name=value` words.
@@ -396,6 +474,11 @@ impl DaemonArgs {
         );
         push_opt(&mut out, "duration", &self.duration.map(num));
         push_flag(&mut out, "progress", self.progress);
+        push_opt(
+            &mut out,
+            "record",
+            &self.record.as_ref().map(|p| p.display()),
+        );
         out
     }
 }

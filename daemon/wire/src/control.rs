@@ -48,6 +48,9 @@ jservo_core::named_enum! {
         Release = 13 => "release",
         /// A streamed setpoint `values[0..3]` with its velocity `values[3..6]`.
         Stream = 14 => "stream",
+        /// Record every step to the new file `text` (an absolute path) for `values[0]` seconds
+        /// (0: until asked to stop); an empty `text` stops the running recording.
+        Record = 15 => "record",
     }
 }
 

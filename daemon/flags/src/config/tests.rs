@@ -49,6 +49,7 @@ const EVERY_FLAG: &[&str] = &[
     "--spin-us=20",
     "--hgrm-dir=/tmp/h",
     "--summary-json=/tmp/s.json",
+    "--record=/tmp/r.mcap",
     "--duration=12.5",
     "--progress",
     "--plant-model=youbot",

@@ -1,0 +1,460 @@
+//! The recorder: the control thread copies each step into a preallocated wait-free ring
+//! ([`Tx`]); the thread `jservo-record` drains the rings, encodes and writes the file, and
+//! hands every message to live sinks (the Foxglove server). A full ring drops the record and
+//! counts it, never blocks the loop.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::channels::Topic;
+use crate::codec::{encode_control, encode_event, encode_step};
+use crate::file::Writer;
+use crate::{ControlRecord, EventRecord, Step};
+
+/// Steps the ring holds: 8 s at 1 kHz, far more than the writer ever falls behind.
+pub const STEP_RING: usize = 8192;
+/// Changes and events the rings hold.
+pub const SMALL_RING: usize = 512;
+
+#[derive(Default)]
+struct Shared {
+    /// Whether the loop should push records (a session or a live sink wants them).
+    on: AtomicBool,
+    /// Records the loop could not push (ring full) since the session started.
+    dropped: AtomicU64,
+}
+
+/// The control thread's end: pushes without allocating, locking or blocking.
+pub struct Tx<const N: usize> {
+    steps: rtrb::Producer<Step<N>>,
+    controls: rtrb::Producer<ControlRecord>,
+    events: rtrb::Producer<EventRecord>,
+    shared: Arc<Shared>,
+}
+
+impl<const N: usize> Tx<N> {
+    /// Whether anybody wants records now (one relaxed load).
+    #[inline]
+    pub fn on(&self) -> bool {
+        self.shared.on.load(Ordering::Relaxed)
+    }
+
+    fn lost(&self) {
+        self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Pushes a step (counted as dropped if the ring is full).
+    pub fn step(&mut self, s: &Step<N>) {
+        if self.steps.push(*s).is_err() {
+            self.lost();
+        }
+    }
+
+    /// Pushes an applied change.
+    pub fn control(&mut self, c: ControlRecord) {
+        if self.controls.push(c).is_err() {
+            self.lost();
+        }
+    }
+
+    /// Pushes an event.
+    pub fn event(&mut self, e: EventRecord) {
+        if self.events.push(e).is_err() {
+            self.lost();
+        }
+    }
+}
+
+/// Where the messages of every step go besides the file (e.g. a Foxglove server). Called on
+/// the recorder's thread.
+pub trait Sink: Send {
+    /// One message.
+    fn message(&mut self, topic: Topic, log_time: u64, json: &str);
+}
+
+/// One recording to a file.
+pub struct Session {
+    /// Where (for the report).
+    pub path: PathBuf,
+    /// The file, created by the caller.
+    pub file: File,
+    /// The `/jservo/config` message.
+    pub config: String,
+    /// Its time: now on the loop's clock, ns.
+    pub start_ns: u64,
+    /// End the recording with the first step that ran at or after this time, ns (None: at
+    /// shutdown or [`Recorder::stop`]).
+    pub until_ns: Option<u64>,
+}
+
+/// What a finished recording holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// The file.
+    pub path: PathBuf,
+    /// Steps written.
+    pub steps: u64,
+    /// First and last step written.
+    pub first_step: Option<u64>,
+    /// Last step written.
+    pub last_step: Option<u64>,
+    /// Records lost to a full ring.
+    pub dropped: u64,
+    /// Changes and events written.
+    pub controls: u64,
+    /// Events written.
+    pub events: u64,
+    /// JSON bytes before compression.
+    pub json_bytes: u64,
+    /// File size.
+    pub file_bytes: u64,
+    /// CPU time the writer thread spent on this recording, s.
+    pub writer_cpu_s: f64,
+    /// Why the file could not be written to the end (None: it was).
+    pub error: Option<String>,
+}
+
+impl Outcome {
+    /// The summary metadata of the file.
+    fn metadata(&self) -> BTreeMap<String, String> {
+        let opt = |v: Option<u64>| v.map_or_else(|| "none".to_owned(), |v| v.to_string());
+        BTreeMap::from([
+            ("steps".to_owned(), self.steps.to_string()),
+            ("first_step".to_owned(), opt(self.first_step)),
+            ("last_step".to_owned(), opt(self.last_step)),
+            ("dropped".to_owned(), self.dropped.to_string()),
+            ("controls".to_owned(), self.controls.to_string()),
+            ("events".to_owned(), self.events.to_string()),
+            ("json_bytes".to_owned(), self.json_bytes.to_string()),
+            (
+                "writer_cpu_s".to_owned(),
+                format!("{:.3}", self.writer_cpu_s),
+            ),
+        ])
+    }
+
+    /// One line for a log.
+    pub fn describe(&self) -> String {
+        let mut s = format!(
+            "recorded {} steps to {} ({:.1} MB, {} records dropped, writer CPU {:.2} s)",
+            self.steps,
+            self.path.display(),
+            self.file_bytes as f64 / 1e6,
+            self.dropped,
+            self.writer_cpu_s
+        );
+        if let Some(e) = &self.error {
+            s.push_str(&format!("; the file is incomplete: {e}"));
+        }
+        s
+    }
+}
+
+enum Cmd {
+    Start(Session, mpsc::Sender<Result<(), String>>),
+    Stop(mpsc::Sender<Option<Outcome>>),
+    Sink(Box<dyn Sink>),
+    Quit(mpsc::Sender<Option<Outcome>>),
+}
+
+/// The non-real-time side: owns the writer thread.
+pub struct Recorder {
+    cmds: mpsc::Sender<Cmd>,
+    thread: std::sync::Mutex<Option<std::thread::JoinHandle<()>>>,
+    shared: Arc<Shared>,
+}
+
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid timespec to fill; the clock id is a constant the kernel knows.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+struct Active {
+    writer: Option<Writer>,
+    outcome: Outcome,
+    until_ns: Option<u64>,
+    cpu_at_start: f64,
+    error: Option<String>,
+}
+
+impl Active {
+    fn write(&mut self, topic: Topic, t: u64, json: &str) {
+        if let Some(w) = self.writer.as_mut() {
+            if let Err(e) = w.write(topic, t, json) {
+                self.error = Some(e.to_string());
+                self.writer = None;
+            }
+        }
+    }
+
+    fn finish(mut self, dropped: u64) -> Outcome {
+        let mut o = std::mem::replace(&mut self.outcome, empty_outcome(PathBuf::new()));
+        o.dropped = dropped;
+        o.writer_cpu_s = thread_cpu_s() - self.cpu_at_start;
+        if let Some(w) = self.writer.take() {
+            o.json_bytes = w.json_bytes;
+            if let Err(e) = w.finish(o.metadata()) {
+                self.error = Some(e.to_string());
+            }
+        }
+        o.error = self.error;
+        o.file_bytes = std::fs::metadata(&o.path).map_or(0, |m| m.len());
+        o
+    }
+}
+
+fn empty_outcome(path: PathBuf) -> Outcome {
+    Outcome {
+        path,
+        steps: 0,
+        first_step: None,
+        last_step: None,
+        dropped: 0,
+        controls: 0,
+        events: 0,
+        json_bytes: 0,
+        file_bytes: 0,
+        writer_cpu_s: 0.0,
+        error: None,
+    }
+}
+
+impl Recorder {
+    /// A recorder and the control thread's end of its rings (allocated here, once).
+    pub fn new<const N: usize>() -> std::io::Result<(Recorder, Tx<N>)> {
+        let (steps_tx, mut steps) = rtrb::RingBuffer::<Step<N>>::new(STEP_RING);
+        let (controls_tx, mut controls) = rtrb::RingBuffer::<ControlRecord>::new(SMALL_RING);
+        let (events_tx, mut events) = rtrb::RingBuffer::<EventRecord>::new(SMALL_RING);
+        let shared = Arc::new(Shared::default());
+        let (cmds, rx) = mpsc::channel::<Cmd>();
+        let sh = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("jservo-record".into())
+            .spawn(move || {
+                let mut active: Option<Active> = None;
+                let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
+                let mut buf = String::with_capacity(4096);
+                let finish = |a: Option<Active>, sh: &Shared| {
+                    let dropped = sh.dropped.swap(0, Ordering::Relaxed);
+                    a.map(|a| a.finish(dropped))
+                };
+                loop {
+                    match rx.try_recv() {
+                        Ok(Cmd::Start(s, reply)) => {
+                            if active.is_some() {
+                                let _ = reply.send(Err("a recording is already running".into()));
+                                continue;
+                            }
+                            // Records pushed for the live sinks before the session are
+                            // written to it too; stale ones from an earlier session are not.
+                            if sinks.is_empty() {
+                                while steps.pop().is_ok() {}
+                                while controls.pop().is_ok() {}
+                                while events.pop().is_ok() {}
+                            }
+                            sh.dropped.store(0, Ordering::Relaxed);
+                            match Writer::create(s.file, &s.config, s.start_ns) {
+                                Ok(w) => {
+                                    active = Some(Active {
+                                        writer: Some(w),
+                                        outcome: empty_outcome(s.path),
+                                        until_ns: s.until_ns,
+                                        cpu_at_start: thread_cpu_s(),
+                                        error: None,
+                                    });
+                                    sh.on.store(true, Ordering::Relaxed);
+                                    let _ = reply.send(Ok(()));
+                                }
+                                Err(e) => {
+                                    let _ = reply.send(Err(e.to_string()));
+                                }
+                            }
+                            continue;
+                        }
+                        Ok(Cmd::Stop(reply)) => {
+                            sh.on.store(!sinks.is_empty(), Ordering::Relaxed);
+                            drain(
+                                &mut steps,
+                                &mut controls,
+                                &mut events,
+                                &mut active,
+                                &mut sinks,
+                                &mut buf,
+                            );
+                            let _ = reply.send(finish(active.take(), &sh));
+                            continue;
+                        }
+                        Ok(Cmd::Sink(s)) => {
+                            sinks.push(s);
+                            sh.on.store(true, Ordering::Relaxed);
+                            continue;
+                        }
+                        Ok(Cmd::Quit(reply)) => {
+                            sh.on.store(false, Ordering::Relaxed);
+                            drain(
+                                &mut steps,
+                                &mut controls,
+                                &mut events,
+                                &mut active,
+                                &mut sinks,
+                                &mut buf,
+                            );
+                            let _ = reply.send(finish(active.take(), &sh));
+                            return;
+                        }
+                        Err(mpsc::TryRecvError::Disconnected) => {
+                            let _ = finish(active.take(), &sh);
+                            return;
+                        }
+                        Err(mpsc::TryRecvError::Empty) => {}
+                    }
+                    let n = drain(
+                        &mut steps,
+                        &mut controls,
+                        &mut events,
+                        &mut active,
+                        &mut sinks,
+                        &mut buf,
+                    );
+                    if active.as_ref().is_some_and(|a| a.until_ns == Some(0)) {
+                        // The session reached its end time.
+                        sh.on.store(!sinks.is_empty(), Ordering::Relaxed);
+                        let _ = finish(active.take(), &sh);
+                    }
+                    if n == 0 {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+            })?;
+        Ok((
+            Recorder {
+                cmds,
+                thread: std::sync::Mutex::new(Some(thread)),
+                shared: Arc::clone(&shared),
+            },
+            Tx {
+                steps: steps_tx,
+                controls: controls_tx,
+                events: events_tx,
+                shared,
+            },
+        ))
+    }
+
+    /// Starts writing `session`; refused while another recording runs.
+    pub fn start(&self, session: Session) -> Result<(), String> {
+        let (tx, rx) = mpsc::channel();
+        self.cmds
+            .send(Cmd::Start(session, tx))
+            .map_err(|_| "the recorder thread has stopped".to_owned())?;
+        rx.recv()
+            .map_err(|_| "the recorder thread has stopped".to_owned())?
+    }
+
+    /// Adds a live sink: every step's messages go to it from now on.
+    pub fn add_sink(&self, sink: Box<dyn Sink>) {
+        let _ = self.cmds.send(Cmd::Sink(sink));
+    }
+
+    /// Records lost to full rings in the current recording.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Ends the current recording (after writing what the rings hold) and says what it holds.
+    pub fn stop(&self) -> Option<Outcome> {
+        let (tx, rx) = mpsc::channel();
+        self.cmds.send(Cmd::Stop(tx)).ok()?;
+        rx.recv().ok().flatten()
+    }
+
+    /// Ends the recording and the thread.
+    pub fn shutdown(&self) -> Option<Outcome> {
+        let (tx, rx) = mpsc::channel();
+        let out = match self.cmds.send(Cmd::Quit(tx)) {
+            Ok(()) => rx.recv().ok().flatten(),
+            Err(_) => None,
+        };
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(t) = thread {
+            let _ = t.join();
+        }
+        out
+    }
+}
+
+/// Writes what the rings hold; returns how many records it took.
+fn drain<const N: usize>(
+    steps: &mut rtrb::Consumer<Step<N>>,
+    controls: &mut rtrb::Consumer<ControlRecord>,
+    events: &mut rtrb::Consumer<EventRecord>,
+    active: &mut Option<Active>,
+    sinks: &mut [Box<dyn Sink>],
+    buf: &mut String,
+) -> usize {
+    let mut n = 0;
+    // Changes first: each took effect in a step that is in the step ring or already written.
+    while let Ok(c) = controls.pop() {
+        n += 1;
+        encode_control(&c, buf);
+        if let Some(a) = active.as_mut() {
+            a.outcome.controls += 1;
+            a.write(Topic::Control, c.time_ns, buf);
+        }
+        for s in sinks.iter_mut() {
+            s.message(Topic::Control, c.time_ns, buf);
+        }
+    }
+    while let Ok(e) = events.pop() {
+        n += 1;
+        encode_event(&e, buf);
+        if let Some(a) = active.as_mut() {
+            a.outcome.events += 1;
+            a.write(Topic::Event, e.time_ns, buf);
+        }
+        for s in sinks.iter_mut() {
+            s.message(Topic::Event, e.time_ns, buf);
+        }
+    }
+    let mut scratch = String::with_capacity(0);
+    while let Ok(step) = steps.pop() {
+        n += 1;
+        if let Some(a) = active.as_mut() {
+            if a.until_ns.is_some_and(|u| u != 0 && step.wake_ns >= u) {
+                a.until_ns = Some(0);
+            }
+        }
+        let writing = active.as_ref().is_some_and(|a| a.until_ns != Some(0));
+        if !writing && sinks.is_empty() {
+            continue;
+        }
+        if let Some(a) = active.as_mut().filter(|_| writing) {
+            a.outcome.steps += 1;
+            a.outcome.first_step.get_or_insert(step.step);
+            a.outcome.last_step = Some(step.step);
+        }
+        std::mem::swap(buf, &mut scratch);
+        encode_step(&step, &mut scratch, |topic, json| {
+            if writing {
+                if let Some(a) = active.as_mut() {
+                    a.write(topic, step.wake_ns, json);
+                }
+            }
+            for s in sinks.iter_mut() {
+                s.message(topic, step.wake_ns, json);
+            }
+        });
+        std::mem::swap(buf, &mut scratch);
+    }
+    n
+}
