@@ -76,6 +76,8 @@ pub struct Cli {
 }
 
 /// The subcommands.
+// Parsed once per process: boxing the large flag groups would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run estimator + controller + simulated youBot offline, on simulated time.

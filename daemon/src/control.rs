@@ -349,7 +349,7 @@ impl Server {
             file,
             config: (self.record_config)(),
             start_ns: now,
-            until_ns: (seconds > 0.0).then(|| now + (seconds * 1e9) as u64),
+            duration_ns: (seconds > 0.0).then_some((seconds * 1e9) as u64),
         };
         match self.recorder.start(session) {
             Ok(()) => ControlResponse::new(

@@ -9,6 +9,7 @@
 
 mod claims;
 mod control;
+mod live;
 mod rt;
 mod stats;
 
@@ -205,6 +206,20 @@ fn run(args: JservodArgs) -> Result<()> {
             jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
         })
     };
+    let foxglove = match &daemon.foxglove {
+        Some(addr) => {
+            let (server, sink) = live::start(addr, &shared.robot)?;
+            recorder.add_sink(Box::new(sink));
+            let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
+            eprintln!(
+                "jservod: Foxglove live view on ws://{host}:{} (open it in the Foxglove app: \
+                 Open connection → Foxglove WebSocket)",
+                server.port()
+            );
+            Some(server)
+        }
+        None => None,
+    };
     if let Some(path) = &daemon.record {
         let file = jservo_record::file::create(path).map_err(|e| anyhow!("--record: {e}"))?;
         recorder
@@ -213,7 +228,7 @@ fn run(args: JservodArgs) -> Result<()> {
                 file,
                 config: record_config(),
                 start_ns: monotonic_ns(),
-                until_ns: None,
+                duration_ns: None,
             })
             .map_err(|e| anyhow!("--record: {e}"))?;
     }
@@ -402,6 +417,9 @@ fn run(args: JservodArgs) -> Result<()> {
         record_fault(&f, &faults_file);
     }
     let recording = recorder.shutdown();
+    if let Some(server) = foxglove {
+        server.stop();
+    }
     summary(
         &daemon,
         &report,

@@ -16,6 +16,9 @@ use plotters::style::FontStyle;
 
 use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
 use jservo_model::YOUBOT_DOF;
+use jservo_record::channels::Topic;
+use jservo_record::codec;
+use jservo_record::file::Recording;
 use jservo_wire::outln;
 
 use crate::cli::{exit, PlotArgs};
@@ -30,6 +33,9 @@ const MAX_POINTS: usize = 2000;
 /// A parsed run: column name → values.
 pub struct Run {
     columns: HashMap<String, Vec<f64>>,
+    /// The run knows the truth (a simulation): the error is target − true tip, and the true
+    /// Jacobian is there. A live recording knows only what the loop believed.
+    truth: bool,
 }
 
 impl Run {
@@ -77,6 +83,93 @@ impl Run {
         }
         Ok(Run {
             columns: names.iter().map(|n| n.to_string()).zip(cols).collect(),
+            truth: true,
+        })
+    }
+
+    /// The columns of a recording (`jservod --record`, `jservo record`, `jservo sim
+    /// --record`), named as the CSV's; every step kept.
+    pub fn from_recording(rec: &Recording) -> Result<Run> {
+        let mut cols: HashMap<String, Vec<f64>> = HashMap::new();
+        let mut push = |name: String, v: f64| cols.entry(name).or_default().push(v);
+        let mut truth = None;
+        let mut unit = None;
+        let mut steps = [0usize; 3];
+        rec.for_each(|topic, _, v| -> Result<()> {
+            match topic {
+                Topic::Tip => {
+                    steps[0] += 1;
+                    let has_truth = !v["true_error"].is_null();
+                    truth.get_or_insert(has_truth);
+                    push(columns::TIME.to_owned(), codec::num(&v["t"], "t")?);
+                    let target = codec::nums::<3>(&v["target"], "target")?;
+                    let tip = codec::nums::<3>(&v["tip"], "tip")?;
+                    let error = if has_truth {
+                        codec::nums::<3>(&v["true_error"], "true_error")?
+                    } else {
+                        codec::nums::<3>(&v["error"], "error")?
+                    };
+                    for (i, a) in AXES.iter().enumerate() {
+                        push(columns::target(a), target[i]);
+                        push(columns::tip(a), tip[i]);
+                        push(columns::error(a), error[i]);
+                    }
+                }
+                Topic::Joints => {
+                    steps[1] += 1;
+                    let q = codec::nums::<YOUBOT_DOF>(&v["q"], "q")?;
+                    let w = codec::nums::<YOUBOT_DOF>(&v["omega"], "omega")?;
+                    for i in 0..YOUBOT_DOF {
+                        push(columns::q(i), q[i]);
+                        push(columns::rate(i), w[i]);
+                    }
+                }
+                Topic::Estimate => {
+                    steps[2] += 1;
+                    let u = *unit.get_or_insert(match v["estimator"].as_str() {
+                        Some("stkf-paper" | "broyden") => "m_per_s",
+                        _ => "m",
+                    });
+                    let jh = codec::rows::<YOUBOT_DOF>(&v["j_hat"], "j_hat")?;
+                    let j = if v["j_true"].is_null() {
+                        None
+                    } else {
+                        Some(codec::rows::<YOUBOT_DOF>(&v["j_true"], "j_true")?)
+                    };
+                    let inn = codec::nums::<3>(&v["innovation"], "innovation")?;
+                    for (r, a) in AXES.iter().enumerate() {
+                        for c in 0..YOUBOT_DOF {
+                            push(columns::jacobian("jhat", a, c), jh[r][c]);
+                            if let Some(j) = &j {
+                                push(columns::jacobian("j", a, c), j[r][c]);
+                            }
+                        }
+                        push(columns::innovation(a, u), inn[r]);
+                    }
+                    push(
+                        columns::LAMBDA.to_owned(),
+                        codec::num(&v["lambda"], "lambda")?,
+                    );
+                    push(
+                        columns::TRACE_P.to_owned(),
+                        codec::num(&v["trace_p"], "trace_p")?,
+                    );
+                }
+                _ => {}
+            }
+            Ok(())
+        })?;
+        // A file cut short (a crash) may end inside a step: keep the whole steps.
+        let n = steps.into_iter().min().unwrap_or(0);
+        if n < 2 {
+            bail!("the recording has fewer than two steps");
+        }
+        for c in cols.values_mut() {
+            c.truncate(n);
+        }
+        Ok(Run {
+            columns: cols,
+            truth: truth.unwrap_or(false),
         })
     }
 
@@ -457,7 +550,11 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         run.derived(|k| (e[0][k] * e[0][k] + e[1][k] * e[1][k] + e[2][k] * e[2][k]).sqrt())?;
     out(
         "error.png",
-        "Tip error (target − true tip)",
+        if run.truth {
+            "Tip error (target − true tip)"
+        } else {
+            "Tip error (target − tip as the loop believed it: a live run has no truth)"
+        },
         vec![
             Panel::new("error [m]", false, err).if_empty("no error: the tip sat on the target"),
             Panel::new(
@@ -494,6 +591,89 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         out(file, title, vec![Panel::new(unit, false, s)])?;
     }
 
+    if run.truth {
+        jacobian_figures(run, &mut out)?;
+    } else {
+        // A live run: no true Jacobian to compare with; the estimate itself, per entry.
+        let mut jpanels = Vec::new();
+        for a in AXES {
+            let s = (0..YOUBOT_DOF)
+                .map(|c| {
+                    series(
+                        run,
+                        &columns::jacobian("jhat", a, c),
+                        YOUBOT_JOINT_NAMES[c],
+                        PALETTE[c % 8],
+                        false,
+                    )
+                })
+                .collect::<Result<Vec<_>>>()?;
+            jpanels.push(Panel::new(format!("row {a}: J-hat"), false, s));
+        }
+        out(
+            "jacobian.png",
+            "Jacobian estimate per entry (a live run has no true Jacobian to compare with)",
+            jpanels,
+        )?;
+    }
+
+    let (unit, axis_unit) = if run.has(&columns::innovation("x", "m")) {
+        ("m", "m")
+    } else {
+        ("m_per_s", "m/s")
+    };
+    let inn = AXES
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            series(
+                run,
+                &columns::innovation(a, unit),
+                &format!("ν{a}"),
+                PALETTE[i],
+                false,
+            )
+        })
+        .collect::<Result<Vec<_>>>()?;
+    out(
+        "innovation.png",
+        "Innovation: measured minus predicted tip motion",
+        vec![Panel::new(format!("ν [{axis_unit}]"), false, inn)
+            .if_empty("no innovation: this estimator (`model`) predicts nothing")],
+    )?;
+
+    out(
+        "filter.png",
+        "Fading factor and covariance",
+        vec![
+            Panel::new(
+                "λ (log)",
+                true,
+                vec![series(run, columns::LAMBDA, "λ", PALETTE[4], false)?],
+            )
+            .if_empty("no fading factor: this estimator is not a Kalman filter"),
+            Panel::new(
+                "trace P (log)",
+                true,
+                vec![series(run, columns::TRACE_P, "tr P", PALETTE[5], false)?],
+            )
+            .if_empty(
+                "tr P is zero throughout: this estimator keeps no covariance (`model`, `broyden`)",
+            ),
+        ],
+    )?;
+
+    let path = dir.join("path.png");
+    draw_paths(run, &path)?;
+    written.push((path, Vec::new()));
+    Ok(written)
+}
+
+/// The true Jacobian is known: the estimate's error per entry, and its norm.
+fn jacobian_figures(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
     // One panel per task row, one line per joint: the estimate's error Ĵ − J, which is what
     // the estimator is judged by (16 overlaid curves of J and Ĵ per panel were unreadable).
     let mut jpanels = Vec::new();
@@ -552,60 +732,110 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         )
         .if_empty("J-hat equals J throughout (the `model` estimator, or an exact start)")],
     )?;
+    Ok(())
+}
 
-    let (unit, axis_unit) = if run.has(&columns::innovation("x", "m")) {
-        ("m", "m")
-    } else {
-        ("m_per_s", "m/s")
-    };
-    let inn = AXES
-        .iter()
-        .enumerate()
-        .map(|(i, a)| {
-            series(
-                run,
-                &columns::innovation(a, unit),
-                &format!("ν{a}"),
-                PALETTE[i],
-                false,
-            )
-        })
-        .collect::<Result<Vec<_>>>()?;
-    out(
-        "innovation.png",
-        "Innovation: measured minus predicted tip motion",
-        vec![Panel::new(format!("ν [{axis_unit}]"), false, inn)
-            .if_empty("no innovation: this estimator (`model`) predicts nothing")],
+/// The tip's path against the target's in three projections (every sample drawn).
+fn draw_paths(run: &Run, path: &Path) -> Result<()> {
+    let root = BitMapBackend::new(path, (1500, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        "Tip path against the target (projections of the 3-D path)",
+        ("sans-serif", 26),
     )?;
-
-    out(
-        "filter.png",
-        "Fading factor and covariance",
-        vec![
-            Panel::new(
-                "λ (log)",
-                true,
-                vec![series(run, columns::LAMBDA, "λ", PALETTE[4], false)?],
-            )
-            .if_empty("no fading factor: this estimator is not a Kalman filter"),
-            Panel::new(
-                "trace P (log)",
-                true,
-                vec![series(run, columns::TRACE_P, "tr P", PALETTE[5], false)?],
-            )
-            .if_empty(
-                "tr P is zero throughout: this estimator keeps no covariance (`model`, `broyden`)",
-            ),
-        ],
-    )?;
-    Ok(written)
+    let areas = root.split_evenly((1, 3));
+    for (area, (a, b)) in areas.iter().zip([(0, 1), (0, 2), (1, 2)]) {
+        let (ta, tb) = (
+            run.col(&columns::target(AXES[a]))?,
+            run.col(&columns::target(AXES[b]))?,
+        );
+        let (pa, pb) = (
+            run.col(&columns::tip(AXES[a]))?,
+            run.col(&columns::tip(AXES[b]))?,
+        );
+        let finite = |v: &&f64| v.is_finite();
+        let range = |u: &[f64], v: &[f64]| {
+            let lo = u
+                .iter()
+                .chain(v)
+                .filter(finite)
+                .fold(f64::INFINITY, |m, x| m.min(*x));
+            let hi = u
+                .iter()
+                .chain(v)
+                .filter(finite)
+                .fold(f64::NEG_INFINITY, |m, x| m.max(*x));
+            if lo.is_finite() {
+                let pad = ((hi - lo) * 0.05).max(1e-3);
+                (lo - pad, hi + pad)
+            } else {
+                (-1.0, 1.0)
+            }
+        };
+        let (xlo, xhi) = range(ta, pa);
+        let (ylo, yhi) = range(tb, pb);
+        let mut chart = ChartBuilder::on(area)
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} [m]", AXES[a]))
+            .y_desc(format!("{} [m]", AXES[b]))
+            .x_label_formatter(&|v: &f64| tick(*v, xlo, xhi))
+            .y_label_formatter(&|v: &f64| tick(*v, ylo, yhi))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        let pts = |u: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
+            u.iter()
+                .zip(v)
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .map(|(x, y)| (*x, *y))
+                .collect()
+        };
+        let style = PALETTE[3].stroke_width(1);
+        chart
+            .draw_series(DashedLineSeries::new(pts(ta, tb), 8, 5, style))?
+            .label("target")
+            .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 26, y)], 8, 5, style));
+        let style = PALETTE[0].stroke_width(1);
+        chart
+            .draw_series(LineSeries::new(pts(pa, pb), style))?
+            .label("tip")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], style));
+        let start = pts(pa, pb).first().copied();
+        if let Some(p) = start {
+            chart.draw_series(std::iter::once(Circle::new(p, 5, PALETTE[2].filled())))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
 }
 
 /// Runs `jservo plot`; returns the exit code.
 pub fn run(args: &PlotArgs) -> Result<u8> {
-    let text = fs::read_to_string(&args.csv)
-        .with_context(|| format!("cannot read {}", args.csv.display()))?;
-    let run = Run::parse(&text).with_context(|| format!("{}", args.csv.display()))?;
+    let bytes =
+        fs::read(&args.csv).with_context(|| format!("cannot read {}", args.csv.display()))?;
+    let run = if bytes.starts_with(b"\x89MCAP") {
+        drop(bytes);
+        let rec = Recording::open(&args.csv)?;
+        Run::from_recording(&rec).with_context(|| format!("{}", args.csv.display()))?
+    } else {
+        let text = String::from_utf8(bytes).map_err(|_| {
+            anyhow::anyhow!("{} is neither a CSV nor an MCAP file", args.csv.display())
+        })?;
+        Run::parse(&text).with_context(|| format!("{}", args.csv.display()))?
+    };
     for (path, notes) in render(&run, &args.out)? {
         outln!("{}", path.display());
         for note in notes {

@@ -332,6 +332,11 @@ pub struct DaemonArgs {
     /// and `jservo plot` read it). Written by a thread of its own: the loop only copies.
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Serve the recording's channels live over the Foxglove WebSocket protocol on HOST:PORT
+    /// (open `ws://HOST:PORT` in the Foxglove app; port 0 lets the OS choose, the log says
+    /// which). Encoded by the recorder's thread, never by the loop.
+    #[arg(long, value_name = "HOST:PORT", value_parser = parse::host_port)]
+    pub foxglove: Option<String>,
 }
 
 /// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]).
@@ -479,6 +484,7 @@ impl DaemonArgs {
             "record",
             &self.record.as_ref().map(|p| p.display()),
         );
+        push_opt(&mut out, "foxglove", &self.foxglove);
         out
     }
 }

@@ -82,6 +82,19 @@ pub fn positive_or_auto(s: &str) -> Result<Setting, String> {
     }
 }
 
+/// `HOST:PORT` (a port number, 0 = any free port).
+pub fn host_port(s: &str) -> Result<String, String> {
+    let (host, port) = s
+        .rsplit_once(':')
+        .ok_or_else(|| format!("expected HOST:PORT (e.g. 127.0.0.1:8765), got `{s}`"))?;
+    if host.is_empty() {
+        return Err(format!("`{s}` names no host (e.g. 127.0.0.1:8765)"));
+    }
+    port.parse::<u16>()
+        .map_err(|_| format!("`{port}` is not a port number (0..=65535)"))?;
+    Ok(s.to_owned())
+}
+
 /// `on` or `off` (also `true`/`false`, as a config file may say it).
 pub fn on_off(s: &str) -> Result<bool, String> {
     match s {

@@ -172,15 +172,21 @@ impl Recording {
     }
 
     /// Calls `f(topic, log_time, message)` for each jservo message in file order (messages
-    /// of other channels are skipped); stops at `f`'s first error.
+    /// of other channels are skipped); stops at `f`'s first error. A file cut short (the
+    /// writer was killed) is read up to its last whole chunk.
     pub fn for_each<E: From<ReadError>>(
         &self,
         mut f: impl FnMut(Topic, u64, &Value) -> Result<(), E>,
     ) -> Result<(), E> {
         let stream = mcap::MessageStream::new(&self.bytes)
             .map_err(|e| ReadError(format!("cannot read the recording: {e}")))?;
+        let complete = self.is_complete();
         for m in stream {
-            let m = m.map_err(|e| ReadError(format!("cannot read the recording: {e}")))?;
+            let m = match m {
+                Ok(m) => m,
+                Err(_) if !complete => break,
+                Err(e) => return Err(ReadError(format!("cannot read the recording: {e}")).into()),
+            };
             let Some(topic) = Topic::of(&m.channel.topic) else {
                 continue;
             };

@@ -87,9 +87,9 @@ pub struct Session {
     pub config: String,
     /// Its time: now on the loop's clock, ns.
     pub start_ns: u64,
-    /// End the recording with the first step that ran at or after this time, ns (None: at
-    /// shutdown or [`Recorder::stop`]).
-    pub until_ns: Option<u64>,
+    /// Record this long from the moment the file is ready, ns (None: until shutdown or
+    /// [`Recorder::stop`]); the recording ends with the first step that ran after it.
+    pub duration_ns: Option<u64>,
 }
 
 /// What a finished recording holds.
@@ -169,6 +169,14 @@ pub struct Recorder {
     shared: Arc<Shared>,
 }
 
+/// CLOCK_REALTIME − CLOCK_MONOTONIC now, ns.
+fn wall_minus_monotonic_ns() -> u64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    wall.saturating_sub(jservo_wire::monotonic_ns())
+}
+
 fn thread_cpu_s() -> f64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
@@ -244,6 +252,9 @@ impl Recorder {
                 let mut active: Option<Active> = None;
                 let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
                 let mut buf = String::with_capacity(4096);
+                // Message times are wall-clock (what Foxglove shows); the messages keep the
+                // loop's CLOCK_MONOTONIC stamps.
+                let offset = wall_minus_monotonic_ns();
                 let finish = |a: Option<Active>, sh: &Shared| {
                     let dropped = sh.dropped.swap(0, Ordering::Relaxed);
                     a.map(|a| a.finish(dropped))
@@ -263,12 +274,14 @@ impl Recorder {
                                 while events.pop().is_ok() {}
                             }
                             sh.dropped.store(0, Ordering::Relaxed);
-                            match Writer::create(s.file, &s.config, s.start_ns) {
+                            match Writer::create(s.file, &s.config, s.start_ns + offset) {
                                 Ok(w) => {
                                     active = Some(Active {
                                         writer: Some(w),
                                         outcome: empty_outcome(s.path),
-                                        until_ns: s.until_ns,
+                                        until_ns: s
+                                            .duration_ns
+                                            .map(|d| jservo_wire::monotonic_ns() + d.max(1)),
                                         cpu_at_start: thread_cpu_s(),
                                         error: None,
                                     });
@@ -290,6 +303,7 @@ impl Recorder {
                                 &mut active,
                                 &mut sinks,
                                 &mut buf,
+                                offset,
                             );
                             let _ = reply.send(finish(active.take(), &sh));
                             continue;
@@ -308,6 +322,7 @@ impl Recorder {
                                 &mut active,
                                 &mut sinks,
                                 &mut buf,
+                                offset,
                             );
                             let _ = reply.send(finish(active.take(), &sh));
                             return;
@@ -325,6 +340,7 @@ impl Recorder {
                         &mut active,
                         &mut sinks,
                         &mut buf,
+                        offset,
                     );
                     if active.as_ref().is_some_and(|a| a.until_ns == Some(0)) {
                         // The session reached its end time.
@@ -401,6 +417,7 @@ fn drain<const N: usize>(
     active: &mut Option<Active>,
     sinks: &mut [Box<dyn Sink>],
     buf: &mut String,
+    offset: u64,
 ) -> usize {
     let mut n = 0;
     // Changes first: each took effect in a step that is in the step ring or already written.
@@ -409,10 +426,10 @@ fn drain<const N: usize>(
         encode_control(&c, buf);
         if let Some(a) = active.as_mut() {
             a.outcome.controls += 1;
-            a.write(Topic::Control, c.time_ns, buf);
+            a.write(Topic::Control, c.time_ns + offset, buf);
         }
         for s in sinks.iter_mut() {
-            s.message(Topic::Control, c.time_ns, buf);
+            s.message(Topic::Control, c.time_ns + offset, buf);
         }
     }
     while let Ok(e) = events.pop() {
@@ -420,10 +437,10 @@ fn drain<const N: usize>(
         encode_event(&e, buf);
         if let Some(a) = active.as_mut() {
             a.outcome.events += 1;
-            a.write(Topic::Event, e.time_ns, buf);
+            a.write(Topic::Event, e.time_ns + offset, buf);
         }
         for s in sinks.iter_mut() {
-            s.message(Topic::Event, e.time_ns, buf);
+            s.message(Topic::Event, e.time_ns + offset, buf);
         }
     }
     let mut scratch = String::with_capacity(0);
@@ -447,11 +464,11 @@ fn drain<const N: usize>(
         encode_step(&step, &mut scratch, |topic, json| {
             if writing {
                 if let Some(a) = active.as_mut() {
-                    a.write(topic, step.wake_ns, json);
+                    a.write(topic, step.wake_ns + offset, json);
                 }
             }
             for s in sinks.iter_mut() {
-                s.message(topic, step.wake_ns, json);
+                s.message(topic, step.wake_ns + offset, json);
             }
         });
         std::mem::swap(buf, &mut scratch);

@@ -50,6 +50,7 @@ const EVERY_FLAG: &[&str] = &[
     "--hgrm-dir=/tmp/h",
     "--summary-json=/tmp/s.json",
     "--record=/tmp/r.mcap",
+    "--foxglove=127.0.0.1:8765",
     "--duration=12.5",
     "--progress",
     "--plant-model=youbot",

@@ -1,0 +1,389 @@
+//! Recordings, replay, plots and the live view, on the real binaries: `jservod --record` with a
+//! real plant over shared memory, `jservo record` joining a running daemon, `jservo sim
+//! --record`, `jservo replay` reproducing the recorded estimate bit for bit, `jservo plot` on a
+//! recording, the file read back with the `mcap` crate's reader, and a WebSocket client that
+//! subscribes to `jservod --foxglove` and decodes what arrives.
+
+use std::collections::BTreeMap;
+use std::net::TcpStream;
+use std::path::Path;
+use std::time::Instant;
+
+use jservo_core::supervisor::LoopState;
+use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader, PATIENCE};
+use serde_json::Value;
+
+/// The channels `docs/recordings.md` lists, in the order the writer adds them.
+const TOPICS: [&str; 9] = [
+    "/jservo/config",
+    "/jservo/input",
+    "/jservo/tip",
+    "/jservo/joints",
+    "/jservo/estimate",
+    "/jservo/timing",
+    "/jservo/state",
+    "/jservo/control",
+    "/jservo/event",
+];
+
+/// Message count per topic, read with the `mcap` crate (not jservo's own reader).
+fn messages_per_topic(path: &Path) -> BTreeMap<String, u64> {
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes)
+        .expect("an MCAP summary")
+        .expect("a finished file has a summary");
+    let mut channels: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    channels.sort();
+    let mut want = TOPICS.to_vec();
+    want.sort();
+    assert_eq!(channels, want, "the documented channels");
+    let mut counts = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.expect("a readable message");
+        let v: Value = serde_json::from_slice(&m.data).expect("JSON messages");
+        assert!(v.is_object(), "{v}");
+        *counts.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    counts
+}
+
+fn json_out(o: &std::process::Output) -> Value {
+    serde_json::from_str(stdout(o).trim())
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}\n{}", stdout(o), stderr(o)))
+}
+
+/// A daemon and its plant for one test.
+fn daemon_and_plant(r: &str, daemon_args: &[&str]) -> (Proc, Proc) {
+    let daemon = Proc::spawn(
+        "jservod",
+        &[&["--robot", r, "--goto", "1,0.75,0.25"][..], daemon_args].concat(),
+    );
+    daemon.expect("waiting for the plant");
+    let plant = Proc::spawn("jservo-plant", &["sim", "--robot", r]);
+    (daemon, plant)
+}
+
+fn wait_steps(r: &str, steps: u64) {
+    StatusReader::new(r).wait(&format!("{steps} steps with the plant"), |st| {
+        st.state() == Ok(LoopState::Running) && st.steps >= steps
+    });
+}
+
+#[test]
+fn a_live_recording_opens_replays_bit_for_bit_and_plots() {
+    let dir = scratch("rec-live");
+    let file = dir.join("live.mcap");
+    let r = robot("rec-live");
+    let (mut daemon, mut plant) = daemon_and_plant(&r, &["--record", file.to_str().unwrap()]);
+    wait_steps(&r, 4000);
+    assert_eq!(daemon.stop(), 0, "{}", daemon.stderr());
+    plant.stop();
+    let out = daemon.stdout();
+    // The loop did not allocate with the recording on, and nothing was lost.
+    assert!(
+        out.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{out}"
+    );
+    assert!(out.contains(" 0 records dropped"), "{out}");
+
+    let counts = messages_per_topic(&file);
+    let steps = counts["/jservo/input"];
+    assert!(steps >= 4000, "{counts:?}");
+    for t in [
+        "/jservo/tip",
+        "/jservo/joints",
+        "/jservo/estimate",
+        "/jservo/state",
+    ] {
+        assert_eq!(counts[t], steps, "{t}: {counts:?}");
+    }
+    assert_eq!(counts["/jservo/config"], 1);
+    assert!(counts["/jservo/event"] >= 1, "plant-connected: {counts:?}");
+
+    // With the recorded estimator: the same Ĵ, bit for bit, in every step.
+    let f = file.to_str().unwrap();
+    let o = run("jservo", &["replay", f, "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert_eq!(v["steps"].as_u64(), Some(steps), "{v}");
+    assert_eq!(v["bit_exact_steps"].as_u64(), Some(steps), "{v}");
+    assert_eq!(v["j_difference_fro"]["max"].as_f64(), Some(0.0), "{v}");
+    assert!(v["gap_at_step"].is_null());
+
+    // Another estimator on the same data: a different estimate, measured against it.
+    let o = run(
+        "jservo",
+        &["replay", f, "--estimator", "broyden", "--json"],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert_eq!(v["replayed_estimator"], "broyden");
+    assert!(v["bit_exact_steps"].as_u64().unwrap() < steps, "{v}");
+    assert!(v["j_difference_fro"]["max"].as_f64().unwrap() > 1e-3, "{v}");
+    assert!(v["prediction_error_replayed_m"]["count"].as_u64().unwrap() > 1000);
+
+    let plots = dir.join("plots");
+    let o = run("jservo", &["plot", f, "--out", plots.to_str().unwrap()], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for png in [
+        "tip.png",
+        "error.png",
+        "jacobian.png",
+        "path.png",
+        "filter.png",
+    ] {
+        let p = plots.join(png);
+        assert!(
+            std::fs::metadata(&p).is_ok_and(|m| m.len() > 10_000),
+            "{png}"
+        );
+    }
+    // A live run has no true Jacobian: no figure pretends otherwise.
+    assert!(!plots.join("jacobian_error.png").exists());
+}
+
+#[test]
+fn jservo_record_joins_a_running_daemon_and_never_overwrites() {
+    let dir = scratch("rec-join");
+    let r = robot("rec-join");
+    let (mut daemon, mut plant) = daemon_and_plant(&r, &[]);
+    wait_steps(&r, 500);
+    // A relative name: the client makes it absolute for the daemon.
+    let o = std::process::Command::new(jservo_tests::bin("jservo"))
+        .args([
+            "record",
+            "--robot",
+            &r,
+            "--duration",
+            "1",
+            "joined.mcap",
+            "--json",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    let steps = v["steps"].as_u64().unwrap();
+    assert!(steps > 100, "{v}");
+    assert!(
+        v["first_step"].as_u64().unwrap() >= 500,
+        "joined mid-run: {v}"
+    );
+    assert_eq!(v["dropped"].as_u64(), Some(0), "{v}");
+    let file = dir.join("joined.mcap");
+    assert_eq!(messages_per_topic(&file)["/jservo/input"], steps);
+
+    // The same name again: refused, the file untouched.
+    let before = std::fs::read(&file).unwrap();
+    let f = file.to_str().unwrap();
+    let o = run(
+        "jservo",
+        &["record", "--robot", &r, "--duration", "1", f],
+        "",
+    );
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("exists"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&file).unwrap(), before);
+
+    // Replay needs the loop's start and says so; plot takes it.
+    let o = run("jservo", &["replay", f], "");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("starts at step"), "{}", stderr(&o));
+    let o = run(
+        "jservo",
+        &["plot", f, "--out", dir.join("p").to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+
+    // The daemon ran on throughout.
+    wait_steps(&r, steps + 600);
+    assert_eq!(daemon.stop(), 0);
+    plant.stop();
+}
+
+#[test]
+fn a_simulated_run_records_the_same_format_and_bad_files_are_refused() {
+    let dir = scratch("rec-sim");
+    let file = dir.join("sim.mcap");
+    let f = file.to_str().unwrap();
+    let o = run(
+        "jservo",
+        &[
+            "sim",
+            "--duration",
+            "3",
+            "--noise-m",
+            "1e-4",
+            "--record",
+            f,
+            "--json",
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let sim = json_out(&o);
+    let counts = messages_per_topic(&file);
+    assert_eq!(counts["/jservo/input"], sim["steps"].as_u64().unwrap());
+
+    let o = run("jservo", &["replay", f, "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert_eq!(v["source"], "sim");
+    assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
+
+    // A filter setting changes the estimate from the first step on.
+    let o = run(
+        "jservo",
+        &["replay", f, "--set", "q-motion=1", "--json"],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(json_out(&o)["bit_exact_steps"].as_u64() < v["steps"].as_u64());
+    let o = run("jservo", &["replay", f, "--set", "q-motion=-1"], "");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+
+    // Not a recording, a file cut in half, a missing file: clear errors, no panic.
+    let csv = dir.join("run.csv");
+    std::fs::write(&csv, "t_s,x\n0,1\n").unwrap();
+    let o = run("jservo", &["replay", csv.to_str().unwrap()], "");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("not an MCAP file"), "{}", stderr(&o));
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let c = cut.to_str().unwrap();
+    let o = run("jservo", &["replay", c, "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert!(
+        v["steps"].as_u64().unwrap() > 100,
+        "the whole chunks are read: {v}"
+    );
+    assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
+    let o = run(
+        "jservo",
+        &["plot", c, "--out", dir.join("p").to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        dir.join("p").join("jacobian_error.png").exists(),
+        "a simulation has the truth"
+    );
+    let o = run(
+        "jservo",
+        &["replay", dir.join("none.mcap").to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    // --record never overwrites.
+    let o = run("jservo", &["sim", "--duration", "1", "--record", f], "");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("exists"), "{}", stderr(&o));
+}
+
+/// Reads WebSocket messages until `f` returns Some.
+fn read_until<T>(
+    ws: &mut tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>,
+    mut f: impl FnMut(&tungstenite::Message) -> Option<T>,
+) -> T {
+    let until = Instant::now() + PATIENCE;
+    loop {
+        assert!(
+            Instant::now() < until,
+            "no such message within {PATIENCE:?}"
+        );
+        let m = ws.read().expect("a WebSocket message");
+        if let Some(v) = f(&m) {
+            return v;
+        }
+    }
+}
+
+#[test]
+fn the_foxglove_live_view_serves_messages_that_decode() {
+    let r = robot("foxglove");
+    let (mut daemon, mut plant) = daemon_and_plant(&r, &["--foxglove", "127.0.0.1:0"]);
+    daemon.expect("Foxglove live view on ws://127.0.0.1:");
+    let log = daemon.stderr();
+    let port: u16 = log
+        .split("ws://127.0.0.1:")
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no port in {log}"));
+    wait_steps(&r, 200);
+
+    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://127.0.0.1:{port}"
+    ))
+    .unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(req).expect("connect to jservod --foxglove");
+    // A silent server fails the test instead of hanging it.
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(PATIENCE)).unwrap();
+    }
+    // The server advertises every recording channel with its JSON Schema.
+    let channels: Vec<Value> = read_until(&mut ws, |m| {
+        let v: Value = serde_json::from_str(m.to_text().ok()?).ok()?;
+        (v["op"] == "advertise").then(|| v["channels"].as_array().unwrap().clone())
+    });
+    let tip = channels
+        .iter()
+        .find(|c| c["topic"] == "/jservo/tip")
+        .unwrap_or_else(|| panic!("no /jservo/tip in {channels:?}"));
+    assert_eq!(tip["encoding"], "json");
+    assert_eq!(tip["schemaEncoding"], "jsonschema");
+    let schema: Value = serde_json::from_str(tip["schema"].as_str().unwrap()).unwrap();
+    assert!(schema["properties"]["error_m"].is_object(), "{schema}");
+    let sub = serde_json::json!({
+        "op": "subscribe",
+        "subscriptions": [{"id": 7, "channelId": tip["id"]}],
+    });
+    ws.send(tungstenite::Message::text(sub.to_string()))
+        .unwrap();
+    // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), the JSON.
+    let mut steps = Vec::new();
+    while steps.len() < 20 {
+        let v: Value = read_until(&mut ws, |m| match m {
+            tungstenite::Message::Binary(b) if b.len() > 13 && b[0] == 1 => {
+                assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+                Some(serde_json::from_slice(&b[13..]).expect("JSON"))
+            }
+            _ => None,
+        });
+        let tip: Vec<f64> = v["tip"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(tip.len() == 3 && tip.iter().all(|x| x.is_finite()), "{v}");
+        steps.push(v["step"].as_u64().unwrap());
+    }
+    assert!(
+        steps.windows(2).all(|w| w[1] > w[0]),
+        "steps in order: {steps:?}"
+    );
+    // Thousands of steps past warm-up with the client subscribed: the loop allocates nothing.
+    wait_steps(&r, steps[0] + 3000);
+    drop(ws);
+    assert_eq!(daemon.stop(), 0, "{}", daemon.stderr());
+    plant.stop();
+    assert!(
+        daemon
+            .stdout()
+            .contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        daemon.stdout()
+    );
+}
