@@ -459,6 +459,10 @@ pub struct DemoArgs {
     /// Seconds of the tracking phase (one period of the paper's path is 10 s).
     #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub tracking_s: f64,
+    /// Record every step of both phases to this new MCAP file (`jservo replay`, `jservo plot`
+    /// and Foxglove read it).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Do not ask for SCHED_FIFO and locked memory.
     #[arg(long)]
     pub no_rt: bool,
@@ -588,9 +592,10 @@ pub enum BenchCommand {
     /// a cyclictest-style timer loop, Debian's cyclictest (if installed) and a raw iceoryx2
     /// ping-pong measured in the same run with the same settings; reports ratios.
     ///
-    /// Runs five series of --duration seconds per placement (timer, cyclictest, ping-pong,
-    /// product, product with --spin-us), so the default of both placements takes about
-    /// 10 x --duration. Absolute figures on a VM drift between runs; compare the ratios.
+    /// Runs six series of --duration seconds per placement (timer, cyclictest, ping-pong,
+    /// product, product with --spin-us, product recording every step), so the default of both
+    /// placements takes about 12 x --duration. Absolute figures on a VM drift between runs;
+    /// compare the ratios.
     #[command(after_help = EXIT_CODES)]
     Latency(LatencyArgs),
     /// The far end of the ping-pong baseline (started by `bench latency`).

@@ -33,6 +33,11 @@ fn bench_latency_reports_every_series_and_ratio() {
         "/product/round_trip/p50_us",
         "/product/period/count",
         "/product_spin/wake/p50_us",
+        "/product_record/wake/p99_us",
+        "/product_record/compute/p99_us",
+        "/product_record/recording/steps",
+        "/ratios/record_compute_p99_over_plain",
+        "/goals/recording_drops_nothing",
         "/ratios/wake_p50_product_over_timer",
         "/ratios/round_trip_p50_product_over_ipc",
         "/goals/spin_wake_p50_under_5us",
@@ -45,6 +50,7 @@ fn bench_latency_reports_every_series_and_ratio() {
         "timer-split.hgrm",
         "ipc-split.hgrm",
         "product-split/wake.hgrm",
+        "product-split-record.mcap",
         "latency-split.png",
     ] {
         assert!(dir.join(f).exists(), "{f} not written");
@@ -55,6 +61,8 @@ fn bench_latency_reports_every_series_and_ratio() {
 #[test]
 fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
     let r = robot("demo");
+    let dir = scratch("demo");
+    let file = dir.join("demo.mcap");
     let o = run(
         "jservo",
         &[
@@ -65,6 +73,8 @@ fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
             "3",
             "--tracking-s",
             "2",
+            "--record",
+            file.to_str().unwrap(),
         ],
         "",
     );
@@ -96,4 +106,49 @@ fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
     // `down` ran: no daemon is left for the robot.
     let s = run("jservo", &["status", "--robot", &r], "");
     assert_eq!(code(&s), 3, "{}", stderr(&s));
+
+    // The recording opens with the format's own reader, with the documented channels, and
+    // holds the demo's switch to tracking as an operator's change.
+    let bytes = std::fs::read(&file).expect("the demo's recording");
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a finished file");
+    let mut topics: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    topics.sort();
+    assert_eq!(
+        topics,
+        [
+            "/jservo/config",
+            "/jservo/control",
+            "/jservo/estimate",
+            "/jservo/event",
+            "/jservo/input",
+            "/jservo/joints",
+            "/jservo/state",
+            "/jservo/timing",
+            "/jservo/tip"
+        ]
+    );
+    let mut changes = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/jservo/control" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            changes.push(v["change"]["op"].as_str().unwrap().to_owned());
+        }
+    }
+    assert!(
+        !changes.is_empty(),
+        "the tracking phase's changes are recorded"
+    );
+    // And its changes replay at their steps: the same estimate, bit for bit.
+    let o = run("jservo", &["replay", file.to_str().unwrap(), "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
+    let _ = std::fs::remove_dir_all(dir);
 }

@@ -80,6 +80,11 @@ fn up_args(args: &DemoArgs) -> UpArgs {
     up.shared.robot = args.robot.clone();
     up.shared.no_rt = args.no_rt;
     up.daemon.control.kp = Some([defaults::KP_REGULATION; 3]);
+    // The daemon runs in its own directory: it gets the file's absolute name.
+    up.daemon.record = args
+        .record
+        .as_ref()
+        .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone()));
     up
 }
 

@@ -248,13 +248,15 @@ fn ping_pong(args: &LatencyArgs, placement: Placement, tag: &str) -> Result<(His
     result
 }
 
-/// `jservod` + `jservo-plant sim` tracking the paper's path; returns jservod's summary JSON.
+/// `jservod` + `jservo-plant sim` tracking the paper's path (recording every step to
+/// `out/product-TAG.mcap` if `record`); returns jservod's summary JSON.
 fn product(
     args: &LatencyArgs,
     placement: Placement,
     spin_us: u64,
     out: &Path,
     tag: &str,
+    record: bool,
 ) -> Result<Value> {
     let (c0, c1) = cpus(placement);
     let robot = format!("bench{}-{tag}", std::process::id());
@@ -275,6 +277,11 @@ fn product(
     d.spin_us = spin_us;
     d.summary_json = Some(json_path.clone());
     d.hgrm_dir = Some(out.join(format!("product-{tag}")));
+    if record {
+        let file = out.join(format!("product-{tag}.mcap"));
+        let _ = std::fs::remove_file(&file);
+        d.record = Some(file);
+    }
     let mut plant = Command::new(sibling("jservo-plant")?)
         .arg("sim")
         .args(plant.to_flags())
@@ -339,12 +346,24 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
         "jservo bench latency: {name}: jservod + jservo-plant ({} s)",
         args.duration
     );
-    let prod = product(args, placement, 0, out, name)?;
+    let prod = product(args, placement, 0, out, name, false)?;
     eprintln!(
         "jservo bench latency: {name}: jservod + jservo-plant with --spin-us {} ({} s)",
         args.spin_us, args.duration
     );
-    let spin = product(args, placement, args.spin_us, out, &format!("{name}-spin"))?;
+    let spin = product(
+        args,
+        placement,
+        args.spin_us,
+        out,
+        &format!("{name}-spin"),
+        false,
+    )?;
+    eprintln!(
+        "jservo bench latency: {name}: jservod + jservo-plant recording every step ({} s)",
+        args.duration
+    );
+    let rec = product(args, placement, 0, out, &format!("{name}-record"), true)?;
 
     std::fs::write(out.join(format!("timer-{name}.hgrm")), hgrm(&timer))?;
     std::fs::write(out.join(format!("ipc-{name}.hgrm")), hgrm(&ipc))?;
@@ -375,6 +394,12 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
             "round_trip": spin["series"]["round_trip"],
             "overruns": spin["overruns"], "misses": spin["misses"], "cpu_percent": cpu(&spin),
         },
+        "product_record": {
+            "wake": rec["series"]["wake"], "compute": rec["series"]["compute"],
+            "round_trip": rec["series"]["round_trip"],
+            "overruns": rec["overruns"], "misses": rec["misses"], "cpu_percent": cpu(&rec),
+            "recording": rec["recording"],
+        },
         "ratios": {
             "wake_p50_product_over_timer": ratio(p(&prod, "wake", "p50_us"), t[0]),
             "wake_p99_product_over_timer": ratio(p(&prod, "wake", "p99_us"), t[2]),
@@ -384,6 +409,8 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
             "spin_wake_p50_over_timer": ratio(p(&spin, "wake", "p50_us"), t[0]),
             "spin_wake_p99_over_timer": ratio(p(&spin, "wake", "p99_us"), t[2]),
             "spin_cpu_percent_minus_plain": cpu(&spin) - cpu(&prod),
+            "record_wake_p99_over_plain": ratio(p(&rec, "wake", "p99_us"), p(&prod, "wake", "p99_us")),
+            "record_compute_p99_over_plain": ratio(p(&rec, "compute", "p99_us"), p(&prod, "compute", "p99_us")),
         },
         "goals": {
             "wake_p50_and_p99_within_1_1x_timer":
@@ -393,6 +420,10 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
             "compute_p99_under_5us": p(&prod, "compute", "p99_us") < 5.0,
             "overruns_within_1_1x_timer_missed":
                 prod["overruns"].as_f64().unwrap_or(0.0) <= 1.1 * timer_missed as f64,
+            "recording_wake_and_compute_p99_within_1_1x_plain":
+                p(&rec, "wake", "p99_us") <= 1.1 * p(&prod, "wake", "p99_us")
+                    && p(&rec, "compute", "p99_us") <= 1.1 * p(&prod, "compute", "p99_us"),
+            "recording_drops_nothing": rec["recording"]["dropped"].as_u64() == Some(0),
         },
     }))
 }
@@ -441,6 +472,19 @@ fn print_table(r: &Value) -> Result<()> {
         ),
         &r["product_spin"]["wake"],
     )?;
+    row("jservod --record: wake-up", &r["product_record"]["wake"])?;
+    row(
+        "jservod --record: step compute",
+        &r["product_record"]["compute"],
+    )?;
+    let recording = &r["product_record"]["recording"];
+    outln!(
+        "recording: {} steps, {} dropped, {:.1} MB, writer CPU {:.2} s",
+        recording["steps"],
+        recording["dropped"],
+        recording["file_bytes"].as_f64().unwrap_or(0.0) / 1e6,
+        recording["writer_cpu_s"].as_f64().unwrap_or(0.0)
+    );
     outln!(
         "missed deadlines: timer {}, jservod {} (spin {}); missed measurements {}; \
          CPU {:.1} % plain, {:.1} % with spin",

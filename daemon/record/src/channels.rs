@@ -348,6 +348,59 @@ pub fn json_schema(c: &Channel) -> String {
 mod tests {
     use super::*;
 
+    fn doc(name: &str) -> String {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../docs")
+            .join(name);
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    }
+
+    #[test]
+    fn the_docs_name_every_channel_and_field() {
+        let text = doc("recordings.md");
+        for t in Topic::ALL {
+            let c = t.channel();
+            let row = text
+                .lines()
+                .find(|l| l.starts_with(&format!("| `{}` |", c.topic)))
+                .unwrap_or_else(|| panic!("docs/recordings.md has no row for {}", c.topic));
+            for (name, _, _) in c.fields {
+                assert!(
+                    row.contains(&format!("`{name}`")),
+                    "{}: `{name}` not in {row}",
+                    c.topic
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_foxglove_layout_plots_fields_that_exist() {
+        let layout: serde_json::Value = serde_json::from_str(&doc("foxglove-layout.json")).unwrap();
+        let mut seen = 0;
+        for panel in layout["configById"].as_object().unwrap().values() {
+            let paths = panel["paths"].as_array().cloned().unwrap_or_default();
+            let mut refs: Vec<String> = paths
+                .iter()
+                .map(|p| p["value"].as_str().unwrap().to_owned())
+                .collect();
+            if let Some(t) = panel["topicPath"].as_str() {
+                refs.push(t.to_owned());
+            }
+            for r in refs {
+                let (topic, field) = r.split_once('.').unwrap_or((r.as_str(), ""));
+                let t = Topic::of(topic).unwrap_or_else(|| panic!("no channel {topic}"));
+                let field = field.split('[').next().unwrap();
+                assert!(
+                    field.is_empty() || t.channel().fields.iter().any(|(n, _, _)| *n == field),
+                    "{r}: no field `{field}`"
+                );
+                seen += 1;
+            }
+        }
+        assert!(seen >= 6);
+    }
+
     #[test]
     fn schemas_are_json_and_topics_index_in_order() {
         for (i, t) in Topic::ALL.into_iter().enumerate() {

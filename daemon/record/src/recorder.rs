@@ -475,3 +475,67 @@ fn drain<const N: usize>(
     }
     n
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jservo_core::estimator::EstimatorKind;
+    use jservo_core::offline::{self, Scenario, SimSpec};
+
+    fn a_step() -> Step<8> {
+        let mut sup =
+            offline::supervisor(&SimSpec::paper(Scenario::Regulation, EstimatorKind::Stkf))
+                .unwrap();
+        let out = sup.step(1_000_000, None, [], |_| {});
+        Step::capture(
+            &sup,
+            &sup.status(),
+            &out,
+            None,
+            1,
+            1_000_000,
+            1_000_000,
+            1_000_000,
+        )
+    }
+
+    #[test]
+    fn a_full_ring_drops_records_and_counts_every_one() {
+        let dir = std::env::temp_dir().join(format!("jservo-rec-unit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("burst.mcap");
+        let (rec, mut tx) = Recorder::new::<8>().unwrap();
+        assert!(!tx.on(), "nobody wants records yet");
+        rec.start(Session {
+            path: path.clone(),
+            file: crate::file::create(&path).unwrap(),
+            config: "{}".into(),
+            start_ns: 0,
+            duration_ns: None,
+        })
+        .unwrap();
+        assert!(tx.on());
+        // Far more than the ring holds, faster than any writer: some must be dropped.
+        let mut s = a_step();
+        let n = 3 * STEP_RING as u64;
+        for k in 0..n {
+            s.step = k;
+            tx.step(&s);
+        }
+        let o = rec.shutdown().expect("an outcome");
+        assert!(o.dropped > 0, "{o:?}");
+        assert_eq!(
+            o.steps + o.dropped,
+            n,
+            "every step written or counted: {o:?}"
+        );
+        assert!(o.error.is_none(), "{o:?}");
+        let file = crate::file::Recording::open(&path).unwrap();
+        let meta = file.summary().expect("a finished file");
+        assert_eq!(meta["dropped"], o.dropped.to_string());
+        assert_eq!(meta["steps"], o.steps.to_string());
+        assert!(!tx.on(), "off after shutdown");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
