@@ -498,6 +498,10 @@ pub struct SimArgs {
     /// Simulated seconds [default: 15 for regulation, 10 for tracking].
     #[arg(long, value_name = "S", value_parser = seconds)]
     pub duration: Option<f64>,
+    /// The regulation's target, metres, instead of the paper's [1, 0.75, 0.25] (checked
+    /// against the robot's reach).
+    #[arg(long, value_name = "X,Y,Z", value_parser = vec3, allow_negative_numbers = true)]
+    pub target: Option<[f64; 3]>,
     /// Estimator and controller: the same flags as `jservod`'s.
     #[command(flatten)]
     pub control: ControlArgs,
@@ -529,6 +533,9 @@ impl SimArgs {
         ];
         if let Some(d) = self.duration {
             out.push(format!("--duration={}", jservo_flags::parse::num(d)));
+        }
+        if let Some(t) = &self.target {
+            out.push(format!("--target={}", jservo_flags::parse::num3(t)));
         }
         out.extend(self.control.to_flags());
         out.extend(self.plant.to_flags());

@@ -42,6 +42,8 @@ fn json_has_every_documented_key() {
         "trace_p_max",
         "estimator_resets",
         "joint_clamps",
+        "min_limit_distance",
+        "min_limit_joint",
         "max_joint_rate",
         "steps",
         "diverged",
@@ -247,4 +249,25 @@ fn the_steady_state_window_is_stated_and_honoured() {
     );
     let early = sim_json(&["--duration", "2", "--settle-s", "1"]);
     assert!(num(&early, "steady_rms_error_m") > 0.0);
+}
+
+/// The paper's tracking path drives an arm joint towards its stop; the braking-distance rule
+/// keeps every joint at least the margin away, and a regulation to any target reaches it.
+#[test]
+fn no_joint_reaches_its_limit_and_any_reachable_target_is_regulated() {
+    let v = sim_json(&["--scenario", "tracking"]);
+    assert_eq!(v["joint_clamps"], 0, "{v}");
+    let d = num(&v, "min_limit_distance");
+    assert!(d > 0.04, "a joint came within {d} rad of its limit: {v}");
+    let v = sim_json(&["--target=-0.6,0.8,0.3", "--duration", "20"]);
+    assert!(num(&v, "error_m") < 1e-3, "{v}");
+    assert_eq!(v["joint_clamps"], 0, "{v}");
+    for bad in [
+        &["--target", "1,2"][..],
+        &["--target", "1,0,9"],
+        &["--scenario", "tracking", "--target", "1,0,0.3"],
+    ] {
+        let o = jservo_tests::run("jservo", &[&["sim"][..], bad].concat(), "");
+        assert_eq!(jservo_tests::code(&o), 2, "{bad:?}: {}", jservo_tests::stderr(&o));
+    }
 }

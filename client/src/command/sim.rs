@@ -8,6 +8,7 @@ use jservo_core::estimator::EstimatorKind;
 use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
 use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
+use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
 use jservo_model::YOUBOT_DOF;
 use jservo_wire::outln;
 use serde_json::json;
@@ -39,6 +40,18 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
     spec.limit_gain = c.limit_gain;
     spec.excite_s = c.excite_s;
+    if let Some(t) = args.target {
+        if scenario != Scenario::Regulation {
+            return Err(UsageError(
+                "--target is the regulation's target: drop it or use --scenario regulation"
+                    .into(),
+            ));
+        }
+        jservo_core::workspace::Workspace::for_youbot(&c.nominal_model.build())
+            .check(&nalgebra::Vector3::from(t))
+            .map_err(|e| UsageError(format!("--target refused: {e}")))?;
+        spec.target = Some(t);
+    }
     Ok(spec)
 }
 
@@ -128,6 +141,8 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "sensor_sigma_m": s.sensor_sigma_m,
         "stamp_delay_estimate_ms": s.stamp_delay_estimate_ms,
         "joint_clamps": s.joint_clamps,
+        "min_limit_distance": s.min_limit_distance.map(|(d, _)| d),
+        "min_limit_joint": s.min_limit_distance.map(|(_, j)| YOUBOT_JOINT_NAMES[j]),
         "joint_limited": s.joint_limited,
         "max_joint_rate": s.max_joint_rate,
         "rate_limited_steps": s.rate_limited_steps,
@@ -230,6 +245,14 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
         s.max_joint_rate,
         s.rate_limited_steps
     );
+    if let Some((d, j)) = s.min_limit_distance {
+        outln!(
+            "  closest to a limit   {} came within {:.4} {} of a position limit",
+            YOUBOT_JOINT_NAMES[j],
+            d,
+            jservo_model::kinematics::YOUBOT_JOINT_UNITS[j]
+        );
+    }
     Ok(())
 }
 

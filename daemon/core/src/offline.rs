@@ -108,9 +108,19 @@ pub struct SimSpec {
     /// [`crate::excitation`]). The run is this much longer; every figure counts from the task's
     /// start.
     pub excite_s: f64,
+    /// The regulation's target instead of the paper's (None: the paper's `[1, 0.75, 0.25]`).
+    pub target: Option<[f64; 3]>,
 }
 
 impl SimSpec {
+    /// The desired path: the scenario's, with the regulation's target if one is given.
+    pub fn trajectory(&self) -> Trajectory {
+        match (self.scenario, self.target) {
+            (Scenario::Regulation, Some(t)) => Trajectory::Point(Vector3::from(t)),
+            (s, _) => s.trajectory(),
+        }
+    }
+
     /// The paper's setting for `scenario` with `estimator`.
     pub fn paper(scenario: Scenario, estimator: EstimatorKind) -> SimSpec {
         SimSpec {
@@ -133,6 +143,7 @@ impl SimSpec {
             },
             limit_gain: defaults::LIMIT_GAIN,
             excite_s: defaults::EXCITE_S,
+            target: None,
         }
     }
 }
@@ -266,6 +277,9 @@ pub struct Summary {
     pub stamp_delay_estimate_ms: Option<f64>,
     /// Joint-steps stopped at a position limit.
     pub joint_clamps: u64,
+    /// The closest any joint with position limits came to one over the run, in its unit (m or
+    /// rad), and which joint (None: no joint has limits).
+    pub min_limit_distance: Option<(f64, usize)>,
     /// Joint-steps whose command exceeded a speed or acceleration limit of the drives.
     pub joint_limited: u64,
     /// Largest commanded joint rate (any joint).
@@ -322,7 +336,7 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
         ts,
     };
     let servo = Servo::new(spec.estimator, setup, controller, j0, spec.stamp_latency_s);
-    let trajectory = spec.scenario.trajectory();
+    let trajectory = spec.trajectory();
     let goal = match trajectory {
         Trajectory::Point(p) => Goal::Point(p),
         path => Goal::Track(path),
@@ -346,12 +360,15 @@ pub fn run<E>(
     mut observer: impl FnMut(&StepRecord) -> Result<(), E>,
 ) -> Result<Result<Summary, E>, SimError> {
     let mut sup = supervisor(spec)?;
-    let trajectory = spec.scenario.trajectory();
+    let trajectory = spec.trajectory();
     let ts = sup.status().period_ns as f64 * 1e-9;
     let period_ns = sup.status().period_ns;
     let q0 = YoubotQ::zeros();
-    let mut plant = SimPlant::new(Box::new(spec.plant.model.build()), q0, &spec.plant)
+    let true_model = spec.plant.model.build();
+    let limits = *true_model.limits();
+    let mut plant = SimPlant::new(Box::new(true_model), q0, &spec.plant)
         .map_err(SimError::Plant)?;
+    let mut min_limit_distance: Option<(f64, usize)> = None;
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
@@ -432,6 +449,13 @@ pub fn run<E>(
             break;
         }
         executed = plant.apply(&omega, ts).executed;
+        for (i, l) in limits.iter().enumerate() {
+            let q = plant.q()[i];
+            let d = (q - l.lower).min(l.upper - q);
+            if d.is_finite() && min_limit_distance.is_none_or(|(m, _)| d < m) {
+                min_limit_distance = Some((d, i));
+            }
+        }
     }
     let t_end = done as f64 * ts - spec.excite_s;
     let final_error = (trajectory.sample(t_end).position - plant.true_tip()).norm();
@@ -462,6 +486,7 @@ pub fn run<E>(
         sensor_sigma_m: diag.sigma,
         stamp_delay_estimate_ms: sup.status().stamp_delay_estimate_ms,
         joint_clamps: plant.clamps(),
+        min_limit_distance,
         joint_limited: plant.limited(),
         max_joint_rate: acc.max_rate,
         rate_limited_steps: acc.rate_limited,
