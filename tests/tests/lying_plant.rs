@@ -62,6 +62,18 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
     assert!(d.stderr().contains("Jump"), "{}", d.stderr());
     assert!(d.stderr().contains("FutureCommand"), "{}", d.stderr());
     assert_eq!(d.summary_value("rejected measurements"), 4.0);
+    // Recorded as a typed fault too, with its history, where `jservo faults` finds it.
+    assert!(
+        d.stderr().contains("FAULT measurement-rejected"),
+        "{}",
+        d.stderr()
+    );
+    let o = jservo_tests::run("jservo", &["faults", "--robot", &r, "--json"], "");
+    assert!(
+        jservo_tests::stdout(&o).contains("\"measurement-rejected\""),
+        "{}",
+        jservo_tests::stdout(&o)
+    );
     assert_eq!(d.summary_value("estimator resets"), 0.0);
     // The robot was told to hold still at the end, and nothing non-finite reached a command.
     let c = commands.rescan();

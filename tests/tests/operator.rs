@@ -1003,3 +1003,73 @@ fn faults_are_recorded_with_their_history_and_listed() {
     // Still running (waiting for a plant), answering.
     assert_eq!(up.status()["state"], "plant-lost");
 }
+
+/// The fault kinds in `jservo faults --json` now.
+fn fault_kinds(up: &Up) -> Vec<String> {
+    let o = up.jservo(&["faults", "--json"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let list: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    list.as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["kind"].as_str().unwrap().to_owned())
+        .collect()
+}
+
+fn wait_for_fault(up: &Up, kind: &str) {
+    let until = Instant::now() + jservo_tests::PATIENCE;
+    loop {
+        let kinds = fault_kinds(up);
+        if kinds.iter().any(|k| k == kind) {
+            return;
+        }
+        assert!(Instant::now() < until, "no {kind} fault: {kinds:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The two fault kinds the other tests do not produce, each from real processes: an estimator
+/// told the sensor is 100× better than it is (its innovations stay high), and a daemon frozen
+/// long enough for the real plant's watchdog to stop the robot. The daemon runs on after both.
+#[test]
+fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
+    let up = Up::new(
+        "unhealthy",
+        &[
+            "--noise-m",
+            "1e-3",
+            "--sensor-noise-m",
+            "1e-5",
+            "--goto",
+            "1,0.75,0.25",
+        ],
+    );
+    wait_for_fault(&up, "estimator-unhealthy");
+    assert_eq!(up.status()["estimator_health"], "innovations-high");
+
+    let pid_text = std::fs::read_to_string(format!("{}/jservod.pid", up.dir)).unwrap();
+    let pid: i32 = pid_text.split_whitespace().next().unwrap().parse().unwrap();
+    let plant_log = format!("{}/jservo-plant.log", up.dir);
+    let watchdogs = || {
+        std::fs::read_to_string(&plant_log)
+            .unwrap_or_default()
+            .matches("watchdog")
+            .count()
+    };
+    let before = watchdogs();
+    // SAFETY: plain syscalls on the daemon `up` started for this test.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let until = Instant::now() + jservo_tests::PATIENCE;
+    while watchdogs() == before {
+        if Instant::now() > until {
+            unsafe { libc::kill(pid, libc::SIGCONT) };
+            panic!("the plant's watchdog never fired");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    wait_for_fault(&up, "plant-watchdog");
+    // Still running and answering.
+    let st = up.status();
+    assert!(st["steps"].as_u64().unwrap() > 0, "{st}");
+}

@@ -268,6 +268,11 @@ fn no_joint_reaches_its_limit_and_any_reachable_target_is_regulated() {
         &["--scenario", "tracking", "--target", "1,0,0.3"],
     ] {
         let o = jservo_tests::run("jservo", &[&["sim"][..], bad].concat(), "");
-        assert_eq!(jservo_tests::code(&o), 2, "{bad:?}: {}", jservo_tests::stderr(&o));
+        assert_eq!(
+            jservo_tests::code(&o),
+            2,
+            "{bad:?}: {}",
+            jservo_tests::stderr(&o)
+        );
     }
 }

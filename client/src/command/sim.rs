@@ -43,8 +43,7 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     if let Some(t) = args.target {
         if scenario != Scenario::Regulation {
             return Err(UsageError(
-                "--target is the regulation's target: drop it or use --scenario regulation"
-                    .into(),
+                "--target is the regulation's target: drop it or use --scenario regulation".into(),
             ));
         }
         jservo_core::workspace::Workspace::for_youbot(&c.nominal_model.build())

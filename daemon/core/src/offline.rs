@@ -366,8 +366,8 @@ pub fn run<E>(
     let q0 = YoubotQ::zeros();
     let true_model = spec.plant.model.build();
     let limits = *true_model.limits();
-    let mut plant = SimPlant::new(Box::new(true_model), q0, &spec.plant)
-        .map_err(SimError::Plant)?;
+    let mut plant =
+        SimPlant::new(Box::new(true_model), q0, &spec.plant).map_err(SimError::Plant)?;
     let mut min_limit_distance: Option<(f64, usize)> = None;
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
