@@ -154,6 +154,18 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
             stop_sent = true;
             let _ = link.request(ControlRequest::new(RequestKind::Record, &[0.0]));
         }
+        if link.status().is_err() && !file::is_complete_file(&abs) {
+            // The daemon is gone (or its loop stopped): the file will not be finished.
+            return Err(Exit::new(
+                exit::FAILED,
+                format!(
+                    "jservod stopped before the recording was finished; {} holds what was \
+                     written (`jservo plot` reads it to its last whole chunk)",
+                    abs.display()
+                ),
+            )
+            .into());
+        }
         if start.elapsed() > give_up {
             return Err(Exit::new(
                 exit::TIMEOUT,

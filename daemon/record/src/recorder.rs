@@ -240,118 +240,26 @@ fn empty_outcome(path: PathBuf) -> Outcome {
 impl Recorder {
     /// A recorder and the control thread's end of its rings (allocated here, once).
     pub fn new<const N: usize>() -> std::io::Result<(Recorder, Tx<N>)> {
-        let (steps_tx, mut steps) = rtrb::RingBuffer::<Step<N>>::new(STEP_RING);
-        let (controls_tx, mut controls) = rtrb::RingBuffer::<ControlRecord>::new(SMALL_RING);
-        let (events_tx, mut events) = rtrb::RingBuffer::<EventRecord>::new(SMALL_RING);
+        let (steps_tx, steps) = rtrb::RingBuffer::<Step<N>>::new(STEP_RING);
+        let (controls_tx, controls) = rtrb::RingBuffer::<ControlRecord>::new(SMALL_RING);
+        let (events_tx, events) = rtrb::RingBuffer::<EventRecord>::new(SMALL_RING);
         let shared = Arc::new(Shared::default());
         let (cmds, rx) = mpsc::channel::<Cmd>();
-        let sh = Arc::clone(&shared);
+        let mut worker = Worker {
+            steps,
+            controls,
+            events,
+            active: None,
+            sinks: Vec::new(),
+            buf: String::with_capacity(4096),
+            // Message times are wall-clock (what Foxglove shows); the messages keep the
+            // loop's CLOCK_MONOTONIC stamps.
+            offset: wall_minus_monotonic_ns(),
+            shared: Arc::clone(&shared),
+        };
         let thread = std::thread::Builder::new()
             .name("jservo-record".into())
-            .spawn(move || {
-                let mut active: Option<Active> = None;
-                let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
-                let mut buf = String::with_capacity(4096);
-                // Message times are wall-clock (what Foxglove shows); the messages keep the
-                // loop's CLOCK_MONOTONIC stamps.
-                let offset = wall_minus_monotonic_ns();
-                let finish = |a: Option<Active>, sh: &Shared| {
-                    let dropped = sh.dropped.swap(0, Ordering::Relaxed);
-                    a.map(|a| a.finish(dropped))
-                };
-                loop {
-                    match rx.try_recv() {
-                        Ok(Cmd::Start(s, reply)) => {
-                            if active.is_some() {
-                                let _ = reply.send(Err("a recording is already running".into()));
-                                continue;
-                            }
-                            // Records pushed for the live sinks before the session are
-                            // written to it too; stale ones from an earlier session are not.
-                            if sinks.is_empty() {
-                                while steps.pop().is_ok() {}
-                                while controls.pop().is_ok() {}
-                                while events.pop().is_ok() {}
-                            }
-                            sh.dropped.store(0, Ordering::Relaxed);
-                            match Writer::create(s.file, &s.config, s.start_ns + offset) {
-                                Ok(w) => {
-                                    active = Some(Active {
-                                        writer: Some(w),
-                                        outcome: empty_outcome(s.path),
-                                        until_ns: s
-                                            .duration_ns
-                                            .map(|d| jservo_wire::monotonic_ns() + d.max(1)),
-                                        cpu_at_start: thread_cpu_s(),
-                                        error: None,
-                                    });
-                                    sh.on.store(true, Ordering::Relaxed);
-                                    let _ = reply.send(Ok(()));
-                                }
-                                Err(e) => {
-                                    let _ = reply.send(Err(e.to_string()));
-                                }
-                            }
-                            continue;
-                        }
-                        Ok(Cmd::Stop(reply)) => {
-                            sh.on.store(!sinks.is_empty(), Ordering::Relaxed);
-                            drain(
-                                &mut steps,
-                                &mut controls,
-                                &mut events,
-                                &mut active,
-                                &mut sinks,
-                                &mut buf,
-                                offset,
-                            );
-                            let _ = reply.send(finish(active.take(), &sh));
-                            continue;
-                        }
-                        Ok(Cmd::Sink(s)) => {
-                            sinks.push(s);
-                            sh.on.store(true, Ordering::Relaxed);
-                            continue;
-                        }
-                        Ok(Cmd::Quit(reply)) => {
-                            sh.on.store(false, Ordering::Relaxed);
-                            drain(
-                                &mut steps,
-                                &mut controls,
-                                &mut events,
-                                &mut active,
-                                &mut sinks,
-                                &mut buf,
-                                offset,
-                            );
-                            let _ = reply.send(finish(active.take(), &sh));
-                            return;
-                        }
-                        Err(mpsc::TryRecvError::Disconnected) => {
-                            let _ = finish(active.take(), &sh);
-                            return;
-                        }
-                        Err(mpsc::TryRecvError::Empty) => {}
-                    }
-                    let n = drain(
-                        &mut steps,
-                        &mut controls,
-                        &mut events,
-                        &mut active,
-                        &mut sinks,
-                        &mut buf,
-                        offset,
-                    );
-                    if active.as_ref().is_some_and(|a| a.until_ns == Some(0)) {
-                        // The session reached its end time.
-                        sh.on.store(!sinks.is_empty(), Ordering::Relaxed);
-                        let _ = finish(active.take(), &sh);
-                    }
-                    if n == 0 {
-                        std::thread::sleep(Duration::from_millis(2));
-                    }
-                }
-            })?;
+            .spawn(move || worker.run(&rx))?;
         Ok((
             Recorder {
                 cmds,
@@ -409,71 +317,169 @@ impl Recorder {
     }
 }
 
-/// Writes what the rings hold; returns how many records it took.
-fn drain<const N: usize>(
-    steps: &mut rtrb::Consumer<Step<N>>,
-    controls: &mut rtrb::Consumer<ControlRecord>,
-    events: &mut rtrb::Consumer<EventRecord>,
-    active: &mut Option<Active>,
-    sinks: &mut [Box<dyn Sink>],
-    buf: &mut String,
+/// The recorder thread's state: the rings' consuming ends, the recording being written, the
+/// live sinks.
+struct Worker<const N: usize> {
+    steps: rtrb::Consumer<Step<N>>,
+    controls: rtrb::Consumer<ControlRecord>,
+    events: rtrb::Consumer<EventRecord>,
+    active: Option<Active>,
+    sinks: Vec<Box<dyn Sink>>,
+    buf: String,
+    /// CLOCK_REALTIME − CLOCK_MONOTONIC, ns: added to message times.
     offset: u64,
-) -> usize {
-    let mut n = 0;
-    // Changes first: each took effect in a step that is in the step ring or already written.
-    while let Ok(c) = controls.pop() {
-        n += 1;
-        encode_control(&c, buf);
-        if let Some(a) = active.as_mut() {
-            a.outcome.controls += 1;
-            a.write(Topic::Control, c.time_ns + offset, buf);
-        }
-        for s in sinks.iter_mut() {
-            s.message(Topic::Control, c.time_ns + offset, buf);
-        }
-    }
-    while let Ok(e) = events.pop() {
-        n += 1;
-        encode_event(&e, buf);
-        if let Some(a) = active.as_mut() {
-            a.outcome.events += 1;
-            a.write(Topic::Event, e.time_ns + offset, buf);
-        }
-        for s in sinks.iter_mut() {
-            s.message(Topic::Event, e.time_ns + offset, buf);
-        }
-    }
-    let mut scratch = String::with_capacity(0);
-    while let Ok(step) = steps.pop() {
-        n += 1;
-        if let Some(a) = active.as_mut() {
-            if a.until_ns.is_some_and(|u| u != 0 && step.wake_ns >= u) {
-                a.until_ns = Some(0);
+    shared: Arc<Shared>,
+}
+
+impl<const N: usize> Worker<N> {
+    /// Serves `cmds` and drains the rings until told to quit (or the recorder is dropped).
+    fn run(&mut self, cmds: &mpsc::Receiver<Cmd>) {
+        loop {
+            match cmds.try_recv() {
+                Ok(Cmd::Start(s, reply)) => {
+                    let _ = reply.send(self.start(s));
+                    continue;
+                }
+                Ok(Cmd::Stop(reply)) => {
+                    self.set_on(!self.sinks.is_empty());
+                    self.drain();
+                    let _ = reply.send(self.finish());
+                    continue;
+                }
+                Ok(Cmd::Sink(s)) => {
+                    self.sinks.push(s);
+                    self.set_on(true);
+                    continue;
+                }
+                Ok(Cmd::Quit(reply)) => {
+                    self.set_on(false);
+                    self.drain();
+                    let _ = reply.send(self.finish());
+                    return;
+                }
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    let _ = self.finish();
+                    return;
+                }
+                Err(mpsc::TryRecvError::Empty) => {}
+            }
+            let n = self.drain();
+            if self.active.as_ref().is_some_and(|a| a.until_ns == Some(0)) {
+                // The session reached its end time.
+                self.set_on(!self.sinks.is_empty());
+                let _ = self.finish();
+            }
+            if n == 0 {
+                std::thread::sleep(Duration::from_millis(2));
             }
         }
-        let writing = active.as_ref().is_some_and(|a| a.until_ns != Some(0));
-        if !writing && sinks.is_empty() {
-            continue;
+    }
+
+    fn set_on(&self, on: bool) {
+        self.shared.on.store(on, Ordering::Relaxed);
+    }
+
+    fn start(&mut self, s: Session) -> Result<(), String> {
+        if self.active.is_some() {
+            return Err("a recording is already running".into());
         }
-        if let Some(a) = active.as_mut().filter(|_| writing) {
-            a.outcome.steps += 1;
-            a.outcome.first_step.get_or_insert(step.step);
-            a.outcome.last_step = Some(step.step);
+        // Records pushed for the live sinks before the session are written to it too; stale
+        // ones from an earlier session are not.
+        if self.sinks.is_empty() {
+            while self.steps.pop().is_ok() {}
+            while self.controls.pop().is_ok() {}
+            while self.events.pop().is_ok() {}
         }
-        std::mem::swap(buf, &mut scratch);
-        encode_step(&step, &mut scratch, |topic, json| {
-            if writing {
-                if let Some(a) = active.as_mut() {
-                    a.write(topic, step.wake_ns + offset, json);
-                }
+        self.shared.dropped.store(0, Ordering::Relaxed);
+        let w = Writer::create(s.file, &s.config, s.start_ns + self.offset)
+            .map_err(|e| e.to_string())?;
+        self.active = Some(Active {
+            writer: Some(w),
+            outcome: empty_outcome(s.path),
+            until_ns: s
+                .duration_ns
+                .map(|d| jservo_wire::monotonic_ns() + d.max(1)),
+            cpu_at_start: thread_cpu_s(),
+            error: None,
+        });
+        self.set_on(true);
+        Ok(())
+    }
+
+    /// Ends the running recording, if any.
+    fn finish(&mut self) -> Option<Outcome> {
+        let dropped = self.shared.dropped.swap(0, Ordering::Relaxed);
+        self.active.take().map(|a| a.finish(dropped))
+    }
+
+    /// Writes what the rings hold; returns how many records it took.
+    fn drain(&mut self) -> usize {
+        let Worker {
+            steps,
+            controls,
+            events,
+            active,
+            sinks,
+            buf,
+            offset,
+            ..
+        } = self;
+        let offset = *offset;
+        let mut n = 0;
+        // Changes first: each took effect in a step that is in the step ring or already
+        // written.
+        while let Ok(c) = controls.pop() {
+            n += 1;
+            encode_control(&c, buf);
+            if let Some(a) = active.as_mut() {
+                a.outcome.controls += 1;
+                a.write(Topic::Control, c.time_ns + offset, buf);
             }
             for s in sinks.iter_mut() {
-                s.message(topic, step.wake_ns + offset, json);
+                s.message(Topic::Control, c.time_ns + offset, buf);
             }
-        });
-        std::mem::swap(buf, &mut scratch);
+        }
+        while let Ok(e) = events.pop() {
+            n += 1;
+            encode_event(&e, buf);
+            if let Some(a) = active.as_mut() {
+                a.outcome.events += 1;
+                a.write(Topic::Event, e.time_ns + offset, buf);
+            }
+            for s in sinks.iter_mut() {
+                s.message(Topic::Event, e.time_ns + offset, buf);
+            }
+        }
+        while let Ok(step) = steps.pop() {
+            n += 1;
+            if let Some(a) = active.as_mut() {
+                if a.until_ns.is_some_and(|u| u != 0 && step.wake_ns >= u) {
+                    a.until_ns = Some(0);
+                }
+            }
+            let writing = active.as_ref().is_some_and(|a| a.until_ns != Some(0));
+            if !writing && sinks.is_empty() {
+                continue;
+            }
+            if let Some(a) = active.as_mut().filter(|_| writing) {
+                a.outcome.steps += 1;
+                a.outcome.first_step.get_or_insert(step.step);
+                a.outcome.last_step = Some(step.step);
+            }
+            let t = step.wake_ns + offset;
+            encode_step(&step, buf, |topic, json| {
+                if writing {
+                    if let Some(a) = active.as_mut() {
+                        a.write(topic, t, json);
+                    }
+                }
+                for s in sinks.iter_mut() {
+                    s.message(topic, t, json);
+                }
+            });
+        }
+        n
     }
-    n
 }
 
 #[cfg(test)]
