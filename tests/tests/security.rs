@@ -8,7 +8,7 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use jservo_tests::{bin, code, robot, run, run_env, scratch, stderr, stdout};
+use jservo_tests::{bin, code, robot, run, run_env, scratch, stderr, stdout, Proc};
 use jservo_wire::domain;
 
 const NOBODY: u32 = 65534;
@@ -267,4 +267,74 @@ fn the_run_directory_cannot_be_hijacked() {
     std::fs::remove_file(&pid_file).unwrap();
     std::fs::write(&pid_file, &saved).unwrap();
     down(&r, &dir, &[]);
+}
+
+/// The production setup `docs/security.md` recommends: not root, but the binary given
+/// `cap_sys_nice,cap_ipc_lock` by `setcap`. As `nobody`, the daemon and the plant get
+/// SCHED_FIFO and locked memory with the capabilities, and warn once per refusal without them
+/// (the fallback runs too).
+#[test]
+fn setcap_gives_a_normal_user_the_real_time_settings() {
+    if let Err(why) = nobody_available() {
+        println!("skipped: {why}");
+        return;
+    }
+    if Command::new("setcap").arg("-v").output().is_err() {
+        println!("skipped: no setcap on this machine (Debian package libcap2-bin)");
+        return;
+    }
+    let dir = scratch("setcap");
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let nobody = [
+        "setpriv",
+        "--reuid=65534",
+        "--regid=65534",
+        "--clear-groups",
+    ];
+    for (name, args, ready) in [
+        ("jservod", &[][..], "waiting for the plant"),
+        ("jservo-plant", &["sim"][..], jservo_wire::PLANT_READY),
+    ] {
+        let plain = dir.join(format!("{name}-plain"));
+        let capable = dir.join(name);
+        for p in [&plain, &capable] {
+            std::fs::copy(bin(name), p).unwrap();
+            std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        }
+        let o = Command::new("setcap")
+            .arg("cap_sys_nice,cap_ipc_lock+ep")
+            .arg(&capable)
+            .output()
+            .unwrap();
+        if !o.status.success() {
+            println!("skipped {name}: setcap failed here: {}", stderr(&o));
+            continue;
+        }
+        // Started, its real-time requests answered (each refusal is a warning before this
+        // line), then stopped.
+        let start_log = |exe: &Path, tag: &str| {
+            let r = robot(&format!("cap{tag}"));
+            let mut p = Proc::spawn_with(
+                &nobody,
+                exe.to_str().unwrap(),
+                &[args, &["--robot", &r]].concat(),
+            );
+            p.expect(ready);
+            assert_eq!(p.stop(), 0, "{}", p.stderr());
+            p.stderr()
+        };
+        let log = start_log(&capable, &format!("{name}-c"));
+        assert!(
+            !log.contains("refused"),
+            "{name} with capabilities still refused: {log}"
+        );
+        let log = start_log(&plain, &format!("{name}-p"));
+        for want in ["SCHED_FIFO", "mlockall"] {
+            assert!(
+                log.contains(want) && log.contains("refused"),
+                "{name} without capabilities must warn about {want}: {log}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }
