@@ -1,12 +1,64 @@
-//! `jservo-plant kinematics`: JSON lines in (`{"q": [8 numbers]}`), tip and Jacobian out.
+//! `jservo-plant kinematics`: JSON lines in (`{"q": [one number per joint]}`), tip and
+//! Jacobian out, for a built-in youBot model or a chain from a URDF file.
 //!
 //! Written as a function over a reader and a writer so that tests drive it without a process.
 
 use std::io::{self, BufRead, Write};
 
+use nalgebra::Vector3;
 use serde::Deserialize;
 
-use jservo_model::{Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
+use jservo_model::chain::Chain;
+use jservo_model::{JointLimit, Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
+
+/// What the command needs of a model: its joints and its kinematics on a slice of positions.
+pub trait Arm {
+    /// Joint count.
+    fn dof(&self) -> usize;
+    /// Joint `i`'s name.
+    fn joint_name(&self, i: usize) -> &str;
+    /// Joint `i`'s position limits.
+    fn limit(&self, i: usize) -> JointLimit;
+    /// The tip, and the Jacobian's columns.
+    fn tip_and_jacobian(&self, q: &[f64]) -> (Vector3<f64>, Vec<Vector3<f64>>);
+}
+
+impl Arm for Youbot {
+    fn dof(&self) -> usize {
+        YOUBOT_DOF
+    }
+    fn joint_name(&self, i: usize) -> &str {
+        self.joint_names()[i]
+    }
+    fn limit(&self, i: usize) -> JointLimit {
+        self.limits()[i]
+    }
+    fn tip_and_jacobian(&self, q: &[f64]) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+        let q = YoubotQ::from_column_slice(q);
+        let j = self.jacobian(&q);
+        (
+            self.forward(&q),
+            (0..YOUBOT_DOF).map(|c| j.column(c).into_owned()).collect(),
+        )
+    }
+}
+
+impl Arm for Chain {
+    fn dof(&self) -> usize {
+        Chain::dof(self)
+    }
+    fn joint_name(&self, i: usize) -> &str {
+        &self.joints[i].name
+    }
+    fn limit(&self, i: usize) -> JointLimit {
+        self.joints[i].limit
+    }
+    fn tip_and_jacobian(&self, q: &[f64]) -> (Vector3<f64>, Vec<Vector3<f64>>) {
+        let mut cols = vec![Vector3::zeros(); self.dof()];
+        self.jacobian_into(q, &mut cols);
+        (self.forward(q), cols)
+    }
+}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -24,41 +76,45 @@ pub struct Summary {
 }
 
 /// Why one input line was refused.
-fn parse_line(line: &str) -> Result<YoubotQ, String> {
+fn parse_line(model: &dyn Arm, line: &str) -> Result<Vec<f64>, String> {
     let req: Request = serde_json::from_str(line).map_err(|e| format!("invalid JSON: {e}"))?;
-    if req.q.len() != YOUBOT_DOF {
+    let n = model.dof();
+    if req.q.len() != n {
+        let names: Vec<&str> = (0..n).map(|i| model.joint_name(i)).collect();
         return Err(format!(
-            "\"q\" must have {YOUBOT_DOF} numbers [x, y, phi, q1..q5], got {}",
+            "\"q\" must have {n} numbers [{}], got {}",
+            names.join(", "),
             req.q.len()
         ));
     }
     if let Some(i) = req.q.iter().position(|v| !v.is_finite()) {
         return Err(format!("\"q\"[{i}] is not a finite number"));
     }
-    Ok(YoubotQ::from_iterator(req.q))
+    Ok(req.q)
 }
 
 /// The joints outside the model's limits: the kinematics are still computed (the maths holds
 /// anywhere), but no real robot gets there.
-fn outside_limits(model: &Youbot, q: &YoubotQ) -> Vec<String> {
-    let names = model.joint_names();
-    model
-        .limits()
-        .iter()
-        .enumerate()
-        .filter(|(i, l)| q[*i] < l.lower || q[*i] > l.upper)
-        .map(|(i, l)| {
-            format!(
-                "joint {} = {} is outside its limits [{:.4}, {:.4}]",
-                names[i], q[i], l.lower, l.upper
-            )
+fn outside_limits(model: &dyn Arm, q: &[f64]) -> Vec<String> {
+    (0..model.dof())
+        .filter_map(|i| {
+            let l = model.limit(i);
+            (q[i] < l.lower || q[i] > l.upper).then(|| {
+                format!(
+                    "joint {} = {} is outside its limits [{:.4}, {:.4}]",
+                    model.joint_name(i),
+                    q[i],
+                    l.lower,
+                    l.upper
+                )
+            })
         })
         .collect()
 }
 
 /// Answers every line of `input` on `output`. Blank lines are skipped. An unreadable or invalid
 /// line gets an error object and the stream goes on; only a failure to write stops it.
-pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::Result<Summary> {
+pub fn run(model: &dyn Arm, input: impl BufRead, mut output: impl Write) -> io::Result<Summary> {
     let mut summary = Summary::default();
     for (index, line) in input.split(b'\n').enumerate() {
         let line_no = index + 1;
@@ -66,15 +122,14 @@ pub fn run(model: &Youbot, input: impl BufRead, mut output: impl Write) -> io::R
         let answer = match std::str::from_utf8(&bytes) {
             Err(_) => Err("line is not valid UTF-8".to_owned()),
             Ok(text) if text.trim().is_empty() => continue,
-            Ok(text) => parse_line(text),
+            Ok(text) => parse_line(model, text),
         };
         let value = match answer {
             Ok(q) => {
                 summary.ok += 1;
-                let tip = model.forward(&q);
-                let j = model.jacobian(&q);
+                let (tip, cols) = model.tip_and_jacobian(&q);
                 let rows: Vec<Vec<f64>> = (0..3)
-                    .map(|r| (0..YOUBOT_DOF).map(|c| j[(r, c)]).collect())
+                    .map(|r| cols.iter().map(|c| c[r]).collect())
                     .collect();
                 let mut value =
                     serde_json::json!({ "tip": [tip.x, tip.y, tip.z], "jacobian": rows });

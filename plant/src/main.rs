@@ -37,8 +37,8 @@ enum Command {
     /// Forward kinematics and Jacobian for joint vectors read as JSON lines on stdin.
     ///
     /// Each input line is `{"q": [x, y, phi, q1, q2, q3, q4, q5]}` (metres, radians; arm zero =
-    /// candle). Each answer line is `{"tip": [x, y, z], "jacobian": [[8], [8], [8]]}` with rows
-    /// x, y, z. An invalid line is answered `{"error": "...", "line": N}` and the rest is still
+    /// candle) for a youBot model, one number per joint for a `--robot-model FILE.urdf` chain.
+    /// Each answer line is `{"tip": [x, y, z], "jacobian": [[n], [n], [n]]}` with rows x, y, z. An invalid line is answered `{"error": "...", "line": N}` and the rest is still
     /// processed; blank lines are skipped. Exit code 1 if any line failed. A joint outside the
     /// model's limits is still answered, with a `"warnings"` list naming it and its limits.
     Kinematics {
@@ -46,6 +46,16 @@ enum Command {
         #[arg(long, default_value_t = ModelKind::DEFAULT,
               value_parser = jservo_flags::parse::named::<ModelKind>(&ModelKind::NAMES))]
         model: ModelKind,
+        /// A URDF file instead of a built-in model (e.g. plant/robots/ur5e.urdf); the chain
+        /// runs from --base-link (default: the tree's root) to --tip-link.
+        #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
+        robot_model: Option<std::path::PathBuf>,
+        /// The chain's last link (with --robot-model), e.g. `tool0`.
+        #[arg(long, value_name = "LINK", requires = "robot_model")]
+        tip_link: Option<String>,
+        /// The chain's first link (with --robot-model; default: the root of the link tree).
+        #[arg(long, value_name = "LINK", requires = "robot_model")]
+        base_link: Option<String>,
     },
     /// Run the simulated youBot as a process that `jservod` drives over shared memory.
     ///
@@ -121,10 +131,27 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Kinematics { model } => {
+        Command::Kinematics {
+            model,
+            robot_model,
+            tip_link,
+            base_link,
+        } => {
+            let arm: Box<dyn kinematics_cli::Arm> = match (&robot_model, &tip_link) {
+                (Some(file), Some(tip)) => {
+                    match jservo_urdf::chain_from_file(file, base_link.as_deref(), tip) {
+                        Ok(c) => Box::new(c),
+                        Err(e) => {
+                            eprintln!("jservo-plant: error: {e}");
+                            return ExitCode::from(2);
+                        }
+                    }
+                }
+                _ => Box::new(model.build()),
+            };
             let stdin = io::stdin().lock();
             let stdout = io::BufWriter::new(io::stdout().lock());
-            match kinematics_cli::run(&model.build(), stdin, stdout) {
+            match kinematics_cli::run(arm.as_ref(), stdin, stdout) {
                 Ok(summary) if summary.failed == 0 => ExitCode::SUCCESS,
                 Ok(summary) => {
                     eprintln!(
@@ -154,14 +181,16 @@ mod tests {
         assert!(matches!(
             cli.command,
             Command::Kinematics {
-                model: ModelKind::Youbot
+                model: ModelKind::Youbot,
+                ..
             }
         ));
         let cli = Cli::try_parse_from(["jservo-plant", "kinematics"]).unwrap();
         assert!(matches!(
             cli.command,
             Command::Kinematics {
-                model: ModelKind::YoubotPaper
+                model: ModelKind::YoubotPaper,
+                ..
             }
         ));
         assert!(Cli::try_parse_from(["jservo-plant", "kinematics", "--model", "ur5"]).is_err());

@@ -55,3 +55,34 @@ fn unknown_model_is_a_usage_error() {
     assert_eq!(code, 2);
     assert!(err.contains("youbot-paper"), "{err}");
 }
+
+#[test]
+fn a_urdf_chain_answers_with_its_own_joint_count() {
+    let ur5e = concat!(env!("CARGO_MANIFEST_DIR"), "/robots/ur5e.urdf");
+    let (code, out, err) = run(
+        &["kinematics", "--robot-model", ur5e, "--tip-link", "tool0"],
+        "{\"q\":[0,0,0,0,0,0]}\n{\"q\":[0,0,0,0,0,0,0,0]}\n",
+    );
+    assert_eq!(code, 1, "the second line has 8 numbers: {err}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // UR5e's zero pose: tool0 at (a2 + a3, −(d4 + d6), d1 − d5).
+    let tip: Vec<f64> = serde_json::from_value(lines[0]["tip"].clone()).unwrap();
+    for (got, want) in tip.iter().zip([-0.8172, -0.2329, 0.0628]) {
+        assert!((got - want).abs() < 1e-12, "{tip:?}");
+    }
+    assert_eq!(lines[0]["jacobian"][0].as_array().unwrap().len(), 6);
+    let e = lines[1]["error"].as_str().unwrap();
+    assert!(e.contains("6 numbers [shoulder_pan_joint"), "{e}");
+
+    let (code, _, err) = run(
+        &["kinematics", "--robot-model", ur5e, "--tip-link", "tool9"],
+        "",
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("tip link `tool9`") && err.contains("tool0"), "{err}");
+    let (code, _, err) = run(&["kinematics", "--robot-model", ur5e], "");
+    assert_eq!(code, 2, "--tip-link is required with --robot-model: {err}");
+}

@@ -6,6 +6,7 @@
 //! serialisation or OS crate (checked by `tests/tests/architecture.rs`).
 #![warn(missing_docs)]
 
+pub mod chain;
 pub mod kinematics;
 pub mod robot;
 pub mod sim;

@@ -1,0 +1,184 @@
+//! A serial chain of revolute and prismatic joints, as a robot description (URDF) gives it:
+//! each joint's fixed origin relative to the previous joint's frame (fixed joints folded in),
+//! its axis in its own frame, and a fixed tip offset after the last joint. Forward kinematics
+//! and the analytic position Jacobian for any joint count at run time; allocation-free per call
+//! (the caller gives the output).
+//!
+//! The Jacobian is the geometric one: for a revolute joint `zᵢ × (p_tip − pᵢ)`, for a
+//! prismatic joint `zᵢ`, both in the base frame.
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+
+use crate::kinematics::JointLimit;
+
+/// How a joint moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    /// Rotation about the axis, rad (a continuous joint is a revolute one without limits).
+    Revolute,
+    /// Translation along the axis, m.
+    Prismatic,
+}
+
+/// One moving joint of the chain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainJoint {
+    /// Its name in the description.
+    pub name: String,
+    /// Revolute or prismatic.
+    pub kind: JointKind,
+    /// Its frame relative to the previous joint's frame (or the base) at zero position.
+    pub origin: Isometry3<f64>,
+    /// The axis, unit length, in the joint's own frame.
+    pub axis: Unit<Vector3<f64>>,
+    /// Position limits (infinite for a continuous joint).
+    pub limit: JointLimit,
+    /// Speed limit, rad/s or m/s.
+    pub velocity: f64,
+}
+
+/// A serial chain from a base link to a tip link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chain {
+    /// The base link's name.
+    pub base: String,
+    /// The tip link's name.
+    pub tip: String,
+    /// The moving joints, base to tip.
+    pub joints: Vec<ChainJoint>,
+    /// The tip's frame relative to the last joint's frame (fixed joints after it folded in).
+    pub tip_offset: Isometry3<f64>,
+}
+
+/// The rotation of roll, pitch, yaw about fixed x, y, z (URDF's `rpy`).
+pub fn rpy(roll: f64, pitch: f64, yaw: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_euler_angles(roll, pitch, yaw)
+}
+
+/// A URDF origin: translation `xyz`, then rotation `rpy`.
+pub fn origin(xyz: [f64; 3], rpy_angles: [f64; 3]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(xyz[0], xyz[1], xyz[2]),
+        rpy(rpy_angles[0], rpy_angles[1], rpy_angles[2]),
+    )
+}
+
+impl Chain {
+    /// Joint count.
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    fn motion(j: &ChainJoint, q: f64) -> Isometry3<f64> {
+        match j.kind {
+            JointKind::Revolute => Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&j.axis, q),
+            ),
+            JointKind::Prismatic => Isometry3::from_parts(
+                Translation3::from(j.axis.into_inner() * q),
+                UnitQuaternion::identity(),
+            ),
+        }
+    }
+
+    /// The tip's pose in the base frame at `q` (one entry per joint).
+    pub fn pose(&self, q: &[f64]) -> Isometry3<f64> {
+        assert_eq!(q.len(), self.dof(), "one position per joint");
+        let mut t = Isometry3::identity();
+        for (j, &qi) in self.joints.iter().zip(q) {
+            t = t * j.origin * Self::motion(j, qi);
+        }
+        t * self.tip_offset
+    }
+
+    /// The tip's position in the base frame.
+    pub fn forward(&self, q: &[f64]) -> Vector3<f64> {
+        self.pose(q).translation.vector
+    }
+
+    /// The position Jacobian at `q`: column `i` (∂tip/∂qᵢ) into `out[i]`.
+    pub fn jacobian_into(&self, q: &[f64], out: &mut [Vector3<f64>]) {
+        assert_eq!(q.len(), self.dof(), "one position per joint");
+        assert_eq!(out.len(), self.dof(), "one column per joint");
+        let tip = self.forward(q);
+        let mut t = Isometry3::identity();
+        for ((j, &qi), col) in self.joints.iter().zip(q).zip(out.iter_mut()) {
+            // The joint's frame before its own motion: its axis and position there.
+            let frame = t * j.origin;
+            let z = frame.rotation * j.axis.into_inner();
+            *col = match j.kind {
+                JointKind::Revolute => z.cross(&(tip - frame.translation.vector)),
+                JointKind::Prismatic => z,
+            };
+            t = frame * Self::motion(j, qi);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn planar(lengths: &[f64]) -> Chain {
+        let mut joints = Vec::new();
+        let mut prev = 0.0;
+        for (i, l) in lengths.iter().enumerate() {
+            joints.push(ChainJoint {
+                name: format!("j{i}"),
+                kind: JointKind::Revolute,
+                origin: origin([prev, 0.0, 0.0], [0.0; 3]),
+                axis: Vector3::z_axis(),
+                limit: JointLimit::FREE,
+                velocity: 1.0,
+            });
+            prev = *l;
+        }
+        Chain {
+            base: "base".into(),
+            tip: "tip".into(),
+            joints,
+            tip_offset: origin([prev, 0.0, 0.0], [0.0; 3]),
+        }
+    }
+
+    #[test]
+    fn a_planar_arm_matches_its_closed_form() {
+        let c = planar(&[0.5, 0.4, 0.3]);
+        let q: [f64; 3] = [0.3, -0.7, 1.1];
+        let (a, b) = (q[0], q[0] + q[1]);
+        let cc = b + q[2];
+        let want = Vector3::new(
+            0.5 * a.cos() + 0.4 * b.cos() + 0.3 * cc.cos(),
+            0.5 * a.sin() + 0.4 * b.sin() + 0.3 * cc.sin(),
+            0.0,
+        );
+        assert!((c.forward(&q) - want).norm() < 1e-15);
+        let mut j = [Vector3::zeros(); 3];
+        c.jacobian_into(&q, &mut j);
+        let want_last = Vector3::new(-0.3 * cc.sin(), 0.3 * cc.cos(), 0.0);
+        assert!((j[2] - want_last).norm() < 1e-15);
+    }
+
+    #[test]
+    fn a_prismatic_joint_moves_along_its_axis_in_the_rotated_frame() {
+        let c = Chain {
+            base: "b".into(),
+            tip: "t".into(),
+            joints: vec![ChainJoint {
+                name: "slide".into(),
+                kind: JointKind::Prismatic,
+                origin: origin([0.0, 0.0, 1.0], [0.0, 0.0, std::f64::consts::FRAC_PI_2]),
+                axis: Vector3::x_axis(),
+                limit: JointLimit::FREE,
+                velocity: 1.0,
+            }],
+            tip_offset: Isometry3::identity(),
+        };
+        // The frame is yawed 90°: its x is the base's y.
+        assert!((c.forward(&[0.25]) - Vector3::new(0.0, 0.25, 1.0)).norm() < 1e-15);
+        let mut j = [Vector3::zeros()];
+        c.jacobian_into(&[0.25], &mut j);
+        assert!((j[0] - Vector3::y()).norm() < 1e-15);
+    }
+}

@@ -1,0 +1,187 @@
+//! The shipped robot descriptions (`plant/robots/`) against independent references: forward
+//! kinematics against each maker's DH product (a second formulation, written here), the
+//! analytic Jacobian against central differences of the chain's own forward kinematics, on
+//! 500 random poses within the limits each; and the errors a bad description gets.
+
+use std::f64::consts::FRAC_PI_2;
+use std::path::PathBuf;
+
+use jservo_model::chain::Chain;
+use jservo_urdf::{chain_from_file, chain_from_str};
+use nalgebra::{Matrix4, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn robot(file: &str, tip: &str) -> Chain {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../robots")
+        .join(file);
+    chain_from_file(&path, None, tip).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn rz(t: f64) -> Matrix4<f64> {
+    let (s, c) = t.sin_cos();
+    Matrix4::new(c, -s, 0., 0., s, c, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.)
+}
+fn rx(t: f64) -> Matrix4<f64> {
+    let (s, c) = t.sin_cos();
+    Matrix4::new(1., 0., 0., 0., 0., c, -s, 0., 0., s, c, 0., 0., 0., 0., 1.)
+}
+fn tz(d: f64) -> Matrix4<f64> {
+    Matrix4::new_translation(&Vector3::new(0., 0., d))
+}
+fn tx(a: f64) -> Matrix4<f64> {
+    Matrix4::new_translation(&Vector3::new(a, 0., 0.))
+}
+fn pos(t: &Matrix4<f64>) -> Vector3<f64> {
+    Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)])
+}
+
+/// UR5e, standard DH: Rz(θ) Tz(d) Tx(a) Rx(α) per joint.
+fn ur5e_dh(q: &[f64]) -> Vector3<f64> {
+    let d = [0.1625, 0., 0., 0.1333, 0.0997, 0.0996];
+    let a = [0., -0.425, -0.3922, 0., 0., 0.];
+    let al = [FRAC_PI_2, 0., 0., FRAC_PI_2, -FRAC_PI_2, 0.];
+    let mut t = Matrix4::<f64>::identity();
+    for i in 0..6 {
+        t = t * rz(q[i]) * tz(d[i]) * tx(a[i]) * rx(al[i]);
+    }
+    pos(&t)
+}
+
+/// Panda, Craig's DH as Franka publishes it: Rx(α) Tx(a) Rz(θ) Tz(d) per joint, then the flange.
+fn panda_dh(q: &[f64]) -> Vector3<f64> {
+    let a = [0., 0., 0., 0.0825, -0.0825, 0., 0.088];
+    let d = [0.333, 0., 0.316, 0., 0.384, 0., 0.];
+    let al = [
+        0., -FRAC_PI_2, FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, FRAC_PI_2, FRAC_PI_2,
+    ];
+    let mut t = Matrix4::<f64>::identity();
+    for i in 0..7 {
+        t = t * rx(al[i]) * tx(a[i]) * rz(q[i]) * tz(d[i]);
+    }
+    pos(&(t * tz(0.107)))
+}
+
+fn planar_closed_form(q: &[f64]) -> Vector3<f64> {
+    let (a, b) = (q[0], q[0] + q[1]);
+    let c = b + q[2];
+    Vector3::new(
+        0.5 * a.cos() + 0.4 * b.cos() + 0.3 * c.cos(),
+        0.5 * a.sin() + 0.4 * b.sin() + 0.3 * c.sin(),
+        0.,
+    )
+}
+
+fn check(chain: &Chain, reference: fn(&[f64]) -> Vector3<f64>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let n = chain.dof();
+    let mut j = vec![Vector3::zeros(); n];
+    let (mut worst_fk, mut worst_j) = (0.0f64, 0.0f64);
+    for _ in 0..500 {
+        let q: Vec<f64> = chain
+            .joints
+            .iter()
+            .map(|jt| {
+                let (lo, hi) = (jt.limit.lower.max(-4.0), jt.limit.upper.min(4.0));
+                rng.random_range(lo..hi)
+            })
+            .collect();
+        worst_fk = worst_fk.max((chain.forward(&q) - reference(&q)).norm());
+        chain.jacobian_into(&q, &mut j);
+        for i in 0..n {
+            let h = 1e-6;
+            let (mut up, mut down) = (q.clone(), q.clone());
+            up[i] += h;
+            down[i] -= h;
+            let fd = (chain.forward(&up) - chain.forward(&down)) / (2.0 * h);
+            worst_j = worst_j.max((j[i] - fd).norm());
+        }
+    }
+    assert!(
+        worst_fk < 1e-9,
+        "{}: forward kinematics off by {worst_fk}",
+        chain.tip
+    );
+    assert!(worst_j < 1e-9, "{}: Jacobian off by {worst_j}", chain.tip);
+}
+
+#[test]
+fn ur5e_matches_its_dh_parameters() {
+    let c = robot("ur5e.urdf", "tool0");
+    assert_eq!((c.base.as_str(), c.dof()), ("base_link", 6));
+    assert_eq!(c.joints[0].name, "shoulder_pan_joint");
+    check(&c, ur5e_dh);
+}
+
+#[test]
+fn panda_matches_its_dh_parameters() {
+    let c = robot("panda.urdf", "panda_link8");
+    assert_eq!((c.base.as_str(), c.dof()), ("panda_link0", 7));
+    assert_eq!(c.joints[3].limit.upper, -0.0698);
+    check(&c, panda_dh);
+}
+
+#[test]
+fn the_planar_arm_matches_its_closed_form() {
+    let c = robot("planar3r.urdf", "tool");
+    assert_eq!(c.dof(), 3);
+    check(&c, planar_closed_form);
+}
+
+#[test]
+fn a_chain_may_end_at_any_link_and_start_at_any_ancestor() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../robots/ur5e.urdf");
+    let c = chain_from_file(&path, Some("upper_arm_link"), "wrist_1_link").unwrap();
+    let names: Vec<&str> = c.joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(names, ["elbow_joint", "wrist_1_joint"]);
+}
+
+const TWO_LINKS: &str = r#"<robot name="r">
+  <link name="a"/><link name="b"/><link name="c"/>
+  <joint name="j1" type="TYPE"><parent link="a"/><child link="b"/>
+    <axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1"/></joint>
+  EXTRA
+</robot>"#;
+
+fn bad(kind: &str, extra: &str, base: Option<&str>, tip: &str) -> String {
+    let xml = TWO_LINKS.replace("TYPE", kind).replace("EXTRA", extra);
+    chain_from_str(&xml, base, tip).unwrap_err().to_string()
+}
+
+#[test]
+fn bad_descriptions_are_errors_that_name_the_element() {
+    let e = bad("revolute", "", None, "nowhere");
+    assert!(
+        e.contains("tip link `nowhere`") && e.contains("a, b, c"),
+        "{e}"
+    );
+    let e = bad("planar", "", Some("a"), "b");
+    assert!(e.contains("joint `j1`") && e.contains("Planar"), "{e}");
+    let e = bad(
+        "revolute",
+        r#"<joint name="j2" type="fixed"><parent link="c"/><child link="b"/></joint>"#,
+        Some("a"),
+        "b",
+    );
+    assert!(e.contains("link `b`") && e.contains("loop"), "{e}");
+    let e = bad("revolute", "", Some("a"), "c");
+    assert!(
+        e.contains("no chain from base link `a` to tip link `c`"),
+        "{e}"
+    );
+    let e = bad("revolute", "", None, "b");
+    assert!(e.contains("2 root links"), "{e}");
+    let e = bad("fixed", "", Some("a"), "b");
+    assert!(e.contains("no moving joint"), "{e}");
+    let e = bad(
+        "revolute",
+        r#"<joint name="j2" type="prismatic"><parent link="b"/><child link="c"/>
+           <axis xyz="0 0 0"/><limit lower="0" upper="1" velocity="1"/></joint>"#,
+        Some("a"),
+        "c",
+    );
+    assert!(e.contains("joint `j2` has a zero axis"), "{e}");
+    let e = chain_from_str("<robot", None, "b").unwrap_err().to_string();
+    assert!(e.starts_with("not a URDF"), "{e}");
+}
