@@ -82,7 +82,10 @@ fn a_urdf_chain_answers_with_its_own_joint_count() {
         "",
     );
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("tip link `tool9`") && err.contains("tool0"), "{err}");
+    assert!(
+        err.contains("tip link `tool9`") && err.contains("tool0"),
+        "{err}"
+    );
     let (code, _, err) = run(&["kinematics", "--robot-model", ur5e], "");
     assert_eq!(code, 2, "--tip-link is required with --robot-model: {err}");
 }

@@ -185,3 +185,42 @@ fn bad_descriptions_are_errors_that_name_the_element() {
     let e = chain_from_str("<robot", None, "b").unwrap_err().to_string();
     assert!(e.starts_with("not a URDF"), "{e}");
 }
+
+/// The youBot as a URDF (base as three joints) is today's closed-form `youbot` model.
+#[test]
+fn the_youbot_urdf_is_the_youbot_model() {
+    use jservo_model::{Kinematics, Youbot, YoubotQ};
+    let c = robot("youbot.urdf", "tip_link");
+    assert_eq!(c.dof(), 8);
+    let model = Youbot::urdf();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut cols = vec![Vector3::zeros(); 8];
+    let (mut fk, mut jac) = (0.0f64, 0.0f64);
+    for _ in 0..500 {
+        let q: Vec<f64> = (0..8)
+            .map(|i| {
+                let l = model.limits()[i];
+                rng.random_range(l.lower.max(-2.0)..l.upper.min(2.0))
+            })
+            .collect();
+        let qv = YoubotQ::from_column_slice(&q);
+        fk = fk.max((c.forward(&q) - model.forward(&qv)).norm());
+        c.jacobian_into(&q, &mut cols);
+        let j = model.jacobian(&qv);
+        for (i, col) in cols.iter().enumerate() {
+            jac = jac.max((col - j.column(i)).norm());
+        }
+    }
+    assert!(fk < 1e-9 && jac < 1e-9, "forward {fk}, Jacobian {jac}");
+    for (i, l) in model.limits().iter().enumerate().skip(3) {
+        assert!(
+            (c.joints[i].limit.lower - l.lower).abs() < 1e-12,
+            "joint {i}"
+        );
+        assert!(
+            (c.joints[i].limit.upper - l.upper).abs() < 1e-12,
+            "joint {i}"
+        );
+    }
+    assert!((c.forward(&[0.0; 8]) - Vector3::new(0.198, 0.0, 0.62325)).norm() < 1e-12);
+}
