@@ -685,13 +685,7 @@ fn plot(doc: &Value, out: &Path) -> Result<()> {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()?;
+        crate::command::plot::legend!(chart, SeriesLabelPosition::UpperLeft, 14);
         root.present()?;
     }
     Ok(())

@@ -30,6 +30,20 @@ static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 /// Most points drawn per series (the plot is 1100 px wide: two points per pixel column at most).
 const MAX_POINTS: usize = 2000;
 
+/// Draws the series' legend in the chart's corner `$pos`, one look for every figure.
+macro_rules! legend {
+    ($chart:expr, $pos:expr, $size:expr) => {
+        $chart
+            .configure_series_labels()
+            .position($pos)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", $size))
+            .draw()?
+    };
+}
+pub(crate) use legend;
+
 /// A parsed run: column name → values.
 pub struct Run {
     columns: HashMap<String, Vec<f64>>,
@@ -439,13 +453,7 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<Vec<String>> {
                     }
                 }
                 if !empty && panel.series.iter().any(|s| !s.label.is_empty()) {
-                    chart
-                        .configure_series_labels()
-                        .position(SeriesLabelPosition::UpperRight)
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK)
-                        .label_font(("sans-serif", 13))
-                        .draw()?;
+                    legend!(chart, SeriesLabelPosition::UpperRight, 13);
                 }
             }};
         }
@@ -809,13 +817,7 @@ fn draw_paths(run: &Run, path: &Path) -> Result<()> {
         if let Some(p) = start {
             chart.draw_series(std::iter::once(Circle::new(p, 5, PALETTE[2].filled())))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()?;
+        legend!(chart, SeriesLabelPosition::UpperRight, 13);
     }
     root.present()
         .with_context(|| format!("cannot write {}", path.display()))?;

@@ -33,7 +33,7 @@ pub fn create(path: &Path) -> Result<File, FileError> {
         })
 }
 
-/// An MCAP error, with what was being done.
+/// An MCAP or file error, with what was being done.
 #[derive(Debug)]
 pub struct FileError(pub String);
 
@@ -123,28 +123,16 @@ pub struct Recording {
     bytes: Vec<u8>,
 }
 
-/// Why a recording cannot be read.
-#[derive(Debug)]
-pub struct ReadError(pub String);
-
-impl std::fmt::Display for ReadError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for ReadError {}
-
 /// MCAP's magic, at both ends of a complete file.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 impl Recording {
     /// Reads `path`.
-    pub fn open(path: &Path) -> Result<Recording, ReadError> {
+    pub fn open(path: &Path) -> Result<Recording, FileError> {
         let bytes = std::fs::read(path)
-            .map_err(|e| ReadError(format!("cannot read {}: {e}", path.display())))?;
+            .map_err(|e| FileError(format!("cannot read {}: {e}", path.display())))?;
         if !bytes.starts_with(MAGIC) {
-            return Err(ReadError(format!(
+            return Err(FileError(format!(
                 "{} is not an MCAP file (a recording of `jservod --record`, `jservo record` \
                  or `jservo sim --record`)",
                 path.display()
@@ -174,24 +162,24 @@ impl Recording {
     /// Calls `f(topic, log_time, message)` for each jservo message in file order (messages
     /// of other channels are skipped); stops at `f`'s first error. A file cut short (the
     /// writer was killed) is read up to its last whole chunk.
-    pub fn for_each<E: From<ReadError>>(
+    pub fn for_each<E: From<FileError>>(
         &self,
         mut f: impl FnMut(Topic, u64, &Value) -> Result<(), E>,
     ) -> Result<(), E> {
         let stream = mcap::MessageStream::new(&self.bytes)
-            .map_err(|e| ReadError(format!("cannot read the recording: {e}")))?;
+            .map_err(|e| FileError(format!("cannot read the recording: {e}")))?;
         let complete = self.is_complete();
         for m in stream {
             let m = match m {
                 Ok(m) => m,
                 Err(_) if !complete => break,
-                Err(e) => return Err(ReadError(format!("cannot read the recording: {e}")).into()),
+                Err(e) => return Err(FileError(format!("cannot read the recording: {e}")).into()),
             };
             let Some(topic) = Topic::of(&m.channel.topic) else {
                 continue;
             };
             let v: Value = serde_json::from_slice(&m.data).map_err(|e| {
-                ReadError(format!(
+                FileError(format!(
                     "a {} message (sequence {}) is not JSON: {e}",
                     m.channel.topic, m.sequence
                 ))
@@ -202,16 +190,16 @@ impl Recording {
     }
 
     /// The configuration message.
-    pub fn config(&self) -> Result<Value, ReadError> {
+    pub fn config(&self) -> Result<Value, FileError> {
         let mut config = None;
-        let r: Result<(), ReadError> = self.for_each(|t, _, v| {
+        let r: Result<(), FileError> = self.for_each(|t, _, v| {
             if t == Topic::Config && config.is_none() {
                 config = Some(v.clone());
             }
             Ok(())
         });
         r?;
-        config.ok_or_else(|| ReadError("the recording has no /jservo/config message".into()))
+        config.ok_or_else(|| FileError("the recording has no /jservo/config message".into()))
     }
 }
 
