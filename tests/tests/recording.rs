@@ -202,8 +202,28 @@ fn jservo_record_joins_a_running_daemon_and_never_overwrites() {
     );
     assert_eq!(code(&o), 0, "{}", stderr(&o));
 
+    // Ctrl-C on a long `jservo record` ends the recording early and still finishes the file.
+    let long = dir.join("interrupted.mcap");
+    let mut rec = Proc::spawn(
+        "jservo",
+        &[
+            "record",
+            "--robot",
+            &r,
+            "--duration",
+            "600",
+            long.to_str().unwrap(),
+        ],
+    );
+    jservo_tests::wait_until("the daemon to create the file", || long.exists());
+    wait_steps(&r, steps + 1200);
+    rec.signal(libc::SIGINT);
+    assert_eq!(rec.wait(), 0, "{}", rec.stderr());
+    assert!(rec.stdout().contains("recorded"), "{}", rec.stdout());
+    assert!(messages_per_topic(&long)["/jservo/input"] > 0);
+
     // The daemon ran on throughout.
-    wait_steps(&r, steps + 600);
+    wait_steps(&r, steps + 1800);
     assert_eq!(daemon.stop(), 0);
     plant.stop();
 }

@@ -125,6 +125,11 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
     let text = abs
         .to_str()
         .ok_or_else(|| UsageError(format!("{} is not valid UTF-8", abs.display())))?;
+    // Ctrl-C from here on ends the recording and still finishes the file.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
+    }
     let mut req = ControlRequest::new(RequestKind::Record, &[args.duration]);
     if !req.set_text(text) {
         return Err(UsageError(format!("the path {text} is too long")).into());
@@ -132,10 +137,6 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
     let resp = link.request(req)?;
     if !resp.accepted() {
         return Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into());
-    }
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
     let start = Instant::now();
     // The daemon ends the file with the first step at or after the duration; give its writer
