@@ -303,6 +303,32 @@ fn a_simulated_run_records_the_same_format_and_bad_files_are_refused() {
         "",
     );
     assert_eq!(code(&o), 2, "{}", stderr(&o));
+    // A recording that lost steps (a full ring) is replayed up to the first missing one, which
+    // it names; what it did replay is still bit for bit.
+    let gap = dir.join("gap.mcap");
+    {
+        let bytes = std::fs::read(&file).unwrap();
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&gap).unwrap(),
+        ))
+        .unwrap();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            if v["step"].as_u64() == Some(500) {
+                continue;
+            }
+            w.write(&m).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let o = run("jservo", &["replay", gap.to_str().unwrap(), "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert_eq!(v["gap_at_step"].as_u64(), Some(500), "{v}");
+    assert_eq!(v["steps"].as_u64(), Some(500), "{v}");
+    assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
+
     // --record never overwrites.
     let o = run("jservo", &["sim", "--duration", "1", "--record", f], "");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
