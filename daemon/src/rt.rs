@@ -245,10 +245,9 @@ pub fn run(
             let acks = &mut ch.acks;
             let controls = &mut ch.controls;
             let claims = &ch.claims;
-            let record = &mut ch.record;
-            let recording = record.on();
-            let mut recorded_events = [None; 4];
-            let mut n_events = 0;
+            let recording = ch.record.on();
+            let (recorded_controls, recorded_events) =
+                (&mut ch.record.controls, &mut ch.record.events);
             let out = sup.step(
                 wake,
                 Some(&reading),
@@ -257,7 +256,7 @@ pub fn run(
                     let msg = controls.pop().ok()?;
                     if claims.take(msg.id) {
                         if recording {
-                            record.control(ControlRecord {
+                            recorded_controls.push(ControlRecord {
                                 step: k,
                                 time_ns: wake,
                                 msg,
@@ -271,9 +270,12 @@ pub fn run(
                         let _ = acks.push((id, step));
                     }
                     e => {
-                        if recording && n_events < recorded_events.len() {
-                            recorded_events[n_events] = Some(e);
-                            n_events += 1;
+                        if recording {
+                            recorded_events.push(EventRecord {
+                                step: k,
+                                time_ns: wake,
+                                event: e,
+                            });
                         }
                         if let Some((kind, step)) = FaultKind::of(&e) {
                             if debounce.admit(kind, step) {
@@ -319,13 +321,6 @@ pub fn run(
             let done = monotonic_ns();
             status.update_with_copy(Status::from_loop(&st, done));
             if recording {
-                for event in recorded_events.iter().take(n_events).flatten() {
-                    ch.record.event(EventRecord {
-                        step: k,
-                        time_ns: wake,
-                        event: *event,
-                    });
-                }
                 let mut rec =
                     Step::capture(&sup, &st, &out, Some(&reading), epoch, deadline, wake, done);
                 rec.timing = Some(jservo_record::Timing {
@@ -334,7 +329,7 @@ pub fn run(
                     round_trip_ns: rtt,
                     period_ns: (sample.period != u64::MAX).then_some(sample.period),
                 });
-                ch.record.step(&rec);
+                ch.record.steps.push(rec);
             }
             live.steps.store(st.counters.steps, Ordering::Relaxed);
             live.error_bits

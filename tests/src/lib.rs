@@ -363,3 +363,17 @@ pub fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// The recording channels `docs/recordings.md` lists, in the order the writer adds them (written
+/// out here, not taken from the writer, so a renamed channel fails the tests).
+pub const RECORDING_TOPICS: [&str; 9] = [
+    "/jservo/config",
+    "/jservo/input",
+    "/jservo/tip",
+    "/jservo/joints",
+    "/jservo/estimate",
+    "/jservo/timing",
+    "/jservo/state",
+    "/jservo/control",
+    "/jservo/event",
+];

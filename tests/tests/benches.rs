@@ -119,20 +119,9 @@ fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
         .map(|c| c.topic.as_str())
         .collect();
     topics.sort();
-    assert_eq!(
-        topics,
-        [
-            "/jservo/config",
-            "/jservo/control",
-            "/jservo/estimate",
-            "/jservo/event",
-            "/jservo/input",
-            "/jservo/joints",
-            "/jservo/state",
-            "/jservo/timing",
-            "/jservo/tip"
-        ]
-    );
+    let mut want = jservo_tests::RECORDING_TOPICS.to_vec();
+    want.sort();
+    assert_eq!(topics, want);
     let mut changes = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();

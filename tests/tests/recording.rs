@@ -13,19 +13,6 @@ use jservo_core::supervisor::LoopState;
 use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader, PATIENCE};
 use serde_json::Value;
 
-/// The channels `docs/recordings.md` lists, in the order the writer adds them.
-const TOPICS: [&str; 9] = [
-    "/jservo/config",
-    "/jservo/input",
-    "/jservo/tip",
-    "/jservo/joints",
-    "/jservo/estimate",
-    "/jservo/timing",
-    "/jservo/state",
-    "/jservo/control",
-    "/jservo/event",
-];
-
 /// Message count per topic, read with the `mcap` crate (not jservo's own reader).
 fn messages_per_topic(path: &Path) -> BTreeMap<String, u64> {
     let bytes = std::fs::read(path).unwrap();
@@ -38,7 +25,7 @@ fn messages_per_topic(path: &Path) -> BTreeMap<String, u64> {
         .map(|c| c.topic.as_str())
         .collect();
     channels.sort();
-    let mut want = TOPICS.to_vec();
+    let mut want = jservo_tests::RECORDING_TOPICS.to_vec();
     want.sort();
     assert_eq!(channels, want, "the documented channels");
     let mut counts = BTreeMap::new();

@@ -73,17 +73,21 @@ impl SimRecording {
                 jacobian: rows_of(&r.j_true),
             }),
         };
-        let (writer, error) = (&mut self.writer, &mut self.error);
-        let mut buf = std::mem::take(&mut self.buf);
-        encode_step(&step, &mut buf, |topic, msg| {
+        let SimRecording {
+            writer,
+            buf,
+            error,
+            steps,
+            ..
+        } = self;
+        encode_step(&step, buf, |topic, msg| {
             if error.is_none() {
                 if let Err(e) = writer.write(topic, step.wake_ns, msg) {
                     *error = Some(e.to_string());
                 }
             }
         });
-        self.buf = buf;
-        self.steps += 1;
+        *steps += 1;
     }
 
     /// Ends the file; says what it holds.

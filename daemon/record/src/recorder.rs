@@ -29,11 +29,31 @@ struct Shared {
     dropped: AtomicU64,
 }
 
-/// The control thread's end: pushes without allocating, locking or blocking.
+/// One ring of the control thread's end: a push never blocks; a full ring drops the record
+/// and counts it.
+pub struct Lane<T> {
+    ring: rtrb::Producer<T>,
+    shared: Arc<Shared>,
+}
+
+impl<T> Lane<T> {
+    /// Pushes `v` (counted as dropped if the ring is full).
+    pub fn push(&mut self, v: T) {
+        if self.ring.push(v).is_err() {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The control thread's end: pushes without allocating, locking or blocking. The lanes are
+/// separate fields so that one step can push changes and events from different closures.
 pub struct Tx<const N: usize> {
-    steps: rtrb::Producer<Step<N>>,
-    controls: rtrb::Producer<ControlRecord>,
-    events: rtrb::Producer<EventRecord>,
+    /// Steps.
+    pub steps: Lane<Step<N>>,
+    /// Applied changes.
+    pub controls: Lane<ControlRecord>,
+    /// Events.
+    pub events: Lane<EventRecord>,
     shared: Arc<Shared>,
 }
 
@@ -42,31 +62,6 @@ impl<const N: usize> Tx<N> {
     #[inline]
     pub fn on(&self) -> bool {
         self.shared.on.load(Ordering::Relaxed)
-    }
-
-    fn lost(&self) {
-        self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-    }
-
-    /// Pushes a step (counted as dropped if the ring is full).
-    pub fn step(&mut self, s: &Step<N>) {
-        if self.steps.push(*s).is_err() {
-            self.lost();
-        }
-    }
-
-    /// Pushes an applied change.
-    pub fn control(&mut self, c: ControlRecord) {
-        if self.controls.push(c).is_err() {
-            self.lost();
-        }
-    }
-
-    /// Pushes an event.
-    pub fn event(&mut self, e: EventRecord) {
-        if self.events.push(e).is_err() {
-            self.lost();
-        }
     }
 }
 
@@ -166,7 +161,6 @@ enum Cmd {
 pub struct Recorder {
     cmds: mpsc::Sender<Cmd>,
     thread: std::sync::Mutex<Option<std::thread::JoinHandle<()>>>,
-    shared: Arc<Shared>,
 }
 
 /// CLOCK_REALTIME − CLOCK_MONOTONIC now, ns.
@@ -264,12 +258,20 @@ impl Recorder {
             Recorder {
                 cmds,
                 thread: std::sync::Mutex::new(Some(thread)),
-                shared: Arc::clone(&shared),
             },
             Tx {
-                steps: steps_tx,
-                controls: controls_tx,
-                events: events_tx,
+                steps: Lane {
+                    ring: steps_tx,
+                    shared: Arc::clone(&shared),
+                },
+                controls: Lane {
+                    ring: controls_tx,
+                    shared: Arc::clone(&shared),
+                },
+                events: Lane {
+                    ring: events_tx,
+                    shared: Arc::clone(&shared),
+                },
                 shared,
             },
         ))
@@ -288,11 +290,6 @@ impl Recorder {
     /// Adds a live sink: every step's messages go to it from now on.
     pub fn add_sink(&self, sink: Box<dyn Sink>) {
         let _ = self.cmds.send(Cmd::Sink(sink));
-    }
-
-    /// Records lost to full rings in the current recording.
-    pub fn dropped(&self) -> u64 {
-        self.shared.dropped.load(Ordering::Relaxed)
     }
 
     /// Ends the current recording (after writing what the rings hold) and says what it holds.
@@ -527,7 +524,7 @@ mod tests {
         let n = 3 * STEP_RING as u64;
         for k in 0..n {
             s.step = k;
-            tx.step(&s);
+            tx.steps.push(s);
         }
         let o = rec.shutdown().expect("an outcome");
         assert!(o.dropped > 0, "{o:?}");
