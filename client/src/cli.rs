@@ -48,6 +48,9 @@ const STATUS_LEGEND: &str = "What the status shows:
   NIS         normalised innovation squared, mean: about 3 when the noise model fits the sensor
   σ           the tip sensor's noise, as the filter assumes it
   stamps      how late the camera's time stamps are, as the daemon estimates it
+  limits      what shaped the last command: the drives' speed limits, joints held off a
+              position limit, the singularity guard (slowing / halted, with σ_min: the smallest
+              singular value of the Jacobian weighted by the joints' speeds, m/rad)
 
 Exit codes: 0 ok, 3 no daemon running for the robot (see `jservo --help` for all).";
 

@@ -62,6 +62,10 @@ fn sim_refuses_bad_values_with_usage_errors() {
         &["sim", "--estimator", "ekf"],
         &["sim", "--filter-r", "0"],
         &["sim", "--scenario", "dance"],
+        &["sim", "--singularity-band", "0.01,0.01"],
+        &["sim", "--singularity-band", "0.04"],
+        &["sim", "--singularity-band", "0,0"],
+        &["sim", "--singularity-source", "guess"],
         &["bench", "step", "--steps", "3"],
         &["no-such-command"],
     ] {

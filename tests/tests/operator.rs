@@ -1073,3 +1073,42 @@ fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
     let st = up.status();
     assert!(st["steps"].as_u64().unwrap() > 0, "{st}");
 }
+
+#[test]
+fn the_top_of_the_reach_slows_the_approach_to_the_singularity_and_leaving_works() {
+    // The exact Jacobian (`model`), so that the guard, not the estimate, decides.
+    let up = Up::new("singular", &["--estimator", "model", "--kp", "2"]);
+    let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "60"]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let st = up.status();
+    assert_eq!(st["singularity"], "clear", "{st}");
+    // Straight up to the top of the reach: only the stretched arm gets there (σ_min = 0).
+    let o = up.jservo(&["goto", "1", "0.75", "0.648"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let band = jservo_core::singularity::SingularityBand::default();
+    let mut reader = StatusReader::new(&up.robot);
+    let slowed = reader.wait("the approach to the singularity slowed", |st| {
+        st.singularity()
+            .is_ok_and(|s| s != jservo_core::singularity::Singularity::Clear)
+    });
+    assert!(slowed.sigma_min < band.slow, "{}", slowed.sigma_min);
+    let text = stdout(&up.jservo(&["status"]));
+    assert!(
+        text.contains("singularity slowing") || text.contains("singularity halted"),
+        "{text}"
+    );
+    // Held there for a while: σ_min never goes through the halt.
+    let mut lowest = f64::INFINITY;
+    let started = slowed.steps;
+    reader.wait("two more seconds of the slow-down", |st| {
+        lowest = lowest.min(st.sigma_min);
+        st.steps > started + 2000
+    });
+    assert!(lowest >= 0.95 * band.halt, "σ_min fell to {lowest}");
+    // Back down: the goal is reached and the guard lets go.
+    let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "60"]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let st = up.status();
+    assert_eq!(st["singularity"], "clear", "{st}");
+    assert!(f(&st, "sigma_min") > band.release(), "{st}");
+}

@@ -9,6 +9,7 @@ use anyhow::Result;
 use jservo_core::defaults;
 use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
+use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::GoalKind;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
 use jservo_wire::{monotonic_ns, out, outln, report};
@@ -71,6 +72,20 @@ fn limits_text(st: &Status) -> String {
             "{} joint(s) held off a position limit",
             st.joints_at_limit
         ));
+    }
+    match st.singularity() {
+        Ok(Singularity::Clear) => {}
+        Ok(s) => parts.push(format!(
+            "singularity {}: motion towards it {} (σ_min {})",
+            s.as_str(),
+            if s == Singularity::Halted {
+                "held until σ_min rises"
+            } else {
+                "slowed"
+            },
+            st.sigma_min().map_or("-".to_owned(), |v| sig(v, 2))
+        )),
+        Err(e) => parts.push(e.to_string()),
     }
     if parts.is_empty() {
         "none active".to_owned()

@@ -39,6 +39,8 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.stamp_latency_s = c.stamp_latency_s();
     spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
     spec.limit_gain = c.limit_gain;
+    spec.singularity = c.singularity_band;
+    spec.singularity_source = c.singularity_source;
     spec.excite_s = c.excite_s;
     if let Some(t) = args.target {
         if scenario != Scenario::Regulation {
@@ -116,6 +118,8 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "stamp_latency_ms": spec.stamp_latency_s * 1e3,
         "posture_gain": spec.posture_gain,
         "limit_gain": spec.limit_gain,
+        "singularity_band": spec.singularity.to_string(),
+        "singularity_source": spec.singularity_source.as_str(),
         "excite_s": spec.excite_s,
         "seed": spec.plant.seed,
     });
@@ -145,6 +149,10 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "joint_limited": s.joint_limited,
         "max_joint_rate": s.max_joint_rate,
         "rate_limited_steps": s.rate_limited_steps,
+        "singularity_slowed_steps": s.singularity_steps.0,
+        "singularity_halted_steps": s.singularity_steps.1,
+        "min_sigma_estimate": s.min_sigma.0,
+        "min_sigma_true": s.min_sigma.1,
         "steps": s.steps,
         "diverged": s.diverged,
     });

@@ -11,6 +11,8 @@
 use std::fmt;
 
 use jservo_model::JointLimit;
+
+use crate::singularity::{BandError, SigmaSource, Singularity, SingularityBand};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Largest accepted proportional gain, 1/s.
@@ -65,6 +67,11 @@ pub struct ControllerConfig<const N: usize> {
     /// The drives' acceleration limits (m/s², rad/s²; infinite: unknown): a joint is taken out
     /// of the inverse once its braking distance reaches its position limit.
     pub accel_limits: SVector<f64, N>,
+    /// The slow-down band and halt on σ_min for motion towards a singularity (see
+    /// [`crate::singularity`]).
+    pub singularity: SingularityBand,
+    /// Whose σ_min the band applies to.
+    pub singularity_source: SigmaSource,
 }
 
 /// Distance kept from every position limit on top of the braking distance (rad or m): the
@@ -89,6 +96,8 @@ impl<const N: usize> ControllerConfig<N> {
             posture_weights: SVector::zeros(),
             limit_gain: 0.0,
             accel_limits: SVector::repeat(f64::INFINITY),
+            singularity: SingularityBand::default(),
+            singularity_source: SigmaSource::Model,
         }
     }
 
@@ -127,12 +136,15 @@ impl<const N: usize> ControllerConfig<N> {
         if !(self.posture_gain.is_finite() && (0.0..=MAX_KP).contains(&self.posture_gain)) {
             return Err(ConfigError::Posture);
         }
+        self.singularity
+            .validate()
+            .map_err(|e| ConfigError::Singularity(e.0))?;
         Ok(())
     }
 }
 
 /// A controller setting that cannot be used.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ConfigError {
     /// Kp must be finite, > 0 and ≤ [`MAX_KP`].
     Gain,
@@ -142,6 +154,8 @@ pub enum ConfigError {
     RateLimit,
     /// The posture gain must be finite, >= 0 and <= [`MAX_KP`].
     Posture,
+    /// The singularity band is not usable (see [`SingularityBand::validate`]).
+    Singularity(SingularityBand),
 }
 
 impl fmt::Display for ConfigError {
@@ -154,6 +168,7 @@ impl fmt::Display for ConfigError {
                 f,
                 "the posture gain must be finite, >= 0 and <= {MAX_KP} 1/s"
             ),
+            ConfigError::Singularity(b) => BandError(*b).fmt(f),
         }
     }
 }
@@ -175,6 +190,10 @@ pub struct Control<const N: usize> {
     /// Joints left out of the inverse because they sit at a position limit the command would
     /// push them into.
     pub blocked_joints: u32,
+    /// What the singularity guard did (set by the servo, which owns the guard).
+    pub singularity: Singularity,
+    /// σ_min of `Ĵ W^½` (NaN: not computed).
+    pub sigma_min: f64,
 }
 
 impl<const N: usize> Control<N> {
@@ -186,6 +205,8 @@ impl<const N: usize> Control<N> {
             rate_scale: 1.0,
             held: true,
             blocked_joints: 0,
+            singularity: Singularity::Clear,
+            sigma_min: f64::NAN,
         }
     }
 }
@@ -210,6 +231,38 @@ pub fn symmetric_eigenvalues3(a: &Matrix3<f64>) -> [f64; 3] {
     [e_min, e_mid, e_max]
 }
 
+/// The smallest eigenvalue of a symmetric positive semi-definite 3×3 matrix (a Gram matrix
+/// `J W Jᵀ`): Newton's method on the characteristic polynomial from 0, which climbs to the
+/// smallest root without overshooting it (left of it the polynomial is increasing and
+/// concave). Five times cheaper than [`symmetric_eigenvalues3`] (no trigonometry); NaN for a
+/// non-finite matrix.
+pub fn smallest_eigenvalue_psd3(a: &Matrix3<f64>) -> f64 {
+    if !a.iter().all(|v| v.is_finite()) {
+        return f64::NAN;
+    }
+    let tr = a.trace();
+    let minor = |i: usize, j: usize| a[(i, i)] * a[(j, j)] - a[(i, j)] * a[(j, i)];
+    let c2 = minor(0, 1) + minor(0, 2) + minor(1, 2);
+    let det = a.determinant();
+    if det <= 0.0 || tr <= 0.0 {
+        return 0.0;
+    }
+    let mut x = 0.0f64;
+    for _ in 0..64 {
+        let p = ((x - tr) * x + c2) * x - det;
+        let dp = (3.0 * x - 2.0 * tr) * x + c2;
+        if p >= 0.0 || dp <= 0.0 {
+            break;
+        }
+        let step = -p / dp;
+        x += step;
+        if step <= 1e-16 * tr {
+            break;
+        }
+    }
+    x
+}
+
 /// `ω = Ĵ⁺ (ẋd + Kp e)` with damping and rate limits. Pure and allocation-free.
 pub fn control<const N: usize>(
     config: &ControllerConfig<N>,
@@ -217,35 +270,59 @@ pub fn control<const N: usize>(
     error: &Vector3<f64>,
     desired_velocity: &Vector3<f64>,
 ) -> Control<N> {
-    control_with(config, j_hat, error, desired_velocity, &SVector::zeros())
+    let task = task_velocity(config, error, desired_velocity);
+    control_with(config, j_hat, &task, &SVector::zeros())
 }
 
-/// [`control`] plus `null`, a joint motion projected into the null space of Ĵ,
-/// `(I − Ĵ⁺ Ĵ) null`, so that it moves the redundant joints without moving the tip (as far as
-/// Ĵ knows). Pure and allocation-free.
+/// The tip velocity the P law asks for, `Kp e` (plus `ẋd` with feed-forward).
+pub fn task_velocity<const N: usize>(
+    config: &ControllerConfig<N>,
+    error: &Vector3<f64>,
+    desired_velocity: &Vector3<f64>,
+) -> Vector3<f64> {
+    let task = config.kp.component_mul(error);
+    if config.feedforward {
+        task + desired_velocity
+    } else {
+        task
+    }
+}
+
+/// The joint weights of the inverse, `W = diag((limitᵢ / max limit)²)`: it minimises
+/// `Σ (ωᵢ / limitᵢ)²`, so each joint does a share of the motion in proportion to what it can
+/// do (equal limits: W = I, the plain damped pseudo-inverse).
+pub fn joint_weights<const N: usize>(config: &ControllerConfig<N>) -> SVector<f64, N> {
+    let top = config.rate_limits.max();
+    config.rate_limits.map(|l| (l / top).powi(2))
+}
+
+/// The inverse's weights applied, `Ĵ W`, and the Gram matrix `Ĵ W Ĵᵀ`, whose smallest
+/// eigenvalue is `σ_min(Ĵ W^½)²`.
+pub fn weighted<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+) -> (SMatrix<f64, 3, N>, Matrix3<f64>) {
+    let w = joint_weights(config);
+    let jw = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)] * w[c]);
+    let jjt = jw * j_hat.transpose();
+    (jw, jjt)
+}
+
+/// The joint rates for the tip velocity `task`, plus `null`, a joint motion projected into the
+/// null space of Ĵ, `(I − Ĵ⁺ Ĵ) null`, so that it moves the redundant joints without moving
+/// the tip (as far as Ĵ knows). Pure and allocation-free.
 pub fn control_with<const N: usize>(
     config: &ControllerConfig<N>,
     j_hat: &SMatrix<f64, 3, N>,
-    error: &Vector3<f64>,
-    desired_velocity: &Vector3<f64>,
+    task: &Vector3<f64>,
     null: &SVector<f64, N>,
 ) -> Control<N> {
     let held = Control::hold();
-    let mut task = config.kp.component_mul(error);
-    if config.feedforward {
-        task += desired_velocity;
-    }
-    // Joints weighted by their rate limits, W = diag((limitᵢ / max limit)²): the inverse
-    // minimises Σ (ωᵢ / limitᵢ)², so each joint does a share of the motion in proportion to what
-    // it can do (equal limits: W = I, the plain damped pseudo-inverse).
-    let top = config.rate_limits.max();
-    let w = config.rate_limits.map(|l| (l / top).powi(2));
-    let jw = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)] * w[c]);
-    let jjt = jw * j_hat.transpose();
+    let (jw, jjt) = weighted(config, j_hat);
     if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
         return held;
     }
-    let sigma_min_sq = symmetric_eigenvalues3(&jjt)[0].max(0.0);
+    let sigma_min_sq = smallest_eigenvalue_psd3(&jjt).max(0.0);
     let eps_sq = config.dls_epsilon * config.dls_epsilon;
     let damping = if sigma_min_sq < eps_sq {
         (1.0 - sigma_min_sq / eps_sq) * config.dls_mu_max * config.dls_mu_max
@@ -255,7 +332,7 @@ pub fn control_with<const N: usize>(
     let Some(chol) = (jjt + Matrix3::identity() * damping).cholesky() else {
         return held;
     };
-    let mut omega = jw.transpose() * chol.solve(&task);
+    let mut omega = jw.transpose() * chol.solve(task);
     if null.iter().any(|v| *v != 0.0) {
         omega += null - jw.transpose() * chol.solve(&(j_hat * null));
     }
@@ -278,6 +355,8 @@ pub fn control_with<const N: usize>(
         rate_scale,
         held: false,
         blocked_joints: 0,
+        singularity: Singularity::Clear,
+        sigma_min: sigma_min_sq.sqrt(),
     }
 }
 
@@ -307,15 +386,15 @@ pub fn limit_avoidance<const N: usize>(
     })
 }
 
-/// [`control`], with the joints at a position limit that the command would push further left
+/// [`control_with`] for the tip velocity `task` with the null-space tasks the configuration
+/// turns on (posture, limit avoidance), and with the joints at a position limit that the command would push further left
 /// out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
 /// stop moves nothing, and leaving it in lets the other joints wait for it. Pure and
 /// allocation-free.
 pub fn control_limited<const N: usize>(
     config: &ControllerConfig<N>,
     j_hat: &SMatrix<f64, 3, N>,
-    error: &Vector3<f64>,
-    desired_velocity: &Vector3<f64>,
+    task: &Vector3<f64>,
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
 ) -> Control<N> {
@@ -327,7 +406,7 @@ pub fn control_limited<const N: usize>(
     if config.limit_gain > 0.0 {
         null += limit_avoidance(config, q, limits);
     }
-    let first = control_with(config, j_hat, error, desired_velocity, &null);
+    let first = control_with(config, j_hat, task, &null);
     if first.held {
         return first;
     }
@@ -353,7 +432,7 @@ pub fn control_limited<const N: usize>(
     if blocked == 0 {
         return first;
     }
-    let mut c = control_with(config, &j, error, desired_velocity, &null);
+    let mut c = control_with(config, &j, task, &null);
     c.blocked_joints = blocked;
     c
 }
@@ -378,6 +457,38 @@ mod tests {
                 assert!((got[k] - want[k]).abs() < 1e-12, "{got:?} vs {want:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_smallest_eigenvalue_by_newton_matches_the_closed_form() {
+        let mut seed = 7u64;
+        let mut unit = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for k in 0..2000 {
+            // Gram matrices of random 3×8 Jacobians, some of them nearly singular.
+            let mut j = SMatrix::<f64, 3, 8>::from_fn(|_, _| unit());
+            if k % 3 == 0 {
+                let r = j.row(0).into_owned() * unit() + j.row(1) * unit();
+                j.set_row(2, &(r + j.row(2) * 1e-4));
+            }
+            let a = j * j.transpose();
+            let want = symmetric_eigenvalues3(&a)[0].max(0.0);
+            let got = smallest_eigenvalue_psd3(&a);
+            assert!(
+                (got - want).abs() <= 1e-12 * a.trace(),
+                "{got} vs {want} for {a}"
+            );
+        }
+        assert_eq!(smallest_eigenvalue_psd3(&Matrix3::zeros()), 0.0);
+        let j = Youbot::paper().jacobian(&YoubotQ::zeros());
+        assert!(smallest_eigenvalue_psd3(&(j * j.transpose())) < 1e-15);
+        let mut bad = Matrix3::identity();
+        bad[(1, 2)] = f64::NAN;
+        assert!(smallest_eigenvalue_psd3(&bad).is_nan());
     }
 
     #[test]
@@ -457,7 +568,7 @@ mod tests {
         let j = m.jacobian(&q);
         let cfg = ControllerConfig::new(1.0, 100.0);
         let e = Vector3::new(0.1, -0.2, 0.05);
-        let free = control_limited(&cfg, &j, &e, &Vector3::zeros(), &q, m.limits());
+        let free = control_limited(&cfg, &j, &e, &q, m.limits());
         assert_eq!(free.blocked_joints, 0);
         assert_eq!(free, control(&cfg, &j, &e, &Vector3::zeros()));
         // Put q2 at its upper stop, in the direction the free command drives it.
@@ -469,7 +580,7 @@ mod tests {
             lim.lower
         };
         let j = m.jacobian(&q);
-        let c = control_limited(&cfg, &j, &e, &Vector3::zeros(), &q, m.limits());
+        let c = control_limited(&cfg, &j, &e, &q, m.limits());
         if control(&cfg, &j, &e, &Vector3::zeros()).omega[i].signum() == free.omega[i].signum() {
             assert_eq!(c.blocked_joints, 1);
             assert_eq!(c.omega[i], 0.0);

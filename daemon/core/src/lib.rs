@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod offline;
 pub mod pacing;
 pub mod servo;
+pub mod singularity;
 pub mod supervisor;
 pub mod trajectory;
 pub mod workspace;

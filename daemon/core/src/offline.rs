@@ -11,11 +11,13 @@ use jservo_model::sim::PlantOptionError;
 use jservo_model::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
 use nalgebra::{SMatrix, SVector, Vector3};
 
+use crate::controller::{symmetric_eigenvalues3, weighted};
 use crate::controller::{ConfigError, ControllerConfig};
 use crate::defaults;
 use crate::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
 use crate::metrics::GoalStats;
 use crate::servo::Servo;
+use crate::singularity::{SigmaSource, Singularity, SingularityBand};
 use crate::supervisor::{
     Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
 };
@@ -104,6 +106,10 @@ pub struct SimSpec {
     pub posture_gain: f64,
     /// Joint-limit avoidance in the null space (see `controller::limit_avoidance`; 0: off).
     pub limit_gain: f64,
+    /// The singularity guard's band (see [`crate::singularity`]).
+    pub singularity: SingularityBand,
+    /// Whose σ_min the band watches.
+    pub singularity_source: SigmaSource,
     /// Excite every joint for this long before the task clock starts, s (0: none; see
     /// [`crate::excitation`]). The run is this much longer; every figure counts from the task's
     /// start.
@@ -142,6 +148,8 @@ impl SimSpec {
                 Scenario::Tracking => defaults::POSTURE_GAIN_TRACKING,
             },
             limit_gain: defaults::LIMIT_GAIN,
+            singularity: SingularityBand::default(),
+            singularity_source: SigmaSource::Model,
             excite_s: defaults::EXCITE_S,
             target: None,
         }
@@ -286,6 +294,12 @@ pub struct Summary {
     pub max_joint_rate: f64,
     /// Steps that hit the joint-rate limit.
     pub rate_limited_steps: u64,
+    /// Steps whose motion towards a singularity of the estimate was slowed, and halted (see
+    /// [`crate::singularity`]).
+    pub singularity_steps: (u64, u64),
+    /// The smallest σ_min of the estimate over the task, and of the true Jacobian (both
+    /// weighted as the controller weights them).
+    pub min_sigma: (f64, f64),
     /// Steps simulated.
     pub steps: u64,
     /// The error grew past [`DIVERGENCE_ERROR_M`] or the command became non-finite; the run was
@@ -322,6 +336,8 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
     let (posture, weights) = nominal.posture();
     let mut controller = controller.with_posture(spec.posture_gain, posture, weights);
     controller.limit_gain = spec.limit_gain;
+    controller.singularity = spec.singularity;
+    controller.singularity_source = spec.singularity_source;
     controller.accel_limits = nominal.acceleration_limits().into();
     controller.validate().map_err(SimError::Controller)?;
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
@@ -369,6 +385,8 @@ pub fn run<E>(
     let mut plant =
         SimPlant::new(Box::new(true_model), q0, &spec.plant).map_err(SimError::Plant)?;
     let mut min_limit_distance: Option<(f64, usize)> = None;
+    let mut singularity_steps = (0, 0);
+    let mut min_sigma = (f64::INFINITY, f64::INFINITY);
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
@@ -438,6 +456,14 @@ pub fn run<E>(
         if t >= 0.0 {
             acc.add(&record, rate_limited);
             stats.add(t, error.norm());
+            match st.singularity {
+                Singularity::Clear => {}
+                Singularity::Slowing => singularity_steps.0 += 1,
+                Singularity::Halted => singularity_steps.1 += 1,
+            }
+            let (_, gram) = weighted(sup.servo().controller(), &record.j_true);
+            let true_sigma = symmetric_eigenvalues3(&gram)[0].max(0.0).sqrt();
+            min_sigma = (min_sigma.0.min(st.sigma_min), min_sigma.1.min(true_sigma));
         }
         if let Err(e) = observer(&record) {
             return Ok(Err(e));
@@ -490,6 +516,8 @@ pub fn run<E>(
         joint_limited: plant.limited(),
         max_joint_rate: acc.max_rate,
         rate_limited_steps: acc.rate_limited,
+        singularity_steps,
+        min_sigma,
         steps: done,
         diverged,
     }))

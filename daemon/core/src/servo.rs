@@ -9,12 +9,16 @@
 //! spent on its way, the controller steers on the tip predicted from the last frame,
 //! `x̂ = p + Ĵ (q_now − q_frame)`, so a slow or late sensor delays nothing but the learning.
 
+use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::controller::{control_limited, Control, ControllerConfig};
+use crate::controller::{
+    control_limited, joint_weights, task_velocity, weighted, Control, ControllerConfig,
+};
 use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, FilterChange, Outcome, Sample};
 use crate::history::History;
 use crate::latency::LatencyEstimator;
+use crate::singularity::{SigmaSource, SingularityGuard, Weighted};
 
 /// A tip frame as the loop receives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,6 +86,7 @@ pub struct Servo<const N: usize> {
     latency: Box<LatencyEstimator<N>>,
     /// Resets of estimators this servo has replaced, plus requested restarts.
     retired_resets: u64,
+    singularity: SingularityGuard<N>,
 }
 
 impl<const N: usize> Servo<N> {
@@ -105,6 +110,7 @@ impl<const N: usize> Servo<N> {
             frames: FrameCounts::default(),
             latency: Box::new(LatencyEstimator::new(j0)),
             retired_resets: 0,
+            singularity: SingularityGuard::default(),
         }
     }
 
@@ -132,6 +138,11 @@ impl<const N: usize> Servo<N> {
     /// What the frames did so far.
     pub fn frames(&self) -> &FrameCounts {
         &self.frames
+    }
+
+    /// The singularity guard (what it has learnt, for diagnostics).
+    pub fn singularity_guard(&self) -> &SingularityGuard<N> {
+        &self.singularity
     }
 
     /// The controller's settings.
@@ -184,6 +195,7 @@ impl<const N: usize> Servo<N> {
         self.history.clear();
         self.latency.forget();
         self.estimator.forget();
+        self.singularity.forget();
         self.anchor = None;
         self.last_frame = 0;
     }
@@ -227,14 +239,14 @@ impl<const N: usize> Servo<N> {
             };
         };
         let error = input.target - now;
-        let limits = self.setup.nominal.limits();
-        let control = control_limited(
+        let control = command(
             &self.controller,
+            &mut self.singularity,
+            self.setup.nominal.as_ref(),
             &j_hat,
+            &input.q,
             &error,
             &input.target_velocity,
-            &input.q,
-            limits,
         );
         ServoOutput {
             control,
@@ -243,4 +255,50 @@ impl<const N: usize> Servo<N> {
             outcome,
         }
     }
+}
+
+/// The command path of one step, from the tip error to joint rates: the task velocity, the
+/// singularity guard's shaping, the limited inverse with the null-space tasks
+/// ([`control_limited`]) and the guard's barrier, for the estimate `j_hat` at the measured
+/// joints `q`; `nominal` gives the position limits and the Jacobian the guard watches. Pure
+/// and allocation-free ([`Servo::step`] runs it after the estimator).
+#[allow(clippy::too_many_arguments)]
+pub fn command<const N: usize>(
+    cfg: &ControllerConfig<N>,
+    guard: &mut SingularityGuard<N>,
+    nominal: &dyn Kinematics<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    q: &SVector<f64, N>,
+    error: &Vector3<f64>,
+    target_velocity: &Vector3<f64>,
+) -> Control<N> {
+    let task = task_velocity(cfg, error, target_velocity);
+    if cfg.singularity.is_off() {
+        // No guard, no σ_min of its own to report.
+        let mut control = control_limited(cfg, j_hat, &task, q, nominal.limits());
+        control.sigma_min = f64::NAN;
+        return control;
+    }
+    let weights = joint_weights(cfg);
+    let (j_w, j_gram) = weighted(cfg, j_hat);
+    let est = Weighted {
+        j_hat,
+        j_w: &j_w,
+        gram: &j_gram,
+        weights: &weights,
+    };
+    let watched = || match cfg.singularity_source {
+        SigmaSource::Model => weighted(cfg, &nominal.jacobian(q)).1,
+        SigmaSource::Estimate => j_gram,
+    };
+    let task = guard.shape(&cfg.singularity, watched, &est, q, &task);
+    let mut control = control_limited(cfg, j_hat, &task, q, nominal.limits());
+    guard.constrain(
+        &cfg.singularity,
+        &est,
+        &cfg.rate_limits,
+        &cfg.accel_limits,
+        &mut control,
+    );
+    control
 }

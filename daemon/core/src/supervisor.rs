@@ -23,6 +23,7 @@ use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
 use crate::servo::{Servo, ServoInput, TipFrame};
+use crate::singularity::Singularity;
 use crate::trajectory::{Setpoint, Trajectory};
 
 crate::named_enum! {
@@ -365,6 +366,11 @@ pub struct LoopStatus<const N: usize> {
     pub rate_scale: f64,
     /// Joints out of the inverse at a position limit in the last command.
     pub joints_at_limit: u32,
+    /// What the singularity guard did to the last command.
+    pub singularity: Singularity,
+    /// σ_min of the estimate (weighted by the joints' speeds) at the last command (NaN:
+    /// none yet).
+    pub sigma_min: f64,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
     /// Whether the estimate can be trusted.
@@ -441,6 +447,8 @@ pub struct Supervisor<const N: usize> {
     /// a position limit.
     rate_scale: f64,
     joints_at_limit: u32,
+    singularity: Singularity,
+    sigma_min: f64,
 }
 
 impl<const N: usize> Supervisor<N> {
@@ -483,6 +491,8 @@ impl<const N: usize> Supervisor<N> {
             stopped_step: None,
             rate_scale: 1.0,
             joints_at_limit: 0,
+            singularity: Singularity::Clear,
+            sigma_min: f64::NAN,
             health: HealthMonitor::default(),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
@@ -866,6 +876,8 @@ impl<const N: usize> Supervisor<N> {
         }
         self.rate_scale = out.control.rate_scale;
         self.joints_at_limit = out.control.blocked_joints;
+        self.singularity = out.control.singularity;
+        self.sigma_min = out.control.sigma_min;
         if out.control.held || hold_start {
             // No command before the goal is known (the first frame sets a hold-start goal).
             self.omega = SVector::zeros();
@@ -925,6 +937,8 @@ impl<const N: usize> Supervisor<N> {
             stopped_step: self.stopped_step,
             rate_scale: self.rate_scale,
             joints_at_limit: self.joints_at_limit,
+            singularity: self.singularity,
+            sigma_min: self.sigma_min,
             exciting: self.now_ns < self.goal_start_ns
                 && self
                     .excitation

@@ -14,6 +14,7 @@ use jservo_core::estimator::{
     AnchoredConfig, EstimatorKind, EstimatorSetup, FilterError, KalmanConfig,
 };
 use jservo_core::servo::Servo;
+use jservo_core::singularity::{SigmaSource, SingularityBand};
 use jservo_core::supervisor::{Goal, Supervisor, SupervisorConfig};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
@@ -164,6 +165,22 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = defaults::LIMIT_GAIN, value_name = "FRACTION",
           value_parser = parse::non_negative)]
     pub limit_gain: f64,
+    /// Slow-down band and halt for motion towards a singularity, as `SLOW,HALT` values of
+    /// σ_min (the smallest singular value of the Jacobian weighted by the joints' speeds,
+    /// m/rad), or `off`: below SLOW a command may lower σ_min only ever more slowly, below
+    /// HALT not at all until it is back above 2·HALT; anywhere, no faster than the drives can
+    /// brake before HALT. Leaving a singular pose (the youBot's home) is never slowed;
+    /// `jservo status` shows `singularity slowing|halted`.
+    #[arg(long, default_value_t = SingularityBand::default(), value_name = "SLOW,HALT|off",
+          value_parser = parse::singularity_band)]
+    pub singularity_band: SingularityBand,
+    /// Whose σ_min the singularity band watches: `model` (the nominal model's Jacobian at
+    /// the measured joints: the arm's own singularities, whatever the sensor's frame) or
+    /// `estimate` (Ĵ, whose σ_min also falls where the estimate has lost a direction the
+    /// robot stopped moving in, so halting on it can stall the robot).
+    #[arg(long, default_value_t = SigmaSource::Model, value_name = "SOURCE",
+          value_parser = parse::named::<SigmaSource>(&SigmaSource::NAMES))]
+    pub singularity_source: SigmaSource,
     /// Before the start-up goal, move every joint for this many seconds (whole sine periods,
     /// back to the start pose), so that the estimator has seen each one move before it steers
     /// (0 = start at once; never for a loop started without a goal).
@@ -238,6 +255,8 @@ impl ControlArgs {
         c.kp = Vector3::from(self.kp_or_paper(tracking));
         c.feedforward = feedforward;
         c.limit_gain = self.limit_gain;
+        c.singularity = self.singularity_band;
+        c.singularity_source = self.singularity_source;
         c.limit_rates(&model.velocity_limits());
         c.accel_limits = model.acceleration_limits().into();
         c.validate().map(|()| c)
@@ -264,6 +283,8 @@ impl ControlArgs {
         push(&mut out, "outlier-gate", num(self.outlier_gate));
         push_opt(&mut out, "posture-gain", &self.posture_gain.map(num));
         push(&mut out, "limit-gain", num(self.limit_gain));
+        push(&mut out, "singularity-band", self.singularity_band);
+        push(&mut out, "singularity-source", self.singularity_source);
         push(&mut out, "excite-s", num(self.excite_s));
         out
     }

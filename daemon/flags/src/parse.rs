@@ -4,6 +4,7 @@
 
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use jservo_core::controller::MAX_KP;
+use jservo_core::singularity::SingularityBand;
 
 /// A finite number (clap's own f64 parser also takes NaN and inf).
 pub fn finite(s: &str) -> Result<f64, String> {
@@ -115,6 +116,27 @@ pub fn vec3(s: &str) -> Result<[f64; 3], String> {
         *slot = finite(part)?;
     }
     Ok(v)
+}
+
+/// A singularity band: `SLOW,HALT` (values of σ_min, `0 < HALT`, `2·HALT <= SLOW`) or `off`.
+pub fn singularity_band(s: &str) -> Result<SingularityBand, String> {
+    if s.trim() == "off" {
+        return Ok(SingularityBand::OFF);
+    }
+    let Some((slow, halt)) = s.split_once(',') else {
+        return Err(format!(
+            "expected SLOW,HALT (two numbers) or `off`, got `{s}`"
+        ));
+    };
+    let band = SingularityBand {
+        slow: finite(slow)?,
+        halt: finite(halt)?,
+    };
+    band.validate().map_err(|e| e.to_string())?;
+    if band.is_off() {
+        return Err("a band of 0,0 is `off`: say so".into());
+    }
+    Ok(band)
 }
 
 /// Proportional gains: `K` (every axis) or `KX,KY,KZ`, each > 0 and <= the controller's limit.

@@ -186,6 +186,16 @@ pub const CHANNELS: [Channel; 9] = [
                 Kind::Integer,
                 "joints out of the inverse at a position limit",
             ),
+            (
+                "singularity",
+                Kind::Text,
+                "`clear`, `slowing` or `halted`: what the singularity guard did",
+            ),
+            (
+                "sigma_min",
+                Kind::Number,
+                "σ_min of the estimate weighted by the joints' speeds",
+            ),
         ],
     },
     Channel {

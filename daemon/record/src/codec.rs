@@ -194,7 +194,9 @@ pub fn encode_step<const N: usize>(
         .nums("omega", &s.command.omega)
         .text("mode", &s.command.mode.to_string())
         .num("rate_scale", st.rate_scale)
-        .int("joints_at_limit", u64::from(st.joints_at_limit));
+        .int("joints_at_limit", u64::from(st.joints_at_limit))
+        .text("singularity", st.singularity.as_str())
+        .num("sigma_min", st.sigma_min);
     o.end();
     emit(Topic::Joints, buf);
 

@@ -6,6 +6,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::health::Health;
+use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
 use crate::connect::Stamped;
@@ -198,7 +199,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v5")]
+#[type_name("jservo.Status.v6")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -240,8 +241,8 @@ pub struct Status {
     /// Joints out of the last command's inverse at their braking distance from a position
     /// limit.
     pub joints_at_limit: u32,
-    /// Padding, always 0.
-    pub reserved_limits: u32,
+    /// [`Singularity`] code: what the singularity guard did to the last command.
+    pub singularity: u32,
     /// Proportional gains.
     pub kp: [f64; 3],
     /// Fading factor λ.
@@ -287,6 +288,9 @@ pub struct Status {
     /// How much earlier than stamped the frames seem to have been captured, ms; NaN before
     /// the estimate exists.
     pub stamp_delay_estimate_ms: f64,
+    /// σ_min of the estimate weighted by the joints' speeds at the last command; NaN before
+    /// the first.
+    pub sigma_min: f64,
 }
 
 impl Status {
@@ -319,7 +323,7 @@ impl Status {
         stopped_step: Status::NOT_STOPPED,
         rate_scale: 1.0,
         joints_at_limit: 0,
-        reserved_limits: 0,
+        singularity: Singularity::Clear as u32,
         kp: [0.0; 3],
         lambda: 1.0,
         trace_p: 0.0,
@@ -342,6 +346,7 @@ impl Status {
         frames_dropped: 0,
         frames_unaligned: 0,
         stamp_delay_estimate_ms: f64::NAN,
+        sigma_min: f64::NAN,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -367,7 +372,7 @@ impl Status {
             stopped_step: st.stopped_step.unwrap_or(Status::NOT_STOPPED),
             rate_scale: st.rate_scale,
             joints_at_limit: st.joints_at_limit,
-            reserved_limits: 0,
+            singularity: st.singularity.code(),
             kp: st.kp,
             lambda: st.lambda,
             trace_p: st.trace_p,
@@ -390,6 +395,7 @@ impl Status {
             frames_dropped: st.frames_dropped,
             frames_unaligned: st.frames_unaligned,
             stamp_delay_estimate_ms: st.stamp_delay_estimate_ms.unwrap_or(f64::NAN),
+            sigma_min: st.sigma_min,
         }
     }
 
@@ -398,6 +404,16 @@ impl Status {
         self.stamp_delay_estimate_ms
             .is_finite()
             .then_some(self.stamp_delay_estimate_ms)
+    }
+
+    /// What the singularity guard did (an unknown code is an error).
+    pub fn singularity(&self) -> Result<Singularity, UnknownCode> {
+        Singularity::try_from(self.singularity)
+    }
+
+    /// σ_min at the last command, once there was one.
+    pub fn sigma_min(&self) -> Option<f64> {
+        self.sigma_min.is_finite().then_some(self.sigma_min)
     }
 
     /// The estimate's health (an unknown code is an error).

@@ -26,7 +26,7 @@ pub fn series(values: &[f64; 7]) -> Value {
 /// The status as the documented JSON object; every count is an integer, a figure that does
 /// not exist yet is `null`.
 pub fn status(st: &Status) -> Value {
-    json!({
+    let mut v = json!({
         "state": st.state_name(),
         "tip": st.tip,
         "target": st.target,
@@ -67,7 +67,11 @@ pub fn status(st: &Status) -> Value {
         "stamp_delay_estimate_ms": st.stamp_delay_estimate(),
         "rate_hz": st.rate_hz,
         "uptime_s": st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9,
-    })
+    });
+    // Past `json!`'s recursion limit in one literal.
+    v["singularity"] = json!(st.singularity().map_or("?", |s| s.as_str()));
+    v["sigma_min"] = json!(st.sigma_min());
+    v
 }
 
 /// `println!` that hands the write error back (with `?`) instead of panicking, so that a closed

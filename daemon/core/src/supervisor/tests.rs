@@ -4,6 +4,7 @@
 use super::*;
 use crate::controller::ControllerConfig;
 use crate::estimator::{AnchoredConfig, EstimatorSetup, KalmanConfig};
+use crate::singularity::{Singularity, SingularityBand};
 use crate::trajectory::PAPER_TARGET;
 use jservo_model::{PlantOptions, SimPlant, Youbot, YoubotQ, YOUBOT_DOF};
 
@@ -547,4 +548,118 @@ fn stop_zeroes_the_command_of_the_step_it_is_acknowledged_in_until_release() {
         biggest < 0.02 * moving,
         "no jump on resume: {biggest} vs {moving} before the stop"
     );
+}
+
+/// A rig like [`rig`] with a controller of one's own.
+fn rig_controlled(goal: Goal, controller: ControllerConfig<N>) -> Rig {
+    let mut r = rig(goal);
+    r.sup.servo.set_controller(controller);
+    r
+}
+
+/// The run of [`up_to_the_top`].
+struct Joystick {
+    /// The lowest σ_min seen.
+    lowest: f64,
+    /// The largest tip error while the stream ran, m.
+    worst_error: f64,
+    states: Vec<Singularity>,
+    rig: Rig,
+}
+
+/// With the exact Jacobian (`model`, so that only the guard is tested), drives the tip to the
+/// paper's target, then holds a joystick up for 10 s: a stream whose setpoint rises at 0.1 m/s
+/// to the top of the reach (the arm stretched, σ_min = 0 there) and whose velocity stays,
+/// with feed-forward on.
+fn up_to_the_top(band: SingularityBand) -> Joystick {
+    let nominal = Youbot::paper();
+    let mut cfg = ControllerConfig::new(2.0, 5.0);
+    cfg.limit_rates(&nominal.velocity_limits());
+    cfg.accel_limits = nominal.acceleration_limits().into();
+    cfg.singularity = band;
+    let mut r = rig_controlled(Goal::Point(Vector3::from(PAPER_TARGET)), cfg);
+    r.sup.servo.switch_estimator(EstimatorKind::Model);
+    r.run(6000);
+    assert!(r.sup.status().error_m < 1e-3, "{}", r.sup.status().error_m);
+    cfg.feedforward = true;
+    r.sup.servo.set_controller(cfg);
+    let top = nominal.forward(&YoubotQ::zeros()).z;
+    let start = r.sup.status().tip;
+    let speed = 0.1;
+    let (mut lowest, mut worst_error) = (f64::INFINITY, 0.0f64);
+    let mut states = Vec::new();
+    for k in 0..10_000u64 {
+        let z = (start[2] + speed * k as f64 * 1e-3).min(top);
+        let a = r.answer();
+        let setpoint = Change::Stream {
+            position: Vector3::new(start[0], start[1], z),
+            velocity: Vector3::new(0.0, 0.0, speed),
+        };
+        r.step_with(Some(a), &[msg(k + 10, setpoint)]);
+        let st = r.sup.status();
+        // The arm's own σ_min (the guard reports none when it is off).
+        let (_, gram) = crate::controller::weighted(&cfg, &r.plant.true_jacobian());
+        lowest = lowest.min(crate::controller::smallest_eigenvalue_psd3(&gram).sqrt());
+        worst_error = worst_error.max(st.error_m);
+        states.push(st.singularity);
+    }
+    Joystick {
+        lowest,
+        worst_error,
+        states,
+        rig: r,
+    }
+}
+
+#[test]
+fn a_joystick_held_against_the_top_of_the_reach_halts_at_the_band_and_leaving_works() {
+    let band = SingularityBand::default();
+    let mut run = up_to_the_top(band);
+    assert!(run.states.contains(&Singularity::Slowing), "never slowed");
+    assert_eq!(run.states.last(), Some(&Singularity::Halted));
+    // Braked before the halt, not through it.
+    assert!(
+        run.lowest >= 0.95 * band.halt,
+        "σ_min fell to {}, past the halt at {}",
+        run.lowest,
+        band.halt
+    );
+    // The tip went along as far as it could: no detour on the way.
+    assert!(run.worst_error < 0.01, "{}", run.worst_error);
+    // Without the guard the same joystick stretches the arm out straight.
+    let off = up_to_the_top(SingularityBand::OFF);
+    assert!(off.lowest < band.halt / 100.0, "{}", off.lowest);
+    assert!(off.states.iter().all(|s| *s == Singularity::Clear));
+    // Back down: the halt lets go once σ_min is above the release, and the goal is reached.
+    let r = &mut run.rig;
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[msg(1, Change::Goto(Vector3::from(PAPER_TARGET)))],
+    );
+    r.run(8000);
+    let st = r.sup.status();
+    assert!(st.error_m < 1e-3, "{}", st.error_m);
+    assert_eq!(st.singularity, Singularity::Clear);
+    assert!(st.sigma_min > band.release(), "{}", st.sigma_min);
+}
+
+#[test]
+fn leaving_the_singular_home_pose_is_never_slowed() {
+    // The default loop: stkf from the youBot's home (σ_min = 0) to the paper's target.
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    let mut lowest = f64::INFINITY;
+    for _ in 0..8000 {
+        r.run(1);
+        let st = r.sup.status();
+        lowest = lowest.min(st.sigma_min);
+        assert_eq!(
+            st.singularity,
+            Singularity::Clear,
+            "at σ_min {}",
+            st.sigma_min
+        );
+    }
+    assert!(lowest < 1e-9, "the start is singular: {lowest}");
+    assert!(r.sup.status().error_m < 1e-3, "{}", r.sup.status().error_m);
 }
