@@ -12,6 +12,8 @@ use jservo_core::estimator::{
     AnchoredConfig, AnchoredVariant, DenseAnchored, Estimator, EstimatorKind, EstimatorSetup,
     KalmanConfig, Observation, Sample, Variant,
 };
+use jservo_core::servo::{command, Servo, ServoInput, TipFrame};
+use jservo_core::singularity::{SingularityBand, SingularityGuard};
 use jservo_model::{Kinematics, Youbot, YOUBOT_DOF};
 use jservo_wire::outln;
 
@@ -128,6 +130,89 @@ fn structured<const N: usize>(
     })
 }
 
+/// The youBot as the daemon runs it: the estimator setup with the nominal model, and the
+/// controller with its speed and acceleration limits, the posture and limit-avoidance tasks,
+/// and the singularity guard `band`.
+fn daemon_like(
+    band: SingularityBand,
+) -> (EstimatorSetup<YOUBOT_DOF>, ControllerConfig<YOUBOT_DOF>) {
+    let youbot = Youbot::paper();
+    let (posture, weights) = youbot.posture();
+    let mut cfg = ControllerConfig::<YOUBOT_DOF>::new(0.7, 5.0).with_posture(1.0, posture, weights);
+    cfg.limit_rates(&youbot.velocity_limits());
+    cfg.accel_limits = youbot.acceleration_limits().into();
+    cfg.limit_gain = 0.5;
+    cfg.singularity = band;
+    let setup = EstimatorSetup {
+        anchored: AnchoredConfig::default(),
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal: Arc::new(youbot),
+        ts: 1e-3,
+    };
+    (setup, cfg)
+}
+
+/// The stkf update and the whole command path at 8 joints (`servo::command`: position
+/// limits, posture and limit avoidance in the null space, the singularity guard on the
+/// nominal model's Jacobian, rate limits), ns, with the joints wandering about `q0`.
+fn command_path(steps: u64, band: SingularityBand, q0: &SVector<f64, YOUBOT_DOF>) -> f64 {
+    let mut d = data::<YOUBOT_DOF>();
+    for s in &mut d.samples {
+        s.q += q0;
+    }
+    let (setup, cfg) = daemon_like(band);
+    let mut est = Estimator::new(EstimatorKind::Stkf, &setup, SMatrix::zeros());
+    let mut guard = SingularityGuard::default();
+    let target = Vector3::new(1.0, 0.75, 0.25);
+    time(steps, |k| {
+        let s = sample_at(&d, k);
+        black_box(est.update(black_box(&s)));
+        let error = target - est.position().unwrap_or(s.tip);
+        black_box(command(
+            &cfg,
+            &mut guard,
+            setup.nominal.as_ref(),
+            est.jacobian(),
+            &s.q,
+            &error,
+            &Vector3::zeros(),
+        ));
+    })
+}
+
+/// The daemon's whole servo step at 8 joints, ns: [`command_path`] plus pairing each frame
+/// with the joints at its capture time, the stamp-delay estimator's bank of filters, and the
+/// tip predicted between frames.
+fn servo_step(steps: u64, q0: &SVector<f64, YOUBOT_DOF>) -> f64 {
+    let mut d = data::<YOUBOT_DOF>();
+    for s in &mut d.samples {
+        s.q += q0;
+    }
+    let (setup, cfg) = daemon_like(SingularityBand::default());
+    let mut servo = Servo::new(EstimatorKind::Stkf, setup, cfg, SMatrix::zeros(), 0.0);
+    let target = Vector3::new(1.0, 0.75, 0.25);
+    // Frames must be new and time must run on across the batches (`time` restarts its k), or
+    // the servo would skip the estimator: a step counter of its own.
+    let mut n = 0;
+    time(steps, |_| {
+        n += 1;
+        let s = sample_at(&d, n);
+        let input = ServoInput {
+            time: s.time,
+            q: s.q,
+            frame: Some(TipFrame {
+                tip: s.tip,
+                time: s.time,
+                seq: n as u64,
+            }),
+            target,
+            target_velocity: Vector3::zeros(),
+        };
+        black_box(servo.step(black_box(&input)));
+    })
+}
+
 /// The same step with the dense textbook anchored filter (`S = 3 + 3N` states), ns.
 fn dense<const N: usize, const S: usize>(steps: u64) -> f64 {
     let d = data::<N>();
@@ -224,7 +309,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let steps = args.steps;
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
     // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
-    let stages = EstimatorKind::ALL.len() as f64 + 6.0;
+    let stages = EstimatorKind::ALL.len() as f64 + 10.0;
     let mut progress = Progress::start("jservo bench step");
     let mut done = 0.0;
     let mut stage = |p: &mut Progress, what: &str| {
@@ -239,6 +324,17 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
             structured::<YOUBOT_DOF>(kind, steps, Arc::clone(&youbot)),
         ));
     }
+    // Far from singularities (about the comfortable posture), and at the singular home pose,
+    // where the guard works every step.
+    let posture = SVector::from(Youbot::paper().posture().0);
+    stage(&mut progress, "command path");
+    let path_ns = command_path(steps, SingularityBand::default(), &posture);
+    stage(&mut progress, "command path, no guard");
+    let path_no_guard_ns = command_path(steps, SingularityBand::OFF, &posture);
+    stage(&mut progress, "command path, singular");
+    let path_singular_ns = command_path(steps, SingularityBand::default(), &SVector::zeros());
+    stage(&mut progress, "servo step");
+    let servo_ns = servo_step(steps, &posture);
     stage(&mut progress, "dense STKF");
     let dense8 = dense::<8, 27>(steps);
     let stkf8 = at8[0].1;
@@ -269,6 +365,10 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
             "joints": YOUBOT_DOF,
             "steps": steps,
             "ns_per_step": per,
+            "command_path_ns": path_ns,
+            "command_path_no_singularity_guard_ns": path_no_guard_ns,
+            "command_path_at_a_singularity_ns": path_singular_ns,
+            "servo_step_ns": servo_ns,
             "dense_stkf_ns": dense8,
             "dense_over_stkf": dense8 / stkf8,
             "velocity_form": {"block_ns": paper_block8, "dense_ns": paper_dense8,
@@ -288,6 +388,21 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     for (kind, ns) in &at8 {
         outln!("{kind:<22} {ns:>10.0}");
     }
+    outln!(
+        "{:<22} {:>10.0}   (stkf + the whole command path: position limits, posture and limit \
+         avoidance in the null space, singularity guard; {:.0} without the guard, {:.0} at the \
+         singular home pose where the guard works every step)",
+        "stkf + command path",
+        path_ns,
+        path_no_guard_ns,
+        path_singular_ns
+    );
+    outln!(
+        "{:<22} {:>10.0}   (the daemon's servo step: the above on a frame paired with the joints \
+         at its capture time, plus the stamp-delay estimator)",
+        "servo step (stkf)",
+        servo_ns
+    );
     outln!(
         "{:<22} {:>10.0}   ({:.1}x the block-structured stkf)",
         "dense 27-state stkf",
