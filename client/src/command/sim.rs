@@ -20,6 +20,23 @@ use crate::command::{columns, UsageError};
 
 /// Builds the run's specification from the flags.
 pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
+    let mut spec = base_spec(args)?;
+    if let Some(t) = args.target {
+        if spec.scenario != Scenario::Regulation {
+            return Err(UsageError(
+                "--target is the regulation's target: drop it or use --scenario regulation".into(),
+            ));
+        }
+        jservo_core::workspace::Workspace::for_youbot(&args.control.nominal_model.build())
+            .check(&nalgebra::Vector3::from(t))
+            .map_err(|e| UsageError(format!("--target refused: {e}")))?;
+        spec.target = Some(t);
+    }
+    Ok(spec)
+}
+
+/// The specification from every flag but the target.
+fn base_spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     let scenario: Scenario = args.scenario.into();
     let c = &args.control;
     let mut spec = SimSpec::paper(scenario, c.estimator);
@@ -42,17 +59,6 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.singularity = c.singularity_band;
     spec.singularity_source = c.singularity_source;
     spec.excite_s = c.excite_s;
-    if let Some(t) = args.target {
-        if scenario != Scenario::Regulation {
-            return Err(UsageError(
-                "--target is the regulation's target: drop it or use --scenario regulation".into(),
-            ));
-        }
-        jservo_core::workspace::Workspace::for_youbot(&c.nominal_model.build())
-            .check(&nalgebra::Vector3::from(t))
-            .map_err(|e| UsageError(format!("--target refused: {e}")))?;
-        spec.target = Some(t);
-    }
     Ok(spec)
 }
 
@@ -89,8 +95,32 @@ fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
     )
 }
 
+/// What a summary says about the robot: its models' names and its joints' names and units.
+pub struct RobotInfo {
+    /// The simulated robot.
+    pub plant: String,
+    /// The model the controller believes in.
+    pub nominal: String,
+    /// Joint names, in joint-vector order.
+    pub joints: Vec<String>,
+    /// Joint units (`m` or `rad`).
+    pub units: Vec<&'static str>,
+}
+
+impl RobotInfo {
+    /// The youBot models of `spec`.
+    pub fn youbot(spec: &SimSpec) -> RobotInfo {
+        RobotInfo {
+            plant: spec.plant.model.as_str().to_owned(),
+            nominal: spec.nominal.as_str().to_owned(),
+            joints: YOUBOT_JOINT_NAMES.iter().map(|n| (*n).to_owned()).collect(),
+            units: jservo_model::kinematics::YOUBOT_JOINT_UNITS.to_vec(),
+        }
+    }
+}
+
 /// The run's results as the documented JSON object.
-pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
+pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_json::Value {
     let mut doc = json!({
         "scenario": spec.scenario.as_str(),
         "estimator": spec.estimator.as_str(),
@@ -99,8 +129,9 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "kp": spec.kp,
         "feedforward": spec.feedforward,
         "settle_s": s.settle_s,
-        "plant_model": spec.plant.model.as_str(),
-        "nominal_model": spec.nominal.as_str(),
+        "plant_model": robot.plant,
+        "nominal_model": robot.nominal,
+        "joints": robot.joints,
         "noise_m": spec.plant.noise_m,
         "sensor_yaw_deg": spec.plant.sensor_yaw_deg,
         "sensor_offset": spec.plant.sensor_offset,
@@ -145,7 +176,7 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
         "stamp_delay_estimate_ms": s.stamp_delay_estimate_ms,
         "joint_clamps": s.joint_clamps,
         "min_limit_distance": s.min_limit_distance.map(|(d, _)| d),
-        "min_limit_joint": s.min_limit_distance.map(|(_, j)| YOUBOT_JOINT_NAMES[j]),
+        "min_limit_joint": s.min_limit_distance.map(|(_, j)| robot.joints[j].as_str()),
         "joint_limited": s.joint_limited,
         "max_joint_rate": s.max_joint_rate,
         "rate_limited_steps": s.rate_limited_steps,
@@ -162,15 +193,16 @@ pub fn summary_json(spec: &SimSpec, s: &Summary) -> serde_json::Value {
     doc
 }
 
-fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
+fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
     let kp = if spec.kp.iter().all(|k| *k == spec.kp[0]) {
         spec.kp[0].to_string()
     } else {
         format!("{:?}", spec.kp)
     };
     outln!(
-        "{} with {} at {} Hz, Kp {}{}: {} steps ({:.2} s simulated)",
+        "{} of {} with {} at {} Hz, Kp {}{}: {} steps ({:.2} s simulated)",
         spec.scenario.as_str(),
+        robot.plant,
         spec.estimator,
         spec.rate_hz,
         kp,
@@ -255,9 +287,9 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
     if let Some((d, j)) = s.min_limit_distance {
         outln!(
             "  closest to a limit   {} came within {:.4} {} of a position limit",
-            YOUBOT_JOINT_NAMES[j],
+            robot.joints[j],
             d,
-            jservo_model::kinematics::YOUBOT_JOINT_UNITS[j]
+            robot.units[j]
         );
     }
     Ok(())
@@ -265,6 +297,9 @@ fn print_human(spec: &SimSpec, s: &Summary) -> Result<()> {
 
 /// Runs `jservo sim`; returns the exit code.
 pub fn run(args: &SimArgs) -> Result<u8> {
+    if let Some(path) = &args.robot_model {
+        return urdf::run(args, path);
+    }
     let spec = spec(args)?;
     let mut csv = match &args.out {
         Some(path) => {
@@ -302,16 +337,202 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     if let Some(rec) = recording {
         eprintln!("jservo sim: {}", rec.finish()?);
     }
+    report(args, &spec, &RobotInfo::youbot(&spec), &summary)
+}
+
+/// Prints the summary as asked; the exit code.
+fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) -> Result<u8> {
     if args.json {
-        outln!("{}", summary_json(&spec, &summary));
+        outln!("{}", summary_json(spec, robot, summary));
     } else {
-        print_human(&spec, &summary)?;
+        print_human(spec, robot, summary)?;
     }
     Ok(if summary.diverged {
         exit::DIVERGED
     } else {
         exit::OK
     })
+}
+
+/// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
+mod urdf {
+    use std::path::Path;
+
+    use anyhow::Result;
+    use jservo_core::controller::symmetric_eigenvalues3;
+    use jservo_core::offline;
+    use jservo_core::singularity::SingularityBand;
+    use jservo_model::chain::{Chain, ChainModel, JointKind};
+    use jservo_model::{Kinematics, SensorFrame};
+    use nalgebra::{SVector, Vector3};
+
+    use super::{base_spec, report, RobotInfo};
+    use crate::cli::SimArgs;
+    use crate::command::progress::Progress;
+    use crate::command::UsageError;
+
+    /// How far the default target is from the start's tip, along +x, +y and −z, m.
+    const DEFAULT_STEP_M: f64 = 0.05;
+
+    pub fn run(args: &SimArgs, path: &Path) -> Result<u8> {
+        let refuse = |what: &str| Err(UsageError(format!("--robot-model: {what}")).into());
+        if args.scenario != crate::cli::ScenarioArg::Regulation {
+            return refuse("only the regulation runs on other robots (the paper's path is the youBot's): drop --scenario");
+        }
+        if args.out.is_some() || args.record.is_some() {
+            return refuse("--out and --record write the youBot's 8 joints so far: drop them");
+        }
+        let tip = args.tip_link.as_deref().unwrap_or_default();
+        let chain = jservo_urdf::chain_from_file(path, args.base_link.as_deref(), tip)
+            .map_err(|e| UsageError(format!("--robot-model: {e}")))?;
+        macro_rules! at {
+            ($($n:literal)+) => {
+                match chain.dof() {
+                    $($n => go::<$n>(args, path, chain),)+
+                    n => refuse(&format!(
+                        "the chain from {} to {} has {n} joints; 1 to 10 are supported",
+                        chain.base, chain.tip
+                    )),
+                }
+            };
+        }
+        at!(1 2 3 4 5 6 7 8 9 10)
+    }
+
+    /// The start: as given, or the middle of each joint's limits.
+    fn start<const N: usize>(args: &SimArgs, chain: &Chain) -> Result<SVector<f64, N>, UsageError> {
+        let q = match &args.start {
+            Some(list) if list.0.len() != N => {
+                return Err(UsageError(format!(
+                    "--start has {} values; the chain has {N} joints ({})",
+                    list.0.len(),
+                    chain
+                        .joints
+                        .iter()
+                        .map(|j| j.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )))
+            }
+            Some(list) => SVector::from_column_slice(&list.0),
+            None => SVector::from_fn(|i, _| {
+                let l = chain.joints[i].limit;
+                if l.lower.is_finite() && l.upper.is_finite() {
+                    0.5 * (l.lower + l.upper)
+                } else {
+                    0.0
+                }
+            }),
+        };
+        for (i, j) in chain.joints.iter().enumerate() {
+            if q[i] < j.limit.lower || q[i] > j.limit.upper {
+                return Err(UsageError(format!(
+                    "--start: {} = {} is outside its limits [{}, {}]",
+                    j.name, q[i], j.limit.lower, j.limit.upper
+                )));
+            }
+        }
+        Ok(q)
+    }
+
+    fn go<const N: usize>(args: &SimArgs, path: &Path, chain: Chain) -> Result<u8> {
+        let mut spec = base_spec(args)?;
+        let q0 = start::<N>(args, &chain)?;
+        let name = path
+            .file_stem()
+            .map_or("robot".to_owned(), |s| s.to_string_lossy().into_owned());
+        let model = ChainModel::<N>::new(chain, &name).expect("N is the chain's joint count");
+        let sensor = SensorFrame::new(spec.plant.sensor_yaw_deg, spec.plant.sensor_offset);
+        let tip0 = sensor.to_sensor(&model.forward(&q0));
+        // How many directions the tip can move in: anywhere (20 poses spread over the
+        // limits: a planar arm has 2), and at the start with σ above the singularity band.
+        let directions = |q: &SVector<f64, N>, floor: f64| {
+            let j = model.jacobian(q);
+            let ev = symmetric_eigenvalues3(&(j * j.transpose()));
+            ev.iter().filter(|l| **l > floor * floor).count()
+        };
+        let limits = *model.limits();
+        let anywhere = (1..=20)
+            .map(|k| {
+                let q = SVector::<f64, N>::from_fn(|i, _| {
+                    let l = limits[i];
+                    let (lo, hi) = (l.lower.max(-3.0), l.upper.min(3.0));
+                    lo + (hi - lo) * ((k * (i + 3) * 7919 % 1000) as f64 / 1000.0)
+                });
+                directions(&q, 1e-6)
+            })
+            .max()
+            .unwrap_or(0);
+        if anywhere < 3 {
+            eprintln!(
+                "jservo sim: note: {name} moves its tip in {anywhere} directions only (a planar \
+                 arm?): a target off them cannot be reached"
+            );
+        }
+        if directions(&q0, SingularityBand::default().slow) < anywhere {
+            eprintln!(
+                "jservo sim: warning: the start is near a singularity (σ_min below {} m/rad \
+                 in a direction the arm can move in elsewhere): give --start with the arm bent",
+                SingularityBand::default().slow
+            );
+        }
+        // By default a step the arm can make from the start: 5 cm along +x, +y and −z, less
+        // what its Jacobian there cannot do.
+        let target = match args.target {
+            Some(t) => Vector3::from(t),
+            None => {
+                let step = Vector3::new(DEFAULT_STEP_M, DEFAULT_STEP_M, -DEFAULT_STEP_M);
+                let j = sensor.jacobian_to_sensor(&model.jacobian(&q0));
+                // The projection on J's range, from the eigenvectors of J Jᵀ.
+                let eig = (j * j.transpose()).symmetric_eigen();
+                let top = eig.eigenvalues.max();
+                let mut reach = Vector3::zeros();
+                for (i, l) in eig.eigenvalues.iter().enumerate() {
+                    if *l > 1e-12 * top {
+                        let v = eig.eigenvectors.column(i);
+                        reach += v * v.dot(&step);
+                    }
+                }
+                tip0 + reach
+            }
+        };
+        if !target.iter().all(|v| v.is_finite()) {
+            return Err(UsageError("--target must be finite".into()).into());
+        }
+        spec.target = Some(target.into());
+        let joints = model
+            .chain()
+            .joints
+            .iter()
+            .map(|j| j.name.clone())
+            .collect();
+        let units = model
+            .chain()
+            .joints
+            .iter()
+            .map(|j| match j.kind {
+                JointKind::Revolute => "rad",
+                JointKind::Prismatic => "m",
+            })
+            .collect();
+        let robot = RobotInfo {
+            plant: name.clone(),
+            nominal: name,
+            joints,
+            units,
+        };
+        let nominal: std::sync::Arc<dyn Kinematics<N>> = std::sync::Arc::new(model.clone());
+        let mut progress = Progress::start("jservo sim");
+        let total = spec.duration_s + spec.excite_s;
+        let summary = offline::run_for(&spec, Box::new(model), nominal, &q0, |r| {
+            progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+            Ok::<(), std::convert::Infallible>(())
+        })
+        .map_err(|e| UsageError(e.to_string()))?
+        .unwrap_or_else(|never| match never {});
+        progress.finish();
+        report(args, &spec, &robot, &summary)
+    }
 }
 
 #[cfg(test)]

@@ -201,9 +201,9 @@ impl fmt::Display for SimError {
 
 impl std::error::Error for SimError {}
 
-/// One simulated step, as handed to the observer.
+/// One simulated step, as handed to the observer (`N` joints; the youBot's 8 by default).
 #[derive(Debug, Clone, Copy)]
-pub struct StepRecord {
+pub struct StepRecord<const N: usize = YOUBOT_DOF> {
     /// Step index.
     pub k: u64,
     /// Task time, seconds (negative during the start-up excitation).
@@ -215,13 +215,13 @@ pub struct StepRecord {
     /// True error `desired − true tip` (no noise, no delay).
     pub error: Vector3<f64>,
     /// Joint positions.
-    pub q: YoubotQ,
+    pub q: SVector<f64, N>,
     /// Commanded joint rates.
-    pub omega: YoubotQ,
+    pub omega: SVector<f64, N>,
     /// The estimate used for this step's command.
-    pub j_hat: SMatrix<f64, 3, YOUBOT_DOF>,
+    pub j_hat: SMatrix<f64, 3, N>,
     /// The plant's true Jacobian, in the measurement frame.
-    pub j_true: SMatrix<f64, 3, YOUBOT_DOF>,
+    pub j_true: SMatrix<f64, 3, N>,
     /// Innovation `Υ − Ĵ ω`.
     pub innovation: Vector3<f64>,
     /// Fading factor λ.
@@ -231,11 +231,11 @@ pub struct StepRecord {
     /// The loop's clock at this step, ns (the simulated plant's).
     pub now_ns: u64,
     /// What the loop was given.
-    pub reading: Reading<YOUBOT_DOF>,
+    pub reading: Reading<N>,
     /// What it answered.
-    pub output: StepOutput<YOUBOT_DOF>,
+    pub output: StepOutput<N>,
     /// Its status after the step.
-    pub status: LoopStatus<YOUBOT_DOF>,
+    pub status: LoopStatus<N>,
     /// The true tip.
     pub true_tip: Vector3<f64>,
 }
@@ -310,6 +310,18 @@ pub struct Summary {
 /// The control loop of the run `spec` (checked), as `run` drives it: epoch 1, started at 0 on
 /// the simulated clock. `jservo replay` rebuilds a recorded simulation's loop here.
 pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
+    let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
+    supervisor_for(spec, nominal, &YoubotQ::zeros())
+}
+
+/// [`supervisor`] for any robot: `nominal` is the model the controller believes in (it gives
+/// the limits, the posture and the start's Jacobian), `q0` the start. `spec.nominal` is not
+/// used.
+pub fn supervisor_for<const N: usize>(
+    spec: &SimSpec,
+    nominal: Arc<dyn Kinematics<N>>,
+    q0: &SVector<f64, N>,
+) -> Result<Supervisor<N>, SimError> {
     if !(spec.rate_hz.is_finite()
         && spec.rate_hz >= RATE_RANGE_HZ.0
         && spec.rate_hz <= RATE_RANGE_HZ.1)
@@ -328,8 +340,7 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
     }
     let period_ns = (1e9 / spec.rate_hz).round() as u64;
     let ts = period_ns as f64 * 1e-9;
-    let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
-    let mut controller = ControllerConfig::<YOUBOT_DOF>::new(spec.kp[0], spec.max_rate);
+    let mut controller = ControllerConfig::<N>::new(spec.kp[0], spec.max_rate);
     controller.kp = Vector3::from(spec.kp);
     controller.feedforward = spec.feedforward;
     controller.limit_rates(&nominal.velocity_limits());
@@ -342,8 +353,7 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
     controller.validate().map_err(SimError::Controller)?;
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 
-    let q0 = YoubotQ::zeros();
-    let j0 = nominal.jacobian(&q0);
+    let j0 = nominal.jacobian(q0);
     let setup = EstimatorSetup {
         anchored: spec.anchored,
         kalman: spec.kalman,
@@ -373,24 +383,35 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
 /// returned as is.
 pub fn run<E>(
     spec: &SimSpec,
-    mut observer: impl FnMut(&StepRecord) -> Result<(), E>,
+    observer: impl FnMut(&StepRecord) -> Result<(), E>,
 ) -> Result<Result<Summary, E>, SimError> {
-    let mut sup = supervisor(spec)?;
+    let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
+    let plant = Box::new(spec.plant.model.build());
+    run_for(spec, plant, nominal, &YoubotQ::zeros(), observer)
+}
+
+/// [`run`] for any robot: `plant` is the simulated robot (`spec.plant.model` is not used, its
+/// other options are), `nominal` the model the controller believes in, `q0` the start.
+pub fn run_for<const N: usize, E>(
+    spec: &SimSpec,
+    plant: Box<dyn Kinematics<N>>,
+    nominal: Arc<dyn Kinematics<N>>,
+    q0: &SVector<f64, N>,
+    mut observer: impl FnMut(&StepRecord<N>) -> Result<(), E>,
+) -> Result<Result<Summary, E>, SimError> {
+    let mut sup = supervisor_for(spec, nominal, q0)?;
     let trajectory = spec.trajectory();
     let ts = sup.status().period_ns as f64 * 1e-9;
     let period_ns = sup.status().period_ns;
-    let q0 = YoubotQ::zeros();
-    let true_model = spec.plant.model.build();
-    let limits = *true_model.limits();
-    let mut plant =
-        SimPlant::new(Box::new(true_model), q0, &spec.plant).map_err(SimError::Plant)?;
+    let limits = *plant.limits();
+    let mut plant = SimPlant::new(plant, *q0, &spec.plant).map_err(SimError::Plant)?;
     let mut min_limit_distance: Option<(f64, usize)> = None;
     let mut singularity_steps = (0, 0);
     let mut min_sigma = (f64::INFINITY, f64::INFINITY);
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
-    let mut executed = YoubotQ::zeros();
+    let mut executed = SVector::<f64, N>::zeros();
     let mut last_cmd = 0;
     let mut diverged = false;
     let mut done = 0;
@@ -400,9 +421,9 @@ pub fn run<E>(
         // Task time: negative while the excitation runs.
         let t = k as f64 * ts - spec.excite_s;
         let frame = plant.frame();
-        let mut q = [0.0; YOUBOT_DOF];
+        let mut q = [0.0; N];
         q.copy_from_slice(plant.encoders().as_slice());
-        let mut rates = [0.0; YOUBOT_DOF];
+        let mut rates = [0.0; N];
         rates.copy_from_slice(executed.as_slice());
         let reading = Reading {
             epoch: 1,
@@ -428,7 +449,7 @@ pub fn run<E>(
         let omega = if out.command.mode == Mode::Run {
             SVector::from(out.command.omega)
         } else {
-            YoubotQ::zeros()
+            SVector::zeros()
         };
         let record = StepRecord {
             k,
@@ -539,7 +560,7 @@ struct Accumulator {
 }
 
 impl Accumulator {
-    fn add(&mut self, r: &StepRecord, rate_limited: bool) {
+    fn add<const N: usize>(&mut self, r: &StepRecord<N>, rate_limited: bool) {
         let e = r.error.norm();
         if e >= 1e-3 || e.is_nan() {
             self.last_above_1mm = Some(r.t);

@@ -7,9 +7,9 @@
 //! The Jacobian is the geometric one: for a revolute joint `zᵢ × (p_tip − pᵢ)`, for a
 //! prismatic joint `zᵢ`, both in the base frame.
 
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3};
 
-use crate::kinematics::JointLimit;
+use crate::kinematics::{JointLimit, Kinematics};
 
 /// How a joint moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,9 +116,99 @@ impl Chain {
     }
 }
 
+/// A chain of `N` joints as a [`Kinematics<N>`] model: what the loop and the simulator, whose
+/// joint count is fixed at compile time (and chosen at start from the chain's), run on.
+/// Speed limits come from the description (none where it gives 0); a description has no
+/// acceleration limits, so there are none.
+#[derive(Debug, Clone)]
+pub struct ChainModel<const N: usize> {
+    chain: Chain,
+    name: &'static str,
+    names: [&'static str; N],
+    limits: [JointLimit; N],
+    velocity: [f64; N],
+}
+
+impl<const N: usize> ChainModel<N> {
+    /// `chain` as a model called `name`, or None if it has not `N` joints. The names live as
+    /// long as the process (the trait hands them out as `'static`): a model is made once, at
+    /// start.
+    pub fn new(chain: Chain, name: &str) -> Option<Self> {
+        if chain.dof() != N {
+            return None;
+        }
+        let leak = |s: &str| -> &'static str { Box::leak(s.to_owned().into_boxed_str()) };
+        let names = std::array::from_fn(|i| leak(&chain.joints[i].name));
+        let limits = std::array::from_fn(|i| chain.joints[i].limit);
+        let velocity = std::array::from_fn(|i| {
+            let v = chain.joints[i].velocity;
+            if v.is_finite() && v > 0.0 {
+                v
+            } else {
+                f64::INFINITY
+            }
+        });
+        Some(ChainModel {
+            name: leak(name),
+            chain,
+            names,
+            limits,
+            velocity,
+        })
+    }
+
+    /// The chain.
+    pub fn chain(&self) -> &Chain {
+        &self.chain
+    }
+}
+
+impl<const N: usize> Kinematics<N> for ChainModel<N> {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+    fn joint_names(&self) -> &[&'static str; N] {
+        &self.names
+    }
+    fn limits(&self) -> &[JointLimit; N] {
+        &self.limits
+    }
+    fn velocity_limits(&self) -> [f64; N] {
+        self.velocity
+    }
+    fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64> {
+        self.chain.forward(q.as_slice())
+    }
+    fn jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, 3, N> {
+        let mut cols = [Vector3::zeros(); N];
+        self.chain.jacobian_into(q.as_slice(), &mut cols);
+        SMatrix::from_columns(&cols)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_chain_model_is_the_chain() {
+        let chain = planar(&[1.0, 0.5, 0.25]);
+        assert!(
+            ChainModel::<2>::new(chain.clone(), "p").is_none(),
+            "wrong joint count"
+        );
+        let m = ChainModel::<3>::new(chain.clone(), "planar").unwrap();
+        let q = SVector::<f64, 3>::new(0.3, -0.4, 0.9);
+        assert_eq!(m.forward(&q), chain.forward(q.as_slice()));
+        let mut cols = [Vector3::zeros(); 3];
+        chain.jacobian_into(q.as_slice(), &mut cols);
+        for (i, c) in cols.iter().enumerate() {
+            assert_eq!(m.jacobian(&q).column(i), *c);
+        }
+        assert_eq!(m.name(), "planar");
+        assert_eq!(m.joint_names(), &["j0", "j1", "j2"]);
+        assert_eq!(m.velocity_limits(), [1.0; 3]);
+    }
 
     fn planar(lengths: &[f64]) -> Chain {
         let mut joints = Vec::new();
