@@ -12,18 +12,11 @@ with the default sensor and drives. Figures per case: the median and the smalles
 final error, and the median steady-state RMS. Python standard library only.
 """
 import argparse
-import json
 import random
 import statistics
-import subprocess
-import sys
 
+from simrun import sim
 
-def sim(jservo, args):
-    out = subprocess.run([jservo, "sim", "--json"] + args, capture_output=True, text=True)
-    if out.returncode not in (0, 4):
-        sys.exit(f"jservo sim {' '.join(args)} failed ({out.returncode}): {out.stderr}")
-    return json.loads(out.stdout)
 
 
 def main():

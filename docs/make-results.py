@@ -9,10 +9,9 @@ a 0.1 µm measurement noise (single runs of the hard cases are sensitive to roun
 (min..max) is shown where it matters. Python standard library only.
 """
 import argparse
-import json
 import statistics
-import subprocess
-import sys
+
+from simrun import sim
 
 SEEDS = range(1, 6)
 ESTIMATORS = ["stkf", "stkf-paper", "kf", "broyden", "model"]
@@ -29,12 +28,6 @@ CASES = [
 ]
 RATES = [1000, 100]
 
-
-def sim(jservo, args):
-    out = subprocess.run([jservo, "sim", "--json"] + args, capture_output=True, text=True)
-    if out.returncode not in (0, 4):
-        sys.exit(f"jservo sim {' '.join(args)} failed ({out.returncode}): {out.stderr}")
-    return json.loads(out.stdout)
 
 
 def cell(runs, key):

@@ -12,9 +12,8 @@ bent (`--start 0.3,0.6,0.6`): its middle-of-the-limits start is stretched out. P
 library only.
 """
 import argparse
-import json
-import subprocess
-import sys
+
+from simrun import sim
 
 ROBOTS = [
     ("UR5e (6)", "plant/robots/ur5e.urdf", "tool0", []),
@@ -29,12 +28,6 @@ SENSORS = [
     ("turned 90°", ["--sensor-yaw-deg", "90"]),
 ]
 
-
-def sim(jservo, args):
-    out = subprocess.run([jservo, "sim", "--json"] + args, capture_output=True, text=True)
-    if out.returncode not in (0, 4):
-        sys.exit(f"jservo sim {' '.join(args)} failed ({out.returncode}): {out.stderr}")
-    return json.loads(out.stdout)
 
 
 def main():

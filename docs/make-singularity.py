@@ -13,20 +13,13 @@ smallest σ_min of the true Jacobian over the run (`min_sigma_true`) against the
 Python standard library only.
 """
 import argparse
-import json
 import statistics
-import subprocess
-import sys
+
+from simrun import sim
 
 ESTIMATORS = ["stkf", "kf", "model", "stkf-paper", "broyden"]
 SEEDS = range(1, 7)
 
-
-def sim(jservo, args):
-    out = subprocess.run([jservo, "sim", "--json"] + args, capture_output=True, text=True)
-    if out.returncode not in (0, 4):
-        sys.exit(f"jservo sim {' '.join(args)} failed ({out.returncode}): {out.stderr}")
-    return json.loads(out.stdout)
 
 
 def case(jservo, args):

@@ -524,7 +524,8 @@ pub struct SimArgs {
     /// Simulate this robot, described in URDF, instead of the youBot: plant and nominal
     /// model are its chain from `--base-link` to `--tip-link` (1 to 10 joints), the task is a
     /// regulation to `--target` (default: 5 cm from the start along +x, +y and −z), the
-    /// sensor and drive flags apply as they do to the youBot. Shipped: plant/robots/ur5e.urdf
+    /// sensor and drive flags apply as they do to the youBot (`--plant-model` and
+    /// `--nominal-model` do not: both models are the file's). Shipped: plant/robots/ur5e.urdf
     /// (tool0), panda.urdf (panda_link8), planar3r.urdf (tool), youbot.urdf (tip_link).
     #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
     pub robot_model: Option<PathBuf>,

@@ -309,7 +309,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let steps = args.steps;
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
     // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
-    let stages = EstimatorKind::ALL.len() as f64 + 10.0;
+    let stages = EstimatorKind::ALL.len() as f64 + 12.0;
     let mut progress = Progress::start("jservo bench step");
     let mut done = 0.0;
     let mut stage = |p: &mut Progress, what: &str| {
@@ -345,6 +345,18 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
         dense::<4, 15>(steps),
     );
+    // 6 and 10: a UR5e compiled for its own joint count, against the same arm in storage for
+    // the 10 joints `--robot-model` allows (the fixed-capacity alternative).
+    stage(&mut progress, "6 joints");
+    let six = (
+        structured::<6>(EstimatorKind::Stkf, steps, planar::<6>()),
+        dense::<6, 21>(steps),
+    );
+    stage(&mut progress, "10 joints");
+    let ten = (
+        structured::<10>(EstimatorKind::Stkf, steps, planar::<10>()),
+        dense::<10, 33>(steps / 2),
+    );
     stage(&mut progress, "16 joints");
     let sixteen = (
         structured::<16>(EstimatorKind::Stkf, steps, planar::<16>()),
@@ -353,7 +365,9 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     progress.finish();
     let scaling = [
         (4, four.0, four.1),
+        (6, six.0, six.1),
         (8, stkf8, dense8),
+        (10, ten.0, ten.1),
         (16, sixteen.0, sixteen.1),
     ];
     if args.json {
