@@ -88,7 +88,7 @@ fn print_note(n: &Note) {
         }
         Event::PlantBack { step } => eprintln!("jservod: plant back at step {step}, resuming"),
         Event::Rejected { step, why } => {
-            eprintln!("jservod: measurement rejected at step {step}: {why:?}")
+            eprintln!("jservod: measurement rejected at step {step}: {why}")
         }
         Event::EStop { step } => {
             eprintln!("jservod: e-stop at step {step}: zero rates until `jservo release`")

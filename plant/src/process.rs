@@ -94,6 +94,7 @@ fn measurement<const N: usize>(
         m.executed[i] = executed[i];
     }
     m.flags = flag_bits;
+    m.joints = N as u32;
     m
 }
 
@@ -166,6 +167,8 @@ pub fn run(
     let mut watchdog_ns = opts.watchdog_ns;
     let mut watchdog = false;
     let mut armed = false;
+    // The epoch of a daemon refused for its joint count (told once).
+    let mut wrong_daemon = None;
     let panic_at = jservo_wire::injected_panic_at("jservo-plant");
     let mut steps = 0u64;
     // A panic anywhere in the loop stops the robot first: its last act is a zero command.
@@ -213,8 +216,17 @@ pub fn run(
                     eprintln!("jservo-plant: commands resumed");
                 }
                 let finite = cmd.omega.iter().all(|w| w.is_finite());
+                let ours = cmd.joints as usize == YOUBOT_DOF;
+                if !ours && wrong_daemon != Some(cmd.epoch) {
+                    wrong_daemon = Some(cmd.epoch);
+                    eprintln!(
+                        "jservo-plant: commands for {} joints refused: this plant has {} (start \
+                         a daemon of this robot); the joints are held still",
+                        cmd.joints, YOUBOT_DOF
+                    );
+                }
                 let run = cmd.mode() == Ok(Mode::Run);
-                held = if run && finite {
+                held = if run && finite && ours {
                     SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
                 } else {
                     if run {

@@ -79,3 +79,95 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
     let c = commands.rescan();
     assert!(c.omega.iter().all(|w| *w == 0.0), "{c:?}");
 }
+
+/// A plant of another robot (here: one that says it has 6 joints) is refused with the reason,
+/// once, and the daemon waits on for its own plant; when the readings are its robot's, it
+/// connects.
+#[test]
+fn a_plant_with_another_joint_count_is_refused_once_with_the_reason() {
+    let r = robot("sixjoints");
+    let mut d = Proc::spawn("jservod", &["--robot", &r, "--no-rt"]);
+    d.expect("waiting for the plant");
+    let names = Names::new(&r).unwrap();
+    let conn = Connection::new(&names, "six-joint-plant").unwrap();
+    let meas_bb = conn
+        .blackboard(&names.measurement(), Measurement::NONE)
+        .unwrap();
+    let writer = conn
+        .writer::<Measurement>(&meas_bb, &names.measurement())
+        .unwrap();
+    let mut m = Measurement::NONE;
+    m.tip = [0.143, 0.0, 0.648];
+    m.joints = 6;
+    let send = |m: &mut Measurement| {
+        m.seq += 1;
+        m.time_ns = jservo_wire::monotonic_ns();
+        writer.update_with_copy(*m);
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    for _ in 0..300 {
+        send(&mut m);
+    }
+    d.expect("the plant has 6 joints, this daemon controls 8");
+    assert_eq!(
+        d.stderr().matches("JointCount").count(),
+        1,
+        "told once: {}",
+        d.stderr()
+    );
+    assert!(!d.stderr().contains("plant connected"), "{}", d.stderr());
+    // The same plant with the daemon's joint count is taken.
+    m.joints = 8;
+    wait_until("the plant connected", || {
+        send(&mut m);
+        d.stderr().contains("plant connected")
+    });
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+}
+
+/// The other way round: a daemon of another robot. The real plant refuses its commands with
+/// the reason, once, and keeps the joints still.
+#[test]
+fn a_daemon_with_another_joint_count_is_refused_by_the_plant() {
+    let r = robot("sixdaemon");
+    let mut p = Proc::spawn("jservo-plant", &["sim", "--robot", &r]);
+    let names = Names::new(&r).unwrap();
+    let conn = Connection::new(&names, "six-joint-daemon").unwrap();
+    let cmd_bb = conn.blackboard(&names.command(), Command::NONE).unwrap();
+    let writer = conn.writer::<Command>(&cmd_bb, &names.command()).unwrap();
+    let meas_bb = conn
+        .blackboard(&names.measurement(), Measurement::NONE)
+        .unwrap();
+    let mut readings = conn
+        .reader::<Measurement>(&meas_bb, &names.measurement())
+        .unwrap();
+    let mut seq = 0;
+    let mut cmd = Command::new(0, 0, 1_000_000, jservo_wire::Mode::Run, [0.5; 8]);
+    cmd.joints = 6;
+    wait_until("the plant says why it refuses", || {
+        seq += 1;
+        cmd.seq = seq;
+        cmd.time_ns = jservo_wire::monotonic_ns();
+        writer.update_with_copy(cmd);
+        std::thread::sleep(Duration::from_millis(1));
+        p.stderr().contains("commands for 6 joints refused")
+    });
+    for _ in 0..200 {
+        seq += 1;
+        cmd.seq = seq;
+        cmd.time_ns = jservo_wire::monotonic_ns();
+        writer.update_with_copy(cmd);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let m = readings.rescan();
+    assert!(m.cmd_seq > 0, "the plant answers: {m:?}");
+    assert!(m.q.iter().all(|q| *q == 0.0), "the joints moved: {m:?}");
+    assert_eq!(m.joints, 8);
+    assert_eq!(
+        p.stderr().matches("commands for 6 joints refused").count(),
+        1,
+        "{}",
+        p.stderr()
+    );
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+}

@@ -129,6 +129,7 @@ impl Loop {
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
             watchdog: false,
+            joints: 8,
         };
         self.now = self.sup.deadline();
         let out = self

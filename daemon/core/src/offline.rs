@@ -437,6 +437,7 @@ pub fn run_for<const N: usize, E>(
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
             watchdog: false,
+            joints: N as u32,
         };
         let out = sup.step(now, Some(&reading), [], |_| {});
         sup.finish(now);

@@ -125,6 +125,8 @@ pub struct Reading<const N: usize> {
     pub tip_seq: u64,
     /// The plant's watchdog stopped the robot.
     pub watchdog: bool,
+    /// The plant's joint count (a reading from a plant of another robot is refused).
+    pub joints: u32,
 }
 
 impl<const N: usize> Reading<N> {
@@ -145,6 +147,31 @@ pub enum Rejection {
     Jump,
     /// It claims to answer a command that was never sent.
     FutureCommand,
+    /// It comes from a plant with another joint count than the loop's (said once per plant
+    /// epoch; its later readings are refused silently).
+    JointCount {
+        /// The plant's joint count.
+        plant: u32,
+        /// The loop's.
+        daemon: u32,
+    },
+}
+
+impl std::fmt::Display for Rejection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Rejection::NotFinite => f.write_str("NotFinite: NaN or infinite numbers"),
+            Rejection::Jump => f.write_str("Jump: the tip moved faster than the speed limit"),
+            Rejection::FutureCommand => {
+                f.write_str("FutureCommand: it answers a command never sent")
+            }
+            Rejection::JointCount { plant, daemon } => write!(
+                f,
+                "JointCount: the plant has {plant} joints, this daemon controls {daemon}: its \
+                 readings are refused (start a plant of the daemon's robot)"
+            ),
+        }
+    }
 }
 
 /// A change an operator asked for (validated before it gets here).
@@ -447,6 +474,8 @@ pub struct Supervisor<const N: usize> {
     /// a position limit.
     rate_scale: f64,
     joints_at_limit: u32,
+    /// The epoch of a plant refused for its joint count (told once).
+    wrong_plant: Option<u64>,
     singularity: Singularity,
     sigma_min: f64,
 }
@@ -491,6 +520,7 @@ impl<const N: usize> Supervisor<N> {
             stopped_step: None,
             rate_scale: 1.0,
             joints_at_limit: 0,
+            wrong_plant: None,
             singularity: Singularity::Clear,
             sigma_min: f64::NAN,
             health: HealthMonitor::default(),
@@ -614,6 +644,12 @@ impl<const N: usize> Supervisor<N> {
     }
 
     fn validate(&self, r: &Reading<N>) -> Option<Rejection> {
+        if r.joints as usize != N {
+            return Some(Rejection::JointCount {
+                plant: r.joints,
+                daemon: N as u32,
+            });
+        }
         if !r.is_finite() {
             return Some(Rejection::NotFinite);
         }
@@ -710,7 +746,15 @@ impl<const N: usize> Supervisor<N> {
                 Some(why) => {
                     self.counters.rejected += 1;
                     self.last_reading = (r.epoch, r.seq);
-                    events(Event::Rejected { step, why });
+                    // A plant of another robot is told once, not at every reading.
+                    let again = matches!(why, Rejection::JointCount { .. })
+                        && self.wrong_plant == Some(r.epoch);
+                    if matches!(why, Rejection::JointCount { .. }) {
+                        self.wrong_plant = Some(r.epoch);
+                    }
+                    if !again {
+                        events(Event::Rejected { step, why });
+                    }
                 }
                 None => fresh = Some(r),
             }

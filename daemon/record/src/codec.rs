@@ -270,7 +270,8 @@ fn reading<const N: usize>(o: &mut Obj, r: &Reading<N>) {
         .nums("tip", &r.tip)
         .int("tip_time_ns", r.tip_time_ns)
         .int("tip_seq", r.tip_seq)
-        .bool("watchdog", r.watchdog);
+        .bool("watchdog", r.watchdog)
+        .int("joints", u64::from(r.joints));
 }
 
 fn trajectory(o: &mut Obj, t: &Trajectory) {
@@ -516,6 +517,11 @@ pub fn decode_input<const N: usize>(v: &Value) -> Result<Input<N>, DecodeError> 
             watchdog: r["watchdog"]
                 .as_bool()
                 .ok_or_else(|| bad("reading.watchdog"))?,
+            // Recordings from before the wire carried it: the recorded loop's own.
+            joints: match &r["joints"] {
+                Value::Null => N as u32,
+                j => u32::try_from(int(j, "reading.joints")?).map_err(|_| bad("reading.joints"))?,
+            },
         })
     };
     Ok(Input {

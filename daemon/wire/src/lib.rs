@@ -40,7 +40,7 @@ pub mod flags {
 /// Daemon → plant: the joint-rate command of one control period.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Command.v2")]
+#[type_name("jservo.Command.v3")]
 pub struct Command {
     /// The writing daemon's epoch (set by [`connect::Writer`]); a new daemon has a newer one.
     pub epoch: u64,
@@ -52,8 +52,8 @@ pub struct Command {
     pub period_ns: u64,
     /// [`Mode`] code.
     pub mode: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// The daemon's joint count (a plant of another robot refuses the command).
+    pub joints: u32,
     /// Joint rates, m/s or rad/s, in joint order `[x, y, phi, q1..q5]`.
     pub omega: [f64; JOINTS],
 }
@@ -95,7 +95,7 @@ impl Command {
         time_ns: 0,
         period_ns: 0,
         mode: Mode::Hold as u32,
-        reserved: 0,
+        joints: JOINTS as u32,
         omega: [0.0; JOINTS],
     };
 }
@@ -104,7 +104,7 @@ impl Command {
 /// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v3")]
+#[type_name("jservo.Measurement.v4")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -128,8 +128,8 @@ pub struct Measurement {
     pub executed: [f64; JOINTS],
     /// [`flags`] bits.
     pub flags: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// The plant's joint count (a daemon of another robot refuses its readings).
+    pub joints: u32,
 }
 
 impl Measurement {
@@ -146,7 +146,7 @@ impl Measurement {
         q: [0.0; JOINTS],
         executed: [0.0; JOINTS],
         flags: 0,
-        reserved: 0,
+        joints: JOINTS as u32,
     };
 
     /// The measurement as the control loop reads it.
@@ -163,6 +163,7 @@ impl Measurement {
             tip_time_ns: self.tip_time_ns,
             tip_seq: self.tip_seq,
             watchdog: self.flags & flags::WATCHDOG != 0,
+            joints: self.joints,
         }
     }
 }

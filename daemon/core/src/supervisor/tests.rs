@@ -94,6 +94,7 @@ impl Rig {
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
             watchdog: false,
+            joints: N as u32,
         }
     }
 
@@ -662,4 +663,47 @@ fn leaving_the_singular_home_pose_is_never_slowed() {
     }
     assert!(lowest < 1e-9, "the start is singular: {lowest}");
     assert!(r.sup.status().error_m < 1e-3, "{}", r.sup.status().error_m);
+}
+
+#[test]
+fn a_plant_of_another_joint_count_is_refused_and_told_once() {
+    let mut r = rig(Goal::HoldStart);
+    for k in 0..20 {
+        let mut m = r.reading(0, [0.0; N]);
+        m.joints = 6;
+        let step = r.sup.counters().steps;
+        let out = r.step_with(Some(m), &[]);
+        assert!(!out.fresh);
+        assert_eq!(out.command.omega, [0.0; N]);
+        let told = r.events.iter().filter(|e| {
+            matches!(
+                e,
+                Event::Rejected {
+                    why: Rejection::JointCount {
+                        plant: 6,
+                        daemon: 8
+                    },
+                    ..
+                }
+            )
+        });
+        assert_eq!(told.count(), 1, "step {step}: {:?}", r.events);
+        assert_eq!(r.sup.counters().rejected, k + 1);
+    }
+    assert_eq!(r.sup.state(), LoopState::WaitingForPlant);
+    let m = r.reading(0, [0.0; N]);
+    assert!(
+        r.step_with(Some(m), &[]).fresh,
+        "its own robot's reading is taken"
+    );
+    assert_eq!(r.sup.state(), LoopState::Running);
+    let text = Rejection::JointCount {
+        plant: 6,
+        daemon: 8,
+    }
+    .to_string();
+    assert!(
+        text.contains("6 joints") && text.contains("controls 8"),
+        "{text}"
+    );
 }
