@@ -182,7 +182,7 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "rate_limited_steps": s.rate_limited_steps,
         "singularity_slowed_steps": s.singularity_steps.0,
         "singularity_halted_steps": s.singularity_steps.1,
-        "min_sigma_estimate": s.min_sigma.0,
+        "min_sigma_watched": s.min_sigma.0,
         "min_sigma_true": s.min_sigma.1,
         "steps": s.steps,
         "diverged": s.diverged,
@@ -362,7 +362,7 @@ mod urdf {
     use jservo_core::controller::symmetric_eigenvalues3;
     use jservo_core::offline;
     use jservo_core::singularity::SingularityBand;
-    use jservo_model::chain::{Chain, ChainModel, JointKind};
+    use jservo_model::chain::{Chain, ChainModel};
     use jservo_model::{Kinematics, SensorFrame};
     use nalgebra::{SVector, Vector3};
 
@@ -496,9 +496,6 @@ mod urdf {
                 tip0 + reach
             }
         };
-        if !target.iter().all(|v| v.is_finite()) {
-            return Err(UsageError("--target must be finite".into()).into());
-        }
         spec.target = Some(target.into());
         let joints = model
             .chain()
@@ -506,15 +503,7 @@ mod urdf {
             .iter()
             .map(|j| j.name.clone())
             .collect();
-        let units = model
-            .chain()
-            .joints
-            .iter()
-            .map(|j| match j.kind {
-                JointKind::Revolute => "rad",
-                JointKind::Prismatic => "m",
-            })
-            .collect();
+        let units = model.chain().joints.iter().map(|j| j.kind.unit()).collect();
         let robot = RobotInfo {
             plant: name.clone(),
             nominal: name,

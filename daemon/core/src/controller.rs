@@ -190,9 +190,11 @@ pub struct Control<const N: usize> {
     /// Joints left out of the inverse because they sit at a position limit the command would
     /// push them into.
     pub blocked_joints: u32,
-    /// What the singularity guard did (set by the servo, which owns the guard).
+    /// What the singularity guard did (set by the guard, which the servo owns).
     pub singularity: Singularity,
-    /// σ_min of `Ĵ W^½` (NaN: not computed).
+    /// σ_min of a Jacobian weighted as the inverse weighs it: the inverse's own from the
+    /// controller, replaced by the one the singularity guard watches when it runs (the servo
+    /// reports NaN with the guard off).
     pub sigma_min: f64,
 }
 
@@ -288,24 +290,50 @@ pub fn task_velocity<const N: usize>(
     }
 }
 
-/// The joint weights of the inverse, `W = diag((limitᵢ / max limit)²)`: it minimises
-/// `Σ (ωᵢ / limitᵢ)²`, so each joint does a share of the motion in proportion to what it can
-/// do (equal limits: W = I, the plain damped pseudo-inverse).
-pub fn joint_weights<const N: usize>(config: &ControllerConfig<N>) -> SVector<f64, N> {
-    let top = config.rate_limits.max();
-    config.rate_limits.map(|l| (l / top).powi(2))
+/// A Jacobian as the inverse weighs it, computed once per step and shared by the controller
+/// and the singularity guard.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Weighting<const N: usize> {
+    /// The joint weights, `W = diag((limitᵢ / max limit)²)`: the inverse minimises
+    /// `Σ (ωᵢ / limitᵢ)²`, so each joint does a share of the motion in proportion to what it
+    /// can do (equal limits: W = I, the plain damped pseudo-inverse).
+    pub weights: SVector<f64, N>,
+    /// `J W`.
+    pub j_w: SMatrix<f64, 3, N>,
+    /// The Gram matrix `J W Jᵀ`, whose smallest eigenvalue is `σ_min(J W^½)²`.
+    pub gram: Matrix3<f64>,
 }
 
-/// The inverse's weights applied, `Ĵ W`, and the Gram matrix `Ĵ W Ĵᵀ`, whose smallest
-/// eigenvalue is `σ_min(Ĵ W^½)²`.
+/// `j` weighted by `config`'s rate limits (see [`Weighting`]).
 pub fn weighted<const N: usize>(
     config: &ControllerConfig<N>,
-    j_hat: &SMatrix<f64, 3, N>,
-) -> (SMatrix<f64, 3, N>, Matrix3<f64>) {
-    let w = joint_weights(config);
-    let jw = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)] * w[c]);
-    let jjt = jw * j_hat.transpose();
-    (jw, jjt)
+    j: &SMatrix<f64, 3, N>,
+) -> Weighting<N> {
+    let top = config.rate_limits.max();
+    let weights = config.rate_limits.map(|l| (l / top).powi(2));
+    let j_w = SMatrix::<f64, 3, N>::from_fn(|r, c| j[(r, c)] * weights[c]);
+    Weighting {
+        weights,
+        j_w,
+        gram: j_w * j.transpose(),
+    }
+}
+
+/// Scales `omega` down as a whole so that no joint exceeds its rate limit (the tip keeps its
+/// direction); returns the factor (1: not limited).
+pub fn scale_to_limits<const N: usize>(
+    omega: &mut SVector<f64, N>,
+    rate_limits: &SVector<f64, N>,
+) -> f64 {
+    let scale = omega
+        .iter()
+        .zip(rate_limits.iter())
+        .filter(|(w, l)| w.abs() > **l)
+        .fold(1.0f64, |s, (w, l)| s.min(l / w.abs()));
+    if scale < 1.0 {
+        *omega *= scale;
+    }
+    scale
 }
 
 /// The joint rates for the tip velocity `task`, plus `null`, a joint motion projected into the
@@ -317,12 +345,23 @@ pub fn control_with<const N: usize>(
     task: &Vector3<f64>,
     null: &SVector<f64, N>,
 ) -> Control<N> {
+    solve(config, j_hat, &weighted(config, j_hat), task, null)
+}
+
+/// [`control_with`] for `j_hat` already weighted as `wt`.
+fn solve<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    wt: &Weighting<N>,
+    task: &Vector3<f64>,
+    null: &SVector<f64, N>,
+) -> Control<N> {
     let held = Control::hold();
-    let (jw, jjt) = weighted(config, j_hat);
+    let (jw, jjt) = (&wt.j_w, &wt.gram);
     if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
         return held;
     }
-    let sigma_min_sq = smallest_eigenvalue_psd3(&jjt).max(0.0);
+    let sigma_min_sq = smallest_eigenvalue_psd3(jjt).max(0.0);
     let eps_sq = config.dls_epsilon * config.dls_epsilon;
     let damping = if sigma_min_sq < eps_sq {
         (1.0 - sigma_min_sq / eps_sq) * config.dls_mu_max * config.dls_mu_max
@@ -336,16 +375,7 @@ pub fn control_with<const N: usize>(
     if null.iter().any(|v| *v != 0.0) {
         omega += null - jw.transpose() * chol.solve(&(j_hat * null));
     }
-    let mut rate_scale = 1.0f64;
-    for i in 0..N {
-        let a = omega[i].abs();
-        if a > config.rate_limits[i] {
-            rate_scale = rate_scale.min(config.rate_limits[i] / a);
-        }
-    }
-    if rate_scale < 1.0 {
-        omega *= rate_scale;
-    }
+    let rate_scale = scale_to_limits(&mut omega, &config.rate_limits);
     if !omega.iter().all(|v| v.is_finite()) {
         return held;
     }
@@ -387,13 +417,26 @@ pub fn limit_avoidance<const N: usize>(
 }
 
 /// [`control_with`] for the tip velocity `task` with the null-space tasks the configuration
-/// turns on (posture, limit avoidance), and with the joints at a position limit that the command would push further left
-/// out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
+/// turns on (posture, limit avoidance), and with the joints at a position limit that the
+/// command would push further left out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
 /// stop moves nothing, and leaving it in lets the other joints wait for it. Pure and
 /// allocation-free.
 pub fn control_limited<const N: usize>(
     config: &ControllerConfig<N>,
     j_hat: &SMatrix<f64, 3, N>,
+    task: &Vector3<f64>,
+    q: &SVector<f64, N>,
+    limits: &[JointLimit; N],
+) -> Control<N> {
+    control_limited_weighted(config, j_hat, &weighted(config, j_hat), task, q, limits)
+}
+
+/// [`control_limited`] for `j_hat` already weighted as `wt` (the servo weighs it once per step
+/// for the controller and the singularity guard).
+pub fn control_limited_weighted<const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, 3, N>,
+    wt: &Weighting<N>,
     task: &Vector3<f64>,
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
@@ -406,7 +449,7 @@ pub fn control_limited<const N: usize>(
     if config.limit_gain > 0.0 {
         null += limit_avoidance(config, q, limits);
     }
-    let first = control_with(config, j_hat, task, &null);
+    let first = solve(config, j_hat, wt, task, &null);
     if first.held {
         return first;
     }

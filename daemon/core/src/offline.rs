@@ -11,7 +11,7 @@ use jservo_model::sim::PlantOptionError;
 use jservo_model::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::controller::{symmetric_eigenvalues3, weighted};
+use crate::controller::{smallest_eigenvalue_psd3, weighted};
 use crate::controller::{ConfigError, ControllerConfig};
 use crate::defaults;
 use crate::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
@@ -297,8 +297,9 @@ pub struct Summary {
     /// Steps whose motion towards a singularity of the estimate was slowed, and halted (see
     /// [`crate::singularity`]).
     pub singularity_steps: (u64, u64),
-    /// The smallest σ_min of the estimate over the task, and of the true Jacobian (both
-    /// weighted as the controller weights them).
+    /// The smallest σ_min the singularity guard watched over the task (the nominal model's by
+    /// default, see [`crate::singularity`]; infinite, `null` in JSON, with the guard off), and of the
+    /// true Jacobian (both weighted as the controller weights them).
     pub min_sigma: (f64, f64),
     /// Steps simulated.
     pub steps: u64,
@@ -483,8 +484,8 @@ pub fn run_for<const N: usize, E>(
                 Singularity::Slowing => singularity_steps.0 += 1,
                 Singularity::Halted => singularity_steps.1 += 1,
             }
-            let (_, gram) = weighted(sup.servo().controller(), &record.j_true);
-            let true_sigma = symmetric_eigenvalues3(&gram)[0].max(0.0).sqrt();
+            let gram = weighted(sup.servo().controller(), &record.j_true).gram;
+            let true_sigma = smallest_eigenvalue_psd3(&gram).max(0.0).sqrt();
             min_sigma = (min_sigma.0.min(st.sigma_min), min_sigma.1.min(true_sigma));
         }
         if let Err(e) = observer(&record) {

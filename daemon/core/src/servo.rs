@@ -13,12 +13,12 @@ use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::controller::{
-    control_limited, joint_weights, task_velocity, weighted, Control, ControllerConfig,
+    control_limited, control_limited_weighted, task_velocity, weighted, Control, ControllerConfig,
 };
 use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, FilterChange, Outcome, Sample};
 use crate::history::History;
 use crate::latency::LatencyEstimator;
-use crate::singularity::{SigmaSource, SingularityGuard, Weighted};
+use crate::singularity::{SigmaSource, SingularityGuard};
 
 /// A tip frame as the loop receives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,11 +140,6 @@ impl<const N: usize> Servo<N> {
         &self.frames
     }
 
-    /// The singularity guard (what it has learnt, for diagnostics).
-    pub fn singularity_guard(&self) -> &SingularityGuard<N> {
-        &self.singularity
-    }
-
     /// The controller's settings.
     pub fn controller(&self) -> &ControllerConfig<N> {
         &self.controller
@@ -262,7 +257,6 @@ impl<const N: usize> Servo<N> {
 /// ([`control_limited`]) and the guard's barrier, for the estimate `j_hat` at the measured
 /// joints `q`; `nominal` gives the position limits and the Jacobian the guard watches. Pure
 /// and allocation-free ([`Servo::step`] runs it after the estimator).
-#[allow(clippy::too_many_arguments)]
 pub fn command<const N: usize>(
     cfg: &ControllerConfig<N>,
     guard: &mut SingularityGuard<N>,
@@ -274,27 +268,22 @@ pub fn command<const N: usize>(
 ) -> Control<N> {
     let task = task_velocity(cfg, error, target_velocity);
     if cfg.singularity.is_off() {
-        // No guard, no σ_min of its own to report.
+        // No guard: nothing to weigh twice, no σ_min to report.
         let mut control = control_limited(cfg, j_hat, &task, q, nominal.limits());
         control.sigma_min = f64::NAN;
         return control;
     }
-    let weights = joint_weights(cfg);
-    let (j_w, j_gram) = weighted(cfg, j_hat);
-    let est = Weighted {
-        j_hat,
-        j_w: &j_w,
-        gram: &j_gram,
-        weights: &weights,
-    };
+    // Weighed once, for the inverse and the guard alike.
+    let est = weighted(cfg, j_hat);
     let watched = || match cfg.singularity_source {
-        SigmaSource::Model => weighted(cfg, &nominal.jacobian(q)).1,
-        SigmaSource::Estimate => j_gram,
+        SigmaSource::Model => weighted(cfg, &nominal.jacobian(q)).gram,
+        SigmaSource::Estimate => est.gram,
     };
     let task = guard.shape(&cfg.singularity, watched, &est, q, &task);
-    let mut control = control_limited(cfg, j_hat, &task, q, nominal.limits());
+    let mut control = control_limited_weighted(cfg, j_hat, &est, &task, q, nominal.limits());
     guard.constrain(
         &cfg.singularity,
+        j_hat,
         &est,
         &cfg.rate_limits,
         &cfg.accel_limits,

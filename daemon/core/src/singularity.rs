@@ -42,7 +42,9 @@ use std::fmt;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use crate::controller::{smallest_eigenvalue_psd3, symmetric_eigenvalues3, Control};
+use crate::controller::{
+    scale_to_limits, smallest_eigenvalue_psd3, symmetric_eigenvalues3, Control, Weighting,
+};
 
 crate::named_enum! {
     /// What the singularity guard did to the last command.
@@ -170,6 +172,11 @@ fn eigenvector(a: &Matrix3<f64>, lambda: f64) -> Option<Vector3<f64>> {
     (n.is_finite() && scale > 0.0 && n * n > 1e-18 * scale * scale).then(|| best / n)
 }
 
+/// How far the joints moved by `dq`, in the inverse's weights: `√(dqᵀ W dq)`.
+fn moved<const N: usize>(dq: &SVector<f64, N>, weights: &SVector<f64, N>) -> f64 {
+    dq.dot(&dq.component_mul(weights)).sqrt()
+}
+
 /// The barrier's correction goes through the null space of Ĵ when that still does at least
 /// this share of what the unconstrained correction would (per unit of joint motion).
 const NULL_SHARE: f64 = 0.1;
@@ -192,19 +199,6 @@ pub const APPROACH_RATE: f64 = 10.0;
 /// m): small enough to follow the curvature of σ_min, large enough that encoder noise and
 /// the estimate's own jitter do not decide.
 pub const LEARN_STEP: f64 = 2e-3;
-
-/// The estimate as the controller's inverse sees it, for one step.
-#[derive(Debug, Clone, Copy)]
-pub struct Weighted<'a, const N: usize> {
-    /// Ĵ.
-    pub j_hat: &'a SMatrix<f64, 3, N>,
-    /// `Ĵ W`.
-    pub j_w: &'a SMatrix<f64, 3, N>,
-    /// `Ĵ W Ĵᵀ`.
-    pub gram: &'a Matrix3<f64>,
-    /// The diagonal of `W`.
-    pub weights: &'a SVector<f64, N>,
-}
 
 /// The guard's memory. See the module documentation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -238,11 +232,6 @@ impl<const N: usize> SingularityGuard<N> {
         *self = SingularityGuard::default();
     }
 
-    /// Whether a halt is latched.
-    pub fn halted(&self) -> bool {
-        self.latched
-    }
-
     /// The learnt gradient `∂σ_min/∂q`.
     pub fn gradient(&self) -> &SVector<f64, N> {
         &self.gradient
@@ -251,12 +240,12 @@ impl<const N: usize> SingularityGuard<N> {
     /// First half of a step, before the inverse: learns from the joints `q` and σ_min of the
     /// watched Jacobian (its weighted Gram matrix `watched`), then scales the component of
     /// the tip velocity `task` along the estimate's weak direction when that component
-    /// approaches the singularity.
+    /// approaches the singularity. `est` is the estimate as the inverse weighs it.
     pub fn shape(
         &mut self,
         band: &SingularityBand,
         watched: impl FnOnce() -> Matrix3<f64>,
-        est: &Weighted<'_, N>,
+        est: &Weighting<N>,
         q: &SVector<f64, N>,
         task: &Vector3<f64>,
     ) -> Vector3<f64> {
@@ -271,15 +260,14 @@ impl<const N: usize> SingularityGuard<N> {
         // learning step, and whenever the joints have moved LEARN_STEP.
         let predicted = self.reference.map(|(q_ref, sigma_ref)| {
             let dq = q - q_ref;
-            let moved = dq.dot(&dq.component_mul(est.weights)).sqrt();
-            (moved, sigma_ref + self.gradient.dot(&dq))
+            (moved(&dq, &est.weights), sigma_ref + self.gradient.dot(&dq))
         });
         let sigma = match predicted {
             Some((moved, p)) if moved < LEARN_STEP && p >= EXACT_BELOW * band.slow => p,
             _ => {
                 let exact = smallest_eigenvalue_psd3(&watched()).max(0.0).sqrt();
                 if exact.is_finite() {
-                    self.learn(q, exact, est.weights);
+                    self.learn(q, exact, &est.weights);
                 }
                 exact
             }
@@ -294,8 +282,8 @@ impl<const N: usize> SingularityGuard<N> {
         if sigma >= band.slow {
             return *task;
         }
-        let ev = symmetric_eigenvalues3(est.gram);
-        let Some(u) = eigenvector(est.gram, ev[0]) else {
+        let ev = symmetric_eigenvalues3(&est.gram);
+        let Some(u) = eigenvector(&est.gram, ev[0]) else {
             return *task;
         };
         // The joints' motion for a tip velocity along u (up to a positive factor), and what
@@ -325,13 +313,14 @@ impl<const N: usize> SingularityGuard<N> {
 
     /// Second half of a step, after the inverse: corrects `control` (unless it holds) to the
     /// band's bound on σ_min's rate of change, by a change of the rates in the null space of
-    /// Ĵ where the redundant joints can do it (the tip is not moved, as far as Ĵ knows), else
-    /// by the smallest change in the inverse's weights; within `rate_limits`. Records σ_min
-    /// and what was done in `control`.
+    /// the estimate `j_hat` (weighted as `est`) where the redundant joints can do it (the tip
+    /// is not moved, as far as Ĵ knows), else by slowing the whole command down; within
+    /// `rate_limits`. Records σ_min and what was done in `control`.
     pub fn constrain(
         &mut self,
         band: &SingularityBand,
-        est: &Weighted<'_, N>,
+        j_hat: &SMatrix<f64, 3, N>,
+        est: &Weighting<N>,
         rate_limits: &SVector<f64, N>,
         accel_limits: &SVector<f64, N>,
         control: &mut Control<N>,
@@ -367,27 +356,18 @@ impl<const N: usize> SingularityGuard<N> {
             if sigma <= band.halt {
                 self.latched = true;
             }
-            let wg = self.gradient.component_mul(est.weights);
+            let wg = self.gradient.component_mul(&est.weights);
             let gwg = self.gradient.dot(&wg);
             // The part of W g that leaves the tip where it is (the damped projection the
             // controller's null-space tasks use).
             let damped = est.gram + Matrix3::identity() * control.damping;
             let null = damped
                 .cholesky()
-                .map(|c| wg - est.j_w.transpose() * c.solve(&(est.j_hat * wg)));
+                .map(|c| wg - est.j_w.transpose() * c.solve(&(j_hat * wg)));
             match null {
                 Some(n) if self.gradient.dot(&n) > NULL_SHARE * gwg => {
                     control.omega += n * ((bound - rate) / self.gradient.dot(&n));
-                    let over = control
-                        .omega
-                        .iter()
-                        .zip(rate_limits.iter())
-                        .map(|(w, l)| w.abs() / l)
-                        .fold(1.0, f64::max);
-                    if over > 1.0 {
-                        control.omega /= over;
-                        control.rate_scale /= over;
-                    }
+                    control.rate_scale *= scale_to_limits(&mut control.omega, rate_limits);
                 }
                 // The redundancy cannot help: the whole command slows down, so the tip keeps
                 // its direction (as at the drives' speed limits).
@@ -404,7 +384,6 @@ impl<const N: usize> SingularityGuard<N> {
         if self.latched {
             control.singularity = Singularity::Halted;
         }
-        self.state = control.singularity;
     }
 
     /// The rank-one update of the gradient once the joints have moved [`LEARN_STEP`].
@@ -414,7 +393,7 @@ impl<const N: usize> SingularityGuard<N> {
             return;
         };
         let dq = q - q_ref;
-        let moved = dq.dot(&dq.component_mul(weights)).sqrt();
+        let moved = moved(&dq, weights);
         if !moved.is_finite() {
             self.forget();
             return;
@@ -473,21 +452,15 @@ mod tests {
     ) -> (Q, Vec<Control<3>>) {
         let mut cfg = ControllerConfig::<3>::new(2.0, 5.0);
         cfg.singularity = band;
-        let weights = Q::repeat(1.0);
         let mut seen = Vec::new();
         for _ in 0..steps {
             let j = jacobian(&q);
             let task = (target - forward(&q)) * 2.0;
-            let (j_w, gram) = weighted(&cfg, &j);
-            let est = Weighted {
-                j_hat: &j,
-                j_w: &j_w,
-                gram: &gram,
-                weights: &weights,
-            };
+            let est = weighted(&cfg, &j);
+            let gram = est.gram;
             let task = guard.shape(&band, || gram, &est, &q, &task);
             let mut c = control_with(&cfg, &j, &task, &Q::zeros());
-            guard.constrain(&band, &est, &cfg.rate_limits, &cfg.accel_limits, &mut c);
+            guard.constrain(&band, &j, &est, &cfg.rate_limits, &cfg.accel_limits, &mut c);
             // The arm's σ_min, also when the guard is off (and reports none).
             c.sigma_min = smallest_eigenvalue_psd3(&gram).sqrt();
             q += c.omega * 1e-3;

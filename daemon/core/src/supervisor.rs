@@ -395,8 +395,8 @@ pub struct LoopStatus<const N: usize> {
     pub joints_at_limit: u32,
     /// What the singularity guard did to the last command.
     pub singularity: Singularity,
-    /// σ_min of the estimate (weighted by the joints' speeds) at the last command (NaN:
-    /// none yet).
+    /// σ_min the singularity guard watched at the last command, weighted by the joints'
+    /// speeds (NaN: none yet, or the guard is off).
     pub sigma_min: f64,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
@@ -747,12 +747,9 @@ impl<const N: usize> Supervisor<N> {
                     self.counters.rejected += 1;
                     self.last_reading = (r.epoch, r.seq);
                     // A plant of another robot is told once, not at every reading.
-                    let again = matches!(why, Rejection::JointCount { .. })
-                        && self.wrong_plant == Some(r.epoch);
-                    if matches!(why, Rejection::JointCount { .. }) {
-                        self.wrong_plant = Some(r.epoch);
-                    }
-                    if !again {
+                    let told = matches!(why, Rejection::JointCount { .. })
+                        && self.wrong_plant.replace(r.epoch) == Some(r.epoch);
+                    if !told {
                         events(Event::Rejected { step, why });
                     }
                 }

@@ -194,7 +194,7 @@ pub const CHANNELS: [Channel; 9] = [
             (
                 "sigma_min",
                 Kind::Number,
-                "σ_min of the estimate weighted by the joints' speeds",
+                "σ_min the singularity guard watched, weighted by the joints' speeds",
             ),
         ],
     },

@@ -425,27 +425,33 @@ impl<const N: usize> Worker<N> {
         let mut n = 0;
         // Changes first: each took effect in a step that is in the step ring or already
         // written.
+        // One encoded change or event to the file (counted) and to every sink.
+        let mut deliver = |topic: Topic,
+                           t: u64,
+                           buf: &str,
+                           active: &mut Option<Active>,
+                           count: fn(&mut Outcome) -> &mut u64| {
+            if let Some(a) = active.as_mut() {
+                *count(&mut a.outcome) += 1;
+                a.write(topic, t, buf);
+            }
+            for s in sinks.iter_mut() {
+                s.message(topic, t, buf);
+            }
+        };
         while let Ok(c) = controls.pop() {
             n += 1;
             encode_control(&c, buf);
-            if let Some(a) = active.as_mut() {
-                a.outcome.controls += 1;
-                a.write(Topic::Control, c.time_ns + offset, buf);
-            }
-            for s in sinks.iter_mut() {
-                s.message(Topic::Control, c.time_ns + offset, buf);
-            }
+            deliver(Topic::Control, c.time_ns + offset, buf, active, |o| {
+                &mut o.controls
+            });
         }
         while let Ok(e) = events.pop() {
             n += 1;
             encode_event(&e, buf);
-            if let Some(a) = active.as_mut() {
-                a.outcome.events += 1;
-                a.write(Topic::Event, e.time_ns + offset, buf);
-            }
-            for s in sinks.iter_mut() {
-                s.message(Topic::Event, e.time_ns + offset, buf);
-            }
+            deliver(Topic::Event, e.time_ns + offset, buf, active, |o| {
+                &mut o.events
+            });
         }
         while let Ok(step) = steps.pop() {
             n += 1;

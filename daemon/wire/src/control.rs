@@ -288,8 +288,8 @@ pub struct Status {
     /// How much earlier than stamped the frames seem to have been captured, ms; NaN before
     /// the estimate exists.
     pub stamp_delay_estimate_ms: f64,
-    /// σ_min of the estimate weighted by the joints' speeds at the last command; NaN before
-    /// the first.
+    /// σ_min the singularity guard watched at the last command, weighted by the joints'
+    /// speeds; NaN before the first command or with the guard off.
     pub sigma_min: f64,
 }
 

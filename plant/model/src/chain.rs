@@ -20,6 +20,16 @@ pub enum JointKind {
     Prismatic,
 }
 
+impl JointKind {
+    /// The unit of the joint's position: `rad` or `m`.
+    pub fn unit(self) -> &'static str {
+        match self {
+            JointKind::Revolute => "rad",
+            JointKind::Prismatic => "m",
+        }
+    }
+}
+
 /// One moving joint of the chain.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChainJoint {

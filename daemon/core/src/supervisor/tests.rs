@@ -599,7 +599,7 @@ fn up_to_the_top(band: SingularityBand) -> Joystick {
         r.step_with(Some(a), &[msg(k + 10, setpoint)]);
         let st = r.sup.status();
         // The arm's own σ_min (the guard reports none when it is off).
-        let (_, gram) = crate::controller::weighted(&cfg, &r.plant.true_jacobian());
+        let gram = crate::controller::weighted(&cfg, &r.plant.true_jacobian()).gram;
         lowest = lowest.min(crate::controller::smallest_eigenvalue_psd3(&gram).sqrt());
         worst_error = worst_error.max(st.error_m);
         states.push(st.singularity);
