@@ -8,7 +8,7 @@ use jservo_core::estimator::EstimatorKind;
 use jservo_core::offline::Scenario;
 use jservo_flags::args::seconds;
 use jservo_flags::parse::{finite, gains, named, positive, vec3};
-pub use jservo_flags::{ControlArgs, PlantArgs, RobotArgs, UpArgs};
+pub use jservo_flags::{ControlArgs, DescriptionArgs, PlantArgs, RobotArgs, UpArgs};
 
 /// Exit codes, as documented in `--help` and the README.
 pub mod exit {
@@ -521,42 +521,11 @@ pub struct SimArgs {
     /// Print one JSON object with the results instead of the human summary.
     #[arg(long)]
     pub json: bool,
-    /// Simulate this robot, described in URDF, instead of the youBot: plant and nominal
-    /// model are its chain from `--base-link` to `--tip-link` (1 to 10 joints), the task is a
-    /// regulation to `--target` (default: 5 cm from the start along +x, +y and −z), the
-    /// sensor and drive flags apply as they do to the youBot (`--plant-model` and
-    /// `--nominal-model` do not: both models are the file's). Shipped: plant/robots/ur5e.urdf
-    /// (tool0), panda.urdf (panda_link8), planar3r.urdf (tool), youbot.urdf (tip_link).
-    #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
-    pub robot_model: Option<PathBuf>,
-    /// With `--robot-model`: the link the task controls.
-    #[arg(long, value_name = "LINK", requires = "robot_model")]
-    pub tip_link: Option<String>,
-    /// With `--robot-model`: the link the chain starts at [default: the description's root].
-    #[arg(long, value_name = "LINK", requires = "robot_model")]
-    pub base_link: Option<String>,
-    /// With `--robot-model`: the start pose, one value per joint (rad or m) [default: the
-    /// middle of each joint's limits, 0 for a joint without].
-    #[arg(long, value_name = "Q1,Q2,...", requires = "robot_model",
-          allow_negative_numbers = true, value_parser = joint_list)]
-    pub start: Option<JointList>,
-}
-
-/// A comma-separated list of joint values.
-#[derive(Debug, Clone, PartialEq)]
-pub struct JointList(pub Vec<f64>);
-
-fn joint_list(s: &str) -> Result<JointList, String> {
-    let v = s
-        .split(',')
-        .map(finite)
-        .collect::<Result<Vec<f64>, String>>()?;
-    if v.is_empty() || v.len() > 10 {
-        return Err(format!(
-            "expected 1 to 10 comma-separated numbers, got `{s}`"
-        ));
-    }
-    Ok(JointList(v))
+    /// Simulate another robot: with --robot-model the task is a regulation to `--target`
+    /// (default: 5 cm from the start along +x, +y and −z, less what the arm cannot do there),
+    /// from `--start`; the sensor and drive flags apply as they do to the youBot.
+    #[command(flatten)]
+    pub description: DescriptionArgs,
 }
 
 impl SimArgs {

@@ -25,11 +25,11 @@ use jservo_core::faults::Fault;
 use jservo_core::health::Health;
 use jservo_core::human::si;
 use jservo_core::supervisor::{Event, Goal, LoopState};
-use jservo_flags::JservodArgs;
+use jservo_flags::{JservodArgs, LoopParts, UsageError, WithLoop};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::control::Status;
 use jservo_wire::rt::RtOptions;
-use jservo_wire::{monotonic_ns, outln, report, Names, JOINTS};
+use jservo_wire::{monotonic_ns, outln, report, Names};
 
 use rt::{Note, Setup};
 
@@ -119,7 +119,7 @@ fn print_note(n: &Note) {
 }
 
 /// Says a fault on stderr and appends it, with its history, to `file` (one JSON line).
-fn record_fault(f: &Fault<JOINTS>, file: &std::path::Path) {
+fn record_fault<const N: usize>(f: &Fault<N>, file: &std::path::Path) {
     let at = f.history.iter().last().map_or(0, |s| s.time_ns);
     let history: Vec<serde_json::Value> = f
         .history
@@ -132,7 +132,7 @@ fn record_fault(f: &Fault<JOINTS>, file: &std::path::Path) {
                 "tip": s.tip,
                 "target": s.target,
                 "error_m": s.error_m,
-                "omega": s.omega,
+                "omega": &s.omega[..],
             })
         })
         .collect();
@@ -179,10 +179,23 @@ fn describe(goal: &Goal) -> String {
     }
 }
 
+/// The daemon at the robot's joint count.
+struct Daemon(JservodArgs);
+
+impl WithLoop for Daemon {
+    type Output = Result<()>;
+    fn run<const N: usize>(self, parts: LoopParts<N>) -> Result<()> {
+        run_loop(self.0, parts)
+    }
+}
+
 fn run(args: JservodArgs) -> Result<()> {
+    args.clone().with_loop(Daemon(args)).map_err(UsageError)?
+}
+
+fn run_loop<const N: usize>(args: JservodArgs, parts: LoopParts<N>) -> Result<()> {
     let JservodArgs { shared, daemon } = args;
     let names = Names::new(&shared.robot)?;
-    let parts = daemon.loop_parts().map_err(|e| anyhow!(e))?;
     if daemon.tracking() && !parts.feedforward {
         eprintln!(
             "jservod: hint: {}; drop `--feedforward off` to remove the lag",
@@ -191,8 +204,9 @@ fn run(args: JservodArgs) -> Result<()> {
     }
     let workspace = parts.workspace;
     let goal = parts.goal;
+    let model = parts.nominal.name();
     let (recorder, record_tx) =
-        jservo_record::recorder::Recorder::new::<JOINTS>().context("starting the recorder")?;
+        jservo_record::recorder::Recorder::new::<N>().context("starting the recorder")?;
     let recorder = Arc::new(recorder);
     let record_config = {
         let argv = JservodArgs {
@@ -241,7 +255,7 @@ fn run(args: JservodArgs) -> Result<()> {
     }
     let (notes_tx, mut notes) = rtrb::RingBuffer::<Note>::new(1024);
     // Faults are rare and large (their history): a short ring, drained with the notes.
-    let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<JOINTS>>::new(16);
+    let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<N>>::new(16);
     let faults_file = jservo_wire::domain::domain()
         .map_err(|e| anyhow!("{e}"))?
         .faults_file(&shared.robot)
@@ -356,14 +370,14 @@ fn run(args: JservodArgs) -> Result<()> {
         }
         _ => bail!("the control thread died during setup"),
     }
+    let plant_flags = shared.to_flags().join(" ");
     eprintln!(
-        "jservod: robot `{}` at {} Hz, estimator {}, {}; waiting for the plant \
-         (jservo-plant sim --robot {})",
+        "jservod: robot `{}` ({model}, {N} joints) at {} Hz, estimator {}, {}; waiting for the \
+         plant (jservo-plant sim {plant_flags})",
         names.robot(),
         daemon.rate,
         daemon.control.estimator,
         describe(&goal),
-        names.robot()
     );
 
     let started = Instant::now();
@@ -429,9 +443,9 @@ fn run(args: JservodArgs) -> Result<()> {
 }
 
 /// The shutdown summary on stdout, and the JSON and `.hgrm` files if asked for.
-fn summary(
+fn summary<const N: usize>(
     daemon: &jservo_flags::DaemonArgs,
-    report: &rt::Report,
+    report: &rt::Report<N>,
     recording: Option<&jservo_record::recorder::Outcome>,
     uptime: f64,
 ) -> Result<()> {
@@ -581,7 +595,7 @@ fn main() -> ExitCode {
         Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("jservod: error: {e:#}");
-            ExitCode::from(1)
+            ExitCode::from(if e.is::<UsageError>() { 2 } else { 1 })
         }
     }
 }

@@ -14,7 +14,7 @@ use jservo_wire::connect::{self, ConnectError, Connection};
 use jservo_wire::control::Status;
 use jservo_wire::hist::SentRing;
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names, JOINTS};
+use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names};
 
 use crate::claims::Claims;
 use crate::stats::Timing;
@@ -77,7 +77,7 @@ pub struct Sample {
 }
 
 /// The loop's channels to the other threads (all wait-free SPSC rings).
-pub struct Channels {
+pub struct Channels<const N: usize> {
     /// Notes for the log.
     pub notes: rtrb::Producer<Note>,
     /// Changes from the control server.
@@ -87,19 +87,19 @@ pub struct Channels {
     /// A change is applied only if the loop takes its claim before the server withdraws it.
     pub claims: Arc<Claims>,
     /// Faults with their history, for the main thread to log and write to the faults file.
-    pub faults: rtrb::Producer<Fault<JOINTS>>,
+    pub faults: rtrb::Producer<Fault<N>>,
     /// Timing samples to the control server.
     pub samples: rtrb::Producer<Sample>,
     /// Steps, changes and events for the recorder (pushed only while it wants them).
-    pub record: jservo_record::recorder::Tx<JOINTS>,
+    pub record: jservo_record::recorder::Tx<N>,
 }
 
 /// What the loop hands back when it stops.
-pub struct Report {
+pub struct Report<const N: usize> {
     /// Timing histograms.
     pub timing: Timing,
     /// The loop's status at the end.
-    pub status: LoopStatus<JOINTS>,
+    pub status: LoopStatus<N>,
     /// Allocations and frees on this thread after warm-up in steps that ran with a connected
     /// plant (None: warm-up not reached).
     pub allocations: Option<(u64, u64)>,
@@ -181,15 +181,15 @@ pub struct Pacing {
 }
 
 /// Runs the control loop on the calling thread with `ports` until `stop` is set.
-pub fn run(
-    mut sup: Supervisor<JOINTS>,
+pub fn run<const N: usize>(
+    mut sup: Supervisor<N>,
     ports: Ports,
     pacing: Pacing,
     stop: Arc<AtomicBool>,
     live: Arc<Live>,
-    mut ch: Channels,
+    mut ch: Channels<N>,
     ready: Sender<Setup>,
-) -> Report {
+) -> Report<N> {
     let warnings = rt::setup_current_thread(&pacing.rt);
     let mut timing = Timing::new();
     let _ = ready.send(Setup::Ready {
@@ -212,7 +212,7 @@ pub fn run(
 
     let panic_at = jservo_wire::injected_panic_at("jservod");
     // The last steps, for the faults to carry; and which faults are recorded.
-    let mut history = History::<JOINTS>::default();
+    let mut history = History::<N>::default();
     let mut debounce = Debounce::default();
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
     // before the panic goes on to the main thread (which reports it).
@@ -235,10 +235,10 @@ pub fn run(
 
             // The newest measurement: the slot we follow, or a restarted plant's slot.
             let mut m = measurements.get();
-            if !sup.is_new(&m.reading()) {
+            if !sup.is_new(&m.reading::<N>()) {
                 m = measurements.rescan();
             }
-            let reading = m.reading();
+            let reading = m.reading::<N>();
             let k = sup.counters().steps;
             let notes = &mut ch.notes;
             let faults = &mut ch.faults;

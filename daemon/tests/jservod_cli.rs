@@ -1,5 +1,5 @@
-//! `jservod` as a process: help teaches, bad flags are usage errors (exit 2), and a bad target
-//! is refused before anything starts.
+//! `jservod` as a process: help teaches, bad flags are usage errors (exit 2), and so is a bad
+//! target, refused before anything starts.
 
 use std::process::Command;
 
@@ -29,7 +29,7 @@ fn help_documents_the_flags_and_exit_codes() {
 }
 
 #[test]
-fn bad_flags_exit_2_and_unreachable_targets_exit_1() {
+fn bad_flags_and_unreachable_targets_are_usage_errors() {
     for args in [
         &["--rate", "5"][..],
         &["--goto", "1,2"],
@@ -40,7 +40,7 @@ fn bad_flags_exit_2_and_unreachable_targets_exit_1() {
         assert_eq!(o.status.code(), Some(2), "{args:?}");
     }
     let o = jservod(&["--robot", "never-started", "--goto", "1,0,-0.5"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8(o.stderr).unwrap();
     assert!(err.contains("below the floor"), "{err}");
     let o = jservod(&["--robot", "bad/name"]);
@@ -66,10 +66,9 @@ fn a_config_file_is_read_and_its_mistakes_are_usage_errors() {
             "never-started",
         ]);
         let err = String::from_utf8(o.stderr).unwrap();
-        let want_code = if want == "below the floor" { 1 } else { 2 };
-        assert_eq!(o.status.code(), Some(want_code), "{text}: {err}");
+        assert_eq!(o.status.code(), Some(2), "{text}: {err}");
         assert!(err.contains(want), "{text}: {err}");
-        if want_code == 2 {
+        if want != "below the floor" {
             assert!(err.contains("bad.toml"), "names the file: {err}");
         }
     }

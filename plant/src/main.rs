@@ -10,8 +10,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use jservo_flags::PlantSimArgs;
-use jservo_model::{ModelKind, SimPlant, YoubotQ};
+use jservo_flags::{DescriptionArgs, PlantSimArgs, UsageError};
+use jservo_model::joints::{at_joints, AtJoints};
+use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::rt::RtOptions;
 use jservo_wire::{outln, report, Names};
@@ -47,18 +48,12 @@ enum Command {
         #[arg(long, default_value_t = ModelKind::DEFAULT,
               value_parser = jservo_flags::parse::named::<ModelKind>(&ModelKind::NAMES))]
         model: ModelKind,
-        /// A URDF file instead of a built-in model (e.g. plant/robots/ur5e.urdf); the chain
-        /// runs from --base-link (default: the tree's root) to --tip-link.
-        #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
-        robot_model: Option<std::path::PathBuf>,
-        /// The chain's last link (with --robot-model), e.g. `tool0`.
-        #[arg(long, value_name = "LINK", requires = "robot_model")]
-        tip_link: Option<String>,
-        /// The chain's first link (with --robot-model; default: the root of the link tree).
-        #[arg(long, value_name = "LINK", requires = "robot_model")]
-        base_link: Option<String>,
+        /// A robot from URDF instead of a built-in model.
+        #[command(flatten)]
+        description: DescriptionArgs,
     },
-    /// Run the simulated youBot as a process that `jservod` drives over shared memory.
+    /// Run the simulated robot (the youBot, or --robot-model's arm) as a process that
+    /// `jservod` drives over shared memory.
     ///
     /// It holds the latest command and integrates it over the time that really passes (through
     /// the drives' lag and limits, clamped at the joint limits), and publishes the encoders and
@@ -69,10 +64,43 @@ enum Command {
 }
 
 fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
+    let options = args.plant.options();
+    let Some(robot) = args.shared.description.load().map_err(UsageError)? else {
+        args.plant.youbot_start().map_err(UsageError)?;
+        let plant = SimPlant::new(Box::new(options.model.build()), YoubotQ::zeros(), &options)
+            .map_err(|e| UsageError(e.to_string()))?;
+        return serve(args, plant);
+    };
+    /// The plant at the described robot's joint count.
+    struct Described<'a>(PlantSimArgs, &'a jservo_flags::Described);
+    impl AtJoints for Described<'_> {
+        type Output = anyhow::Result<()>;
+        fn at<const N: usize>(self) -> anyhow::Result<()> {
+            let Described(args, robot) = self;
+            let q0 = robot
+                .start::<N>(args.plant.start.as_ref())
+                .map_err(UsageError)?;
+            let model = robot.model::<N>();
+            eprintln!(
+                "jservo-plant: {} ({N} joints: {}) from {} to {}, starting at {:?}, tip {:.4?} m",
+                robot.name,
+                robot.joint_names(),
+                robot.chain.base,
+                robot.chain.tip,
+                q0.as_slice(),
+                model.forward(&q0).as_slice(),
+            );
+            let plant = SimPlant::new(Box::new(model), q0, &args.plant.options())
+                .map_err(|e| UsageError(e.to_string()))?;
+            serve(args, plant)
+        }
+    }
+    at_joints(robot.chain.dof(), Described(args, &robot)).expect("load() checked the count")
+}
+
+fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::Result<()> {
     use anyhow::Context;
     let names = Names::new(&args.shared.robot)?;
-    let options = args.plant.options();
-    let mut plant = SimPlant::new(Box::new(options.model.build()), YoubotQ::zeros(), &options)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -128,27 +156,18 @@ fn main() -> ExitCode {
                 Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("jservo-plant: error: {e:#}");
-                    ExitCode::from(1)
+                    ExitCode::from(if e.is::<UsageError>() { 2 } else { 1 })
                 }
             }
         }
-        Command::Kinematics {
-            model,
-            robot_model,
-            tip_link,
-            base_link,
-        } => {
-            let arm: Box<dyn kinematics_cli::Arm> = match (&robot_model, &tip_link) {
-                (Some(file), Some(tip)) => {
-                    match jservo_urdf::chain_from_file(file, base_link.as_deref(), tip) {
-                        Ok(c) => Box::new(c),
-                        Err(e) => {
-                            eprintln!("jservo-plant: error: {e}");
-                            return ExitCode::from(2);
-                        }
-                    }
+        Command::Kinematics { model, description } => {
+            let arm: Box<dyn kinematics_cli::Arm> = match description.load() {
+                Ok(Some(robot)) => Box::new(robot.chain),
+                Ok(None) => Box::new(model.build()),
+                Err(e) => {
+                    eprintln!("jservo-plant: error: {e}");
+                    return ExitCode::from(2);
                 }
-                _ => Box::new(model.build()),
             };
             let stdin = io::stdin().lock();
             let stdout = io::BufWriter::new(io::stdout().lock());

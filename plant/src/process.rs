@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
-use jservo_model::{Robot, RobotState, YOUBOT_DOF};
+use jservo_model::{Robot, RobotState};
 use jservo_wire::connect::{self, Connection};
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{
@@ -59,7 +59,8 @@ pub struct LoopOptions {
 pub struct LoopSummary {
     /// Commands applied.
     pub commands: u64,
-    /// Commands refused (non-finite rates or a period outside 0.1..100 ms): zero rates applied.
+    /// Commands refused (non-finite rates, a period outside 0.1..100 ms, or rates for another
+    /// joint count): zero rates applied.
     pub refused: u64,
     /// Times the watchdog stopped the robot.
     pub watchdog_trips: u64,
@@ -99,8 +100,8 @@ fn measurement<const N: usize>(
 }
 
 /// Runs the plant loop on the calling thread until `stop` is set.
-pub fn run(
-    robot: &mut dyn Robot<YOUBOT_DOF>,
+pub fn run<const N: usize>(
+    robot: &mut dyn Robot<N>,
     opts: &LoopOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<LoopSummary> {
@@ -159,7 +160,7 @@ pub fn run(
     );
 
     let mut summary = LoopSummary::default();
-    let mut held = SVector::<f64, YOUBOT_DOF>::zeros();
+    let mut held = SVector::<f64, N>::zeros();
     let mut last_cmd_time = monotonic_ns();
     // The watchdog never fires between two commands of a slow loop: at least
     // WATCHDOG_PERIODS of the period the daemon says it runs at (a 50 Hz loop's 20 ms period
@@ -215,26 +216,29 @@ pub fn run(
                     watchdog = false;
                     eprintln!("jservo-plant: commands resumed");
                 }
-                let finite = cmd.omega.iter().all(|w| w.is_finite());
-                let ours = cmd.joints as usize == YOUBOT_DOF;
+                let rates = cmd.rates::<N>();
+                let finite = rates.iter().all(|w| w.is_finite());
+                let ours = cmd.joints as usize == N;
                 if !ours && wrong_daemon != Some(cmd.epoch) {
                     wrong_daemon = Some(cmd.epoch);
                     eprintln!(
                         "jservo-plant: commands for {} joints refused: this plant has {} (start \
                          a daemon of this robot); the joints are held still",
-                        cmd.joints, YOUBOT_DOF
+                        cmd.joints, N
                     );
                 }
                 let run = cmd.mode() == Ok(Mode::Run);
                 held = if run && finite && ours {
-                    SVector::<f64, YOUBOT_DOF>::from_column_slice(&cmd.omega)
+                    SVector::<f64, N>::from(rates)
                 } else {
-                    if run {
+                    if run || !ours {
                         summary.refused += 1;
                     }
                     SVector::zeros()
                 };
-                summary.commands += 1;
+                if ours {
+                    summary.commands += 1;
+                }
                 publish = Some(simulated_flag);
                 if !armed && summary.commands >= WARMUP_COMMANDS {
                     armed = true;

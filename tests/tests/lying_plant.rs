@@ -27,6 +27,7 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
 
     // Answer 700 commands with a still robot at home, lying four times.
     let mut m = Measurement::NONE;
+    m.joints = 8;
     m.tip = [0.143, 0.0, 0.648];
     let mut last = (0, 0);
     let mut answered = 0u64;
@@ -97,6 +98,7 @@ fn a_plant_with_another_joint_count_is_refused_once_with_the_reason() {
         .writer::<Measurement>(&meas_bb, &names.measurement())
         .unwrap();
     let mut m = Measurement::NONE;
+    m.joints = 8;
     m.tip = [0.143, 0.0, 0.648];
     m.joints = 6;
     let send = |m: &mut Measurement| {

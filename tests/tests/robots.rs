@@ -1,10 +1,12 @@
 //! Other robots than the youBot, from their URDF descriptions: `jservo sim --robot-model`
 //! simulates the arm at its own joint count (the loop monomorphised for it) and regulates its
-//! tip with the same estimators, sensor and drive models.
+//! tip with the same estimators, sensor and drive models; `jservo up --robot-model` runs the
+//! real daemon and plant processes for it; a daemon and a plant of different robots refuse
+//! each other.
 
 use std::path::{Path, PathBuf};
 
-use jservo_tests::{code, run, sim_json, stderr};
+use jservo_tests::{code, robot as robot_name, run, scratch, sim_json, stderr, stdout, Proc};
 
 fn robot(file: &str) -> String {
     let p: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -113,4 +115,186 @@ fn bad_robot_flags_are_usage_errors_that_say_what_to_do() {
     }
     let o = run("jservo", &["sim", "--robot-model", &model], "");
     assert_eq!(code(&o), 2, "--tip-link is required: {}", stderr(&o));
+}
+
+/// `jservo up --robot-model` for the Panda: the daemon and the plant run at 7 joints, the
+/// status says so, `goto --wait` arrives, and the loop allocates nothing after warm-up.
+#[test]
+fn the_panda_runs_live_at_seven_joints() {
+    let model = robot("panda.urdf");
+    let name = robot_name("panda");
+    let dir = scratch("panda");
+    let recording = dir.join("panda.mcap").to_str().unwrap().to_owned();
+    let dir = dir.to_str().unwrap();
+    let up = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
+    let o = up(&[
+        "up",
+        "--run-dir",
+        dir,
+        "--robot-model",
+        &model,
+        "--tip-link",
+        "panda_link8",
+        "--kp",
+        "2",
+        "--record",
+        &recording,
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let down = || run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
+    let status = || -> serde_json::Value {
+        let o = up(&["status", "--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        serde_json::from_str(stdout(&o).trim()).unwrap()
+    };
+    let st = status();
+    assert_eq!(st["joints"], 7, "{st}");
+    assert_eq!(st["q"].as_array().map(Vec::len), Some(7), "{st}");
+    // From the start (the middle of the limits, tip at [0.582, 0, 0.655]) to 7 cm away.
+    let o = up(&[
+        "goto",
+        "0.54",
+        "0.04",
+        "0.62",
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--timeout",
+        "60",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("arrived"), "{}", stdout(&o));
+    // Out of the arm's reach: refused, and the target stays.
+    let o = up(&["goto", "3", "0", "0.5"]);
+    assert_eq!(code(&o), 1, "{}", stdout(&o));
+    assert!(
+        stderr(&o).contains("outside the arm's reach"),
+        "{}",
+        stderr(&o)
+    );
+    let st = status();
+    assert_eq!(st["target"], serde_json::json!([0.54, 0.04, 0.62]), "{st}");
+    let o = down();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let summary = stdout(&o);
+    let steps: u64 = summary
+        .lines()
+        .find_map(|l| l.strip_prefix("steps"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(steps > 2000, "{summary}");
+    assert!(
+        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
+    // Its recording is for Foxglove: plot and replay say they read the youBot's only.
+    for command in ["plot", "replay"] {
+        let o = run("jservo", &[command, &recording], "");
+        assert_eq!(code(&o), 2, "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("7 joints (panda_joint1"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    // The plant ran the Panda, and its loop allocated nothing either.
+    let log = std::fs::read_to_string(Path::new(dir).join("jservo-plant.log")).unwrap();
+    assert!(log.contains("panda (7 joints: panda_joint1,"), "{log}");
+    assert!(
+        log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
+        "{log}"
+    );
+}
+
+/// A youBot daemon and a UR5e plant under one robot name: each refuses the other's messages
+/// and says why, once; nothing moves.
+#[test]
+fn a_daemon_and_a_plant_of_different_robots_refuse_each_other() {
+    let model = robot("ur5e.urdf");
+    let name = robot_name("mixed");
+    let mut daemon = Proc::spawn(
+        "jservod",
+        &["--robot", &name, "--no-rt", "--goto", "1,0.75,0.25"],
+    );
+    daemon.expect("waiting for the plant");
+    let mut plant = Proc::spawn(
+        "jservo-plant",
+        &[
+            "sim",
+            "--robot",
+            &name,
+            "--no-rt",
+            "--robot-model",
+            &model,
+            "--tip-link",
+            "tool0",
+        ],
+    );
+    daemon.expect("the plant has 6 joints, this daemon controls 8");
+    plant.expect("commands for 8 joints refused: this plant has 6");
+    assert_eq!(plant.stop(), 0, "{}", plant.stderr());
+    let out = plant.stdout();
+    assert!(out.contains("commands applied        0\n"), "{out}");
+    assert!(!out.contains("commands refused        0\n"), "{out}");
+    assert_eq!(daemon.stop(), 0, "{}", daemon.stderr());
+    assert_eq!(
+        daemon.stderr().matches("the plant has 6 joints").count(),
+        1,
+        "told once: {}",
+        daemon.stderr()
+    );
+}
+
+/// Robot flags the daemon and the plant cannot use are usage errors (exit 2) naming what is
+/// wrong, before anything starts.
+#[test]
+fn the_processes_refuse_bad_robot_descriptions() {
+    let model = robot("ur5e.urdf");
+    let name = robot_name("badurdf");
+    for (bin, args, needle) in [
+        ("jservod", vec!["--tip-link", "hand"], "tool0"),
+        (
+            "jservod",
+            vec!["--tip-link", "tool0", "--track", "paper"],
+            "youBot's path",
+        ),
+        (
+            "jservod",
+            vec!["--tip-link", "tool0", "--goto", "5,0,0"],
+            "outside the arm's reach",
+        ),
+        ("jservo-plant", vec!["--tip-link", "hand"], "tool0"),
+        (
+            "jservo-plant",
+            vec!["--tip-link", "tool0", "--start", "1,2"],
+            "6 joints",
+        ),
+        (
+            "jservo",
+            vec!["--tip-link", "tool0", "--start", "0,0,9,0,0,0"],
+            "outside its limits",
+        ),
+    ] {
+        let lead: &[&str] = match bin {
+            "jservo-plant" => &["sim"],
+            "jservo" => &["up"],
+            _ => &[],
+        };
+        let o = run(
+            bin,
+            &[
+                lead,
+                &["--robot", &name, "--no-rt", "--robot-model", &model],
+                &args,
+            ]
+            .concat(),
+            "",
+        );
+        assert_eq!(code(&o), 2, "{bin} {args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(needle),
+            "{bin} {args:?}: {}",
+            stderr(&o)
+        );
+    }
 }

@@ -154,6 +154,7 @@ pub fn pong(args: &PongArgs) -> Result<u8> {
             m.seq = seq;
             m.cmd_seq = c.seq;
             m.cmd_epoch = c.epoch;
+            m.joints = c.joints;
             m.time_ns = monotonic_ns();
             writer.update_with_copy(m);
         }

@@ -13,17 +13,7 @@ pub mod sim;
 pub mod stream;
 pub mod updown;
 
-/// A value that parsed but cannot be used: reported like a clap usage error (exit code 2).
-#[derive(Debug)]
-pub struct UsageError(pub String);
-
-impl std::fmt::Display for UsageError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for UsageError {}
+pub use jservo_flags::UsageError;
 
 /// A failure with its own exit code (rejected: 1, no daemon: 3, timeout: 5).
 #[derive(Debug)]

@@ -831,6 +831,7 @@ pub fn run(args: &PlotArgs) -> Result<u8> {
     let run = if bytes.starts_with(b"\x89MCAP") {
         drop(bytes);
         let rec = Recording::open(&args.csv)?;
+        crate::command::recording::youbot_only(&rec.config()?, &args.csv, "plot")?;
         Run::from_recording(&rec).with_context(|| format!("{}", args.csv.display()))?
     } else {
         let text = String::from_utf8(bytes).map_err(|_| {

@@ -329,10 +329,34 @@ fn prediction_error(j: &[[f64; YOUBOT_DOF]; 3], dz: &[f64; 3], dq: &[f64; YOUBOT
     norm3(&e)
 }
 
+/// Refuses a recording of a robot without the youBot's 8 joints, for `command` (`plot`,
+/// `replay`), which read those only so far.
+pub fn youbot_only(
+    config: &Value,
+    file: &std::path::Path,
+    command: &str,
+) -> Result<(), UsageError> {
+    let joints: Vec<&str> = config["joints"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    if joints.len() == YOUBOT_DOF {
+        return Ok(());
+    }
+    Err(UsageError(format!(
+        "{} was recorded from a robot with {} joints ({}): `jservo {command}` reads recordings \
+         of 8-joint robots (the youBot) only so far; Foxglove opens any recording",
+        file.display(),
+        joints.len(),
+        joints.join(", ")
+    )))
+}
+
 /// `jservo replay`.
 pub fn replay(args: &ReplayArgs) -> Result<u8> {
     let rec = Recording::open(&args.file).map_err(|e| UsageError(e.to_string()))?;
     let config = rec.config()?;
+    youbot_only(&config, &args.file, "replay")?;
     if config["format"].as_u64() != Some(codec::FORMAT) {
         return Err(UsageError(format!(
             "{} is recording format {}, this jservo reads format {}",

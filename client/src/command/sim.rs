@@ -20,6 +20,7 @@ use crate::command::{columns, UsageError};
 
 /// Builds the run's specification from the flags.
 pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
+    args.plant.youbot_start().map_err(UsageError)?;
     let mut spec = base_spec(args)?;
     if let Some(t) = args.target {
         if spec.scenario != Scenario::Regulation {
@@ -297,8 +298,8 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
 
 /// Runs `jservo sim`; returns the exit code.
 pub fn run(args: &SimArgs) -> Result<u8> {
-    if let Some(path) = &args.robot_model {
-        return urdf::run(args, path);
+    if args.description.robot_model.is_some() {
+        return urdf::run(args);
     }
     let spec = spec(args)?;
     let mut csv = match &args.out {
@@ -356,13 +357,12 @@ fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) 
 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
 mod urdf {
-    use std::path::Path;
-
     use anyhow::Result;
     use jservo_core::controller::symmetric_eigenvalues3;
     use jservo_core::offline;
     use jservo_core::singularity::SingularityBand;
-    use jservo_model::chain::{Chain, ChainModel};
+    use jservo_flags::Described;
+    use jservo_model::joints::{at_joints, AtJoints};
     use jservo_model::{Kinematics, SensorFrame};
     use nalgebra::{SVector, Vector3};
 
@@ -374,7 +374,7 @@ mod urdf {
     /// How far the default target is from the start's tip, along +x, +y and −z, m.
     const DEFAULT_STEP_M: f64 = 0.05;
 
-    pub fn run(args: &SimArgs, path: &Path) -> Result<u8> {
+    pub fn run(args: &SimArgs) -> Result<u8> {
         let refuse = |what: &str| Err(UsageError(format!("--robot-model: {what}")).into());
         if args.scenario != crate::cli::ScenarioArg::Regulation {
             return refuse("only the regulation runs on other robots (the paper's path is the youBot's): drop --scenario");
@@ -382,66 +382,28 @@ mod urdf {
         if args.out.is_some() || args.record.is_some() {
             return refuse("--out and --record write the youBot's 8 joints so far: drop them");
         }
-        let tip = args.tip_link.as_deref().unwrap_or_default();
-        let chain = jservo_urdf::chain_from_file(path, args.base_link.as_deref(), tip)
-            .map_err(|e| UsageError(format!("--robot-model: {e}")))?;
-        macro_rules! at {
-            ($($n:literal)+) => {
-                match chain.dof() {
-                    $($n => go::<$n>(args, path, chain),)+
-                    n => refuse(&format!(
-                        "the chain from {} to {} has {n} joints; 1 to 10 are supported",
-                        chain.base, chain.tip
-                    )),
-                }
-            };
-        }
-        at!(1 2 3 4 5 6 7 8 9 10)
-    }
-
-    /// The start: as given, or the middle of each joint's limits.
-    fn start<const N: usize>(args: &SimArgs, chain: &Chain) -> Result<SVector<f64, N>, UsageError> {
-        let q = match &args.start {
-            Some(list) if list.0.len() != N => {
-                return Err(UsageError(format!(
-                    "--start has {} values; the chain has {N} joints ({})",
-                    list.0.len(),
-                    chain
-                        .joints
-                        .iter()
-                        .map(|j| j.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )))
-            }
-            Some(list) => SVector::from_column_slice(&list.0),
-            None => SVector::from_fn(|i, _| {
-                let l = chain.joints[i].limit;
-                if l.lower.is_finite() && l.upper.is_finite() {
-                    0.5 * (l.lower + l.upper)
-                } else {
-                    0.0
-                }
-            }),
-        };
-        for (i, j) in chain.joints.iter().enumerate() {
-            if q[i] < j.limit.lower || q[i] > j.limit.upper {
-                return Err(UsageError(format!(
-                    "--start: {} = {} is outside its limits [{}, {}]",
-                    j.name, q[i], j.limit.lower, j.limit.upper
-                )));
+        let robot = args
+            .description
+            .load()
+            .map_err(UsageError)?
+            .expect("called with --robot-model");
+        struct Go<'a>(&'a SimArgs, &'a Described);
+        impl AtJoints for Go<'_> {
+            type Output = Result<u8>;
+            fn at<const N: usize>(self) -> Result<u8> {
+                go::<N>(self.0, self.1)
             }
         }
-        Ok(q)
+        at_joints(robot.chain.dof(), Go(args, &robot)).expect("load() checked the count")
     }
 
-    fn go<const N: usize>(args: &SimArgs, path: &Path, chain: Chain) -> Result<u8> {
+    fn go<const N: usize>(args: &SimArgs, robot: &Described) -> Result<u8> {
         let mut spec = base_spec(args)?;
-        let q0 = start::<N>(args, &chain)?;
-        let name = path
-            .file_stem()
-            .map_or("robot".to_owned(), |s| s.to_string_lossy().into_owned());
-        let model = ChainModel::<N>::new(chain, &name).expect("N is the chain's joint count");
+        let q0 = robot
+            .start::<N>(args.plant.start.as_ref())
+            .map_err(UsageError)?;
+        let name = robot.name.clone();
+        let model = robot.model::<N>();
         let sensor = SensorFrame::new(spec.plant.sensor_yaw_deg, spec.plant.sensor_offset);
         let tip0 = sensor.to_sensor(&model.forward(&q0));
         // How many directions the tip can move in: anywhere (20 poses spread over the
@@ -479,7 +441,13 @@ mod urdf {
         // By default a step the arm can make from the start: 5 cm along +x, +y and −z, less
         // what its Jacobian there cannot do.
         let target = match args.target {
-            Some(t) => Vector3::from(t),
+            Some(t) => {
+                let t = Vector3::from(t);
+                jservo_core::workspace::Workspace::for_chain(model.chain())
+                    .check(&t)
+                    .map_err(|e| UsageError(format!("--target refused: {e}")))?;
+                t
+            }
             None => {
                 let step = Vector3::new(DEFAULT_STEP_M, DEFAULT_STEP_M, -DEFAULT_STEP_M);
                 let j = sensor.jacobian_to_sensor(&model.jacobian(&q0));

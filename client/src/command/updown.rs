@@ -180,7 +180,14 @@ fn stop_child(child: &mut Child, grace: Duration) {
 /// service answers.
 pub fn start(args: &UpArgs) -> Result<Started> {
     // Everything either program would refuse, refused now (usage error, nothing started).
-    args.daemon.check().map_err(UsageError)?;
+    args.jservod().check().map_err(UsageError)?;
+    match args.shared.description.load().map_err(UsageError)? {
+        Some(robot) => robot
+            .start_pose(args.plant.start.as_ref())
+            .map(drop)
+            .map_err(UsageError)?,
+        None => args.plant.youbot_start().map_err(UsageError)?,
+    }
     args.plant
         .options()
         .validate()

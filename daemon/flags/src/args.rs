@@ -18,11 +18,13 @@ use jservo_core::singularity::{SigmaSource, SingularityBand};
 use jservo_core::supervisor::{Goal, Supervisor, SupervisorConfig};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
+use jservo_model::chain::{Chain, ChainModel};
+use jservo_model::joints::{at_joints, AtJoints, MAX_DOF};
 use jservo_model::sim::MAX_DELAY_STEPS;
 use jservo_model::{Kinematics, ModelKind, PlantOptions};
 use nalgebra::{SVector, Vector3};
 
-use crate::parse::{self, num, num3};
+use crate::parse::{self, num, num3, JointList};
 
 /// Longest duration or timeout any flag accepts, seconds (~116 days): a bound, so that no
 /// value a user can type overflows a clock.
@@ -69,12 +71,143 @@ pub struct RobotArgs {
     pub robot: String,
 }
 
+/// Which robot: the youBot's built-in models, or an arm described in URDF.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct DescriptionArgs {
+    /// The robot described in this URDF file instead of the youBot: its chain from
+    /// `--base-link` to `--tip-link` (1 to 10 revolute or prismatic joints, fixed ones folded
+    /// in) is the nominal model and, in a simulator, the robot (`--nominal-model` and
+    /// `--plant-model` are the youBot's and do not apply). Shipped: plant/robots/ur5e.urdf
+    /// (tip tool0), panda.urdf (panda_link8), planar3r.urdf (tool), youbot.urdf (tip_link).
+    #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
+    pub robot_model: Option<PathBuf>,
+    /// With --robot-model: the link whose position the task controls.
+    #[arg(long, value_name = "LINK", requires = "robot_model")]
+    pub tip_link: Option<String>,
+    /// With --robot-model: the link the chain starts at [default: the description's root].
+    #[arg(long, value_name = "LINK", requires = "robot_model")]
+    pub base_link: Option<String>,
+}
+
+/// A robot read from its description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Described {
+    /// The chain from the base link to the tip link.
+    pub chain: Chain,
+    /// What to call it: the file's name without `.urdf`.
+    pub name: String,
+}
+
+impl Described {
+    /// The joints' names, comma-separated.
+    pub fn joint_names(&self) -> String {
+        let names: Vec<&str> = self.chain.joints.iter().map(|j| j.name.as_str()).collect();
+        names.join(", ")
+    }
+
+    /// The chain as an `N`-joint model (the caller dispatched on its joint count).
+    pub fn model<const N: usize>(&self) -> ChainModel<N> {
+        ChainModel::new(self.chain.clone(), &self.name).expect("N is the chain's joint count")
+    }
+
+    /// The start pose: `given` (one value per joint, within the limits), or the middle of
+    /// each joint's limits (0 for a joint without).
+    pub fn start_pose(&self, given: Option<&JointList>) -> Result<Vec<f64>, String> {
+        let joints = &self.chain.joints;
+        let q = match given {
+            Some(list) if list.0.len() != joints.len() => {
+                return Err(format!(
+                    "--start has {} values; the chain has {} joints ({})",
+                    list.0.len(),
+                    joints.len(),
+                    self.joint_names()
+                ))
+            }
+            Some(list) => list.0.clone(),
+            None => joints
+                .iter()
+                .map(|j| {
+                    let l = j.limit;
+                    if l.lower.is_finite() && l.upper.is_finite() {
+                        0.5 * (l.lower + l.upper)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        };
+        for (j, qi) in joints.iter().zip(&q) {
+            if *qi < j.limit.lower || *qi > j.limit.upper {
+                return Err(format!(
+                    "--start: {} = {qi} is outside its limits [{}, {}]",
+                    j.name, j.limit.lower, j.limit.upper
+                ));
+            }
+        }
+        Ok(q)
+    }
+
+    /// [`Described::start_pose`] for the `N`-joint model.
+    pub fn start<const N: usize>(
+        &self,
+        given: Option<&JointList>,
+    ) -> Result<SVector<f64, N>, String> {
+        let q = self.start_pose(given)?;
+        if q.len() != N {
+            return Err(format!("the chain has {} joints, not {N}", q.len()));
+        }
+        Ok(SVector::from_column_slice(&q))
+    }
+}
+
+impl DescriptionArgs {
+    /// The described robot, read and checked; None for the youBot's built-in models.
+    pub fn load(&self) -> Result<Option<Described>, String> {
+        let Some(path) = &self.robot_model else {
+            return Ok(None);
+        };
+        let tip = self.tip_link.as_deref().unwrap_or_default();
+        let chain = jservo_urdf::chain_from_file(path, self.base_link.as_deref(), tip)
+            .map_err(|e| format!("--robot-model: {e}"))?;
+        if !(1..=MAX_DOF).contains(&chain.dof()) {
+            return Err(format!(
+                "--robot-model: the chain from {} to {} has {} joints; 1 to {MAX_DOF} are \
+                 supported",
+                chain.base,
+                chain.tip,
+                chain.dof()
+            ));
+        }
+        let name = path
+            .file_stem()
+            .map_or("robot".to_owned(), |s| s.to_string_lossy().into_owned());
+        Ok(Some(Described { chain, name }))
+    }
+
+    /// As `--name=value` words, the file as an absolute path (a process started elsewhere
+    /// finds it too).
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(path) = &self.robot_model {
+            let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.clone());
+            push(&mut out, "robot-model", path.display());
+        }
+        push_opt(&mut out, "tip-link", &self.tip_link);
+        push_opt(&mut out, "base-link", &self.base_link);
+        out
+    }
+}
+
 /// Flags of both processes (`jservod` and `jservo-plant sim`), given once to `jservo up`.
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct SharedArgs {
     /// Robot name: the services live under `jservo/<robot>/`; daemon and plant must agree.
     #[arg(long, default_value = defaults::ROBOT, value_name = "NAME", value_parser = robot)]
     pub robot: String,
+    /// Which robot (daemon and plant must agree: they refuse each other's messages if their
+    /// joint counts differ).
+    #[command(flatten)]
+    pub description: DescriptionArgs,
     /// Skip memory locking, SCHED_FIFO and pinning.
     #[arg(long)]
     pub no_rt: bool,
@@ -89,6 +222,7 @@ impl SharedArgs {
     pub fn to_flags(&self) -> Vec<String> {
         let mut out = Vec::new();
         push(&mut out, "robot", &self.robot);
+        out.extend(self.description.to_flags());
         push_flag(&mut out, "no-rt", self.no_rt);
         out
     }
@@ -361,13 +495,13 @@ pub struct DaemonArgs {
 }
 
 /// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]).
-pub struct LoopParts {
+pub struct LoopParts<const N: usize> {
     /// The loop's rules.
     pub config: SupervisorConfig,
     /// Estimator and controller.
-    pub servo: Servo<8>,
+    pub servo: Servo<N>,
     /// The nominal model.
-    pub nominal: Arc<dyn Kinematics<8>>,
+    pub nominal: Arc<dyn Kinematics<N>>,
     /// The start-up goal.
     pub goal: Goal,
     /// Which targets are allowed.
@@ -376,9 +510,9 @@ pub struct LoopParts {
     pub feedforward: bool,
 }
 
-impl LoopParts {
+impl<const N: usize> LoopParts<N> {
     /// The control loop, commanding with `epoch`, started at `start_ns`.
-    pub fn supervisor(self, epoch: u64, start_ns: u64) -> Supervisor<8> {
+    pub fn supervisor(self, epoch: u64, start_ns: u64) -> Supervisor<N> {
         Supervisor::new(
             self.config,
             self.servo,
@@ -411,27 +545,30 @@ impl DaemonArgs {
         }
     }
 
-    /// The controller settings (the paper's tracking gain with `--track`),
-    /// rate limits and posture from the nominal model.
-    pub fn controller(&self) -> Result<ControllerConfig<8>, ConfigError> {
-        let tracking = self.tracking();
-        let model = self.control.nominal_model.build();
-        self.control
-            .controller(tracking, self.control.feedforward, &model)
-    }
-
-    /// Everything the control loop is built from, checked (the daemon and `jservo replay`
-    /// build it here, so a recording replays with the loop that ran).
-    pub fn loop_parts(&self) -> Result<LoopParts, String> {
+    /// The youBot's control loop (`--nominal-model`), checked (`jservo replay` builds it
+    /// here, so a recording replays with the loop that ran).
+    pub fn loop_parts(&self) -> Result<LoopParts<8>, String> {
         let nominal_model = self.control.nominal_model.build();
         let workspace = Workspace::for_youbot(&nominal_model);
+        self.loop_parts_for(Arc::new(nominal_model), workspace)
+    }
+
+    /// Everything the control loop of a robot with the `nominal` model and the `workspace`
+    /// is built from, checked.
+    pub fn loop_parts_for<const N: usize>(
+        &self,
+        nominal: Arc<dyn Kinematics<N>>,
+        workspace: Workspace,
+    ) -> Result<LoopParts<N>, String> {
         let goal = self.goal(&workspace)?;
-        let controller = self.controller().map_err(|e| e.to_string())?;
+        let controller = self
+            .control
+            .controller(self.tracking(), self.control.feedforward, nominal.as_ref())
+            .map_err(|e| e.to_string())?;
         check_gain_for_rate(&controller.kp, f64::from(self.rate))?;
         let kalman = self.control.kalman().map_err(|e| e.to_string())?;
         let period_ns = self.period_ns();
         let feedforward = controller.feedforward;
-        let nominal: Arc<dyn Kinematics<8>> = Arc::new(nominal_model);
         let setup = EstimatorSetup {
             anchored: self.control.anchored(),
             kalman,
@@ -467,12 +604,6 @@ impl DaemonArgs {
     /// Control period, ns.
     pub fn period_ns(&self) -> u64 {
         1_000_000_000 / u64::from(self.rate)
-    }
-
-    /// Everything the daemon would refuse at start, checked now (for `jservo up`, before it
-    /// starts anything).
-    pub fn check(&self) -> Result<(), String> {
-        self.loop_parts().map(|_| ())
     }
 
     /// As `--name=value` words.
@@ -577,9 +708,22 @@ pub struct PlantArgs {
     /// Seed of the measurement noise.
     #[arg(long, default_value_t = PlantOptions::default().seed)]
     pub seed: u64,
+    /// With --robot-model: the start pose, one value per joint (rad or m) [default: the
+    /// middle of each joint's limits, 0 for a joint without]. The youBot starts at its home.
+    #[arg(long, value_name = "Q1,Q2,...", allow_negative_numbers = true,
+          value_parser = parse::joint_list)]
+    pub start: Option<JointList>,
 }
 
 impl PlantArgs {
+    /// Refuses `--start` for the youBot (it starts at its home, the paper's start).
+    pub fn youbot_start(&self) -> Result<(), String> {
+        match self.start {
+            Some(_) => Err("--start is for --robot-model; the youBot starts at its home".into()),
+            None => Ok(()),
+        }
+    }
+
     /// The simulator's options.
     pub fn options(&self) -> PlantOptions {
         PlantOptions {
@@ -623,6 +767,7 @@ impl PlantArgs {
         push(&mut out, "encoder-noise-rad", num(self.encoder_noise_rad));
         push_flag(&mut out, "ideal-drives", self.ideal_drives);
         push(&mut out, "seed", self.seed);
+        push_opt(&mut out, "start", &self.start);
         out
     }
 }
@@ -666,12 +811,67 @@ pub struct JservodArgs {
     pub daemon: DaemonArgs,
 }
 
+/// Work to do with the control loop of the robot the flags describe, at its joint count.
+pub trait WithLoop {
+    /// What the work gives.
+    type Output;
+    /// Does the work with the loop's parts and the robot's joint names.
+    fn run<const N: usize>(self, parts: LoopParts<N>) -> Self::Output;
+}
+
 impl JservodArgs {
     /// The command line of a `jservod` with these settings.
     pub fn to_flags(&self) -> Vec<String> {
         let mut out = self.shared.to_flags();
         out.extend(self.daemon.to_flags());
         out
+    }
+
+    /// Builds the control loop for the robot the flags describe (the youBot, or the
+    /// description's chain, at its joint count) and hands it to `work`; a bad flag or file is
+    /// an error.
+    pub fn with_loop<W: WithLoop>(&self, work: W) -> Result<W::Output, String> {
+        let Some(robot) = self.shared.description.load()? else {
+            return Ok(work.run(self.daemon.loop_parts()?));
+        };
+        if self.daemon.track.is_some() {
+            return Err(
+                "--track paper is the youBot's path; with --robot-model use --goto, `jservo \
+                 goto`, `track` or `stream`"
+                    .into(),
+            );
+        }
+        struct Go<'a, W> {
+            daemon: &'a DaemonArgs,
+            robot: &'a Described,
+            work: W,
+        }
+        impl<W: WithLoop> AtJoints for Go<'_, W> {
+            type Output = Result<W::Output, String>;
+            fn at<const N: usize>(self) -> Self::Output {
+                let model = self.robot.model::<N>();
+                let workspace = Workspace::for_chain(model.chain());
+                let parts = self.daemon.loop_parts_for(Arc::new(model), workspace)?;
+                Ok(self.work.run(parts))
+            }
+        }
+        let go = Go {
+            daemon: &self.daemon,
+            robot: &robot,
+            work,
+        };
+        at_joints(robot.chain.dof(), go).expect("load() checked the joint count")
+    }
+
+    /// Everything the daemon would refuse at start, checked now (for `jservo up`, before it
+    /// starts anything).
+    pub fn check(&self) -> Result<(), String> {
+        struct Check;
+        impl WithLoop for Check {
+            type Output = ();
+            fn run<const N: usize>(self, _: LoopParts<N>) {}
+        }
+        self.with_loop(Check)
     }
 }
 
@@ -736,5 +936,125 @@ impl UpArgs {
             plant: self.plant.clone(),
             process: self.process.clone(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Daemon {
+        #[command(flatten)]
+        args: JservodArgs,
+    }
+
+    fn robots() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../plant/robots")
+    }
+
+    fn described(file: &str, tip: &str) -> Described {
+        DescriptionArgs {
+            robot_model: Some(robots().join(file)),
+            tip_link: Some(tip.into()),
+            base_link: None,
+        }
+        .load()
+        .unwrap()
+        .unwrap()
+    }
+
+    /// Every pose's tip lies in the chain's workspace, and some come near its edge (so the box
+    /// is not needlessly large): 2000 poses spread over the limits of each shipped arm.
+    #[test]
+    fn a_chain_reaches_only_inside_its_workspace() {
+        for (file, tip) in [
+            ("ur5e.urdf", "tool0"),
+            ("panda.urdf", "panda_link8"),
+            ("planar3r.urdf", "tool"),
+        ] {
+            let robot = described(file, tip);
+            let ws = Workspace::for_chain(&robot.chain);
+            let mut farthest: f64 = 0.0;
+            let mut seed = 7u64;
+            for _ in 0..2000 {
+                let q: Vec<f64> = robot
+                    .chain
+                    .joints
+                    .iter()
+                    .map(|j| {
+                        seed = seed
+                            .wrapping_mul(6364136223846793005)
+                            .wrapping_add(1442695040888963407);
+                        let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                        let (lo, hi) = (j.limit.lower.max(-PI), j.limit.upper.min(PI));
+                        lo + (hi - lo) * u
+                    })
+                    .collect();
+                let p = robot.chain.forward(&q);
+                assert!(ws.check(&p).is_ok(), "{file}: {p:?} outside {ws:?}");
+                farthest = farthest.max(p.amax());
+            }
+            assert!(
+                farthest > 0.5 * ws.max.x,
+                "{file}: {farthest} of {}",
+                ws.max.x
+            );
+            assert!(!ws.floor);
+        }
+    }
+
+    const PI: f64 = std::f64::consts::PI;
+
+    /// The loop is built at the description's joint count, with its workspace; the youBot's
+    /// path is refused for another robot; the start pose is checked against the limits.
+    #[test]
+    fn the_loop_is_built_for_the_described_robot() {
+        struct Joints;
+        impl WithLoop for Joints {
+            type Output = (usize, f64);
+            fn run<const N: usize>(self, parts: LoopParts<N>) -> (usize, f64) {
+                (N, parts.workspace.max.x)
+            }
+        }
+        let ur5e = robots().join("ur5e.urdf");
+        let ur5e = ur5e.to_str().unwrap();
+        let parse = |args: &[&str]| {
+            Daemon::try_parse_from(std::iter::once("jservod").chain(args.iter().copied()))
+                .unwrap()
+                .args
+        };
+        let (n, reach) = parse(&["--robot-model", ur5e, "--tip-link", "tool0"])
+            .with_loop(Joints)
+            .unwrap();
+        assert_eq!(n, 6);
+        assert!(reach > 1.0 && reach < 2.0, "{reach}");
+        assert_eq!(parse(&[]).with_loop(Joints).unwrap().0, 8);
+        let e = parse(&[
+            "--robot-model",
+            ur5e,
+            "--tip-link",
+            "tool0",
+            "--track",
+            "paper",
+        ])
+        .check()
+        .unwrap_err();
+        assert!(e.contains("youBot's path"), "{e}");
+        let e = parse(&["--robot-model", ur5e, "--tip-link", "hand"])
+            .check()
+            .unwrap_err();
+        assert!(e.contains("hand") && e.contains("tool0"), "{e}");
+        let robot = described("ur5e.urdf", "tool0");
+        assert_eq!(robot.start_pose(None).unwrap(), vec![0.0; 6]);
+        let e = robot
+            .start_pose(Some(&JointList(vec![0.0; 5])))
+            .unwrap_err();
+        assert!(
+            e.contains("6 joints") && e.contains("shoulder_pan_joint"),
+            "{e}"
+        );
+        assert!(robot.start::<6>(None).is_ok());
     }
 }

@@ -11,6 +11,20 @@ pub mod config;
 pub mod parse;
 
 pub use args::{
-    ControlArgs, DaemonArgs, JservodArgs, PlantArgs, PlantProcessArgs, PlantSimArgs, RobotArgs,
-    SharedArgs, TrackArg, UpArgs,
+    ControlArgs, DaemonArgs, Described, DescriptionArgs, JservodArgs, LoopParts, PlantArgs,
+    PlantProcessArgs, PlantSimArgs, RobotArgs, SharedArgs, TrackArg, UpArgs, WithLoop,
 };
+
+/// A value that parsed but cannot be used (a target out of reach, a start outside the limits,
+/// a description without the tip link): every binary reports it like a clap usage error, with
+/// exit code 2.
+#[derive(Debug)]
+pub struct UsageError(pub String);
+
+impl std::fmt::Display for UsageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for UsageError {}

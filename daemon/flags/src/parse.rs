@@ -162,6 +162,32 @@ where
     PossibleValuesParser::new(names).map(|s| s.parse::<T>().expect("a listed name parses"))
 }
 
+/// A comma-separated list of joint values (rad or m), 1 to [`jservo_model::joints::MAX_DOF`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointList(pub Vec<f64>);
+
+impl std::fmt::Display for JointList {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let words: Vec<String> = self.0.iter().map(|v| num(*v)).collect();
+        f.write_str(&words.join(","))
+    }
+}
+
+/// `Q1,Q2,...`: 1 to [`jservo_model::joints::MAX_DOF`] finite numbers.
+pub fn joint_list(s: &str) -> Result<JointList, String> {
+    let v = s
+        .split(',')
+        .map(finite)
+        .collect::<Result<Vec<f64>, String>>()?;
+    let most = jservo_model::joints::MAX_DOF;
+    if v.is_empty() || v.len() > most {
+        return Err(format!(
+            "expected 1 to {most} comma-separated numbers, got `{s}`"
+        ));
+    }
+    Ok(JointList(v))
+}
+
 /// `v` as a flag value: the shortest text that parses back to the same number.
 pub fn num(v: f64) -> String {
     v.to_string()

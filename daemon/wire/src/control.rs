@@ -10,7 +10,7 @@ use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
 use crate::connect::Stamped;
-use crate::{UnknownCode, JOINTS};
+use crate::{to_slots, UnknownCode, MAX_JOINTS};
 
 /// Bytes of text in a request or response.
 pub const TEXT: usize = 240;
@@ -199,7 +199,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v6")]
+#[type_name("jservo.Status.v7")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -251,10 +251,12 @@ pub struct Status {
     pub trace_p: f64,
     /// ‖innovation‖, m/s.
     pub innovation_norm: f64,
-    /// Joint positions last measured.
-    pub q: [f64; JOINTS],
+    /// The robot's joint count: the slots of `q` and `qdot` in use.
+    pub joints: u32,
+    /// Joint positions last measured (slots from `joints` on are 0).
+    pub q: [f64; MAX_JOINTS],
     /// Joint rates the plant last reports having executed.
-    pub qdot: [f64; JOINTS],
+    pub qdot: [f64; MAX_JOINTS],
     /// Estimator resets.
     pub resets: u64,
     /// Estimator updates.
@@ -297,6 +299,16 @@ impl Status {
     /// `stopped_step` when no e-stop is latched.
     pub const NOT_STOPPED: u64 = u64::MAX;
 
+    /// The joint positions in use (`joints` of them; none from a status of garbage).
+    pub fn joint_positions(&self) -> &[f64] {
+        self.q.get(..self.joints as usize).unwrap_or(&[])
+    }
+
+    /// The executed joint rates in use.
+    pub fn joint_rates(&self) -> &[f64] {
+        self.qdot.get(..self.joints as usize).unwrap_or(&[])
+    }
+
     /// The step the e-stop latched at, if one is.
     pub fn stopped_step(&self) -> Option<u64> {
         (self.stopped_step != Status::NOT_STOPPED).then_some(self.stopped_step)
@@ -328,8 +340,9 @@ impl Status {
         lambda: 1.0,
         trace_p: 0.0,
         innovation_norm: 0.0,
-        q: [0.0; JOINTS],
-        qdot: [0.0; JOINTS],
+        joints: 0,
+        q: [0.0; MAX_JOINTS],
+        qdot: [0.0; MAX_JOINTS],
         resets: 0,
         updates: 0,
         overruns: 0,
@@ -350,7 +363,7 @@ impl Status {
     };
 
     /// The control loop's status, as written at `time_ns`.
-    pub fn from_loop(st: &LoopStatus<JOINTS>, time_ns: u64) -> Status {
+    pub fn from_loop<const N: usize>(st: &LoopStatus<N>, time_ns: u64) -> Status {
         let c = &st.counters;
         Status {
             epoch: 0,
@@ -377,8 +390,9 @@ impl Status {
             lambda: st.lambda,
             trace_p: st.trace_p,
             innovation_norm: st.innovation_norm,
-            q: st.q,
-            qdot: st.qdot,
+            joints: N as u32,
+            q: to_slots(&st.q),
+            qdot: to_slots(&st.qdot),
             resets: c.resets,
             updates: c.updates,
             overruns: c.overruns,

@@ -24,8 +24,26 @@ pub use jservo_core::ids::UnknownCode;
 pub use jservo_core::supervisor::Mode;
 use jservo_core::supervisor::{self, Reading};
 
-/// Joint slots in every message (the youBot's 8 DOF).
-pub const JOINTS: usize = 8;
+/// Joint slots in every message: robots of 1 to this many joints share one layout, and the
+/// `joints` field of each message says how many slots are used (the rest are 0).
+pub const MAX_JOINTS: usize = 10;
+
+/// The joint counts a daemon or a plant can run with.
+pub const JOINT_COUNTS: std::ops::RangeInclusive<usize> = 1..=MAX_JOINTS;
+
+/// `a` in a message's slots (the unused ones 0).
+pub fn to_slots<const N: usize>(a: &[f64; N]) -> [f64; MAX_JOINTS] {
+    const { assert!(N <= MAX_JOINTS, "more joints than a message holds") };
+    let mut out = [0.0; MAX_JOINTS];
+    out[..N].copy_from_slice(a);
+    out
+}
+
+/// The first `N` slots of a message.
+pub fn from_slots<const N: usize>(a: &[f64; MAX_JOINTS]) -> [f64; N] {
+    const { assert!(N <= MAX_JOINTS, "more joints than a message holds") };
+    std::array::from_fn(|i| a[i])
+}
 
 /// Measurement flags.
 pub mod flags {
@@ -40,7 +58,7 @@ pub mod flags {
 /// Daemon → plant: the joint-rate command of one control period.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Command.v3")]
+#[type_name("jservo.Command.v4")]
 pub struct Command {
     /// The writing daemon's epoch (set by [`connect::Writer`]); a new daemon has a newer one.
     pub epoch: u64,
@@ -54,33 +72,44 @@ pub struct Command {
     pub mode: u32,
     /// The daemon's joint count (a plant of another robot refuses the command).
     pub joints: u32,
-    /// Joint rates, m/s or rad/s, in joint order `[x, y, phi, q1..q5]`.
-    pub omega: [f64; JOINTS],
+    /// Joint rates, m/s or rad/s, in the model's joint order (the youBot's `[x, y, phi,
+    /// q1..q5]`); slots from `joints` on are 0.
+    pub omega: [f64; MAX_JOINTS],
 }
 
 impl Command {
-    /// Command `seq`, written at `time_ns`, meant for one `period_ns`, in `mode` with rates
-    /// `omega` (the epoch is stamped by the writer).
-    pub fn new(
+    /// Command `seq` of an `N`-joint daemon, written at `time_ns`, meant for one `period_ns`,
+    /// in `mode` with rates `omega` (the epoch is stamped by the writer).
+    pub fn new<const N: usize>(
         seq: u64,
         time_ns: u64,
         period_ns: u64,
         mode: Mode,
-        omega: [f64; JOINTS],
+        omega: [f64; N],
     ) -> Command {
         Command {
             seq,
             time_ns,
             period_ns,
             mode: mode.code(),
-            omega,
+            joints: N as u32,
+            omega: to_slots(&omega),
             ..Command::NONE
         }
     }
 
     /// The control loop's command, written at `time_ns` for one `period_ns`.
-    pub fn from_loop(c: &supervisor::Command<JOINTS>, time_ns: u64, period_ns: u64) -> Command {
+    pub fn from_loop<const N: usize>(
+        c: &supervisor::Command<N>,
+        time_ns: u64,
+        period_ns: u64,
+    ) -> Command {
         Command::new(c.seq, time_ns, period_ns, c.mode, c.omega)
+    }
+
+    /// The rates of an `N`-joint robot (the caller has checked `joints`).
+    pub fn rates<const N: usize>(&self) -> [f64; N] {
+        from_slots(&self.omega)
     }
 
     /// The mode; an unknown code (a peer of another version, garbage) is an error.
@@ -95,8 +124,8 @@ impl Command {
         time_ns: 0,
         period_ns: 0,
         mode: Mode::Hold as u32,
-        joints: JOINTS as u32,
-        omega: [0.0; JOINTS],
+        joints: 0,
+        omega: [0.0; MAX_JOINTS],
     };
 }
 
@@ -104,7 +133,7 @@ impl Command {
 /// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v4")]
+#[type_name("jservo.Measurement.v5")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -122,10 +151,10 @@ pub struct Measurement {
     pub tip_time_ns: u64,
     /// Its number, from 1 (a gap: frames lost); 0 = no frame yet.
     pub tip_seq: u64,
-    /// Joint positions from the encoders.
-    pub q: [f64; JOINTS],
+    /// Joint positions from the encoders (slots from `joints` on are 0).
+    pub q: [f64; MAX_JOINTS],
     /// Joint rates executed since the previous measurement (encoder differences).
-    pub executed: [f64; JOINTS],
+    pub executed: [f64; MAX_JOINTS],
     /// [`flags`] bits.
     pub flags: u32,
     /// The plant's joint count (a daemon of another robot refuses its readings).
@@ -143,22 +172,23 @@ impl Measurement {
         tip: [0.0; 3],
         tip_time_ns: 0,
         tip_seq: 0,
-        q: [0.0; JOINTS],
-        executed: [0.0; JOINTS],
+        q: [0.0; MAX_JOINTS],
+        executed: [0.0; MAX_JOINTS],
         flags: 0,
-        joints: JOINTS as u32,
+        joints: 0,
     };
 
-    /// The measurement as the control loop reads it.
-    pub fn reading(&self) -> Reading<JOINTS> {
+    /// The measurement as the control loop of an `N`-joint robot reads it (its first `N`
+    /// slots; the loop refuses a reading whose `joints` is not `N`).
+    pub fn reading<const N: usize>(&self) -> Reading<N> {
         Reading {
             epoch: self.epoch,
             seq: self.seq,
             cmd_epoch: self.cmd_epoch,
             cmd_seq: self.cmd_seq,
             time_ns: self.time_ns,
-            q: self.q,
-            executed: self.executed,
+            q: from_slots(&self.q),
+            executed: from_slots(&self.executed),
             tip: self.tip,
             tip_time_ns: self.tip_time_ns,
             tip_seq: self.tip_seq,
@@ -319,25 +349,30 @@ mod tests {
 
     #[test]
     fn messages_have_a_stable_layout() {
-        assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * JOINTS);
+        assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * MAX_JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 5 + 8 * 3 + 8 * 2 + 16 * JOINTS + 8
+            8 * 5 + 8 * 3 + 8 * 2 + 16 * MAX_JOINTS + 8
         );
         let mut m = Measurement::NONE;
-        assert!(m.reading().is_finite());
+        assert!(m.reading::<8>().is_finite());
         m.tip[0] = f64::NAN;
         assert!(
-            m.reading().is_finite(),
+            m.reading::<8>().is_finite(),
             "no frame yet: its tip is not looked at"
         );
         m.tip_seq = 1;
-        assert!(!m.reading().is_finite());
+        assert!(!m.reading::<8>().is_finite());
         m.tip[0] = 0.0;
         m.q[3] = f64::NAN;
         m.flags = flags::WATCHDOG;
-        assert!(!m.reading().is_finite() && m.reading().watchdog);
-        let mut c = Command::new(3, 0, 1, Mode::Run, [0.0; JOINTS]);
+        assert!(!m.reading::<8>().is_finite() && m.reading::<8>().watchdog);
+        // A 3-joint loop reads only the first three slots.
+        assert!(m.reading::<3>().is_finite());
+        let mut c = Command::new(3, 0, 1, Mode::Run, [1.0; 6]);
+        assert_eq!(c.joints, 6);
+        assert_eq!(c.omega, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(c.rates::<6>(), [1.0; 6]);
         assert_eq!(c.mode(), Ok(Mode::Run));
         c.mode = 7;
         assert!(c.mode().is_err());

@@ -43,8 +43,9 @@ pub fn status(st: &Status) -> Value {
         "estimator": st.estimator().map_or("?", |e| e.as_str()),
         "kp": st.kp,
         "feedforward": st.feedforward == 1,
-        "q": st.q,
-        "qdot": st.qdot,
+        "joints": st.joints,
+        "q": st.joint_positions(),
+        "qdot": st.joint_rates(),
         "lambda": st.lambda,
         "trace_p": st.trace_p,
         "innovation_norm": st.innovation_norm,
@@ -125,7 +126,12 @@ mod tests {
         let s = status(&Status::NONE);
         assert!(s["steady_rms_error_m"].is_null());
         assert!(s["steps"].is_u64() && s["misses"].is_u64());
-        assert_eq!(s["q"].as_array().unwrap().len(), crate::JOINTS);
+        assert_eq!(s["q"].as_array().unwrap().len(), 0, "no robot yet");
+        let mut st = Status::NONE;
+        st.joints = 7;
+        assert_eq!(status(&st)["q"].as_array().unwrap().len(), 7);
+        st.joints = 4000;
+        assert!(status(&st)["q"].as_array().unwrap().is_empty(), "garbage");
         assert_eq!(s["state"], "waiting-for-plant");
     }
 

@@ -7,6 +7,7 @@
 #![warn(missing_docs)]
 
 pub mod chain;
+pub mod joints;
 pub mod kinematics;
 pub mod robot;
 pub mod sim;

@@ -24,6 +24,9 @@ fn file(tag: &str, text: &str) -> std::path::PathBuf {
 /// added without being listed here (and so without being checked to pass through `to_flags`).
 const EVERY_FLAG: &[&str] = &[
     "--robot=r2",
+    "--robot-model=/nonexistent/arm.urdf",
+    "--tip-link=tool0",
+    "--base-link=base_link",
     "--no-rt",
     "--estimator=kf",
     "--kp=1,2,3",
@@ -70,6 +73,7 @@ const EVERY_FLAG: &[&str] = &[
     "--encoder-noise-rad=1e-5",
     "--ideal-drives",
     "--seed=9",
+    "--start=0,-1.5,0.25",
     "--watchdog-ms=50",
     "--plant-priority=60",
     "--plant-cpu=0",
@@ -97,6 +101,7 @@ fn every_flag_passes_through_to_flags_unchanged() {
     let back: JservodArgs = parse(&d.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!(back.daemon, d.daemon);
     assert_eq!(back.shared.robot, "r2");
+    assert_eq!(back.shared.description, d.shared.description);
     assert!(back.shared.no_rt);
     assert_eq!(back.shared.config, None, "the file is read by the caller");
     let p = up.plant_sim();
