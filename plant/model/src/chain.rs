@@ -5,9 +5,10 @@
 //! (the caller gives the output).
 //!
 //! The Jacobian is the geometric one: for a revolute joint `zᵢ × (p_tip − pᵢ)`, for a
-//! prismatic joint `zᵢ`, both in the base frame.
+//! prismatic joint `zᵢ`, both in the base frame; the angular rows (the tip's angular velocity
+//! per unit joint rate) are `zᵢ` for a revolute joint and 0 for a prismatic one.
 
-use nalgebra::{Isometry3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 
 use crate::kinematics::{JointLimit, Kinematics};
 
@@ -107,6 +108,31 @@ impl Chain {
         self.pose(q).translation.vector
     }
 
+    /// The tip's orientation in the base frame.
+    pub fn orientation(&self, q: &[f64]) -> UnitQuaternion<f64> {
+        self.pose(q).rotation
+    }
+
+    /// The geometric pose Jacobian at `q`: column `i` into `out[i]`, `[∂p/∂qᵢ; ωᵢ]` with `ωᵢ`
+    /// the tip's angular velocity per unit rate of joint `i`, both in the base frame.
+    pub fn pose_jacobian_into(&self, q: &[f64], out: &mut [Vector6<f64>]) {
+        assert_eq!(q.len(), self.dof(), "one position per joint");
+        assert_eq!(out.len(), self.dof(), "one column per joint");
+        let tip = self.forward(q);
+        let mut t = Isometry3::identity();
+        for ((j, &qi), col) in self.joints.iter().zip(q).zip(out.iter_mut()) {
+            let frame = t * j.origin;
+            let z = frame.rotation * j.axis.into_inner();
+            let (linear, angular) = match j.kind {
+                JointKind::Revolute => (z.cross(&(tip - frame.translation.vector)), z),
+                JointKind::Prismatic => (z, Vector3::zeros()),
+            };
+            col.fixed_rows_mut::<3>(0).copy_from(&linear);
+            col.fixed_rows_mut::<3>(3).copy_from(&angular);
+            t = frame * Self::motion(j, qi);
+        }
+    }
+
     /// The position Jacobian at `q`: column `i` (∂tip/∂qᵢ) into `out[i]`.
     pub fn jacobian_into(&self, q: &[f64], out: &mut [Vector3<f64>]) {
         assert_eq!(q.len(), self.dof(), "one position per joint");
@@ -193,6 +219,14 @@ impl<const N: usize> Kinematics<N> for ChainModel<N> {
         let mut cols = [Vector3::zeros(); N];
         self.chain.jacobian_into(q.as_slice(), &mut cols);
         SMatrix::from_columns(&cols)
+    }
+    fn orientation(&self, q: &SVector<f64, N>) -> Option<UnitQuaternion<f64>> {
+        Some(self.chain.orientation(q.as_slice()))
+    }
+    fn angular_jacobian(&self, q: &SVector<f64, N>) -> Option<SMatrix<f64, 3, N>> {
+        let mut cols = [Vector6::zeros(); N];
+        self.chain.pose_jacobian_into(q.as_slice(), &mut cols);
+        Some(SMatrix::from_fn(|r, c| cols[c][3 + r]))
     }
 }
 

@@ -7,7 +7,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 /// Number of joints of the youBot: 3 base DOF + 5 arm joints.
 pub const YOUBOT_DOF: usize = 8;
@@ -75,6 +75,16 @@ pub trait Kinematics<const N: usize>: Send + Sync {
     fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64>;
     /// Position Jacobian `∂p/∂q` (rows x, y, z), analytic.
     fn jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, 3, N>;
+    /// The tip's orientation in the world frame, if the model knows it (None: a model of
+    /// the position only, like the closed-form youBot's).
+    fn orientation(&self, _q: &SVector<f64, N>) -> Option<UnitQuaternion<f64>> {
+        None
+    }
+    /// The angular rows of the geometric Jacobian, `ω = J_ω q̇` in the world frame, if the
+    /// model knows the orientation.
+    fn angular_jacobian(&self, _q: &SVector<f64, N>) -> Option<SMatrix<f64, 3, N>> {
+        None
+    }
 }
 
 /// The built-in kinematic models.

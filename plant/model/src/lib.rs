@@ -11,6 +11,7 @@ pub mod joints;
 pub mod kinematics;
 pub mod robot;
 pub mod sim;
+pub mod so3;
 
 pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
 pub use robot::{Robot, RobotState};

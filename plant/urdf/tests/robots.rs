@@ -1,14 +1,17 @@
 //! The shipped robot descriptions (`plant/robots/`) against independent references: forward
-//! kinematics against each maker's DH product (a second formulation, written here), the
-//! analytic Jacobian against central differences of the chain's own forward kinematics, on
-//! 500 random poses within the limits each; and the errors a bad description gets.
+//! kinematics (position and orientation) against each maker's DH product (a second
+//! formulation, written here; the orientation up to the constant rotation between the DH
+//! frame and the description's tip frame), the analytic position and pose Jacobians against
+//! central differences of the chain's own forward kinematics, on 500 random poses within the
+//! limits each; and the errors a bad description gets.
 
 use std::f64::consts::FRAC_PI_2;
 use std::path::PathBuf;
 
 use jservo_model::chain::Chain;
+use jservo_model::so3;
 use jservo_urdf::{chain_from_file, chain_from_str};
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3, Vector6};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -33,12 +36,19 @@ fn tz(d: f64) -> Matrix4<f64> {
 fn tx(a: f64) -> Matrix4<f64> {
     Matrix4::new_translation(&Vector3::new(a, 0., 0.))
 }
-fn pos(t: &Matrix4<f64>) -> Vector3<f64> {
-    Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)])
+/// A transform's position and orientation.
+type Pose = (Vector3<f64>, UnitQuaternion<f64>);
+
+fn pose_of(t: &Matrix4<f64>) -> Pose {
+    let r = Matrix3::from_fn(|i, j| t[(i, j)]);
+    (
+        Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    )
 }
 
 /// UR5e, standard DH: Rz(θ) Tz(d) Tx(a) Rx(α) per joint.
-fn ur5e_dh(q: &[f64]) -> Vector3<f64> {
+fn ur5e_dh(q: &[f64]) -> Pose {
     let d = [0.1625, 0., 0., 0.1333, 0.0997, 0.0996];
     let a = [0., -0.425, -0.3922, 0., 0., 0.];
     let al = [FRAC_PI_2, 0., 0., FRAC_PI_2, -FRAC_PI_2, 0.];
@@ -46,11 +56,11 @@ fn ur5e_dh(q: &[f64]) -> Vector3<f64> {
     for i in 0..6 {
         t = t * rz(q[i]) * tz(d[i]) * tx(a[i]) * rx(al[i]);
     }
-    pos(&t)
+    pose_of(&t)
 }
 
 /// Panda, Craig's DH as Franka publishes it: Rx(α) Tx(a) Rz(θ) Tz(d) per joint, then the flange.
-fn panda_dh(q: &[f64]) -> Vector3<f64> {
+fn panda_dh(q: &[f64]) -> Pose {
     let a = [0., 0., 0., 0.0825, -0.0825, 0., 0.088];
     let d = [0.333, 0., 0.316, 0., 0.384, 0., 0.];
     let al = [
@@ -60,24 +70,30 @@ fn panda_dh(q: &[f64]) -> Vector3<f64> {
     for i in 0..7 {
         t = t * rx(al[i]) * tx(a[i]) * rz(q[i]) * tz(d[i]);
     }
-    pos(&(t * tz(0.107)))
+    pose_of(&(t * tz(0.107)))
 }
 
-fn planar_closed_form(q: &[f64]) -> Vector3<f64> {
+fn planar_closed_form(q: &[f64]) -> Pose {
     let (a, b) = (q[0], q[0] + q[1]);
     let c = b + q[2];
-    Vector3::new(
+    let p = Vector3::new(
         0.5 * a.cos() + 0.4 * b.cos() + 0.3 * c.cos(),
         0.5 * a.sin() + 0.4 * b.sin() + 0.3 * c.sin(),
         0.,
-    )
+    );
+    (p, UnitQuaternion::from_axis_angle(&Vector3::z_axis(), c))
 }
 
-fn check(chain: &Chain, reference: fn(&[f64]) -> Vector3<f64>) {
+fn check(chain: &Chain, reference: fn(&[f64]) -> Pose) {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let n = chain.dof();
     let mut j = vec![Vector3::zeros(); n];
+    let mut pj = vec![Vector6::zeros(); n];
     let (mut worst_fk, mut worst_j) = (0.0f64, 0.0f64);
+    let (mut worst_rot, mut worst_pj) = (0.0f64, 0.0f64);
+    // The constant rotation from the DH frame to the description's tip frame.
+    let zero = vec![0.0; n];
+    let offset = reference(&zero).1.inverse() * chain.orientation(&zero);
     for _ in 0..500 {
         let q: Vec<f64> = chain
             .joints
@@ -87,8 +103,11 @@ fn check(chain: &Chain, reference: fn(&[f64]) -> Vector3<f64>) {
                 rng.random_range(lo..hi)
             })
             .collect();
-        worst_fk = worst_fk.max((chain.forward(&q) - reference(&q)).norm());
+        let (p_ref, r_ref) = reference(&q);
+        worst_fk = worst_fk.max((chain.forward(&q) - p_ref).norm());
+        worst_rot = worst_rot.max(so3::error(&(r_ref * offset), &chain.orientation(&q)).norm());
         chain.jacobian_into(&q, &mut j);
+        chain.pose_jacobian_into(&q, &mut pj);
         for i in 0..n {
             let h = 1e-6;
             let (mut up, mut down) = (q.clone(), q.clone());
@@ -96,8 +115,22 @@ fn check(chain: &Chain, reference: fn(&[f64]) -> Vector3<f64>) {
             down[i] -= h;
             let fd = (chain.forward(&up) - chain.forward(&down)) / (2.0 * h);
             worst_j = worst_j.max((j[i] - fd).norm());
+            // The angular velocity, from the two orientations either side.
+            let w = so3::error(&chain.orientation(&up), &chain.orientation(&down)) / (2.0 * h);
+            let fd6 = Vector6::new(fd.x, fd.y, fd.z, w.x, w.y, w.z);
+            worst_pj = worst_pj.max((pj[i] - fd6).norm());
         }
     }
+    assert!(
+        worst_rot < 1e-9,
+        "{}: orientation off by {worst_rot} rad",
+        chain.tip
+    );
+    assert!(
+        worst_pj < 1e-9,
+        "{}: pose Jacobian off by {worst_pj}",
+        chain.tip
+    );
     assert!(
         worst_fk < 1e-9,
         "{}: forward kinematics off by {worst_fk}",
@@ -223,4 +256,42 @@ fn the_youbot_urdf_is_the_youbot_model() {
         );
     }
     assert!((c.forward(&[0.0; 8]) - Vector3::new(0.198, 0.0, 0.62325)).norm() < 1e-12);
+}
+
+/// The pose task's orientation coordinates (the rotation vector from a reference
+/// orientation): their Jacobian from the geometric angular rows matches central differences
+/// of the coordinates themselves, on the Panda, up to 2.5 rad from the reference.
+#[test]
+fn the_orientation_chart_has_the_jacobian_it_claims() {
+    use jservo_model::chain::ChainModel;
+    use jservo_model::Kinematics;
+    use nalgebra::SVector;
+    let model = ChainModel::<7>::new(robot("panda.urdf", "panda_link8"), "panda").unwrap();
+    let q0 = SVector::<f64, 7>::from([0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8]);
+    let chart = so3::Chart::new(model.orientation(&q0).unwrap());
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut farthest: f64 = 0.0;
+    for _ in 0..200 {
+        let q = q0 + SVector::<f64, 7>::from_fn(|_, _| rng.random_range(-1.0..1.0));
+        let o = chart.coords(&model.orientation(&q).unwrap());
+        if o.norm() > 2.5 {
+            continue;
+        }
+        farthest = farthest.max(o.norm());
+        let j = chart.jacobian(&o, &model.angular_jacobian(&q).unwrap());
+        for i in 0..7 {
+            let h = 1e-6;
+            let (mut up, mut down) = (q, q);
+            up[i] += h;
+            down[i] -= h;
+            let fd = (chart.coords(&model.orientation(&up).unwrap())
+                - chart.coords(&model.orientation(&down).unwrap()))
+                / (2.0 * h);
+            assert!((j.column(i) - fd).norm() < 1e-8, "{q:?} joint {i}: {fd:?}");
+        }
+    }
+    assert!(
+        farthest > 1.0,
+        "the poses reached far from the reference: {farthest}"
+    );
 }
