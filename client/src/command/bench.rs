@@ -9,8 +9,8 @@ use anyhow::Result;
 use jservo_core::controller::{control, ControllerConfig};
 use jservo_core::estimator::dense::DenseKalman;
 use jservo_core::estimator::{
-    AnchoredConfig, AnchoredVariant, DenseAnchored, Estimator, EstimatorKind, EstimatorSetup,
-    KalmanConfig, Observation, Sample, Variant,
+    Anchored, AnchoredConfig, AnchoredVariant, DenseAnchored, Estimator, EstimatorKind,
+    EstimatorSetup, KalmanConfig, Observation, Sample, Variant,
 };
 use jservo_core::servo::{command, Servo, ServoInput, TipFrame};
 use jservo_core::singularity::{SingularityBand, SingularityGuard};
@@ -217,7 +217,7 @@ fn servo_step(steps: u64, q0: &SVector<f64, YOUBOT_DOF>) -> f64 {
 fn dense<const N: usize, const S: usize>(steps: u64) -> f64 {
     let d = data::<N>();
     let cfg = ControllerConfig::<N>::new(0.7, 5.0);
-    let mut f = DenseAnchored::<N, S>::new(
+    let mut f = DenseAnchored::<3, N, S>::new(
         AnchoredVariant::Stkf,
         AnchoredConfig::default(),
         SMatrix::zeros(),
@@ -261,6 +261,54 @@ fn velocity_form<const N: usize, const M: usize>(steps: u64) -> (f64, f64) {
         black_box(control(&cfg, &j, &e, &Vector3::zeros()));
     });
     (b, dn)
+}
+
+/// `J⁺ e` through a damped least-squares inverse, `Jᵀ (J Jᵀ + μ² I)⁻¹ e`, for any task size.
+fn dls<const M: usize, const N: usize>(
+    j: &SMatrix<f64, M, N>,
+    e: &SVector<f64, M>,
+) -> SVector<f64, N> {
+    let gram = j * j.transpose() + SMatrix::<f64, M, M>::identity() * 1e-6;
+    match gram.cholesky() {
+        Some(c) => j.transpose() * c.solve(e),
+        None => SVector::zeros(),
+    }
+}
+
+/// The filter half of the 6×7 pose task (issue 11): the block-structured stkf `Anchored<6,
+/// 7>` and the dense textbook form of the same filter (`S` = 6 + 42 = 48 states) on the same
+/// samples (a random walk of 7 joints seen through a 6×7 Jacobian with 0.1 mm / 0.1 mrad
+/// noise), each followed by a 6×7 damped least-squares solve, ns per step of each. The pose
+/// controller itself (limits, null space, the guard) is not written yet.
+fn pose_filter<const S: usize>(steps: u64) -> (f64, f64) {
+    const N: usize = 7;
+    let mut s = 0x5eed;
+    let j_true = SMatrix::<f64, 6, N>::from_fn(|_, _| unit(&mut s));
+    let mut q = SVector::<f64, N>::zeros();
+    let samples: Vec<(SVector<f64, 6>, SVector<f64, N>)> = (0..SAMPLES)
+        .map(|_| {
+            q += SVector::<f64, N>::from_fn(|_, _| 3e-4 * unit(&mut s));
+            let noise = SVector::<f64, 6>::from_fn(|_, _| 1e-4 * unit(&mut s));
+            (j_true * q + noise, q)
+        })
+        .collect();
+    let target = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    let cfg = AnchoredConfig::default();
+    let mut block = Anchored::<6, N>::new(AnchoredVariant::Stkf, cfg, SMatrix::zeros());
+    let b = time(steps, |k| {
+        let (z, q) = &samples[k % SAMPLES];
+        black_box(block.update(black_box(z), black_box(q)));
+        let e = target - block.position().copied().unwrap_or(*z);
+        black_box(dls(block.jacobian(), &e));
+    });
+    let mut dense = DenseAnchored::<6, N, S>::new(AnchoredVariant::Stkf, cfg, SMatrix::zeros());
+    let d = time(steps, |k| {
+        let (z, q) = &samples[k % SAMPLES];
+        black_box(dense.update(black_box(z), black_box(q)));
+        let e = target - dense.position();
+        black_box(dls(&dense.jacobian(), &e));
+    });
+    (b, d)
 }
 
 /// A planar chain of N unit links, so `model` can be timed at any joint count.
@@ -309,7 +357,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let steps = args.steps;
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
     // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
-    let stages = EstimatorKind::ALL.len() as f64 + 12.0;
+    let stages = EstimatorKind::ALL.len() as f64 + 13.0;
     let mut progress = Progress::start("jservo bench step");
     let mut done = 0.0;
     let mut stage = |p: &mut Progress, what: &str| {
@@ -340,6 +388,8 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let stkf8 = at8[0].1;
     stage(&mut progress, "velocity form");
     let (paper_block8, paper_dense8) = velocity_form::<8, 24>(steps);
+    stage(&mut progress, "6×7 pose filter");
+    let (pose_block, pose_dense) = pose_filter::<48>(steps / 2);
     stage(&mut progress, "4 joints");
     let four = (
         structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
@@ -387,6 +437,8 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
             "dense_over_stkf": dense8 / stkf8,
             "velocity_form": {"block_ns": paper_block8, "dense_ns": paper_dense8,
                               "dense_over_block": paper_dense8 / paper_block8},
+            "pose_6x7_filter": {"stkf_ns": pose_block, "dense_ns": pose_dense,
+                                "dense_over_stkf": pose_dense / pose_block},
             "scaling": scaling.iter().map(|(n, s, d)| json!({
                 "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
             })).collect::<Vec<_>>(),
@@ -418,7 +470,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         servo_ns
     );
     outln!(
-        "{:<22} {:>10.0}   ({:.1}x the block-structured stkf)",
+        "{:<22} {:>10.0}   ({:.1}x the stkf, which stores one row's covariance for every row)",
         "dense 27-state stkf",
         dense8,
         dense8 / stkf8
@@ -429,6 +481,14 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         paper_dense8,
         paper_block8,
         paper_dense8 / paper_block8
+    );
+    outln!(
+        "{:<22} {:>10.0}   (the 6×7 pose task's filter, Anchored<6, 7>, + a 6×7 damped \
+         least-squares solve; the dense 48-state form: {:.0} ns, {:.1}x; no pose controller yet)",
+        "stkf 6×7 pose filter",
+        pose_block,
+        pose_dense,
+        pose_dense / pose_block
     );
     outln!(
         "\n{:<8} {:>12} {:>12} {:>8}",

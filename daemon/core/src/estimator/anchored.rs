@@ -33,12 +33,18 @@
 //! `max_rejections` in a row, a further disagreement re-anchors the position on the measurement
 //! (a lasting disagreement is the position estimate's error, not an outlier).
 //!
-//! **Storage**: `P` as blocks: `P_pp` (M×M), `C_i = Cov(p, J_i)` (M×N per row `i` of J) and
-//! `G_ab = Cov(J_a, J_b)` (N×N, upper blocks `a ≤ b`), so every product with the sparse `F` and
-//! `H` is a block times `Δq` or a rank-M correction; `anchored_dense.rs` in the tests is the
-//! textbook dense filter it is checked against.
+//! **Storage: one row's covariance for every row.** Each task row `a` is its own linear model,
+//! `p_a⁻ = p_a + J_a Δq`, `z_a = p_a + noise`, and every row sees the same regressor `Δq`, the
+//! same isotropic noise `R = σ² I`, the same process noise and the same prior `p0 I`. So the
+//! covariance of `[p; vec_row(J)]` is `I_M ⊗ P_row` and stays so through every prediction,
+//! fading (λ and the cap `D` act on each row alike) and update (`S = s I`): different rows
+//! never correlate, and all share one `(N+1)×(N+1)` covariance `P_row = [P_pp, cᵀ; c, G]`.
+//! The filter stores that alone: a step costs `O(N² + M N)` instead of the dense form's
+//! `O((M + M N)²)` (the 3×8 position task: 1 + 8 + 64 numbers instead of 27²; the 6×7 pose
+//! task: 1 + 7 + 49 instead of 48²). `dense.rs` is the textbook dense filter it is checked
+//! against, in `anchored/tests.rs`, at 3×8 and 6×7 to 1e-8.
 
-// The block algebra indexes the M×M grid of blocks by row and column, as the equations do.
+// The covariance algebra indexes joints by number, as the equations do.
 #![allow(clippy::needless_range_loop)]
 
 use nalgebra::{SMatrix, SVector, Vector3};
@@ -149,10 +155,14 @@ pub struct Anchored<const M: usize, const N: usize> {
     j0: SMatrix<f64, M, N>,
     p: SVector<f64, M>,
     j: SMatrix<f64, M, N>,
-    ppp: SMatrix<f64, M, M>,
-    c: [SMatrix<f64, M, N>; M],
-    g: [[Block<N>; M]; M],
-    v_cov: SMatrix<f64, M, M>,
+    /// Var(p_a), the same for every row a.
+    ppp: f64,
+    /// Cov(p_a, J_a), the same for every row (and 0 between different rows).
+    c: SVector<f64, N>,
+    /// Cov(J_a, J_a), the same for every row (and 0 between different rows).
+    g: Block<N>,
+    /// Trace of the innovations' running covariance V.
+    v_trace: f64,
     last_q: Option<SVector<f64, N>>,
     started_v: bool,
     in_a_row: u32,
@@ -175,10 +185,10 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             j0,
             p: SVector::zeros(),
             j: j0,
-            ppp: SMatrix::zeros(),
-            c: [SMatrix::zeros(); M],
-            g: [[Block::<N>::zeros(); M]; M],
-            v_cov: SMatrix::zeros(),
+            ppp: 0.0,
+            c: SVector::zeros(),
+            g: Block::<N>::zeros(),
+            v_trace: 0.0,
             last_q: None,
             started_v: false,
             in_a_row: 0,
@@ -196,13 +206,10 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
     fn restart(&mut self) {
         self.j = self.j0;
         self.p = SVector::zeros();
-        self.ppp = SMatrix::zeros();
-        self.c = [SMatrix::zeros(); M];
-        self.g = [[Block::<N>::zeros(); M]; M];
-        for a in 0..M {
-            self.g[a][a] = Block::<N>::identity() * self.cfg.p0;
-        }
-        self.v_cov = SMatrix::zeros();
+        self.ppp = 0.0;
+        self.c = SVector::zeros();
+        self.g = Block::<N>::identity() * self.cfg.p0;
+        self.v_trace = 0.0;
         self.last_q = None;
         self.started_v = false;
         self.in_a_row = 0;
@@ -253,7 +260,7 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
     /// Jacobian and its covariance are kept.
     pub fn forget(&mut self) {
         self.last_q = None;
-        self.c = [SMatrix::zeros(); M];
+        self.c = SVector::zeros();
         self.in_a_row = 0;
     }
 
@@ -281,16 +288,30 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.cfg = cfg;
     }
 
-    fn g_at(&self, a: usize, b: usize) -> Block<N> {
-        if a <= b {
-            self.g[a][b]
-        } else {
-            self.g[b][a].transpose()
+    /// One entry of the full covariance of `[p; vec_row(J)]` (row-major J, as the dense
+    /// filter orders it), rebuilt from the shared row covariance.
+    pub fn covariance(&self, x: usize, y: usize) -> f64 {
+        // Each state entry as (task row, 0 for p or 1 + joint for J).
+        let at = |k: usize| {
+            if k < M {
+                (k, 0)
+            } else {
+                ((k - M) / N, 1 + (k - M) % N)
+            }
+        };
+        let ((ra, ka), (rb, kb)) = (at(x), at(y));
+        if ra != rb {
+            return 0.0;
+        }
+        match (ka, kb) {
+            (0, 0) => self.ppp,
+            (0, k) | (k, 0) => self.c[k - 1],
+            (k, l) => self.g[(k - 1, l - 1)],
         }
     }
 
     fn trace_p(&self) -> f64 {
-        self.ppp.trace() + (0..M).map(|a| self.g[a][a].trace()).sum::<f64>()
+        M as f64 * (self.ppp + self.g.trace())
     }
 
     /// One sample: the tip `z` measured at the instant the joints were at `q`.
@@ -302,10 +323,9 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         let Some(last_q) = self.last_q else {
             // The first sample (or the first after a gap) anchors the position; its
             // correlation with the Jacobian is unknown, so none is assumed.
-            self.c = [SMatrix::zeros(); M];
-            // The first sample anchors the position.
+            self.c = SVector::zeros();
             self.p = *z;
-            self.ppp = SMatrix::identity() * self.r();
+            self.ppp = self.r();
             self.last_q = Some(*q);
             self.diag.skips += 1;
             return Outcome::Skipped;
@@ -314,34 +334,11 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.last_q = Some(*q);
         let motion = dq.norm();
 
-        // Predict: P0 = F P Fᵀ.
+        // Predict: P0 = F P Fᵀ, per row: Var(p + J Δq), Cov(p + J Δq, J), Cov(J, J).
         let p_pred = self.p + self.j * dq;
-        let mut gdq = [[SVector::<f64, N>::zeros(); M]; M]; // G_ab Δq
-        for a in 0..M {
-            for b in 0..M {
-                gdq[a][b] = self.g_at(a, b) * dq;
-            }
-        }
-        let mut cdq = [SVector::<f64, M>::zeros(); M]; // C_b Δq
-        for b in 0..M {
-            cdq[b] = self.c[b] * dq;
-        }
-        let mut ppp0 = self.ppp;
-        for a in 0..M {
-            for b in 0..M {
-                ppp0[(a, b)] += cdq[b][a] + cdq[a][b] + dq.dot(&gdq[a][b]);
-            }
-        }
-        let mut c0 = self.c;
-        for i in 0..M {
-            for a in 0..M {
-                // Cov(J_a Δq, J_i) = (G_ai)ᵀ Δq = G_ia Δq.
-                let add = gdq[i][a];
-                for k in 0..N {
-                    c0[i][(a, k)] += add[k];
-                }
-            }
-        }
+        let gdq = self.g * dq;
+        let ppp0 = self.ppp + 2.0 * self.c.dot(&dq) + dq.dot(&gdq);
+        let c = self.c + gdq;
         // Process noise.
         let q_j = self.cfg.q_motion * motion + (self.cfg.j_curvature * motion).powi(2);
         let q_p = (0.5 * self.cfg.curvature * motion * motion).powi(2);
@@ -354,36 +351,29 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         }
 
         // Gate first, on the un-faded prediction: an outlier must neither move the state nor
-        // reach the innovation statistics that drive the fading.
-        let mut ppp = ppp0;
-        for a in 0..M {
-            ppp[(a, a)] += q_p;
-        }
-        let s0 = ppp + SMatrix::<f64, M, M>::identity() * r;
-        let Some(chol0) = s0.cholesky() else {
+        // reach the innovation statistics that drive the fading. S = (P_pp⁻ + R) I.
+        let ppp = ppp0 + q_p;
+        let s = ppp + r;
+        if s.is_nan() || s <= 0.0 {
             self.diag.skips += 1;
             return Outcome::Skipped;
-        };
-        self.nis = nu.dot(&chol0.solve(&nu));
+        }
+        self.nis = nu.norm_squared() / s;
         self.diag.nis = self.nis;
         // The Jacobian's process noise, each variance capped at p_max: in the directions a
         // motion does not observe it would otherwise grow without end.
         let p_max = self.cfg.p0 * self.cfg.bound_factor;
         let mut g = self.g;
-        for a in 0..M {
-            for k in 0..N {
-                let v = g[a][a][(k, k)];
-                g[a][a][(k, k)] += q_j.min((p_max - v).max(0.0));
-            }
+        for k in 0..N {
+            let v = g[(k, k)];
+            g[(k, k)] += q_j.min((p_max - v).max(0.0));
         }
-        let c = c0;
         // The innovations' spread beyond what the prediction explains is the sensor's, but it
         // says so only where the sensor dominates it: while the prediction's own variance is
         // the larger (a Jacobian still uncertain, a long motion between frames) the difference
         // of the two is mostly chance, and often negative.
-        if self.cfg.adapt_sigma && ppp.trace() < M as f64 * r {
-            let excess =
-                ((nu.norm_squared() - ppp.trace()) / M as f64).clamp(0.0, SIGMA_STEP_CAP * r);
+        if self.cfg.adapt_sigma && ppp < r {
+            let excess = (nu.norm_squared() / M as f64 - ppp).clamp(0.0, SIGMA_STEP_CAP * r);
             let (lo, hi) = SIGMA_RANGE;
             // A short window at first, then a long one: the starting guess is forgotten within
             // tens of samples, later ones move it slowly. Every innovation counts, a refused
@@ -414,8 +404,8 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             // Jacobian.
             self.in_a_row = 0;
             self.p = *z;
-            self.ppp = SMatrix::identity() * r;
-            self.c = [SMatrix::zeros(); M];
+            self.ppp = r;
+            self.c = SVector::zeros();
             self.g = g;
             self.reanchors += 1;
             self.diag.trace_p = self.trace_p();
@@ -425,21 +415,22 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
 
         // Fading factor from the innovations taken, applied to the Jacobian's covariance only
         // (D = 0 on the position, which every frame measures): inflating P_pp by a λ of
-        // hundreds, when P_pp ≪ R, leaves P − K S Kᵀ to a catastrophic cancellation.
-        let nnt = nu * nu.transpose();
-        self.v_cov = if self.started_v {
-            (self.v_cov * self.cfg.rho + nnt) / (1.0 + self.cfg.rho)
+        // hundreds, when P_pp ≪ R, leaves P − K S Kᵀ to a catastrophic cancellation. Only
+        // V's trace enters λ.
+        let nn = nu.norm_squared();
+        self.v_trace = if self.started_v {
+            (self.v_trace * self.cfg.rho + nn) / (1.0 + self.cfg.rho)
         } else {
             self.started_v = true;
-            nnt
+            nn
         };
         let mut lambda = 1.0;
         // Not before the statistics mean something: from a handful of innovations (and a σ
         // still being learned) V is mostly chance, and a λ of 100 on the first frames throws
         // away the prior Jacobian.
         if self.variant == AnchoredVariant::Stkf && self.diag.updates >= self.cfg.gate_after {
-            let tr_n = self.v_cov.trace() - M as f64 * (q_p + self.cfg.beta * r);
-            let tr_m = ppp0.trace();
+            let tr_n = self.v_trace - M as f64 * (q_p + self.cfg.beta * r);
+            let tr_m = M as f64 * ppp0;
             if tr_m > 0.0 && tr_n > tr_m {
                 lambda = tr_n / tr_m;
             }
@@ -447,61 +438,31 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         if lambda > 1.0 {
             // D Δ D with Δ = (λ − 1) G (the prior's Jacobian blocks), D chosen so that each
             // variance, process noise included, ends at most p_max.
-            let mut d = [SVector::<f64, N>::repeat(1.0); M];
-            for a in 0..M {
-                for k in 0..N {
-                    let delta = (lambda - 1.0) * self.g[a][a][(k, k)];
-                    if delta > 0.0 {
-                        let room = (p_max - g[a][a][(k, k)]).max(0.0);
-                        d[a][k] = (room / delta).sqrt().min(1.0);
-                    }
+            let mut d = SVector::<f64, N>::repeat(1.0);
+            for k in 0..N {
+                let delta = (lambda - 1.0) * self.g[(k, k)];
+                if delta > 0.0 {
+                    let room = (p_max - g[(k, k)]).max(0.0);
+                    d[k] = (room / delta).sqrt().min(1.0);
                 }
             }
-            for a in 0..M {
-                for b in a..M {
-                    for k in 0..N {
-                        for l in 0..N {
-                            g[a][b][(k, l)] +=
-                                (lambda - 1.0) * self.g[a][b][(k, l)] * d[a][k] * d[b][l];
-                        }
-                    }
+            for k in 0..N {
+                for l in 0..N {
+                    g[(k, l)] += (lambda - 1.0) * self.g[(k, l)] * d[k] * d[l];
                 }
             }
         }
         self.diag.lambda = lambda;
-        let s = ppp + SMatrix::<f64, M, M>::identity() * r;
-        let Some(chol) = s.cholesky() else {
-            self.diag.skips += 1;
-            return Outcome::Skipped;
-        };
-        let s_inv_nu = chol.solve(&nu);
 
-        // Update: K = P⁻ Hᵀ S⁻¹, with H = [I 0].
-        let s_inv_ppp = chol.solve(&ppp); // S⁻¹ P_pp⁻
-        let mut s_inv_c = [SMatrix::<f64, M, N>::zeros(); M]; // S⁻¹ C_i⁻
-        for i in 0..M {
-            s_inv_c[i] = chol.solve(&c[i]);
-        }
-        self.p = p_pred + ppp * s_inv_nu;
-        for i in 0..M {
-            // J_i += (K_Ji ν)ᵀ = (C_iᵀ S⁻¹ ν)ᵀ.
-            let dj = c[i].transpose() * s_inv_nu;
-            for k in 0..N {
-                self.j[(i, k)] += dj[k];
-            }
-        }
-        let ppp_new = ppp - ppp * s_inv_ppp;
-        self.ppp = (ppp_new + ppp_new.transpose()) * 0.5;
-        for i in 0..M {
-            self.c[i] = c[i] - ppp * s_inv_c[i];
-        }
-        for a in 0..M {
-            for b in a..M {
-                self.g[a][b] = g[a][b] - c[a].transpose() * s_inv_c[b];
-            }
-            // Stored whole, so kept exactly symmetric (round-off would otherwise accumulate).
-            self.g[a][a] = (self.g[a][a] + self.g[a][a].transpose()) * 0.5;
-        }
+        // Update: K = P⁻ Hᵀ S⁻¹ with H = [I 0] and S = s I: per row, the gain on p is
+        // P_pp⁻ / s and on J_a it is C⁻ / s.
+        self.p = p_pred + nu * (ppp / s);
+        self.j += nu * (c / s).transpose();
+        self.ppp = ppp - ppp * ppp / s;
+        self.c = c - c * (ppp / s);
+        let g_new = g - c * c.transpose() / s;
+        // Kept exactly symmetric (round-off would otherwise accumulate).
+        self.g = (g_new + g_new.transpose()) * 0.5;
         self.diag.updates += 1;
         self.diag.trace_p = self.trace_p();
         self.diag.sigma = self.sigma();

@@ -128,17 +128,18 @@ impl<const N: usize, const M: usize> DenseKalman<N, M> {
     }
 }
 
-/// The anchored filter of [`super::anchored`] written densely: the state `[p; vec_row(J)]`
-/// with `S = 3 + 3N` entries, a full S×S covariance, the textbook `F`, `H`, `Q`. The reference
-/// the block-structured [`super::Anchored`] is tested against, and `jservo bench step`'s
-/// baseline; the daemon never runs it.
+/// The anchored filter of [`super::anchored`] written densely for an M-dimensional task (3:
+/// the tip's position; 6: its pose): the state `[p; vec_row(J)]` with `S = M + M·N` entries, a
+/// full S×S covariance, the textbook `F`, `H`, `Q`. The reference the block-structured
+/// [`super::Anchored`] is tested against, and `jservo bench step`'s baseline; the daemon never
+/// runs it.
 #[derive(Debug, Clone)]
-pub struct DenseAnchored<const N: usize, const S: usize> {
+pub struct DenseAnchored<const M: usize, const N: usize, const S: usize> {
     variant: super::AnchoredVariant,
     cfg: super::AnchoredConfig,
     x: SVector<f64, S>,
     p: SMatrix<f64, S, S>,
-    v_cov: Matrix3<f64>,
+    v_cov: SMatrix<f64, M, M>,
     started_v: bool,
     last_q: Option<SVector<f64, N>>,
     in_a_row: u32,
@@ -149,26 +150,26 @@ pub struct DenseAnchored<const N: usize, const S: usize> {
     pub lambda: f64,
 }
 
-impl<const N: usize, const S: usize> DenseAnchored<N, S> {
-    /// Same arguments as [`super::Anchored::new`]. Panics unless `S == 3 + 3 N`.
+impl<const M: usize, const N: usize, const S: usize> DenseAnchored<M, N, S> {
+    /// Same arguments as [`super::Anchored::new`]. Panics unless `S == M + M N`.
     pub fn new(
         variant: super::AnchoredVariant,
         cfg: super::AnchoredConfig,
-        j0: SMatrix<f64, 3, N>,
+        j0: SMatrix<f64, M, N>,
     ) -> Self {
-        assert_eq!(S, 3 + 3 * N, "DenseAnchored needs S = 3 + 3N states");
+        assert_eq!(S, M + M * N, "DenseAnchored needs S = M + MN states");
         let mut x = SVector::<f64, S>::zeros();
         let mut p = SMatrix::<f64, S, S>::zeros();
-        for k in 0..3 * N {
-            x[3 + k] = j0[(k / N, k % N)];
-            p[(3 + k, 3 + k)] = cfg.p0;
+        for k in 0..M * N {
+            x[M + k] = j0[(k / N, k % N)];
+            p[(M + k, M + k)] = cfg.p0;
         }
         DenseAnchored {
             variant,
             cfg,
             x,
             p,
-            v_cov: Matrix3::zeros(),
+            v_cov: SMatrix::zeros(),
             started_v: false,
             last_q: None,
             in_a_row: 0,
@@ -179,13 +180,13 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
     }
 
     /// The Jacobian estimate.
-    pub fn jacobian(&self) -> SMatrix<f64, 3, N> {
-        SMatrix::<f64, 3, N>::from_fn(|i, k| self.x[3 + i * N + k])
+    pub fn jacobian(&self) -> SMatrix<f64, M, N> {
+        SMatrix::<f64, M, N>::from_fn(|i, k| self.x[M + i * N + k])
     }
 
     /// The position estimate.
-    pub fn position(&self) -> Vector3<f64> {
-        self.x.fixed_rows::<3>(0).into_owned()
+    pub fn position(&self) -> SVector<f64, M> {
+        self.x.fixed_rows::<M>(0).into_owned()
     }
 
     /// The covariance.
@@ -195,11 +196,11 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
 
     /// One sample; returns `Some(true)` if it updated, `Some(false)` if the gate refused it,
     /// `None` if it only anchored the position.
-    pub fn update(&mut self, z: &Vector3<f64>, q: &SVector<f64, N>) -> Option<bool> {
+    pub fn update(&mut self, z: &SVector<f64, M>, q: &SVector<f64, N>) -> Option<bool> {
         let r = self.cfg.sigma.max(1e-9).powi(2);
         let Some(last) = self.last_q else {
-            self.x.fixed_rows_mut::<3>(0).copy_from(z);
-            for a in 0..3 {
+            self.x.fixed_rows_mut::<M>(0).copy_from(z);
+            for a in 0..M {
                 for b in 0..S {
                     self.p[(a, b)] = 0.0;
                     self.p[(b, a)] = 0.0;
@@ -213,25 +214,25 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
         self.last_q = Some(*q);
         let motion = dq.norm();
         let mut f = SMatrix::<f64, S, S>::identity();
-        for a in 0..3 {
+        for a in 0..M {
             for k in 0..N {
-                f[(a, 3 + a * N + k)] = dq[k];
+                f[(a, M + a * N + k)] = dq[k];
             }
         }
         let x_pred = f * self.x;
         let p0 = f * self.p * f.transpose();
         let q_j = self.cfg.q_motion * motion + (self.cfg.j_curvature * motion).powi(2);
         let q_p = (0.5 * self.cfg.curvature * motion * motion).powi(2);
-        let nu = z - x_pred.fixed_rows::<3>(0);
+        let nu = z - x_pred.fixed_rows::<M>(0);
         // The gate, on the prediction before any fading (the position is never faded, so S
         // is the same either way); a refused innovation does not enter V.
-        let s = p0.fixed_view::<3, 3>(0, 0) + Matrix3::identity() * (r + q_p);
+        let s = p0.fixed_view::<M, M>(0, 0) + SMatrix::<f64, M, M>::identity() * (r + q_p);
         let s_inv = s.try_inverse().expect("S is positive definite");
         self.nis = (nu.transpose() * s_inv * nu)[0];
         let p_max = self.cfg.p0 * self.cfg.bound_factor;
         let mut pm = p0;
         for k in 0..S {
-            pm[(k, k)] += if k < 3 {
+            pm[(k, k)] += if k < M {
                 q_p
             } else {
                 q_j.min((p_max - p0[(k, k)]).max(0.0))
@@ -248,9 +249,9 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
         if gate > 0.0 && self.in_a_row >= self.cfg.max_rejections && self.nis > gate {
             self.in_a_row = 0;
             self.x = x_pred;
-            self.x.fixed_rows_mut::<3>(0).copy_from(z);
+            self.x.fixed_rows_mut::<M>(0).copy_from(z);
             self.p = pm;
-            for a in 0..3 {
+            for a in 0..M {
                 for b in 0..S {
                     self.p[(a, b)] = 0.0;
                     self.p[(b, a)] = 0.0;
@@ -269,8 +270,8 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
         };
         let mut lambda = 1.0;
         if self.variant == super::AnchoredVariant::Stkf && self.updates >= self.cfg.gate_after {
-            let tr_n = self.v_cov.trace() - 3.0 * (q_p + self.cfg.beta * r);
-            let tr_m = p0.fixed_view::<3, 3>(0, 0).trace();
+            let tr_n = self.v_cov.trace() - M as f64 * (q_p + self.cfg.beta * r);
+            let tr_m = p0.fixed_view::<M, M>(0, 0).trace();
             if tr_m > 0.0 && tr_n > tr_m {
                 lambda = tr_n / tr_m;
             }
@@ -278,7 +279,7 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
         if lambda > 1.0 {
             let d = SVector::<f64, S>::from_fn(|k, _| {
                 let delta = (lambda - 1.0) * p0[(k, k)];
-                if k < 3 {
+                if k < M {
                     0.0
                 } else if delta <= 0.0 {
                     1.0
@@ -293,9 +294,9 @@ impl<const N: usize, const S: usize> DenseAnchored<N, S> {
             }
         }
         self.lambda = lambda;
-        let s = pm.fixed_view::<3, 3>(0, 0) + Matrix3::identity() * r;
+        let s = pm.fixed_view::<M, M>(0, 0) + SMatrix::<f64, M, M>::identity() * r;
         let s_inv = s.try_inverse().expect("S is positive definite");
-        let pht = pm.fixed_view::<S, 3>(0, 0).into_owned();
+        let pht = pm.fixed_view::<S, M>(0, 0).into_owned();
         let k = pht * s_inv;
         self.x = x_pred + k * nu;
         let p = pm - k * s * k.transpose();

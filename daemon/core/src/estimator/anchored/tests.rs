@@ -35,25 +35,31 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
 
 #[test]
 fn the_block_filter_equals_the_dense_filter() {
+    // The position task on the youBot's 8 joints, and the pose task (6 rows) on 7.
+    block_equals_dense::<3, N, S>();
+    block_equals_dense::<6, 7, { 6 + 6 * 7 }>();
+}
+
+fn block_equals_dense<const M: usize, const N: usize, const S: usize>() {
     for variant in [AnchoredVariant::Stkf, AnchoredVariant::Kf] {
         let mut rng = Rng(7);
-        let j_true = SMatrix::<f64, 3, N>::from_fn(|_, _| rng.next());
-        let j0 = SMatrix::<f64, 3, N>::from_fn(|_, _| 0.3 * rng.next());
+        let j_true = SMatrix::<f64, M, N>::from_fn(|_, _| rng.next());
+        let j0 = SMatrix::<f64, M, N>::from_fn(|_, _| 0.3 * rng.next());
         let cfg = AnchoredConfig {
             sigma: 1e-3,
             adapt_sigma: false,
             gate_after: 20,
             ..AnchoredConfig::default()
         };
-        let mut block = Anchored::<3, N>::new(variant, cfg, j0);
-        let mut dense = DenseAnchored::<N, S>::new(variant, cfg, j0);
+        let mut block = Anchored::<M, N>::new(variant, cfg, j0);
+        let mut dense = DenseAnchored::<M, N, S>::new(variant, cfg, j0);
         let mut q = SVector::<f64, N>::zeros();
         let mut rejected = 0;
         for k in 0..300 {
             q += rng.vec::<N>(0.02);
-            let mut z = j_true * q + Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 1e-3;
+            let mut z = j_true * q + SVector::<f64, M>::from_fn(|_, _| rng.gauss()) * 1e-3;
             if k % 37 == 36 {
-                z.x += 0.2; // an outlier now and then: the gate must agree too
+                z[0] += 0.2; // an outlier now and then: the gate must agree too
             }
             let b = block.update(&z, &q);
             let d = dense.update(&z, &q);
@@ -77,33 +83,18 @@ fn the_block_filter_equals_the_dense_filter() {
                 (pb - dense.position()).norm() < 1e-9,
                 "{variant:?} step {k}"
             );
-            // Covariance: the position block and the Jacobian blocks.
+            // The whole covariance, rebuilt from the shared row covariance.
             let pd = dense.covariance();
-            for a in 0..3 {
-                for bb in 0..3 {
-                    assert!(close(block.ppp[(a, bb)], pd[(a, bb)], 1e-8), "P_pp {k}");
-                }
-                for bb in a..3 {
-                    for i in 0..N {
-                        for l in 0..N {
-                            let g = block.g[a][bb][(i, l)];
-                            let gd = pd[(3 + a * N + i, 3 + bb * N + l)];
-                            assert!(close(g, gd, 1e-8), "{variant:?} G {k}: {g} vs {gd}");
-                        }
-                    }
-                }
-                for i in 0..3 {
-                    for l in 0..N {
-                        let c = block.c[i][(a, l)];
-                        let cd = pd[(a, 3 + i * N + l)];
-                        assert!(close(c, cd, 1e-8), "{variant:?} C {k}: {c} vs {cd}");
-                    }
+            for x in 0..S {
+                for y in 0..S {
+                    let (b, d) = (block.covariance(x, y), pd[(x, y)]);
+                    assert!(close(b, d, 1e-8), "{variant:?} P[{x},{y}] {k}: {b} vs {d}");
                 }
             }
         }
         assert!(
             rejected >= 5,
-            "{variant:?}: the outliers were gated ({rejected})"
+            "{M}×{N} {variant:?}: the outliers were gated ({rejected})"
         );
     }
 }
