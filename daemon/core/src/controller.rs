@@ -265,6 +265,64 @@ pub fn smallest_eigenvalue_psd3(a: &Matrix3<f64>) -> f64 {
     x
 }
 
+/// Eigenvalues of a symmetric M×M matrix, unordered: cyclic Jacobi rotations until the
+/// off-diagonal part is below 1e-15 of the whole (at most 50 sweeps; a 6×6 Gram matrix
+/// takes 5–7). On the stack, no allocation (nalgebra's own decomposition needs type-level
+/// sizes that a const generic does not give).
+pub fn symmetric_eigenvalues<const M: usize>(a: &SMatrix<f64, M, M>) -> SVector<f64, M> {
+    let mut a = *a;
+    let scale = a.norm_squared();
+    for _ in 0..50 {
+        let mut off = 0.0;
+        for p in 0..M {
+            for q in p + 1..M {
+                off += a[(p, q)] * a[(p, q)];
+            }
+        }
+        if off <= 1e-30 * scale || off == 0.0 {
+            break;
+        }
+        for p in 0..M {
+            for q in p + 1..M {
+                let apq = a[(p, q)];
+                if apq == 0.0 {
+                    continue;
+                }
+                // The rotation that zeroes a[p][q] (Golub & Van Loan, the symmetric Schur).
+                let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let sn = t * c;
+                for k in 0..M {
+                    let (akp, akq) = (a[(k, p)], a[(k, q)]);
+                    a[(k, p)] = c * akp - sn * akq;
+                    a[(k, q)] = sn * akp + c * akq;
+                }
+                for k in 0..M {
+                    let (apk, aqk) = (a[(p, k)], a[(q, k)]);
+                    a[(p, k)] = c * apk - sn * aqk;
+                    a[(q, k)] = sn * apk + c * aqk;
+                }
+            }
+        }
+    }
+    SVector::from_fn(|i, _| a[(i, i)])
+}
+
+/// The smallest eigenvalue of a symmetric positive semi-definite M×M matrix (a Gram matrix
+/// `J W Jᵀ`): [`smallest_eigenvalue_psd3`] for the position task, [`symmetric_eigenvalues`]
+/// for another size; NaN for a non-finite matrix.
+pub fn smallest_eigenvalue_psd<const M: usize>(a: &SMatrix<f64, M, M>) -> f64 {
+    if !a.iter().all(|v| v.is_finite()) {
+        return f64::NAN;
+    }
+    if M == 3 {
+        return smallest_eigenvalue_psd3(&Matrix3::from_fn(|r, c| a[(r, c)]));
+    }
+    symmetric_eigenvalues(a).min().max(0.0)
+}
+
 /// `ω = Ĵ⁺ (ẋd + Kp e)` with damping and rate limits. Pure and allocation-free.
 pub fn control<const N: usize>(
     config: &ControllerConfig<N>,
@@ -291,27 +349,27 @@ pub fn task_velocity<const N: usize>(
 }
 
 /// A Jacobian as the inverse weighs it, computed once per step and shared by the controller
-/// and the singularity guard.
+/// and the singularity guard; `M` task rows (3: the position task, 6: the pose task).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Weighting<const N: usize> {
+pub struct Weighting<const M: usize, const N: usize> {
     /// The joint weights, `W = diag((limitᵢ / max limit)²)`: the inverse minimises
     /// `Σ (ωᵢ / limitᵢ)²`, so each joint does a share of the motion in proportion to what it
     /// can do (equal limits: W = I, the plain damped pseudo-inverse).
     pub weights: SVector<f64, N>,
     /// `J W`.
-    pub j_w: SMatrix<f64, 3, N>,
+    pub j_w: SMatrix<f64, M, N>,
     /// The Gram matrix `J W Jᵀ`, whose smallest eigenvalue is `σ_min(J W^½)²`.
-    pub gram: Matrix3<f64>,
+    pub gram: SMatrix<f64, M, M>,
 }
 
 /// `j` weighted by `config`'s rate limits (see [`Weighting`]).
-pub fn weighted<const N: usize>(
+pub fn weighted<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
-    j: &SMatrix<f64, 3, N>,
-) -> Weighting<N> {
+    j: &SMatrix<f64, M, N>,
+) -> Weighting<M, N> {
     let top = config.rate_limits.max();
     let weights = config.rate_limits.map(|l| (l / top).powi(2));
-    let j_w = SMatrix::<f64, 3, N>::from_fn(|r, c| j[(r, c)] * weights[c]);
+    let j_w = SMatrix::<f64, M, N>::from_fn(|r, c| j[(r, c)] * weights[c]);
     Weighting {
         weights,
         j_w,
@@ -336,24 +394,25 @@ pub fn scale_to_limits<const N: usize>(
     scale
 }
 
-/// The joint rates for the tip velocity `task`, plus `null`, a joint motion projected into the
-/// null space of Ĵ, `(I − Ĵ⁺ Ĵ) null`, so that it moves the redundant joints without moving
+/// The joint rates for the task velocity `task` (M rows: the tip's velocity, and in the pose
+/// task the rates of its orientation coordinates), plus `null`, a joint motion projected into
+/// the null space of Ĵ, `(I − Ĵ⁺ Ĵ) null`, so that it moves the redundant joints without moving
 /// the tip (as far as Ĵ knows). Pure and allocation-free.
-pub fn control_with<const N: usize>(
+pub fn control_with<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
-    j_hat: &SMatrix<f64, 3, N>,
-    task: &Vector3<f64>,
+    j_hat: &SMatrix<f64, M, N>,
+    task: &SVector<f64, M>,
     null: &SVector<f64, N>,
 ) -> Control<N> {
     solve(config, j_hat, &weighted(config, j_hat), task, null)
 }
 
 /// [`control_with`] for `j_hat` already weighted as `wt`.
-fn solve<const N: usize>(
+fn solve<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
-    j_hat: &SMatrix<f64, 3, N>,
-    wt: &Weighting<N>,
-    task: &Vector3<f64>,
+    j_hat: &SMatrix<f64, M, N>,
+    wt: &Weighting<M, N>,
+    task: &SVector<f64, M>,
     null: &SVector<f64, N>,
 ) -> Control<N> {
     let held = Control::hold();
@@ -361,14 +420,14 @@ fn solve<const N: usize>(
     if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
         return held;
     }
-    let sigma_min_sq = smallest_eigenvalue_psd3(jjt).max(0.0);
+    let sigma_min_sq = smallest_eigenvalue_psd(jjt).max(0.0);
     let eps_sq = config.dls_epsilon * config.dls_epsilon;
     let damping = if sigma_min_sq < eps_sq {
         (1.0 - sigma_min_sq / eps_sq) * config.dls_mu_max * config.dls_mu_max
     } else {
         0.0
     };
-    let Some(chol) = (jjt + Matrix3::identity() * damping).cholesky() else {
+    let Some(chol) = (jjt + SMatrix::<f64, M, M>::identity() * damping).cholesky() else {
         return held;
     };
     let mut omega = jw.transpose() * chol.solve(task);
@@ -421,10 +480,10 @@ pub fn limit_avoidance<const N: usize>(
 /// command would push further left out of the inverse (their Jacobian columns zeroed, the rest re-solved): a joint held at its
 /// stop moves nothing, and leaving it in lets the other joints wait for it. Pure and
 /// allocation-free.
-pub fn control_limited<const N: usize>(
+pub fn control_limited<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
-    j_hat: &SMatrix<f64, 3, N>,
-    task: &Vector3<f64>,
+    j_hat: &SMatrix<f64, M, N>,
+    task: &SVector<f64, M>,
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
 ) -> Control<N> {
@@ -433,11 +492,11 @@ pub fn control_limited<const N: usize>(
 
 /// [`control_limited`] for `j_hat` already weighted as `wt` (the servo weighs it once per step
 /// for the controller and the singularity guard).
-pub fn control_limited_weighted<const N: usize>(
+pub fn control_limited_weighted<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
-    j_hat: &SMatrix<f64, 3, N>,
-    wt: &Weighting<N>,
-    task: &Vector3<f64>,
+    j_hat: &SMatrix<f64, M, N>,
+    wt: &Weighting<M, N>,
+    task: &SVector<f64, M>,
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
 ) -> Control<N> {
@@ -499,6 +558,45 @@ mod tests {
             for k in 0..3 {
                 assert!((got[k] - want[k]).abs() < 1e-12, "{got:?} vs {want:?}");
             }
+        }
+    }
+
+    #[test]
+    fn jacobi_eigenvalues_match_the_closed_form_and_a_6x6_gram() {
+        let mut seed = 3u64;
+        let mut unit = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for k in 0..500 {
+            let j = SMatrix::<f64, 3, 8>::from_fn(|_, _| unit());
+            let a = j * j.transpose();
+            let mut got: Vec<f64> = symmetric_eigenvalues(&a).iter().copied().collect();
+            got.sort_by(f64::total_cmp);
+            let want = symmetric_eigenvalues3(&a);
+            for i in 0..3 {
+                assert!(
+                    (got[i] - want[i]).abs() < 1e-12 * a.trace(),
+                    "{k}: {got:?} {want:?}"
+                );
+            }
+            // A 6×7 pose Jacobian's Gram matrix, made singular in one direction every third
+            // time: the eigenvalues multiply to the determinant and add up to the trace, and
+            // the smallest is the Gram's minimum of vᵀ G v over unit v (checked against the
+            // vector nalgebra's SVD gives for the smallest singular value).
+            let mut j6 = SMatrix::<f64, 6, 7>::from_fn(|_, _| unit());
+            if k % 3 == 0 {
+                let r = j6.row(0).into_owned() * 0.7 - j6.row(1) * 0.2;
+                j6.set_row(5, &r);
+            }
+            let g = j6 * j6.transpose();
+            let ev = symmetric_eigenvalues(&g);
+            assert!((ev.sum() - g.trace()).abs() < 1e-12 * g.trace());
+            assert!((ev.product() - g.determinant()).abs() < 1e-9 * g.trace().powi(6));
+            let sv = j6.singular_values().min();
+            assert!((smallest_eigenvalue_psd(&g) - sv * sv).abs() < 1e-12 * g.trace());
         }
     }
 

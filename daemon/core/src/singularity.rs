@@ -245,7 +245,7 @@ impl<const N: usize> SingularityGuard<N> {
         &mut self,
         band: &SingularityBand,
         watched: impl FnOnce() -> Matrix3<f64>,
-        est: &Weighting<N>,
+        est: &Weighting<3, N>,
         q: &SVector<f64, N>,
         task: &Vector3<f64>,
     ) -> Vector3<f64> {
@@ -320,7 +320,7 @@ impl<const N: usize> SingularityGuard<N> {
         &mut self,
         band: &SingularityBand,
         j_hat: &SMatrix<f64, 3, N>,
-        est: &Weighting<N>,
+        est: &Weighting<3, N>,
         rate_limits: &SVector<f64, N>,
         accel_limits: &SVector<f64, N>,
         control: &mut Control<N>,
