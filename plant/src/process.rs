@@ -88,13 +88,19 @@ fn measurement<const N: usize>(
     m.time_ns = ns(state.time);
     let f = &state.frame;
     m.tip = [f.tip.x, f.tip.y, f.tip.z];
+    let mut orientation = 0;
+    if let Some(r) = f.orientation {
+        let c = r.coords;
+        m.tip_orientation = [c.x, c.y, c.z, c.w];
+        orientation = flags::ORIENTATION;
+    }
     m.tip_seq = f.seq;
     m.tip_time_ns = if f.seq == 0 { 0 } else { ns(f.time) };
     for i in 0..N.min(m.q.len()) {
         m.q[i] = state.q[i];
         m.executed[i] = executed[i];
     }
-    m.flags = flag_bits;
+    m.flags = flag_bits | orientation;
     m.joints = N as u32;
     m
 }

@@ -174,6 +174,31 @@ fn the_panda_runs_live_at_seven_joints() {
     );
     let st = status();
     assert_eq!(st["target"], serde_json::json!([0.54, 0.04, 0.62]), "{st}");
+    // The plant measures the tip's pose: the orientation it publishes is the arm's at the
+    // joints it reports (an ideal sensor, not turned).
+    {
+        use jservo_model::Kinematics;
+        use jservo_wire::{connect::Connection, flags, Measurement, Names};
+        let names = Names::new(&name).unwrap();
+        let conn = Connection::new(&names, "test-measurement").unwrap();
+        let bb = conn
+            .open_blackboard(&names.measurement())
+            .unwrap()
+            .expect("the plant's board");
+        let mut reader = conn
+            .reader::<Measurement>(&bb, &names.measurement())
+            .unwrap();
+        let m = reader.rescan();
+        assert_ne!(m.flags & flags::ORIENTATION, 0, "{m:?}");
+        let chain = jservo_urdf::chain_from_file(Path::new(&model), None, "panda_link8").unwrap();
+        let arm = jservo_model::chain::ChainModel::<7>::new(chain, "panda").unwrap();
+        let q = nalgebra::SVector::<f64, 7>::from_fn(|i, _| m.q[i]);
+        let want = arm.orientation(&q).unwrap();
+        let [x, y, z, w] = m.tip_orientation;
+        let got = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        // The frame and the encoders are read at the same instant by an ideal sensor.
+        assert!(got.angle_to(&want) < 1e-6, "{got:?} vs {want:?}");
+    }
     let o = down();
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let summary = stdout(&o);

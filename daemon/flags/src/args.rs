@@ -653,6 +653,11 @@ pub struct PlantArgs {
     #[arg(long, default_value_t = PlantOptions::default().noise_m, value_name = "SIGMA",
           value_parser = parse::non_negative)]
     pub noise_m: f64,
+    /// Standard deviation of the tip orientation's noise per axis, rad (a random rotation per
+    /// frame; for a --robot-model arm, whose orientation the sensor measures too).
+    #[arg(long, default_value_t = PlantOptions::default().noise_rad, value_name = "SIGMA",
+          value_parser = parse::non_negative)]
+    pub noise_rad: f64,
     /// The tip is measured in a frame rotated by this angle about z (an uncalibrated sensor).
     #[arg(long, default_value_t = PlantOptions::default().sensor_yaw_deg, value_name = "DEG",
           value_parser = parse::finite, allow_negative_numbers = true)]
@@ -729,6 +734,7 @@ impl PlantArgs {
         PlantOptions {
             model: self.plant_model,
             noise_m: self.noise_m,
+            noise_rad: self.noise_rad,
             sensor_yaw_deg: self.sensor_yaw_deg,
             sensor_offset: self.sensor_offset,
             delay_steps: self.delay_steps as usize,
@@ -750,6 +756,7 @@ impl PlantArgs {
         let mut out = Vec::new();
         push(&mut out, "plant-model", self.plant_model);
         push(&mut out, "noise-m", num(self.noise_m));
+        push(&mut out, "noise-rad", num(self.noise_rad));
         push(&mut out, "sensor-yaw-deg", num(self.sensor_yaw_deg));
         push(&mut out, "sensor-offset", num3(&self.sensor_offset));
         push(&mut out, "delay-steps", self.delay_steps);

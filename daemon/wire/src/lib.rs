@@ -53,6 +53,8 @@ pub mod flags {
     pub const CLAMPED: u32 = 2;
     /// The measurement comes from the simulator.
     pub const SIMULATED: u32 = 4;
+    /// The frame has the tip's orientation (`tip_orientation` holds it).
+    pub const ORIENTATION: u32 = 8;
 }
 
 /// Daemon → plant: the joint-rate command of one control period.
@@ -133,7 +135,7 @@ impl Command {
 /// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v5")]
+#[type_name("jservo.Measurement.v6")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -147,6 +149,9 @@ pub struct Measurement {
     pub time_ns: u64,
     /// The sensor's newest tip frame, in the measurement frame, metres.
     pub tip: [f64; 3],
+    /// Its orientation in the measurement frame, a unit quaternion `[x, y, z, w]`, when the
+    /// [`flags::ORIENTATION`] bit is set (a sensor that sees the tip's pose); else `[0, 0, 0, 1]`.
+    pub tip_orientation: [f64; 4],
     /// When that frame was captured, ns.
     pub tip_time_ns: u64,
     /// Its number, from 1 (a gap: frames lost); 0 = no frame yet.
@@ -170,6 +175,7 @@ impl Measurement {
         cmd_epoch: 0,
         time_ns: 0,
         tip: [0.0; 3],
+        tip_orientation: [0.0, 0.0, 0.0, 1.0],
         tip_time_ns: 0,
         tip_seq: 0,
         q: [0.0; MAX_JOINTS],
@@ -352,7 +358,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * MAX_JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 5 + 8 * 3 + 8 * 2 + 16 * MAX_JOINTS + 8
+            8 * 5 + 8 * 3 + 8 * 4 + 8 * 2 + 16 * MAX_JOINTS + 8
         );
         let mut m = Measurement::NONE;
         assert!(m.reading::<8>().is_finite());

@@ -1,7 +1,9 @@
 //! The simulated plant: a kinematic robot whose drives follow joint-rate commands the way real
 //! ones do (lag, speed and acceleration limits, position stops), read by encoders with noise,
 //! and whose tip is seen by an external sensor the way a camera or a motion-capture system sees
-//! it (its own frame, a frame rate, latency and jitter, noise, outliers, dropped frames).
+//! it (its own frame, a frame rate, latency and jitter, noise, outliers, dropped frames). A
+//! model that knows the tip's orientation (a chain from a description) has it measured too, in
+//! the same sensor frame, with its own noise.
 //!
 //! Pure: time comes in as the step length, randomness from a seeded generator, no clock reads.
 //! The plant's clock starts at 0 and advances by each step; every frame carries the plant time
@@ -9,7 +11,7 @@
 
 use std::fmt;
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, StandardUniform};
@@ -39,6 +41,9 @@ pub struct PlantOptions {
     pub model: ModelKind,
     /// Standard deviation of the tip measurement noise per axis, metres.
     pub noise_m: f64,
+    /// Standard deviation of the orientation measurement's noise per axis (a random rotation
+    /// vector per frame), rad.
+    pub noise_rad: f64,
     /// Rotation of the measurement frame about world z, degrees.
     pub sensor_yaw_deg: f64,
     /// Origin offset of the measurement frame, metres (added after the rotation).
@@ -76,6 +81,7 @@ impl Default for PlantOptions {
         PlantOptions {
             model: ModelKind::DEFAULT,
             noise_m: 0.0,
+            noise_rad: 0.0,
             sensor_yaw_deg: 0.0,
             sensor_offset: [0.0; 3],
             delay_steps: 0,
@@ -116,6 +122,8 @@ pub enum PlantOptionError {
     Tau(f64),
     /// Encoder noise must be finite and non-negative.
     EncoderNoise(f64),
+    /// Orientation noise must be finite and non-negative.
+    OrientationNoise(f64),
 }
 
 impl fmt::Display for PlantOptionError {
@@ -162,6 +170,10 @@ impl fmt::Display for PlantOptionError {
             PlantOptionError::EncoderNoise(v) => {
                 write!(f, "encoder noise must be a finite value >= 0, got {v}")
             }
+            PlantOptionError::OrientationNoise(v) => write!(
+                f,
+                "orientation noise must be a finite value >= 0 rad, got {v}"
+            ),
         }
     }
 }
@@ -214,6 +226,9 @@ impl PlantOptions {
         if !in_range(self.encoder_noise_rad, 0.0, f64::MAX) {
             return Err(PlantOptionError::EncoderNoise(self.encoder_noise_rad));
         }
+        if !in_range(self.noise_rad, 0.0, f64::MAX) {
+            return Err(PlantOptionError::OrientationNoise(self.noise_rad));
+        }
         Ok(())
     }
 
@@ -256,6 +271,11 @@ impl SensorFrame {
         self.rotation.transpose() * (p - self.offset)
     }
 
+    /// A world-frame orientation as the sensor sees it: `Rz(yaw) · R`.
+    pub fn orientation_to_sensor(&self, r: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.rotation)) * r
+    }
+
     /// A world-frame Jacobian as seen by the sensor.
     pub fn jacobian_to_sensor<const N: usize>(&self, j: &SMatrix<f64, 3, N>) -> SMatrix<f64, 3, N> {
         self.rotation * j
@@ -267,6 +287,8 @@ impl SensorFrame {
 pub struct Frame {
     /// Measured tip, in the sensor frame.
     pub tip: Vector3<f64>,
+    /// Measured tip orientation, in the sensor frame; None when the model knows positions only.
+    pub orientation: Option<UnitQuaternion<f64>>,
     /// Plant time the tip was captured at, seconds.
     pub time: f64,
     /// Frame number, from 1; a gap means frames were lost. 0: no frame delivered yet.
@@ -277,6 +299,7 @@ impl Frame {
     /// Before the first delivery.
     pub const NONE: Frame = Frame {
         tip: Vector3::new(0.0, 0.0, 0.0),
+        orientation: None,
         time: 0.0,
         seq: 0,
     };
@@ -329,6 +352,7 @@ pub struct SimPlant<const N: usize> {
     tau: f64,
     sensor: SensorFrame,
     noise: Option<Normal<f64>>,
+    orientation_noise: Option<Normal<f64>>,
     encoder_noise: Option<Normal<f64>>,
     rng: ChaCha8Rng,
     options: PlantOptions,
@@ -379,6 +403,7 @@ impl<const N: usize> SimPlant<N> {
             tau: options.actuator_tau_s,
             sensor,
             noise: normal(options.noise_m),
+            orientation_noise: normal(options.noise_rad),
             encoder_noise: normal(options.encoder_noise_rad),
             rng: ChaCha8Rng::seed_from_u64(options.seed),
             options: options.clone(),
@@ -502,6 +527,11 @@ impl<const N: usize> SimPlant<N> {
                 tip[k] += noise.sample(&mut self.rng);
             }
         }
+        let mut orientation = self.true_orientation();
+        if let (Some(r), Some(noise)) = (&mut orientation, &self.orientation_noise) {
+            let v = Vector3::from_fn(|_, _| noise.sample(&mut self.rng));
+            *r = UnitQuaternion::from_scaled_axis(v) * *r;
+        }
         if self.options.outlier_prob > 0.0 && self.uniform() < self.options.outlier_prob {
             // A uniformly random direction, 1..2 × OUTLIER_M long.
             let mut d = Vector3::zeros();
@@ -530,6 +560,7 @@ impl<const N: usize> SimPlant<N> {
         self.flight[slot] = InFlight {
             frame: Frame {
                 tip,
+                orientation,
                 time: self.time + self.options.stamp_late_s,
                 seq: self.frame_seq,
             },
@@ -576,6 +607,13 @@ impl<const N: usize> SimPlant<N> {
     /// The true tip now, in the sensor frame (no noise, no delay).
     pub fn true_tip(&self) -> Vector3<f64> {
         self.sensor.to_sensor(&self.kin.forward(&self.q))
+    }
+
+    /// The tip's true orientation now, in the sensor frame (None: the model knows positions
+    /// only).
+    pub fn true_orientation(&self) -> Option<UnitQuaternion<f64>> {
+        let r = self.kin.orientation(&self.q)?;
+        Some(self.sensor.orientation_to_sensor(&r))
     }
 
     /// The true Jacobian now, in the sensor frame: what an estimator should find.

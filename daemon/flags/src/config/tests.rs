@@ -60,6 +60,7 @@ const EVERY_FLAG: &[&str] = &[
     "--progress",
     "--plant-model=youbot",
     "--noise-m=1e-4",
+    "--noise-rad=1e-3",
     "--sensor-yaw-deg=-30",
     "--sensor-offset=0.1,-0.2,0",
     "--delay-steps=2",

@@ -322,3 +322,77 @@ fn bad_options_are_refused() {
         assert!(err.is_some());
     }
 }
+
+/// A two-joint spatial arm (yaw, then pitch) as a chain model: it knows its orientation.
+fn spatial_arm() -> crate::chain::ChainModel<2> {
+    use crate::chain::{origin, Chain, ChainJoint, JointKind};
+    use crate::kinematics::JointLimit;
+    let joint = |name: &str, xyz: [f64; 3], axis| ChainJoint {
+        name: name.into(),
+        kind: JointKind::Revolute,
+        origin: origin(xyz, [0.0; 3]),
+        axis,
+        limit: JointLimit::FREE,
+        velocity: 2.0,
+    };
+    let chain = Chain {
+        base: "base".into(),
+        tip: "tip".into(),
+        joints: vec![
+            joint("yaw", [0.0, 0.0, 0.3], Vector3::z_axis()),
+            joint("pitch", [0.0, 0.0, 0.2], Vector3::y_axis()),
+        ],
+        tip_offset: origin([0.4, 0.0, 0.0], [0.0; 3]),
+    };
+    crate::chain::ChainModel::new(chain, "spatial").unwrap()
+}
+
+#[test]
+fn the_orientation_is_measured_in_the_sensor_frame_with_its_own_noise() {
+    let q0 = SVector::<f64, 2>::new(0.4, -0.3);
+    let exact =
+        |options: &PlantOptions| SimPlant::new(Box::new(spatial_arm()), q0, options).unwrap();
+    // A turned sensor: the orientation it reports is Rz(yaw) times the tip's.
+    let turned = PlantOptions {
+        sensor_yaw_deg: 30.0,
+        ..PlantOptions::default()
+    };
+    let p = exact(&turned);
+    let world = spatial_arm().orientation(&q0).unwrap();
+    let want = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians()) * world;
+    let got = p
+        .frame()
+        .orientation
+        .expect("a chain's frame has an orientation");
+    assert!(got.angle_to(&want) < 1e-12, "{got:?} vs {want:?}");
+    assert_eq!(p.true_orientation(), Some(got));
+    // With 2 mrad of noise per axis: each frame's rotation away from the truth has that
+    // spread per axis (rotation vector), and the position is untouched by it.
+    let noisy = PlantOptions {
+        noise_rad: 2e-3,
+        ..PlantOptions::default()
+    };
+    let mut p = exact(&noisy);
+    let (mut sum, mut n) = (0.0, 0);
+    for _ in 0..2000 {
+        p.apply(&SVector::zeros(), 1e-3);
+        let f = p.frame();
+        let err = crate::so3::error(&f.orientation.unwrap(), &p.true_orientation().unwrap());
+        sum += err.norm_squared();
+        n += 3;
+        assert!((f.tip - p.true_tip()).norm() < 1e-15);
+    }
+    let sigma = (sum / n as f64).sqrt();
+    assert!((sigma - 2e-3).abs() < 1e-4, "{sigma}");
+    // The youBot's closed-form model knows positions only.
+    assert_eq!(plant(PlantOptions::default()).frame().orientation, None);
+    let bad = PlantOptions {
+        noise_rad: f64::NAN,
+        ..PlantOptions::default()
+    };
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("orientation noise"));
+}
