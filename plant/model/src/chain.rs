@@ -113,42 +113,52 @@ impl Chain {
         self.pose(q).rotation
     }
 
-    /// The geometric pose Jacobian at `q`: column `i` into `out[i]`, `[∂p/∂qᵢ; ωᵢ]` with `ωᵢ`
-    /// the tip's angular velocity per unit rate of joint `i`, both in the base frame.
-    pub fn pose_jacobian_into(&self, q: &[f64], out: &mut [Vector6<f64>]) {
+    /// Walks the chain at `q`, handing each joint's number, kind, axis and origin (in the base
+    /// frame, before the joint's own motion) to `visit`.
+    fn each_axis(
+        &self,
+        q: &[f64],
+        mut visit: impl FnMut(usize, JointKind, Vector3<f64>, Vector3<f64>),
+    ) {
         assert_eq!(q.len(), self.dof(), "one position per joint");
-        assert_eq!(out.len(), self.dof(), "one column per joint");
-        let tip = self.forward(q);
         let mut t = Isometry3::identity();
-        for ((j, &qi), col) in self.joints.iter().zip(q).zip(out.iter_mut()) {
+        for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
             let frame = t * j.origin;
-            let z = frame.rotation * j.axis.into_inner();
-            let (linear, angular) = match j.kind {
-                JointKind::Revolute => (z.cross(&(tip - frame.translation.vector)), z),
-                JointKind::Prismatic => (z, Vector3::zeros()),
-            };
-            col.fixed_rows_mut::<3>(0).copy_from(&linear);
-            col.fixed_rows_mut::<3>(3).copy_from(&angular);
+            visit(
+                i,
+                j.kind,
+                frame.rotation * j.axis.into_inner(),
+                frame.translation.vector,
+            );
             t = frame * Self::motion(j, qi);
         }
     }
 
-    /// The position Jacobian at `q`: column `i` (∂tip/∂qᵢ) into `out[i]`.
-    pub fn jacobian_into(&self, q: &[f64], out: &mut [Vector3<f64>]) {
-        assert_eq!(q.len(), self.dof(), "one position per joint");
+    /// The geometric pose Jacobian at `q`: column `i` into `out[i]`, `[∂p/∂qᵢ; ωᵢ]` with `ωᵢ`
+    /// the tip's angular velocity per unit rate of joint `i`, both in the base frame.
+    pub fn pose_jacobian_into(&self, q: &[f64], out: &mut [Vector6<f64>]) {
         assert_eq!(out.len(), self.dof(), "one column per joint");
         let tip = self.forward(q);
-        let mut t = Isometry3::identity();
-        for ((j, &qi), col) in self.joints.iter().zip(q).zip(out.iter_mut()) {
-            // The joint's frame before its own motion: its axis and position there.
-            let frame = t * j.origin;
-            let z = frame.rotation * j.axis.into_inner();
-            *col = match j.kind {
-                JointKind::Revolute => z.cross(&(tip - frame.translation.vector)),
+        self.each_axis(q, |i, kind, z, origin| {
+            let (linear, angular) = match kind {
+                JointKind::Revolute => (z.cross(&(tip - origin)), z),
+                JointKind::Prismatic => (z, Vector3::zeros()),
+            };
+            out[i].fixed_rows_mut::<3>(0).copy_from(&linear);
+            out[i].fixed_rows_mut::<3>(3).copy_from(&angular);
+        });
+    }
+
+    /// The position Jacobian at `q`: column `i` (∂tip/∂qᵢ) into `out[i]`.
+    pub fn jacobian_into(&self, q: &[f64], out: &mut [Vector3<f64>]) {
+        assert_eq!(out.len(), self.dof(), "one column per joint");
+        let tip = self.forward(q);
+        self.each_axis(q, |i, kind, z, origin| {
+            out[i] = match kind {
+                JointKind::Revolute => z.cross(&(tip - origin)),
                 JointKind::Prismatic => z,
             };
-            t = frame * Self::motion(j, qi);
-        }
+        });
     }
 }
 
