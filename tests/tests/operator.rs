@@ -848,9 +848,21 @@ fn stop_latches_zero_rates_until_release() {
             stderr(&o)
         );
     }
+    // The tip the status gives is the estimate, which keeps taking the (still) frames: it may
+    // change in its last bits, never by a nanometre.
+    let gap = |a: &Value, b: &Value| -> f64 {
+        (0..3)
+            .map(|i| (a[i].as_f64().unwrap() - b[i].as_f64().unwrap()).abs())
+            .fold(0.0, f64::max)
+    };
     for _ in 0..5 {
         let st = up.status();
-        assert_eq!(st["tip"], rest["tip"], "the tip moved while stopped");
+        assert!(
+            gap(&st["tip"], &rest["tip"]) < 1e-9,
+            "the tip moved while stopped: {} vs {}",
+            st["tip"],
+            rest["tip"]
+        );
         assert!(f(&st, "steps") > f(&rest, "steps") - 1.0);
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -862,8 +874,8 @@ fn stop_latches_zero_rates_until_release() {
     assert!(ack_step(&o) > stopped_at);
     let st = up.status();
     assert_eq!(st["stopped"], false, "{st}");
-    assert_eq!(
-        st["target"], rest["tip"],
+    assert!(
+        gap(&st["target"], &rest["tip"]) < 1e-9,
         "resumed at the tip, not the old goal: {st}"
     );
     let o = up.jservo(&["release"]);
