@@ -72,11 +72,11 @@ fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
         return serve(args, plant);
     };
     /// The plant at the described robot's joint count.
-    struct Described<'a>(PlantSimArgs, &'a jservo_flags::Described);
-    impl AtJoints for Described<'_> {
+    struct AtCount<'a>(PlantSimArgs, &'a jservo_flags::Described);
+    impl AtJoints for AtCount<'_> {
         type Output = anyhow::Result<()>;
         fn at<const N: usize>(self) -> anyhow::Result<()> {
-            let Described(args, robot) = self;
+            let AtCount(args, robot) = self;
             let q0 = robot
                 .start::<N>(args.plant.start.as_ref())
                 .map_err(UsageError)?;
@@ -95,7 +95,7 @@ fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
             serve(args, plant)
         }
     }
-    at_joints(robot.chain.dof(), Described(args, &robot)).expect("load() checked the count")
+    at_joints(robot.chain.dof(), AtCount(args, &robot)).expect("load() checked the count")
 }
 
 fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::Result<()> {

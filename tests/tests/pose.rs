@@ -100,10 +100,11 @@ fn regulate<const N: usize>(
         let o = chart.coords(r) * w;
         SVector::<f64, 6>::new(p.x, p.y, p.z, o.x, o.y, o.z)
     };
-    // What the nominal model believes: its own frame is the sensor's.
+    // What the nominal model believes: its own frame is the sensor's, its chart's reference
+    // the start's orientation.
+    let model_chart = Chart::new(robot.orientation(&q).unwrap());
     let model_jacobian = |q: &SVector<f64, N>| {
-        let o = Chart::new(robot.orientation(&SVector::from(q0)).unwrap())
-            .coords(&robot.orientation(q).unwrap());
+        let o = model_chart.coords(&robot.orientation(q).unwrap());
         let jo = so3::left_jacobian_inverse(&o) * robot.angular_jacobian(q).unwrap() * w;
         let jp = robot.jacobian(q);
         SMatrix::<f64, 6, N>::from_fn(|r, c| if r < 3 { jp[(r, c)] } else { jo[(r - 3, c)] })

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
-use jservo_core::controller::{control, ControllerConfig};
+use jservo_core::controller::{control, control_with, ControllerConfig};
 use jservo_core::estimator::dense::DenseKalman;
 use jservo_core::estimator::{
     Anchored, AnchoredConfig, AnchoredVariant, DenseAnchored, Estimator, EstimatorKind,
@@ -263,23 +263,11 @@ fn velocity_form<const N: usize, const M: usize>(steps: u64) -> (f64, f64) {
     (b, dn)
 }
 
-/// `J⁺ e` through a damped least-squares inverse, `Jᵀ (J Jᵀ + μ² I)⁻¹ e`, for any task size.
-fn dls<const M: usize, const N: usize>(
-    j: &SMatrix<f64, M, N>,
-    e: &SVector<f64, M>,
-) -> SVector<f64, N> {
-    let gram = j * j.transpose() + SMatrix::<f64, M, M>::identity() * 1e-6;
-    match gram.cholesky() {
-        Some(c) => j.transpose() * c.solve(e),
-        None => SVector::zeros(),
-    }
-}
-
-/// The filter half of the 6×7 pose task (issue 11): the block-structured stkf `Anchored<6,
-/// 7>` and the dense textbook form of the same filter (`S` = 6 + 42 = 48 states) on the same
-/// samples (a random walk of 7 joints seen through a 6×7 Jacobian with 0.1 mm / 0.1 mrad
-/// noise), each followed by a 6×7 damped least-squares solve, ns per step of each. The pose
-/// controller itself (limits, null space, the guard) is not written yet.
+/// The filter half of the 6×7 pose task (issue 11): the stkf `Anchored<6, 7>` and the dense
+/// textbook form of the same filter (`S` = 6 + 42 = 48 states) on the same samples (a random
+/// walk of 7 joints seen through a 6×7 Jacobian with 0.1 mm / 0.1 mrad noise), each followed by
+/// the controller's inverse at 6 rows (`control_with`: weighted, damped, rate-limited), ns per
+/// step of each. The pose servo around them (limits, null space, the guard) is not written yet.
 fn pose_filter<const S: usize>(steps: u64) -> (f64, f64) {
     const N: usize = 7;
     let mut s = 0x5eed;
@@ -293,20 +281,21 @@ fn pose_filter<const S: usize>(steps: u64) -> (f64, f64) {
         })
         .collect();
     let target = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    let ctl = ControllerConfig::<N>::new(0.7, 5.0);
     let cfg = AnchoredConfig::default();
     let mut block = Anchored::<6, N>::new(AnchoredVariant::Stkf, cfg, SMatrix::zeros());
     let b = time(steps, |k| {
         let (z, q) = &samples[k % SAMPLES];
         black_box(block.update(black_box(z), black_box(q)));
         let e = target - block.position().copied().unwrap_or(*z);
-        black_box(dls(block.jacobian(), &e));
+        black_box(control_with(&ctl, block.jacobian(), &e, &SVector::zeros()));
     });
     let mut dense = DenseAnchored::<6, N, S>::new(AnchoredVariant::Stkf, cfg, SMatrix::zeros());
     let d = time(steps, |k| {
         let (z, q) = &samples[k % SAMPLES];
         black_box(dense.update(black_box(z), black_box(q)));
         let e = target - dense.position();
-        black_box(dls(&dense.jacobian(), &e));
+        black_box(control_with(&ctl, &dense.jacobian(), &e, &SVector::zeros()));
     });
     (b, d)
 }
@@ -483,8 +472,8 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         paper_dense8 / paper_block8
     );
     outln!(
-        "{:<22} {:>10.0}   (the 6×7 pose task's filter, Anchored<6, 7>, + a 6×7 damped \
-         least-squares solve; the dense 48-state form: {:.0} ns, {:.1}x; no pose controller yet)",
+        "{:<22} {:>10.0}   (the 6×7 pose task's filter, Anchored<6, 7>, + the controller's \
+         inverse at 6 rows; the dense 48-state form: {:.0} ns, {:.1}x; no pose servo yet)",
         "stkf 6×7 pose filter",
         pose_block,
         pose_dense,

@@ -561,15 +561,19 @@ mod tests {
         }
     }
 
-    #[test]
-    fn jacobi_eigenvalues_match_the_closed_form_and_a_6x6_gram() {
-        let mut seed = 3u64;
-        let mut unit = || {
+    /// Uniform numbers in [-1, 1) from a linear congruential generator: the same in every run.
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
             seed = seed
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        }
+    }
+
+    #[test]
+    fn jacobi_eigenvalues_match_the_closed_form_and_a_6x6_gram() {
+        let mut unit = uniform(3);
         for k in 0..500 {
             let j = SMatrix::<f64, 3, 8>::from_fn(|_, _| unit());
             let a = j * j.transpose();
@@ -602,13 +606,7 @@ mod tests {
 
     #[test]
     fn the_smallest_eigenvalue_by_newton_matches_the_closed_form() {
-        let mut seed = 7u64;
-        let mut unit = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut unit = uniform(7);
         for k in 0..2000 {
             // Gram matrices of random 3×8 Jacobians, some of them nearly singular.
             let mut j = SMatrix::<f64, 3, 8>::from_fn(|_, _| unit());

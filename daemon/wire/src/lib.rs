@@ -28,9 +28,6 @@ use jservo_core::supervisor::{self, Reading};
 /// `joints` field of each message says how many slots are used (the rest are 0).
 pub const MAX_JOINTS: usize = 10;
 
-/// The joint counts a daemon or a plant can run with.
-pub const JOINT_COUNTS: std::ops::RangeInclusive<usize> = 1..=MAX_JOINTS;
-
 /// `a` in a message's slots (the unused ones 0).
 pub fn to_slots<const N: usize>(a: &[f64; N]) -> [f64; MAX_JOINTS] {
     const { assert!(N <= MAX_JOINTS, "more joints than a message holds") };

@@ -289,8 +289,10 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
     }
 
     /// One entry of the full covariance of `[p; vec_row(J)]` (row-major J, as the dense
-    /// filter orders it), rebuilt from the shared row covariance.
-    pub fn covariance(&self, x: usize, y: usize) -> f64 {
+    /// filter orders it), rebuilt from the shared row covariance (for the tests that compare
+    /// it with the dense filter's).
+    #[cfg(test)]
+    pub(crate) fn covariance(&self, x: usize, y: usize) -> f64 {
         // Each state entry as (task row, 0 for p or 1 + joint for J).
         let at = |k: usize| {
             if k < M {
