@@ -1,32 +1,28 @@
-//! The 6-D pose task's pure layers composed in a closed loop, before the daemon runs them:
-//! the tip's pose measured in a sensor frame (position, and orientation as the rotation vector
-//! from the first frame's), the anchored filter learning the 6×n Jacobian of those
-//! coordinates (`Anchored<6, N>`), and the controller's damped least-squares inverse at 6 rows
-//! (`control_with`), on the UR5e and the Panda simulated at their exact kinematics. Not yet
-//! the product's path (the servo, the supervisor, the plant and the wire are position-only):
-//! what it shows is that the method carries over to the pose and to an uncalibrated sensor.
+//! The 6-D pose task through the product's servo (`Servo<N, 6>`): the tip's pose measured in
+//! a sensor frame (position, and orientation charted from the first frame's), each frame
+//! paired with the joints at its capture, the estimator learning the 6×n Jacobian of those
+//! coordinates, and the controller's limited, damped inverse at 6 rows, on the UR5e and the
+//! Panda simulated at their exact kinematics. What it shows is that the method carries over
+//! to the pose and to an uncalibrated sensor, for every estimator that learns.
 
 use std::path::Path;
+use std::sync::Arc;
 
-use jservo_core::controller::{control_with, ControllerConfig};
-use jservo_core::estimator::{Anchored, AnchoredConfig, AnchoredVariant};
+use jservo_core::controller::ControllerConfig;
+use jservo_core::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
+use jservo_core::servo::{Servo, ServoInput, TipFrame};
+use jservo_core::task::Task;
 use jservo_model::chain::ChainModel;
 use jservo_model::so3::{self, Chart};
 use jservo_model::Kinematics;
-use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{SVector, UnitQuaternion, Vector3};
 
-fn model<const N: usize>(file: &str, tip: &str) -> ChainModel<N> {
+fn model<const N: usize>(file: &str, tip: &str) -> Arc<ChainModel<N>> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../plant/robots")
         .join(file);
     let chain = jservo_urdf::chain_from_file(&path, None, tip).unwrap();
-    ChainModel::new(chain, file).unwrap()
-}
-
-#[derive(Clone, Copy, PartialEq, Debug)]
-enum Est {
-    Stkf,
-    Model,
+    Arc::new(ChainModel::new(chain, file).unwrap())
 }
 
 struct Outcome {
@@ -61,23 +57,25 @@ fn gauss(state: &mut u64) -> f64 {
 }
 
 /// Regulates the tip's pose from `q0` to 5 cm and 0.3 rad away, seen by `sensor`, for
-/// `seconds` at 1 kHz (after 1 s of joint excitation for the learning filter); the errors at
-/// the end are the true ones, in the sensor's frame. The orientation coordinates are weighted
-/// by `σ_m / σ_rad` metres per radian (0.1 without noise), so that both kinds of row have the
-/// same noise, as the filter's one covariance for every row assumes.
+/// `seconds` at 1 kHz (after 1 s of joint excitation for a learning estimator), through the
+/// product's servo; the errors at the end are the true ones, in the sensor's frame. The
+/// orientation rows are weighted by `σ_m / σ_rad` metres per radian (0.1 without noise), so
+/// that both kinds of row have the same noise, as the anchored filters assume.
 fn regulate<const N: usize>(
-    robot: &ChainModel<N>,
+    robot: &Arc<ChainModel<N>>,
     q0: [f64; N],
-    est: Est,
+    est: EstimatorKind,
     sensor: &Sensor,
     seconds: f64,
 ) -> Outcome {
     let dt = 1e-3;
     let yaw_deg = sensor.yaw_deg;
-    let w = if sensor.sigma_rad > 0.0 {
-        sensor.sigma_m / sensor.sigma_rad
-    } else {
-        0.1
+    let task = Task {
+        weight: if sensor.sigma_rad > 0.0 {
+            sensor.sigma_m / sensor.sigma_rad
+        } else {
+            0.1
+        },
     };
     let frame = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians());
     let truth = |q: &SVector<f64, N>| {
@@ -95,60 +93,54 @@ fn regulate<const N: usize>(
     };
     let mut q = SVector::<f64, N>::from(q0);
     let (p0, r0) = truth(&q);
-    let chart = Chart::new(measure(&q).1);
-    let coords = |p: &Vector3<f64>, r: &UnitQuaternion<f64>| {
-        let o = chart.coords(r) * w;
-        SVector::<f64, 6>::new(p.x, p.y, p.z, o.x, o.y, o.z)
-    };
-    // What the nominal model believes: its own frame is the sensor's, its chart's reference
-    // the start's orientation.
-    let model_chart = Chart::new(robot.orientation(&q).unwrap());
-    let model_jacobian = |q: &SVector<f64, N>| {
-        let o = model_chart.coords(&robot.orientation(q).unwrap());
-        let jo = so3::left_jacobian_inverse(&o) * robot.angular_jacobian(q).unwrap() * w;
-        let jp = robot.jacobian(q);
-        SMatrix::<f64, 6, N>::from_fn(|r, c| if r < 3 { jp[(r, c)] } else { jo[(r - 3, c)] })
-    };
+    let first = measure(&q);
+    let chart = Chart::new(first.1);
+    let coords = |p: &Vector3<f64>, r: &UnitQuaternion<f64>| task.coords::<6>(p, &chart.coords(r));
     let target_p = p0 + Vector3::new(0.05, 0.05, -0.05);
     let target_r = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.3) * r0;
-    let cfg = {
-        let mut c = ControllerConfig::<N>::new(1.0, 2.0);
-        c.limit_rates(&robot.velocity_limits());
-        c
-    };
-    let mut filter = Anchored::<6, N>::new(
-        AnchoredVariant::Stkf,
-        AnchoredConfig {
+    let target = coords(&target_p, &target_r);
+    let mut cfg = ControllerConfig::<N>::new(1.0, 2.0);
+    cfg.limit_rates(&robot.velocity_limits());
+    let nominal: Arc<dyn Kinematics<N>> = robot.clone();
+    let setup = EstimatorSetup {
+        anchored: AnchoredConfig {
             sigma: sensor.sigma_m.max(1e-5),
             adapt_sigma: false,
             ..AnchoredConfig::default()
         },
-        model_jacobian(&q),
-    );
-    let excite_steps = if est == Est::Stkf { 1000 } else { 0 };
+        kalman: KalmanConfig::default(),
+        broyden_gain: 0.5,
+        nominal: nominal.clone(),
+        ts: dt,
+        task,
+    };
+    let z0 = coords(&first.0, &first.1);
+    let j0 = task.jacobian(nominal.as_ref(), &q, &z0).unwrap();
+    let mut servo = Servo::<N, 6>::new(est, setup, cfg, j0, 0.0);
+    let excite_steps = if est == EstimatorKind::Model { 0 } else { 1000 };
     let steps = excite_steps + (seconds / dt) as usize;
     for k in 0..steps {
         let (p, r) = measure(&q);
-        let z = coords(&p, &r);
-        filter.update(&z, &q);
+        let t = k as f64 * dt;
+        let out = servo.step(&ServoInput {
+            time: t,
+            q,
+            frame: Some(TipFrame {
+                tip: coords(&p, &r),
+                time: t,
+                seq: k as u64 + 1,
+            }),
+            target,
+            target_velocity: SVector::zeros(),
+        });
         let omega = if k < excite_steps {
             // Whole sine periods on every joint, back to the start.
-            let t = k as f64 * dt;
             SVector::<f64, N>::from_fn(|i, _| {
                 let f = 1.0 + i as f64 * 0.37;
                 0.3 * (2.0 * std::f64::consts::PI * f * t).sin()
             })
         } else {
-            let j_hat = match est {
-                Est::Stkf => *filter.jacobian(),
-                Est::Model => model_jacobian(&q),
-            };
-            // The P law in the task's coordinates: the position error, and the rotation that
-            // takes the tip onto the target as the chart's rates.
-            let ep = target_p - p;
-            let eo = so3::left_jacobian_inverse(&chart.coords(&r)) * so3::error(&target_r, &r) * w;
-            let task = SVector::<f64, 6>::new(ep.x, ep.y, ep.z, eo.x, eo.y, eo.z);
-            control_with(&cfg, &j_hat, &task, &SVector::zeros()).omega
+            out.control.omega
         };
         q += omega * dt;
     }
@@ -158,7 +150,7 @@ fn regulate<const N: usize>(
         orientation_error: so3::error(&target_r, &r).norm(),
     };
     eprintln!(
-        "{} {est:?}, sensor yaw {yaw_deg}°, noise {} m / {} rad: {:.2e} m, {:.2e} rad after \
+        "{} {est}, sensor yaw {yaw_deg}°, noise {} m / {} rad: {:.2e} m, {:.2e} rad after \
          {seconds} s",
         robot.name(),
         sensor.sigma_m,
@@ -175,13 +167,13 @@ fn the_panda_and_the_ur5e_reach_a_pose_with_stkf_and_with_the_model() {
     let ur5e = model::<6>("ur5e.urdf", "tool0");
     let panda_q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
     let ur5e_q0 = [0.0, -1.2, 1.4, -1.8, -1.57, 0.3];
-    for est in [Est::Stkf, Est::Model] {
+    for est in [EstimatorKind::Stkf, EstimatorKind::Model] {
         let a = regulate(&panda, panda_q0, est, &IDEAL, 15.0);
         let b = regulate(&ur5e, ur5e_q0, est, &IDEAL, 15.0);
         for (name, o) in [("panda", a), ("ur5e", b)] {
             assert!(
                 o.position_error <= 1e-4 && o.orientation_error <= 1e-3,
-                "{name} {est:?}: {} m, {} rad",
+                "{name} {est}: {} m, {} rad",
                 o.position_error,
                 o.orientation_error
             );
@@ -197,14 +189,14 @@ fn through_a_sensor_turned_90_degrees_stkf_still_reaches_the_pose_and_the_model_
         yaw_deg: 90.0,
         ..IDEAL
     };
-    let learnt = regulate(&panda, q0, Est::Stkf, &turned, 15.0);
+    let learnt = regulate(&panda, q0, EstimatorKind::Stkf, &turned, 15.0);
     assert!(
         learnt.position_error <= 1e-4 && learnt.orientation_error <= 1e-3,
         "stkf: {} m, {} rad",
         learnt.position_error,
         learnt.orientation_error
     );
-    let model = regulate(&panda, q0, Est::Model, &turned, 15.0);
+    let model = regulate(&panda, q0, EstimatorKind::Model, &turned, 15.0);
     assert!(
         model.position_error > 1e-2 || model.orientation_error > 1e-1,
         "model: {} m, {} rad",
@@ -224,11 +216,45 @@ fn through_a_noisy_turned_sensor_stkf_reaches_the_pose() {
         sigma_m: 1e-4,
         sigma_rad: 1e-3,
     };
-    let o = regulate(&panda, q0, Est::Stkf, &noisy, 15.0);
+    let o = regulate(&panda, q0, EstimatorKind::Stkf, &noisy, 15.0);
     assert!(
         o.position_error <= 1e-4 && o.orientation_error <= 1e-3,
         "stkf: {} m, {} rad",
         o.position_error,
         o.orientation_error
     );
+}
+
+/// Every learning estimator learns the 6×7 Jacobian through a sensor turned 90° (the paper's
+/// filter and Broyden's update on velocity pairs, the conventional filter anchored like the
+/// default one) and brings the Panda's tip to the pose: `kf` and `stkf-paper` within the
+/// issue's 1e-4 m and 1e-3 rad; Broyden's rank-one update only within 1 mm and 10 mrad
+/// (measured 2.5e-4 m and 7.3e-3 rad after 15 s, from 87 mm and 0.3 rad: it converges, more
+/// slowly, as it does in the position task).
+#[test]
+fn every_learning_estimator_reaches_the_pose_through_a_turned_sensor() {
+    let panda = model::<7>("panda.urdf", "panda_link8");
+    let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
+    let turned = Sensor {
+        yaw_deg: 90.0,
+        ..IDEAL
+    };
+    for est in [
+        EstimatorKind::Kf,
+        EstimatorKind::StkfPaper,
+        EstimatorKind::Broyden,
+    ] {
+        let o = regulate(&panda, q0, est, &turned, 15.0);
+        let (m, rad) = if est == EstimatorKind::Broyden {
+            (1e-3, 1e-2)
+        } else {
+            (1e-4, 1e-3)
+        };
+        assert!(
+            o.position_error <= m && o.orientation_error <= rad,
+            "{est}: {} m, {} rad",
+            o.position_error,
+            o.orientation_error
+        );
+    }
 }

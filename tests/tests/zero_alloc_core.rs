@@ -53,6 +53,7 @@ impl Loop {
             broyden_gain: 1.0,
             nominal: Arc::clone(&nominal),
             ts: PERIOD as f64 * 1e-9,
+            task: Default::default(),
         };
         let mut controller = ControllerConfig::new(1.75, 5.0);
         controller.feedforward = true;

@@ -120,6 +120,7 @@ fn structured<const N: usize>(
         broyden_gain: 1.0,
         nominal,
         ts: 1e-3,
+        task: Default::default(),
     };
     let cfg = ControllerConfig::<N>::new(0.7, 5.0);
     let mut est = Estimator::new(kind, &setup, SMatrix::zeros());
@@ -149,6 +150,7 @@ fn daemon_like(
         broyden_gain: 1.0,
         nominal: Arc::new(youbot),
         ts: 1e-3,
+        task: Default::default(),
     };
     (setup, cfg)
 }
@@ -247,7 +249,7 @@ fn velocity_form<const N: usize, const M: usize>(steps: u64) -> (f64, f64) {
         let e = error_of(block.jacobian(), &d, k);
         black_box(control(&cfg, block.jacobian(), &e, &Vector3::zeros()));
     });
-    let mut dense = DenseKalman::<N, M>::new(
+    let mut dense = DenseKalman::<3, N, M>::new(
         Variant::StkfPaper,
         KalmanConfig::default(),
         SMatrix::zeros(),
@@ -264,22 +266,13 @@ fn velocity_form<const N: usize, const M: usize>(steps: u64) -> (f64, f64) {
 }
 
 /// The filter half of the 6×7 pose task (issue 11): the stkf `Anchored<6, 7>` and the dense
-/// textbook form of the same filter (`S` = 6 + 42 = 48 states) on the same samples (a random
-/// walk of 7 joints seen through a 6×7 Jacobian with 0.1 mm / 0.1 mrad noise), each followed by
-/// the controller's inverse at 6 rows (`control_with`: weighted, damped, rate-limited), ns per
-/// step of each. The pose servo around them (limits, null space, the guard) is not written yet.
+/// textbook form of the same filter (`S` = 6 + 42 = 48 states) on the same samples
+/// ([`pose_samples`]), each followed by the controller's inverse at 6 rows (`control_with`:
+/// weighted, damped, rate-limited), ns per step of each ([`pose_servo_step`] times the whole
+/// servo step).
 fn pose_filter<const S: usize>(steps: u64) -> (f64, f64) {
     const N: usize = 7;
-    let mut s = 0x5eed;
-    let j_true = SMatrix::<f64, 6, N>::from_fn(|_, _| unit(&mut s));
-    let mut q = SVector::<f64, N>::zeros();
-    let samples: Vec<(SVector<f64, 6>, SVector<f64, N>)> = (0..SAMPLES)
-        .map(|_| {
-            q += SVector::<f64, N>::from_fn(|_, _| 3e-4 * unit(&mut s));
-            let noise = SVector::<f64, 6>::from_fn(|_, _| 1e-4 * unit(&mut s));
-            (j_true * q + noise, q)
-        })
-        .collect();
+    let samples = pose_samples::<N>();
     let target = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
     let ctl = ControllerConfig::<N>::new(0.7, 5.0);
     let cfg = AnchoredConfig::default();
@@ -298,6 +291,65 @@ fn pose_filter<const S: usize>(steps: u64) -> (f64, f64) {
         black_box(control_with(&ctl, &dense.jacobian(), &e, &SVector::zeros()));
     });
     (b, d)
+}
+
+/// Pose frames for the 6×N benches: a random walk of N joints seen through a random 6×N
+/// Jacobian with 0.1 mm / 0.1 mrad noise (weight 1).
+fn pose_samples<const N: usize>() -> Vec<(SVector<f64, 6>, SVector<f64, N>)> {
+    let mut s = 0x5eed;
+    let j_true = SMatrix::<f64, 6, N>::from_fn(|_, _| unit(&mut s));
+    let mut q = SVector::<f64, N>::zeros();
+    (0..SAMPLES)
+        .map(|_| {
+            q += SVector::<f64, N>::from_fn(|_, _| 3e-4 * unit(&mut s));
+            let noise = SVector::<f64, 6>::from_fn(|_, _| 1e-4 * unit(&mut s));
+            (j_true * q + noise, q)
+        })
+        .collect()
+}
+
+/// The daemon's whole servo step in the pose task at 7 joints (`Servo<7, 6>`), ns: each frame
+/// paired with the joints at its capture time, the stkf's update, the stamp-delay estimator on
+/// the position rows, the orientation error through the chart, and the controller's limited
+/// inverse at 6 rows with limit avoidance in the null space and the joints' rate limits.
+fn pose_servo_step(steps: u64) -> f64 {
+    const N: usize = 7;
+    let samples = pose_samples::<N>();
+    let limit = jservo_model::JointLimit {
+        lower: -2.8,
+        upper: 2.8,
+    };
+    let nominal: Arc<dyn Kinematics<N>> = Arc::new(Planar(["joint"; N], [limit; N]));
+    let mut cfg = ControllerConfig::<N>::new(0.7, 2.0);
+    cfg.limit_gain = 0.5;
+    let setup = EstimatorSetup {
+        anchored: AnchoredConfig::default(),
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal,
+        ts: 1e-3,
+        task: jservo_core::task::Task { weight: 1.0 },
+    };
+    let mut servo = Servo::<N, 6>::new(EstimatorKind::Stkf, setup, cfg, SMatrix::zeros(), 0.0);
+    let target = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
+    let mut n = 0;
+    time(steps, |_| {
+        n += 1;
+        let (z, q) = samples[n % SAMPLES];
+        let t = n as f64 * 1e-3;
+        let input = ServoInput {
+            time: t,
+            q,
+            frame: Some(TipFrame {
+                tip: z,
+                time: t,
+                seq: n as u64,
+            }),
+            target,
+            target_velocity: SVector::zeros(),
+        };
+        black_box(servo.step(black_box(&input)));
+    })
 }
 
 /// A planar chain of N unit links, so `model` can be timed at any joint count.
@@ -346,7 +398,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let steps = args.steps;
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
     // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
-    let stages = EstimatorKind::ALL.len() as f64 + 13.0;
+    let stages = EstimatorKind::ALL.len() as f64 + 14.0;
     let mut progress = Progress::start("jservo bench step");
     let mut done = 0.0;
     let mut stage = |p: &mut Progress, what: &str| {
@@ -379,6 +431,8 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     let (paper_block8, paper_dense8) = velocity_form::<8, 24>(steps);
     stage(&mut progress, "6×7 pose filter");
     let (pose_block, pose_dense) = pose_filter::<48>(steps / 2);
+    stage(&mut progress, "6×7 pose servo step");
+    let pose_servo_ns = pose_servo_step(steps);
     stage(&mut progress, "4 joints");
     let four = (
         structured::<4>(EstimatorKind::Stkf, steps, planar::<4>()),
@@ -428,6 +482,7 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
                               "dense_over_block": paper_dense8 / paper_block8},
             "pose_6x7_filter": {"stkf_ns": pose_block, "dense_ns": pose_dense,
                                 "dense_over_stkf": pose_dense / pose_block},
+            "pose_6x7_servo_step_ns": pose_servo_ns,
             "scaling": scaling.iter().map(|(n, s, d)| json!({
                 "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
             })).collect::<Vec<_>>(),
@@ -473,11 +528,18 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
     );
     outln!(
         "{:<22} {:>10.0}   (the 6×7 pose task's filter, Anchored<6, 7>, + the controller's \
-         inverse at 6 rows; the dense 48-state form: {:.0} ns, {:.1}x; no pose servo yet)",
+         inverse at 6 rows; the dense 48-state form: {:.0} ns, {:.1}x)",
         "stkf 6×7 pose filter",
         pose_block,
         pose_dense,
         pose_dense / pose_block
+    );
+    outln!(
+        "{:<22} {:>10.0}   (the servo step in the pose task, Servo<7, 6>: the above on a frame \
+         paired with the joints at its capture time, the orientation error through the chart, \
+         limit avoidance, the stamp-delay estimator)",
+        "pose servo step (stkf)",
+        pose_servo_ns
     );
     outln!(
         "\n{:<8} {:>12} {:>12} {:>8}",

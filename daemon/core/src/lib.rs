@@ -27,5 +27,6 @@ pub mod pacing;
 pub mod servo;
 pub mod singularity;
 pub mod supervisor;
+pub mod task;
 pub mod trajectory;
 pub mod workspace;

@@ -361,6 +361,7 @@ pub fn supervisor_for<const N: usize>(
         broyden_gain: 1.0,
         nominal: Arc::clone(&nominal),
         ts,
+        task: Default::default(),
     };
     let servo = Servo::new(spec.estimator, setup, controller, j0, spec.stamp_latency_s);
     let trajectory = spec.trajectory();

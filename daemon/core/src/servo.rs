@@ -8,6 +8,12 @@
 //! time-aligned [`Sample`] goes to the estimator. Between frames, and for the time a frame
 //! spent on its way, the controller steers on the tip predicted from the last frame,
 //! `x̂ = p + Ĵ (q_now − q_frame)`, so a slow or late sensor delays nothing but the learning.
+//!
+//! The servo is generic over the task's rows `M` ([`crate::task`]): 3 (the default) steers the
+//! tip's position, 6 its pose, with frames, targets and the estimate in the task's
+//! coordinates. The singularity guard watches the position task only; the pose task relies on
+//! the inverse's damping near a singularity, and the stamp-delay estimator learns from the
+//! position rows in both.
 
 use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, Vector3};
@@ -19,12 +25,13 @@ use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, FilterChange, O
 use crate::history::History;
 use crate::latency::LatencyEstimator;
 use crate::singularity::{SigmaSource, SingularityGuard};
+use crate::task;
 
 /// A tip frame as the loop receives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TipFrame {
-    /// The measured tip, in the frame targets are given in.
-    pub tip: Vector3<f64>,
+pub struct TipFrame<const M: usize = 3> {
+    /// The measured tip in the task's coordinates, in the frame targets are given in.
+    pub tip: SVector<f64, M>,
     /// When it was captured, as stamped (seconds, the loop's clock).
     pub time: f64,
     /// Frame number, increasing; a gap means frames were lost.
@@ -33,28 +40,28 @@ pub struct TipFrame {
 
 /// What one step knows about the robot and the goal.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ServoInput<const N: usize> {
+pub struct ServoInput<const N: usize, const M: usize = 3> {
     /// When the encoders were read, seconds (the loop's clock).
     pub time: f64,
     /// The encoders' joint positions.
     pub q: SVector<f64, N>,
     /// The sensor's newest frame (one already used, or none yet, is fine).
-    pub frame: Option<TipFrame>,
-    /// Desired tip position.
-    pub target: Vector3<f64>,
-    /// Desired tip velocity (used with feed-forward).
-    pub target_velocity: Vector3<f64>,
+    pub frame: Option<TipFrame<M>>,
+    /// Desired tip, in the task's coordinates.
+    pub target: SVector<f64, M>,
+    /// Desired tip velocity (used with feed-forward), in the task's coordinates' rates.
+    pub target_velocity: SVector<f64, M>,
 }
 
 /// What one step decided.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ServoOutput<const N: usize> {
+pub struct ServoOutput<const N: usize, const M: usize = 3> {
     /// The joint-rate command and how it was formed.
     pub control: Control<N>,
     /// The tip now, as the loop believes it (None before the first frame: the command holds).
-    pub tip: Option<Vector3<f64>>,
-    /// Position error `target − tip`.
-    pub error: Vector3<f64>,
+    pub tip: Option<SVector<f64, M>>,
+    /// The error the controller steered on ([`task::Task::error`]: `target − tip` for the position).
+    pub error: SVector<f64, M>,
     /// What the estimator did with this step's frame (`Skipped` without a new frame).
     pub outcome: Outcome,
 }
@@ -73,14 +80,14 @@ pub struct FrameCounts {
 }
 
 /// Estimator + controller, with the memory the alignment needs.
-pub struct Servo<const N: usize> {
-    estimator: Estimator<N>,
+pub struct Servo<const N: usize, const M: usize = 3> {
+    estimator: Estimator<N, M>,
     setup: EstimatorSetup<N>,
     controller: ControllerConfig<N>,
     history: History<N>,
     last_frame: u64,
     /// The last frame's tip (filtered where the estimator keeps one) and joints.
-    anchor: Option<(Vector3<f64>, SVector<f64, N>)>,
+    anchor: Option<(SVector<f64, M>, SVector<f64, N>)>,
     stamp_latency_s: f64,
     frames: FrameCounts,
     latency: Box<LatencyEstimator<N>>,
@@ -89,14 +96,14 @@ pub struct Servo<const N: usize> {
     singularity: SingularityGuard<N>,
 }
 
-impl<const N: usize> Servo<N> {
+impl<const N: usize, const M: usize> Servo<N, M> {
     /// A servo whose estimator starts from `j0` (usually the nominal Jacobian at the start
     /// pose), for a sensor whose stamps are `stamp_latency_s` late.
     pub fn new(
         kind: EstimatorKind,
         setup: EstimatorSetup<N>,
         controller: ControllerConfig<N>,
-        j0: SMatrix<f64, 3, N>,
+        j0: SMatrix<f64, M, N>,
         stamp_latency_s: f64,
     ) -> Self {
         Servo {
@@ -108,14 +115,14 @@ impl<const N: usize> Servo<N> {
             anchor: None,
             stamp_latency_s,
             frames: FrameCounts::default(),
-            latency: Box::new(LatencyEstimator::new(j0)),
+            latency: Box::new(LatencyEstimator::new(position_rows(&j0))),
             retired_resets: 0,
             singularity: SingularityGuard::default(),
         }
     }
 
     /// The estimator.
-    pub fn estimator(&self) -> &Estimator<N> {
+    pub fn estimator(&self) -> &Estimator<N, M> {
         &self.estimator
     }
 
@@ -169,7 +176,7 @@ impl<const N: usize> Servo<N> {
 
     /// Restarts the estimator from `j0` (e.g. the nominal Jacobian at the current pose); counted
     /// as a reset. Does not allocate.
-    pub fn restart_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
+    pub fn restart_estimator(&mut self, j0: SMatrix<f64, M, N>) {
         self.retired_resets += self.estimator.diagnostics().resets + 1;
         let kind = self.estimator.kind();
         self.estimator = Estimator::new(kind, &self.setup, j0);
@@ -177,10 +184,10 @@ impl<const N: usize> Servo<N> {
 
     /// Starts afresh from `j0` without counting a reset (when a plant connects and the first
     /// measured pose is known). Does not allocate.
-    pub fn start_estimator(&mut self, j0: SMatrix<f64, 3, N>) {
+    pub fn start_estimator(&mut self, j0: SMatrix<f64, M, N>) {
         let kind = self.estimator.kind();
         self.estimator = Estimator::new(kind, &self.setup, j0);
-        self.latency.restart(j0);
+        self.latency.restart(position_rows(&j0));
         self.forget_motion();
     }
 
@@ -196,7 +203,7 @@ impl<const N: usize> Servo<N> {
     }
 
     /// One step: learn from a new frame if there is one, then compute the command.
-    pub fn step(&mut self, input: &ServoInput<N>) -> ServoOutput<N> {
+    pub fn step(&mut self, input: &ServoInput<N, M>) -> ServoOutput<N, M> {
         self.history.push(input.time, input.q);
         let mut outcome = Outcome::Skipped;
         if let Some(f) = input.frame.filter(|f| f.seq > self.last_frame) {
@@ -205,7 +212,8 @@ impl<const N: usize> Servo<N> {
             }
             self.last_frame = f.seq;
             let t = f.time - self.stamp_latency_s;
-            self.latency.observe(t, &f.tip, &self.history);
+            self.latency
+                .observe(t, &task::position(&f.tip), &self.history);
             match self.history.at_time(t) {
                 Some(q) => {
                     outcome = self.estimator.update(&Sample {
@@ -229,12 +237,12 @@ impl<const N: usize> Servo<N> {
             return ServoOutput {
                 control: Control::hold(),
                 tip: None,
-                error: Vector3::zeros(),
+                error: SVector::zeros(),
                 outcome,
             };
         };
-        let error = input.target - now;
-        let control = command(
+        let error = self.setup.task.error(&input.target, &now);
+        let control = command_rows(
             &self.controller,
             &mut self.singularity,
             self.setup.nominal.as_ref(),
@@ -250,6 +258,50 @@ impl<const N: usize> Servo<N> {
             outcome,
         }
     }
+}
+
+/// The position rows of a task Jacobian.
+fn position_rows<const M: usize, const N: usize>(j: &SMatrix<f64, M, N>) -> SMatrix<f64, 3, N> {
+    SMatrix::from_fn(|r, c| j[(r, c)])
+}
+
+/// The command path of one step for a task of `M` rows: [`command`] for the position task;
+/// for the pose task the task velocity ([`task_velocity_rows`]) and the limited inverse with
+/// the null-space tasks ([`control_limited`]), without the singularity guard (which watches a
+/// 3-row Jacobian). Pure and allocation-free.
+pub fn command_rows<const M: usize, const N: usize>(
+    cfg: &ControllerConfig<N>,
+    guard: &mut SingularityGuard<N>,
+    nominal: &dyn Kinematics<N>,
+    j_hat: &SMatrix<f64, M, N>,
+    q: &SVector<f64, N>,
+    error: &SVector<f64, M>,
+    target_velocity: &SVector<f64, M>,
+) -> Control<N> {
+    if M == 3 {
+        let (e, v) = (task::position(error), task::position(target_velocity));
+        return command(cfg, guard, nominal, &position_rows(j_hat), q, &e, &v);
+    }
+    let task = task_velocity_rows(cfg, error, target_velocity);
+    control_limited(cfg, j_hat, &task, q, nominal.limits())
+}
+
+/// The task velocity of the P law at `M` rows: [`task_velocity`]'s gains `Kp` (per axis of the
+/// sensor's frame) apply to the position rows and, in the pose task, in the same order to the
+/// orientation rows (the turn about the sensor's x, y and z axes).
+pub fn task_velocity_rows<const M: usize, const N: usize>(
+    cfg: &ControllerConfig<N>,
+    error: &SVector<f64, M>,
+    target_velocity: &SVector<f64, M>,
+) -> SVector<f64, M> {
+    SVector::from_fn(|i, _| {
+        let v = cfg.kp[i % 3] * error[i];
+        if cfg.feedforward {
+            v + target_velocity[i]
+        } else {
+            v
+        }
+    })
 }
 
 /// The command path of one step, from the tip error to joint rates: the task velocity, the

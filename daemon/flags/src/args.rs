@@ -575,6 +575,7 @@ impl DaemonArgs {
             broyden_gain: 1.0,
             nominal: Arc::clone(&nominal),
             ts: period_ns as f64 * 1e-9,
+            task: Default::default(),
         };
         let servo = Servo::new(
             self.control.estimator,

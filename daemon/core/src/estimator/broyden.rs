@@ -6,18 +6,18 @@ use super::{Diagnostics, Observation, Outcome};
 
 /// Broyden's Jacobian estimator.
 #[derive(Debug, Clone)]
-pub struct Broyden<const N: usize> {
-    j0: SMatrix<f64, 3, N>,
-    j: SMatrix<f64, 3, N>,
+pub struct Broyden<const N: usize, const M: usize = 3> {
+    j0: SMatrix<f64, M, N>,
+    j: SMatrix<f64, M, N>,
     gain: f64,
     min_excitation: f64,
     max_entry: f64,
     diag: Diagnostics,
 }
 
-impl<const N: usize> Broyden<N> {
+impl<const N: usize, const M: usize> Broyden<N, M> {
     /// Starts from `j0` with gain `gain` (1 = the classic secant update).
-    pub fn new(j0: SMatrix<f64, 3, N>, gain: f64, min_excitation: f64, max_entry: f64) -> Self {
+    pub fn new(j0: SMatrix<f64, M, N>, gain: f64, min_excitation: f64, max_entry: f64) -> Self {
         Broyden {
             j0,
             j: j0,
@@ -29,7 +29,7 @@ impl<const N: usize> Broyden<N> {
     }
 
     /// The current estimate.
-    pub fn jacobian(&self) -> &SMatrix<f64, 3, N> {
+    pub fn jacobian(&self) -> &SMatrix<f64, M, N> {
         &self.j
     }
 
@@ -50,7 +50,7 @@ impl<const N: usize> Broyden<N> {
     }
 
     /// One secant update.
-    pub fn update(&mut self, obs: &Observation<N>) -> Outcome {
+    pub fn update(&mut self, obs: &Observation<N, M>) -> Outcome {
         let w = &obs.omega;
         let ww = w.norm_squared();
         if !obs.is_finite() || ww.sqrt() < self.min_excitation {
@@ -58,7 +58,7 @@ impl<const N: usize> Broyden<N> {
             return Outcome::Skipped;
         }
         let v = obs.tip_velocity - self.j * w;
-        self.diag.innovation = v;
+        self.diag.innovation = super::position_rows(&v);
         self.j += (v * w.transpose()) * (self.gain / ww);
         if self
             .j

@@ -1,34 +1,36 @@
-//! A straightforward dense implementation of the same filters, with a full 3n×3n covariance and
-//! a dense 3×3n H. It is the reference the block-structured [`super::Kalman`] is tested against
-//! and the baseline `jservo bench step` measures it against; the daemon never runs it.
+//! A straightforward dense implementation of the same filters, with a full covariance and a
+//! dense H. It is the reference the block-structured [`super::Kalman`] and
+//! [`super::Anchored`] are tested against and the baseline `jservo bench step` measures them
+//! against; the daemon never runs it.
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, SVector};
 
 use super::kalman::{KalmanConfig, Variant, MAX_WINDOW};
 
-/// Dense Kalman-filter Jacobian estimator with `M = 3 N` states.
+/// The velocity-form Kalman-filter Jacobian estimator written densely for a task of `R` rows
+/// (3: the tip's position; 6: its pose), with `S = R·N` states `vec_row(J)`.
 #[derive(Debug, Clone)]
-pub struct DenseKalman<const N: usize, const M: usize> {
+pub struct DenseKalman<const R: usize, const N: usize, const S: usize> {
     variant: Variant,
     config: KalmanConfig,
     q_fixed: f64,
-    x: SVector<f64, M>,
-    p: SMatrix<f64, M, M>,
-    q: SMatrix<f64, M, M>,
-    v_cov: Matrix3<f64>,
+    x: SVector<f64, S>,
+    p: SMatrix<f64, S, S>,
+    q: SMatrix<f64, S, S>,
+    v_cov: SMatrix<f64, R, R>,
     started: bool,
-    window: [Vector3<f64>; MAX_WINDOW],
+    window: [SVector<f64, R>; MAX_WINDOW],
     window_len: usize,
     window_head: usize,
     /// Latest fading factor.
     pub lambda: f64,
 }
 
-impl<const N: usize, const M: usize> DenseKalman<N, M> {
-    /// Same arguments as [`super::Kalman::new`]. Panics unless `M == 3 * N`.
-    pub fn new(variant: Variant, config: KalmanConfig, j0: SMatrix<f64, 3, N>, ts: f64) -> Self {
-        assert_eq!(M, 3 * N, "DenseKalman needs M = 3N states");
-        let x = SVector::<f64, M>::from_fn(|k, _| j0[(k / N, k % N)]);
+impl<const R: usize, const N: usize, const S: usize> DenseKalman<R, N, S> {
+    /// Same arguments as [`super::Kalman::new`]. Panics unless `S == R · N`.
+    pub fn new(variant: Variant, config: KalmanConfig, j0: SMatrix<f64, R, N>, ts: f64) -> Self {
+        assert_eq!(S, R * N, "DenseKalman needs S = R·N states");
+        let x = SVector::<f64, S>::from_fn(|k, _| j0[(k / N, k % N)]);
         DenseKalman {
             variant,
             config: KalmanConfig {
@@ -37,42 +39,42 @@ impl<const N: usize, const M: usize> DenseKalman<N, M> {
             },
             q_fixed: config.q_rate * ts,
             x,
-            p: SMatrix::<f64, M, M>::identity() * config.p0,
+            p: SMatrix::<f64, S, S>::identity() * config.p0,
             q: match variant {
-                Variant::Kf => SMatrix::<f64, M, M>::identity() * (config.q_rate * ts),
-                _ => SMatrix::<f64, M, M>::zeros(),
+                Variant::Kf => SMatrix::<f64, S, S>::identity() * (config.q_rate * ts),
+                _ => SMatrix::<f64, S, S>::zeros(),
             },
-            v_cov: Matrix3::zeros(),
+            v_cov: SMatrix::zeros(),
             started: false,
-            window: [Vector3::zeros(); MAX_WINDOW],
+            window: [SVector::zeros(); MAX_WINDOW],
             window_len: 0,
             window_head: 0,
             lambda: 1.0,
         }
     }
 
-    /// The current estimate as a 3×n matrix.
-    pub fn jacobian(&self) -> SMatrix<f64, 3, N> {
-        SMatrix::<f64, 3, N>::from_fn(|r, c| self.x[r * N + c])
+    /// The current estimate as an R×n matrix.
+    pub fn jacobian(&self) -> SMatrix<f64, R, N> {
+        SMatrix::<f64, R, N>::from_fn(|r, c| self.x[r * N + c])
     }
 
     /// The full covariance.
-    pub fn covariance(&self) -> &SMatrix<f64, M, M> {
+    pub fn covariance(&self) -> &SMatrix<f64, S, S> {
         &self.p
     }
 
     /// One step, textbook form. Returns false when the step was skipped.
-    pub fn update(&mut self, omega: &SVector<f64, N>, tip_velocity: &Vector3<f64>) -> bool {
+    pub fn update(&mut self, omega: &SVector<f64, N>, tip_velocity: &SVector<f64, R>) -> bool {
         if omega.norm() < self.config.min_excitation {
             return false;
         }
-        let mut h = SMatrix::<f64, 3, M>::zeros();
-        for r in 0..3 {
+        let mut h = SMatrix::<f64, R, S>::zeros();
+        for r in 0..R {
             for c in 0..N {
                 h[(r, r * N + c)] = omega[c];
             }
         }
-        let r_mat = Matrix3::<f64>::identity() * self.config.r;
+        let r_mat = SMatrix::<f64, R, R>::identity() * self.config.r;
         let v = tip_velocity - h * self.x;
         let adaptive = self.variant != Variant::Kf;
         let mut lambda = 1.0;
@@ -95,34 +97,34 @@ impl<const N: usize, const M: usize> DenseKalman<N, M> {
         }
         self.lambda = lambda;
         let delta = self.p * (lambda - 1.0) + self.q;
-        let mut d = SVector::<f64, M>::repeat(1.0);
+        let mut d = SVector::<f64, S>::repeat(1.0);
         if self.variant == Variant::Stkf {
             let p_max = self.config.p0 * self.config.bound_factor;
-            for k in 0..M {
+            for k in 0..S {
                 let (pkk, dkk) = (self.p[(k, k)], delta[(k, k)]);
                 if dkk > 0.0 && pkk + dkk > p_max {
                     d[k] = ((p_max - pkk).max(0.0) / dkk).sqrt();
                 }
             }
         }
-        let dm = SMatrix::<f64, M, M>::from_diagonal(&d);
+        let dm = SMatrix::<f64, S, S>::from_diagonal(&d);
         let p_pred = self.p + dm * delta * dm;
         let s = h * p_pred * h.transpose() + r_mat;
-        let Some(s_inv) = s.try_inverse() else {
+        let Some(s_inv) = s.cholesky().map(|c| c.inverse()) else {
             return false;
         };
         let k = p_pred * h.transpose() * s_inv;
         self.x += k * v;
-        self.p = (SMatrix::<f64, M, M>::identity() - k * h) * p_pred;
+        self.p = (SMatrix::<f64, S, S>::identity() - k * h) * p_pred;
         if adaptive {
-            let mut c = Matrix3::zeros();
+            let mut c = SMatrix::<f64, R, R>::zeros();
             for w in &self.window[..self.window_len] {
                 c += w * w.transpose();
             }
             c /= self.window_len as f64;
             self.q = k * c * k.transpose();
         } else {
-            self.q = SMatrix::<f64, M, M>::identity() * self.q_fixed;
+            self.q = SMatrix::<f64, S, S>::identity() * self.q_fixed;
         }
         true
     }

@@ -47,7 +47,7 @@
 // above do; iterator chains over several grids at once would hide that.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, SVector};
 
 use super::{Diagnostics, Observation, Outcome};
 
@@ -151,66 +151,75 @@ impl std::fmt::Display for FilterError {
 impl std::error::Error for FilterError {}
 
 type Block<const N: usize> = SMatrix<f64, N, N>;
-type Factor<const N: usize> = SMatrix<f64, N, 3>;
-/// Upper blocks `(i, j), i ≤ j` of a symmetric 3n×3n matrix; the lower ones are never read.
-type Grid<const N: usize> = [[Block<N>; 3]; 3];
+type Factor<const N: usize, const M: usize> = SMatrix<f64, N, M>;
+/// Upper blocks `(i, j), i ≤ j` of a symmetric Mn×Mn matrix; the lower ones are never read.
+type Grid<const N: usize, const M: usize> = [[Block<N>; M]; M];
 
-/// A Kalman-filter Jacobian estimator with fixed-size storage.
+/// A Kalman-filter Jacobian estimator with fixed-size storage, for a task of `M` rows (3, the
+/// tip's position, unless told otherwise; 6 for the pose task).
 #[derive(Debug, Clone)]
-pub struct Kalman<const N: usize> {
+pub struct Kalman<const N: usize, const M: usize = 3> {
     variant: Variant,
     config: KalmanConfig,
     /// Process noise per step of the conventional KF.
     q_fixed: f64,
-    j0: SMatrix<f64, 3, N>,
-    j: SMatrix<f64, 3, N>,
+    j0: SMatrix<f64, M, N>,
+    j: SMatrix<f64, M, N>,
     /// `A = P + Q`, upper blocks.
-    a: Grid<N>,
+    a: Grid<N, M>,
     /// Factors of the adaptive `Q = K Ĉ Kᵀ`: the last gain and innovation covariance.
-    k: [Factor<N>; 3],
-    c_hat: Matrix3<f64>,
+    k: [Factor<N, M>; M],
+    c_hat: SMatrix<f64, M, M>,
     /// Diagonal of Q, per block row (cached: the bound and `tr P` both need it).
-    q_diag: [SVector<f64, N>; 3],
-    v_cov: Matrix3<f64>,
+    q_diag: [SVector<f64, N>; M],
+    v_cov: SMatrix<f64, M, M>,
     started: bool,
-    window: [Vector3<f64>; MAX_WINDOW],
+    window: [SVector<f64, M>; MAX_WINDOW],
     window_len: usize,
     window_head: usize,
     diag: Diagnostics,
 }
 
-fn scaled_identity<const N: usize>(s: f64) -> Grid<N> {
-    let mut g = [[Block::<N>::zeros(); 3]; 3];
+fn scaled_identity<const N: usize, const M: usize>(s: f64) -> Grid<N, M> {
+    let mut g = [[Block::<N>::zeros(); M]; M];
     for (i, row) in g.iter_mut().enumerate() {
         row[i] = Block::<N>::identity() * s;
     }
     g
 }
 
-/// `p = beta · p + alpha · a bᵀ` for n×3 factors, on the column-major storage (vectorises).
-fn rank3_update<const N: usize>(
+/// `p = beta · p + alpha · a bᵀ` for n×M factors, on the column-major storage (vectorises).
+fn rank_update<const N: usize, const M: usize>(
     p: &mut Block<N>,
     alpha: f64,
-    a: &Factor<N>,
-    b: &Factor<N>,
+    a: &Factor<N, M>,
+    b: &Factor<N, M>,
     beta: f64,
 ) {
     let a = a.as_slice();
-    let (a0, a1, a2) = (&a[..N], &a[N..2 * N], &a[2 * N..]);
     for (c, col) in p.as_mut_slice().chunks_exact_mut(N).enumerate() {
-        let (c0, c1, c2) = (alpha * b[(c, 0)], alpha * b[(c, 1)], alpha * b[(c, 2)]);
         for r in 0..N {
-            col[r] = beta * col[r] + c0 * a0[r] + c1 * a1[r] + c2 * a2[r];
+            col[r] *= beta;
+        }
+        for m in 0..M {
+            let cm = alpha * b[(c, m)];
+            let am = &a[m * N..(m + 1) * N];
+            for r in 0..N {
+                col[r] += cm * am[r];
+            }
         }
     }
 }
 
-/// `[G_i0 ω, G_i1 ω, G_i2 ω]` for each block row i of a symmetric grid (upper blocks stored;
+/// `[G_i0 ω, G_i1 ω, …]` for each block row i of a symmetric grid (upper blocks stored;
 /// `G_ij ω = G_jiᵀ ω` below the diagonal). Written on the raw column-major storage.
-fn grid_mul<const N: usize>(g: &Grid<N>, w: &SVector<f64, N>) -> [Factor<N>; 3] {
-    let mut u = [Factor::<N>::zeros(); 3];
-    for i in 0..3 {
-        for jj in 0..3 {
+fn grid_mul<const N: usize, const M: usize>(
+    g: &Grid<N, M>,
+    w: &SVector<f64, N>,
+) -> [Factor<N, M>; M] {
+    let mut u = [Factor::<N, M>::zeros(); M];
+    for i in 0..M {
+        for jj in 0..M {
             let out = &mut u[i].as_mut_slice()[jj * N..(jj + 1) * N];
             if i <= jj {
                 // G_ij ω: a sum of columns.
@@ -232,14 +241,29 @@ fn grid_mul<const N: usize>(g: &Grid<N>, w: &SVector<f64, N>) -> [Factor<N>; 3] 
 }
 
 /// Diagonal of `K_i Ĉ K_iᵀ`.
-fn q_diagonal<const N: usize>(k: &Factor<N>, c: &Matrix3<f64>) -> SVector<f64, N> {
+/// `S⁻¹` for the symmetric positive definite innovation covariance `S ≥ R > 0`: the closed
+/// form at 3×3 (exact enough there and far cheaper), Cholesky otherwise; None if `S` is not
+/// positive definite (a broken covariance).
+fn inverse_spd<const M: usize>(s: &SMatrix<f64, M, M>) -> Option<SMatrix<f64, M, M>> {
+    if M == 3 {
+        let s3 = nalgebra::Matrix3::from_fn(|r, c| s[(r, c)]);
+        let inv = s3.try_inverse().filter(|_| s3.determinant() > 0.0)?;
+        return Some(SMatrix::from_fn(|r, c| inv[(r, c)]));
+    }
+    s.cholesky().map(|c| c.inverse())
+}
+
+fn q_diagonal<const N: usize, const M: usize>(
+    k: &Factor<N, M>,
+    c: &SMatrix<f64, M, M>,
+) -> SVector<f64, N> {
     let kc = k * c;
     SVector::<f64, N>::from_fn(|r, _| kc.row(r).dot(&k.row(r)))
 }
 
-impl<const N: usize> Kalman<N> {
+impl<const N: usize, const M: usize> Kalman<N, M> {
     /// A filter starting from the Jacobian estimate `j0`; `ts` is the sampling time in seconds.
-    pub fn new(variant: Variant, config: KalmanConfig, j0: SMatrix<f64, 3, N>, ts: f64) -> Self {
+    pub fn new(variant: Variant, config: KalmanConfig, j0: SMatrix<f64, M, N>, ts: f64) -> Self {
         let mut k = Kalman {
             variant,
             config: KalmanConfig {
@@ -250,12 +274,12 @@ impl<const N: usize> Kalman<N> {
             j0,
             j: j0,
             a: scaled_identity(config.p0),
-            k: [Factor::<N>::zeros(); 3],
-            c_hat: Matrix3::zeros(),
-            q_diag: [SVector::<f64, N>::zeros(); 3],
-            v_cov: Matrix3::zeros(),
+            k: [Factor::<N, M>::zeros(); M],
+            c_hat: SMatrix::zeros(),
+            q_diag: [SVector::<f64, N>::zeros(); M],
+            v_cov: SMatrix::zeros(),
             started: false,
-            window: [Vector3::zeros(); MAX_WINDOW],
+            window: [SVector::zeros(); MAX_WINDOW],
             window_len: 0,
             window_head: 0,
             diag: Diagnostics::default(),
@@ -269,10 +293,10 @@ impl<const N: usize> Kalman<N> {
         self.j = self.j0;
         let q0 = if self.adaptive() { 0.0 } else { self.q_fixed };
         self.a = scaled_identity(self.config.p0 + q0);
-        self.k = [Factor::<N>::zeros(); 3];
-        self.c_hat = Matrix3::zeros();
-        self.q_diag = [SVector::<f64, N>::zeros(); 3];
-        self.v_cov = Matrix3::zeros();
+        self.k = [Factor::<N, M>::zeros(); M];
+        self.c_hat = SMatrix::zeros();
+        self.q_diag = [SVector::<f64, N>::zeros(); M];
+        self.v_cov = SMatrix::zeros();
         self.started = false;
         self.window_len = 0;
         self.window_head = 0;
@@ -292,7 +316,7 @@ impl<const N: usize> Kalman<N> {
     }
 
     /// The current estimate.
-    pub fn jacobian(&self) -> &SMatrix<f64, 3, N> {
+    pub fn jacobian(&self) -> &SMatrix<f64, M, N> {
         &self.j
     }
 
@@ -328,17 +352,17 @@ impl<const N: usize> Kalman<N> {
 
     /// `tr P = tr A − tr Q`.
     fn trace_p(&self) -> f64 {
-        let tr_a: f64 = (0..3).map(|i| self.a[i][i].trace()).sum();
+        let tr_a: f64 = (0..M).map(|i| self.a[i][i].trace()).sum();
         let tr_q: f64 = if self.adaptive() {
             self.q_diag.iter().map(|d| d.sum()).sum()
         } else {
-            3.0 * N as f64 * self.q_fixed
+            (M * N) as f64 * self.q_fixed
         };
         tr_a - tr_q
     }
 
     /// One filter step with the executed joint rates and the measured tip velocity.
-    pub fn update(&mut self, obs: &Observation<N>) -> Outcome {
+    pub fn update(&mut self, obs: &Observation<N, M>) -> Outcome {
         let w = &obs.omega;
         if !obs.is_finite() || w.norm() < self.config.min_excitation {
             self.diag.skips += 1;
@@ -346,7 +370,7 @@ impl<const N: usize> Kalman<N> {
         }
         let r = self.config.r;
         let v = obs.tip_velocity - self.j * w;
-        self.diag.innovation = v;
+        self.diag.innovation = super::position_rows(&v);
 
         // A ω, the basis of every product with H below.
         let mut u = grid_mul(&self.a, w);
@@ -360,15 +384,11 @@ impl<const N: usize> Kalman<N> {
             };
             self.started = true;
             // tr(H Q Hᵀ) = Σ (K_iᵀω)ᵀ Ĉ (K_iᵀω);  tr M = tr(H A Hᵀ) − tr(H Q Hᵀ).
-            let kw = [
-                self.k[0].tr_mul(w),
-                self.k[1].tr_mul(w),
-                self.k[2].tr_mul(w),
-            ];
+            let kw: [SVector<f64, M>; M] = std::array::from_fn(|i| self.k[i].tr_mul(w));
             let tr_hqh: f64 = kw.iter().map(|a| a.dot(&(self.c_hat * a))).sum();
-            let tr_ha: f64 = (0..3).map(|i| w.dot(&u[i].column(i))).sum();
+            let tr_ha: f64 = (0..M).map(|i| w.dot(&u[i].column(i))).sum();
             let tr_m = tr_ha - tr_hqh;
-            let tr_n = self.v_cov.trace() - tr_hqh - self.config.beta * 3.0 * r;
+            let tr_n = self.v_cov.trace() - tr_hqh - self.config.beta * M as f64 * r;
             let lambda = if tr_m > f64::MIN_POSITIVE {
                 (tr_n / tr_m).max(1.0)
             } else {
@@ -377,25 +397,20 @@ impl<const N: usize> Kalman<N> {
             self.predict(lambda, w, &kw, &mut u);
             (lambda, self.innovation_covariance())
         } else {
-            (1.0, Matrix3::zeros())
+            (1.0, SMatrix::zeros())
         };
         self.diag.lambda = lambda;
 
         // Gain K_i = U_i S⁻¹ with S = H P⁻ Hᵀ + R, row i of S = ωᵀ U_i.
-        let s = Matrix3::from_rows(&[
-            w.transpose() * u[0],
-            w.transpose() * u[1],
-            w.transpose() * u[2],
-        ]) + Matrix3::<f64>::identity() * r;
+        let s = SMatrix::<f64, M, M>::from_fn(|i, j| w.dot(&u[i].column(j)))
+            + SMatrix::<f64, M, M>::identity() * r;
         let s = (s + s.transpose()) * 0.5;
-        // S ≥ R > 0: the closed-form 3×3 inverse is exact enough and far cheaper than Cholesky.
-        let s_inv = s.try_inverse().filter(|_| s.determinant() > 0.0);
-        let Some(s_inv) = s_inv else {
+        let Some(s_inv) = inverse_spd(&s) else {
             // S ≥ R > 0 in exact arithmetic; only a broken covariance gets here.
             self.runaway();
             return Outcome::Reset;
         };
-        let gain: [Factor<N>; 3] = [u[0] * s_inv, u[1] * s_inv, u[2] * s_inv];
+        let gain: [Factor<N, M>; M] = std::array::from_fn(|i| u[i] * s_inv);
         for (i, k) in gain.iter().enumerate() {
             let dx = k * v;
             for c in 0..N {
@@ -407,28 +422,28 @@ impl<const N: usize> Kalman<N> {
         //   adaptive: Q_new = K Ĉ Kᵀ, so A ← P⁻ − K (S − Ĉ) Kᵀ;  KF: A ← P⁻ − K Uᵀ + q I.
         if self.adaptive() {
             let m = s - c_new;
-            let km = [gain[0] * m, gain[1] * m, gain[2] * m];
-            for i in 0..3 {
-                for jj in i..3 {
-                    rank3_update(&mut self.a[i][jj], -1.0, &gain[i], &km[jj], 1.0);
+            let km: [Factor<N, M>; M] = std::array::from_fn(|i| gain[i] * m);
+            for i in 0..M {
+                for jj in i..M {
+                    rank_update(&mut self.a[i][jj], -1.0, &gain[i], &km[jj], 1.0);
                 }
             }
             self.k = gain;
             self.c_hat = c_new;
-            for i in 0..3 {
+            for i in 0..M {
                 self.q_diag[i] = q_diagonal(&self.k[i], &self.c_hat);
             }
         } else {
-            for i in 0..3 {
-                for jj in i..3 {
-                    rank3_update(&mut self.a[i][jj], -1.0, &gain[i], &u[jj], 1.0);
+            for i in 0..M {
+                for jj in i..M {
+                    rank_update(&mut self.a[i][jj], -1.0, &gain[i], &u[jj], 1.0);
                 }
                 for d in 0..N {
                     self.a[i][i][(d, d)] += self.q_fixed;
                 }
             }
         }
-        for i in 0..3 {
+        for i in 0..M {
             let d = &mut self.a[i][i];
             *d = (*d + d.transpose()) * 0.5;
         }
@@ -450,10 +465,10 @@ impl<const N: usize> Kalman<N> {
         &mut self,
         lambda: f64,
         w: &SVector<f64, N>,
-        kw: &[SVector<f64, 3>; 3],
-        u: &mut [Factor<N>; 3],
+        kw: &[SVector<f64, M>; M],
+        u: &mut [Factor<N, M>; M],
     ) {
-        let mut d = [SVector::<f64, N>::repeat(1.0); 3];
+        let mut d = [SVector::<f64, N>::repeat(1.0); M];
         let mut bounded = false;
         if self.variant == Variant::Stkf {
             let p_max = self.config.p0 * self.config.bound_factor;
@@ -474,18 +489,14 @@ impl<const N: usize> Kalman<N> {
                 return;
             }
             // u = λ A ω − (λ − 1) K Ĉ Kᵀ ω;  A ← λ A − (λ − 1) K Ĉ Kᵀ.
-            let kc = [
-                self.k[0] * self.c_hat,
-                self.k[1] * self.c_hat,
-                self.k[2] * self.c_hat,
-            ];
-            for i in 0..3 {
-                for jj in 0..3 {
+            let kc: [Factor<N, M>; M] = std::array::from_fn(|i| self.k[i] * self.c_hat);
+            for i in 0..M {
+                for jj in 0..M {
                     let col = u[i].column(jj) * lambda - kc[i] * kw[jj] * (lambda - 1.0);
                     u[i].set_column(jj, &col);
                 }
-                for jj in i..3 {
-                    rank3_update(
+                for jj in i..M {
+                    rank_update(
                         &mut self.a[i][jj],
                         1.0 - lambda,
                         &kc[i],
@@ -499,19 +510,17 @@ impl<const N: usize> Kalman<N> {
         // Bounded: P⁻_ij = P_ij + D_i ((λ−1) P_ij + Q_ij) D_j elementwise, with P = A − Q and
         // Q_ij = (K_i Ĉ) K_jᵀ formed on the fly, column by column.
         let lm1 = lambda - 1.0;
-        for i in 0..3 {
+        for i in 0..M {
             let kc = self.k[i] * self.c_hat;
             let kc = kc.as_slice();
-            let (k0, k1, k2) = (&kc[..N], &kc[N..2 * N], &kc[2 * N..]);
             let di = d[i].as_slice();
-            for jj in i..3 {
+            for jj in i..M {
                 let kj = &self.k[jj];
                 let dj = &d[jj];
                 for (c, col) in self.a[i][jj].as_mut_slice().chunks_exact_mut(N).enumerate() {
-                    let (b0, b1, b2) = (kj[(c, 0)], kj[(c, 1)], kj[(c, 2)]);
                     let dc = dj[c];
                     for r in 0..N {
-                        let q = k0[r] * b0 + k1[r] * b1 + k2[r] * b2;
+                        let q: f64 = (0..M).map(|m| kc[m * N + r] * kj[(c, m)]).sum();
                         let p = col[r] - q;
                         col[r] = p + di[r] * dc * (lm1 * p + q);
                     }
@@ -521,14 +530,14 @@ impl<const N: usize> Kalman<N> {
         *u = grid_mul(&self.a, w);
     }
 
-    fn push_innovation(&mut self, v: &Vector3<f64>) {
+    fn push_innovation(&mut self, v: &SVector<f64, M>) {
         self.window[self.window_head] = *v;
         self.window_head = (self.window_head + 1) % self.config.window;
         self.window_len = (self.window_len + 1).min(self.config.window);
     }
 
-    fn innovation_covariance(&self) -> Matrix3<f64> {
-        let mut c = Matrix3::zeros();
+    fn innovation_covariance(&self) -> SMatrix<f64, M, M> {
+        let mut c = SMatrix::<f64, M, M>::zeros();
         for v in &self.window[..self.window_len] {
             c += v * v.transpose();
         }

@@ -1,5 +1,6 @@
 //! Online Jacobian estimators: from time-aligned samples (a tip frame and the joint positions at
-//! the instant it was captured) to an estimate `Ĵ` of the 3×n tip Jacobian.
+//! the instant it was captured) to an estimate `Ĵ` of the M×n Jacobian of the task's
+//! coordinates (3×n for the tip's position, 6×n for its pose; [`crate::task`]).
 //!
 //! `stkf` and `kf` are the anchored filters of [`anchored`] (the tip position in the state, each
 //! reading used once). `stkf-paper` is the paper's filter on the velocity it measures,
@@ -16,6 +17,8 @@ pub mod kalman;
 use std::sync::Arc;
 
 use jservo_model::Kinematics;
+
+use crate::task::Task;
 use nalgebra::{SMatrix, SVector, Vector3};
 
 pub use anchored::{Anchored, AnchoredConfig, AnchoredVariant};
@@ -41,18 +44,20 @@ crate::named_enum! {
     }
 }
 
-/// What the robot did during one period.
+/// What the robot did during one period (`M` task rows: 3 unless told otherwise; see
+/// [`crate::task`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Observation<const N: usize> {
+pub struct Observation<const N: usize, const M: usize = 3> {
     /// Joint rates actually executed (after clamping), rad/s or m/s.
     pub omega: SVector<f64, N>,
-    /// Measured tip velocity `(χ(k+1) − χ(k)) / Ts`, m/s.
-    pub tip_velocity: Vector3<f64>,
+    /// Measured tip velocity `(χ(k+1) − χ(k)) / Ts`, m/s (and the orientation coordinates'
+    /// rates in the pose task).
+    pub tip_velocity: SVector<f64, M>,
     /// Measured joint positions at the end of the period (for the `model` estimator).
     pub q: SVector<f64, N>,
 }
 
-impl<const N: usize> Observation<N> {
+impl<const N: usize, const M: usize> Observation<N, M> {
     /// Whether every number is finite.
     pub fn is_finite(&self) -> bool {
         self.omega.iter().all(|v| v.is_finite())
@@ -63,16 +68,16 @@ impl<const N: usize> Observation<N> {
 
 /// One time-aligned sample: a tip frame and where the joints were when it was captured.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sample<const N: usize> {
-    /// The measured tip, in the measurement frame.
-    pub tip: Vector3<f64>,
+pub struct Sample<const N: usize, const M: usize = 3> {
+    /// The measured tip in the task's coordinates, in the measurement frame.
+    pub tip: SVector<f64, M>,
     /// The joint positions at the instant the tip was captured.
     pub q: SVector<f64, N>,
     /// That instant, seconds (any fixed origin).
     pub time: f64,
 }
 
-impl<const N: usize> Sample<N> {
+impl<const N: usize, const M: usize> Sample<N, M> {
     /// Whether every number is finite.
     pub fn is_finite(&self) -> bool {
         self.tip.iter().chain(self.q.iter()).all(|v| v.is_finite()) && self.time.is_finite()
@@ -85,13 +90,13 @@ impl<const N: usize> Sample<N> {
 /// noise (`max(‖Ĵ Δq‖, ‖Δx‖) ≥ 4 σ`, and `‖Δq‖ / Δt` above the minimum rate), so pairs never
 /// overlap and a slow or still robot accumulates motion instead of feeding noise.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pairing<const N: usize> {
-    start: Option<Sample<N>>,
+pub struct Pairing<const N: usize, const M: usize = 3> {
+    start: Option<Sample<N, M>>,
     sigma: f64,
     min_rate: f64,
 }
 
-impl<const N: usize> Pairing<N> {
+impl<const N: usize, const M: usize> Pairing<N, M> {
     /// Pairs for a sensor of noise `sigma` (m), ignoring rates below `min_rate`.
     pub fn new(sigma: f64, min_rate: f64) -> Self {
         Pairing {
@@ -103,7 +108,11 @@ impl<const N: usize> Pairing<N> {
 
     /// The observation from the pair start to `s` (and `s` becomes the next start), or `None`
     /// while the motion since the start is within the noise.
-    pub fn observe(&mut self, s: &Sample<N>, j_hat: &SMatrix<f64, 3, N>) -> Option<Observation<N>> {
+    pub fn observe(
+        &mut self,
+        s: &Sample<N, M>,
+        j_hat: &SMatrix<f64, M, N>,
+    ) -> Option<Observation<N, M>> {
         let Some(start) = self.start else {
             self.start = Some(*s);
             return None;
@@ -150,8 +159,8 @@ pub enum Outcome {
 /// Diagnostics every estimator exposes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Diagnostics {
-    /// Latest innovation: the tip's surprise, `z − (p + Ĵ Δq)` in m for the anchored filters,
-    /// `Υ − Ĵ ω` in m/s for the velocity-form ones.
+    /// Latest innovation of the position rows: the tip's surprise, `z − (p + Ĵ Δq)` in m for
+    /// the anchored filters, `Υ − Ĵ ω` in m/s for the velocity-form ones.
     pub innovation: Vector3<f64>,
     /// Normalised innovation squared of the latest sample (anchored filters; 0 otherwise).
     pub nis: f64,
@@ -187,20 +196,27 @@ impl Default for Diagnostics {
     }
 }
 
-/// The nominal model's analytic Jacobian at the measured joints.
-pub struct ModelJacobian<const N: usize> {
+/// The nominal model's analytic Jacobian at the measured joints (of the task's coordinates,
+/// [`Task::jacobian`]).
+pub struct ModelJacobian<const N: usize, const M: usize = 3> {
     kin: Arc<dyn Kinematics<N>>,
-    j: SMatrix<f64, 3, N>,
-    last: Option<Sample<N>>,
+    task: Task,
+    j: SMatrix<f64, M, N>,
+    last: Option<Sample<N, M>>,
     diag: Diagnostics,
 }
 
-impl<const N: usize> ModelJacobian<N> {
-    fn update(&mut self, s: &Sample<N>) -> Outcome {
+impl<const N: usize, const M: usize> ModelJacobian<N, M> {
+    fn update(&mut self, s: &Sample<N, M>) -> Outcome {
+        let Some(j) = self.task.jacobian(self.kin.as_ref(), &s.q, &s.tip) else {
+            // A model without orientations in the pose task (refused at setup).
+            self.diag.skips += 1;
+            return Outcome::Skipped;
+        };
         if let Some(last) = self.last {
-            self.diag.innovation = (s.tip - last.tip) - self.j * (s.q - last.q);
+            self.diag.innovation = position_rows(&((s.tip - last.tip) - self.j * (s.q - last.q)));
         }
-        self.j = self.kin.jacobian(&s.q);
+        self.j = j;
         self.last = Some(*s);
         self.diag.updates += 1;
         Outcome::Updated
@@ -211,15 +227,20 @@ impl<const N: usize> ModelJacobian<N> {
 // The anchored filter is far larger than the others; boxing it would put a pointer chase (and an
 // allocation at every switch) on the control path, so the enum stays flat.
 #[allow(clippy::large_enum_variant)]
-pub enum Estimator<const N: usize> {
+pub enum Estimator<const N: usize, const M: usize = 3> {
     /// `stkf` or `kf`.
-    Anchored(Anchored<3, N>),
+    Anchored(Anchored<M, N>),
     /// `stkf-paper`, on velocity pairs.
-    Kalman(Pairing<N>, Kalman<N>),
+    Kalman(Pairing<N, M>, Kalman<N, M>),
     /// `broyden`, on velocity pairs.
-    Broyden(Pairing<N>, Broyden<N>),
+    Broyden(Pairing<N, M>, Broyden<N, M>),
     /// `model`.
-    Model(ModelJacobian<N>),
+    Model(ModelJacobian<N, M>),
+}
+
+/// The position rows of a task vector (the estimators' diagnostics report those).
+pub(crate) fn position_rows<const M: usize>(v: &SVector<f64, M>) -> Vector3<f64> {
+    crate::task::position(v)
 }
 
 /// Everything needed to build any estimator.
@@ -235,6 +256,8 @@ pub struct EstimatorSetup<const N: usize> {
     pub nominal: Arc<dyn Kinematics<N>>,
     /// Nominal sampling time, seconds (the paper's filter's process noise is per step).
     pub ts: f64,
+    /// The task's settings (the pose task's weight), for `model`'s Jacobian.
+    pub task: Task,
 }
 
 /// A live change of one filter setting (`jservo estimator --set key=value`).
@@ -310,9 +333,9 @@ impl std::fmt::Display for FilterChange {
     }
 }
 
-impl<const N: usize> Estimator<N> {
+impl<const N: usize, const M: usize> Estimator<N, M> {
     /// Builds estimator `kind` starting from Jacobian `j0`.
-    pub fn new(kind: EstimatorKind, setup: &EstimatorSetup<N>, j0: SMatrix<f64, 3, N>) -> Self {
+    pub fn new(kind: EstimatorKind, setup: &EstimatorSetup<N>, j0: SMatrix<f64, M, N>) -> Self {
         let pairing = || Pairing::new(setup.anchored.sigma, setup.kalman.min_excitation);
         match kind {
             EstimatorKind::Stkf => {
@@ -336,6 +359,7 @@ impl<const N: usize> Estimator<N> {
             ),
             EstimatorKind::Model => Estimator::Model(ModelJacobian {
                 kin: Arc::clone(&setup.nominal),
+                task: setup.task,
                 j: j0,
                 last: None,
                 diag: Diagnostics::default(),
@@ -357,7 +381,7 @@ impl<const N: usize> Estimator<N> {
     }
 
     /// One time-aligned sample. Never allocates.
-    pub fn update(&mut self, s: &Sample<N>) -> Outcome {
+    pub fn update(&mut self, s: &Sample<N, M>) -> Outcome {
         if !s.is_finite() {
             self.skip();
             return Outcome::Skipped;
@@ -395,7 +419,7 @@ impl<const N: usize> Estimator<N> {
     }
 
     /// The filtered tip position at the last sample, where the estimator keeps one.
-    pub fn position(&self) -> Option<Vector3<f64>> {
+    pub fn position(&self) -> Option<SVector<f64, M>> {
         match self {
             Estimator::Anchored(a) => a.position().copied(),
             _ => None,
@@ -403,7 +427,7 @@ impl<const N: usize> Estimator<N> {
     }
 
     /// The current estimate `Ĵ`.
-    pub fn jacobian(&self) -> &SMatrix<f64, 3, N> {
+    pub fn jacobian(&self) -> &SMatrix<f64, M, N> {
         match self {
             Estimator::Anchored(a) => a.jacobian(),
             Estimator::Kalman(_, k) => k.jacobian(),

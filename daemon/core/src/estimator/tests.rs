@@ -31,6 +31,7 @@ fn setup() -> EstimatorSetup<YOUBOT_DOF> {
         broyden_gain: 1.0,
         nominal: std::sync::Arc::new(Youbot::paper()),
         ts: 1e-3,
+        task: Default::default(),
     }
 }
 
@@ -54,7 +55,7 @@ fn block_filter_equals_dense_filter() {
         let j0 = SMatrix::<f64, 3, YOUBOT_DOF>::zeros();
         let cfg = KalmanConfig::default();
         let mut block = Kalman::new(variant, cfg, j0, 1e-3);
-        let mut dense = DenseKalman::<YOUBOT_DOF, 24>::new(variant, cfg, j0, 1e-3);
+        let mut dense = DenseKalman::<3, YOUBOT_DOF, 24>::new(variant, cfg, j0, 1e-3);
         for step in 0..300 {
             let w: YoubotQ = rng.vec(1.0);
             let y = j_true * w + rng.vec::<3>(1e-3);
@@ -69,6 +70,46 @@ fn block_filter_equals_dense_filter() {
                         - dense
                             .covariance()
                             .fixed_view::<YOUBOT_DOF, YOUBOT_DOF>(i * YOUBOT_DOF, j * YOUBOT_DOF);
+                    let scale = dense.covariance().norm().max(1.0);
+                    assert!(dp.norm() < 1e-9 * scale, "{variant:?} P[{i}][{j}]");
+                }
+            }
+        }
+    }
+}
+
+/// The same at the pose task's 6 rows and the Panda's 7 joints (42 states): the block filter
+/// generalised to six blocks of n is still the textbook filter. (At 5 joints, where 30 states
+/// are all observed after five steps, the unbounded `stkf-paper` is so ill-conditioned that the
+/// two forms drift apart by up to 4e-6 through rounding alone; with the bound (`stkf`) they
+/// still agree within 1e-8 there, and at 7 joints every variant does.)
+#[test]
+fn block_filter_equals_dense_filter_at_six_rows() {
+    const N: usize = 7;
+    for variant in [Variant::Stkf, Variant::StkfPaper, Variant::Kf] {
+        let mut rng = Lcg(5);
+        let j_true = SMatrix::<f64, 6, N>::from_fn(|_, _| rng.next());
+        let j0 = SMatrix::<f64, 6, N>::zeros();
+        let cfg = KalmanConfig::default();
+        let mut block = Kalman::<N, 6>::new(variant, cfg, j0, 1e-3);
+        let mut dense = DenseKalman::<6, N, 42>::new(variant, cfg, j0, 1e-3);
+        for step in 0..300 {
+            let w: SVector<f64, N> = rng.vec(1.0);
+            let y = j_true * w + rng.vec::<6>(1e-3);
+            let o = Observation {
+                omega: w,
+                tip_velocity: y,
+                q: SVector::zeros(),
+            };
+            assert_eq!(block.update(&o), Outcome::Updated);
+            assert!(dense.update(&w, &y));
+            let d = (block.jacobian() - dense.jacobian()).norm();
+            assert!(d < 1e-8, "{variant:?} step {step}: estimates differ by {d}");
+            assert!((block.diagnostics().lambda - dense.lambda).abs() < 1e-6 * dense.lambda);
+            for i in 0..6 {
+                for j in 0..6 {
+                    let dp = block.covariance_block(i, j)
+                        - dense.covariance().fixed_view::<N, N>(i * N, j * N);
                     let scale = dense.covariance().norm().max(1.0);
                     assert!(dp.norm() < 1e-9 * scale, "{variant:?} P[{i}][{j}]");
                 }

@@ -40,6 +40,7 @@ fn rig_with(goal: Goal, excite_s: f64) -> Rig {
         broyden_gain: 1.0,
         nominal: Arc::clone(&nominal),
         ts: PERIOD as f64 * 1e-9,
+        task: Default::default(),
     };
     let servo = Servo::new(
         EstimatorKind::Stkf,
