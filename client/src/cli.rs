@@ -505,6 +505,11 @@ pub struct SimArgs {
     /// against the robot's reach).
     #[arg(long, value_name = "X,Y,Z", value_parser = vec3, allow_negative_numbers = true)]
     pub target: Option<[f64; 3]>,
+    /// With `--task pose`: the target orientation as roll, pitch and yaw in radians about the
+    /// sensor frame's fixed x, y and z axes (R = Rz(yaw)·Ry(pitch)·Rx(roll)) [default: the
+    /// start's orientation turned 0.3 rad about the sensor's x axis].
+    #[arg(long, value_name = "R,P,Y", value_parser = vec3, allow_negative_numbers = true)]
+    pub target_rpy: Option<[f64; 3]>,
     /// Estimator and controller: the same flags as `jservod`'s.
     #[command(flatten)]
     pub control: ControlArgs,
@@ -544,6 +549,9 @@ impl SimArgs {
         }
         if let Some(t) = &self.target {
             out.push(format!("--target={}", jservo_flags::parse::num3(t)));
+        }
+        if let Some(t) = &self.target_rpy {
+            out.push(format!("--target-rpy={}", jservo_flags::parse::num3(t)));
         }
         out.extend(self.control.to_flags());
         out.extend(self.plant.to_flags());

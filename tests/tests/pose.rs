@@ -258,3 +258,130 @@ fn every_learning_estimator_reaches_the_pose_through_a_turned_sensor() {
         );
     }
 }
+
+fn robot_path(file: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../plant/robots")
+        .join(file);
+    p.to_str().unwrap().to_owned()
+}
+
+fn num(v: &serde_json::Value, k: &str) -> f64 {
+    v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"))
+}
+
+/// The product's whole offline loop in the pose task, as a user runs it (the `jservo sim`
+/// process: the supervisor charting the simulated sensor's orientations, the plant with its
+/// drives): the UR5e and the Panda regulate to the default pose (5 cm and 0.3 rad from the
+/// start) with `stkf` and with the exact model; through a camera turned 90° only `stkf`
+/// does. The starts are bent (the UR5e's default, all zeros, is stretched out: singular for
+/// the pose, where `jservo sim` warns).
+#[test]
+fn jservo_sim_regulates_the_pose_of_the_ur5e_and_the_panda() {
+    for (file, tip, start) in [
+        ("ur5e.urdf", "tool0", "0,-1.2,1.4,-1.8,-1.57,0.3"),
+        ("panda.urdf", "panda_link8", "0,-0.3,0,-2,0,1.9,0.8"),
+    ] {
+        let model = robot_path(file);
+        let base = [
+            "--robot-model",
+            &model,
+            "--tip-link",
+            tip,
+            "--task",
+            "pose",
+            "--start",
+            start,
+        ];
+        for (est, yaw) in [("stkf", "0"), ("model", "0"), ("stkf", "90")] {
+            let args = [&base[..], &["--estimator", est, "--sensor-yaw-deg", yaw]].concat();
+            let d = jservo_tests::sim_json(&args);
+            assert_eq!(d["task"], "pose", "{d}");
+            assert!(
+                num(&d, "error_m") <= 1e-4 && num(&d, "orientation_error_rad") <= 1e-3,
+                "{file} {est} yaw {yaw}: {d}"
+            );
+        }
+        let d = jservo_tests::sim_json(
+            &[
+                &base[..],
+                &["--estimator", "model", "--sensor-yaw-deg", "90"],
+            ]
+            .concat(),
+        );
+        assert!(
+            num(&d, "error_m") > 1e-2 || num(&d, "orientation_error_rad") > 1e-1,
+            "{file} model through a turned camera: {d}"
+        );
+    }
+}
+
+/// An explicit target orientation (`--target-rpy`) is reached; the position task has no
+/// orientation error to report.
+#[test]
+fn jservo_sim_reaches_a_given_orientation() {
+    let model = robot_path("panda.urdf");
+    let base = ["--robot-model", &model, "--tip-link", "panda_link8"];
+    // The Panda's default start has its flange pointing down (roll π about x): turned 0.2 rad
+    // about z from there.
+    let d = jservo_tests::sim_json(
+        &[
+            &base[..],
+            &["--task", "pose", "--target-rpy", "3.14159,0,0.2"],
+        ]
+        .concat(),
+    );
+    assert!(
+        num(&d, "error_m") <= 1e-4 && num(&d, "orientation_error_rad") <= 1e-3,
+        "{d}"
+    );
+    let d = jservo_tests::sim_json(&base);
+    assert_eq!(d["task"], "position", "{d}");
+    assert!(d["orientation_error_rad"].is_null(), "{d}");
+}
+
+/// What the pose task cannot do is refused with a usage error (exit 2) naming the fix: a
+/// robot without orientations (the built-in youBot), an orientation target for the position
+/// task, a weight out of range, and the daemon (position only so far).
+#[test]
+fn the_pose_task_refuses_what_it_cannot_do() {
+    use jservo_tests::{code, run, stderr};
+    let model = robot_path("panda.urdf");
+    let cases: [(&str, Vec<&str>, &str); 4] = [
+        ("jservo", vec!["sim", "--task", "pose"], "--robot-model"),
+        (
+            "jservo",
+            vec![
+                "sim",
+                "--robot-model",
+                &model,
+                "--tip-link",
+                "panda_link8",
+                "--target-rpy",
+                "0,0,0",
+            ],
+            "--task pose",
+        ),
+        (
+            "jservo",
+            vec![
+                "sim",
+                "--robot-model",
+                &model,
+                "--tip-link",
+                "panda_link8",
+                "--task",
+                "pose",
+                "--pose-weight",
+                "20",
+            ],
+            "pose weight",
+        ),
+        ("jservod", vec!["--task", "pose"], "offline only"),
+    ];
+    for (bin, args, says) in cases {
+        let o = run(bin, &args, "");
+        assert_eq!(code(&o), 2, "{bin} {args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{bin} {args:?}: {}", stderr(&o));
+    }
+}

@@ -129,6 +129,7 @@ impl Loop {
             tip: frame.tip.into(),
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
+            tip_orientation: None,
             watchdog: false,
             joints: 8,
         };
@@ -235,4 +236,55 @@ fn the_counter_sees_an_allocation() {
         allocs >= 1 && frees >= 1,
         "the counting allocator must count"
     );
+}
+
+/// The pose task's loop (`Supervisor<7, 6>` on the Panda, every estimator, a noisy sensor
+/// turned 90° measuring the orientation too, the simulated plant) allocates nothing per step:
+/// counted from the 1000th step of an offline run to its last (10,000 steps).
+#[test]
+fn the_pose_task_loop_is_allocation_free() {
+    use jservo_core::offline::{self, Scenario, SimSpec};
+    use jservo_core::task::TaskKind;
+    use jservo_model::chain::ChainModel;
+
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../plant/robots/panda.urdf");
+    let chain = jservo_urdf::chain_from_file(&path, None, "panda_link8").unwrap();
+    let panda = ChainModel::<7>::new(chain, "panda").unwrap();
+    let q0 = SVector::<f64, 7>::from([0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8]);
+    for kind in EstimatorKind::ALL {
+        let mut spec = SimSpec::paper(Scenario::Regulation, kind);
+        spec.task = TaskKind::Pose;
+        spec.duration_s = 10.0;
+        spec.excite_s = 1.0;
+        spec.plant.sensor_yaw_deg = 90.0;
+        spec.plant.noise_m = 1e-4;
+        spec.plant.noise_rad = 1e-3;
+        spec.target = Some((panda.forward(&q0) + Vector3::new(0.05, 0.05, -0.05)).into());
+        let nominal: Arc<dyn Kinematics<7>> = Arc::new(panda.clone());
+        // Armed at step 1000, read at the last step (the run's set-up and teardown allocate
+        // and free, its steps must not).
+        let counts = std::cell::Cell::new(((0, 0), None));
+        let summary =
+            offline::run_for::<7, 6, ()>(&spec, Box::new(panda.clone()), nominal, &q0, |r| {
+                if r.k == 1000 {
+                    counts.set((alloc_count::counts(), None));
+                    alloc_count::arm(true);
+                } else if r.k == 10_999 {
+                    alloc_count::arm(false);
+                    counts.set((counts.get().0, Some(alloc_count::counts())));
+                }
+                Ok(())
+            })
+            .unwrap()
+            .unwrap();
+        let (before, after) = counts.get();
+        let after = after.expect("the counts were read at the last step");
+        let (allocs, frees) = (after.0 - before.0, after.1 - before.1);
+        assert_eq!(summary.steps, 11_000, "{kind}");
+        assert_eq!(
+            (allocs, frees),
+            (0, 0),
+            "{kind}: allocations over 10,000 pose steps"
+        );
+    }
 }

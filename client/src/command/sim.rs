@@ -8,6 +8,7 @@ use jservo_core::estimator::EstimatorKind;
 use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
 use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
+use jservo_core::task::TaskKind;
 use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
 use jservo_model::YOUBOT_DOF;
 use jservo_wire::outln;
@@ -60,6 +61,15 @@ fn base_spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.singularity = c.singularity_band;
     spec.singularity_source = c.singularity_source;
     spec.excite_s = c.excite_s;
+    spec.task = c.task;
+    spec.pose = c
+        .pose()
+        .map_err(|e| UsageError(format!("--pose-weight: {e}")))?;
+    if args.target_rpy.is_some() && c.task != TaskKind::Pose {
+        return Err(UsageError(
+            "--target-rpy is the pose task's orientation: add --task pose".into(),
+        ));
+    }
     Ok(spec)
 }
 
@@ -185,6 +195,8 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "singularity_halted_steps": s.singularity_steps.1,
         "min_sigma_watched": s.min_sigma.0,
         "min_sigma_true": s.min_sigma.1,
+        "task": spec.task.as_str(),
+        "orientation_error_rad": s.orientation_error_rad,
         "steps": s.steps,
         "diverged": s.diverged,
     });
@@ -241,6 +253,12 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
         );
     }
     outln!("  final error          {}", si(s.error_m, "m"));
+    if let Some(o) = s.orientation_error_rad {
+        outln!(
+            "  final turn error     {} rad (the pose task's orientation)",
+            sig(o, 3)
+        );
+    }
     match s.steady_rms_error_m {
         Some(rms) => outln!(
             "  steady rms error     {} (from {} s to the end)",
@@ -301,6 +319,15 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     if args.description.robot_model.is_some() {
         return urdf::run(args);
     }
+    if args.control.task == TaskKind::Pose {
+        return Err(UsageError(
+            "--task pose needs a robot model with orientations, which the built-in youBot \
+             models have not: give --robot-model FILE.urdf --tip-link LINK (e.g. \
+             plant/robots/youbot.urdf)"
+                .into(),
+        )
+        .into());
+    }
     let spec = spec(args)?;
     let mut csv = match &args.out {
         Some(path) => {
@@ -358,13 +385,15 @@ fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
 mod urdf {
     use anyhow::Result;
-    use jservo_core::controller::symmetric_eigenvalues3;
+    use jservo_core::controller::{smallest_eigenvalue_psd, symmetric_eigenvalues3};
     use jservo_core::offline;
     use jservo_core::singularity::SingularityBand;
+    use jservo_core::supervisor::xyzw;
+    use jservo_core::task::TaskKind;
     use jservo_flags::Described;
     use jservo_model::joints::{at_joints, AtJoints};
     use jservo_model::{Kinematics, SensorFrame};
-    use nalgebra::{SVector, Vector3};
+    use nalgebra::{SVector, UnitQuaternion, Vector3};
 
     use super::{base_spec, report, RobotInfo};
     use crate::cli::SimArgs;
@@ -373,6 +402,8 @@ mod urdf {
 
     /// How far the default target is from the start's tip, along +x, +y and −z, m.
     const DEFAULT_STEP_M: f64 = 0.05;
+    /// The pose task's default turn from the start's orientation, about the sensor's x, rad.
+    const DEFAULT_TURN_RAD: f64 = 0.3;
 
     pub fn run(args: &SimArgs) -> Result<u8> {
         let refuse = |what: &str| Err(UsageError(format!("--robot-model: {what}")).into());
@@ -438,6 +469,27 @@ mod urdf {
                 SingularityBand::default().slow
             );
         }
+        if spec.task == TaskKind::Pose {
+            let jp = model.jacobian(&q0);
+            let jo = model
+                .angular_jacobian(&q0)
+                .expect("a chain has orientations");
+            let j6 = nalgebra::SMatrix::<f64, 6, N>::from_fn(|r, c| {
+                if r < 3 {
+                    jp[(r, c)]
+                } else {
+                    jo[(r - 3, c)] * spec.pose.weight
+                }
+            });
+            let sigma = smallest_eigenvalue_psd(&(j6 * j6.transpose())).sqrt();
+            if sigma < SingularityBand::default().slow {
+                eprintln!(
+                    "jservo sim: warning: the start is near a singularity of the pose task \
+                     (σ_min of the weighted 6×{N} Jacobian {sigma:.2e}): the tip cannot turn \
+                     or move in every direction there; give --start with the arm bent"
+                );
+            }
+        }
         // By default a step the arm can make from the start: 5 cm along +x, +y and −z, less
         // what its Jacobian there cannot do.
         let target = match args.target {
@@ -478,13 +530,31 @@ mod urdf {
             joints,
             units,
         };
+        if spec.task == TaskKind::Pose {
+            let start = model
+                .orientation(&q0)
+                .map(|r| sensor.orientation_to_sensor(&r))
+                .expect("a chain has orientations");
+            let target = match args.target_rpy {
+                Some([r, p, y]) => UnitQuaternion::from_euler_angles(r, p, y),
+                None => {
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), DEFAULT_TURN_RAD) * start
+                }
+            };
+            spec.target_orientation = Some(xyzw(&target));
+        }
         let nominal: std::sync::Arc<dyn Kinematics<N>> = std::sync::Arc::new(model.clone());
         let mut progress = Progress::start("jservo sim");
         let total = spec.duration_s + spec.excite_s;
-        let summary = offline::run_for(&spec, Box::new(model), nominal, &q0, |r| {
+        let observe = |r: &offline::StepRecord<N>| {
             progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
             Ok::<(), std::convert::Infallible>(())
-        })
+        };
+        let plant = Box::new(model);
+        let summary = match spec.task {
+            TaskKind::Position => offline::run_for::<N, 3, _>(&spec, plant, nominal, &q0, observe),
+            TaskKind::Pose => offline::run_for::<N, 6, _>(&spec, plant, nominal, &q0, observe),
+        }
         .map_err(|e| UsageError(e.to_string()))?
         .unwrap_or_else(|never| match never {});
         progress.finish();

@@ -19,8 +19,9 @@ use crate::metrics::GoalStats;
 use crate::servo::Servo;
 use crate::singularity::{SigmaSource, Singularity, SingularityBand};
 use crate::supervisor::{
-    Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
+    quaternion, xyzw, Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
 };
+use crate::task::{Task, TaskKind, POSE_ROWS};
 use crate::trajectory::{Trajectory, PAPER_TARGET};
 
 /// A run is declared diverged when the true tip error exceeds this, metres.
@@ -116,6 +117,13 @@ pub struct SimSpec {
     pub excite_s: f64,
     /// The regulation's target instead of the paper's (None: the paper's `[1, 0.75, 0.25]`).
     pub target: Option<[f64; 3]>,
+    /// What the loop steers: the tip's position, or its pose (run with `M = 6` rows).
+    pub task: TaskKind,
+    /// The pose task's settings (its metres-per-radian weight).
+    pub pose: Task,
+    /// The pose task's target orientation `[x, y, z, w]` in the sensor's frame (None: the
+    /// first frame's).
+    pub target_orientation: Option<[f64; 4]>,
 }
 
 impl SimSpec {
@@ -152,6 +160,9 @@ impl SimSpec {
             singularity_source: SigmaSource::Model,
             excite_s: defaults::EXCITE_S,
             target: None,
+            task: TaskKind::Position,
+            pose: Task::default(),
+            target_orientation: None,
         }
     }
 }
@@ -173,6 +184,8 @@ pub enum SimError {
     Gain(String),
     /// A plant option.
     Plant(PlantOptionError),
+    /// The task cannot run as asked (the message says why).
+    Task(String),
 }
 
 impl fmt::Display for SimError {
@@ -195,6 +208,7 @@ impl fmt::Display for SimError {
             SimError::Controller(e) => e.fmt(f),
             SimError::Gain(e) => f.write_str(e),
             SimError::Plant(e) => e.fmt(f),
+            SimError::Task(e) => f.write_str(e),
         }
     }
 }
@@ -218,7 +232,7 @@ pub struct StepRecord<const N: usize = YOUBOT_DOF> {
     pub q: SVector<f64, N>,
     /// Commanded joint rates.
     pub omega: SVector<f64, N>,
-    /// The estimate used for this step's command.
+    /// The estimate used for this step's command (its position rows in the pose task).
     pub j_hat: SMatrix<f64, 3, N>,
     /// The plant's true Jacobian, in the measurement frame.
     pub j_true: SMatrix<f64, 3, N>,
@@ -301,6 +315,8 @@ pub struct Summary {
     /// default, see [`crate::singularity`]; infinite, `null` in JSON, with the guard off), and of the
     /// true Jacobian (both weighted as the controller weights them).
     pub min_sigma: (f64, f64),
+    /// The true angle from the tip's orientation to the target's at the end, rad (pose task).
+    pub orientation_error_rad: Option<f64>,
     /// Steps simulated.
     pub steps: u64,
     /// The error grew past [`DIVERGENCE_ERROR_M`] or the command became non-finite; the run was
@@ -318,11 +334,32 @@ pub fn supervisor(spec: &SimSpec) -> Result<Supervisor<YOUBOT_DOF>, SimError> {
 /// [`supervisor`] for any robot: `nominal` is the model the controller believes in (it gives
 /// the limits, the posture and the start's Jacobian), `q0` the start. `spec.nominal` is not
 /// used.
-pub fn supervisor_for<const N: usize>(
+pub fn supervisor_for<const N: usize, const M: usize>(
     spec: &SimSpec,
     nominal: Arc<dyn Kinematics<N>>,
     q0: &SVector<f64, N>,
-) -> Result<Supervisor<N>, SimError> {
+) -> Result<Supervisor<N, M>, SimError> {
+    if spec.task.code() as usize != M {
+        return Err(SimError::Task(format!(
+            "the {} task has {} rows, this loop {M}",
+            spec.task,
+            spec.task.code()
+        )));
+    }
+    if M == POSE_ROWS && nominal.orientation(q0).is_none() {
+        return Err(SimError::Task(format!(
+            "the pose task needs a robot model with orientations, and {} has none (give \
+             --robot-model FILE.urdf)",
+            nominal.name()
+        )));
+    }
+    spec.pose.validate().map_err(SimError::Task)?;
+    let target_orientation = match spec.target_orientation {
+        Some(o) => Some(quaternion(&o).ok_or_else(|| {
+            SimError::Task(format!("the target orientation {o:?} is not a rotation"))
+        })?),
+        None => None,
+    };
     if !(spec.rate_hz.is_finite()
         && spec.rate_hz >= RATE_RANGE_HZ.0
         && spec.rate_hz <= RATE_RANGE_HZ.1)
@@ -354,14 +391,18 @@ pub fn supervisor_for<const N: usize>(
     controller.validate().map_err(SimError::Controller)?;
     crate::controller::check_gain_for_rate(&controller.kp, spec.rate_hz).map_err(SimError::Gain)?;
 
-    let j0 = nominal.jacobian(q0);
+    // The first frame is the orientations' chart origin: the start's coordinates are zero.
+    let j0 = spec
+        .pose
+        .jacobian(nominal.as_ref(), q0, &SVector::<f64, M>::zeros())
+        .unwrap_or_else(SMatrix::zeros);
     let setup = EstimatorSetup {
         anchored: spec.anchored,
         kalman: spec.kalman,
         broyden_gain: 1.0,
         nominal: Arc::clone(&nominal),
         ts,
-        task: Default::default(),
+        task: spec.pose,
     };
     let servo = Servo::new(spec.estimator, setup, controller, j0, spec.stamp_latency_s);
     let trajectory = spec.trajectory();
@@ -378,7 +419,11 @@ pub fn supervisor_for<const N: usize>(
         stream_timeout_ns: defaults::STREAM_TIMEOUT_MS * 1_000_000,
     };
     // The loop's clock is the plant's: both start at 0.
-    Ok(Supervisor::new(cfg, servo, nominal, goal, 1, 0))
+    let sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0);
+    Ok(match target_orientation {
+        Some(o) => sup.with_target_orientation(o),
+        None => sup,
+    })
 }
 
 /// Runs one experiment, handing each step to `observer`. An observer error stops the run and is
@@ -389,19 +434,21 @@ pub fn run<E>(
 ) -> Result<Result<Summary, E>, SimError> {
     let nominal: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(spec.nominal.build());
     let plant = Box::new(spec.plant.model.build());
-    run_for(spec, plant, nominal, &YoubotQ::zeros(), observer)
+    run_for::<YOUBOT_DOF, 3, E>(spec, plant, nominal, &YoubotQ::zeros(), observer)
 }
 
 /// [`run`] for any robot: `plant` is the simulated robot (`spec.plant.model` is not used, its
 /// other options are), `nominal` the model the controller believes in, `q0` the start.
-pub fn run_for<const N: usize, E>(
+///
+/// `M` is the task's rows (3: position, 6: pose), as `spec.task` says.
+pub fn run_for<const N: usize, const M: usize, E>(
     spec: &SimSpec,
     plant: Box<dyn Kinematics<N>>,
     nominal: Arc<dyn Kinematics<N>>,
     q0: &SVector<f64, N>,
     mut observer: impl FnMut(&StepRecord<N>) -> Result<(), E>,
 ) -> Result<Result<Summary, E>, SimError> {
-    let mut sup = supervisor_for(spec, nominal, q0)?;
+    let mut sup = supervisor_for::<N, M>(spec, nominal, q0)?;
     let trajectory = spec.trajectory();
     let ts = sup.status().period_ns as f64 * 1e-9;
     let period_ns = sup.status().period_ns;
@@ -438,6 +485,7 @@ pub fn run_for<const N: usize, E>(
             tip: frame.tip.into(),
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
+            tip_orientation: frame.orientation.as_ref().map(xyzw),
             watchdog: false,
             joints: N as u32,
         };
@@ -462,7 +510,7 @@ pub fn run_for<const N: usize, E>(
             error,
             q: *plant.q(),
             omega,
-            j_hat: *estimator.jacobian(),
+            j_hat: SMatrix::from_fn(|r, c| estimator.jacobian()[(r, c)]),
             j_true: plant.true_jacobian(),
             innovation: diag.innovation,
             lambda: diag.lambda,
@@ -512,7 +560,21 @@ pub fn run_for<const N: usize, E>(
     let estimator = sup.servo().estimator();
     let diag = estimator.diagnostics();
     let frames = sup.servo().frames();
-    let j_final = (plant.true_jacobian() - estimator.jacobian()).norm();
+    let j_final = (plant.true_jacobian()
+        - SMatrix::<f64, 3, N>::from_fn(|r, c| estimator.jacobian()[(r, c)]))
+    .norm();
+    let orientation_error_rad = match (
+        plant.true_orientation(),
+        sup.status()
+            .target_orientation
+            .as_ref()
+            .and_then(quaternion),
+    ) {
+        (Some(tip), Some(target)) if M == POSE_ROWS => {
+            Some(jservo_model::so3::error(&target, &tip).norm())
+        }
+        _ => None,
+    };
     Ok(Ok(Summary {
         error_m: final_error,
         steady_rms_error_m: stats.steady_rms(),
@@ -542,6 +604,7 @@ pub fn run_for<const N: usize, E>(
         rate_limited_steps: acc.rate_limited,
         singularity_steps,
         min_sigma,
+        orientation_error_rad,
         steps: done,
         diverged,
     }))

@@ -121,6 +121,11 @@ impl<const N: usize, const M: usize> Servo<N, M> {
         }
     }
 
+    /// The task's settings.
+    pub fn task(&self) -> task::Task {
+        self.setup.task
+    }
+
     /// The estimator.
     pub fn estimator(&self) -> &Estimator<N, M> {
         &self.estimator

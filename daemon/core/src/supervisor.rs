@@ -10,12 +10,19 @@
 //! daemon's control thread (`jservod`'s `rt.rs`) keeps only what touches the OS: sleeping to
 //! [`Supervisor::deadline`], reading and writing shared memory, timing statistics.
 //!
+//! The supervisor is generic over the task's rows `M` like the servo ([`crate::task`]): with
+//! `M = 6` it also charts the frames' orientations (from the first one's), keeps a target
+//! orientation that every goal shares (the first frame's until an operator sets one, and the
+//! tip's on a hold), and reports the orientation error. Goals, paths and the steady-state
+//! statistics stay positional.
+//!
 //! Nothing here allocates after [`Supervisor::new`].
 
 use std::sync::Arc;
 
+use jservo_model::so3::{self, Chart};
 use jservo_model::Kinematics;
-use nalgebra::{SVector, Vector3};
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::estimator::{EstimatorKind, FilterChange, Outcome};
 use crate::excitation::Excitation;
@@ -24,6 +31,7 @@ use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
 use crate::servo::{Servo, ServoInput, TipFrame};
 use crate::singularity::Singularity;
+use crate::task::{self, Task};
 use crate::trajectory::{Setpoint, Trajectory};
 
 crate::named_enum! {
@@ -123,6 +131,9 @@ pub struct Reading<const N: usize> {
     pub tip_time_ns: u64,
     /// Its number, from 1; 0: no frame yet.
     pub tip_seq: u64,
+    /// The frame's orientation of the tip, as a quaternion `[x, y, z, w]`, where the sensor
+    /// measures one (the pose task needs it).
+    pub tip_orientation: Option<[f64; 4]>,
     /// The plant's watchdog stopped the robot.
     pub watchdog: bool,
     /// The plant's joint count (a reading from a plant of another robot is refused).
@@ -132,9 +143,24 @@ pub struct Reading<const N: usize> {
 impl<const N: usize> Reading<N> {
     /// Whether every number is finite (the tip only once there is a frame).
     pub fn is_finite(&self) -> bool {
-        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite());
+        let orientation_ok = self
+            .tip_orientation
+            .is_none_or(|o| o.iter().all(|v| v.is_finite()) && quaternion(&o).is_some());
+        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite()) && orientation_ok;
         tip_ok && self.q.iter().chain(&self.executed).all(|v| v.is_finite())
     }
+}
+
+/// The unit quaternion of `[x, y, z, w]` (normalised; None for a zero or non-finite one).
+pub fn quaternion(o: &[f64; 4]) -> Option<UnitQuaternion<f64>> {
+    let q = nalgebra::Quaternion::new(o[3], o[0], o[1], o[2]);
+    let n = q.norm();
+    (n.is_finite() && n > 1e-6).then(|| UnitQuaternion::from_quaternion(q))
+}
+
+/// `[x, y, z, w]` of a unit quaternion.
+pub fn xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.i, q.j, q.k, q.w]
 }
 
 /// Why a reading was refused.
@@ -155,6 +181,9 @@ pub enum Rejection {
         /// The loop's.
         daemon: u32,
     },
+    /// The loop steers the tip's pose and the reading's frame has no orientation (said once
+    /// per plant epoch, like [`Rejection::JointCount`]).
+    NoOrientation,
 }
 
 impl std::fmt::Display for Rejection {
@@ -170,6 +199,11 @@ impl std::fmt::Display for Rejection {
                 "JointCount: the plant has {plant} joints, this daemon controls {daemon}: its \
                  readings are refused (start a plant of the daemon's robot)"
             ),
+            Rejection::NoOrientation => f.write_str(
+                "NoOrientation: this daemon steers the tip's pose and the plant's sensor \
+                 measures no orientation: its readings are refused (give the plant a robot \
+                 model with orientations, or run the daemon with --task position)",
+            ),
         }
     }
 }
@@ -179,6 +213,14 @@ impl std::fmt::Display for Rejection {
 pub enum Change {
     /// New fixed target.
     Goto(Vector3<f64>),
+    /// New fixed target and the orientation every goal keeps from now (the pose task; the
+    /// position task ignores the orientation).
+    GotoPose {
+        /// Target position, m.
+        position: Vector3<f64>,
+        /// Target orientation, in the sensor's frame.
+        orientation: UnitQuaternion<f64>,
+    },
     /// Follow a path from now.
     Track(Trajectory),
     /// Follow a path from now with these gains and feed-forward (None: unchanged), all in the
@@ -398,6 +440,15 @@ pub struct LoopStatus<const N: usize> {
     /// σ_min the singularity guard watched at the last command, weighted by the joints'
     /// speeds (NaN: none yet, or the guard is off).
     pub sigma_min: f64,
+    /// The task's rows: 3 (position) or 6 (pose).
+    pub task_rows: u32,
+    /// The tip's orientation now, `[x, y, z, w]`, as the loop believes it (pose task, after
+    /// the first frame).
+    pub tip_orientation: Option<[f64; 4]>,
+    /// The target orientation (pose task, after the first frame).
+    pub target_orientation: Option<[f64; 4]>,
+    /// The angle from the tip's orientation to the target's now, rad (pose task).
+    pub orientation_error_rad: Option<f64>,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
     /// Whether the estimate can be trusted.
@@ -435,10 +486,17 @@ pub struct LoopStatus<const N: usize> {
 }
 
 /// The control loop's state machine. See the module documentation.
-pub struct Supervisor<const N: usize> {
+pub struct Supervisor<const N: usize, const M: usize = 3> {
     cfg: SupervisorConfig,
     ts: f64,
-    servo: Servo<N>,
+    servo: Servo<N, M>,
+    task: Task,
+    /// The orientations' chart: its reference is the first frame's orientation (pose task).
+    chart: Option<Chart>,
+    /// The tip's orientation as the loop believes it, and the target's (None: the tip's once
+    /// the first frame shows it).
+    tip_orientation: Option<UnitQuaternion<f64>>,
+    target_orientation: Option<UnitQuaternion<f64>>,
     nominal: Arc<dyn Kinematics<N>>,
     /// This daemon's command epoch: readings answering it are ours.
     epoch: u64,
@@ -480,21 +538,25 @@ pub struct Supervisor<const N: usize> {
     sigma_min: f64,
 }
 
-impl<const N: usize> Supervisor<N> {
+impl<const N: usize, const M: usize> Supervisor<N, M> {
     /// A loop that starts at `start_ns` (its first deadline one period later), commands with
     /// `epoch`, and pursues `goal` once a plant answers. `servo`'s estimator is restarted from
     /// the nominal Jacobian at the first measured pose.
     pub fn new(
         cfg: SupervisorConfig,
-        servo: Servo<N>,
+        servo: Servo<N, M>,
         nominal: Arc<dyn Kinematics<N>>,
         goal: Goal,
         epoch: u64,
         start_ns: u64,
-    ) -> Supervisor<N> {
+    ) -> Supervisor<N, M> {
         Supervisor {
             cfg,
             ts: cfg.period_ns as f64 * 1e-9,
+            task: servo.task(),
+            chart: None,
+            tip_orientation: None,
+            target_orientation: None,
             servo,
             nominal,
             epoch,
@@ -530,6 +592,13 @@ impl<const N: usize> Supervisor<N> {
         }
     }
 
+    /// The loop with `orientation` as the target orientation from the start (the pose task;
+    /// without it, the first frame's), e.g. an offline run's.
+    pub fn with_target_orientation(mut self, orientation: UnitQuaternion<f64>) -> Self {
+        self.target_orientation = Some(orientation);
+        self
+    }
+
     /// When the next step is due, ns.
     pub fn deadline(&self) -> u64 {
         self.deadline
@@ -546,7 +615,7 @@ impl<const N: usize> Supervisor<N> {
     }
 
     /// The servo (estimator and controller).
-    pub fn servo(&self) -> &Servo<N> {
+    pub fn servo(&self) -> &Servo<N, M> {
         &self.servo
     }
 
@@ -565,7 +634,11 @@ impl<const N: usize> Supervisor<N> {
     /// after it continue it).
     fn starts_goal(&self, change: &Change) -> bool {
         match change {
-            Change::Goto(_) | Change::Track(_) | Change::TrackWith { .. } | Change::Hold => true,
+            Change::Goto(_)
+            | Change::GotoPose { .. }
+            | Change::Track(_)
+            | Change::TrackWith { .. }
+            | Change::Hold => true,
             Change::Stream { .. } => !matches!(self.goal, Goal::Stream { .. }),
             // Ending an e-stop starts a hold where the robot stopped.
             Change::Release => self.stopped_step.is_some(),
@@ -573,13 +646,28 @@ impl<const N: usize> Supervisor<N> {
         }
     }
 
-    /// Stay where the tip is (where the first frame finds it, before there is one).
-    fn hold_goal(&self) -> Goal {
+    /// Stay where the tip is (where the first frame finds it, before there is one), turned
+    /// as it is.
+    fn hold_goal(&mut self) -> Goal {
+        self.target_orientation = self.tip_orientation;
         if self.state == LoopState::WaitingForPlant {
             Goal::HoldStart
         } else {
             Goal::Point(self.tip)
         }
+    }
+
+    /// The nominal model's Jacobian of the task's coordinates at `q`, the tip as now believed
+    /// (zero for a model without orientations in the pose task, which setup refuses).
+    fn nominal_jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, M, N> {
+        let o = match (&self.chart, &self.tip_orientation) {
+            (Some(c), Some(r)) => c.coords(r),
+            _ => Vector3::zeros(),
+        };
+        let z = self.task.coords::<M>(&self.tip, &o);
+        self.task
+            .jacobian(self.nominal.as_ref(), q, &z)
+            .unwrap_or_else(SMatrix::zeros)
     }
 
     fn apply(&mut self, change: Change, step: u64) {
@@ -596,6 +684,15 @@ impl<const N: usize> Supervisor<N> {
                 }
             }
             Change::Goto(p) => self.goal = Goal::Point(p),
+            Change::GotoPose {
+                position,
+                orientation,
+            } => {
+                self.goal = Goal::Point(position);
+                if M == task::POSE_ROWS {
+                    self.target_orientation = Some(orientation);
+                }
+            }
             Change::Stream { position, velocity } => {
                 self.goal = Goal::Stream {
                     position,
@@ -630,7 +727,7 @@ impl<const N: usize> Supervisor<N> {
             }
             Change::ResetEstimator => {
                 let q = SVector::<f64, N>::from_column_slice(&self.q);
-                self.servo.restart_estimator(self.nominal.jacobian(&q));
+                self.servo.restart_estimator(self.nominal_jacobian(&q));
                 self.health.reset();
             }
         }
@@ -653,6 +750,9 @@ impl<const N: usize> Supervisor<N> {
         if !r.is_finite() {
             return Some(Rejection::NotFinite);
         }
+        if M == task::POSE_ROWS && r.tip_seq != 0 && r.tip_orientation.is_none() {
+            return Some(Rejection::NoOrientation);
+        }
         if r.cmd_epoch == self.epoch && r.cmd_seq > self.cmd_seq {
             return Some(Rejection::FutureCommand);
         }
@@ -660,7 +760,7 @@ impl<const N: usize> Supervisor<N> {
     }
 
     /// The reading's frame if it is new and believable (`Err`: it jumped).
-    fn frame(&self, r: &Reading<N>) -> Result<Option<TipFrame>, Rejection> {
+    fn frame(&self, r: &Reading<N>) -> Result<Option<TipFrame<M>>, Rejection> {
         if r.tip_seq == 0 {
             return Ok(None);
         }
@@ -673,11 +773,24 @@ impl<const N: usize> Supervisor<N> {
                 }
             }
         }
+        let o = match (&self.chart, r.tip_orientation.as_ref().and_then(quaternion)) {
+            (Some(c), Some(rot)) => c.coords(&rot),
+            _ => Vector3::zeros(),
+        };
         Ok(Some(TipFrame {
-            tip,
+            tip: self.task.coords(&tip, &o),
             time: self.secs(r.tip_time_ns),
             seq: r.tip_seq,
         }))
+    }
+
+    /// The target orientation's chart coordinates (the chart's origin, i.e. the first frame's
+    /// orientation, until one is set).
+    fn target_chart_coords(&self) -> Vector3<f64> {
+        match (&self.chart, &self.target_orientation) {
+            (Some(c), Some(r)) => c.coords(r),
+            _ => Vector3::zeros(),
+        }
     }
 
     /// A time on the loop's clock as seconds since the loop started.
@@ -821,7 +934,7 @@ impl<const N: usize> Supervisor<N> {
         self.plant_watchdog = r.watchdog;
         match self.state {
             LoopState::WaitingForPlant => {
-                self.servo.start_estimator(self.nominal.jacobian(&q));
+                self.servo.start_estimator(self.nominal_jacobian(&q));
                 self.goal_start_ns = now;
                 if self.goal != Goal::HoldStart {
                     let m = &self.nominal;
@@ -851,6 +964,14 @@ impl<const N: usize> Supervisor<N> {
         }
         self.state = LoopState::Running;
         self.misses = 0;
+        if M == task::POSE_ROWS && self.chart.is_none() && r.tip_seq != 0 {
+            // The first frame's orientation is the chart's origin (validated: there is one).
+            self.chart = r
+                .tip_orientation
+                .as_ref()
+                .and_then(quaternion)
+                .map(Chart::new);
+        }
         let frame = match self.frame(r) {
             Ok(f) => f,
             Err(why) => {
@@ -861,23 +982,29 @@ impl<const N: usize> Supervisor<N> {
         };
         if let Some(f) = frame {
             if self.last_frame.is_none_or(|(_, _, seq)| f.seq > seq) {
-                self.last_frame = Some((f.tip, r.tip_time_ns, f.seq));
+                self.last_frame = Some((task::position(&f.tip), r.tip_time_ns, f.seq));
             }
         }
         let hold_start = self.goal == Goal::HoldStart;
         let sp = self.setpoint(now);
+        let o_target = self.target_chart_coords();
         let out = self.servo.step(&ServoInput {
             time: self.secs(r.time_ns),
             q,
             frame,
-            target: sp.position,
-            target_velocity: sp.velocity,
+            target: self.task.coords(&sp.position, &o_target),
+            target_velocity: self.task.coords(&sp.velocity, &Vector3::zeros()),
         });
-        if let Some(tip) = out.tip {
-            self.tip = tip;
+        if let Some(z) = out.tip {
+            self.tip = task::position(&z);
+            if let Some(c) = &self.chart {
+                self.tip_orientation = Some(c.orientation(&self.task.orientation(&z)));
+                // The first frame's orientation until an operator sets one.
+                self.target_orientation.get_or_insert(c.reference);
+            }
             if self.goal == Goal::HoldStart {
                 // Where the first frame finds the tip.
-                self.goal = Goal::Point(tip);
+                self.goal = Goal::Point(self.tip);
             }
         }
         self.target = if hold_start || self.goal == Goal::HoldStart {
@@ -905,7 +1032,10 @@ impl<const N: usize> Supervisor<N> {
         } else {
             (self.target - self.tip).norm()
         };
-        let health = self.health.update(self.secs(now), nis, pinned, &j_hat, err);
+        let j_position = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)]);
+        let health = self
+            .health
+            .update(self.secs(now), nis, pinned, &j_position, err);
         if health != before {
             events(Event::Health { step, health });
         }
@@ -980,6 +1110,13 @@ impl<const N: usize> Supervisor<N> {
             joints_at_limit: self.joints_at_limit,
             singularity: self.singularity,
             sigma_min: self.sigma_min,
+            task_rows: M as u32,
+            tip_orientation: self.tip_orientation.as_ref().map(xyzw),
+            target_orientation: self.target_orientation.as_ref().map(xyzw),
+            orientation_error_rad: match (&self.tip_orientation, &self.target_orientation) {
+                (Some(tip), Some(target)) => Some(so3::error(target, tip).norm()),
+                _ => None,
+            },
             exciting: self.now_ns < self.goal_start_ns
                 && self
                     .excitation

@@ -22,6 +22,16 @@ use nalgebra::{SMatrix, SVector, Vector3};
 /// Rows of the pose task.
 pub const POSE_ROWS: usize = 6;
 
+crate::named_enum! {
+    /// What the loop steers. The code is the task's rows.
+    pub enum TaskKind: "task" {
+        /// The tip's position (the paper's task).
+        Position = 3 => "position",
+        /// The tip's position and orientation.
+        Pose = 6 => "pose",
+    }
+}
+
 /// The default metres-per-radian weight of the pose task's orientation rows: a sensor of
 /// 0.1 mm and 1 mrad noise, and a controller that trades 1 cm of position for 0.1 rad.
 pub const DEFAULT_POSE_WEIGHT: f64 = 0.1;

@@ -16,6 +16,7 @@ use jservo_core::estimator::{
 use jservo_core::servo::Servo;
 use jservo_core::singularity::{SigmaSource, SingularityBand};
 use jservo_core::supervisor::{Goal, Supervisor, SupervisorConfig};
+use jservo_core::task::{Task, TaskKind, DEFAULT_POSE_WEIGHT};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
 use jservo_model::chain::{Chain, ChainModel};
@@ -321,9 +322,31 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = defaults::EXCITE_S, value_name = "S",
           value_parser = parse::excite_seconds)]
     pub excite_s: f64,
+    /// What the loop steers: `position` (the tip's, the paper's task) or `pose` (its position
+    /// and orientation, for a robot model with orientations: `--robot-model`). In the pose
+    /// task the estimators learn the 6×n Jacobian of the position and of the orientation as a
+    /// rotation vector from the first frame's, and Kp's gains apply to the turn about the
+    /// same axes. The daemon runs the position task only so far (`jservo sim` both).
+    #[arg(long, default_value_t = TaskKind::Position, value_name = "TASK",
+          value_parser = parse::named::<TaskKind>(&TaskKind::NAMES))]
+    pub task: TaskKind,
+    /// Pose task: metres per radian of the orientation rows. The controller trades 1 m of
+    /// position error for 1/W rad, and the anchored filters assume both kinds of row equally
+    /// noisy, so set it to the sensor's σ_position / σ_orientation (0.1: 0.1 mm and 1 mrad).
+    #[arg(long, default_value_t = DEFAULT_POSE_WEIGHT, value_name = "M_PER_RAD",
+          value_parser = parse::positive)]
+    pub pose_weight: f64,
 }
 
 impl ControlArgs {
+    /// The pose task's settings, checked.
+    pub fn pose(&self) -> Result<Task, String> {
+        let task = Task {
+            weight: self.pose_weight,
+        };
+        task.validate().map(|()| task)
+    }
+
     /// The gains: as given, or the paper's for a point (regulation) or a path (tracking).
     pub fn kp_or_paper(&self, tracking: bool) -> [f64; 3] {
         self.kp.unwrap_or(
@@ -420,6 +443,8 @@ impl ControlArgs {
         push(&mut out, "singularity-band", self.singularity_band);
         push(&mut out, "singularity-source", self.singularity_source);
         push(&mut out, "excite-s", num(self.excite_s));
+        push(&mut out, "task", self.task);
+        push(&mut out, "pose-weight", num(self.pose_weight));
         out
     }
 }
@@ -839,6 +864,13 @@ impl JservodArgs {
     /// description's chain, at its joint count) and hands it to `work`; a bad flag or file is
     /// an error.
     pub fn with_loop<W: WithLoop>(&self, work: W) -> Result<W::Output, String> {
+        if self.daemon.control.task != TaskKind::Position {
+            return Err(
+                "--task pose runs offline only so far (`jservo sim --task pose --robot-model \
+                 ...`); the daemon steers the tip's position"
+                    .into(),
+            );
+        }
         let Some(robot) = self.shared.description.load()? else {
             return Ok(work.run(self.daemon.loop_parts()?));
         };

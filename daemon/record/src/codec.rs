@@ -8,7 +8,7 @@
 use std::fmt::Write as _;
 
 use jservo_core::estimator::{EstimatorKind, FilterChange};
-use jservo_core::supervisor::{Change, ControlMsg, Event, Reading};
+use jservo_core::supervisor::{quaternion, xyzw, Change, ControlMsg, Event, Reading};
 use jservo_core::trajectory::Trajectory;
 use nalgebra::Vector3;
 use serde_json::Value;
@@ -269,8 +269,12 @@ fn reading<const N: usize>(o: &mut Obj, r: &Reading<N>) {
         .nums("executed", &r.executed)
         .nums("tip", &r.tip)
         .int("tip_time_ns", r.tip_time_ns)
-        .int("tip_seq", r.tip_seq)
-        .bool("watchdog", r.watchdog)
+        .int("tip_seq", r.tip_seq);
+    match &r.tip_orientation {
+        Some(q) => o.nums("tip_orientation", q),
+        None => o.raw("tip_orientation", "null"),
+    };
+    o.bool("watchdog", r.watchdog)
         .int("joints", u64::from(r.joints));
 }
 
@@ -313,6 +317,14 @@ pub fn encode_control(c: &ControlRecord, buf: &mut String) {
     o.obj("change", |o| match &c.msg.change {
         Change::Goto(p) => {
             o.text("op", "goto").nums("target", p.as_slice());
+        }
+        Change::GotoPose {
+            position,
+            orientation,
+        } => {
+            o.text("op", "goto-pose")
+                .nums("target", position.as_slice())
+                .nums("orientation", &xyzw(orientation));
         }
         Change::Track(path) => {
             o.text("op", "track").obj("path", |o| trajectory(o, path));
@@ -514,6 +526,11 @@ pub fn decode_input<const N: usize>(v: &Value) -> Result<Input<N>, DecodeError> 
             tip: nums(&r["tip"], "reading.tip")?,
             tip_time_ns: int(&r["tip_time_ns"], "reading.tip_time_ns")?,
             tip_seq: int(&r["tip_seq"], "reading.tip_seq")?,
+            // Recordings from before the wire carried it have none.
+            tip_orientation: match &r["tip_orientation"] {
+                Value::Null => None,
+                o => Some(nums(o, "reading.tip_orientation")?),
+            },
             watchdog: r["watchdog"]
                 .as_bool()
                 .ok_or_else(|| bad("reading.watchdog"))?,
@@ -562,6 +579,11 @@ pub fn decode_control(v: &Value) -> Result<ControlRecord, DecodeError> {
     };
     let change = match text(&c["op"], "change.op")? {
         "goto" => Change::Goto(vec3(&c["target"], "target")?),
+        "goto-pose" => Change::GotoPose {
+            position: vec3(&c["target"], "target")?,
+            orientation: quaternion(&nums::<4>(&c["orientation"], "orientation")?)
+                .ok_or_else(|| bad("orientation"))?,
+        },
         "track" => Change::Track(decode_trajectory(&c["path"])?),
         "track-with" => Change::TrackWith {
             path: decode_trajectory(&c["path"])?,

@@ -195,6 +195,7 @@ impl Measurement {
             tip: self.tip,
             tip_time_ns: self.tip_time_ns,
             tip_seq: self.tip_seq,
+            tip_orientation: (self.flags & flags::ORIENTATION != 0).then_some(self.tip_orientation),
             watchdog: self.flags & flags::WATCHDOG != 0,
             joints: self.joints,
         }

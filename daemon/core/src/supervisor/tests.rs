@@ -94,6 +94,7 @@ impl Rig {
             tip: frame.tip.into(),
             tip_time_ns: ns(frame.time),
             tip_seq: frame.seq,
+            tip_orientation: frame.orientation.as_ref().map(crate::supervisor::xyzw),
             watchdog: false,
             joints: N as u32,
         }

@@ -74,6 +74,8 @@ const EVERY_FLAG: &[&str] = &[
     "--encoder-noise-rad=1e-5",
     "--ideal-drives",
     "--seed=9",
+    "--task=pose",
+    "--pose-weight=0.2",
     "--start=0,-1.5,0.25",
     "--watchdog-ms=50",
     "--plant-priority=60",

@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""Regulation of the tip's pose (position and orientation, `jservo sim --task pose`) on the
+shipped arms that can turn their tip in every direction: estimator x robot x sensor, the final
+position and orientation errors.
+
+Usage:  cargo build --release && python3 docs/make-pose.py [--jservo PATH]
+
+Each run: 15 s at 1 kHz after 1 s of excitation, from a bent start (the middle of the limits
+is singular for the pose on the UR5e and the youBot) to the default pose (5 cm
+along +x, +y and -z less what the arm cannot do, turned 0.3 rad about the sensor's x axis), the
+default drives and weight (0.1 m/rad). Sensors: ideal; a camera at 30 Hz, 30 ms late, with
+0.5 mm and 5 mrad of noise; a sensor frame turned 90 degrees about z (which the nominal model
+does not know). The planar 3R arm is left out: three joints cannot reach a 6-D pose. Python
+standard library only.
+"""
+import argparse
+
+from simrun import sim
+
+ROBOTS = [
+    ("UR5e (6)", "plant/robots/ur5e.urdf", "tool0", "0,-1.2,1.4,-1.8,-1.57,0.3"),
+    ("Panda (7)", "plant/robots/panda.urdf", "panda_link8", "0,-0.3,0,-2,0,1.9,0.8"),
+    ("youBot (8)", "plant/robots/youbot.urdf", "tip_link", "0,0,0,0.5,0.8,-1.6,0.2,0.5"),
+]
+ESTIMATORS = ["stkf", "kf", "stkf-paper", "broyden", "model"]
+SENSORS = [
+    ("ideal", []),
+    ("camera", ["--sensor-rate", "30", "--sensor-latency-ms", "30", "--noise-m", "5e-4",
+                "--noise-rad", "5e-3"]),
+    ("turned 90°", ["--sensor-yaw-deg", "90"]),
+]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--jservo", default="target/release/jservo")
+    a = ap.parse_args()
+    print("Final position error [m] / orientation error [rad]; bold: above 1 mm or 10 mrad.\n")
+    print("| robot | estimator | " + " | ".join(name for name, _ in SENSORS) + " |")
+    print("|---|---|" + "---|" * len(SENSORS))
+    for label, urdf, tip, start in ROBOTS:
+        extra = ["--start", start]
+        for est in ESTIMATORS:
+            cells = []
+            for _, sensor in SENSORS:
+                d = sim(a.jservo, ["--robot-model", urdf, "--tip-link", tip, "--task", "pose",
+                                   "--estimator", est] + extra + sensor)
+                e, o = d["error_m"], d["orientation_error_rad"]
+                cell = f"{e:.1e} / {o:.1e}"
+                cells.append(f"**{cell}**" if e > 1e-3 or o > 1e-2 else cell)
+            print(f"| {label} | {est} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
