@@ -237,9 +237,40 @@ pub struct GotoArgs {
     /// With --wait: give up after this many seconds.
     #[arg(long, default_value_t = 30.0, value_parser = seconds)]
     pub timeout: f64,
+    /// A daemon started with `--task pose`: turn the tip to roll, pitch and yaw in radians
+    /// about the sensor frame's fixed x, y and z axes (R = Rz(yaw)·Ry(pitch)·Rx(roll)).
+    /// Without it (or --quat) a pose daemon keeps its target orientation.
+    #[arg(long, value_name = "R,P,Y", value_parser = vec3, allow_negative_numbers = true,
+          conflicts_with = "quat")]
+    pub rpy: Option<[f64; 3]>,
+    /// The same as a unit quaternion x,y,z,w (normalised; its norm must be within 0.001 of 1).
+    #[arg(long, value_name = "X,Y,Z,W", value_parser = quat, allow_negative_numbers = true)]
+    pub quat: Option<[f64; 4]>,
+    /// With --wait and an orientation: the angle that counts as turned, radians.
+    #[arg(long, default_value_t = 1e-2, value_name = "RAD", value_parser = positive)]
+    pub turn_tolerance: f64,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,
+}
+
+/// A unit quaternion `x,y,z,w`, normalised.
+fn quat(s: &str) -> Result<[f64; 4], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 4 {
+        return Err(format!("expected X,Y,Z,W (four numbers), got `{s}`"));
+    }
+    let mut q = [0.0; 4];
+    for (slot, part) in q.iter_mut().zip(parts) {
+        *slot = finite(part)?;
+    }
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > 1e-3 {
+        return Err(format!(
+            "a unit quaternion x,y,z,w has norm 1, `{s}` has {norm}"
+        ));
+    }
+    Ok(q.map(|v| v / norm))
 }
 
 /// `goto`'s first word: one coordinate or all three.
@@ -258,6 +289,17 @@ fn coord(s: &str) -> Result<Coord, String> {
 }
 
 impl GotoArgs {
+    /// The target orientation `[x, y, z, w]`, if one was given.
+    pub fn orientation(&self) -> Option<[f64; 4]> {
+        match (self.rpy, self.quat) {
+            (Some([r, p, y]), _) => {
+                let q = nalgebra::UnitQuaternion::from_euler_angles(r, p, y);
+                Some([q.i, q.j, q.k, q.w])
+            }
+            (None, q) => q,
+        }
+    }
+
     /// The target, from `X Y Z` or `X,Y,Z`; the error says which shape was expected.
     pub fn target(&self) -> Result<[f64; 3], String> {
         match (self.x, self.y, self.z) {

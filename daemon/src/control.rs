@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 use jservo_core::controller::{check_gain_for_rate, MAX_KP};
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::human::sig;
-use jservo_core::supervisor::{Change, ControlMsg};
+use jservo_core::supervisor::{quaternion, Change, ControlMsg};
 use jservo_core::trajectory::Trajectory;
 use jservo_core::workspace::Workspace;
 use jservo_wire::connect::{Connection, ControlServer};
@@ -37,6 +37,8 @@ pub struct Server {
     pub workspace: Workspace,
     /// The loop's rate, Hz (gains are checked against it).
     pub rate_hz: f64,
+    /// The loop steers the tip's pose (it takes target orientations).
+    pub pose: bool,
     /// Changes to the loop.
     pub controls: rtrb::Producer<ControlMsg>,
     /// The loop's acknowledgements: (request id, step).
@@ -126,6 +128,7 @@ fn moves(kind: RequestKind) -> bool {
     matches!(
         kind,
         RequestKind::Goto
+            | RequestKind::GotoPose
             | RequestKind::TrackPaper
             | RequestKind::TrackCircle
             | RequestKind::Hold
@@ -137,6 +140,7 @@ fn moves(kind: RequestKind) -> bool {
 fn validate(
     ws: &Workspace,
     rate_hz: f64,
+    pose: bool,
     req: &ControlRequest,
 ) -> Result<Option<(Change, String)>, String> {
     let v = &req.values;
@@ -147,6 +151,39 @@ fn validate(
             let p = Vector3::new(v[0], v[1], v[2]);
             ws.check(&p).map_err(|e| e.to_string())?;
             (Change::Goto(p), format!("target set to {}", fmt3(&p)))
+        }
+        RequestKind::GotoPose => {
+            if !pose {
+                return Err(
+                    "this daemon steers the tip's position: a target orientation needs \
+                            a daemon started with --task pose"
+                        .into(),
+                );
+            }
+            let p = Vector3::new(v[0], v[1], v[2]);
+            ws.check(&p).map_err(|e| e.to_string())?;
+            let o = [v[3], v[4], v[5], v[6]];
+            let norm = o.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !(finite(&o) && (norm - 1.0).abs() <= 1e-3) {
+                return Err(format!(
+                    "the orientation must be a unit quaternion x,y,z,w, got {o:?} (norm {norm})"
+                ));
+            }
+            let orientation = quaternion(&o).ok_or("the orientation is not a rotation")?;
+            let rpy = orientation.euler_angles();
+            (
+                Change::GotoPose {
+                    position: p,
+                    orientation,
+                },
+                format!(
+                    "target set to {} turned to roll {:.4}, pitch {:.4}, yaw {:.4} rad",
+                    fmt3(&p),
+                    rpy.0,
+                    rpy.1,
+                    rpy.2
+                ),
+            )
         }
         RequestKind::TrackPaper => with_settings(
             req,
@@ -455,7 +492,7 @@ impl Server {
                     Ok(RequestKind::Release) if self.stopped.is_none() => {
                         ControlResponse::new(Verdict::Accepted, "not stopped: nothing to release")
                     }
-                    _ => match validate(&self.workspace, self.rate_hz, &req) {
+                    _ => match validate(&self.workspace, self.rate_hz, self.pose, &req) {
                         Err(why) => ControlResponse::new(Verdict::Rejected, &why),
                         Ok(None) => ControlResponse::new(Verdict::Rejected, "nothing to do"),
                         Ok(Some((change, what))) => {
@@ -545,16 +582,52 @@ mod tests {
             ),
         ];
         for (req, want) in cases {
-            let err = validate(&ws(), 1000.0, &req).expect_err(want);
+            let err = validate(&ws(), 1000.0, false, &req).expect_err(want);
             assert!(err.contains(want), "{err} should mention {want}");
         }
         let mut est = ControlRequest::new(RequestKind::Estimator, &[]);
         est.set_text("ekf");
-        assert!(validate(&ws(), 1000.0, &est)
+        assert!(validate(&ws(), 1000.0, false, &est)
             .unwrap_err()
             .contains("unknown estimator"));
         est.text_len = 100_000;
-        assert!(validate(&ws(), 1000.0, &est).is_err());
+        assert!(validate(&ws(), 1000.0, false, &est).is_err());
+    }
+
+    /// A target orientation: only a pose daemon takes one, and only a unit quaternion of
+    /// finite numbers (normalised as it is taken), with its position inside the workspace.
+    #[test]
+    fn a_pose_target_is_checked() {
+        let pose = |v: &[f64]| ControlRequest::new(RequestKind::GotoPose, v);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let good = [1.0, 0.75, 0.25, 0.0, 0.0, h, h];
+        let e = validate(&ws(), 1000.0, false, &pose(&good)).unwrap_err();
+        assert!(e.contains("--task pose"), "{e}");
+        for (v, why) in [
+            ([1.0, 0.75, 0.25, 0.0, 0.0, 0.0, 0.0], "unit quaternion"),
+            ([1.0, 0.75, 0.25, 0.0, 0.0, 0.9, 0.9], "unit quaternion"),
+            (
+                [1.0, 0.75, 0.25, f64::NAN, 0.0, 0.0, 1.0],
+                "unit quaternion",
+            ),
+            ([1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 1.0], "reach"),
+        ] {
+            let e = validate(&ws(), 1000.0, true, &pose(&v)).unwrap_err();
+            assert!(e.contains(why), "{v:?}: {e}");
+        }
+        let (change, what) = validate(&ws(), 1000.0, true, &pose(&good))
+            .unwrap()
+            .unwrap();
+        let Change::GotoPose {
+            position,
+            orientation,
+        } = change
+        else {
+            panic!("{change:?}");
+        };
+        assert_eq!(position, Vector3::new(1.0, 0.75, 0.25));
+        assert!((orientation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-7);
+        assert!(what.contains("yaw 1.5708"), "{what}");
     }
 
     #[test]
@@ -562,6 +635,7 @@ mod tests {
         let r = validate(
             &ws(),
             1000.0,
+            false,
             &ControlRequest::new(RequestKind::Goto, &[1.0, 0.75, 0.25]),
         )
         .unwrap()
@@ -570,14 +644,17 @@ mod tests {
         let mut est = ControlRequest::new(RequestKind::Estimator, &[]);
         est.set_text("kf");
         assert_eq!(
-            validate(&ws(), 1000.0, &est).unwrap().unwrap().0,
+            validate(&ws(), 1000.0, false, &est).unwrap().unwrap().0,
             Change::Estimator(EstimatorKind::Kf)
         );
-        assert!(
-            validate(&ws(), 1000.0, &ControlRequest::new(RequestKind::Ping, &[]))
-                .unwrap()
-                .is_none()
-        );
+        assert!(validate(
+            &ws(),
+            1000.0,
+            false,
+            &ControlRequest::new(RequestKind::Ping, &[])
+        )
+        .unwrap()
+        .is_none());
     }
 
     /// A frozen loop: the server's answer "rejected" is the truth, because the loop, when it
@@ -592,6 +669,7 @@ mod tests {
             names: Names::new("claims-test").unwrap(),
             workspace: ws(),
             rate_hz: 1000.0,
+            pose: false,
             controls,
             acks,
             claims: Arc::clone(&claims),

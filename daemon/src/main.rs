@@ -184,7 +184,7 @@ struct Daemon(JservodArgs);
 
 impl WithLoop for Daemon {
     type Output = Result<()>;
-    fn run<const N: usize>(self, parts: LoopParts<N>) -> Result<()> {
+    fn run<const N: usize, const M: usize>(self, parts: LoopParts<N, M>) -> Result<()> {
         run_loop(self.0, parts)
     }
 }
@@ -193,7 +193,10 @@ fn run(args: JservodArgs) -> Result<()> {
     args.clone().with_loop(Daemon(args)).map_err(UsageError)?
 }
 
-fn run_loop<const N: usize>(args: JservodArgs, parts: LoopParts<N>) -> Result<()> {
+fn run_loop<const N: usize, const M: usize>(
+    args: JservodArgs,
+    parts: LoopParts<N, M>,
+) -> Result<()> {
     let JservodArgs { shared, daemon } = args;
     let names = Names::new(&shared.robot)?;
     if daemon.tracking() && !parts.feedforward {
@@ -321,6 +324,7 @@ fn run_loop<const N: usize>(args: JservodArgs, parts: LoopParts<N>) -> Result<()
         names: names.clone(),
         workspace,
         rate_hz: f64::from(daemon.rate),
+        pose: M == jservo_core::task::POSE_ROWS,
         controls: controls_tx,
         acks: acks_rx,
         claims,
@@ -509,6 +513,9 @@ fn summary<const N: usize>(
     outln!("final tip             {}", v3(&st.tip));
     outln!("final target          {}", v3(&st.target));
     outln!("final error           {}", si(st.error_m, "m"));
+    if let Some((_, _, angle)) = st.orientations() {
+        outln!("final turn error      {angle:.3e} rad (the pose task's orientation)");
+    }
     match st.steady_rms_error() {
         Some(rms) => outln!(
             "steady rms error      {} (from {} s after the goal was set)",

@@ -181,8 +181,8 @@ pub struct Pacing {
 }
 
 /// Runs the control loop on the calling thread with `ports` until `stop` is set.
-pub fn run<const N: usize>(
-    mut sup: Supervisor<N>,
+pub fn run<const N: usize, const M: usize>(
+    mut sup: Supervisor<N, M>,
     ports: Ports,
     pacing: Pacing,
     stop: Arc<AtomicBool>,

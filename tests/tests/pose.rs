@@ -341,8 +341,8 @@ fn jservo_sim_reaches_a_given_orientation() {
 }
 
 /// What the pose task cannot do is refused with a usage error (exit 2) naming the fix: a
-/// robot without orientations (the built-in youBot), an orientation target for the position
-/// task, a weight out of range, and the daemon (position only so far).
+/// robot without orientations (the built-in youBot, offline and live), an orientation target
+/// for the position task, a weight out of range.
 #[test]
 fn the_pose_task_refuses_what_it_cannot_do() {
     use jservo_tests::{code, run, stderr};
@@ -377,11 +377,94 @@ fn the_pose_task_refuses_what_it_cannot_do() {
             ],
             "pose weight",
         ),
-        ("jservod", vec!["--task", "pose"], "offline only"),
+        ("jservod", vec!["--task", "pose"], "--robot-model"),
     ];
     for (bin, args, says) in cases {
         let o = run(bin, &args, "");
         assert_eq!(code(&o), 2, "{bin} {args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(says), "{bin} {args:?}: {}", stderr(&o));
     }
+}
+
+/// The pose task live: `jservo up --task pose` runs the real daemon and plant processes for
+/// the Panda over shared memory; the status reports the task and both orientations; `goto
+/// --rpy --wait` turns and moves the tip there (waiting on the status, not on time); a
+/// quaternion that is not a unit one is a usage error; both loops allocate nothing per step.
+#[test]
+fn the_pose_task_runs_live_on_the_panda() {
+    use jservo_tests::{code, robot, run, scratch, stderr, stdout};
+    let model = robot_path("panda.urdf");
+    let name = robot("pose");
+    let dir = scratch("pose");
+    let dir = dir.to_str().unwrap();
+    let with = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
+    let o = with(&[
+        "up",
+        "--run-dir",
+        dir,
+        "--robot-model",
+        &model,
+        "--tip-link",
+        "panda_link8",
+        "--task",
+        "pose",
+        "--start",
+        "0,-0.3,0,-2,0,1.9,0.8",
+        "--kp",
+        "2",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let down = || run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
+    let status = || -> serde_json::Value {
+        let o = with(&["status", "--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        serde_json::from_str(stdout(&o).trim()).unwrap()
+    };
+    jservo_tests::wait_until("the first frame's orientation in the status", || {
+        !status()["tip_orientation"].is_null()
+    });
+    let st = status();
+    assert_eq!(st["task"], "pose", "{st}");
+    // Held where the first frame found the tip, turned as it was.
+    assert_eq!(st["tip_orientation"], st["target_orientation"], "{st}");
+    // 4 cm and about 0.2 rad from the start (tip at [0.484, 0, 0.604], rpy
+    // [-2.997, -0.139, -0.810]).
+    let o = with(&[
+        "goto",
+        "0.52",
+        "0.03",
+        "0.58",
+        "--rpy=-2.8,-0.1,-0.8",
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--turn-tolerance",
+        "0.005",
+        "--timeout",
+        "60",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stdout(&o).contains("arrived") && stdout(&o).contains("turn"),
+        "{}",
+        stdout(&o)
+    );
+    let st = status();
+    let angle = st["orientation_error_rad"].as_f64().unwrap();
+    assert!(angle < 0.01, "{st}");
+    let o = with(&["goto", "0.52", "0.03", "0.58", "--quat", "0,0,0,2"]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    let o = down();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let summary = stdout(&o);
+    assert!(summary.contains("final turn error"), "{summary}");
+    assert!(
+        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
+    let log = std::fs::read_to_string(Path::new(dir).join("jservo-plant.log")).unwrap();
+    assert!(
+        log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
+        "{log}"
+    );
 }

@@ -172,8 +172,14 @@ fn the_panda_runs_live_at_seven_joints() {
         "{}",
         stderr(&o)
     );
+    // A target orientation needs a pose daemon: refused, and the target stays.
+    let o = up(&["goto", "0.54", "0.04", "0.62", "--rpy", "3.1,0,0"]);
+    assert_eq!(code(&o), 1, "{}", stdout(&o));
+    assert!(stderr(&o).contains("--task pose"), "{}", stderr(&o));
     let st = status();
     assert_eq!(st["target"], serde_json::json!([0.54, 0.04, 0.62]), "{st}");
+    assert_eq!(st["task"], "position", "{st}");
+    assert!(st["orientation_error_rad"].is_null(), "{st}");
     // The plant measures the tip's pose: the orientation it publishes is the arm's at the
     // joints it reports (an ideal sensor, not turned).
     {

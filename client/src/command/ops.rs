@@ -94,6 +94,28 @@ fn limits_text(st: &Status) -> String {
     }
 }
 
+/// The pose task's line of the status (empty for the position task): the turn still to go
+/// and both orientations as roll, pitch, yaw.
+fn turn_text(st: &Status) -> String {
+    let rpy = |q: &[f64; 4]| {
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q[3], q[0], q[1], q[2],
+        ));
+        let (r, p, y) = q.euler_angles();
+        format!("[{}, {}, {}]", sig(r, 4), sig(p, 4), sig(y, 4))
+    };
+    match st.orientations() {
+        Some((tip, target, angle)) => format!(
+            "turn        {} rad to go   tip rpy {}   target rpy {} rad\n",
+            sig(angle, 3),
+            rpy(&tip),
+            rpy(&target)
+        ),
+        None if st.task_rows == 6 => "turn        - (no frame yet)\n".to_owned(),
+        None => String::new(),
+    }
+}
+
 /// The status for people.
 pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
@@ -101,7 +123,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         "robot       {robot}   state {}{}   uptime {uptime:.1} s   {} Hz\n\
          tip         {} m\n\
          target      {} m   ({}, for {:.1} s)\n\
-         error       {}   steady rms {}\n\
+         error       {}   steady rms {}\n{}\
          joints q    {}\n\
          joints q̇    {}\n\
          estimator   {}   λ {}   tr P {}   ‖ν‖ {}   resets {}\n\
@@ -123,6 +145,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.goal_age_s,
         si(st.error_m, "m"),
         steady(st),
+        turn_text(st),
         joints(st.joint_positions()),
         joints(st.joint_rates()),
         st.estimator().map_or("?", |e| e.as_str()),
@@ -215,10 +238,28 @@ pub fn watch(robot: &str) -> Result<u8> {
 pub fn goto(args: &GotoArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     let target = args.target().map_err(UsageError)?;
-    let ack = link.change(ControlRequest::new(RequestKind::Goto, &target))?;
+    let orientation = args.orientation();
+    let request = match orientation {
+        Some(o) => ControlRequest::new(
+            RequestKind::GotoPose,
+            &[target[0], target[1], target[2], o[0], o[1], o[2], o[3]],
+        ),
+        None => ControlRequest::new(RequestKind::Goto, &target),
+    };
+    let ack = link.change(request)?;
     if !args.wait {
         return Ok(exit::OK);
     }
+    // The angle still to turn (0 when no orientation was asked for), once the status shows
+    // our target orientation.
+    let turn_left = |st: &Status| -> Option<f64> {
+        let Some(want) = orientation else {
+            return Some(0.0);
+        };
+        let (_, target, angle) = st.orientations()?;
+        let dot: f64 = want.iter().zip(&target).map(|(a, b)| a * b).sum();
+        (dot.abs() > 1.0 - 1e-9).then_some(angle)
+    };
     let until = Instant::now() + Duration::from_secs_f64(args.timeout);
     let sent = monotonic_ns();
     loop {
@@ -242,9 +283,16 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
             .into());
         }
         let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
-        if ours && st.error_m <= args.tolerance {
+        let turned = turn_left(&st).filter(|a| *a <= args.turn_tolerance);
+        if ours && st.error_m <= args.tolerance && turned.is_some() {
+            let turn = match (orientation, turned) {
+                (Some(_), Some(a)) => {
+                    format!(", turn {} rad <= {} rad", sig(a, 2), args.turn_tolerance)
+                }
+                _ => String::new(),
+            };
             outln!(
-                "arrived: error {} <= {} after {:.2} s",
+                "arrived: error {} <= {}{turn} after {:.2} s",
                 si(st.error_m, "m"),
                 si(args.tolerance, "m"),
                 st.goal_age_s
@@ -255,10 +303,15 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
             return Err(Exit::new(
                 exit::TIMEOUT,
                 format!(
-                    "not within {} after {} s (error {}, state {})",
+                    "not within {} after {} s (error {}{}, state {})",
                     si(args.tolerance, "m"),
                     args.timeout,
                     si(st.error_m, "m"),
+                    match st.orientations() {
+                        Some((_, _, a)) if orientation.is_some() =>
+                            format!(", turn {} rad", sig(a, 2)),
+                        _ => String::new(),
+                    },
                     st.state_name()
                 ),
             )

@@ -326,7 +326,7 @@ pub struct ControlArgs {
     /// and orientation, for a robot model with orientations: `--robot-model`). In the pose
     /// task the estimators learn the 6×n Jacobian of the position and of the orientation as a
     /// rotation vector from the first frame's, and Kp's gains apply to the turn about the
-    /// same axes. The daemon runs the position task only so far (`jservo sim` both).
+    /// same axes.
     #[arg(long, default_value_t = TaskKind::Position, value_name = "TASK",
           value_parser = parse::named::<TaskKind>(&TaskKind::NAMES))]
     pub task: TaskKind,
@@ -519,12 +519,13 @@ pub struct DaemonArgs {
     pub foxglove: Option<String>,
 }
 
-/// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]).
-pub struct LoopParts<const N: usize> {
+/// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]), for a task of
+/// `M` rows.
+pub struct LoopParts<const N: usize, const M: usize = 3> {
     /// The loop's rules.
     pub config: SupervisorConfig,
     /// Estimator and controller.
-    pub servo: Servo<N>,
+    pub servo: Servo<N, M>,
     /// The nominal model.
     pub nominal: Arc<dyn Kinematics<N>>,
     /// The start-up goal.
@@ -535,9 +536,9 @@ pub struct LoopParts<const N: usize> {
     pub feedforward: bool,
 }
 
-impl<const N: usize> LoopParts<N> {
+impl<const N: usize, const M: usize> LoopParts<N, M> {
     /// The control loop, commanding with `epoch`, started at `start_ns`.
-    pub fn supervisor(self, epoch: u64, start_ns: u64) -> Supervisor<N> {
+    pub fn supervisor(self, epoch: u64, start_ns: u64) -> Supervisor<N, M> {
         Supervisor::new(
             self.config,
             self.servo,
@@ -580,11 +581,19 @@ impl DaemonArgs {
 
     /// Everything the control loop of a robot with the `nominal` model and the `workspace`
     /// is built from, checked.
-    pub fn loop_parts_for<const N: usize>(
+    pub fn loop_parts_for<const N: usize, const M: usize>(
         &self,
         nominal: Arc<dyn Kinematics<N>>,
         workspace: Workspace,
-    ) -> Result<LoopParts<N>, String> {
+    ) -> Result<LoopParts<N, M>, String> {
+        let task = self.control.pose()?;
+        if M == jservo_core::task::POSE_ROWS && nominal.orientation(&SVector::zeros()).is_none() {
+            return Err(format!(
+                "--task pose needs a robot model with orientations, and {} has none: give \
+                 --robot-model FILE.urdf --tip-link LINK",
+                nominal.name()
+            ));
+        }
         let goal = self.goal(&workspace)?;
         let controller = self
             .control
@@ -600,13 +609,17 @@ impl DaemonArgs {
             broyden_gain: 1.0,
             nominal: Arc::clone(&nominal),
             ts: period_ns as f64 * 1e-9,
-            task: Default::default(),
+            task,
         };
+        // Restarted from the measured pose when a plant answers.
+        let j0 = task
+            .jacobian(nominal.as_ref(), &SVector::zeros(), &SVector::zeros())
+            .unwrap_or_else(nalgebra::SMatrix::zeros);
         let servo = Servo::new(
             self.control.estimator,
             setup,
             controller,
-            nominal.jacobian(&SVector::zeros()),
+            j0,
             self.control.stamp_latency_s(),
         );
         let config = SupervisorConfig {
@@ -849,7 +862,7 @@ pub trait WithLoop {
     /// What the work gives.
     type Output;
     /// Does the work with the loop's parts and the robot's joint names.
-    fn run<const N: usize>(self, parts: LoopParts<N>) -> Self::Output;
+    fn run<const N: usize, const M: usize>(self, parts: LoopParts<N, M>) -> Self::Output;
 }
 
 impl JservodArgs {
@@ -864,14 +877,15 @@ impl JservodArgs {
     /// description's chain, at its joint count) and hands it to `work`; a bad flag or file is
     /// an error.
     pub fn with_loop<W: WithLoop>(&self, work: W) -> Result<W::Output, String> {
-        if self.daemon.control.task != TaskKind::Position {
-            return Err(
-                "--task pose runs offline only so far (`jservo sim --task pose --robot-model \
-                 ...`); the daemon steers the tip's position"
-                    .into(),
-            );
-        }
         let Some(robot) = self.shared.description.load()? else {
+            if self.daemon.control.task == TaskKind::Pose {
+                return Err(
+                    "--task pose needs a robot model with orientations, which the \
+                            built-in youBot models have not: give --robot-model FILE.urdf \
+                            --tip-link LINK (e.g. plant/robots/youbot.urdf)"
+                        .into(),
+                );
+            }
             return Ok(work.run(self.daemon.loop_parts()?));
         };
         if self.daemon.track.is_some() {
@@ -891,8 +905,15 @@ impl JservodArgs {
             fn at<const N: usize>(self) -> Self::Output {
                 let model = self.robot.model::<N>();
                 let workspace = Workspace::for_chain(model.chain());
-                let parts = self.daemon.loop_parts_for(Arc::new(model), workspace)?;
-                Ok(self.work.run(parts))
+                let nominal = Arc::new(model);
+                Ok(match self.daemon.control.task {
+                    TaskKind::Position => self
+                        .work
+                        .run(self.daemon.loop_parts_for::<N, 3>(nominal, workspace)?),
+                    TaskKind::Pose => self
+                        .work
+                        .run(self.daemon.loop_parts_for::<N, 6>(nominal, workspace)?),
+                })
             }
         }
         let go = Go {
@@ -909,7 +930,7 @@ impl JservodArgs {
         struct Check;
         impl WithLoop for Check {
             type Output = ();
-            fn run<const N: usize>(self, _: LoopParts<N>) {}
+            fn run<const N: usize, const M: usize>(self, _: LoopParts<N, M>) {}
         }
         self.with_loop(Check)
     }
@@ -1053,9 +1074,9 @@ mod tests {
     fn the_loop_is_built_for_the_described_robot() {
         struct Joints;
         impl WithLoop for Joints {
-            type Output = (usize, f64);
-            fn run<const N: usize>(self, parts: LoopParts<N>) -> (usize, f64) {
-                (N, parts.workspace.max.x)
+            type Output = (usize, usize, f64);
+            fn run<const N: usize, const M: usize>(self, parts: LoopParts<N, M>) -> Self::Output {
+                (N, M, parts.workspace.max.x)
             }
         }
         let ur5e = robots().join("ur5e.urdf");
@@ -1065,12 +1086,24 @@ mod tests {
                 .unwrap()
                 .args
         };
-        let (n, reach) = parse(&["--robot-model", ur5e, "--tip-link", "tool0"])
+        let (n, m, reach) = parse(&["--robot-model", ur5e, "--tip-link", "tool0"])
             .with_loop(Joints)
             .unwrap();
-        assert_eq!(n, 6);
+        assert_eq!((n, m), (6, 3));
         assert!(reach > 1.0 && reach < 2.0, "{reach}");
         assert_eq!(parse(&[]).with_loop(Joints).unwrap().0, 8);
+        // The pose task: 6 rows, for a model with orientations only.
+        let pose = parse(&[
+            "--robot-model",
+            ur5e,
+            "--tip-link",
+            "tool0",
+            "--task",
+            "pose",
+        ]);
+        assert_eq!(pose.with_loop(Joints).unwrap().1, 6);
+        let e = parse(&["--task", "pose"]).check().unwrap_err();
+        assert!(e.contains("--robot-model"), "{e}");
         let e = parse(&[
             "--robot-model",
             ur5e,

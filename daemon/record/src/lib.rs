@@ -77,8 +77,8 @@ impl<const N: usize> Step<N> {
     /// The record of the step whose output is `out` and whose status is `status`, with the
     /// estimate of `sup` (call after `Supervisor::step`, and `finish(done_ns)`).
     #[allow(clippy::too_many_arguments)]
-    pub fn capture(
-        sup: &jservo_core::supervisor::Supervisor<N>,
+    pub fn capture<const M: usize>(
+        sup: &jservo_core::supervisor::Supervisor<N, M>,
         status: &LoopStatus<N>,
         out: &StepOutput<N>,
         reading: Option<&Reading<N>>,
@@ -88,7 +88,10 @@ impl<const N: usize> Step<N> {
         done_ns: u64,
     ) -> Step<N> {
         let est = sup.servo().estimator();
-        let j_hat = rows_of(est.jacobian());
+        // The position rows (the pose task's orientation rows are not recorded yet).
+        let j_hat = rows_of(&nalgebra::SMatrix::<f64, 3, N>::from_fn(|r, c| {
+            est.jacobian()[(r, c)]
+        }));
         Step {
             step: status.counters.steps.saturating_sub(1),
             epoch,

@@ -52,6 +52,9 @@ jservo_core::named_enum! {
         /// Record every step to the new file `text` (an absolute path) for `values[0]` seconds
         /// (0: until asked to stop); an empty `text` stops the running recording.
         Record = 15 => "record",
+        /// New setpoint `values[0..3]` and target orientation `values[3..7]`, a quaternion
+        /// `[x, y, z, w]` in the sensor's frame (the pose task; a position daemon refuses it).
+        GotoPose = 16 => "goto-pose",
     }
 }
 
@@ -199,7 +202,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v7")]
+#[type_name("jservo.Status.v8")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -293,6 +296,17 @@ pub struct Status {
     /// σ_min the singularity guard watched at the last command, weighted by the joints'
     /// speeds; NaN before the first command or with the guard off.
     pub sigma_min: f64,
+    /// The task's rows: 3 (the position task) or 6 (the pose task).
+    pub task_rows: u32,
+    /// Padding, 0.
+    pub reserved: u32,
+    /// The tip's orientation `[x, y, z, w]` as the loop believes it (pose task, after the
+    /// first frame; else NaN).
+    pub tip_orientation: [f64; 4],
+    /// The target orientation (pose task, after the first frame; else NaN).
+    pub target_orientation: [f64; 4],
+    /// The angle from the tip's orientation to the target's, rad (pose task; else NaN).
+    pub orientation_error_rad: f64,
 }
 
 impl Status {
@@ -360,6 +374,11 @@ impl Status {
         frames_unaligned: 0,
         stamp_delay_estimate_ms: f64::NAN,
         sigma_min: f64::NAN,
+        task_rows: 3,
+        reserved: 0,
+        tip_orientation: [f64::NAN; 4],
+        target_orientation: [f64::NAN; 4],
+        orientation_error_rad: f64::NAN,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -410,7 +429,27 @@ impl Status {
             frames_unaligned: st.frames_unaligned,
             stamp_delay_estimate_ms: st.stamp_delay_estimate_ms.unwrap_or(f64::NAN),
             sigma_min: st.sigma_min,
+            task_rows: st.task_rows,
+            reserved: 0,
+            tip_orientation: st.tip_orientation.unwrap_or([f64::NAN; 4]),
+            target_orientation: st.target_orientation.unwrap_or([f64::NAN; 4]),
+            orientation_error_rad: st.orientation_error_rad.unwrap_or(f64::NAN),
         }
+    }
+
+    /// The pose task's orientations and error, once the loop has them: tip, target, angle.
+    pub fn orientations(&self) -> Option<([f64; 4], [f64; 4], f64)> {
+        let finite = self
+            .tip_orientation
+            .iter()
+            .chain(&self.target_orientation)
+            .chain([&self.orientation_error_rad])
+            .all(|v| v.is_finite());
+        (self.task_rows == 6 && finite).then_some((
+            self.tip_orientation,
+            self.target_orientation,
+            self.orientation_error_rad,
+        ))
     }
 
     /// The stamp-delay estimate, ms, once it exists.

@@ -72,6 +72,15 @@ pub fn status(st: &Status) -> Value {
     // Past `json!`'s recursion limit in one literal.
     v["singularity"] = json!(st.singularity().map_or("?", |s| s.as_str()));
     v["sigma_min"] = json!(st.sigma_min());
+    v["task"] = json!(if st.task_rows == 6 {
+        "pose"
+    } else {
+        "position"
+    });
+    let o = st.orientations();
+    v["tip_orientation"] = json!(o.map(|(tip, _, _)| tip));
+    v["target_orientation"] = json!(o.map(|(_, target, _)| target));
+    v["orientation_error_rad"] = json!(o.map(|(_, _, angle)| angle));
     v
 }
 
