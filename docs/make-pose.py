@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Regulation of the tip's pose (position and orientation, `jservo sim --task pose`) on the
-shipped arms that can turn their tip in every direction: estimator x robot x sensor, the final
-position and orientation errors.
+"""Regulation and tracking of the tip's pose (position and orientation, `jservo sim --task
+pose`) on the shipped arms that can turn their tip in every direction: estimator x robot x
+sensor, the final position and orientation errors of the regulation, and the steady RMS of both
+while tracking a 5 cm circle in 10 s (`--scenario tracking`) with the orientation swinging
++-0.3 rad about the sensor's z axis once per loop (`--swing-rad 0.3`), feed-forward on, Kp 1.75.
 
 Usage:  cargo build --release && python3 docs/make-pose.py [--jservo PATH]
 
@@ -35,17 +37,25 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--jservo", default="target/release/jservo")
     a = ap.parse_args()
-    print("Final position error [m] / orientation error [rad]; bold: above 1 mm or 10 mrad.\n")
+    print("Regulation: final position error [m] / orientation error [rad]; bold: above 1 mm or "
+          "10 mrad.\n")
+    table(a.jservo, [], "error_m", "orientation_error_rad")
+    print("\nTracking: steady RMS position error [m] / orientation error [rad] from 3 s; bold: "
+          "above 1 mm or 10 mrad.\n")
+    table(a.jservo, ["--scenario", "tracking", "--swing-rad", "0.3"],
+          "steady_rms_error_m", "steady_rms_orientation_rad")
+
+
+def table(jservo, scenario, position_key, turn_key):
     print("| robot | estimator | " + " | ".join(name for name, _ in SENSORS) + " |")
     print("|---|---|" + "---|" * len(SENSORS))
     for label, urdf, tip, start in ROBOTS:
-        extra = ["--start", start]
         for est in ESTIMATORS:
             cells = []
             for _, sensor in SENSORS:
-                d = sim(a.jservo, ["--robot-model", urdf, "--tip-link", tip, "--task", "pose",
-                                   "--estimator", est] + extra + sensor)
-                e, o = d["error_m"], d["orientation_error_rad"]
+                d = sim(jservo, ["--robot-model", urdf, "--tip-link", tip, "--task", "pose",
+                                 "--estimator", est, "--start", start] + scenario + sensor)
+                e, o = d[position_key], d[turn_key]
                 cell = f"{e:.1e} / {o:.1e}"
                 cells.append(f"**{cell}**" if e > 1e-3 or o > 1e-2 else cell)
             print(f"| {label} | {est} | " + " | ".join(cells) + " |")

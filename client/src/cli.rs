@@ -254,6 +254,16 @@ pub struct GotoArgs {
     pub robot: RobotArgs,
 }
 
+/// A swing's amplitude: finite, 0..=1.5 rad (short of the chart's edge at π either way).
+fn swing(s: &str) -> Result<f64, String> {
+    let a = finite(s)?;
+    if (0.0..=1.5).contains(&a) {
+        Ok(a)
+    } else {
+        Err(format!("a swing of 0 to 1.5 rad, got {a}"))
+    }
+}
+
 /// A unit quaternion `x,y,z,w`, normalised.
 fn quat(s: &str) -> Result<[f64; 4], String> {
     let parts: Vec<&str> = s.split(',').collect();
@@ -552,6 +562,11 @@ pub struct SimArgs {
     /// start's orientation turned 0.3 rad about the sensor's x axis].
     #[arg(long, value_name = "R,P,Y", value_parser = vec3, allow_negative_numbers = true)]
     pub target_rpy: Option<[f64; 3]>,
+    /// With `--task pose --scenario tracking --robot-model`: swing the target orientation
+    /// about the sensor's z axis by ±RAD, once per loop of the path (absent: the orientation
+    /// stays still).
+    #[arg(long, value_name = "RAD", value_parser = swing)]
+    pub swing_rad: Option<f64>,
     /// Estimator and controller: the same flags as `jservod`'s.
     #[command(flatten)]
     pub control: ControlArgs,
@@ -570,7 +585,8 @@ pub struct SimArgs {
     pub json: bool,
     /// Simulate another robot: with --robot-model the task is a regulation to `--target`
     /// (default: 5 cm from the start along +x, +y and −z, less what the arm cannot do there),
-    /// from `--start`; the sensor and drive flags apply as they do to the youBot.
+    /// or with `--scenario tracking` a horizontal circle of 5 cm around the start's tip, 10 s
+    /// per loop, from `--start`; the sensor and drive flags apply as they do to the youBot.
     #[command(flatten)]
     pub description: DescriptionArgs,
 }
@@ -594,6 +610,9 @@ impl SimArgs {
         }
         if let Some(t) = &self.target_rpy {
             out.push(format!("--target-rpy={}", jservo_flags::parse::num3(t)));
+        }
+        if let Some(a) = self.swing_rad {
+            out.push(format!("--swing-rad={}", jservo_flags::parse::num(a)));
         }
         out.extend(self.control.to_flags());
         out.extend(self.plant.to_flags());

@@ -468,3 +468,57 @@ fn the_pose_task_runs_live_on_the_panda() {
         "{log}"
     );
 }
+
+/// Tracking in the pose task (`jservo sim --scenario tracking` on another robot: a 5 cm circle
+/// in 10 s): with the target orientation swinging ±0.3 rad about the sensor's z axis once per
+/// loop, the Panda follows both with `stkf` and with the exact model (steady RMS under 1 mm
+/// and 1 mrad, through a turned camera for `stkf`); without feed-forward the swing leaves the
+/// lag `A ω / Kp` (0.3 · 0.63 / 1.75 ≈ 0.1 rad at its peak), which shows the orientation
+/// really moved.
+#[test]
+fn jservo_sim_tracks_a_circle_with_a_swinging_orientation() {
+    let model = robot_path("panda.urdf");
+    let base = [
+        "--robot-model",
+        &model,
+        "--tip-link",
+        "panda_link8",
+        "--start",
+        "0,-0.3,0,-2,0,1.9,0.8",
+        "--task",
+        "pose",
+        "--scenario",
+        "tracking",
+        "--swing-rad",
+        "0.3",
+    ];
+    for (est, yaw) in [("stkf", "0"), ("model", "0"), ("stkf", "90")] {
+        let d = jservo_tests::sim_json(
+            &[&base[..], &["--estimator", est, "--sensor-yaw-deg", yaw]].concat(),
+        );
+        assert!(
+            num(&d, "steady_rms_error_m") < 1e-3 && num(&d, "steady_rms_orientation_rad") < 1e-3,
+            "{est} yaw {yaw}: {d}"
+        );
+    }
+    let lagging = jservo_tests::sim_json(&[&base[..], &["--feedforward", "off"]].concat());
+    assert!(
+        num(&lagging, "steady_rms_orientation_rad") > 0.03,
+        "{lagging}"
+    );
+    // The swing needs the pose task and a path.
+    let o = jservo_tests::run(
+        "jservo",
+        &[
+            "sim",
+            "--robot-model",
+            &model,
+            "--tip-link",
+            "panda_link8",
+            "--swing-rad",
+            "0.3",
+        ],
+        "",
+    );
+    assert_eq!(jservo_tests::code(&o), 2, "{}", jservo_tests::stderr(&o));
+}

@@ -100,8 +100,15 @@ fn bad_robot_flags_are_usage_errors_that_say_what_to_do() {
             "outside its limits",
         ),
         (
-            vec!["--tip-link", "tool0", "--scenario", "tracking"],
-            "regulation",
+            vec![
+                "--tip-link",
+                "tool0",
+                "--scenario",
+                "tracking",
+                "--target",
+                "0.3,0,0.5",
+            ],
+            "regulation's",
         ),
         (vec!["--tip-link", "tool0", "--out", "x.csv"], "--out"),
     ] {
@@ -327,5 +334,28 @@ fn the_processes_refuse_bad_robot_descriptions() {
             "{bin} {args:?}: {}",
             stderr(&o)
         );
+    }
+}
+
+/// Another robot's tracking scenario is a 5 cm circle in 10 s around the start's tip: the
+/// UR5e follows it in the position task with `stkf` as with its exact model.
+#[test]
+fn the_ur5e_tracks_a_circle() {
+    let model = robot("ur5e.urdf");
+    for est in ["stkf", "model"] {
+        let d = sim_json(&[
+            "--robot-model",
+            &model,
+            "--tip-link",
+            "tool0",
+            "--start",
+            "0,-1.2,1.4,-1.8,-1.57,0.3",
+            "--scenario",
+            "tracking",
+            "--estimator",
+            est,
+        ]);
+        assert_eq!(d["scenario"], "tracking", "{d}");
+        assert!(f(&d, "steady_rms_error_m") < 1e-3, "{est}: {d}");
     }
 }

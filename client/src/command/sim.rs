@@ -197,6 +197,7 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "min_sigma_true": s.min_sigma.1,
         "task": spec.task.as_str(),
         "orientation_error_rad": s.orientation_error_rad,
+        "steady_rms_orientation_rad": s.steady_rms_orientation_rad,
         "steps": s.steps,
         "diverged": s.diverged,
     });
@@ -257,6 +258,13 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
         outln!(
             "  final turn error     {} rad (the pose task's orientation)",
             sig(o, 3)
+        );
+    }
+    if let Some(o) = s.steady_rms_orientation_rad {
+        outln!(
+            "  steady rms turn      {} rad (from {} s to the end)",
+            sig(o, 3),
+            s.settle_s
         );
     }
     match s.steady_rms_error_m {
@@ -404,12 +412,12 @@ mod urdf {
     const DEFAULT_STEP_M: f64 = 0.05;
     /// The pose task's default turn from the start's orientation, about the sensor's x, rad.
     const DEFAULT_TURN_RAD: f64 = 0.3;
+    /// Another robot's tracking path: one loop of its circle, s.
+    const CIRCLE_PERIOD_S: f64 = 10.0;
 
     pub fn run(args: &SimArgs) -> Result<u8> {
         let refuse = |what: &str| Err(UsageError(format!("--robot-model: {what}")).into());
-        if args.scenario != crate::cli::ScenarioArg::Regulation {
-            return refuse("only the regulation runs on other robots (the paper's path is the youBot's): drop --scenario");
-        }
+
         if args.out.is_some() || args.record.is_some() {
             return refuse("--out and --record write the youBot's 8 joints so far: drop them");
         }
@@ -489,6 +497,37 @@ mod urdf {
                      or move in every direction there; give --start with the arm bent"
                 );
             }
+        }
+        // Tracking: a horizontal circle of 5 cm around the start's tip, 10 s per loop (the
+        // paper's path is the youBot's), with the pose task's orientation swinging about the
+        // sensor's z axis once per loop by --swing-rad.
+        if spec.scenario == offline::Scenario::Tracking {
+            if args.target.is_some() {
+                return Err(UsageError(
+                    "--target is the regulation's: drop it or --scenario tracking".into(),
+                )
+                .into());
+            }
+            spec.path = Some(jservo_core::trajectory::Trajectory::Circle {
+                center: tip0,
+                radius: DEFAULT_STEP_M,
+                period: CIRCLE_PERIOD_S,
+            });
+        }
+        if let Some(a) = args.swing_rad {
+            if spec.scenario != offline::Scenario::Tracking || spec.task != TaskKind::Pose {
+                return Err(UsageError(
+                    "--swing-rad swings the pose task's orientation along a path: add --task \
+                     pose --scenario tracking"
+                        .into(),
+                )
+                .into());
+            }
+            spec.orientation_path = jservo_core::trajectory::OrientationPath::Swing {
+                axis: Vector3::z(),
+                amplitude: a,
+                period: CIRCLE_PERIOD_S,
+            };
         }
         // By default a step the arm can make from the start: 5 cm along +x, +y and −z, less
         // what its Jacobian there cannot do.

@@ -22,7 +22,7 @@ use crate::supervisor::{
     quaternion, xyzw, Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
 };
 use crate::task::{Task, TaskKind, POSE_ROWS};
-use crate::trajectory::{Trajectory, PAPER_TARGET};
+use crate::trajectory::{OrientationPath, Trajectory, PAPER_TARGET};
 
 /// A run is declared diverged when the true tip error exceeds this, metres.
 pub const DIVERGENCE_ERROR_M: f64 = 5.0;
@@ -124,14 +124,19 @@ pub struct SimSpec {
     /// The pose task's target orientation `[x, y, z, w]` in the sensor's frame (None: the
     /// first frame's).
     pub target_orientation: Option<[f64; 4]>,
+    /// The tracking scenario's path instead of the paper's (another robot's).
+    pub path: Option<Trajectory>,
+    /// How the pose task's target orientation moves along a path.
+    pub orientation_path: OrientationPath,
 }
 
 impl SimSpec {
     /// The desired path: the scenario's, with the regulation's target if one is given.
     pub fn trajectory(&self) -> Trajectory {
-        match (self.scenario, self.target) {
-            (Scenario::Regulation, Some(t)) => Trajectory::Point(Vector3::from(t)),
-            (s, _) => s.trajectory(),
+        match (self.scenario, self.target, self.path) {
+            (Scenario::Regulation, Some(t), _) => Trajectory::Point(Vector3::from(t)),
+            (Scenario::Tracking, _, Some(path)) => path,
+            (s, _, _) => s.trajectory(),
         }
     }
 
@@ -163,6 +168,8 @@ impl SimSpec {
             task: TaskKind::Position,
             pose: Task::default(),
             target_orientation: None,
+            path: None,
+            orientation_path: OrientationPath::Fixed,
         }
     }
 }
@@ -317,6 +324,9 @@ pub struct Summary {
     pub min_sigma: (f64, f64),
     /// The true angle from the tip's orientation to the target's at the end, rad (pose task).
     pub orientation_error_rad: Option<f64>,
+    /// RMS of that angle from `settle_s` to the end, rad (pose task; None if the run was
+    /// shorter).
+    pub steady_rms_orientation_rad: Option<f64>,
     /// Steps simulated.
     pub steps: u64,
     /// The error grew past [`DIVERGENCE_ERROR_M`] or the command became non-finite; the run was
@@ -419,7 +429,8 @@ pub fn supervisor_for<const N: usize, const M: usize>(
         stream_timeout_ns: defaults::STREAM_TIMEOUT_MS * 1_000_000,
     };
     // The loop's clock is the plant's: both start at 0.
-    let sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0);
+    let sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0)
+        .with_orientation_path(spec.orientation_path);
     Ok(match target_orientation {
         Some(o) => sup.with_target_orientation(o),
         None => sup,
@@ -460,6 +471,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
     let steps = ((spec.excite_s + spec.duration_s) * spec.rate_hz).round() as u64;
     let mut acc = Accumulator::default();
     let mut stats = GoalStats::new(spec.settle_s);
+    let mut turn_stats = GoalStats::new(spec.settle_s);
     let mut executed = SVector::<f64, N>::zeros();
     let mut last_cmd = 0;
     let mut diverged = false;
@@ -528,6 +540,12 @@ pub fn run_for<const N: usize, const M: usize, E>(
         if t >= 0.0 {
             acc.add(&record, rate_limited);
             stats.add(t, error.norm());
+            if let (Some(tip), Some(target)) = (
+                plant.true_orientation(),
+                st.target_orientation.as_ref().and_then(quaternion),
+            ) {
+                turn_stats.add(t, jservo_model::so3::error(&target, &tip).norm());
+            }
             match st.singularity {
                 Singularity::Clear => {}
                 Singularity::Slowing => singularity_steps.0 += 1,
@@ -605,6 +623,11 @@ pub fn run_for<const N: usize, const M: usize, E>(
         singularity_steps,
         min_sigma,
         orientation_error_rad,
+        steady_rms_orientation_rad: if M == POSE_ROWS {
+            turn_stats.steady_rms()
+        } else {
+            None
+        },
         steps: done,
         diverged,
     }))

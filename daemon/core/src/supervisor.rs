@@ -32,7 +32,7 @@ use crate::pacing::next_deadline;
 use crate::servo::{Servo, ServoInput, TipFrame};
 use crate::singularity::Singularity;
 use crate::task::{self, Task};
-use crate::trajectory::{Setpoint, Trajectory};
+use crate::trajectory::{OrientationPath, Setpoint, Trajectory};
 
 crate::named_enum! {
     /// The loop's states.
@@ -497,6 +497,10 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     /// the first frame shows it).
     tip_orientation: Option<UnitQuaternion<f64>>,
     target_orientation: Option<UnitQuaternion<f64>>,
+    /// How a path's target orientation moves about `target_orientation`, and where it was at
+    /// the last step.
+    orientation_path: OrientationPath,
+    target_orientation_now: Option<UnitQuaternion<f64>>,
     nominal: Arc<dyn Kinematics<N>>,
     /// This daemon's command epoch: readings answering it are ours.
     epoch: u64,
@@ -557,6 +561,8 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             chart: None,
             tip_orientation: None,
             target_orientation: None,
+            orientation_path: OrientationPath::Fixed,
+            target_orientation_now: None,
             servo,
             nominal,
             epoch,
@@ -596,6 +602,13 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
     /// without it, the first frame's), e.g. an offline run's.
     pub fn with_target_orientation(mut self, orientation: UnitQuaternion<f64>) -> Self {
         self.target_orientation = Some(orientation);
+        self
+    }
+
+    /// The loop with the target orientation moving along `path` while a path is tracked (the
+    /// pose task; a point goal keeps the orientation still).
+    pub fn with_orientation_path(mut self, path: OrientationPath) -> Self {
+        self.orientation_path = path;
         self
     }
 
@@ -784,13 +797,24 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         }))
     }
 
-    /// The target orientation's chart coordinates (the chart's origin, i.e. the first frame's
-    /// orientation, until one is set).
-    fn target_chart_coords(&self) -> Vector3<f64> {
-        match (&self.chart, &self.target_orientation) {
-            (Some(c), Some(r)) => c.coords(r),
-            _ => Vector3::zeros(),
-        }
+    /// The target orientation now (moved along the orientation path while a path is tracked)
+    /// and its angular velocity, as the chart's coordinates and their rates (the chart's
+    /// origin and zero until there is a chart and a target).
+    fn target_orientation_at(&mut self, now: u64) -> (Vector3<f64>, Vector3<f64>) {
+        let (Some(chart), Some(base)) = (&self.chart, &self.target_orientation) else {
+            self.target_orientation_now = self.target_orientation;
+            return (Vector3::zeros(), Vector3::zeros());
+        };
+        let (r, w) = match self.goal {
+            Goal::Track(_) => {
+                let t = now.saturating_sub(self.goal_start_ns) as f64 * 1e-9;
+                self.orientation_path.sample(t, base)
+            }
+            _ => (*base, Vector3::zeros()),
+        };
+        self.target_orientation_now = Some(r);
+        let o = chart.coords(&r);
+        (o, so3::left_jacobian_inverse(&o) * w)
     }
 
     /// A time on the loop's clock as seconds since the loop started.
@@ -987,13 +1011,13 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         }
         let hold_start = self.goal == Goal::HoldStart;
         let sp = self.setpoint(now);
-        let o_target = self.target_chart_coords();
+        let (o_target, o_rate) = self.target_orientation_at(now);
         let out = self.servo.step(&ServoInput {
             time: self.secs(r.time_ns),
             q,
             frame,
             target: self.task.coords(&sp.position, &o_target),
-            target_velocity: self.task.coords(&sp.velocity, &Vector3::zeros()),
+            target_velocity: self.task.coords(&sp.velocity, &o_rate),
         });
         if let Some(z) = out.tip {
             self.tip = task::position(&z);
@@ -1112,8 +1136,8 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             sigma_min: self.sigma_min,
             task_rows: M as u32,
             tip_orientation: self.tip_orientation.as_ref().map(xyzw),
-            target_orientation: self.target_orientation.as_ref().map(xyzw),
-            orientation_error_rad: match (&self.tip_orientation, &self.target_orientation) {
+            target_orientation: self.target_orientation_now.as_ref().map(xyzw),
+            orientation_error_rad: match (&self.tip_orientation, &self.target_orientation_now) {
                 (Some(tip), Some(target)) => Some(so3::error(target, tip).norm()),
                 _ => None,
             },

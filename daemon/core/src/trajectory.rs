@@ -2,7 +2,7 @@
 
 use std::f64::consts::{FRAC_PI_4, PI};
 
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// The paper's regulation target.
 pub const PAPER_TARGET: [f64; 3] = [1.0, 0.75, 0.25];
@@ -79,6 +79,52 @@ impl Trajectory {
     }
 }
 
+/// How the pose task's target orientation moves (every goal keeps its base orientation, the
+/// one set last; a path may swing it).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum OrientationPath {
+    /// The base orientation, still.
+    #[default]
+    Fixed,
+    /// Turned about a fixed axis of the sensor's frame by `amplitude · sin(2π t / period)`
+    /// from the base orientation.
+    Swing {
+        /// The axis (a unit vector).
+        axis: Vector3<f64>,
+        /// Largest angle, rad.
+        amplitude: f64,
+        /// One swing there and back, seconds.
+        period: f64,
+    },
+}
+
+impl OrientationPath {
+    /// The orientation at time `t` seconds after the path started from `base`, and its
+    /// angular velocity (rad/s, the sensor's frame).
+    pub fn sample(
+        &self,
+        t: f64,
+        base: &UnitQuaternion<f64>,
+    ) -> (UnitQuaternion<f64>, Vector3<f64>) {
+        match *self {
+            OrientationPath::Fixed => (*base, Vector3::zeros()),
+            OrientationPath::Swing {
+                axis,
+                amplitude,
+                period,
+            } => {
+                let w = 2.0 * PI / period;
+                let angle = amplitude * (w * t).sin();
+                let rate = amplitude * w * (w * t).cos();
+                (
+                    UnitQuaternion::from_scaled_axis(axis * angle) * base,
+                    axis * rate,
+                )
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -106,6 +152,32 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A swing's angular velocity is the derivative of its orientation:
+    /// `log(R(t + h) R(t − h)ᵀ) / 2h → ω`.
+    #[test]
+    fn a_swing_turns_at_its_angular_velocity() {
+        let base = UnitQuaternion::from_euler_angles(3.0, -0.2, 0.7);
+        let path = OrientationPath::Swing {
+            axis: Vector3::new(0.0, 0.6, 0.8),
+            amplitude: 0.3,
+            period: 4.0,
+        };
+        for k in 0..100 {
+            let t = 0.011 + k as f64 * 0.09;
+            let h = 1e-6;
+            let (after, before) = (path.sample(t + h, &base).0, path.sample(t - h, &base).0);
+            let fd = (after * before.inverse()).scaled_axis() / (2.0 * h);
+            let (r, w) = path.sample(t, &base);
+            assert!((fd - w).norm() < 1e-6, "t={t}: {fd} vs {w}");
+            let angle = (r * base.inverse()).angle();
+            assert!(angle <= 0.3 + 1e-12, "t={t}: {angle}");
+        }
+        assert_eq!(
+            OrientationPath::Fixed.sample(3.0, &base),
+            (base, Vector3::zeros())
+        );
     }
 
     #[test]
