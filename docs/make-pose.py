@@ -11,7 +11,8 @@ Each run: 15 s at 1 kHz after 1 s of excitation, from a bent start (the middle o
 is singular for the pose on the UR5e and the youBot) to the default pose (5 cm
 along +x, +y and -z less what the arm cannot do, turned 0.3 rad about the sensor's x axis), the
 default drives and weight (0.1 m/rad). Sensors: ideal; a camera at 30 Hz, 30 ms late, with
-0.5 mm and 5 mrad of noise; a sensor frame turned 90 degrees about z (which the nominal model
+0.5 mm and 5 mrad of noise, its noise learnt online (the default) or given to the filter
+(`--sensor-noise-m 5e-4`); a sensor frame turned 90 degrees about z (which the nominal model
 does not know). The planar 3R arm is left out: three joints cannot reach a 6-D pose. Python
 standard library only.
 """
@@ -29,6 +30,8 @@ SENSORS = [
     ("ideal", []),
     ("camera", ["--sensor-rate", "30", "--sensor-latency-ms", "30", "--noise-m", "5e-4",
                 "--noise-rad", "5e-3"]),
+    ("camera, σ given", ["--sensor-rate", "30", "--sensor-latency-ms", "30", "--noise-m", "5e-4",
+                         "--noise-rad", "5e-3", "--sensor-noise-m", "5e-4"]),
     ("turned 90°", ["--sensor-yaw-deg", "90"]),
 ]
 
