@@ -371,6 +371,18 @@ pub struct TrackArgs {
     /// paper's), or `keep` the current setting.
     #[arg(long, value_name = "on|off|keep", default_value = "on")]
     pub feedforward: OnOffKeep,
+    /// A daemon started with `--task pose`: swing the target orientation by ±RAD about
+    /// `--swing-axis` along the path, once per `--swing-period` (0: keep it still). Sent, and
+    /// acknowledged, before the path.
+    #[arg(long, value_name = "RAD", value_parser = swing)]
+    pub swing_rad: Option<f64>,
+    /// The swing's axis, in the sensor's frame.
+    #[arg(long, value_name = "X,Y,Z", value_parser = vec3, default_value = "0,0,1",
+          allow_negative_numbers = true)]
+    pub swing_axis: [f64; 3],
+    /// Seconds per swing there and back [default: the path's period].
+    #[arg(long, value_name = "S", value_parser = seconds)]
+    pub swing_period: Option<f64>,
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,

@@ -15,7 +15,7 @@ use jservo_core::controller::{check_gain_for_rate, MAX_KP};
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::human::sig;
 use jservo_core::supervisor::{quaternion, Change, ControlMsg};
-use jservo_core::trajectory::Trajectory;
+use jservo_core::trajectory::{OrientationPath, Trajectory};
 use jservo_core::workspace::Workspace;
 use jservo_wire::connect::{Connection, ControlServer};
 use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Verdict};
@@ -231,6 +231,50 @@ fn validate(
                     fmt3(&c)
                 ),
             )?
+        }
+        RequestKind::Swing => {
+            if !pose {
+                return Err(
+                    "this daemon steers the tip's position: a swinging orientation \
+                            needs a daemon started with --task pose"
+                        .into(),
+                );
+            }
+            if !finite(&v[..5]) {
+                return Err("swing parameters must be finite numbers".into());
+            }
+            let (axis, amplitude, period) = (Vector3::new(v[0], v[1], v[2]), v[3], v[4]);
+            if amplitude == 0.0 {
+                (
+                    Change::Orientation(OrientationPath::Fixed),
+                    "the target orientation stays still along paths".to_owned(),
+                )
+            } else {
+                if axis.norm() < 1e-9 {
+                    return Err("the swing's axis must not be zero".into());
+                }
+                if !(0.0..=1.5).contains(&amplitude) {
+                    return Err(format!("a swing of 0 to 1.5 rad, got {amplitude}"));
+                }
+                if !(period > 0.0 && period <= 3600.0) {
+                    return Err(format!(
+                        "a swing's period must be > 0 and <= 3600 s, got {period}"
+                    ));
+                }
+                let axis = axis.normalize();
+                (
+                    Change::Orientation(OrientationPath::Swing {
+                        axis,
+                        amplitude,
+                        period,
+                    }),
+                    format!(
+                        "along paths the target orientation swings ±{amplitude} rad about {} \
+                         every {period} s",
+                        fmt3(&axis)
+                    ),
+                )
+            }
         }
         RequestKind::Hold => (Change::Hold, "holding the current tip position".to_owned()),
         RequestKind::Stream => {
@@ -628,6 +672,39 @@ mod tests {
         assert_eq!(position, Vector3::new(1.0, 0.75, 0.25));
         assert!((orientation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-7);
         assert!(what.contains("yaw 1.5708"), "{what}");
+    }
+
+    /// A swinging orientation: only for a pose daemon, a non-zero axis (normalised), 0 to
+    /// 1.5 rad, a positive period; amplitude 0 keeps the orientation still.
+    #[test]
+    fn a_swing_is_checked() {
+        let swing = |v: &[f64]| ControlRequest::new(RequestKind::Swing, v);
+        let e = validate(&ws(), 1000.0, false, &swing(&[0.0, 0.0, 1.0, 0.3, 10.0])).unwrap_err();
+        assert!(e.contains("--task pose"), "{e}");
+        for (v, why) in [
+            ([0.0, 0.0, 0.0, 0.3, 10.0], "axis"),
+            ([0.0, 0.0, 1.0, 2.0, 10.0], "1.5 rad"),
+            ([0.0, 0.0, 1.0, 0.3, 0.0], "period"),
+            ([0.0, f64::NAN, 1.0, 0.3, 10.0], "finite"),
+        ] {
+            let e = validate(&ws(), 1000.0, true, &swing(&v)).unwrap_err();
+            assert!(e.contains(why), "{v:?}: {e}");
+        }
+        let (change, _) = validate(&ws(), 1000.0, true, &swing(&[0.0, 0.0, 2.0, 0.3, 10.0]))
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            change,
+            Change::Orientation(OrientationPath::Swing {
+                axis: Vector3::z(),
+                amplitude: 0.3,
+                period: 10.0
+            })
+        );
+        let (still, _) = validate(&ws(), 1000.0, true, &swing(&[0.0; 5]))
+            .unwrap()
+            .unwrap();
+        assert_eq!(still, Change::Orientation(OrientationPath::Fixed));
     }
 
     #[test]

@@ -454,6 +454,45 @@ fn the_pose_task_runs_live_on_the_panda() {
     assert!(angle < 0.01, "{st}");
     let o = with(&["goto", "0.52", "0.03", "0.58", "--quat", "0,0,0,2"]);
     assert_eq!(code(&o), 2, "{}", stderr(&o));
+    // A circle with the orientation swinging ±0.3 rad about z once per loop: once the target
+    // has turned 0.2 rad from where it started, the tip has turned with it (the swing's rate
+    // fed forward; without it the lag would be ~0.07 rad there).
+    let start = st["target_orientation"].clone();
+    let o = with(&[
+        "track",
+        "circle",
+        "--center",
+        "0.52,0.03,0.58",
+        "--radius",
+        "0.03",
+        "--period",
+        "10",
+        "--kp",
+        "2",
+        "--swing-rad",
+        "0.3",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("swings"), "{}", stdout(&o));
+    let quat = |v: &serde_json::Value| {
+        let q: Vec<f64> = v
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]))
+    };
+    let base = quat(&start);
+    let mut turned = serde_json::Value::Null;
+    jservo_tests::wait_until("the swing to turn the target 0.2 rad", || {
+        turned = status();
+        turned["target_orientation"].is_array()
+            && quat(&turned["target_orientation"]).angle_to(&base) > 0.2
+    });
+    let lag = turned["orientation_error_rad"].as_f64().unwrap();
+    eprintln!("live swing: the tip {lag:.2e} rad from the target turned 0.2 rad");
+    assert!(lag < 0.03, "{turned}");
     let o = down();
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let summary = stdout(&o);

@@ -179,8 +179,12 @@ fn the_panda_runs_live_at_seven_joints() {
         "{}",
         stderr(&o)
     );
-    // A target orientation needs a pose daemon: refused, and the target stays.
+    // A target orientation needs a pose daemon: refused, and the target stays; so is a
+    // swinging one, before the path it would go with.
     let o = up(&["goto", "0.54", "0.04", "0.62", "--rpy", "3.1,0,0"]);
+    assert_eq!(code(&o), 1, "{}", stdout(&o));
+    assert!(stderr(&o).contains("--task pose"), "{}", stderr(&o));
+    let o = up(&["track", "circle", "--swing-rad", "0.3"]);
     assert_eq!(code(&o), 1, "{}", stdout(&o));
     assert!(stderr(&o).contains("--task pose"), "{}", stderr(&o));
     let st = status();

@@ -355,6 +355,17 @@ pub fn track(args: &TrackArgs) -> Result<u8> {
         OnOffKeep::Keep => "",
     };
     req.set_text(ff);
+    if let Some(amplitude) = args.swing_rad {
+        let period = args.swing_period.unwrap_or(match args.name {
+            TrackName::Paper => 10.0,
+            TrackName::Circle => args.period,
+        });
+        let a = args.swing_axis;
+        link.change(ControlRequest::new(
+            RequestKind::Swing,
+            &[a[0], a[1], a[2], amplitude, period],
+        ))?;
+    }
     let ack = link.change(req)?;
     hint_if_trailing(&link, ack.step)?;
     Ok(exit::OK)

@@ -252,6 +252,9 @@ pub enum Change {
         /// Its velocity, m/s.
         velocity: Vector3<f64>,
     },
+    /// How the target orientation moves while a path is tracked (the pose task), from the
+    /// path's start; not a goal of its own.
+    Orientation(OrientationPath),
     /// E-stop: zero rates from this step on, latched until [`Change::Release`] (goals stay as
     /// they were but move nothing).
     Stop,
@@ -734,6 +737,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                 self.servo.set_controller(ctl);
             }
             Change::Filter(f) => self.servo.set_filter(f),
+            Change::Orientation(path) => self.orientation_path = path,
             Change::Estimator(kind) => {
                 self.servo.switch_estimator(kind);
                 self.health.reset();

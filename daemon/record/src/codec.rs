@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::supervisor::{quaternion, xyzw, Change, ControlMsg, Event, Reading};
-use jservo_core::trajectory::Trajectory;
+use jservo_core::trajectory::{OrientationPath, Trajectory};
 use nalgebra::Vector3;
 use serde_json::Value;
 
@@ -363,6 +363,20 @@ pub fn encode_control(c: &ControlRecord, buf: &mut String) {
         Change::Filter(f) => {
             o.text("op", "filter").text("set", &filter_text(f));
         }
+        Change::Orientation(OrientationPath::Fixed) => {
+            o.text("op", "orientation").raw("swing", "null");
+        }
+        Change::Orientation(OrientationPath::Swing {
+            axis,
+            amplitude,
+            period,
+        }) => {
+            o.text("op", "orientation").obj("swing", |o| {
+                o.nums("axis", axis.as_slice())
+                    .num("amplitude", *amplitude)
+                    .num("period", *period);
+            });
+        }
         Change::Stream { position, velocity } => {
             o.text("op", "stream")
                 .nums("position", position.as_slice())
@@ -486,6 +500,17 @@ fn text<'v>(v: &'v Value, what: &str) -> Result<&'v str, DecodeError> {
     v.as_str().ok_or_else(|| bad(what))
 }
 
+/// A recorded unit quaternion `[x, y, z, w]` as it was (bit for bit, when it is one), else
+/// normalised; None for a zero or non-finite one.
+fn unit(o: &[f64; 4]) -> Option<nalgebra::UnitQuaternion<f64>> {
+    let q = nalgebra::Quaternion::new(o[3], o[0], o[1], o[2]);
+    if (q.norm() - 1.0).abs() < 1e-12 {
+        Some(nalgebra::UnitQuaternion::new_unchecked(q))
+    } else {
+        quaternion(o)
+    }
+}
+
 fn vec3(v: &Value, what: &str) -> Result<Vector3<f64>, DecodeError> {
     nums::<3>(v, what).map(Vector3::from)
 }
@@ -581,7 +606,7 @@ pub fn decode_control(v: &Value) -> Result<ControlRecord, DecodeError> {
         "goto" => Change::Goto(vec3(&c["target"], "target")?),
         "goto-pose" => Change::GotoPose {
             position: vec3(&c["target"], "target")?,
-            orientation: quaternion(&nums::<4>(&c["orientation"], "orientation")?)
+            orientation: unit(&nums::<4>(&c["orientation"], "orientation")?)
                 .ok_or_else(|| bad("orientation"))?,
         },
         "track" => Change::Track(decode_trajectory(&c["path"])?),
@@ -602,6 +627,14 @@ pub fn decode_control(v: &Value) -> Result<ControlRecord, DecodeError> {
         "filter" => {
             Change::Filter(FilterChange::parse(text(&c["set"], "set")?).map_err(DecodeError)?)
         }
+        "orientation" => Change::Orientation(match &c["swing"] {
+            Value::Null => OrientationPath::Fixed,
+            w => OrientationPath::Swing {
+                axis: vec3(&w["axis"], "swing.axis")?,
+                amplitude: num(&w["amplitude"], "swing.amplitude")?,
+                period: num(&w["period"], "swing.period")?,
+            },
+        }),
         "stream" => Change::Stream {
             position: vec3(&c["position"], "position")?,
             velocity: vec3(&c["velocity"], "velocity")?,
@@ -681,6 +714,16 @@ mod tests {
         let v = Vector3::new(0.5, -0.25, 1e-9);
         let changes = [
             Change::Goto(v),
+            Change::GotoPose {
+                position: v,
+                orientation: nalgebra::UnitQuaternion::from_euler_angles(3.0, -0.1, 0.7),
+            },
+            Change::Orientation(OrientationPath::Fixed),
+            Change::Orientation(OrientationPath::Swing {
+                axis: Vector3::new(0.0, 0.6, 0.8),
+                amplitude: 0.3,
+                period: 10.0,
+            }),
             Change::Track(Trajectory::PAPER),
             Change::Track(Trajectory::Circle {
                 center: v,

@@ -55,6 +55,10 @@ jservo_core::named_enum! {
         /// New setpoint `values[0..3]` and target orientation `values[3..7]`, a quaternion
         /// `[x, y, z, w]` in the sensor's frame (the pose task; a position daemon refuses it).
         GotoPose = 16 => "goto-pose",
+        /// How the pose task's target orientation moves while a path is tracked: a swing of
+        /// `values[3]` rad about the axis `values[0..3]` (sensor frame), `values[4]` seconds
+        /// per swing there and back; amplitude 0: still.
+        Swing = 17 => "swing",
     }
 }
 
