@@ -7,7 +7,7 @@
 //! `$JSERVO_BIN_DIR` when that is set.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -131,6 +131,19 @@ pub fn scratch(tag: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
+}
+
+/// The path of a robot description shipped in `plant/robots/`.
+pub fn robot_file(file: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../plant/robots")
+        .join(file);
+    p.to_str().expect("a UTF-8 path").to_owned()
+}
+
+/// The number `k` of a JSON summary (panics, showing it, if there is none).
+pub fn num(v: &serde_json::Value, k: &str) -> f64 {
+    v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"))
 }
 
 /// A unique robot name for one test: the services of parallel tests never meet.

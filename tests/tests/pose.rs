@@ -15,13 +15,11 @@ use jservo_core::task::Task;
 use jservo_model::chain::ChainModel;
 use jservo_model::so3::{self, Chart};
 use jservo_model::Kinematics;
+use jservo_tests::{num, robot_file as robot_path};
 use nalgebra::{SVector, UnitQuaternion, Vector3};
 
 fn model<const N: usize>(file: &str, tip: &str) -> Arc<ChainModel<N>> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../plant/robots")
-        .join(file);
-    let chain = jservo_urdf::chain_from_file(&path, None, tip).unwrap();
+    let chain = jservo_urdf::chain_from_file(Path::new(&robot_path(file)), None, tip).unwrap();
     Arc::new(ChainModel::new(chain, file).unwrap())
 }
 
@@ -43,6 +41,15 @@ const IDEAL: Sensor = Sensor {
     sigma_m: 0.0,
     sigma_rad: 0.0,
 };
+
+/// An ideal sensor turned 90° about z.
+const TURNED: Sensor = Sensor {
+    yaw_deg: 90.0,
+    ..IDEAL
+};
+
+/// The Panda bent, away from its singularities.
+const PANDA_BENT: [f64; 7] = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
 
 /// Roughly Gaussian, unit variance (the sum of 12 uniforms), the same in every run.
 fn gauss(state: &mut u64) -> f64 {
@@ -165,7 +172,7 @@ fn regulate<const N: usize>(
 fn the_panda_and_the_ur5e_reach_a_pose_with_stkf_and_with_the_model() {
     let panda = model::<7>("panda.urdf", "panda_link8");
     let ur5e = model::<6>("ur5e.urdf", "tool0");
-    let panda_q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
+    let panda_q0 = PANDA_BENT;
     let ur5e_q0 = [0.0, -1.2, 1.4, -1.8, -1.57, 0.3];
     for est in [EstimatorKind::Stkf, EstimatorKind::Model] {
         let a = regulate(&panda, panda_q0, est, &IDEAL, 15.0);
@@ -184,11 +191,8 @@ fn the_panda_and_the_ur5e_reach_a_pose_with_stkf_and_with_the_model() {
 #[test]
 fn through_a_sensor_turned_90_degrees_stkf_still_reaches_the_pose_and_the_model_does_not() {
     let panda = model::<7>("panda.urdf", "panda_link8");
-    let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
-    let turned = Sensor {
-        yaw_deg: 90.0,
-        ..IDEAL
-    };
+    let q0 = PANDA_BENT;
+    let turned = TURNED;
     let learnt = regulate(&panda, q0, EstimatorKind::Stkf, &turned, 15.0);
     assert!(
         learnt.position_error <= 1e-4 && learnt.orientation_error <= 1e-3,
@@ -210,7 +214,7 @@ fn through_a_sensor_turned_90_degrees_stkf_still_reaches_the_pose_and_the_model_
 #[test]
 fn through_a_noisy_turned_sensor_stkf_reaches_the_pose() {
     let panda = model::<7>("panda.urdf", "panda_link8");
-    let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
+    let q0 = PANDA_BENT;
     let noisy = Sensor {
         yaw_deg: 90.0,
         sigma_m: 1e-4,
@@ -234,11 +238,8 @@ fn through_a_noisy_turned_sensor_stkf_reaches_the_pose() {
 #[test]
 fn every_learning_estimator_reaches_the_pose_through_a_turned_sensor() {
     let panda = model::<7>("panda.urdf", "panda_link8");
-    let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8];
-    let turned = Sensor {
-        yaw_deg: 90.0,
-        ..IDEAL
-    };
+    let q0 = PANDA_BENT;
+    let turned = TURNED;
     for est in [
         EstimatorKind::Kf,
         EstimatorKind::StkfPaper,
@@ -257,17 +258,6 @@ fn every_learning_estimator_reaches_the_pose_through_a_turned_sensor() {
             o.orientation_error
         );
     }
-}
-
-fn robot_path(file: &str) -> String {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../plant/robots")
-        .join(file);
-    p.to_str().unwrap().to_owned()
-}
-
-fn num(v: &serde_json::Value, k: &str) -> f64 {
-    v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"))
 }
 
 /// The product's whole offline loop in the pose task, as a user runs it (the `jservo sim`

@@ -4,20 +4,12 @@
 //! real daemon and plant processes for it; a daemon and a plant of different robots refuse
 //! each other.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use jservo_tests::{code, robot as robot_name, run, scratch, sim_json, stderr, stdout, Proc};
-
-fn robot(file: &str) -> String {
-    let p: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../plant/robots")
-        .join(file);
-    p.to_str().unwrap().to_owned()
-}
-
-fn f(v: &serde_json::Value, k: &str) -> f64 {
-    v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"))
-}
+use jservo_tests::{
+    code, num as f, robot as robot_name, robot_file as robot, run, scratch, sim_json, stderr,
+    stdout, Proc,
+};
 
 /// The UR5e (6 joints) and the Panda (7) regulate their tip with `stkf` and with the exact
 /// model; with the camera turned 90° about z only the learning estimator gets there.

@@ -107,6 +107,21 @@ fn sample_at<const N: usize>(d: &Data<N>, k: usize) -> Sample<N> {
     s
 }
 
+/// The default estimator settings with `nominal` at 1 kHz, for the task `task`.
+fn plain_setup<const N: usize>(
+    nominal: Arc<dyn Kinematics<N>>,
+    task: jservo_core::task::Task,
+) -> EstimatorSetup<N> {
+    EstimatorSetup {
+        anchored: AnchoredConfig::default(),
+        kalman: KalmanConfig::default(),
+        broyden_gain: 1.0,
+        nominal,
+        ts: 1e-3,
+        task,
+    }
+}
+
 /// One full step (update + controller) of estimator `kind` at N joints, ns.
 fn structured<const N: usize>(
     kind: EstimatorKind,
@@ -114,14 +129,7 @@ fn structured<const N: usize>(
     nominal: Arc<dyn Kinematics<N>>,
 ) -> f64 {
     let d = data::<N>();
-    let setup = EstimatorSetup {
-        anchored: AnchoredConfig::default(),
-        kalman: KalmanConfig::default(),
-        broyden_gain: 1.0,
-        nominal,
-        ts: 1e-3,
-        task: Default::default(),
-    };
+    let setup = plain_setup(nominal, Default::default());
     let cfg = ControllerConfig::<N>::new(0.7, 5.0);
     let mut est = Estimator::new(kind, &setup, SMatrix::zeros());
     time(steps, |k| {
@@ -322,14 +330,7 @@ fn pose_servo_step(steps: u64) -> f64 {
     let nominal: Arc<dyn Kinematics<N>> = Arc::new(Planar(["joint"; N], [limit; N]));
     let mut cfg = ControllerConfig::<N>::new(0.7, 2.0);
     cfg.limit_gain = 0.5;
-    let setup = EstimatorSetup {
-        anchored: AnchoredConfig::default(),
-        kalman: KalmanConfig::default(),
-        broyden_gain: 1.0,
-        nominal,
-        ts: 1e-3,
-        task: jservo_core::task::Task { weight: 1.0 },
-    };
+    let setup = plain_setup(nominal, jservo_core::task::Task { weight: 1.0 });
     let mut servo = Servo::<N, 6>::new(EstimatorKind::Stkf, setup, cfg, SMatrix::zeros(), 0.0);
     let target = SVector::<f64, 6>::from_fn(|i, _| 0.1 * (i as f64 - 2.5));
     let mut n = 0;
