@@ -21,7 +21,7 @@ use crate::singularity::{SigmaSource, Singularity, SingularityBand};
 use crate::supervisor::{
     quaternion, xyzw, Goal, LoopStatus, Mode, Reading, StepOutput, Supervisor, SupervisorConfig,
 };
-use crate::task::{Task, TaskKind, POSE_ROWS};
+use crate::task::{position_rows, Task, TaskKind, POSE_ROWS};
 use crate::trajectory::{OrientationPath, Trajectory, PAPER_TARGET};
 
 /// A run is declared diverged when the true tip error exceeds this, metres.
@@ -522,7 +522,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
             error,
             q: *plant.q(),
             omega,
-            j_hat: SMatrix::from_fn(|r, c| estimator.jacobian()[(r, c)]),
+            j_hat: position_rows(estimator.jacobian()),
             j_true: plant.true_jacobian(),
             innovation: diag.innovation,
             lambda: diag.lambda,
@@ -578,9 +578,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
     let estimator = sup.servo().estimator();
     let diag = estimator.diagnostics();
     let frames = sup.servo().frames();
-    let j_final = (plant.true_jacobian()
-        - SMatrix::<f64, 3, N>::from_fn(|r, c| estimator.jacobian()[(r, c)]))
-    .norm();
+    let j_final = (plant.true_jacobian() - position_rows(estimator.jacobian())).norm();
     let orientation_error_rad = match (
         plant.true_orientation(),
         sup.status()

@@ -25,7 +25,7 @@ use crate::estimator::{Estimator, EstimatorKind, EstimatorSetup, FilterChange, O
 use crate::history::History;
 use crate::latency::LatencyEstimator;
 use crate::singularity::{SigmaSource, SingularityGuard};
-use crate::task;
+use crate::task::{self, position_rows};
 
 /// A tip frame as the loop receives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,11 +263,6 @@ impl<const N: usize, const M: usize> Servo<N, M> {
             outcome,
         }
     }
-}
-
-/// The position rows of a task Jacobian.
-fn position_rows<const M: usize, const N: usize>(j: &SMatrix<f64, M, N>) -> SMatrix<f64, 3, N> {
-    SMatrix::from_fn(|r, c| j[(r, c)])
 }
 
 /// The command path of one step for a task of `M` rows: [`command`] for the position task;

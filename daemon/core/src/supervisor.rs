@@ -141,17 +141,16 @@ pub struct Reading<const N: usize> {
 }
 
 impl<const N: usize> Reading<N> {
-    /// Whether every number is finite (the tip only once there is a frame).
+    /// Whether every number is finite (the tip only once there is a frame; the orientation
+    /// is the pose task's to check, [`Supervisor`] does).
     pub fn is_finite(&self) -> bool {
-        let orientation_ok = self
-            .tip_orientation
-            .is_none_or(|o| o.iter().all(|v| v.is_finite()) && quaternion(&o).is_some());
-        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite()) && orientation_ok;
+        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite());
         tip_ok && self.q.iter().chain(&self.executed).all(|v| v.is_finite())
     }
 }
 
-/// The unit quaternion of `[x, y, z, w]` (normalised; None for a zero or non-finite one).
+/// The unit quaternion of `[x, y, z, w]` (normalised; None for a zero or non-finite one: a
+/// NaN's norm fails the comparison).
 pub fn quaternion(o: &[f64; 4]) -> Option<UnitQuaternion<f64>> {
     let q = nalgebra::Quaternion::new(o[3], o[0], o[1], o[2]);
     let n = q.norm();
@@ -767,8 +766,14 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         if !r.is_finite() {
             return Some(Rejection::NotFinite);
         }
-        if M == task::POSE_ROWS && r.tip_seq != 0 && r.tip_orientation.is_none() {
-            return Some(Rejection::NoOrientation);
+        // The pose task needs each frame's orientation, and a rotation (the position task
+        // ignores it, garbage included).
+        if M == task::POSE_ROWS && r.tip_seq != 0 {
+            match &r.tip_orientation {
+                None => return Some(Rejection::NoOrientation),
+                Some(o) if quaternion(o).is_none() => return Some(Rejection::NotFinite),
+                Some(_) => {}
+            }
         }
         if r.cmd_epoch == self.epoch && r.cmd_seq > self.cmd_seq {
             return Some(Rejection::FutureCommand);
@@ -790,8 +795,11 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                 }
             }
         }
-        let o = match (&self.chart, r.tip_orientation.as_ref().and_then(quaternion)) {
-            (Some(c), Some(rot)) => c.coords(&rot),
+        // Charted in the pose task only (a position loop does no work for it).
+        let o = match (&self.chart, &r.tip_orientation) {
+            (Some(c), Some(rot)) if M == task::POSE_ROWS => {
+                quaternion(rot).map_or(Vector3::zeros(), |rot| c.coords(&rot))
+            }
             _ => Vector3::zeros(),
         };
         Ok(Some(TipFrame {
@@ -1060,10 +1068,13 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         } else {
             (self.target - self.tip).norm()
         };
-        let j_position = SMatrix::<f64, 3, N>::from_fn(|r, c| j_hat[(r, c)]);
-        let health = self
-            .health
-            .update(self.secs(now), nis, pinned, &j_position, err);
+        let health = self.health.update(
+            self.secs(now),
+            nis,
+            pinned,
+            &task::position_rows(&j_hat),
+            err,
+        );
         if health != before {
             events(Event::Health { step, health });
         }

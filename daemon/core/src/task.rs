@@ -64,6 +64,12 @@ pub fn position<const M: usize>(z: &SVector<f64, M>) -> Vector3<f64> {
     Vector3::new(z[0], z[1], z[2])
 }
 
+/// The position rows of a task Jacobian (the first three).
+pub fn position_rows<const M: usize, const N: usize>(j: &SMatrix<f64, M, N>) -> SMatrix<f64, 3, N> {
+    const { check_rows::<M>() };
+    SMatrix::from_fn(|r, c| j[(r, c)])
+}
+
 impl Task {
     /// Whether the weight is usable (finite, positive, at most 10 m/rad).
     pub fn validate(&self) -> Result<(), String> {

@@ -89,9 +89,7 @@ impl<const N: usize> Step<N> {
     ) -> Step<N> {
         let est = sup.servo().estimator();
         // The position rows (the pose task's orientation rows are not recorded yet).
-        let j_hat = rows_of(&nalgebra::SMatrix::<f64, 3, N>::from_fn(|r, c| {
-            est.jacobian()[(r, c)]
-        }));
+        let j_hat = rows_of(&jservo_core::task::position_rows(est.jacobian()));
         Step {
             step: status.counters.steps.saturating_sub(1),
             epoch,

@@ -58,7 +58,7 @@ impl<const N: usize, const M: usize> Broyden<N, M> {
             return Outcome::Skipped;
         }
         let v = obs.tip_velocity - self.j * w;
-        self.diag.innovation = super::position_rows(&v);
+        self.diag.innovation = crate::task::position(&v);
         self.j += (v * w.transpose()) * (self.gain / ww);
         if self
             .j

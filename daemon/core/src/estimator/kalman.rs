@@ -370,7 +370,7 @@ impl<const N: usize, const M: usize> Kalman<N, M> {
         }
         let r = self.config.r;
         let v = obs.tip_velocity - self.j * w;
-        self.diag.innovation = super::position_rows(&v);
+        self.diag.innovation = crate::task::position(&v);
 
         // A ω, the basis of every product with H below.
         let mut u = grid_mul(&self.a, w);

@@ -214,7 +214,8 @@ impl<const N: usize, const M: usize> ModelJacobian<N, M> {
             return Outcome::Skipped;
         };
         if let Some(last) = self.last {
-            self.diag.innovation = position_rows(&((s.tip - last.tip) - self.j * (s.q - last.q)));
+            self.diag.innovation =
+                crate::task::position(&((s.tip - last.tip) - self.j * (s.q - last.q)));
         }
         self.j = j;
         self.last = Some(*s);
@@ -236,11 +237,6 @@ pub enum Estimator<const N: usize, const M: usize = 3> {
     Broyden(Pairing<N, M>, Broyden<N, M>),
     /// `model`.
     Model(ModelJacobian<N, M>),
-}
-
-/// The position rows of a task vector (the estimators' diagnostics report those).
-pub(crate) fn position_rows<const M: usize>(v: &SVector<f64, M>) -> Vector3<f64> {
-    crate::task::position(v)
 }
 
 /// Everything needed to build any estimator.
