@@ -13,8 +13,9 @@ along +x, +y and -z less what the arm cannot do, turned 0.3 rad about the sensor
 default drives and weight (0.1 m/rad). Sensors: ideal; a camera at 30 Hz, 30 ms late, with
 0.5 mm and 5 mrad of noise, its noise learnt online (the default) or given to the filter
 (`--sensor-noise-m 5e-4`); a sensor frame turned 90 degrees about z (which the nominal model
-does not know). The planar 3R arm is left out: three joints cannot reach a 6-D pose. Python
-standard library only.
+does not know). The planar 3R arm is left out: three joints cannot reach a 6-D pose. Last, the
+paper's path (`--path paper`) on the youBot, still or swinging, through an ideal sensor, a 10 um
+/ 0.1 mrad one (sigma given) and a turned one. Python standard library only.
 """
 import argparse
 
@@ -34,6 +35,12 @@ SENSORS = [
                          "--noise-rad", "5e-3", "--sensor-noise-m", "5e-4"]),
     ("turned 90°", ["--sensor-yaw-deg", "90"]),
 ]
+# The paper's path: the tip moves 0.6 m/s, so a sensor's noise matters at 10 um already.
+PATH_SENSORS = [
+    ("ideal", []),
+    ("0.01 mm, σ given", ["--noise-m", "1e-5", "--noise-rad", "1e-4", "--sensor-noise-m", "1e-5"]),
+    ("turned 90°", ["--sensor-yaw-deg", "90"]),
+]
 
 
 def main():
@@ -47,6 +54,30 @@ def main():
           "above 1 mm or 10 mrad.\n")
     table(a.jservo, ["--scenario", "tracking", "--swing-rad", "0.3"],
           "steady_rms_error_m", "steady_rms_orientation_rad")
+    print("\nThe paper's path on the youBot: steady RMS position error [m] / orientation error "
+          "[rad] from 3 s; bold: above 1 cm or 0.1 rad.\n")
+    paper_path(a.jservo)
+
+
+def paper_path(jservo):
+    """The paper's eq. 26 path (two loops of 0.5 m in 10 s, 0-0.25 m high) in the pose task on
+    the youBot, from a start on the path with the gripper pitched 47 degrees down, the
+    orientation still or swinging +-0.3 rad about the vertical."""
+    start = "--start=-0.5093,0.5,0,0,0.6687,1.3103,0.4210,0"
+    sensors = PATH_SENSORS
+    print("| orientation | estimator | " + " | ".join(name for name, _ in sensors) + " |")
+    print("|---|---|" + "---|" * len(sensors))
+    for label, swing in [("still", []), ("swinging ±0.3 rad", ["--swing-rad", "0.3"])]:
+        for est in ESTIMATORS:
+            cells = []
+            for _, sensor in sensors:
+                d = sim(jservo, ["--robot-model", "plant/robots/youbot.urdf", "--tip-link",
+                                 "tip_link", "--task", "pose", "--scenario", "tracking",
+                                 "--path", "paper", "--estimator", est, start] + swing + sensor)
+                e, o = d["steady_rms_error_m"], d["steady_rms_orientation_rad"]
+                cell = f"{e:.1e} / {o:.1e}"
+                cells.append(f"**{cell}**" if e > 1e-2 or o > 1e-1 else cell)
+            print(f"| {label} | {est} | " + " | ".join(cells) + " |")
 
 
 def table(jservo, scenario, position_key, turn_key):

@@ -553,6 +553,15 @@ impl From<ScenarioArg> for Scenario {
     }
 }
 
+/// The path of `jservo sim --scenario tracking --robot-model`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PathArg {
+    /// A horizontal circle of 5 cm around the start's tip, 10 s per loop.
+    Circle,
+    /// The paper's eq. 26 path, as the built-in youBot follows it.
+    Paper,
+}
+
 /// `jservo sim`.
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -574,6 +583,12 @@ pub struct SimArgs {
     /// start's orientation turned 0.3 rad about the sensor's x axis].
     #[arg(long, value_name = "R,P,Y", value_parser = vec3, allow_negative_numbers = true)]
     pub target_rpy: Option<[f64; 3]>,
+    /// With `--scenario tracking --robot-model`: the path the tip follows, `circle` (5 cm
+    /// around the start's tip, 10 s per loop) or `paper` (the youBot's eq. 26 path in the
+    /// sensor's frame: two loops of 0.5 m in 10 s, 0–0.25 m high; start the tip on it)
+    /// [default: circle; the built-in youBot always follows the paper's].
+    #[arg(long, value_enum, value_name = "PATH")]
+    pub path: Option<PathArg>,
     /// With `--task pose --scenario tracking --robot-model`: swing the target orientation
     /// about the sensor's z axis by ±RAD, once per loop of the path (absent: the orientation
     /// stays still).
@@ -622,6 +637,15 @@ impl SimArgs {
         }
         if let Some(t) = &self.target_rpy {
             out.push(format!("--target-rpy={}", jservo_flags::parse::num3(t)));
+        }
+        if let Some(p) = self.path {
+            out.push(
+                match p {
+                    PathArg::Circle => "--path=circle",
+                    PathArg::Paper => "--path=paper",
+                }
+                .into(),
+            );
         }
         if let Some(a) = self.swing_rad {
             out.push(format!("--swing-rad={}", jservo_flags::parse::num(a)));

@@ -551,3 +551,127 @@ fn jservo_sim_tracks_a_circle_with_a_swinging_orientation() {
     );
     assert_eq!(jservo_tests::code(&o), 2, "{}", jservo_tests::stderr(&o));
 }
+
+/// A youBot start with its tip on the paper's path where it begins (`[0, 0.5, 0.177]`, the
+/// base 0.51 m behind it) and the gripper pitched 47° below the horizontal: there the 5-DOF
+/// arm on its planar base can turn the tip about every axis (pointing straight down, no joint
+/// turns it about the arm's horizontal), and its shoulder and elbow keep the leverage to follow
+/// the path's 0.31 m/s up and down within their 1.57 rad/s (a start with the arm folded or
+/// the tool level saturates them: 2–5 cm off for the exact model).
+const YOUBOT_ON_PATH: &str = "-0.5093,0.5,0,0,0.6687,1.3103,0.4210,0";
+
+/// The paper's tracking path in the pose task (issue 11): the youBot from its URDF follows
+/// eq. 26 (two loops of 0.5 m in 10 s, the tip going up and down 0.25 m) while holding its
+/// orientation, or while it swings ±0.3 rad about the vertical once per loop. The exact model
+/// stays within 3 mm and 5 mrad RMS; `stkf` learns the 6×8 Jacobian on the way and follows
+/// within 2 cm and 0.1 rad (its figures, and how they fail with sensor noise, are in
+/// docs/results.md).
+#[test]
+fn jservo_sim_follows_the_papers_path_in_the_pose_task() {
+    let model = robot_path("youbot.urdf");
+    let start = format!("--start={YOUBOT_ON_PATH}");
+    let base = [
+        "--robot-model",
+        &model,
+        "--tip-link",
+        "tip_link",
+        &start,
+        "--task",
+        "pose",
+        "--scenario",
+        "tracking",
+        "--path",
+        "paper",
+    ];
+    for swing in [&[][..], &["--swing-rad", "0.3"]] {
+        for (est, metres, radians) in [("model", 3e-3, 5e-3), ("stkf", 2e-2, 0.1)] {
+            let d = jservo_tests::sim_json(&[&base[..], swing, &["--estimator", est]].concat());
+            assert!(
+                num(&d, "steady_rms_error_m") < metres
+                    && num(&d, "steady_rms_orientation_rad") < radians,
+                "{est} {swing:?}: {d}"
+            );
+        }
+    }
+    // The path really goes round: the tip's start is on it, and without feed-forward the
+    // exact model lags a path this fast by centimetres.
+    let lagging = jservo_tests::sim_json(
+        &[&base[..], &["--estimator", "model", "--feedforward", "off"]].concat(),
+    );
+    assert!(num(&lagging, "steady_rms_error_m") > 0.05, "{lagging}");
+    // --path belongs to the tracking, and the built-in youBot follows the paper's only.
+    use jservo_tests::{code, run, stderr};
+    for (args, says) in [
+        (
+            vec![
+                "sim",
+                "--robot-model",
+                &model,
+                "--tip-link",
+                "tip_link",
+                "--path",
+                "paper",
+            ],
+            "--scenario tracking",
+        ),
+        (
+            vec!["sim", "--scenario", "tracking", "--path", "circle"],
+            "--robot-model",
+        ),
+    ] {
+        let o = run("jservo", &args, "");
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+}
+
+/// The same path live: `jservo up` with the youBot's URDF in the pose task (the real daemon and
+/// plant over shared memory), then `jservo track paper`: once the path has run 5 s the exact
+/// model has kept the tip on it (steady RMS from 3 s) and turned as the target is. The bound is
+/// loose (2 cm against the ~1 mm measured by hand) for the VM's stalls, during which the
+/// plant's watchdog stops a robot going 0.6 m/s; a lost track is tens of centimetres off.
+#[test]
+fn the_papers_path_runs_live_in_the_pose_task() {
+    use jservo_tests::{code, robot, run, scratch, stderr, stdout};
+    let model = robot_path("youbot.urdf");
+    let name = robot("posepath");
+    let dir = scratch("posepath");
+    let dir = dir.to_str().unwrap();
+    let with = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
+    let o = with(&[
+        "up",
+        "--run-dir",
+        dir,
+        "--robot-model",
+        &model,
+        "--tip-link",
+        "tip_link",
+        "--task",
+        "pose",
+        "--estimator",
+        "model",
+        &format!("--start={YOUBOT_ON_PATH}"),
+    ]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let status = || -> serde_json::Value {
+        let o = with(&["status", "--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        serde_json::from_str(stdout(&o).trim()).unwrap()
+    };
+    jservo_tests::wait_until("the first frame's orientation in the status", || {
+        !status()["tip_orientation"].is_null()
+    });
+    let o = with(&["track", "paper", "--swing-rad", "0.3"]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let mut st = serde_json::Value::Null;
+    jservo_tests::wait_until("the paper's path to run 5 s", || {
+        st = status();
+        st["goal"] == "paper" && st["goal_age_s"].as_f64().unwrap_or(0.0) > 5.0
+    });
+    let o = run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let rms = num(&st, "steady_rms_error_m");
+    eprintln!("live paper path, pose task: steady RMS {rms:.2e} m, {st}");
+    assert!(rms < 0.02, "{st}");
+    assert!(num(&st, "orientation_error_rad") < 0.05, "{st}");
+}

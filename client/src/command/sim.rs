@@ -336,6 +336,14 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         )
         .into());
     }
+    if args.path == Some(crate::cli::PathArg::Circle) {
+        return Err(UsageError(
+            "--path circle is another robot's (--robot-model): the built-in youBot follows \
+             the paper's path"
+                .into(),
+        )
+        .into());
+    }
     let spec = spec(args)?;
     let mut csv = match &args.out {
         Some(path) => {
@@ -404,7 +412,7 @@ mod urdf {
     use nalgebra::{SVector, UnitQuaternion, Vector3};
 
     use super::{base_spec, report, RobotInfo};
-    use crate::cli::SimArgs;
+    use crate::cli::{PathArg, SimArgs};
     use crate::command::progress::Progress;
     use crate::command::UsageError;
 
@@ -508,11 +516,18 @@ mod urdf {
                 )
                 .into());
             }
-            spec.path = Some(jservo_core::trajectory::Trajectory::Circle {
-                center: tip0,
-                radius: DEFAULT_STEP_M,
-                period: CIRCLE_PERIOD_S,
+            spec.path = Some(match args.path.unwrap_or(PathArg::Circle) {
+                PathArg::Circle => jservo_core::trajectory::Trajectory::Circle {
+                    center: tip0,
+                    radius: DEFAULT_STEP_M,
+                    period: CIRCLE_PERIOD_S,
+                },
+                PathArg::Paper => jservo_core::trajectory::Trajectory::PAPER,
             });
+        } else if args.path.is_some() {
+            return Err(
+                UsageError("--path is the tracking's: add --scenario tracking".into()).into(),
+            );
         }
         if let Some(a) = args.swing_rad {
             if spec.scenario != offline::Scenario::Tracking || spec.task != TaskKind::Pose {
