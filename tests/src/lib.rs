@@ -153,6 +153,72 @@ pub fn robot(tag: &str) -> String {
     name
 }
 
+/// A robot for one live test: its own robot name and run directory, the `jservo` commands
+/// addressed to it.
+pub struct Live {
+    /// The robot name (the services' prefix).
+    pub name: String,
+    /// The run directory of `up` and `down` (a scratch directory).
+    pub dir: PathBuf,
+}
+
+impl Live {
+    /// A fresh name and run directory; nothing started yet.
+    pub fn new(tag: &str) -> Live {
+        Live {
+            name: robot(tag),
+            dir: scratch(tag),
+        }
+    }
+
+    /// `jservo up --run-dir DIR ARGS...`, which must succeed.
+    pub fn up(&self, args: &[&str]) {
+        let dir = self.dir.to_str().expect("a UTF-8 path");
+        let o = self.jservo(&[&["up", "--run-dir", dir][..], args].concat());
+        assert_eq!(code(&o), 0, "up {args:?}: {}{}", stdout(&o), stderr(&o));
+    }
+
+    /// `jservo ARGS... --robot NAME`.
+    pub fn jservo(&self, args: &[&str]) -> Output {
+        run("jservo", &[args, &["--robot", &self.name]].concat(), "")
+    }
+
+    /// `jservo status --json`, which must answer.
+    pub fn status(&self) -> serde_json::Value {
+        let o = self.jservo(&["status", "--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        serde_json::from_str(stdout(&o).trim())
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", stdout(&o)))
+    }
+
+    /// `jservo down`, which must succeed; its summary.
+    pub fn down(&self) -> String {
+        let dir = self.dir.to_str().expect("a UTF-8 path");
+        let o = self.jservo(&["down", "--run-dir", dir]);
+        assert_eq!(code(&o), 0, "down: {}{}", stdout(&o), stderr(&o));
+        stdout(&o)
+    }
+
+    /// The log of `jservod` or `jservo-plant` in the run directory.
+    pub fn log(&self, program: &str) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{program}.log"))).expect("the log")
+    }
+
+    /// After `down`: neither loop allocated after warm-up (the daemon's summary, the plant's
+    /// log).
+    pub fn assert_no_allocations(&self, summary: &str) {
+        assert!(
+            summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+            "{summary}"
+        );
+        let log = self.log("jservo-plant");
+        assert!(
+            log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
+            "{log}"
+        );
+    }
+}
+
 /// A running project process whose output is collected line by line as it comes.
 pub struct Proc {
     child: std::process::Child,

@@ -382,16 +382,11 @@ fn the_pose_task_refuses_what_it_cannot_do() {
 /// quaternion that is not a unit one is a usage error; both loops allocate nothing per step.
 #[test]
 fn the_pose_task_runs_live_on_the_panda() {
-    use jservo_tests::{code, robot, run, scratch, stderr, stdout};
+    use jservo_tests::{code, stderr, stdout, Live};
     let model = robot_path("panda.urdf");
-    let name = robot("pose");
-    let dir = scratch("pose");
-    let dir = dir.to_str().unwrap();
-    let with = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
-    let o = with(&[
-        "up",
-        "--run-dir",
-        dir,
+    let live = Live::new("pose");
+    let with = |args: &[&str]| live.jservo(args);
+    live.up(&[
         "--robot-model",
         &model,
         "--tip-link",
@@ -403,13 +398,7 @@ fn the_pose_task_runs_live_on_the_panda() {
         "--kp",
         "2",
     ]);
-    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
-    let down = || run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
-    let status = || -> serde_json::Value {
-        let o = with(&["status", "--json"]);
-        assert_eq!(code(&o), 0, "{}", stderr(&o));
-        serde_json::from_str(stdout(&o).trim()).unwrap()
-    };
+    let status = || live.status();
     jservo_tests::wait_until("the first frame's orientation in the status", || {
         !status()["tip_orientation"].is_null()
     });
@@ -483,19 +472,9 @@ fn the_pose_task_runs_live_on_the_panda() {
     let lag = turned["orientation_error_rad"].as_f64().unwrap();
     eprintln!("live swing: the tip {lag:.2e} rad from the target turned 0.2 rad");
     assert!(lag < 0.03, "{turned}");
-    let o = down();
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let summary = stdout(&o);
+    let summary = live.down();
     assert!(summary.contains("final turn error"), "{summary}");
-    assert!(
-        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
-        "{summary}"
-    );
-    let log = std::fs::read_to_string(Path::new(dir).join("jservo-plant.log")).unwrap();
-    assert!(
-        log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
-        "{log}"
-    );
+    live.assert_no_allocations(&summary);
 }
 
 /// Tracking in the pose task (`jservo sim --scenario tracking` on another robot: a 5 cm circle
@@ -632,16 +611,10 @@ fn jservo_sim_follows_the_papers_path_in_the_pose_task() {
 /// plant's watchdog stops a robot going 0.6 m/s; a lost track is tens of centimetres off.
 #[test]
 fn the_papers_path_runs_live_in_the_pose_task() {
-    use jservo_tests::{code, robot, run, scratch, stderr, stdout};
+    use jservo_tests::{code, stderr, stdout, Live};
     let model = robot_path("youbot.urdf");
-    let name = robot("posepath");
-    let dir = scratch("posepath");
-    let dir = dir.to_str().unwrap();
-    let with = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
-    let o = with(&[
-        "up",
-        "--run-dir",
-        dir,
+    let live = Live::new("posepath");
+    live.up(&[
         "--robot-model",
         &model,
         "--tip-link",
@@ -652,24 +625,17 @@ fn the_papers_path_runs_live_in_the_pose_task() {
         "model",
         &format!("--start={YOUBOT_ON_PATH}"),
     ]);
-    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
-    let status = || -> serde_json::Value {
-        let o = with(&["status", "--json"]);
-        assert_eq!(code(&o), 0, "{}", stderr(&o));
-        serde_json::from_str(stdout(&o).trim()).unwrap()
-    };
     jservo_tests::wait_until("the first frame's orientation in the status", || {
-        !status()["tip_orientation"].is_null()
+        !live.status()["tip_orientation"].is_null()
     });
-    let o = with(&["track", "paper", "--swing-rad", "0.3"]);
+    let o = live.jservo(&["track", "paper", "--swing-rad", "0.3"]);
     assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
     let mut st = serde_json::Value::Null;
     jservo_tests::wait_until("the paper's path to run 5 s", || {
-        st = status();
+        st = live.status();
         st["goal"] == "paper" && st["goal_age_s"].as_f64().unwrap_or(0.0) > 5.0
     });
-    let o = run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    live.down();
     let rms = num(&st, "steady_rms_error_m");
     eprintln!("live paper path, pose task: steady RMS {rms:.2e} m, {st}");
     assert!(rms < 0.02, "{st}");

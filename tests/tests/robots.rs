@@ -7,8 +7,8 @@
 use std::path::Path;
 
 use jservo_tests::{
-    code, num as f, robot as robot_name, robot_file as robot, run, scratch, sim_json, stderr,
-    stdout, Proc,
+    code, num as f, robot as robot_name, robot_file as robot, run, sim_json, stderr, stdout, Live,
+    Proc,
 };
 
 /// The UR5e (6 joints) and the Panda (7) regulate their tip with `stkf` and with the exact
@@ -121,15 +121,11 @@ fn bad_robot_flags_are_usage_errors_that_say_what_to_do() {
 #[test]
 fn the_panda_runs_live_at_seven_joints() {
     let model = robot("panda.urdf");
-    let name = robot_name("panda");
-    let dir = scratch("panda");
-    let recording = dir.join("panda.mcap").to_str().unwrap().to_owned();
-    let dir = dir.to_str().unwrap();
-    let up = |args: &[&str]| run("jservo", &[args, &["--robot", &name]].concat(), "");
-    let o = up(&[
-        "up",
-        "--run-dir",
-        dir,
+    let live = Live::new("panda");
+    let name = &live.name;
+    let recording = live.dir.join("panda.mcap").to_str().unwrap().to_owned();
+    let up = |args: &[&str]| live.jservo(args);
+    live.up(&[
         "--robot-model",
         &model,
         "--tip-link",
@@ -139,13 +135,7 @@ fn the_panda_runs_live_at_seven_joints() {
         "--record",
         &recording,
     ]);
-    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
-    let down = || run("jservo", &["down", "--robot", &name, "--run-dir", dir], "");
-    let status = || -> serde_json::Value {
-        let o = up(&["status", "--json"]);
-        assert_eq!(code(&o), 0, "{}", stderr(&o));
-        serde_json::from_str(stdout(&o).trim()).unwrap()
-    };
+    let status = || live.status();
     let st = status();
     assert_eq!(st["joints"], 7, "{st}");
     assert_eq!(st["q"].as_array().map(Vec::len), Some(7), "{st}");
@@ -188,7 +178,7 @@ fn the_panda_runs_live_at_seven_joints() {
     {
         use jservo_model::Kinematics;
         use jservo_wire::{connect::Connection, flags, Measurement, Names};
-        let names = Names::new(&name).unwrap();
+        let names = Names::new(name).unwrap();
         let conn = Connection::new(&names, "test-measurement").unwrap();
         let bb = conn
             .open_blackboard(&names.measurement())
@@ -208,19 +198,14 @@ fn the_panda_runs_live_at_seven_joints() {
         // The frame and the encoders are read at the same instant by an ideal sensor.
         assert!(got.angle_to(&want) < 1e-6, "{got:?} vs {want:?}");
     }
-    let o = down();
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let summary = stdout(&o);
+    let summary = live.down();
     let steps: u64 = summary
         .lines()
         .find_map(|l| l.strip_prefix("steps"))
         .and_then(|v| v.trim().parse().ok())
         .unwrap_or_else(|| panic!("{summary}"));
     assert!(steps > 2000, "{summary}");
-    assert!(
-        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
-        "{summary}"
-    );
+    live.assert_no_allocations(&summary);
     // Its recording is for Foxglove: plot and replay say they read the youBot's only.
     for command in ["plot", "replay"] {
         let o = run("jservo", &[command, &recording], "");
@@ -231,13 +216,9 @@ fn the_panda_runs_live_at_seven_joints() {
             stderr(&o)
         );
     }
-    // The plant ran the Panda, and its loop allocated nothing either.
-    let log = std::fs::read_to_string(Path::new(dir).join("jservo-plant.log")).unwrap();
+    // The plant ran the Panda.
+    let log = live.log("jservo-plant");
     assert!(log.contains("panda (7 joints: panda_joint1,"), "{log}");
-    assert!(
-        log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
-        "{log}"
-    );
 }
 
 /// A youBot daemon and a UR5e plant under one robot name: each refuses the other's messages

@@ -305,6 +305,41 @@ fn refused_readings_are_counted_as_misses_and_never_move_the_robot() {
     assert!(st.q.iter().all(|v| v.is_finite()));
 }
 
+/// The position task ignores the reading's orientation, garbage included: a NaN, a zero or an
+/// unnormalised quaternion is neither refused nor charted, and the loop steers exactly as it
+/// does with none (the pose task's refusals are `tests/tests/pose.rs`'s and the wire's).
+#[test]
+fn the_position_task_ignores_a_broken_orientation() {
+    let broken: [Option<[f64; 4]>; 4] = [
+        None,
+        Some([f64::NAN, 0.0, 0.0, 1.0]),
+        Some([0.0; 4]),
+        Some([3.0, -7.0, f64::INFINITY, 0.5]),
+    ];
+    let mut commands = Vec::new();
+    for o in broken {
+        let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+        let first = r.reading(0, [0.0; N]);
+        r.step_with(Some(first), &[]);
+        for _ in 0..200 {
+            let mut m = r.answer();
+            m.tip_orientation = o;
+            r.step_with(Some(m), &[]);
+        }
+        assert_eq!(r.sup.counters().rejected, 0, "{o:?}");
+        assert_eq!(r.sup.state(), LoopState::Running, "{o:?}");
+        let st = r.sup.status();
+        assert!(
+            st.tip_orientation.is_none(),
+            "{o:?}: {:?}",
+            st.tip_orientation
+        );
+        commands.push(r.last.as_ref().unwrap().command.omega);
+    }
+    assert!(commands.iter().any(|w| w.iter().any(|v| *v != 0.0)));
+    assert!(commands.windows(2).all(|w| w[0] == w[1]), "{commands:?}");
+}
+
 #[test]
 fn a_gap_in_the_readings_skips_one_estimator_update() {
     let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
