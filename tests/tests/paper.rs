@@ -200,8 +200,12 @@ fn an_uncalibrated_sensor_defeats_the_model_but_not_the_stkf() {
         &[&track[..], &["--estimator", "kf"]].concat(),
         "rms_error_after_1s_m",
     );
+    // The bound has the seeds' spread as its margin: over seeds 1–15 `stkf`'s RMS here has a
+    // median of 0.050–0.051 m and ranges 0.038–0.10 m (2026-12-14), so a 7-seed median is
+    // 0.047–0.053 m by chance, and a bound of 0.05 was a coin flip. The exact model in this
+    // frame is metres off.
     assert!(
-        s < 0.05 && k < 0.05,
+        s < 0.065 && k < 0.065,
         "median tracking RMS: stkf {s} vs kf {k}"
     );
 }

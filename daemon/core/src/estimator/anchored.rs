@@ -173,6 +173,13 @@ pub struct Anchored<const M: usize, const N: usize> {
     r: f64,
     /// Innovations the noise estimate has averaged (its window grows to SIGMA_WINDOW).
     sigma_samples: u64,
+    /// Running means over the last ~SIGMA_FIRST_WINDOW samples, every one counted (refused
+    /// ones too, capped): the innovations' squared size per axis, and the prediction's
+    /// variance. Their difference is the sensor's share, whatever σ is believed now.
+    nu_mean: f64,
+    ppp_mean: f64,
+    /// Samples in those means (their window grows to SIGMA_FIRST_WINDOW).
+    seen: u64,
     diag: Diagnostics,
 }
 
@@ -197,6 +204,9 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
             reanchors: 0,
             r: cfg.sigma.max(1e-9).powi(2),
             sigma_samples: 0,
+            nu_mean: 0.0,
+            ppp_mean: 0.0,
+            seen: 0,
             diag: Diagnostics::default(),
         };
         f.restart();
@@ -213,6 +223,9 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.last_q = None;
         self.started_v = false;
         self.in_a_row = 0;
+        self.nu_mean = 0.0;
+        self.ppp_mean = 0.0;
+        self.seen = 0;
     }
 
     /// Which filter this is.
@@ -374,8 +387,21 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         // says so only where the sensor dominates it: while the prediction's own variance is
         // the larger (a Jacobian still uncertain, a long motion between frames) the difference
         // of the two is mostly chance, and often negative.
-        if self.cfg.adapt_sigma && ppp < r {
-            let excess = (nu.norm_squared() / M as f64 - ppp).clamp(0.0, SIGMA_STEP_CAP * r);
+        //
+        // "The sensor dominates" is judged on the innovations themselves, over a short window:
+        // comparing the prediction's variance with the σ believed would keep a σ that started
+        // too low there for good while the robot moves (at 30 Hz a moving arm's prediction
+        // variance sits between the believed and the true noise: the gate then refuses most
+        // frames, and nothing ever says σ is larger).
+        let per_axis = nu.norm_squared() / M as f64;
+        let cap = SIGMA_STEP_CAP * r.max(ppp);
+        self.seen += 1;
+        let w = 1.0 / (self.seen as f64).min(SIGMA_FIRST_WINDOW);
+        self.nu_mean += (per_axis.min(cap) - self.nu_mean) * w;
+        self.ppp_mean += (ppp - self.ppp_mean) * w;
+        let sensor_dominates = ppp < r || self.nu_mean > 2.0 * self.ppp_mean;
+        if self.cfg.adapt_sigma && sensor_dominates {
+            let excess = (per_axis - ppp).clamp(0.0, SIGMA_STEP_CAP * r);
             let (lo, hi) = SIGMA_RANGE;
             // A short window at first, then a long one: the starting guess is forgotten within
             // tens of samples, later ones move it slowly. Every innovation counts, a refused

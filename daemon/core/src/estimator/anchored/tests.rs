@@ -1,3 +1,5 @@
+use std::f64::consts::PI;
+
 use nalgebra::Vector3;
 
 use super::*;
@@ -140,6 +142,50 @@ fn it_learns_a_constant_jacobian_through_noise_and_finds_the_noise() {
             "{variant:?}: Gaussian noise is not an outlier"
         );
     }
+}
+
+/// A smooth motion with long strides between frames: `samples` joint positions at 30 Hz.
+fn strides(samples: usize) -> impl Iterator<Item = SVector<f64, N>> {
+    (0..samples).map(|k| {
+        let t = k as f64 / 30.0;
+        SVector::<f64, N>::from_fn(|i, _| 0.3 * (t * (0.7 + 0.23 * i as f64) + i as f64).sin())
+    })
+}
+
+/// A 30 Hz camera on a moving arm, the default tuning: the Jacobian's uncertainty keeps the
+/// prediction's variance above a noise guessed 5× too low, yet σ is learnt and the gate does
+/// not refuse the frames (judged by the σ believed, σ stayed at its guess: 60 % refused).
+#[test]
+fn the_noise_is_learnt_while_the_arm_moves() {
+    let mut rng = Rng(11);
+    let j_true = SMatrix::<f64, 3, N>::from_fn(|_, _| rng.next() * 0.5);
+    let mut f = Anchored::<3, N>::new(AnchoredVariant::Kf, AnchoredConfig::default(), j_true);
+    for q in strides(3000) {
+        let noise = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 5e-4;
+        f.update(&(j_true * q + noise), &q);
+    }
+    let sigma = f.sigma();
+    assert!((sigma / 5e-4 - 1.0).abs() < 0.2, "σ estimated {sigma}");
+    assert!(f.rejections() < 30, "{} refused", f.rejections());
+}
+
+/// A perfect sensor seen through a frame turned 120° that the filter does not know: its
+/// errors last from frame to frame, and they are not passed off as sensor noise (σ does not
+/// grow from its 0.1 mm guess; it falls towards the truth).
+#[test]
+fn a_wrong_jacobian_is_not_taken_for_noise() {
+    let mut rng = Rng(11);
+    let j_true = SMatrix::<f64, 3, N>::from_fn(|_, _| rng.next() * 0.5);
+    let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 2.0 * PI / 3.0);
+    let mut f = Anchored::<3, N>::new(AnchoredVariant::Stkf, AnchoredConfig::default(), j_true);
+    for q in strides(3000) {
+        f.update(&(turn * (j_true * q)), &q);
+    }
+    assert!(
+        f.sigma() < 0.9e-4,
+        "σ estimated {} for a perfect sensor",
+        f.sigma()
+    );
 }
 
 #[test]
