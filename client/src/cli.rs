@@ -45,7 +45,8 @@ const STATUS_LEGEND: &str = "What the status shows:
   λ           the filter's fading factor: 1 = it trusts its past, larger = it forgets it faster
   tr P        trace of the filter's covariance: how unsure it is of its Jacobian
   ‖ν‖         the last innovation: measured minus predicted tip motion
-  NIS         normalised innovation squared, mean: about 3 when the noise model fits the sensor
+  NIS         normalised innovation squared, mean: about 3 (6 in the pose task: the
+              task's rows) when the noise model fits the sensor
   σ           the tip sensor's noise, as the filter assumes it
   stamps      how late the camera's time stamps are, as the daemon estimates it
   limits      what shaped the last command: the drives' speed limits, joints held off a

@@ -127,7 +127,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          joints q    {}\n\
          joints q̇    {}\n\
          estimator   {}   λ {}   tr P {}   ‖ν‖ {}   resets {}\n\
-         health      {}   NIS mean {} (3 = consistent)   σ {}   unhealthy {:.1} s\n\
+         health      {}   NIS mean {} ({} = consistent)   σ {}   unhealthy {:.1} s\n\
          frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
          limits      {}\n\
@@ -155,6 +155,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.resets,
         health_name(st),
         sig(st.nis_mean, 2),
+        st.task_rows,
         si(st.sensor_sigma_m, "m"),
         st.unhealthy_s,
         st.frames_used,

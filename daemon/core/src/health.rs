@@ -6,7 +6,7 @@
 //!
 //! - **innovations-high**: the filter's frames keep surprising it. The normalised innovation
 //!   squared (NIS) of a consistent filter averages the task dimension M (χ² with M degrees of
-//!   freedom); its running mean (about the last [`NIS_WINDOW`] updates) above
+//!   freedom); its running mean (about the last [`NIS_WINDOW`] updates, starting at M) above
 //!   [`NIS_FACTOR`]` · M` means the estimate no longer predicts the tip. A noise estimate pinned
 //!   at the top of its range says the same: the filter has explained its errors away as noise.
 //! - **singular**: the estimate has lost rank, `σ_min(Ĵ) < `[`RANK_RATIO`]` · σ_max(Ĵ)`, while
@@ -39,14 +39,14 @@ pub const NIS_WINDOW: f64 = 200.0;
 pub const NIS_FACTOR: f64 = 10.0;
 /// Rank ratio below which the estimate counts as singular.
 pub const RANK_RATIO: f64 = 1e-3;
-/// The task dimension (rows of Ĵ): a consistent NIS averages this.
-const TASK_DIM: f64 = 3.0;
 /// Error above which a singular estimate matters, m.
 pub const SINGULAR_ERROR_M: f64 = 1e-3;
 
 /// Watches the estimate over time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HealthMonitor {
+    /// The task's rows M: a consistent filter's NIS averages this.
+    rows: f64,
     nis_mean: f64,
     nis_seen: bool,
     high_since: Option<f64>,
@@ -57,8 +57,18 @@ pub struct HealthMonitor {
 }
 
 impl Default for HealthMonitor {
+    /// For the position task (3 rows).
     fn default() -> Self {
+        HealthMonitor::for_rows(3)
+    }
+}
+
+impl HealthMonitor {
+    /// For a task of `rows` rows (3 for the position, 6 for the pose: the NIS of a frame then
+    /// has that many degrees of freedom).
+    pub fn for_rows(rows: usize) -> Self {
         HealthMonitor {
+            rows: rows as f64,
             nis_mean: 0.0,
             nis_seen: false,
             high_since: None,
@@ -68,9 +78,7 @@ impl Default for HealthMonitor {
             last_t: None,
         }
     }
-}
 
-impl HealthMonitor {
     /// One step at time `t` (s): `nis` of the update this step made (None: no update, or an
     /// estimator without one), whether the noise estimate is at its upper bound, the estimate,
     /// and the tip error now.
@@ -89,14 +97,17 @@ impl HealthMonitor {
         }
         self.last_t = Some(t);
         if let Some(v) = nis.filter(|v| v.is_finite()) {
-            self.nis_mean = if self.nis_seen {
-                self.nis_mean + (v - self.nis_mean) / NIS_WINDOW
-            } else {
-                v
-            };
+            // The mean starts at a consistent filter's, M: the first frames' surprise, while
+            // the noise estimate is still learning σ from its guess, does not decide it alone
+            // (started at the first value, at 30 Hz it flagged every start with a 0.5 mm
+            // camera for ~8 s: the window is 200 frames, 6.7 s there).
+            if !self.nis_seen {
+                self.nis_mean = self.rows;
+            }
+            self.nis_mean += (v - self.nis_mean) / NIS_WINDOW;
             self.nis_seen = true;
         }
-        let high = sigma_pinned || (self.nis_seen && self.nis_mean > NIS_FACTOR * TASK_DIM);
+        let high = sigma_pinned || (self.nis_seen && self.nis_mean > NIS_FACTOR * self.rows);
         let jjt = j_hat * j_hat.transpose();
         let ev = symmetric_eigenvalues3(&jjt);
         // A NaN estimate counts as singular: it is no better.
@@ -134,7 +145,11 @@ impl HealthMonitor {
 
     /// The running NIS mean (0 before the first update).
     pub fn nis_mean(&self) -> f64 {
-        self.nis_mean
+        if self.nis_seen {
+            self.nis_mean
+        } else {
+            0.0
+        }
     }
 
     /// Starts over (a new estimator or a restart).
@@ -189,6 +204,38 @@ mod tests {
             h.update(k as f64 * 1e-3, Some(3.0), false, &full(), 0.1);
         }
         assert_eq!(h.health(), Health::Ok);
+    }
+
+    /// A start whose first frames surprise the filter (σ still being learnt: NIS 150 for 20
+    /// frames, then consistent) is not flagged; the same surprise lasting is.
+    #[test]
+    fn a_surprised_start_is_not_flagged_but_lasting_surprise_is() {
+        let mut h = HealthMonitor::for_rows(6);
+        assert_eq!(h.nis_mean(), 0.0);
+        let frame = 1.0 / 30.0;
+        for k in 0..600 {
+            let nis = if k < 20 { 150.0 } else { 6.0 };
+            h.update(k as f64 * frame, Some(nis), false, &full(), 0.1);
+            assert_eq!(h.health(), Health::Ok, "frame {k}: mean {}", h.nis_mean());
+        }
+        let mut h = HealthMonitor::for_rows(6);
+        for k in 0..600 {
+            h.update(k as f64 * frame, Some(150.0), false, &full(), 0.1);
+        }
+        assert_eq!(h.health(), Health::InnovationsHigh);
+    }
+
+    /// The pose task's NIS has 6 degrees of freedom: a mean of 40 (6.7 × 6) is a consistent
+    /// filter's there, a surprised one's in the position task.
+    #[test]
+    fn the_bound_follows_the_task_rows() {
+        for (rows, flagged) in [(6, false), (3, true)] {
+            let mut h = HealthMonitor::for_rows(rows);
+            for k in 0..5000 {
+                h.update(k as f64 * 1e-3, Some(40.0), false, &full(), 0.1);
+            }
+            assert_eq!(h.health() != Health::Ok, flagged, "{rows} rows");
+        }
     }
 
     #[test]

@@ -593,7 +593,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             wrong_plant: None,
             singularity: Singularity::Clear,
             sigma_min: f64::NAN,
-            health: HealthMonitor::default(),
+            health: HealthMonitor::for_rows(M),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
             resets_seen: 0,
