@@ -164,12 +164,15 @@ fn validate(
             ws.check(&p).map_err(|e| e.to_string())?;
             let o = [v[3], v[4], v[5], v[6]];
             let norm = o.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if !(finite(&o) && (norm - 1.0).abs() <= 1e-3) {
-                return Err(format!(
-                    "the orientation must be a unit quaternion x,y,z,w, got {o:?} (norm {norm})"
-                ));
-            }
-            let orientation = quaternion(&o).ok_or("the orientation is not a rotation")?;
+            // `quaternion` refuses a zero or non-finite one; a unit one is asked for besides.
+            let orientation = quaternion(&o)
+                .filter(|_| (norm - 1.0).abs() <= 1e-3)
+                .ok_or_else(|| {
+                    format!(
+                        "the orientation must be a unit quaternion x,y,z,w, got {o:?} \
+                         (norm {norm})"
+                    )
+                })?;
             let rpy = orientation.euler_angles();
             (
                 Change::GotoPose {

@@ -110,6 +110,13 @@ pub fn code(o: &Output) -> i32 {
         .unwrap_or_else(|| panic!("killed by a signal; stderr: {}", stderr(o)))
 }
 
+/// `NAME ARGS...` is refused as a usage error (exit 2) whose message names `says`.
+pub fn assert_refused(name: &str, args: &[&str], says: &str) {
+    let o = run(name, args, "");
+    assert_eq!(code(&o), 2, "{name} {args:?}: {}", stderr(&o));
+    assert!(stderr(&o).contains(says), "{name} {args:?}: {}", stderr(&o));
+}
+
 /// `jservo sim ... --json`, parsed. Asserts the run did not fail to start.
 pub fn sim_json(args: &[&str]) -> serde_json::Value {
     let mut all = vec!["sim", "--json"];

@@ -335,7 +335,6 @@ fn jservo_sim_reaches_a_given_orientation() {
 /// for the position task, a weight out of range.
 #[test]
 fn the_pose_task_refuses_what_it_cannot_do() {
-    use jservo_tests::{code, run, stderr};
     let model = robot_path("panda.urdf");
     let cases: [(&str, Vec<&str>, &str); 4] = [
         ("jservo", vec!["sim", "--task", "pose"], "--robot-model"),
@@ -370,9 +369,7 @@ fn the_pose_task_refuses_what_it_cannot_do() {
         ("jservod", vec!["--task", "pose"], "--robot-model"),
     ];
     for (bin, args, says) in cases {
-        let o = run(bin, &args, "");
-        assert_eq!(code(&o), 2, "{bin} {args:?}: {}", stderr(&o));
-        assert!(stderr(&o).contains(says), "{bin} {args:?}: {}", stderr(&o));
+        jservo_tests::assert_refused(bin, &args, says);
     }
 }
 
@@ -515,7 +512,7 @@ fn jservo_sim_tracks_a_circle_with_a_swinging_orientation() {
         "{lagging}"
     );
     // The swing needs the pose task and a path.
-    let o = jservo_tests::run(
+    jservo_tests::assert_refused(
         "jservo",
         &[
             "sim",
@@ -526,9 +523,8 @@ fn jservo_sim_tracks_a_circle_with_a_swinging_orientation() {
             "--swing-rad",
             "0.3",
         ],
-        "",
+        "--task pose",
     );
-    assert_eq!(jservo_tests::code(&o), 2, "{}", jservo_tests::stderr(&o));
 }
 
 /// A youBot start with its tip on the paper's path where it begins (`[0, 0.5, 0.177]`, the
@@ -579,7 +575,6 @@ fn jservo_sim_follows_the_papers_path_in_the_pose_task() {
     );
     assert!(num(&lagging, "steady_rms_error_m") > 0.05, "{lagging}");
     // --path belongs to the tracking, and the built-in youBot follows the paper's only.
-    use jservo_tests::{code, run, stderr};
     for (args, says) in [
         (
             vec![
@@ -598,9 +593,7 @@ fn jservo_sim_follows_the_papers_path_in_the_pose_task() {
             "--robot-model",
         ),
     ] {
-        let o = run("jservo", &args, "");
-        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
-        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+        jservo_tests::assert_refused("jservo", &args, says);
     }
 }
 

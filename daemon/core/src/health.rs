@@ -145,11 +145,7 @@ impl HealthMonitor {
 
     /// The running NIS mean (0 before the first update).
     pub fn nis_mean(&self) -> f64 {
-        if self.nis_seen {
-            self.nis_mean
-        } else {
-            0.0
-        }
+        self.nis_mean
     }
 
     /// Starts over (a new estimator or a restart).
@@ -157,7 +153,7 @@ impl HealthMonitor {
         let unhealthy_s = self.unhealthy_s;
         *self = HealthMonitor {
             unhealthy_s,
-            ..HealthMonitor::default()
+            ..HealthMonitor::for_rows(self.rows as usize)
         };
     }
 }
@@ -226,15 +222,25 @@ mod tests {
     }
 
     /// The pose task's NIS has 6 degrees of freedom: a mean of 40 (6.7 × 6) is a consistent
-    /// filter's there, a surprised one's in the position task.
+    /// filter's there, a surprised one's in the position task; a reset (another estimator)
+    /// keeps the task's rows.
     #[test]
     fn the_bound_follows_the_task_rows() {
         for (rows, flagged) in [(6, false), (3, true)] {
             let mut h = HealthMonitor::for_rows(rows);
-            for k in 0..5000 {
-                h.update(k as f64 * 1e-3, Some(40.0), false, &full(), 0.1);
+            for reset in [false, true] {
+                if reset {
+                    h.reset();
+                }
+                for k in 0..5000 {
+                    h.update(k as f64 * 1e-3, Some(40.0), false, &full(), 0.1);
+                }
+                assert_eq!(
+                    h.health() != Health::Ok,
+                    flagged,
+                    "{rows} rows, reset {reset}"
+                );
             }
-            assert_eq!(h.health() != Health::Ok, flagged, "{rows} rows");
         }
     }
 
