@@ -26,6 +26,13 @@ fn config(args: &cli::ConfigArgs) -> anyhow::Result<u8> {
 
 fn main() -> ExitCode {
     let mut cli = Cli::parse().checked().unwrap_or_else(|e| e.exit());
+    jservo_wire::fatal::install(
+        "jservo",
+        "this command died; the daemon and the plant are other processes and go on. If \
+         commands keep failing, restart the robot (`jservo down`, then `jservo up`): the first \
+         process to start clears its shared memory",
+        None,
+    );
     if let Command::Up(up) = &mut cli.command {
         if let Some(file) = up.shared.config.clone() {
             let tail: Vec<OsString> = std::env::args_os().skip(2).collect();

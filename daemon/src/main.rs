@@ -259,10 +259,39 @@ fn run_loop<const N: usize, const M: usize>(
     let (notes_tx, mut notes) = rtrb::RingBuffer::<Note>::new(1024);
     // Faults are rare and large (their history): a short ring, drained with the notes.
     let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<N>>::new(16);
-    let faults_file = jservo_wire::domain::domain()
-        .map_err(|e| anyhow!("{e}"))?
-        .faults_file(&shared.robot)
-        .map_err(|e| anyhow!("{e}"))?;
+    let domain = jservo_wire::domain::domain(&names).map_err(|e| anyhow!("{e}"))?;
+    if domain.cleared > 0 {
+        eprintln!(
+            "jservod: removed {} shared-memory files of robot `{}` that processes no longer \
+             running had left",
+            domain.cleared, shared.robot
+        );
+    }
+    let faults_file = domain.faults_file();
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        let record = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .mode(0o600)
+            .custom_flags(libc::O_NOFOLLOW)
+            .open(&faults_file);
+        let recovery = format!(
+            "none: the daemon died; the plant's watchdog stopped the robot. Restart with \
+             `jservo up --robot {}`",
+            shared.robot
+        );
+        jservo_wire::fatal::install(
+            "jservod",
+            &format!(
+                "the control loop is gone; the plant's watchdog stops the robot. Restart with \
+                 `jservo up --robot {}` (the stale shared memory is cleared by itself; \
+                 `jservo faults` keeps this crash)",
+                shared.robot
+            ),
+            record.ok().map(|f| (f, recovery.as_str())),
+        );
+    }
     let (controls_tx, controls_rx) = rtrb::RingBuffer::new(64);
     let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
     // 16 s of samples at 1 kHz: the server drains every millisecond.

@@ -101,6 +101,15 @@ fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
 fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::Result<()> {
     use anyhow::Context;
     let names = Names::new(&args.shared.robot)?;
+    jservo_wire::fatal::install(
+        "jservo-plant",
+        &format!(
+            "the plant is gone and executes no command (a simulated robot stops with it). \
+             Restart with `jservo up --robot {}` (the stale shared memory is cleared by itself)",
+            names.robot()
+        ),
+        None,
+    );
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))

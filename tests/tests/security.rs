@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use jservo_tests::{bin, code, robot, run, run_env, scratch, stderr, stdout, Proc};
-use jservo_wire::domain;
+use jservo_wire::{domain, Names};
 
 const NOBODY: u32 = 65534;
 
@@ -76,7 +76,7 @@ fn no_file_of_the_domain_is_open_to_other_users() {
     let dir = scratch("sec");
     let o = up(&r, &dir, &[]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let d = domain::domain().expect("the test's own domain");
+    let d = domain::domain(&Names::new(&r).unwrap()).expect("the test's own domain");
     let meta = std::fs::symlink_metadata(&d.private_dir).unwrap();
     assert!(
         meta.is_dir() && meta.mode() & 0o777 == 0o700,
@@ -90,7 +90,8 @@ fn no_file_of_the_domain_is_open_to_other_users() {
             .any(|f| f.to_string_lossy().ends_with(".global_mgmt")),
         "iceoryx2's management segment is in the domain: {files:?}"
     );
-    walk(&d.root, &mut files);
+    // The robot's iceoryx2 root and, beside it, the locks and configuration.
+    walk(d.root.parent().unwrap(), &mut files);
     for f in &files {
         // Other tests' nodes come and go meanwhile: a file that vanished is no finding.
         let Ok(m) = std::fs::symlink_metadata(f) else {
@@ -170,7 +171,8 @@ fn a_planted_file_in_the_domain_is_refused_by_name() {
     // An isolated domain, so that the planted file troubles no other test.
     let name = format!("t{}-plant", std::process::id());
     let env = [("JSERVO_DOMAIN", name.as_str())];
-    let prefix = format!("jservo_{}_{name}_", domain::uid());
+    let r = robot("planted");
+    let prefix = domain::prefix(&name, &r);
     let planted = PathBuf::from(format!(
         "/dev/shm/{prefix}{}_node.0_10_0.global_mgmt",
         "0".repeat(40)
@@ -178,7 +180,6 @@ fn a_planted_file_in_the_domain_is_refused_by_name() {
     let _ = std::fs::remove_file(&planted);
     // A symlink works for any user; as root, also a file that another user owns.
     std::os::unix::fs::symlink("/etc/hostname", &planted).unwrap();
-    let r = robot("planted");
     let dir = scratch("planted");
     let o = up(&r, &dir, &env);
     assert_eq!(code(&o), 1, "{}", stderr(&o));

@@ -442,10 +442,10 @@ const SERIES: [(&str, &str); 4] = [
 /// `jservo faults`: what the daemon wrote to the robot's faults file.
 pub fn faults(args: &FaultsArgs) -> Result<u8> {
     let robot = &args.robot.robot;
-    let domain = jservo_wire::domain::domain().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let file = domain
-        .faults_file(robot)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let names = jservo_wire::Names::new(robot)?;
+    let file = jservo_wire::domain::domain(&names)
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .faults_file();
     let text = std::fs::read_to_string(&file).unwrap_or_default();
     let faults: Vec<serde_json::Value> = text
         .lines()

@@ -387,12 +387,22 @@ pub fn stop(dir: &Path) -> Result<Option<String>> {
     if !any {
         return Ok(None);
     }
-    let log = read_private(&dir.join("jservod.log")).unwrap_or_default();
+    let log_file = dir.join("jservod.log");
+    let log = read_private(&log_file).unwrap_or_default();
     let summary = log
         .lines()
         .skip_while(|l| !l.starts_with("jservod: stopped"))
         .collect::<Vec<_>>()
         .join("\n");
+    if summary.is_empty() {
+        // It died (a fatal signal, an error) or was killed: what it said last.
+        let lines: Vec<&str> = log.lines().collect();
+        let tail = lines[lines.len().saturating_sub(3)..].join("\n");
+        return Ok(Some(format!(
+            "(none: the daemon did not stop normally; the end of {}:)\n{tail}",
+            log_file.display()
+        )));
+    }
     Ok(Some(summary))
 }
 

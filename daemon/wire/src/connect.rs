@@ -164,6 +164,77 @@ impl fmt::Display for ConnectError {
 
 impl std::error::Error for ConnectError {}
 
+/// How long one step of connecting (a node, a service, a port) may take. iceoryx2 waits without
+/// end for a segment that never looks initialised (one truncated to 0 bytes made `jservo status`
+/// loop on open/fstat/sleep for ever); the longest legitimate wait is the 2 s retry below.
+pub const OPEN_DEADLINE: Duration = Duration::from_secs(15);
+
+/// Steps of connecting in progress in this process: id, deadline, what and robot.
+type Pending = Vec<(u64, std::time::Instant, String, String)>;
+static PENDING: std::sync::Mutex<Pending> = std::sync::Mutex::new(Vec::new());
+
+/// Marks a step of connecting until dropped; a watchdog thread (one per process, started on
+/// first use) ends the process with a one-line error (exit 1) when a step outlives
+/// [`OPEN_DEADLINE`]. Setup only: it allocates.
+struct Deadline(u64);
+
+impl Deadline {
+    fn start(robot: &str, what: impl Into<String>) -> Deadline {
+        static WATCHDOG: std::sync::Once = std::sync::Once::new();
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        WATCHDOG.call_once(|| {
+            // (If the thread cannot start, connecting goes on without the bound.)
+            let _ = std::thread::Builder::new()
+                .name("jservo-open-watchdog".into())
+                .spawn(watch_pending);
+        });
+        let id = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        pending().push((
+            id,
+            std::time::Instant::now() + OPEN_DEADLINE,
+            what.into(),
+            robot.to_owned(),
+        ));
+        Deadline(id)
+    }
+}
+
+impl Drop for Deadline {
+    fn drop(&mut self) {
+        pending().retain(|p| p.0 != self.0);
+    }
+}
+
+fn pending() -> std::sync::MutexGuard<'static, Pending> {
+    PENDING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn watch_pending() {
+    loop {
+        std::thread::sleep(Duration::from_millis(100));
+        let late = pending()
+            .iter()
+            .find(|p| std::time::Instant::now() > p.1)
+            .map(|p| (p.2.clone(), p.3.clone()));
+        if let Some((what, robot)) = late {
+            let program = std::env::args()
+                .next()
+                .map(|a| a.rsplit('/').next().unwrap_or("jservo").to_owned())
+                .unwrap_or_else(|| "jservo".into());
+            eprintln!(
+                "{program}: error: {what} for robot `{robot}` has not finished in {} s: a \
+                 shared-memory file of the robot is likely corrupt. Stop what runs for it \
+                 (`jservo down --robot {robot}`) and start again: the first process to start \
+                 clears the robot's shared memory",
+                OPEN_DEADLINE.as_secs()
+            );
+            std::process::exit(1);
+        }
+    }
+}
+
 fn ipc_err(what: impl Into<String>, error: impl fmt::Debug) -> ConnectError {
     ConnectError::Ipc {
         what: what.into(),
@@ -186,7 +257,8 @@ impl Connection {
         set_log_level_from_env_or(LogLevel::Warn);
         // The user's own domain (files checked; iceoryx2's global configuration pinned to it,
         // so nothing is read from the working directory).
-        let domain = crate::domain::domain().map_err(ConnectError::Domain)?;
+        let domain = crate::domain::domain(names).map_err(ConnectError::Domain)?;
+        let _deadline = Deadline::start(names.robot(), "creating the iceoryx2 node");
         let name = NodeName::new(&names.node(role)).map_err(|e| ipc_err("node name", e))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -223,6 +295,7 @@ impl Connection {
     where
         T: ZeroCopySend + Copy + fmt::Debug + 'static,
     {
+        let _deadline = Deadline::start(self.names.robot(), format!("opening {service}"));
         let name: ServiceName = service
             .try_into()
             .map_err(|e| ipc_err(format!("service name {service}"), e))?;
@@ -281,6 +354,7 @@ impl Connection {
         factory: &BlackboardFactory<Svc, Key>,
         service: &str,
     ) -> Result<Writer<T>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("the writer of {service}"));
         let port = match factory.writer_builder().create() {
             Ok(w) => w,
             Err(WriterCreateError::ExceedsMaxSupportedWriters) => {
@@ -316,6 +390,7 @@ impl Connection {
         factory: &BlackboardFactory<Svc, Key>,
         service: &str,
     ) -> Result<Reader<T>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("the reader of {service}"));
         let port = factory
             .reader_builder()
             .create()
@@ -339,6 +414,7 @@ impl Connection {
         &self,
         service: &str,
     ) -> Result<Option<BlackboardFactory<Svc, Key>>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("opening {service}"));
         let name: ServiceName = service
             .try_into()
             .map_err(|e| ipc_err(format!("service name {service}"), e))?;
@@ -356,6 +432,7 @@ impl Connection {
 
     /// The daemon's control server on `service` (creating the service).
     pub fn control_server(&self, service: &str) -> Result<ControlServer, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("opening {service}"));
         let name: ServiceName = service
             .try_into()
             .map_err(|e| ipc_err(format!("service name {service}"), e))?;
@@ -376,6 +453,7 @@ impl Connection {
 
     /// A client of the control server on `service`; `Ok(None)` when no daemon created it.
     pub fn control_client(&self, service: &str) -> Result<Option<ControlClient>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("opening {service}"));
         use iceoryx2::service::builder::request_response::RequestResponseOpenError;
         let name: ServiceName = service
             .try_into()
@@ -399,6 +477,7 @@ impl Connection {
 
     /// The event service `service`, opened or created.
     pub fn event(&self, service: &str) -> Result<EventFactory<Svc>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), format!("opening {service}"));
         let name: ServiceName = service
             .try_into()
             .map_err(|e| ipc_err(format!("service name {service}"), e))?;
@@ -424,6 +503,7 @@ impl Connection {
 
     /// A notifier on event service `factory`.
     pub fn notifier(&self, factory: &EventFactory<Svc>) -> Result<Notifier<Svc>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), "creating a notifier");
         factory
             .notifier_builder()
             .create()
@@ -432,6 +512,7 @@ impl Connection {
 
     /// A listener on event service `factory`.
     pub fn listener(&self, factory: &EventFactory<Svc>) -> Result<Listener<Svc>, ConnectError> {
+        let _deadline = Deadline::start(self.names.robot(), "creating a listener");
         factory
             .listener_builder()
             .create()

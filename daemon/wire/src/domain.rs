@@ -5,10 +5,14 @@
 //! global management segment `rw-rw-rw-`: another local user can then lock every jservo process
 //! out (16 junk bytes in that file) or move a jservod onto their own plant. jservo instead:
 //!
-//! - builds its iceoryx2 configuration in code, per user (and per `JSERVO_DOMAIN` name):
-//!   files in `/dev/shm` are prefixed `jservo_<uid>_[<domain>_]`, the rest lives in
-//!   `/tmp/jservo-<uid>/iceoryx2[-<domain>]/`, a directory that must be the user's own and
-//!   closed to everyone else (`0700`, not a symlink);
+//! - builds its iceoryx2 configuration in code, per user, robot and `JSERVO_DOMAIN` name:
+//!   files in `/dev/shm` are prefixed `jservo_<uid>_<tag>_` (the tag: 12 hex digits hashed
+//!   from the domain and robot names), the rest lives in `/tmp/jservo-<uid>/s-<tag>/`, in a
+//!   directory that must be the user's own and closed to everyone else (`0700`, not a
+//!   symlink);
+//! - removes a robot's files when no process uses them (a `flock` every user holds shared):
+//!   what killed or crashed processes left, or a segment someone corrupted, would otherwise
+//!   crash or lock out the next start;
 //! - pins iceoryx2's global configuration (which it falls back to when it cleans up after a
 //!   dead process) to the same settings, from a file in that private directory, so no file in
 //!   the working directory, `$HOME` or `/etc` is ever read;
@@ -16,13 +20,13 @@
 //!   (else a one-line error naming the file and the fix) and writable by nobody else (iceoryx2's
 //!   `rw-rw-rw-` management segment is closed to `rw-------` at once).
 //!
-//! Users of one uid share a domain; another user gets their own and cannot reach this one.
+//! Processes of one uid share a robot's domain; another user gets their own and cannot reach
+//! this one.
 //! `docs/security.md` gives the threat model.
 
 use std::fmt;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use iceoryx2::prelude::{Config, SemanticString};
 
@@ -55,6 +59,148 @@ pub struct Domain {
     pub prefix: String,
     /// The configuration every node of the domain uses.
     pub config: Config,
+    /// How many shared-memory files (iceoryx2's management segment aside) of processes no
+    /// longer running were removed on opening: the domain had no user, so they were garbage.
+    pub cleared: usize,
+    /// Held (shared) for the life of the process: while any process holds it, nobody clears.
+    _users: UsersLock,
+}
+
+/// How long a process waits for another one of the same robot to finish opening the domain.
+const SETUP_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// The robot's users' lock, an advisory `flock` on a file beside the domain: every process
+/// that uses the robot's shared memory holds it shared; one that gets it exclusive knows that
+/// no process uses the domain, so whatever is in it (files of killed processes, a segment
+/// someone corrupted) is garbage and is removed before use. A second lock, held only while
+/// this decision is made, keeps two processes starting at once from both deciding.
+#[derive(Debug)]
+struct UsersLock {
+    _file: std::fs::File,
+    cleared: usize,
+}
+
+impl UsersLock {
+    /// Takes the lock beside `root` (clearing `root` and the `/dev/shm` files of `prefix` when
+    /// nobody else holds it).
+    fn take(root: &Path, prefix: &str) -> Result<UsersLock, DomainError> {
+        let setup = lock_file(&root.with_extension("setup.lock"))?;
+        let users = lock_file(&root.with_extension("users.lock"))?;
+        let deadline = std::time::Instant::now() + SETUP_WAIT;
+        while !flock(&setup, libc::LOCK_EX)? {
+            if std::time::Instant::now() > deadline {
+                return Err(DomainError(format!(
+                    "another jservo process has been opening this robot's shared memory for \
+                     {} s ({} is locked): it hangs; stop it (`jservo down`, or kill it) and \
+                     try again",
+                    SETUP_WAIT.as_secs(),
+                    root.with_extension("setup.lock").display()
+                )));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let cleared = if flock(&users, libc::LOCK_EX)? {
+            clear(prefix, root)?
+        } else {
+            0
+        };
+        // Exclusive becomes shared, or shared joins the others' (nobody holds it exclusive
+        // without the setup lock, which is ours).
+        if !flock(&users, libc::LOCK_SH)? {
+            return Err(DomainError(format!(
+                "{} is locked by a process that did not go through {}",
+                root.with_extension("users.lock").display(),
+                root.with_extension("setup.lock").display()
+            )));
+        }
+        Ok(UsersLock {
+            _file: users,
+            cleared,
+        })
+    }
+}
+
+/// Opens (or creates, `0600`) a lock file of the private directory, not through a symlink.
+fn lock_file(path: &Path) -> Result<std::fs::File, DomainError> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+        .map_err(|e| DomainError(format!("cannot open the lock file {}: {e}", path.display())))?;
+    let meta = file
+        .metadata()
+        .map_err(|e| DomainError(format!("cannot inspect {}: {e}", path.display())))?;
+    if meta.uid() != uid() || !meta.is_file() {
+        return Err(DomainError(format!(
+            "{} is not a file of yours: remove it (`rm {}`) and start again",
+            path.display(),
+            path.display()
+        )));
+    }
+    Ok(file)
+}
+
+/// Tries a `flock` without waiting: `Ok(false)` when another process holds a conflicting one.
+fn flock(file: &std::fs::File, op: libc::c_int) -> Result<bool, DomainError> {
+    use std::os::fd::AsRawFd;
+    loop {
+        // SAFETY: flock on a descriptor this function borrows for the call only.
+        if unsafe { libc::flock(file.as_raw_fd(), op | libc::LOCK_NB) } == 0 {
+            return Ok(true);
+        }
+        let e = std::io::Error::last_os_error();
+        match e.raw_os_error() {
+            Some(libc::EWOULDBLOCK) => return Ok(false),
+            Some(libc::EINTR) => continue,
+            _ => return Err(DomainError(format!("flock: {e}"))),
+        }
+    }
+}
+
+/// Removes a domain's files nobody uses: its `/dev/shm` files that are the user's own regular
+/// files (a symlink or another user's file is left for [`Domain::check_files`] to refuse by
+/// name) and iceoryx2's root directory. Returns how many `/dev/shm` files went, the
+/// management segment aside (it outlives every clean exit).
+fn clear(prefix: &str, root: &Path) -> Result<usize, DomainError> {
+    let mut cleared = 0;
+    for entry in std::fs::read_dir(SHM_DIR).into_iter().flatten().flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !carries_prefix(prefix, &name) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.is_file() && meta.uid() == uid() {
+            std::fs::remove_file(&path)
+                .map_err(|e| DomainError(format!("cannot remove {}: {e}", path.display())))?;
+            if !name.ends_with(".global_mgmt") {
+                cleared += 1;
+            }
+        }
+    }
+    if std::fs::symlink_metadata(root).is_ok_and(|m| m.is_dir() && m.uid() == uid()) {
+        // (remove_dir_all does not follow symlinks inside.)
+        std::fs::remove_dir_all(root)
+            .map_err(|e| DomainError(format!("cannot remove {}: {e}", root.display())))?;
+    }
+    Ok(cleared)
+}
+
+/// Whether a `/dev/shm` name is one of the domain with `prefix`: the prefix, then the 40 hex
+/// digits and `_` iceoryx2 puts after it.
+fn carries_prefix(prefix: &str, name: &str) -> bool {
+    name.strip_prefix(prefix).is_some_and(|rest| {
+        let b = rest.as_bytes();
+        b.len() > 40 && b[..40].iter().all(u8::is_ascii_hexdigit) && b[40] == b'_'
+    })
 }
 
 /// The effective user id.
@@ -133,18 +279,18 @@ pub fn private_dir(dir: &Path) -> Result<(), DomainError> {
 }
 
 impl Domain {
-    fn open() -> Result<Domain, DomainError> {
+    /// Opens robot `robot`'s domain: directories made and checked, the users' lock taken (and
+    /// the files of a domain nobody uses removed first), iceoryx2's global configuration
+    /// pinned, the files checked.
+    fn open(robot: &str) -> Result<Domain, DomainError> {
         let uid = uid();
         let name = domain_name()?;
         let dir = PathBuf::from(format!("/tmp/jservo-{uid}"));
         private_dir(&dir)?;
-        let (root, prefix) = match &name {
-            None => (dir.join("iceoryx2"), format!("jservo_{uid}_")),
-            Some(n) => (
-                dir.join(format!("iceoryx2-{n}")),
-                format!("jservo_{uid}_{n}_"),
-            ),
-        };
+        let name = name.as_deref().unwrap_or("");
+        let prefix = prefix(name, robot);
+        let root = dir.join(format!("s-{}", tag(name, robot)));
+        let users = UsersLock::take(&root, &prefix)?;
         private_dir(&root)?;
         let config = config_for(&root, &prefix)?;
         let domain = Domain {
@@ -152,6 +298,8 @@ impl Domain {
             root,
             prefix,
             config,
+            cleared: users.cleared,
+            _users: users,
         };
         domain.pin_global_config()?;
         domain.check_files()?;
@@ -213,22 +361,16 @@ impl Domain {
         Ok(())
     }
 
-    /// Where the daemon of `robot` writes its faults (JSON lines; `jservo faults` reads them):
-    /// a private directory beside the iceoryx2 root, made on first use.
-    pub fn faults_file(&self, robot: &str) -> Result<PathBuf, DomainError> {
-        let dir = self.root.with_extension("faults");
-        private_dir(&dir)?;
-        Ok(dir.join(format!("{robot}.jsonl")))
+    /// Where the robot's daemon writes its faults (JSON lines; `jservo faults` reads them):
+    /// beside the iceoryx2 root in the private directory, so that clearing the root keeps them.
+    pub fn faults_file(&self) -> PathBuf {
+        self.root.with_extension("faults.jsonl")
     }
 
-    /// Whether a `/dev/shm` name is one of this domain's: the prefix, then the 40 hex digits
-    /// and `_` iceoryx2 puts after it (so that domain `abc`'s files, `jservo_0_abc_…`, are not
-    /// the default domain's `jservo_0_…`).
+    /// Whether a `/dev/shm` name is one of this domain's (so that robot `a`'s files,
+    /// `jservo_0_+a_…`, are not robot `a_b`'s, `jservo_0_+a_b_…`).
     pub fn is_ours(&self, name: &str) -> bool {
-        name.strip_prefix(&self.prefix).is_some_and(|rest| {
-            let b = rest.as_bytes();
-            b.len() > 40 && b[..40].iter().all(u8::is_ascii_hexdigit) && b[40] == b'_'
-        })
+        carries_prefix(&self.prefix, name)
     }
 
     /// The `/dev/shm` files of this domain (for the tests and `docs/security.md`'s listing).
@@ -241,6 +383,26 @@ impl Domain {
             .map(|e| e.path())
             .collect()
     }
+}
+
+/// The start of every `/dev/shm` name of robot `robot` in domain `domain` (`""`: the default).
+pub fn prefix(domain: &str, robot: &str) -> String {
+    format!("jservo_{}_{}_", uid(), tag(domain, robot))
+}
+
+/// The 12 hex digits that name a (domain, robot) pair's files: FNV-1a over both names.
+///
+/// Short on purpose: iceoryx2 puts its event sockets at `<root><prefix><up to 39 digits>.event`,
+/// and a Unix socket's path has 108 bytes at most. With both names spelt out (up to 32
+/// characters each, in the directory and in the prefix) that was 200; with the tag it is 105 at
+/// most (a 10-digit uid), 80 for uid 0.
+fn tag(domain: &str, robot: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in domain.bytes().chain([0]).chain(robot.bytes()) {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{:012x}", h >> 16)
 }
 
 fn iceoryx2_path(p: &Path) -> Result<iceoryx2_bb_system_types::file_path::FilePath, DomainError> {
@@ -271,13 +433,22 @@ fn config_for(root: &Path, prefix: &str) -> Result<Config, DomainError> {
         .map_err(|e: toml::de::Error| bad(e.to_string()))
 }
 
-/// This process's domain, opened (directories made and checked, files checked) on first use.
-pub fn domain() -> Result<&'static Domain, DomainError> {
-    static DOMAIN: OnceLock<Result<Domain, DomainError>> = OnceLock::new();
-    DOMAIN
-        .get_or_init(Domain::open)
-        .as_ref()
-        .map_err(Clone::clone)
+/// Robot `names`' domain in this process, opened (directories made and checked, the users'
+/// lock taken, files checked) on first use.
+pub fn domain(names: &crate::Names) -> Result<&'static Domain, DomainError> {
+    type Opened = Vec<(String, Result<&'static Domain, DomainError>)>;
+    static DOMAINS: std::sync::Mutex<Opened> = std::sync::Mutex::new(Vec::new());
+    let mut all = DOMAINS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let robot = names.robot();
+    if let Some((_, d)) = all.iter().find(|(r, _)| r == robot) {
+        return d.clone();
+    }
+    // Opened once per process and robot, and kept: its lock is held until the process ends.
+    let d = Domain::open(robot).map(|d| &*Box::leak(Box::new(d)));
+    all.push((robot.to_owned(), d.clone()));
+    d
 }
 
 #[cfg(test)]
@@ -298,20 +469,62 @@ mod tests {
 
     #[test]
     fn domains_do_not_claim_each_others_files() {
-        let d = |prefix: &str| Domain {
-            private_dir: PathBuf::new(),
-            root: PathBuf::new(),
-            prefix: prefix.to_owned(),
-            config: Config::default(),
-        };
         let hash = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
-        let default = d("jservo_0_");
-        let abc = d("jservo_0_abc_");
-        let own = format!("jservo_0_{hash}_node.0_10_0.global_mgmt");
-        let other = format!("jservo_0_abc_{hash}_node.0_10_0.global_mgmt");
-        assert!(default.is_ours(&own) && !default.is_ours(&other));
-        assert!(abc.is_ours(&other) && !abc.is_ours(&own));
-        assert!(!default.is_ours("iox2_whatever") && !default.is_ours("jservo_0_short"));
+        let file = |prefix: &str| format!("{prefix}{hash}_node.0_10_0.global_mgmt");
+        // Names that spelt out would run into each other: robot `a_b` and domain `a`'s
+        // robot `b`, and so on.
+        let pairs = [
+            ("", "a"),
+            ("", "a_b"),
+            ("a", "b"),
+            ("a", "a"),
+            ("abc", "a"),
+            ("", "b"),
+        ];
+        let prefixes: Vec<String> = pairs.iter().map(|(d, r)| prefix(d, r)).collect();
+        for p in &prefixes {
+            for q in &prefixes {
+                assert_eq!(carries_prefix(p, &file(q)), p == q, "{p} claims {q}'s file");
+            }
+        }
+        let p = &prefixes[0];
+        assert!(!carries_prefix(p, "iox2_whatever") && !carries_prefix(p, &format!("{p}short")));
+        // Stable across builds and machines (files outlive a process).
+        assert_eq!(tag("", "youbot"), tag("", "youbot"));
+        assert_eq!(tag("", "youbot").len(), 12);
+        assert_ne!(tag("", "youbot"), tag("youbot", ""));
+    }
+
+    #[test]
+    fn a_domain_nobody_uses_is_cleared_and_one_in_use_is_not() {
+        let base = std::env::temp_dir().join(format!("jservo-lock-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        std::fs::create_dir_all(&base).unwrap();
+        let prefix = prefix(&format!("locktest{}", std::process::id()), "r");
+        let shm = |n: &str| PathBuf::from(SHM_DIR).join(format!("{prefix}{}_{n}", "a".repeat(40)));
+        let root = base.join("r");
+        let leftovers = || {
+            std::fs::create_dir_all(root.join("nodes")).unwrap();
+            std::fs::write(shm("1.dynamic"), "junk").unwrap();
+            std::fs::write(shm("node.global_mgmt"), "junk").unwrap();
+        };
+        leftovers();
+        // Nobody holds it: the files go (the management segment is not counted).
+        let first = UsersLock::take(&root, &prefix).unwrap();
+        assert_eq!(first.cleared, 1);
+        assert!(!shm("1.dynamic").exists() && !root.exists());
+        // While a user holds it, a second opener clears nothing.
+        leftovers();
+        let second = UsersLock::take(&root, &prefix).unwrap();
+        assert_eq!(second.cleared, 0);
+        assert!(shm("1.dynamic").exists() && root.exists());
+        drop((first, second));
+        // All gone: the next one clears again.
+        let third = UsersLock::take(&root, &prefix).unwrap();
+        assert_eq!(third.cleared, 1);
+        drop(third);
+        let _ = std::fs::remove_file(shm("node.global_mgmt"));
+        let _ = std::fs::remove_dir_all(&base);
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod alloc_count;
 pub mod connect;
 pub mod control;
 pub mod domain;
+pub mod fatal;
 pub mod hist;
 pub mod report;
 pub mod rt;
