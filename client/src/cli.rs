@@ -71,6 +71,11 @@ Exit codes: 0 ok, 3 no daemon running for the robot (see `jservo --help` for all
 /// Jobs that take more than a second (`sim`, `bench step`, `up`, `down`) show their progress
 /// on stderr when it is a terminal; `JSERVO_PROGRESS=always` shows it in a pipe too (plain
 /// lines), `JSERVO_PROGRESS=never` hides it. Stdout (`--json` included) never carries it.
+///
+/// `JSERVO_DOMAIN=NAME` keeps a setup apart from the user's others (set it for every process
+/// of the setup). `JSERVO_OWNER=USER` addresses a robot of another user whose daemon runs with
+/// `--group` and you are in that group: `status`, `watch` and the operator commands go through
+/// the daemon's operators' socket (docs/security.md).
 #[derive(Debug, Parser)]
 #[command(name = "jservo", version, about, long_about, after_help = EXIT_CODES)]
 pub struct Cli {

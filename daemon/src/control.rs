@@ -10,15 +10,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{anyhow, Context, Result};
 use jservo_core::controller::{check_gain_for_rate, MAX_KP};
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::human::sig;
 use jservo_core::supervisor::{quaternion, Change, ControlMsg};
 use jservo_core::trajectory::{OrientationPath, Trajectory};
 use jservo_core::workspace::Workspace;
-use jservo_wire::connect::{Connection, ControlServer};
-use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Verdict};
+use jservo_wire::connect::{Connection, ControlServer, Reader};
+use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status, Verdict};
+use jservo_wire::operators::{Answer, Asked, OperatorsSocket, Peer};
 use jservo_wire::Names;
 use nalgebra::Vector3;
 
@@ -503,10 +504,33 @@ impl Server {
         Ok((conn, server))
     }
 
-    /// Serves on `server` until `stop` is set.
-    pub fn run(mut self, server: ControlServer) -> Result<()> {
+    /// The operators' socket for `group` (`may_command`: the members may command too), with a
+    /// reader of the status it answers from.
+    pub fn operators(
+        conn: &Connection,
+        group: &str,
+        may_command: bool,
+    ) -> Result<(OperatorsSocket, Reader<Status>)> {
+        let names = conn.names();
+        let bb = conn
+            .open_blackboard(&names.status())?
+            .ok_or_else(|| anyhow!("the status service is missing"))?;
+        let reader = conn.reader::<Status>(&bb, &names.status())?;
+        let socket = OperatorsSocket::bind(names.robot(), group, may_command)
+            .map_err(|e| anyhow!("--group: {e}"))?;
+        Ok((socket, reader))
+    }
+
+    /// Serves on `server` (and, for `--group`, on the operators' socket `ops`, answering the
+    /// status from `status`) until `stop` is set.
+    pub fn run(
+        mut self,
+        server: ControlServer,
+        ops: Option<(OperatorsSocket, Reader<Status>)>,
+    ) -> Result<()> {
         let mut timing = Timing::new();
         let mut next_id = 1u64;
+        let mut ops = ops;
         while !self.stop.load(Ordering::Relaxed) {
             self.drain(&mut timing);
             loop {
@@ -519,52 +543,100 @@ impl Server {
                     }
                 };
                 let req = *request.payload();
-                let resp = match req.kind() {
-                    Ok(RequestKind::Ping) => ControlResponse::new(
-                        Verdict::Accepted,
-                        &format!("jservod for robot `{}` is running", self.names.robot()),
-                    ),
-                    Ok(RequestKind::Stats) => self.stats(&mut timing, &req),
-                    Ok(RequestKind::Record) => self.record(&req),
-                    Ok(kind) if moves(kind) && self.stopped.is_some() => {
-                        let step = self.stopped.unwrap_or_default();
-                        ControlResponse::new(
-                            Verdict::Rejected,
-                            &format!(
-                                "the robot is stopped (e-stop latched at step {step}): \
-                                 `jservo release` first; nothing changed"
-                            ),
-                        )
-                    }
-                    Ok(RequestKind::Release) if self.stopped.is_none() => {
-                        ControlResponse::new(Verdict::Accepted, "not stopped: nothing to release")
-                    }
-                    _ => match validate(&self.workspace, self.rate_hz, self.pose, &req) {
-                        Err(why) => ControlResponse::new(Verdict::Rejected, &why),
-                        Ok(None) => ControlResponse::new(Verdict::Rejected, "nothing to do"),
-                        Ok(Some((change, what))) => {
-                            next_id += 1;
-                            let r = self.apply(next_id, change, what);
-                            if r.accepted() {
-                                match change {
-                                    Change::Stop => {
-                                        self.stopped.get_or_insert(r.step);
-                                    }
-                                    Change::Release => self.stopped = None,
-                                    _ => {}
-                                }
-                            }
-                            r
-                        }
-                    },
-                };
+                let resp = self.answer(&mut timing, &mut next_id, &req);
                 // A client that died or gave up simply never reads this.
                 let _ = request.send_copy(resp);
+            }
+            if let Some((socket, status)) = &mut ops {
+                let may_command = socket.may_command;
+                socket.serve(|peer, asked| match asked {
+                    Asked::Status => Answer::Status(status.rescan()),
+                    Asked::Request(req) => {
+                        Answer::Response(match member_refusal(peer, may_command, &req) {
+                            Some(why) => ControlResponse::new(Verdict::Rejected, &why),
+                            None => self.answer(&mut timing, &mut next_id, &req),
+                        })
+                    }
+                });
             }
             std::thread::sleep(Duration::from_millis(1));
         }
         Ok(())
     }
+
+    /// The answer to one control request, whichever way it came.
+    fn answer(
+        &mut self,
+        timing: &mut Timing,
+        next_id: &mut u64,
+        req: &ControlRequest,
+    ) -> ControlResponse {
+        match req.kind() {
+            Ok(RequestKind::Ping) => ControlResponse::new(
+                Verdict::Accepted,
+                &format!("jservod for robot `{}` is running", self.names.robot()),
+            ),
+            Ok(RequestKind::Stats) => self.stats(timing, req),
+            Ok(RequestKind::Record) => self.record(req),
+            Ok(kind) if moves(kind) && self.stopped.is_some() => {
+                let step = self.stopped.unwrap_or_default();
+                ControlResponse::new(
+                    Verdict::Rejected,
+                    &format!(
+                        "the robot is stopped (e-stop latched at step {step}): \
+                         `jservo release` first; nothing changed"
+                    ),
+                )
+            }
+            Ok(RequestKind::Release) if self.stopped.is_none() => {
+                ControlResponse::new(Verdict::Accepted, "not stopped: nothing to release")
+            }
+            _ => match validate(&self.workspace, self.rate_hz, self.pose, req) {
+                Err(why) => ControlResponse::new(Verdict::Rejected, &why),
+                Ok(None) => ControlResponse::new(Verdict::Rejected, "nothing to do"),
+                Ok(Some((change, what))) => {
+                    *next_id += 1;
+                    let r = self.apply(*next_id, change, what);
+                    if r.accepted() {
+                        match change {
+                            Change::Stop => {
+                                self.stopped.get_or_insert(r.step);
+                            }
+                            Change::Release => self.stopped = None,
+                            _ => {}
+                        }
+                    }
+                    r
+                }
+            },
+        }
+    }
+}
+
+/// Why a member of the operators' group may not make this request (`None`: they may). Members
+/// read (a ping, the statistics); with `--group-may-command` they also command, but never make
+/// the daemon write a file with its user's rights (`record`, `stats --hgrm-dir`).
+fn member_refusal(peer: Peer, may_command: bool, req: &ControlRequest) -> Option<String> {
+    if peer == Peer::Owner {
+        return None;
+    }
+    let kind = req.kind().ok();
+    let writes_file =
+        kind == Some(RequestKind::Record) || (kind == Some(RequestKind::Stats) && req.text_len > 0);
+    if writes_file {
+        return Some(
+            "operators of the group may not make the daemon write files (record, stats \
+             --hgrm-dir): ask the robot's owner; nothing changed"
+                .into(),
+        );
+    }
+    let reads = kind == Some(RequestKind::Ping)
+        || (kind == Some(RequestKind::Stats) && req.values[0] == 0.0);
+    (!reads && !may_command).then(|| {
+        "operators of the group may read the status only (the daemon runs without \
+         --group-may-command); nothing changed"
+            .into()
+    })
 }
 
 #[cfg(test)]

@@ -364,18 +364,47 @@ fn run_loop<const N: usize, const M: usize>(
         record_config,
     };
     let (server_tx, server_rx) = mpsc::channel();
+    let group = daemon.group.clone().map(|g| (g, daemon.group_may_command));
     let server = std::thread::Builder::new()
         .name("jservo-control".into())
         .spawn(move || -> Result<()> {
-            let (_conn, port) = match control::Server::open(&server.names) {
+            let (conn, port) = match control::Server::open(&server.names) {
                 Ok(p) => p,
                 Err(e) => {
                     let _ = server_tx.send(Err(format!("{e:#}")));
                     return Ok(());
                 }
             };
+            let ops = match &group {
+                None => None,
+                Some((g, may_command)) => {
+                    match control::Server::operators(&conn, g, *may_command) {
+                        Ok(o) => Some(o),
+                        Err(e) => {
+                            let _ = server_tx.send(Err(format!("{e:#}")));
+                            return Ok(());
+                        }
+                    }
+                }
+            };
+            if let Some((socket, _)) = &ops {
+                eprintln!(
+                    "jservod: operators of group {} may {} through {} (JSERVO_OWNER={} jservo \
+                     status --robot {})",
+                    group.as_ref().map_or("", |g| g.0.as_str()),
+                    if socket.may_command {
+                        "read the status and command"
+                    } else {
+                        "read the status"
+                    },
+                    socket.path().display(),
+                    jservo_wire::domain::uid(),
+                    server.names.robot()
+                );
+            }
             let _ = server_tx.send(Ok(()));
-            server.run(port)
+            let _conn = conn;
+            server.run(port, ops)
         })
         .context("starting the control server thread")?;
     match server_rx.recv() {

@@ -339,3 +339,175 @@ fn setcap_gives_a_normal_user_the_real_time_settings() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Users and a group made for one test, removed when it ends (however it ends).
+struct TestUsers {
+    users: Vec<String>,
+    group: String,
+}
+
+impl TestUsers {
+    /// Group `<tag>g`, a member `<tag>m` and an outsider `<tag>o`; `Err` says why they cannot
+    /// be made here.
+    fn make(tag: &str) -> Result<TestUsers, String> {
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: cannot create users".into());
+        }
+        let ok = |cmd: &mut Command| {
+            cmd.output()
+                .map_err(|e| format!("{cmd:?}: {e}"))
+                .and_then(|o| {
+                    o.status
+                        .success()
+                        .then_some(())
+                        .ok_or_else(|| format!("{cmd:?}: {}", stderr(&o)))
+                })
+        };
+        let t = TestUsers {
+            users: vec![format!("{tag}m"), format!("{tag}o")],
+            group: format!("{tag}g"),
+        };
+        ok(Command::new("groupadd").arg(&t.group))?;
+        let nologin = ["-M", "-N", "-s", "/usr/sbin/nologin"];
+        ok(Command::new("useradd")
+            .args(nologin)
+            .args(["-G", &t.group, &t.users[0]]))?;
+        ok(Command::new("useradd").args(nologin).arg(&t.users[1]))?;
+        Ok(t)
+    }
+
+    /// `jservo ARGS` as `user` (with its groups), addressing robots of this test's user.
+    fn jservo(&self, user: &str, args: &[&str]) -> Output {
+        let mut cmd = Command::new("setpriv");
+        cmd.args([&format!("--reuid={user}"), "--regid=users", "--init-groups"])
+            .arg(bin("jservo"))
+            .args(args)
+            .env("JSERVO_OWNER", domain::uid().to_string())
+            .env_remove("JSERVO_DOMAIN")
+            .current_dir("/");
+        cmd.output().unwrap()
+    }
+}
+
+impl Drop for TestUsers {
+    fn drop(&mut self) {
+        for u in &self.users {
+            let _ = Command::new("userdel").arg(u).output();
+        }
+        let _ = Command::new("groupdel").arg(&self.group).output();
+    }
+}
+
+/// `--group`: its members read the status (and command, with `--group-may-command`) through
+/// the daemon's operators' socket; a user outside it reaches nothing, and the shared memory
+/// stays the owner's alone.
+#[test]
+fn operators_in_the_group_read_and_command_and_no_one_else_does() {
+    let users = match TestUsers::make(&format!("jsv{}", std::process::id())) {
+        Ok(u) => u,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
+    let (member, outsider) = (users.users[0].as_str(), users.users[1].as_str());
+    let o = users.jservo(member, &["--version"]);
+    if !o.status.success() {
+        println!(
+            "skipped: the test's users cannot run jservo: {}",
+            stderr(&o)
+        );
+        return;
+    }
+    let r = robot("ops");
+    let dir = scratch("ops");
+    let start = |extra: &[&str]| {
+        let mut args = vec![
+            "up",
+            "--robot",
+            &r,
+            "--run-dir",
+            dir.to_str().unwrap(),
+            "--no-rt",
+            "--group",
+            &users.group,
+        ];
+        args.extend(extra);
+        let o = run("jservo", &args, "");
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    };
+    start(&[]);
+    // The member reads the status, and may not command.
+    let o = users.jservo(member, &["status", "--json", "--robot", &r]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stdout(&o).contains("\"running\""), "{}", stdout(&o));
+    let o = users.jservo(member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("status only"), "{}", stderr(&o));
+    // The outsider reaches nothing, and can neither read nor remove the shared memory.
+    for args in [
+        &["status", "--robot", &r][..],
+        &["goto", "0.3", "0", "0.5", "--robot", &r],
+    ] {
+        let o = users.jservo(outsider, args);
+        assert_eq!(code(&o), 1, "{}", stderr(&o));
+        assert!(stderr(&o).contains("permission denied"), "{}", stderr(&o));
+    }
+    let d = domain::domain(&Names::new(&r).unwrap()).unwrap();
+    let files = d.shm_files();
+    assert!(files.len() >= 10, "{files:?}");
+    for who in [member, outsider] {
+        for f in &files {
+            let o = Command::new("setpriv")
+                .args([&format!("--reuid={who}"), "--regid=users", "--init-groups"])
+                .args(["sh", "-c", "cat \"$0\" > /dev/null || exit 1; rm -f \"$0\""])
+                .arg(f)
+                .output()
+                .unwrap();
+            assert!(!o.status.success(), "{who} read {}", f.display());
+            assert!(f.exists(), "{who} removed {}", f.display());
+        }
+    }
+    let o = run(
+        "jservo",
+        &["down", "--robot", &r, "--run-dir", dir.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+
+    // With --group-may-command the member commands, but never makes the daemon write a file.
+    start(&["--group-may-command"]);
+    let o = users.jservo(member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stdout(&o).contains("accepted"), "{}", stdout(&o));
+    for args in [
+        &["stats", "--hgrm-dir", "/tmp", "--robot", &r][..],
+        &[
+            "record",
+            "/tmp/jservo-ops-test.mcap",
+            "--duration",
+            "1",
+            "--robot",
+            &r,
+        ],
+    ] {
+        let o = users.jservo(member, args);
+        assert_eq!(code(&o), 1, "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("may not make the daemon write"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    let o = users.jservo(outsider, &["status", "--robot", &r]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    // Without a daemon, the member is told so (exit 3).
+    let o = run(
+        "jservo",
+        &["down", "--robot", &r, "--run-dir", dir.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = users.jservo(member, &["status", "--robot", &r]);
+    assert_eq!(code(&o), 3, "{}", stderr(&o));
+}

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use jservo_wire::connect::{Connection, ControlClient};
 use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status};
+use jservo_wire::operators::{self, OperatorsClient, OpsError};
 use jservo_wire::{monotonic_ns, outln, Names};
 
 use crate::cli::exit;
@@ -16,10 +17,19 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 /// A status older than this means the daemon is not running its loop.
 const STALE_NS: u64 = 2_000_000_000;
 
-/// A client's link to the daemon of one robot.
+/// A client's link to the daemon of one robot: its shared memory (the robot's own user), or
+/// the daemon's operators' socket (`JSERVO_OWNER` names another user: a member of its group).
 pub struct Link {
-    conn: Connection,
+    conn: Option<Connection>,
+    remote: Option<OperatorsClient>,
     names: Names,
+}
+
+fn ops_error(e: OpsError) -> anyhow::Error {
+    match e {
+        OpsError::NoDaemon(m) => Exit::new(exit::NO_DAEMON, m).into(),
+        OpsError::Failed(m) => Exit::new(exit::FAILED, m).into(),
+    }
 }
 
 fn no_daemon(names: &Names, why: &str) -> anyhow::Error {
@@ -38,17 +48,50 @@ impl Link {
     /// Connects to iceoryx2 for `robot` (cheap; finds out nothing about the daemon yet).
     pub fn new(robot: &str) -> Result<Link> {
         let names = Names::new(robot).map_err(|e| UsageError(e.to_string()))?;
+        if let Some(owner) = operators::owner().map_err(UsageError)? {
+            let remote = OperatorsClient::new(owner, robot).map_err(|e| anyhow::anyhow!("{e}"))?;
+            return Ok(Link {
+                conn: None,
+                remote: Some(remote),
+                names,
+            });
+        }
         let conn = Connection::new(&names, "jservo")?;
-        Ok(Link { conn, names })
+        Ok(Link {
+            conn: Some(conn),
+            remote: None,
+            names,
+        })
+    }
+
+    /// The shared-memory connection, or why a member cannot have it.
+    fn conn(&self) -> Result<&Connection> {
+        self.conn.as_ref().ok_or_else(|| {
+            Exit::new(
+                exit::FAILED,
+                format!(
+                    "this command needs the robot's own shared memory, which only its user has \
+                     ({} is set: you are an operator of another user's robot)",
+                    operators::OWNER_ENV
+                ),
+            )
+            .into()
+        })
     }
 
     /// The daemon's latest status, or exit code 3 if there is no live daemon.
     pub fn status(&self) -> Result<Status> {
-        let Some(bb) = self.conn.open_blackboard(&self.names.status())? else {
-            return Err(no_daemon(&self.names, "no jservod is running"));
+        let st = match &self.remote {
+            Some(remote) => remote.status().map_err(ops_error)?,
+            None => {
+                let conn = self.conn()?;
+                let Some(bb) = conn.open_blackboard(&self.names.status())? else {
+                    return Err(no_daemon(&self.names, "no jservod is running"));
+                };
+                let mut reader = conn.reader::<Status>(&bb, &self.names.status())?;
+                reader.rescan()
+            }
         };
-        let mut reader = self.conn.reader::<Status>(&bb, &self.names.status())?;
-        let st = reader.rescan();
         if st.steps == 0 {
             return Err(no_daemon(&self.names, "jservod has not started its loop"));
         }
@@ -67,6 +110,9 @@ impl Link {
 
     /// Sends `req` and waits for the answer; exit code 3 if nobody answers.
     pub fn request(&self, req: ControlRequest) -> Result<ControlResponse> {
+        if let Some(remote) = &self.remote {
+            return remote.request(&req).map_err(ops_error);
+        }
         let client = self.requester()?;
         self.ask(&client, req, Duration::from_millis(1))
     }
@@ -99,7 +145,7 @@ impl Link {
 
     /// A requester that keeps its client open (for many requests in a row: `jservo stream`).
     pub fn requester(&self) -> Result<ControlClient> {
-        self.conn
+        self.conn()?
             .control_client(&self.names.control())?
             .ok_or_else(|| no_daemon(&self.names, "no jservod is running"))
     }

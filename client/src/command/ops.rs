@@ -442,6 +442,19 @@ const SERIES: [(&str, &str); 4] = [
 /// `jservo faults`: what the daemon wrote to the robot's faults file.
 pub fn faults(args: &FaultsArgs) -> Result<u8> {
     let robot = &args.robot.robot;
+    if jservo_wire::operators::owner()
+        .map_err(UsageError)?
+        .is_some()
+    {
+        return Err(Exit::new(
+            exit::FAILED,
+            format!(
+                "the faults of robot `{robot}` are in its user's private directory, which \
+                 operators of the group cannot read: ask that user for `jservo faults`"
+            ),
+        )
+        .into());
+    }
     let names = jservo_wire::Names::new(robot)?;
     let file = jservo_wire::domain::domain(&names)
         .map_err(|e| anyhow::anyhow!("{e}"))?

@@ -517,6 +517,14 @@ pub struct DaemonArgs {
     /// which). Encoded by the recorder's thread, never by the loop.
     #[arg(long, value_name = "HOST:PORT", value_parser = parse::host_port)]
     pub foxglove: Option<String>,
+    /// Let the members of this Unix group read the status (`JSERVO_OWNER=<this user> jservo
+    /// status`), through a socket only they can open; the shared memory stays this user's.
+    #[arg(long, value_name = "NAME", value_parser = parse::group_name)]
+    pub group: Option<String>,
+    /// With --group: the members may also command (goto, track, gains, stop...), but never
+    /// make the daemon write a file (record, stats --hgrm-dir).
+    #[arg(long, requires = "group")]
+    pub group_may_command: bool,
 }
 
 /// What a daemon's control loop is built from ([`DaemonArgs::loop_parts`]), for a task of
@@ -676,6 +684,8 @@ impl DaemonArgs {
             &self.record.as_ref().map(|p| p.display()),
         );
         push_opt(&mut out, "foxglove", &self.foxglove);
+        push_opt(&mut out, "group", &self.group);
+        push_flag(&mut out, "group-may-command", self.group_may_command);
         out
     }
 }

@@ -96,6 +96,23 @@ pub fn host_port(s: &str) -> Result<String, String> {
     Ok(s.to_owned())
 }
 
+/// A Unix group's name as `groupadd` takes it: 1 to 32 of a-z, 0-9, `_` and `-`, not starting
+/// with `-` (whether the group exists is the daemon's to check: it is the one that uses it).
+pub fn group_name(s: &str) -> Result<String, String> {
+    let ok = !s.is_empty()
+        && s.len() <= 32
+        && !s.starts_with('-')
+        && s.bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-');
+    if ok {
+        Ok(s.to_owned())
+    } else {
+        Err(format!(
+            "`{s}` is not a group name (1 to 32 of a-z, 0-9, `_` and `-`, not starting with `-`)"
+        ))
+    }
+}
+
 /// `on` or `off` (also `true`/`false`, as a config file may say it).
 pub fn on_off(s: &str) -> Result<bool, String> {
     match s {

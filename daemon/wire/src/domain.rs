@@ -390,6 +390,11 @@ pub fn prefix(domain: &str, robot: &str) -> String {
     format!("jservo_{}_{}_", uid(), tag(domain, robot))
 }
 
+/// The tag of `robot` in this process's `JSERVO_DOMAIN` (what names its files and sockets).
+pub fn tag_of(robot: &str) -> Result<String, DomainError> {
+    Ok(tag(domain_name()?.as_deref().unwrap_or(""), robot))
+}
+
 /// The 12 hex digits that name a (domain, robot) pair's files: FNV-1a over both names.
 ///
 /// Short on purpose: iceoryx2 puts its event sockets at `<root><prefix><up to 39 digits>.event`,

@@ -81,6 +81,8 @@ const EVERY_FLAG: &[&str] = &[
     "--plant-priority=60",
     "--plant-cpu=0",
     "--run-dir=/tmp/run",
+    "--group=operators",
+    "--group-may-command",
     "--config=/tmp/c.toml",
 ];
 

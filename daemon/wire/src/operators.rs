@@ -1,0 +1,413 @@
+//! Operators in a group: other users reach a robot through the daemon's operators' socket,
+//! never through its shared memory.
+//!
+//! The shared-memory domain stays the owner's alone (`domain.rs`): iceoryx2 needs every
+//! participant to write into its segments (a reader registers itself there), so sharing the
+//! domain with a group would let every member corrupt it. Instead `jservod --group NAME` opens
+//! a Unix stream socket, `/tmp/jservo-ops-<uid>/<tag>.sock` (the tag as in `domain.rs`), in a
+//! directory of mode `0750` and group NAME, the socket `0660`: the kernel lets only the owner,
+//! root and members of NAME connect. The daemon checks each peer again (`SO_PEERCRED`, the
+//! peer's groups from `/proc`) and answers one request per connection:
+//!
+//! - status, for every member;
+//! - control requests, only with `--group-may-command`, and never those that make the daemon
+//!   write a file (`record`, `stats --hgrm-dir`): the daemon would write it with the owner's
+//!   rights wherever the member names.
+//!
+//! A member's client finds the socket with `JSERVO_OWNER=<user or uid>` (the daemon's user).
+//! Frames: one byte (0 = status, 1 = control request) and, for a request, the
+//! [`ControlRequest`]'s bytes; the answer is the [`Status`] or [`ControlResponse`] bytes.
+
+use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::control::{ControlRequest, ControlResponse, Status};
+use crate::domain::{self, DomainError};
+
+/// Environment variable naming the user whose robot a client addresses (a name or a uid).
+pub const OWNER_ENV: &str = "JSERVO_OWNER";
+
+/// How long the daemon waits for a connected peer's request, and a client for the answer.
+const PEER_TIMEOUT: Duration = Duration::from_millis(50);
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Frame kinds.
+const OP_STATUS: u8 = 0;
+const OP_REQUEST: u8 = 1;
+
+/// The types that cross the socket as their bytes: `repr(C)`, made of integers and floats
+/// only, so every bit pattern is a valid value.
+///
+/// # Safety
+/// Only for types where any bytes of the right length are a valid value.
+unsafe trait Plain: Copy {}
+// SAFETY: all three are repr(C) structs of u32/u64/f64/u8 fields and arrays of them.
+unsafe impl Plain for Status {}
+unsafe impl Plain for ControlRequest {}
+unsafe impl Plain for ControlResponse {}
+
+fn bytes_of<T: Plain>(v: &T) -> &[u8] {
+    // SAFETY: T is Plain (plain old data); the slice covers exactly the value.
+    unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
+}
+
+fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
+    (b.len() == std::mem::size_of::<T>())
+        // SAFETY: the length matches and any bytes are a valid T (Plain).
+        .then(|| unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
+}
+
+/// The operators' socket of `robot` (in the `JSERVO_DOMAIN` of this process) of user `owner`.
+pub fn socket_path(owner: u32, robot: &str) -> Result<PathBuf, DomainError> {
+    Ok(PathBuf::from(format!("/tmp/jservo-ops-{owner}"))
+        .join(format!("{}.sock", domain::tag_of(robot)?)))
+}
+
+/// The uid named by `JSERVO_OWNER`, if it is set and names another user than this one.
+pub fn owner() -> Result<Option<u32>, String> {
+    let Some(v) = std::env::var_os(OWNER_ENV) else {
+        return Ok(None);
+    };
+    let v = v.to_string_lossy();
+    if v.is_empty() {
+        return Ok(None);
+    }
+    let uid = match v.parse::<u32>() {
+        Ok(uid) => uid,
+        Err(_) => user_id(&v).ok_or_else(|| format!("{OWNER_ENV}={v}: no such user"))?,
+    };
+    Ok((uid != domain::uid()).then_some(uid))
+}
+
+fn c_name(name: &str) -> Option<std::ffi::CString> {
+    std::ffi::CString::new(name).ok()
+}
+
+/// The uid of user `name` (from the system's user database).
+fn user_id(name: &str) -> Option<u32> {
+    let c = c_name(name)?;
+    let mut buf = vec![0 as libc::c_char; 16_384];
+    // SAFETY: a zeroed passwd is valid as an out-parameter; buf outlives the call.
+    let mut pw: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut out = std::ptr::null_mut();
+    let rc =
+        unsafe { libc::getpwnam_r(c.as_ptr(), &mut pw, buf.as_mut_ptr(), buf.len(), &mut out) };
+    (rc == 0 && !out.is_null()).then_some(pw.pw_uid)
+}
+
+/// The gid of group `name` (from the system's group database).
+pub fn group_id(name: &str) -> Option<u32> {
+    let c = c_name(name)?;
+    let mut buf = vec![0 as libc::c_char; 65_536];
+    // SAFETY: as in user_id.
+    let mut gr: libc::group = unsafe { std::mem::zeroed() };
+    let mut out = std::ptr::null_mut();
+    let rc =
+        unsafe { libc::getgrnam_r(c.as_ptr(), &mut gr, buf.as_mut_ptr(), buf.len(), &mut out) };
+    (rc == 0 && !out.is_null()).then_some(gr.gr_gid)
+}
+
+/// Who is at the other end of a connection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peer {
+    /// The daemon's own user, or root.
+    Owner,
+    /// A member of the operators' group.
+    Member,
+}
+
+/// The peer's uid and whether it is in group `gid` (its process's groups, read from `/proc`
+/// while it is connected), or `None` for anyone else.
+fn peer(stream: &UnixStream, gid: u32) -> Option<Peer> {
+    let mut cred: libc::ucred = libc::ucred {
+        pid: 0,
+        uid: u32::MAX,
+        gid: u32::MAX,
+    };
+    let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
+    // SAFETY: getsockopt writes at most `len` bytes into `cred`.
+    let rc = unsafe {
+        libc::getsockopt(
+            stream.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_PEERCRED,
+            (&mut cred as *mut libc::ucred).cast(),
+            &mut len,
+        )
+    };
+    if rc != 0 {
+        return None;
+    }
+    if cred.uid == domain::uid() || cred.uid == 0 {
+        return Some(Peer::Owner);
+    }
+    if cred.gid == gid {
+        return Some(Peer::Member);
+    }
+    let status = std::fs::read_to_string(format!("/proc/{}/status", cred.pid)).ok()?;
+    let groups = status.lines().find_map(|l| l.strip_prefix("Groups:"))?;
+    groups
+        .split_whitespace()
+        .any(|g| g.parse() == Ok(gid))
+        .then_some(Peer::Member)
+}
+
+/// The daemon's end: the listening socket and who may do what.
+pub struct OperatorsSocket {
+    listener: UnixListener,
+    path: PathBuf,
+    gid: u32,
+    /// Whether members may send control requests (else: status only).
+    pub may_command: bool,
+}
+
+/// A request from a peer, as the daemon gets it. (Moved once per request, on the stack: boxing
+/// the large variant would only add an allocation.)
+#[allow(clippy::large_enum_variant)]
+pub enum Asked {
+    /// The status.
+    Status,
+    /// A control request.
+    Request(ControlRequest),
+}
+
+/// What the daemon answers.
+pub enum Answer {
+    /// The status now.
+    Status(Status),
+    /// The response to a control request.
+    Response(ControlResponse),
+}
+
+impl OperatorsSocket {
+    /// Creates the socket of `robot` for group `group` (its directory made or checked: a real
+    /// directory of this user's, mode 0750, group `group`).
+    pub fn bind(robot: &str, group: &str, may_command: bool) -> Result<Self, DomainError> {
+        let err = |m: String| DomainError(m);
+        let gid = group_id(group).ok_or_else(|| err(format!("--group {group}: no such group")))?;
+        let path = socket_path(domain::uid(), robot)?;
+        let dir = path.parent().expect("the socket is in a directory");
+        shared_dir(dir, gid)?;
+        match std::fs::symlink_metadata(&path) {
+            Ok(m) if m.file_type().is_symlink() || m.uid() != domain::uid() => {
+                return Err(err(format!(
+                    "{} is not this user's socket: remove it and start again",
+                    path.display()
+                )))
+            }
+            // A socket left by a daemon that died (a live one keeps the robot's shared
+            // memory: a second daemon is refused before it gets here).
+            Ok(_) => std::fs::remove_file(&path)
+                .map_err(|e| err(format!("cannot remove {}: {e}", path.display())))?,
+            Err(_) => {}
+        }
+        let listener = UnixListener::bind(&path)
+            .map_err(|e| err(format!("cannot create {}: {e}", path.display())))?;
+        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
+            .map_err(|_| err("a socket path with a NUL byte".into()))?;
+        // SAFETY: chown on a path this call owns; -1 keeps the owner.
+        if unsafe { libc::chown(c.as_ptr(), u32::MAX, gid) } != 0 {
+            return Err(err(format!(
+                "cannot give {} to group {group}: {}",
+                path.display(),
+                std::io::Error::last_os_error()
+            )));
+        }
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o660))
+            .map_err(|e| err(format!("cannot set the mode of {}: {e}", path.display())))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|e| err(format!("{}: {e}", path.display())))?;
+        Ok(OperatorsSocket {
+            listener,
+            path,
+            gid,
+            may_command,
+        })
+    }
+
+    /// Where it listens.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Answers every connection waiting now, one request each, with `answer(peer, asked)`.
+    /// Peers that are neither the owner nor members are hung up on without an answer.
+    pub fn serve(&self, mut answer: impl FnMut(Peer, Asked) -> Answer) {
+        while let Ok((mut stream, _)) = self.listener.accept() {
+            let Some(who) = peer(&stream, self.gid) else {
+                continue;
+            };
+            if stream.set_nonblocking(false).is_err()
+                || stream.set_read_timeout(Some(PEER_TIMEOUT)).is_err()
+                || stream.set_write_timeout(Some(PEER_TIMEOUT)).is_err()
+            {
+                continue;
+            }
+            let mut op = [0u8];
+            if stream.read_exact(&mut op).is_err() {
+                continue;
+            }
+            let asked = match op[0] {
+                OP_STATUS => Asked::Status,
+                OP_REQUEST => {
+                    let mut b = vec![0u8; std::mem::size_of::<ControlRequest>()];
+                    match stream.read_exact(&mut b).ok().and_then(|()| from_bytes(&b)) {
+                        Some(req) => Asked::Request(req),
+                        None => continue,
+                    }
+                }
+                _ => continue,
+            };
+            let _ = match answer(who, asked) {
+                Answer::Status(s) => stream.write_all(bytes_of(&s)),
+                Answer::Response(r) => stream.write_all(bytes_of(&r)),
+            };
+        }
+    }
+}
+
+impl Drop for OperatorsSocket {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Makes `dir` (if missing) and checks it: a real directory of this user's, group `gid`, mode
+/// `0750`.
+fn shared_dir(dir: &Path, gid: u32) -> Result<(), DomainError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let err = |m: String| DomainError(m);
+    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(err(format!("cannot create {}: {e}", dir.display()))),
+    }
+    let meta = std::fs::symlink_metadata(dir)
+        .map_err(|e| err(format!("cannot inspect {}: {e}", dir.display())))?;
+    if !meta.is_dir() || meta.uid() != domain::uid() {
+        return Err(err(format!(
+            "{} is not a directory of yours: remove it (`rm -rf {}`, as its owner or root) and \
+             start again",
+            dir.display(),
+            dir.display()
+        )));
+    }
+    let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
+        .map_err(|_| err("a directory path with a NUL byte".into()))?;
+    // SAFETY: chown on a directory of ours (checked above, not a symlink); -1 keeps the owner.
+    if meta.gid() != gid && unsafe { libc::chown(c.as_ptr(), u32::MAX, gid) } != 0 {
+        return Err(err(format!(
+            "cannot give {} to the group: {}",
+            dir.display(),
+            std::io::Error::last_os_error()
+        )));
+    }
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o750))
+        .map_err(|e| err(format!("cannot set the mode of {}: {e}", dir.display())))
+}
+
+/// Why a member's client got no answer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum OpsError {
+    /// No daemon of the robot serves operators (none runs, or it runs without `--group`).
+    NoDaemon(String),
+    /// Refused or broken: not a member, the daemon hung up, a short answer.
+    Failed(String),
+}
+
+impl std::fmt::Display for OpsError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            OpsError::NoDaemon(m) | OpsError::Failed(m) => f.write_str(m),
+        }
+    }
+}
+
+/// A member's (or the owner's) client: one request per connection.
+pub struct OperatorsClient {
+    path: PathBuf,
+    robot: String,
+    owner: u32,
+}
+
+impl OperatorsClient {
+    /// The client of `owner`'s robot `robot`.
+    pub fn new(owner: u32, robot: &str) -> Result<Self, DomainError> {
+        Ok(OperatorsClient {
+            path: socket_path(owner, robot)?,
+            robot: robot.to_owned(),
+            owner,
+        })
+    }
+
+    fn ask(&self, frame: &[u8], answer_len: usize) -> Result<Vec<u8>, OpsError> {
+        let at = |why: String| {
+            format!(
+                "robot `{}` of uid {}: {why} ({})",
+                self.robot,
+                self.owner,
+                self.path.display()
+            )
+        };
+        let mut s = UnixStream::connect(&self.path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound | std::io::ErrorKind::ConnectionRefused => {
+                OpsError::NoDaemon(at(
+                    "no daemon of this robot serves its operators (is it running, with \
+                     --group?)"
+                        .into(),
+                ))
+            }
+            std::io::ErrorKind::PermissionDenied => OpsError::Failed(at(format!(
+                "permission denied: only members of the daemon's --group may connect (`id` \
+                 lists your groups; uid {} owns the robot)",
+                self.owner
+            ))),
+            _ => OpsError::Failed(at(e.to_string())),
+        })?;
+        s.set_read_timeout(Some(ANSWER_TIMEOUT))
+            .and_then(|()| s.set_write_timeout(Some(ANSWER_TIMEOUT)))
+            .and_then(|()| s.write_all(frame))
+            .map_err(|e| OpsError::Failed(at(format!("cannot send: {e}"))))?;
+        let mut b = vec![0u8; answer_len];
+        s.read_exact(&mut b).map_err(|e| {
+            OpsError::Failed(at(format!(
+                "the daemon hung up without an answer ({e}): it does not count this user \
+                 among its operators"
+            )))
+        })?;
+        Ok(b)
+    }
+
+    /// The daemon's status now.
+    pub fn status(&self) -> Result<Status, OpsError> {
+        let b = self.ask(&[OP_STATUS], std::mem::size_of::<Status>())?;
+        from_bytes(&b).ok_or_else(|| OpsError::Failed("a short status".into()))
+    }
+
+    /// Sends a control request and returns the daemon's response.
+    pub fn request(&self, req: &ControlRequest) -> Result<ControlResponse, OpsError> {
+        let mut frame = vec![OP_REQUEST];
+        frame.extend_from_slice(bytes_of(req));
+        let b = self.ask(&frame, std::mem::size_of::<ControlResponse>())?;
+        from_bytes(&b).ok_or_else(|| OpsError::Failed("a short response".into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::RequestKind;
+
+    #[test]
+    fn values_cross_as_their_bytes() {
+        let req = ControlRequest::new(RequestKind::Goto, &[1.0, -2.5, 0.25]);
+        let back: ControlRequest = from_bytes(bytes_of(&req)).unwrap();
+        assert_eq!(bytes_of(&back), bytes_of(&req));
+        assert!(from_bytes::<ControlRequest>(&bytes_of(&req)[1..]).is_none());
+    }
+}
