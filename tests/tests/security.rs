@@ -1,17 +1,14 @@
 //! The shared-memory domain is the user's own: no file another user may write, nothing read
 //! from the working directory, planted files refused with a clear error. The hostile-user parts
-//! run as `nobody` (uid 65534) when the tests run as root, and say why they are skipped
-//! otherwise.
+//! run as users the tests create (when they run as root, which CI does) and say why they
+//! are skipped otherwise.
 
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use jservo_tests::{bin, code, robot, run, run_env, scratch, stderr, stdout, Proc};
 use jservo_wire::{domain, Names};
-
-const NOBODY: u32 = 65534;
 
 fn up(robot: &str, dir: &Path, env: &[(&str, &str)]) -> Output {
     run_env(
@@ -50,24 +47,103 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-fn as_nobody(cmd: &mut Command) -> &mut Command {
-    cmd.uid(NOBODY).gid(NOBODY).env_remove("JSERVO_DOMAIN")
+/// A user made for one test (no home, no login shell), removed when the test ends, however
+/// it ends.
+struct TestUser {
+    name: String,
+    uid: u32,
+    gid: u32,
 }
 
-/// Whether this test can act as another user: root, and `nobody` can run the binaries.
-fn nobody_available() -> Result<(), String> {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        return Err("not root: cannot act as another user".into());
+/// Runs `cmd`, which must succeed; its stdout, trimmed.
+fn succeed(cmd: &mut Command) -> Result<String, String> {
+    let o = cmd.output().map_err(|e| format!("{cmd:?}: {e}"))?;
+    if o.status.success() {
+        Ok(stdout(&o).trim().to_owned())
+    } else {
+        Err(format!("{cmd:?}: {}", stderr(&o)))
     }
-    match as_nobody(&mut Command::new(bin("jservo")))
-        .arg("--version")
-        .output()
-    {
-        Ok(o) if o.status.success() => Ok(()),
-        Ok(o) => Err(format!("nobody cannot run jservo: {}", stderr(&o))),
-        Err(e) => Err(format!("nobody cannot run jservo: {e}")),
+}
+
+impl TestUser {
+    /// User `name` (in `group` too, if given); `Err` says why it cannot be made or cannot run
+    /// the project's binaries here.
+    fn make(name: &str, group: Option<&str>) -> Result<TestUser, String> {
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: cannot create users".into());
+        }
+        let mut add = Command::new("useradd");
+        add.args(["-M", "-N", "-s", "/usr/sbin/nologin"]);
+        if let Some(g) = group {
+            add.args(["-G", g]);
+        }
+        succeed(add.arg(name))?;
+        // Made: from here on, Drop removes it.
+        let mut user = TestUser {
+            name: name.to_owned(),
+            uid: u32::MAX,
+            gid: u32::MAX,
+        };
+        let id = |flag: &str| -> Result<u32, String> {
+            succeed(Command::new("id").args([flag, name]))?
+                .parse()
+                .map_err(|e| format!("id {flag} {name}: {e}"))
+        };
+        user.uid = id("-u")?;
+        user.gid = id("-g")?;
+        succeed(user.cmd(bin("jservo")).arg("--version"))
+            .map_err(|e| format!("user {name} cannot run jservo: {e}"))?;
+        Ok(user)
     }
+
+    /// `program` run as this user, with its groups, outside any `JSERVO_DOMAIN`.
+    fn cmd(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut c = Command::new("setpriv");
+        c.args(self.setpriv())
+            .arg(program)
+            .env_remove("JSERVO_DOMAIN")
+            .current_dir("/");
+        c
+    }
+
+    /// The `setpriv` words that make a command run as this user.
+    fn setpriv(&self) -> [String; 3] {
+        [
+            format!("--reuid={}", self.uid),
+            format!("--regid={}", self.gid),
+            "--init-groups".to_owned(),
+        ]
+    }
+}
+
+impl Drop for TestUser {
+    fn drop(&mut self) {
+        let _ = Command::new("userdel").arg(&self.name).output();
+    }
+}
+
+/// A group made for one test, removed when it ends.
+struct TestGroup(String);
+
+impl TestGroup {
+    fn make(name: &str) -> Result<TestGroup, String> {
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: cannot create groups".into());
+        }
+        succeed(Command::new("groupadd").arg(name))?;
+        Ok(TestGroup(name.to_owned()))
+    }
+}
+
+impl Drop for TestGroup {
+    fn drop(&mut self) {
+        let _ = Command::new("groupdel").arg(&self.0).output();
+    }
+}
+
+/// A user or group name of this test process: `jsv<pid><tag>`.
+fn user_name(tag: &str) -> String {
+    format!("jsv{}{tag}", std::process::id())
 }
 
 #[test]
@@ -129,9 +205,9 @@ fn no_file_of_the_domain_is_open_to_other_users() {
     );
     assert!(stdout(&o).contains("\"running\""), "{}", stdout(&o));
 
-    match nobody_available() {
+    match TestUser::make(&user_name("s"), None) {
         Err(why) => println!("skipped the other-user part: {why}"),
-        Ok(()) => {
+        Ok(other) => {
             // Another user can neither write the management segment (16 junk bytes in it used
             // to lock every jservo process out) nor reach the daemon.
             let mgmt = d
@@ -139,17 +215,18 @@ fn no_file_of_the_domain_is_open_to_other_users() {
                 .into_iter()
                 .find(|f| f.to_string_lossy().ends_with(".global_mgmt"))
                 .unwrap();
-            let o = as_nobody(&mut Command::new("sh"))
+            let o = other
+                .cmd("sh")
                 .args([
                     "-c",
                     &format!("printf 0123456789abcdef > '{}'", mgmt.display()),
                 ])
                 .output()
                 .unwrap();
-            assert!(!o.status.success(), "nobody wrote {}", mgmt.display());
-            let o = as_nobody(&mut Command::new(bin("jservo")))
+            assert!(!o.status.success(), "another user wrote {}", mgmt.display());
+            let o = other
+                .cmd(bin("jservo"))
                 .args(["status", "--robot", &r])
-                .current_dir("/")
                 .output()
                 .unwrap();
             assert_eq!(
@@ -189,13 +266,13 @@ fn a_planted_file_in_the_domain_is_refused_by_name() {
         "{err}"
     );
     std::fs::remove_file(&planted).unwrap();
-    if nobody_available().is_ok() {
+    if let Ok(other) = TestUser::make(&user_name("p"), None) {
         std::fs::write(&planted, b"0123456789abcdef").unwrap();
-        std::os::unix::fs::chown(&planted, Some(NOBODY), Some(NOBODY)).unwrap();
+        std::os::unix::fs::chown(&planted, Some(other.uid), Some(other.gid)).unwrap();
         let o = run_env("jservo", &["status", "--robot", &r], "", &env);
         assert_eq!(code(&o), 1, "{}", stderr(&o));
         assert!(
-            stderr(&o).contains("belongs to uid 65534"),
+            stderr(&o).contains(&format!("belongs to uid {}", other.uid)),
             "{}",
             stderr(&o)
         );
@@ -271,27 +348,28 @@ fn the_run_directory_cannot_be_hijacked() {
 }
 
 /// The production setup `docs/security.md` recommends: not root, but the binary given
-/// `cap_sys_nice,cap_ipc_lock` by `setcap`. As `nobody`, the daemon and the plant get
+/// `cap_sys_nice,cap_ipc_lock` by `setcap`. As a user the test creates, daemon and plant get
 /// SCHED_FIFO and locked memory with the capabilities, and warn once per refusal without them
 /// (the fallback runs too).
 #[test]
 fn setcap_gives_a_normal_user_the_real_time_settings() {
-    if let Err(why) = nobody_available() {
-        println!("skipped: {why}");
-        return;
-    }
+    let user = match TestUser::make(&user_name("c"), None) {
+        Ok(u) => u,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
     if Command::new("setcap").arg("-v").output().is_err() {
         println!("skipped: no setcap on this machine (Debian package libcap2-bin)");
         return;
     }
     let dir = scratch("setcap");
     std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let nobody = [
-        "setpriv",
-        "--reuid=65534",
-        "--regid=65534",
-        "--clear-groups",
-    ];
+    let words = user.setpriv();
+    let as_user: Vec<&str> = std::iter::once("setpriv")
+        .chain(words.iter().map(String::as_str))
+        .collect();
     for (name, args, ready) in [
         ("jservod", &[][..], "waiting for the plant"),
         ("jservo-plant", &["sim"][..], jservo_wire::PLANT_READY),
@@ -316,7 +394,7 @@ fn setcap_gives_a_normal_user_the_real_time_settings() {
         let start_log = |exe: &Path, tag: &str| {
             let r = robot(&format!("cap{tag}"));
             let mut p = Proc::spawn_with(
-                &nobody,
+                &as_user,
                 exe.to_str().unwrap(),
                 &[args, &["--robot", &r]].concat(),
             );
@@ -340,85 +418,32 @@ fn setcap_gives_a_normal_user_the_real_time_settings() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// Users and a group made for one test, removed when it ends (however it ends).
-struct TestUsers {
-    users: Vec<String>,
-    group: String,
-}
-
-impl TestUsers {
-    /// Group `<tag>g`, a member `<tag>m` and an outsider `<tag>o`; `Err` says why they cannot
-    /// be made here.
-    fn make(tag: &str) -> Result<TestUsers, String> {
-        if unsafe { libc::geteuid() } != 0 {
-            return Err("not root: cannot create users".into());
-        }
-        let ok = |cmd: &mut Command| {
-            cmd.output()
-                .map_err(|e| format!("{cmd:?}: {e}"))
-                .and_then(|o| {
-                    o.status
-                        .success()
-                        .then_some(())
-                        .ok_or_else(|| format!("{cmd:?}: {}", stderr(&o)))
-                })
-        };
-        let t = TestUsers {
-            users: vec![format!("{tag}m"), format!("{tag}o")],
-            group: format!("{tag}g"),
-        };
-        ok(Command::new("groupadd").arg(&t.group))?;
-        let nologin = ["-M", "-N", "-s", "/usr/sbin/nologin"];
-        ok(Command::new("useradd")
-            .args(nologin)
-            .args(["-G", &t.group, &t.users[0]]))?;
-        ok(Command::new("useradd").args(nologin).arg(&t.users[1]))?;
-        Ok(t)
-    }
-
-    /// `jservo ARGS` as `user` (with its groups), addressing robots of this test's user.
-    fn jservo(&self, user: &str, args: &[&str]) -> Output {
-        let mut cmd = Command::new("setpriv");
-        cmd.args([&format!("--reuid={user}"), "--regid=users", "--init-groups"])
-            .arg(bin("jservo"))
-            .args(args)
-            .env("JSERVO_OWNER", domain::uid().to_string())
-            .env_remove("JSERVO_DOMAIN")
-            .current_dir("/");
-        cmd.output().unwrap()
-    }
-}
-
-impl Drop for TestUsers {
-    fn drop(&mut self) {
-        for u in &self.users {
-            let _ = Command::new("userdel").arg(u).output();
-        }
-        let _ = Command::new("groupdel").arg(&self.group).output();
-    }
-}
-
 /// `--group`: its members read the status (and command, with `--group-may-command`) through
 /// the daemon's operators' socket; a user outside it reaches nothing, and the shared memory
 /// stays the owner's alone.
 #[test]
 fn operators_in_the_group_read_and_command_and_no_one_else_does() {
-    let users = match TestUsers::make(&format!("jsv{}", std::process::id())) {
-        Ok(u) => u,
+    let made = TestGroup::make(&user_name("g")).and_then(|g| {
+        let member = TestUser::make(&user_name("m"), Some(&g.0))?;
+        let outsider = TestUser::make(&user_name("o"), None)?;
+        Ok((g, member, outsider))
+    });
+    // (Dropped in reverse: the users, then the group.)
+    let (group, member, outsider) = match made {
+        Ok(m) => m,
         Err(why) => {
             println!("skipped: {why}");
             return;
         }
     };
-    let (member, outsider) = (users.users[0].as_str(), users.users[1].as_str());
-    let o = users.jservo(member, &["--version"]);
-    if !o.status.success() {
-        println!(
-            "skipped: the test's users cannot run jservo: {}",
-            stderr(&o)
-        );
-        return;
-    }
+    // `jservo ARGS` as `who`, addressing this test's user's robots.
+    let as_ = |who: &TestUser, args: &[&str]| {
+        who.cmd(bin("jservo"))
+            .args(args)
+            .env("JSERVO_OWNER", domain::uid().to_string())
+            .output()
+            .unwrap()
+    };
     let r = robot("ops");
     let dir = scratch("ops");
     let start = |extra: &[&str]| {
@@ -430,7 +455,7 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
             dir.to_str().unwrap(),
             "--no-rt",
             "--group",
-            &users.group,
+            &group.0,
         ];
         args.extend(extra);
         let o = run("jservo", &args, "");
@@ -438,10 +463,10 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
     };
     start(&[]);
     // The member reads the status, and may not command.
-    let o = users.jservo(member, &["status", "--json", "--robot", &r]);
+    let o = as_(&member, &["status", "--json", "--robot", &r]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(stdout(&o).contains("\"running\""), "{}", stdout(&o));
-    let o = users.jservo(member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
+    let o = as_(&member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     assert!(stderr(&o).contains("status only"), "{}", stderr(&o));
     // The outsider reaches nothing, and can neither read nor remove the shared memory.
@@ -449,23 +474,23 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
         &["status", "--robot", &r][..],
         &["goto", "0.3", "0", "0.5", "--robot", &r],
     ] {
-        let o = users.jservo(outsider, args);
+        let o = as_(&outsider, args);
         assert_eq!(code(&o), 1, "{}", stderr(&o));
         assert!(stderr(&o).contains("permission denied"), "{}", stderr(&o));
     }
     let d = domain::domain(&Names::new(&r).unwrap()).unwrap();
     let files = d.shm_files();
     assert!(files.len() >= 10, "{files:?}");
-    for who in [member, outsider] {
+    for who in [&member, &outsider] {
         for f in &files {
-            let o = Command::new("setpriv")
-                .args([&format!("--reuid={who}"), "--regid=users", "--init-groups"])
-                .args(["sh", "-c", "cat \"$0\" > /dev/null || exit 1; rm -f \"$0\""])
+            let o = who
+                .cmd("sh")
+                .args(["-c", "cat \"$0\" > /dev/null || exit 1; rm -f \"$0\""])
                 .arg(f)
                 .output()
                 .unwrap();
-            assert!(!o.status.success(), "{who} read {}", f.display());
-            assert!(f.exists(), "{who} removed {}", f.display());
+            assert!(!o.status.success(), "{} read {}", who.name, f.display());
+            assert!(f.exists(), "{} removed {}", who.name, f.display());
         }
     }
     let o = run(
@@ -477,7 +502,7 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
 
     // With --group-may-command the member commands, but never makes the daemon write a file.
     start(&["--group-may-command"]);
-    let o = users.jservo(member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
+    let o = as_(&member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(stdout(&o).contains("accepted"), "{}", stdout(&o));
     for args in [
@@ -491,7 +516,7 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
             &r,
         ],
     ] {
-        let o = users.jservo(member, args);
+        let o = as_(&member, args);
         assert_eq!(code(&o), 1, "{args:?}: {}", stderr(&o));
         assert!(
             stderr(&o).contains("may not make the daemon write"),
@@ -499,7 +524,7 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
             stderr(&o)
         );
     }
-    let o = users.jservo(outsider, &["status", "--robot", &r]);
+    let o = as_(&outsider, &["status", "--robot", &r]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     // Without a daemon, the member is told so (exit 3).
     let o = run(
@@ -508,6 +533,6 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
         "",
     );
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let o = users.jservo(member, &["status", "--robot", &r]);
+    let o = as_(&member, &["status", "--robot", &r]);
     assert_eq!(code(&o), 3, "{}", stderr(&o));
 }
