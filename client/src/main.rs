@@ -69,6 +69,8 @@ fn main() -> ExitCode {
         Command::Faults(args) => command::ops::faults(args),
         Command::Stats(args) => command::ops::stats(args),
     };
+    // Every connection is closed: if this was the robot's last process, nothing is left.
+    jservo_wire::domain::leave_all();
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {

@@ -655,7 +655,10 @@ fn main() -> ExitCode {
         cli.args = jservo_flags::config::parse_with_file("jservod", &tail, &file)
             .unwrap_or_else(|e| e.exit());
     }
-    match run(cli.args) {
+    let outcome = run(cli.args);
+    // Every connection is closed: the last process of the robot leaves nothing behind.
+    jservo_wire::domain::leave_all();
+    match outcome {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {

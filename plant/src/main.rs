@@ -160,7 +160,10 @@ fn main() -> ExitCode {
                 *args = jservo_flags::config::parse_with_file("jservo-plant sim", &tail, &file)
                     .unwrap_or_else(|e| e.exit());
             }
-            match run_sim(*args) {
+            let outcome = run_sim(*args);
+            // Every connection is closed: the last process of the robot leaves nothing behind.
+            jservo_wire::domain::leave_all();
+            match outcome {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
                 Err(e) => {

@@ -11,7 +11,8 @@
 //! - the plant stops the joints when the daemon's commands stop (its watchdog), and a daemon
 //!   that outlives its plant reports `plant-lost`;
 //! - `jservo status` answers, refuses, or dies with its last words, within its connect deadline;
-//! - `jservo down` leaves nothing running, and `jservo up` works again at once.
+//! - `jservo down` leaves nothing running, and `jservo up` works again at once; after the
+//!   final `down` no file of the robot is left in `/dev/shm`.
 
 use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
@@ -276,6 +277,11 @@ fn check(r: &Robot, target: &(String, usize), how: Damage) -> Result<String, Str
     }
     if o2.status.code() != Some(0) || alive(daemon2) || alive(plant2) {
         return Err(format!("down after restart: {}", stderr(&o2)));
+    }
+    // The last process out left nothing in /dev/shm.
+    let left = r.files();
+    if !left.is_empty() {
+        return Err(format!("left behind after down: {left:?}"));
     }
     Ok(format!("{outcome}, status {}", answers.join("/")))
 }

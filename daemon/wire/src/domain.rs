@@ -63,7 +63,7 @@ pub struct Domain {
     /// longer running were removed on opening: the domain had no user, so they were garbage.
     pub cleared: usize,
     /// Held (shared) for the life of the process: while any process holds it, nobody clears.
-    _users: UsersLock,
+    users: UsersLock,
 }
 
 /// How long a process waits for another one of the same robot to finish opening the domain.
@@ -76,7 +76,9 @@ const SETUP_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 /// this decision is made, keeps two processes starting at once from both deciding.
 #[derive(Debug)]
 struct UsersLock {
-    _file: std::fs::File,
+    file: std::fs::File,
+    /// The setup lock's path (taken again to leave).
+    setup: PathBuf,
     cleared: usize,
 }
 
@@ -114,9 +116,29 @@ impl UsersLock {
             )));
         }
         Ok(UsersLock {
-            _file: users,
+            file: users,
+            setup: root.with_extension("setup.lock"),
             cleared,
         })
+    }
+
+    /// At exit: if no other process uses the domain any more, removes its files (the last one
+    /// out leaves nothing behind, iceoryx2's management segment included). Under the setup
+    /// lock, so that a process starting meanwhile either sees them gone or keeps them.
+    fn leave(&self, prefix: &str, root: &Path) {
+        let Ok(setup) = lock_file(&self.setup) else {
+            return;
+        };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
+        while !flock(&setup, libc::LOCK_EX).unwrap_or(false) {
+            if std::time::Instant::now() > deadline {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        if flock(&self.file, libc::LOCK_EX).unwrap_or(false) {
+            let _ = clear(prefix, root);
+        }
     }
 }
 
@@ -299,7 +321,7 @@ impl Domain {
             prefix,
             config,
             cleared: users.cleared,
-            _users: users,
+            users,
         };
         domain.pin_global_config()?;
         domain.check_files()?;
@@ -438,11 +460,25 @@ fn config_for(root: &Path, prefix: &str) -> Result<Config, DomainError> {
         .map_err(|e: toml::de::Error| bad(e.to_string()))
 }
 
+/// Opened in this process: robot name, and the domain or why not.
+type Opened = Vec<(String, Result<&'static Domain, DomainError>)>;
+static DOMAINS: std::sync::Mutex<Opened> = std::sync::Mutex::new(Vec::new());
+
+/// For the end of `main`, once every connection is closed: each domain this process opened
+/// that no other process uses any more is removed (its `/dev/shm` files and iceoryx2 root),
+/// so a robot whose processes all ended cleanly leaves nothing in `/dev/shm`.
+pub fn leave_all() {
+    let all = DOMAINS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    for d in all.iter().filter_map(|(_, d)| d.as_ref().ok()) {
+        d.users.leave(&d.prefix, &d.root);
+    }
+}
+
 /// Robot `names`' domain in this process, opened (directories made and checked, the users'
 /// lock taken, files checked) on first use.
 pub fn domain(names: &crate::Names) -> Result<&'static Domain, DomainError> {
-    type Opened = Vec<(String, Result<&'static Domain, DomainError>)>;
-    static DOMAINS: std::sync::Mutex<Opened> = std::sync::Mutex::new(Vec::new());
     let mut all = DOMAINS
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
