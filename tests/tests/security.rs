@@ -536,3 +536,87 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
     let o = as_(&member, &["status", "--robot", &r]);
     assert_eq!(code(&o), 3, "{}", stderr(&o));
 }
+
+/// Whatever arrives on the operators' socket (junk, a short frame, a request of no known
+/// kind, a peer that sends nothing) is answered or hung up on: the daemon runs on, its target
+/// unchanged, and the next real request is served.
+#[test]
+fn garbage_on_the_operators_socket_changes_nothing() {
+    use std::io::{Read, Write};
+    use std::os::unix::net::UnixStream;
+    // Our own primary group: no other user needed.
+    let group = match Command::new("id").arg("-gn").output() {
+        Ok(o) if o.status.success() => stdout(&o).trim().to_owned(),
+        _ => {
+            println!("skipped: `id -gn` does not name this user's group");
+            return;
+        }
+    };
+    let r = robot("opsjunk");
+    let dir = scratch("opsjunk");
+    let dir_s = dir.to_str().unwrap();
+    let o = run(
+        "jservo",
+        &[
+            "up",
+            "--robot",
+            &r,
+            "--run-dir",
+            dir_s,
+            "--no-rt",
+            "--group",
+            &group,
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let status = |r: &str| {
+        let o = run("jservo", &["status", "--json", "--robot", r], "");
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        serde_json::from_str::<serde_json::Value>(stdout(&o).trim()).unwrap()
+    };
+    let before = status(&r)["target"].clone();
+    let path = jservo_wire::operators::socket_path(domain::uid(), &r).unwrap();
+    let request_len = std::mem::size_of::<jservo_wire::control::ControlRequest>();
+    let mut junk_request = vec![1u8];
+    junk_request.extend((0..request_len).map(|i| (i * 7919 % 251) as u8));
+    let frames: Vec<Vec<u8>> = vec![
+        vec![],                                       // connect, send nothing, close
+        vec![9, 1, 2, 3],                             // an unknown frame kind
+        vec![1, 0, 0],                                // a request cut short
+        junk_request,                                 // a request of no known kind, NaNs and all
+        (0..5000).map(|i| (i % 256) as u8).collect(), // a flood of bytes
+    ];
+    for f in &frames {
+        let mut s = UnixStream::connect(&path).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_secs(5)))
+            .unwrap();
+        let _ = s.write_all(f);
+        let _ = s.shutdown(std::net::Shutdown::Write);
+        let mut answer = Vec::new();
+        let _ = s.read_to_end(&mut answer);
+        if f.len() == 1 + request_len {
+            // Answered, and refused.
+            let resp = answer
+                .get(..4)
+                .map(|c| u32::from_ne_bytes(c.try_into().unwrap()));
+            assert!(
+                !answer.is_empty() && resp != Some(0),
+                "a junk request was not refused: {answer:?}"
+            );
+        }
+    }
+    // The daemon runs on, nothing changed, and it answers a real request through the socket.
+    let after = status(&r);
+    assert_eq!(after["state"], "running", "{after}");
+    assert_eq!(after["target"], before);
+    let client = jservo_wire::operators::OperatorsClient::new(domain::uid(), &r).unwrap();
+    let req = jservo_wire::control::ControlRequest::new(
+        jservo_wire::control::RequestKind::Goto,
+        &[0.2, 0.0, 0.6],
+    );
+    let resp = client.request(&req).unwrap();
+    assert!(resp.accepted(), "{}", resp.message());
+    assert!(client.status().unwrap().steps > 0);
+    down(&r, &dir, &[]);
+}
