@@ -26,6 +26,19 @@ struct LastWords {
 
 static LAST_WORDS: OnceLock<LastWords> = OnceLock::new();
 
+/// What a hardware adapter does first when the process dies of a fatal signal (0: nothing).
+static LAST_ACT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Registers the robot's last act: called first by the fatal-signal handler, before the last
+/// words, so that a plant that crashes commands zero motion (a panic stops the robot through
+/// the loop's own `stop()`; a fatal signal cannot run that). `act` runs in a signal handler:
+/// it may only make async-signal-safe calls, e.g. `write(2)` of a zero-velocity frame prepared
+/// beforehand on a socket opened beforehand. No locks, no allocation, no formatting. A second
+/// call replaces the first.
+pub fn set_last_act(act: extern "C" fn()) {
+    LAST_ACT.store(act as usize, std::sync::atomic::Ordering::SeqCst);
+}
+
 /// Installs the handler (once per process; a second call changes nothing). `program` names
 /// the process in the message, `text` says what it means for the robot and what to do;
 /// `faults`, when given, is the file (opened for appending) that gets a record of the crash:
@@ -118,6 +131,12 @@ fn record_head(unix_s: u64, sig: libc::c_int, buf: &mut [u8; 96]) -> &[u8] {
 }
 
 extern "C" fn on_fatal(sig: libc::c_int, _info: *mut libc::siginfo_t, _ctx: *mut libc::c_void) {
+    let act = LAST_ACT.load(std::sync::atomic::Ordering::SeqCst);
+    if act != 0 {
+        // SAFETY: only set_last_act stores here, from an `extern "C" fn()`.
+        let act: extern "C" fn() = unsafe { std::mem::transmute::<usize, extern "C" fn()>(act) };
+        act();
+    }
     let Some(w) = LAST_WORDS.get() else {
         return;
     };
@@ -146,6 +165,40 @@ extern "C" fn on_fatal(sig: libc::c_int, _info: *mut libc::siginfo_t, _ctx: *mut
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    extern "C" fn last_act() {
+        write_all(2, b"LAST ACT: zero velocity sent\n");
+    }
+
+    /// In a child process (this test binary again): the last act, then the last words, then
+    /// the death by the signal itself.
+    #[test]
+    fn the_last_act_comes_before_the_last_words_and_the_signal_still_kills() {
+        if std::env::var_os("JSERVO_FATAL_CHILD").is_some() {
+            install("child", "the robot was stopped first", None);
+            set_last_act(last_act);
+            // SAFETY: raise is a plain syscall; the handler ends the process.
+            unsafe { libc::raise(libc::SIGSEGV) };
+            unreachable!("the default action ends the process");
+        }
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "fatal::tests::the_last_act_comes_before_the_last_words_and_the_signal_still_kills",
+                "--exact",
+                "--nocapture",
+                "--test-threads=1",
+            ])
+            .env("JSERVO_FATAL_CHILD", "1")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(out.status.signal(), Some(libc::SIGSEGV), "{err}");
+        let act = err.find("LAST ACT").expect("the last act ran");
+        let words = err.find("child: fatal SIGSEGV").expect("the last words");
+        assert!(act < words, "{err}");
+        assert!(err.contains("the robot was stopped first"), "{err}");
+    }
 
     #[test]
     fn the_record_is_one_json_line() {
