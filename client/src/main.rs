@@ -40,6 +40,34 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|e| e.exit());
         }
     }
+    // Commands that start or stop this user's own processes do not address another user's
+    // robot: with JSERVO_OWNER naming someone else they would start a second robot, or signal
+    // nothing, and say something confusing after 15 s.
+    let starts = match &cli.command {
+        Command::Up(_) => Some("up"),
+        Command::Down(_) => Some("down"),
+        Command::Demo(_) => Some("demo"),
+        Command::Bench(BenchCommand::Latency(_)) => Some("bench latency"),
+        Command::Bench(BenchCommand::Pong(_)) => Some("bench pong"),
+        _ => None,
+    };
+    if let Some(what) = starts {
+        match jservo_wire::operators::owner() {
+            Ok(None) => {}
+            Ok(Some(uid)) => {
+                eprintln!(
+                    "jservo: error: `jservo {what}` starts or stops this user's own processes, \
+                     but {}={uid} names another user's robot: unset it, or ask that user",
+                    jservo_wire::operators::OWNER_ENV
+                );
+                return ExitCode::from(exit::USAGE);
+            }
+            Err(e) => {
+                eprintln!("jservo: error: {e}");
+                return ExitCode::from(exit::USAGE);
+            }
+        }
+    }
     let result = match &cli.command {
         Command::Sim(args) => command::sim::run(args),
         Command::Plot(args) => command::plot::run(args),

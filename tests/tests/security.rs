@@ -469,6 +469,12 @@ fn operators_in_the_group_read_and_command_and_no_one_else_does() {
     let o = as_(&member, &["goto", "0.3", "0", "0.5", "--robot", &r]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     assert!(stderr(&o).contains("status only"), "{}", stderr(&o));
+    // Starting or stopping is the owner's: refused at once, not a second robot.
+    for args in [&["up", "--robot", &r][..], &["down", "--robot", &r]] {
+        let o = as_(&member, args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains("names another user"), "{}", stderr(&o));
+    }
     // The outsider reaches nothing, and can neither read nor remove the shared memory.
     for args in [
         &["status", "--robot", &r][..],
