@@ -526,11 +526,10 @@ impl Server {
     pub fn run(
         mut self,
         server: ControlServer,
-        ops: Option<(OperatorsSocket, Reader<Status>)>,
+        mut ops: Option<(OperatorsSocket, Reader<Status>)>,
     ) -> Result<()> {
         let mut timing = Timing::new();
         let mut next_id = 1u64;
-        let mut ops = ops;
         while !self.stop.load(Ordering::Relaxed) {
             self.drain(&mut timing);
             loop {

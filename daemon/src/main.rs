@@ -260,11 +260,12 @@ fn run_loop<const N: usize, const M: usize>(
     // Faults are rare and large (their history): a short ring, drained with the notes.
     let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<N>>::new(16);
     let domain = jservo_wire::domain::domain(&names).map_err(|e| anyhow!("{e}"))?;
-    if domain.cleared > 0 {
+    if domain.cleared() > 0 {
         eprintln!(
             "jservod: removed {} shared-memory files of robot `{}` that processes no longer \
              running had left",
-            domain.cleared, shared.robot
+            domain.cleared(),
+            shared.robot
         );
     }
     let faults_file = domain.faults_file();

@@ -59,9 +59,6 @@ pub struct Domain {
     pub prefix: String,
     /// The configuration every node of the domain uses.
     pub config: Config,
-    /// How many shared-memory files (iceoryx2's management segment aside) of processes no
-    /// longer running were removed on opening: the domain had no user, so they were garbage.
-    pub cleared: usize,
     /// Held (shared) for the life of the process: while any process holds it, nobody clears.
     users: UsersLock,
 }
@@ -77,8 +74,6 @@ const SETUP_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 #[derive(Debug)]
 struct UsersLock {
     file: std::fs::File,
-    /// The setup lock's path (taken again to leave).
-    setup: PathBuf,
     cleared: usize,
 }
 
@@ -88,18 +83,13 @@ impl UsersLock {
     fn take(root: &Path, prefix: &str) -> Result<UsersLock, DomainError> {
         let setup = lock_file(&root.with_extension("setup.lock"))?;
         let users = lock_file(&root.with_extension("users.lock"))?;
-        let deadline = std::time::Instant::now() + SETUP_WAIT;
-        while !flock(&setup, libc::LOCK_EX)? {
-            if std::time::Instant::now() > deadline {
-                return Err(DomainError(format!(
-                    "another jservo process has been opening this robot's shared memory for \
-                     {} s ({} is locked): it hangs; stop it (`jservo down`, or kill it) and \
-                     try again",
-                    SETUP_WAIT.as_secs(),
-                    root.with_extension("setup.lock").display()
-                )));
-            }
-            std::thread::sleep(std::time::Duration::from_millis(5));
+        if !flock_within(&setup, SETUP_WAIT)? {
+            return Err(DomainError(format!(
+                "another jservo process has been opening this robot's shared memory for {} s \
+                 ({} is locked): it hangs; stop it (`jservo down`, or kill it) and try again",
+                SETUP_WAIT.as_secs(),
+                root.with_extension("setup.lock").display()
+            )));
         }
         let cleared = if flock(&users, libc::LOCK_EX)? {
             clear(prefix, root)?
@@ -117,7 +107,6 @@ impl UsersLock {
         }
         Ok(UsersLock {
             file: users,
-            setup: root.with_extension("setup.lock"),
             cleared,
         })
     }
@@ -126,15 +115,11 @@ impl UsersLock {
     /// out leaves nothing behind, iceoryx2's management segment included). Under the setup
     /// lock, so that a process starting meanwhile either sees them gone or keeps them.
     fn leave(&self, prefix: &str, root: &Path) {
-        let Ok(setup) = lock_file(&self.setup) else {
+        let Ok(setup) = lock_file(&root.with_extension("setup.lock")) else {
             return;
         };
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
-        while !flock(&setup, libc::LOCK_EX).unwrap_or(false) {
-            if std::time::Instant::now() > deadline {
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(5));
+        if !flock_within(&setup, std::time::Duration::from_secs(1)).unwrap_or(false) {
+            return;
         }
         if flock(&self.file, libc::LOCK_EX).unwrap_or(false) {
             let _ = clear(prefix, root);
@@ -182,6 +167,18 @@ fn flock(file: &std::fs::File, op: libc::c_int) -> Result<bool, DomainError> {
             _ => return Err(DomainError(format!("flock: {e}"))),
         }
     }
+}
+
+/// Takes `file`'s lock exclusive, retrying for up to `wait`: `Ok(false)` if it stayed taken.
+fn flock_within(file: &std::fs::File, wait: std::time::Duration) -> Result<bool, DomainError> {
+    let deadline = std::time::Instant::now() + wait;
+    while !flock(file, libc::LOCK_EX)? {
+        if std::time::Instant::now() > deadline {
+            return Ok(false);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Ok(true)
 }
 
 /// Removes a domain's files nobody uses: its `/dev/shm` files that are the user's own regular
@@ -320,7 +317,6 @@ impl Domain {
             root,
             prefix,
             config,
-            cleared: users.cleared,
             users,
         };
         domain.pin_global_config()?;
@@ -383,14 +379,20 @@ impl Domain {
         Ok(())
     }
 
+    /// How many shared-memory files (iceoryx2's management segment aside) of processes no
+    /// longer running were removed on opening: the domain had no user, so they were garbage.
+    pub fn cleared(&self) -> usize {
+        self.users.cleared
+    }
+
     /// Where the robot's daemon writes its faults (JSON lines; `jservo faults` reads them):
     /// beside the iceoryx2 root in the private directory, so that clearing the root keeps them.
     pub fn faults_file(&self) -> PathBuf {
         self.root.with_extension("faults.jsonl")
     }
 
-    /// Whether a `/dev/shm` name is one of this domain's (so that robot `a`'s files,
-    /// `jservo_0_+a_…`, are not robot `a_b`'s, `jservo_0_+a_b_…`).
+    /// Whether a `/dev/shm` name is one of this domain's: its prefix, then iceoryx2's 40 hex
+    /// digits and `_` (so that no other robot's or domain's file is taken for one).
     pub fn is_ours(&self, name: &str) -> bool {
         carries_prefix(&self.prefix, name)
     }
@@ -530,9 +532,10 @@ mod tests {
         }
         let p = &prefixes[0];
         assert!(!carries_prefix(p, "iox2_whatever") && !carries_prefix(p, &format!("{p}short")));
-        // Stable across builds and machines (files outlive a process).
-        assert_eq!(tag("", "youbot"), tag("", "youbot"));
-        assert_eq!(tag("", "youbot").len(), 12);
+        // Stable across builds and machines (files and locks outlive a process, and a client
+        // must find the daemon's): pinned values.
+        assert_eq!(tag("", "youbot"), "b84f26bd4a36");
+        assert_eq!(tag("probe", "r1"), "05cfabc2f102");
         assert_ne!(tag("", "youbot"), tag("youbot", ""));
     }
 

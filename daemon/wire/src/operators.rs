@@ -4,9 +4,10 @@
 //! The shared-memory domain stays the owner's alone (`domain.rs`): iceoryx2 needs every
 //! participant to write into its segments (a reader registers itself there), so sharing the
 //! domain with a group would let every member corrupt it. Instead `jservod --group NAME` opens
-//! a Unix stream socket, `/tmp/jservo-ops-<uid>/<tag>.sock` (the tag as in `domain.rs`), in a
-//! directory of mode `0750` and group NAME, the socket `0660`: the kernel lets only the owner,
-//! root and members of NAME connect. The daemon checks each peer again (`SO_PEERCRED`, the
+//! a Unix stream socket, `/tmp/jservo-ops-<uid>/<tag>/control.sock` (the tag as in
+//! `domain.rs`): the robot's directory has group NAME and mode `0750`, the socket `0660`, so
+//! the kernel lets only the owner, root and members of NAME connect. (Their parent, shared by
+//! the user's robots, is `0711`: each robot may have another group, and none may list it.) The daemon checks each peer again (`SO_PEERCRED`, the
 //! peer's groups from `/proc`) and answers one request per connection:
 //!
 //! - status, for every member;
@@ -64,7 +65,8 @@ fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
 /// The operators' socket of `robot` (in the `JSERVO_DOMAIN` of this process) of user `owner`.
 pub fn socket_path(owner: u32, robot: &str) -> Result<PathBuf, DomainError> {
     Ok(PathBuf::from(format!("/tmp/jservo-ops-{owner}"))
-        .join(format!("{}.sock", domain::tag_of(robot)?)))
+        .join(domain::tag_of(robot)?)
+        .join("control.sock"))
 }
 
 /// The uid named by `JSERVO_OWNER`, if it is set and names another user than this one.
@@ -207,16 +209,12 @@ impl OperatorsSocket {
         }
         let listener = UnixListener::bind(&path)
             .map_err(|e| err(format!("cannot create {}: {e}", path.display())))?;
-        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
-            .map_err(|_| err("a socket path with a NUL byte".into()))?;
-        // SAFETY: chown on a path this call owns; -1 keeps the owner.
-        if unsafe { libc::chown(c.as_ptr(), u32::MAX, gid) } != 0 {
-            return Err(err(format!(
-                "cannot give {} to group {group}: {}",
-                path.display(),
-                std::io::Error::last_os_error()
-            )));
-        }
+        std::os::unix::fs::chown(&path, None, Some(gid)).map_err(|e| {
+            err(format!(
+                "cannot give {} to group {group}: {e}",
+                path.display()
+            ))
+        })?;
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o660))
             .map_err(|e| err(format!("cannot set the mode of {}: {e}", path.display())))?;
         listener
@@ -277,36 +275,21 @@ impl Drop for OperatorsSocket {
     }
 }
 
-/// Makes `dir` (if missing) and checks it: a real directory of this user's, group `gid`, mode
-/// `0750`.
+/// Makes the robot's socket directory `dir` and its parent (if missing) and checks them as the
+/// private directories are checked (real directories of this user's, not symlinks); then the
+/// parent may be passed through by anyone (`0711`: not listed) and `dir` is opened to group
+/// `gid` (`0750`).
 fn shared_dir(dir: &Path, gid: u32) -> Result<(), DomainError> {
-    use std::os::unix::fs::DirBuilderExt;
     let err = |m: String| DomainError(m);
-    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
-        Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-        Err(e) => return Err(err(format!("cannot create {}: {e}", dir.display()))),
-    }
-    let meta = std::fs::symlink_metadata(dir)
-        .map_err(|e| err(format!("cannot inspect {}: {e}", dir.display())))?;
-    if !meta.is_dir() || meta.uid() != domain::uid() {
-        return Err(err(format!(
-            "{} is not a directory of yours: remove it (`rm -rf {}`, as its owner or root) and \
-             start again",
-            dir.display(),
-            dir.display()
-        )));
-    }
-    let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
-        .map_err(|_| err("a directory path with a NUL byte".into()))?;
-    // SAFETY: chown on a directory of ours (checked above, not a symlink); -1 keeps the owner.
-    if meta.gid() != gid && unsafe { libc::chown(c.as_ptr(), u32::MAX, gid) } != 0 {
-        return Err(err(format!(
-            "cannot give {} to the group: {}",
-            dir.display(),
-            std::io::Error::last_os_error()
-        )));
-    }
+    let parent = dir
+        .parent()
+        .expect("the robot's directory is in the user's");
+    domain::private_dir(parent)?;
+    std::fs::set_permissions(parent, std::fs::Permissions::from_mode(0o711))
+        .map_err(|e| err(format!("cannot set the mode of {}: {e}", parent.display())))?;
+    domain::private_dir(dir)?;
+    std::os::unix::fs::chown(dir, None, Some(gid))
+        .map_err(|e| err(format!("cannot give {} to the group: {e}", dir.display())))?;
     std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o750))
         .map_err(|e| err(format!("cannot set the mode of {}: {e}", dir.display())))
 }
