@@ -63,6 +63,34 @@ fn through_a_camera_turned_120_degrees_too_where_the_model_fails() {
     );
 }
 
+/// The paper's path with feed-forward through the camera: `stkf` within 1.5× of the exact
+/// model given the same start and controller, whatever the seed (max/min ≤ 1.5); and with the
+/// damping band that widens with the task's speed switched off (`--speed-damping 0`, the
+/// inverse of before), clearly worse: the band is what lets the weakest direction give way
+/// instead of the drives clipping the whole command.
+#[test]
+fn through_a_camera_the_stkf_tracks_the_paper_path_like_the_exact_model() {
+    let track = [&CAMERA[..], &["--scenario", "tracking", "--feedforward"]].concat();
+    let stkf = over_seeds(&track, "steady_rms_error_m");
+    let model = over_seeds(
+        &[&track[..], &["--estimator", "model"]].concat(),
+        "steady_rms_error_m",
+    );
+    let (s, m) = (median(stkf.clone()), median(model.clone()));
+    assert!(s <= 1.5 * m, "stkf {stkf:?} against the model's {model:?}");
+    let spread = stkf.iter().cloned().fold(0.0, f64::max)
+        / stkf.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(spread <= 1.5, "max/min over the seeds {spread}: {stkf:?}");
+    let undamped = over_seeds(
+        &[&track[..], &["--speed-damping", "0"]].concat(),
+        "steady_rms_error_m",
+    );
+    assert!(
+        s < 0.8 * median(undamped.clone()),
+        "with the band {stkf:?}, without {undamped:?}"
+    );
+}
+
 #[test]
 fn the_sensor_noise_is_learned_from_the_innovations() {
     for sigma in [1e-4, 1e-3] {

@@ -58,6 +58,7 @@ fn base_spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
     spec.stamp_latency_s = c.stamp_latency_s();
     spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
     spec.limit_gain = c.limit_gain;
+    spec.speed_damping = c.speed_damping;
     spec.singularity = c.singularity_band;
     spec.singularity_source = c.singularity_source;
     spec.excite_s = c.excite_s;
@@ -160,6 +161,7 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "stamp_latency_ms": spec.stamp_latency_s * 1e3,
         "posture_gain": spec.posture_gain,
         "limit_gain": spec.limit_gain,
+        "speed_damping": spec.speed_damping,
         "singularity_band": spec.singularity.to_string(),
         "singularity_source": spec.singularity_source.as_str(),
         "excite_s": spec.excite_s,

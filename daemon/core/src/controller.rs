@@ -53,6 +53,16 @@ pub struct ControllerConfig<const N: usize> {
     pub dls_epsilon: f64,
     /// Damping μ_max at an exact singularity.
     pub dls_mu_max: f64,
+    /// Widens the damping band with the speed the task asks for, in the position task:
+    /// `ε = max(dls_epsilon, k |v| / ω_max)` and `μ_max = max(dls_mu_max, MU_PER_EPSILON · ε)`
+    /// for a task velocity `v` and the fastest joint's rate limit `ω_max` (the weighted
+    /// Jacobian's σ is in metres per radian of that joint). Why: a direction whose σ is below
+    /// `|v| / ω_max` cannot be followed at that speed by any drive; undamped, the inverse asks
+    /// the drives for rates they clip, the command is scaled down as a whole and every
+    /// direction of the tip falls behind, and a learned Ĵ that underestimates its weakest σ
+    /// whips the arm. Damped, the weak direction alone gives way. At rest (`v → 0`) the band
+    /// is the fixed one, so regulation converges as before. 0: the fixed band.
+    pub speed_damping: f64,
     /// Largest joint rate per joint (m/s or rad/s).
     pub rate_limits: SVector<f64, N>,
     /// Gain of the posture task in the null space, 1/s (0: the paper's law, nothing else).
@@ -78,6 +88,10 @@ pub struct ControllerConfig<const N: usize> {
 /// drives lag their commands (20 ms at 1.57 rad/s is 0.03 rad).
 pub const LIMIT_MARGIN: f64 = 0.05;
 
+/// The damping at an exact singularity per unit of the speed-widened threshold (see
+/// [`ControllerConfig::speed_damping`]): `μ_max = 0.9 ε`.
+pub const MU_PER_EPSILON: f64 = 0.9;
+
 /// The activation band of the joint-limit avoidance: this fraction of each joint's range at
 /// either end.
 pub const LIMIT_BAND: f64 = 0.1;
@@ -90,6 +104,7 @@ impl<const N: usize> ControllerConfig<N> {
             feedforward: false,
             dls_epsilon: 0.05,
             dls_mu_max: 0.05,
+            speed_damping: 0.0,
             rate_limits: SVector::<f64, N>::repeat(max_rate),
             posture_gain: 0.0,
             posture: SVector::zeros(),
@@ -127,7 +142,11 @@ impl<const N: usize> ControllerConfig<N> {
             return Err(ConfigError::Gain);
         }
         let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !positive(self.dls_epsilon) || !positive(self.dls_mu_max) {
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        if !(positive(self.dls_epsilon)
+            && positive(self.dls_mu_max)
+            && non_negative(self.speed_damping))
+        {
             return Err(ConfigError::Damping);
         }
         if !self.rate_limits.iter().all(|r| r.is_finite() && *r > 0.0) {
@@ -148,7 +167,7 @@ impl<const N: usize> ControllerConfig<N> {
 pub enum ConfigError {
     /// Kp must be finite, > 0 and ≤ [`MAX_KP`].
     Gain,
-    /// Damping parameters must be finite and > 0.
+    /// Damping parameters must be finite and > 0 (the speed widening >= 0).
     Damping,
     /// Rate limits must be finite and > 0.
     RateLimit,
@@ -162,7 +181,9 @@ impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             ConfigError::Gain => write!(f, "Kp must be finite, > 0 and <= {MAX_KP} 1/s"),
-            ConfigError::Damping => f.write_str("damping parameters must be finite and > 0"),
+            ConfigError::Damping => f.write_str(
+                "damping parameters must be finite and > 0 (the speed damping finite and >= 0)",
+            ),
             ConfigError::RateLimit => f.write_str("joint-rate limits must be finite and > 0"),
             ConfigError::Posture => write!(
                 f,
@@ -497,6 +518,20 @@ pub fn control_with<const M: usize, const N: usize>(
     solve(config, j_hat, &weighted(config, j_hat), task, null)
 }
 
+/// The damping band `(ε, μ_max)` for the task velocity `task`: the fixed one, widened with the
+/// task's speed by [`ControllerConfig::speed_damping`].
+pub fn damping_band<const M: usize, const N: usize>(
+    config: &ControllerConfig<N>,
+    task: &SVector<f64, M>,
+) -> (f64, f64) {
+    let wide = config.speed_damping * task.norm() / config.rate_limits.max();
+    if wide > config.dls_epsilon {
+        (wide, config.dls_mu_max.max(MU_PER_EPSILON * wide))
+    } else {
+        (config.dls_epsilon, config.dls_mu_max)
+    }
+}
+
 /// [`control_with`] for `j_hat` already weighted as `wt`.
 fn solve<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
@@ -511,9 +546,10 @@ fn solve<const M: usize, const N: usize>(
         return held;
     }
     let sigma_min_sq = smallest_eigenvalue_psd(jjt).max(0.0);
-    let eps_sq = config.dls_epsilon * config.dls_epsilon;
+    let (epsilon, mu_max) = damping_band(config, task);
+    let eps_sq = epsilon * epsilon;
     let damping = if sigma_min_sq < eps_sq {
-        (1.0 - sigma_min_sq / eps_sq) * config.dls_mu_max * config.dls_mu_max
+        (1.0 - sigma_min_sq / eps_sq) * mu_max * mu_max
     } else {
         0.0
     };
@@ -891,6 +927,60 @@ mod tests {
         let mut c = good;
         c.rate_limits[3] = 0.0;
         assert_eq!(c.validate(), Err(ConfigError::RateLimit));
+        for k in [-0.1, f64::NAN, f64::INFINITY] {
+            let mut c = good;
+            c.speed_damping = k;
+            assert_eq!(c.validate(), Err(ConfigError::Damping));
+        }
+    }
+
+    #[test]
+    fn the_damping_band_widens_with_the_speed_asked_and_only_then() {
+        let mut cfg = ControllerConfig::<8>::new(1.0, 2.0);
+        let fixed = (cfg.dls_epsilon, cfg.dls_mu_max);
+        let fast = Vector3::new(0.3, 0.0, 0.4); // 0.5 m/s
+        assert_eq!(damping_band(&cfg, &fast), fixed, "0: the fixed band");
+        cfg.speed_damping = 0.4;
+        // ε = 0.4 · 0.5 m/s / 2 rad/s, μ_max = 0.9 ε.
+        let (eps, mu) = damping_band(&cfg, &fast);
+        assert!((eps - 0.1).abs() < 1e-15 && (mu - 0.09).abs() < 1e-15);
+        // Slower than ε_fixed · ω_max / k: the fixed band.
+        assert_eq!(damping_band(&cfg, &(fast * 0.2)), fixed);
+        assert_eq!(damping_band(&cfg, &Vector3::zeros()), fixed);
+    }
+
+    /// A Jacobian whose z direction is weak (σ = 0.06 m/rad) and drives of 1.5 rad/s: a task
+    /// asking 0.4 m/s in x and 0.3 m/s in z needs 5 rad/s for z. Undamped, the rate limit
+    /// scales the whole command down and x falls behind with z; with the speed-widened band z
+    /// gives way and x keeps its speed. A slow task (regulation near its goal) is solved the
+    /// same either way.
+    #[test]
+    fn a_weak_direction_gives_way_instead_of_the_whole_command() {
+        let mut j = SMatrix::<f64, 3, 8>::zeros();
+        j[(0, 0)] = 1.0;
+        j[(1, 1)] = 1.0;
+        j[(2, 2)] = 0.06;
+        let mut cfg = ControllerConfig::<8>::new(1.0, 1.5);
+        cfg.feedforward = true;
+        let v = Vector3::new(0.4, 0.0, 0.3);
+        let plain = control(&cfg, &j, &Vector3::zeros(), &v);
+        cfg.speed_damping = 0.4;
+        let wide = control(&cfg, &j, &Vector3::zeros(), &v);
+        assert_eq!(plain.damping, 0.0);
+        assert!(plain.rate_scale < 0.5, "{}", plain.rate_scale);
+        assert!(wide.damping > 0.0);
+        let (vp, vw) = (j * plain.omega, j * wide.omega);
+        assert!(vp.x < 0.2, "undamped, x is scaled down with z: {vp}");
+        assert!(vw.x > 0.39, "damped, x keeps its speed: {vw}");
+        assert!(vw.z > 0.0 && vw.z < v.z);
+        assert!(wide.omega.iter().all(|w| w.abs() <= 1.5 + 1e-12));
+        let slow = Vector3::new(0.004, 0.0, 0.003);
+        let mut fixed = cfg;
+        fixed.speed_damping = 0.0;
+        assert_eq!(
+            control(&cfg, &j, &Vector3::zeros(), &slow),
+            control(&fixed, &j, &Vector3::zeros(), &slow)
+        );
     }
 }
 

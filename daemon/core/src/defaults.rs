@@ -35,6 +35,11 @@ pub const WATCHDOG_MS: u64 = 20;
 /// Joint-limit avoidance in the null space: the push at a limit, as a fraction of the joint's
 /// rate limit (see `controller::limit_avoidance`).
 pub const LIMIT_GAIN: f64 = 0.0;
+/// How the inverse's damping band widens with the tip speed the task asks for (see
+/// `ControllerConfig::speed_damping`): damping starts where the weak direction would need
+/// more than `1/0.4 = 2.5` times the fastest drive's speed for that tip speed. Scanned on the
+/// paper's path with real drives (`docs/results.md`, "Damping that follows the task's speed").
+pub const SPEED_DAMPING: f64 = 0.4;
 /// A streamed setpoint older than this ends the stream (the loop holds where the tip is), ms.
 pub const STREAM_TIMEOUT_MS: u64 = 100;
 /// Seconds after a goal is set before its steady-state error statistics start.

@@ -107,6 +107,8 @@ pub struct SimSpec {
     pub posture_gain: f64,
     /// Joint-limit avoidance in the null space (see `controller::limit_avoidance`; 0: off).
     pub limit_gain: f64,
+    /// See [`ControllerConfig::speed_damping`].
+    pub speed_damping: f64,
     /// The singularity guard's band (see [`crate::singularity`]).
     pub singularity: SingularityBand,
     /// Whose σ_min the band watches.
@@ -161,6 +163,7 @@ impl SimSpec {
                 Scenario::Tracking => defaults::POSTURE_GAIN_TRACKING,
             },
             limit_gain: defaults::LIMIT_GAIN,
+            speed_damping: defaults::SPEED_DAMPING,
             singularity: SingularityBand::default(),
             singularity_source: SigmaSource::Model,
             excite_s: defaults::EXCITE_S,
@@ -395,6 +398,7 @@ pub fn supervisor_for<const N: usize, const M: usize>(
     let (posture, weights) = nominal.posture();
     let mut controller = controller.with_posture(spec.posture_gain, posture, weights);
     controller.limit_gain = spec.limit_gain;
+    controller.speed_damping = spec.speed_damping;
     controller.singularity = spec.singularity;
     controller.singularity_source = spec.singularity_source;
     controller.accel_limits = nominal.acceleration_limits().into();

@@ -283,7 +283,14 @@ pub fn command_rows<const M: usize, const N: usize>(
         return command(cfg, guard, nominal, &position_rows(j_hat), q, &e, &v);
     }
     let task = task_velocity_rows(cfg, error, target_velocity);
-    control_limited(cfg, j_hat, &task, q, nominal.limits())
+    // The fixed damping band only: the orientation rows' σ are in the pose weight's units, so
+    // a threshold from the tip's speed in metres would damp them for good (measured: the
+    // youBot's pose on the paper's path ended 0.4 rad off instead of 0.04).
+    let fixed = ControllerConfig {
+        speed_damping: 0.0,
+        ..*cfg
+    };
+    control_limited(&fixed, j_hat, &task, q, nominal.limits())
 }
 
 /// The task velocity of the P law at `M` rows: [`task_velocity`]'s gains `Kp` (per axis of the
@@ -342,4 +349,54 @@ pub fn command<const N: usize>(
         &mut control,
     );
     control
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jservo_model::Youbot;
+
+    /// One step of [`command_rows`] for the youBot's joints at `q`, the first `M` rows of `j`,
+    /// `error` and `speed`.
+    fn rows<const M: usize>(
+        cfg: &ControllerConfig<8>,
+        j: &SMatrix<f64, 6, 8>,
+        error: &SVector<f64, 6>,
+        speed: &SVector<f64, 6>,
+    ) -> Control<8> {
+        let q = SVector::<f64, 8>::from_fn(|i, _| 0.1 * i as f64);
+        command_rows(
+            cfg,
+            &mut SingularityGuard::default(),
+            &Youbot::paper(),
+            &j.fixed_rows::<M>(0).into_owned(),
+            &q,
+            &error.fixed_rows::<M>(0).into_owned(),
+            &speed.fixed_rows::<M>(0).into_owned(),
+        )
+    }
+
+    /// The pose task keeps the fixed damping band: its orientation rows' singular values are in
+    /// the pose weight's units, and a band widened by the tip's speed would damp them for good.
+    #[test]
+    fn the_pose_task_ignores_the_speed_damping() {
+        let mut j = SMatrix::<f64, 6, 8>::from_fn(|r, c| ((r * 8 + c) as f64 * 0.7).sin() * 0.3);
+        // A weak third row, so that the position task's band has something to damp.
+        j.row_mut(2).scale_mut(0.1);
+        let error = SVector::<f64, 6>::from_fn(|i, _| 0.05 * (i as f64 - 2.5));
+        let speed = SVector::<f64, 6>::from_fn(|i, _| if i < 3 { 0.5 } else { 0.05 });
+        let mut cfg = ControllerConfig::<8>::new(1.75, 1.5);
+        cfg.feedforward = true;
+        let mut with = cfg;
+        with.speed_damping = 0.4;
+        assert_eq!(
+            rows::<6>(&cfg, &j, &error, &speed),
+            rows::<6>(&with, &j, &error, &speed)
+        );
+        // The position task (the same speeds, the first three rows) does use it.
+        assert!(
+            rows::<3>(&with, &j, &error, &speed).damping
+                > rows::<3>(&cfg, &j, &error, &speed).damping
+        );
+    }
 }

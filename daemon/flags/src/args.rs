@@ -300,6 +300,13 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = defaults::LIMIT_GAIN, value_name = "FRACTION",
           value_parser = parse::non_negative)]
     pub limit_gain: f64,
+    /// How the inverse's damping widens with the tip speed asked for (position task; 0 = the
+    /// fixed band only): damping starts where the Jacobian's weakest direction would need more
+    /// than 1/K times the fastest drive's speed, so that direction gives way instead of the
+    /// drives clipping the whole command. No effect at rest: regulation converges as before.
+    #[arg(long, default_value_t = defaults::SPEED_DAMPING, value_name = "K",
+          value_parser = parse::non_negative)]
+    pub speed_damping: f64,
     /// Slow-down band and halt for motion towards a singularity, as `SLOW,HALT` values of
     /// σ_min (the smallest singular value of the Jacobian weighted by the joints' speeds,
     /// m/rad), or `off`: below SLOW a command may lower σ_min only ever more slowly, below
@@ -412,6 +419,7 @@ impl ControlArgs {
         c.kp = Vector3::from(self.kp_or_paper(tracking));
         c.feedforward = feedforward;
         c.limit_gain = self.limit_gain;
+        c.speed_damping = self.speed_damping;
         c.singularity = self.singularity_band;
         c.singularity_source = self.singularity_source;
         c.limit_rates(&model.velocity_limits());
@@ -440,6 +448,7 @@ impl ControlArgs {
         push(&mut out, "outlier-gate", num(self.outlier_gate));
         push_opt(&mut out, "posture-gain", &self.posture_gain.map(num));
         push(&mut out, "limit-gain", num(self.limit_gain));
+        push(&mut out, "speed-damping", num(self.speed_damping));
         push(&mut out, "singularity-band", self.singularity_band);
         push(&mut out, "singularity-source", self.singularity_source);
         push(&mut out, "excite-s", num(self.excite_s));

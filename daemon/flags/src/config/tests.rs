@@ -48,6 +48,7 @@ const EVERY_FLAG: &[&str] = &[
     "--goto=1,-0.75,0.25",
     "--lost-after=7",
     "--limit-gain=0.3",
+    "--speed-damping=0.6",
     "--singularity-band=0.05,0.02",
     "--singularity-source=estimate",
     "--stream-timeout-ms=250",
