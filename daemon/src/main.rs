@@ -147,9 +147,13 @@ fn record_fault<const N: usize>(f: &Fault<N>, file: &std::path::Path) {
         "history": history,
     });
     use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    // As the crash record's path opens it: owner-only, and never through a planted symlink.
     let written = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW)
         .open(file)
         .and_then(|mut fh| writeln!(fh, "{line}"));
     match written {

@@ -347,6 +347,34 @@ fn the_run_directory_cannot_be_hijacked() {
     down(&r, &dir, &[]);
 }
 
+/// The daemon's fault records are appended without following a symlink: one planted where the
+/// faults file goes cannot make an e-stop's record land in another file, and the daemon says it
+/// could not write the record instead.
+#[test]
+fn a_symlink_planted_as_the_faults_file_is_not_written_through() {
+    let live = jservo_tests::Live::new("fltlink");
+    let d = domain::domain(&Names::new(&live.name).unwrap()).expect("the test's own domain");
+    let precious = live.dir.join("precious");
+    std::fs::write(&precious, "keep me\n").unwrap();
+    let faults = d.faults_file();
+    let _ = std::fs::remove_file(&faults);
+    std::os::unix::fs::symlink(&precious, &faults).unwrap();
+    live.up(&["--no-rt"]);
+    let o = live.jservo(&["stop"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    jservo_tests::wait_until(
+        "the daemon to say it cannot write the e-stop's record",
+        || live.log("jservod").contains("cannot write"),
+    );
+    assert_eq!(std::fs::read_to_string(&precious).unwrap(), "keep me\n");
+    assert!(std::fs::symlink_metadata(&faults)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    live.down();
+    std::fs::remove_file(&faults).unwrap();
+}
+
 /// The production setup `docs/security.md` recommends: not root, but the binary given
 /// `cap_sys_nice,cap_ipc_lock` by `setcap`. As a user the test creates, daemon and plant get
 /// SCHED_FIFO and locked memory with the capabilities, and warn once per refusal without them
