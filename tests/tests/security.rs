@@ -174,6 +174,11 @@ fn no_file_of_the_domain_is_open_to_other_users() {
             continue;
         };
         assert_eq!(m.uid(), domain::uid(), "{} is not ours", f.display());
+        // A symlink's own mode is always 0777 and grants nothing; jservo makes none, and the
+        // one another test plants as the faults file is refused where it is opened.
+        if m.file_type().is_symlink() {
+            continue;
+        }
         assert_eq!(
             m.mode() & 0o022,
             0,
@@ -359,6 +364,14 @@ fn a_symlink_planted_as_the_faults_file_is_not_written_through() {
     let faults = d.faults_file();
     let _ = std::fs::remove_file(&faults);
     std::os::unix::fs::symlink(&precious, &faults).unwrap();
+    /// Removes the planted link however the test ends: it lies beside every robot's domain.
+    struct Unplant(PathBuf);
+    impl Drop for Unplant {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+    let _unplant = Unplant(faults.clone());
     live.up(&["--no-rt"]);
     let o = live.jservo(&["stop"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
@@ -372,7 +385,6 @@ fn a_symlink_planted_as_the_faults_file_is_not_written_through() {
         .file_type()
         .is_symlink());
     live.down();
-    std::fs::remove_file(&faults).unwrap();
 }
 
 /// The production setup `docs/security.md` recommends: not root, but the binary given
