@@ -118,6 +118,18 @@ fn print_note(n: &Note) {
     }
 }
 
+/// The faults file, opened to append (created `0600`), never through a planted symlink: for
+/// the fault records and the crash record alike.
+fn open_faults(file: &std::path::Path) -> std::io::Result<std::fs::File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(file)
+}
+
 /// Says a fault on stderr and appends it, with its history, to `file` (one JSON line).
 fn record_fault<const N: usize>(f: &Fault<N>, file: &std::path::Path) {
     let at = f.history.iter().last().map_or(0, |s| s.time_ns);
@@ -147,15 +159,7 @@ fn record_fault<const N: usize>(f: &Fault<N>, file: &std::path::Path) {
         "history": history,
     });
     use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    // As the crash record's path opens it: owner-only, and never through a planted symlink.
-    let written = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .mode(0o600)
-        .custom_flags(libc::O_NOFOLLOW)
-        .open(file)
-        .and_then(|mut fh| writeln!(fh, "{line}"));
+    let written = open_faults(file).and_then(|mut fh| writeln!(fh, "{line}"));
     match written {
         Ok(()) => eprintln!(
             "jservod: FAULT {} at step {} ({}); the {} steps before it are in {}",
@@ -274,13 +278,7 @@ fn run_loop<const N: usize, const M: usize>(
     }
     let faults_file = domain.faults_file();
     {
-        use std::os::unix::fs::OpenOptionsExt;
-        let record = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .mode(0o600)
-            .custom_flags(libc::O_NOFOLLOW)
-            .open(&faults_file);
+        let record = open_faults(&faults_file);
         let recovery = format!(
             "none: the daemon died; the plant's watchdog stopped the robot. Restart with \
              `jservo up --robot {}`",

@@ -151,6 +151,7 @@ fn daemon_like(
     cfg.limit_rates(&youbot.velocity_limits());
     cfg.accel_limits = youbot.acceleration_limits().into();
     cfg.limit_gain = 0.5;
+    cfg.speed_damping = jservo_core::defaults::SPEED_DAMPING;
     cfg.singularity = band;
     let setup = EstimatorSetup {
         anchored: AnchoredConfig::default(),

@@ -519,11 +519,17 @@ pub fn control_with<const M: usize, const N: usize>(
 }
 
 /// The damping band `(ε, μ_max)` for the task velocity `task`: the fixed one, widened with the
-/// task's speed by [`ControllerConfig::speed_damping`].
+/// task's speed by [`ControllerConfig::speed_damping`] in the position task (`M = 3`). A task
+/// with orientation rows keeps the fixed band: their σ are in the pose weight's units, so a
+/// threshold from the tip's speed in metres would damp them for good (measured: the youBot's
+/// pose on the paper's path ended 0.4 rad off instead of 0.04).
 pub fn damping_band<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
     task: &SVector<f64, M>,
 ) -> (f64, f64) {
+    if M != 3 {
+        return (config.dls_epsilon, config.dls_mu_max);
+    }
     let wide = config.speed_damping * task.norm() / config.rate_limits.max();
     if wide > config.dls_epsilon {
         (wide, config.dls_mu_max.max(MU_PER_EPSILON * wide))

@@ -283,14 +283,7 @@ pub fn command_rows<const M: usize, const N: usize>(
         return command(cfg, guard, nominal, &position_rows(j_hat), q, &e, &v);
     }
     let task = task_velocity_rows(cfg, error, target_velocity);
-    // The fixed damping band only: the orientation rows' σ are in the pose weight's units, so
-    // a threshold from the tip's speed in metres would damp them for good (measured: the
-    // youBot's pose on the paper's path ended 0.4 rad off instead of 0.04).
-    let fixed = ControllerConfig {
-        speed_damping: 0.0,
-        ..*cfg
-    };
-    control_limited(&fixed, j_hat, &task, q, nominal.limits())
+    control_limited(cfg, j_hat, &task, q, nominal.limits())
 }
 
 /// The task velocity of the P law at `M` rows: [`task_velocity`]'s gains `Kp` (per axis of the
@@ -376,8 +369,9 @@ mod tests {
         )
     }
 
-    /// The pose task keeps the fixed damping band: its orientation rows' singular values are in
-    /// the pose weight's units, and a band widened by the tip's speed would damp them for good.
+    /// The pose task keeps the fixed damping band (`controller::damping_band`): its orientation
+    /// rows' singular values are in the pose weight's units, and a band widened by the tip's
+    /// speed would damp them for good.
     #[test]
     fn the_pose_task_ignores_the_speed_damping() {
         let mut j = SMatrix::<f64, 6, 8>::from_fn(|r, c| ((r * 8 + c) as f64 * 0.7).sin() * 0.3);
