@@ -19,13 +19,26 @@ use jservo_core::trajectory::{OrientationPath, Trajectory};
 use jservo_core::workspace::Workspace;
 use jservo_wire::connect::{Connection, ControlServer, Reader};
 use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status, Verdict};
-use jservo_wire::operators::{Answer, Asked, OperatorsSocket, Peer};
+use jservo_wire::listen::ListenerStats;
+use jservo_wire::operators::{Answer, Asked, OperatorsSocket, Peer, Pending};
 use jservo_wire::Names;
 use nalgebra::Vector3;
 
 use crate::claims::{Claims, Withdrawal};
 use crate::rt::Sample;
 use crate::stats::{self, Timing};
+
+/// `--group`'s operators' socket, as the control server sees it: whole requests from its
+/// thread, and the status to answer members with.
+pub struct Operators {
+    asks: std::sync::mpsc::Receiver<Pending>,
+    status: Reader<Status>,
+    /// Whether members may command.
+    pub may_command: bool,
+    /// Where the socket is.
+    pub path: std::path::PathBuf,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
 
 /// How long a request waits for the loop to apply it.
 const ACK_TIMEOUT: Duration = Duration::from_millis(500);
@@ -504,30 +517,41 @@ impl Server {
         Ok((conn, server))
     }
 
-    /// The operators' socket for `group` (`may_command`: the members may command too), with a
-    /// reader of the status it answers from.
+    /// The operators' socket for `group` (`may_command`: the members may command too),
+    /// served from now on by its own thread (counted in `stats`, ended by the server's stop
+    /// flag), with a reader of the status its members ask for.
     pub fn operators(
         conn: &Connection,
         group: &str,
         may_command: bool,
-    ) -> Result<(OperatorsSocket, Reader<Status>)> {
+        stats: Arc<ListenerStats>,
+        stop: Arc<AtomicBool>,
+    ) -> Result<Operators> {
         let names = conn.names();
         let bb = conn
             .open_blackboard(&names.status())?
             .ok_or_else(|| anyhow!("the status service is missing"))?;
-        let reader = conn.reader::<Status>(&bb, &names.status())?;
+        let status = conn.reader::<Status>(&bb, &names.status())?;
         let socket = OperatorsSocket::bind(names.robot(), group, may_command)
             .map_err(|e| anyhow!("--group: {e}"))?;
-        Ok((socket, reader))
+        let path = socket.path().to_owned();
+        let (thread, asks) = socket
+            .start(stats, stop)
+            .context("starting the operators' socket thread")?;
+        Ok(Operators {
+            asks,
+            status,
+            may_command,
+            path,
+            thread: Some(thread),
+        })
     }
 
-    /// Serves on `server` (and, for `--group`, on the operators' socket `ops`, answering the
-    /// status from `status`) until `stop` is set.
-    pub fn run(
-        mut self,
-        server: ControlServer,
-        mut ops: Option<(OperatorsSocket, Reader<Status>)>,
-    ) -> Result<()> {
+    /// Serves on `server` (and, for `--group`, the requests the operators' socket's thread
+    /// hands over, answering the status from `status`) until `stop` is set. Nothing here waits
+    /// on a peer: the owner's requests, the e-stop among them, are all served first in each
+    /// round, then at most one member's.
+    pub fn run(mut self, server: ControlServer, mut ops: Option<Operators>) -> Result<()> {
         let mut timing = Timing::new();
         let mut next_id = 1u64;
         while !self.stop.load(Ordering::Relaxed) {
@@ -546,19 +570,26 @@ impl Server {
                 // A client that died or gave up simply never reads this.
                 let _ = request.send_copy(resp);
             }
-            if let Some((socket, status)) = &mut ops {
-                let may_command = socket.may_command;
-                socket.serve(|peer, asked| match asked {
-                    Asked::Status => Answer::Status(status.rescan()),
-                    Asked::Request(req) => {
-                        Answer::Response(match member_refusal(peer, may_command, &req) {
-                            Some(why) => ControlResponse::new(Verdict::Rejected, &why),
-                            None => self.answer(&mut timing, &mut next_id, &req),
-                        })
+            if let Some(ops) = &mut ops {
+                // Status asks are cheap: all that wait; a member's request, one per round.
+                while let Ok(p) = ops.asks.try_recv() {
+                    match p.asked {
+                        Asked::Status => p.answer(Answer::Status(ops.status.rescan())),
+                        Asked::Request(req) => {
+                            let resp = match member_refusal(p.peer, ops.may_command, &req) {
+                                Some(why) => ControlResponse::new(Verdict::Rejected, &why),
+                                None => self.answer(&mut timing, &mut next_id, &req),
+                            };
+                            p.answer(Answer::Response(resp));
+                            break;
+                        }
                     }
-                });
+                }
             }
             std::thread::sleep(Duration::from_millis(1));
+        }
+        if let Some(thread) = ops.and_then(|mut o| o.thread.take()) {
+            let _ = thread.join();
         }
         Ok(())
     }

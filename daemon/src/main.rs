@@ -231,15 +231,18 @@ fn run_loop<const N: usize, const M: usize>(
             jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
         })
     };
+    let listeners = Arc::new(jservo_wire::listen::Listeners::default());
     let foxglove = match &daemon.foxglove {
         Some(addr) => {
-            let (server, sink) = live::start(addr, &shared.robot)?;
+            let (server, sink) = live::start(addr, &shared.robot, Arc::clone(&listeners.live))?;
             recorder.add_sink(Box::new(sink));
             let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
             eprintln!(
                 "jservod: Foxglove live view on ws://{host}:{} (open it in the Foxglove app: \
-                 Open connection → Foxglove WebSocket)",
-                server.port()
+                 Open connection → Foxglove WebSocket; at most {} clients, {} per user)",
+                server.port(),
+                live::MAX_CLIENTS,
+                live::MAX_PER_PEER,
             );
             Some(server)
         }
@@ -308,6 +311,7 @@ fn run_loop<const N: usize, const M: usize>(
         claims: Arc::clone(&claims),
         samples: samples_tx,
         record: record_tx,
+        listeners: Arc::clone(&listeners),
     };
     let pacing = rt::Pacing {
         rt: RtOptions {
@@ -381,7 +385,9 @@ fn run_loop<const N: usize, const M: usize>(
             let ops = match &group {
                 None => None,
                 Some((g, may_command)) => {
-                    match control::Server::operators(&conn, g, *may_command) {
+                    let stats = Arc::clone(&listeners.operators);
+                    let stop = Arc::clone(&server.stop);
+                    match control::Server::operators(&conn, g, *may_command, stats, stop) {
                         Ok(o) => Some(o),
                         Err(e) => {
                             let _ = server_tx.send(Err(format!("{e:#}")));
@@ -390,19 +396,21 @@ fn run_loop<const N: usize, const M: usize>(
                     }
                 }
             };
-            if let Some((socket, _)) = &ops {
+            if let Some(o) = &ops {
                 eprintln!(
                     "jservod: operators of group {} may {} through {} (JSERVO_OWNER={} jservo \
-                     status --robot {})",
+                     status --robot {}; at most {} connections, {} per user)",
                     group.as_ref().map_or("", |g| g.0.as_str()),
-                    if socket.may_command {
+                    if o.may_command {
                         "read the status and command"
                     } else {
                         "read the status"
                     },
-                    socket.path().display(),
+                    o.path.display(),
                     jservo_wire::domain::uid(),
-                    server.names.robot()
+                    server.names.robot(),
+                    jservo_wire::operators::MAX_PEERS,
+                    jservo_wire::operators::MAX_PER_USER,
                 );
             }
             let _ = server_tx.send(Ok(()));

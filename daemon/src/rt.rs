@@ -13,6 +13,7 @@ use jservo_core::supervisor::{ControlMsg, Event, LoopState, LoopStatus, Supervis
 use jservo_wire::connect::{self, ConnectError, Connection};
 use jservo_wire::control::Status;
 use jservo_wire::hist::SentRing;
+use jservo_wire::listen::Listeners;
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names};
 
@@ -92,6 +93,8 @@ pub struct Channels<const N: usize> {
     pub samples: rtrb::Producer<Sample>,
     /// Steps, changes and events for the recorder (pushed only while it wants them).
     pub record: jservo_record::recorder::Tx<N>,
+    /// The listeners' counters, copied into the status each step (a few relaxed loads).
+    pub listeners: Arc<Listeners>,
 }
 
 /// What the loop hands back when it stops.
@@ -319,7 +322,10 @@ pub fn run<const N: usize, const M: usize>(
             let _ = ch.samples.push(sample);
             let st = sup.status();
             let done = monotonic_ns();
-            status.update_with_copy(Status::from_loop(&st, done));
+            let mut published = Status::from_loop(&st, done);
+            published.live = ch.listeners.live.counts();
+            published.operators = ch.listeners.operators.counts();
+            status.update_with_copy(published);
             if recording {
                 let mut rec =
                     Step::capture(&sup, &st, &out, Some(&reading), epoch, deadline, wake, done);

@@ -666,3 +666,85 @@ fn garbage_on_the_operators_socket_changes_nothing() {
     assert!(client.status().unwrap().steps > 0);
     down(&r, &dir, &[]);
 }
+
+/// A flood of silent connections from other users, to the Foxglove port (an outsider) and to
+/// the operators' socket (a read-only member, reconnecting whenever it is hung up on), at
+/// once: the owner's `stop` and `release` are answered every time, the floods are refused and
+/// counted in the status, and the live view serves a client again once the flood is over.
+#[test]
+fn no_flood_of_connections_blocks_the_owners_stop() {
+    let made = TestGroup::make(&user_name("fg")).and_then(|g| {
+        let member = TestUser::make(&user_name("fm"), Some(&g.0))?;
+        let outsider = TestUser::make(&user_name("fo"), None)?;
+        Ok((g, member, outsider))
+    });
+    let (group, member, outsider) = match made {
+        Ok(m) => m,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
+    let live = jservo_tests::Live::new("flood");
+    live.up(&["--no-rt", "--foxglove", "127.0.0.1:0", "--group", &group.0]);
+    let log = live.log("jservod");
+    let port = log
+        .split("ws://127.0.0.1:")
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .unwrap_or_else(|| panic!("no port in {log}"))
+        .to_owned();
+    let socket = jservo_wire::operators::socket_path(domain::uid(), &live.name).unwrap();
+    let hold = |who: &TestUser, args: &[&str]| {
+        let p = Proc::spawn_with(
+            &[
+                &["setpriv"][..],
+                &who.setpriv().each_ref().map(String::as_str),
+            ]
+            .concat(),
+            "jservo-hold-connections",
+            args,
+        );
+        p.expect("held ");
+        p
+    };
+    let tcp = format!("127.0.0.1:{port}");
+    let mut outsiders = hold(&outsider, &["tcp", &tcp, "2000"]);
+    let mut members = hold(
+        &member,
+        &["unix", socket.to_str().unwrap(), "100", "--reconnect"],
+    );
+    for _ in 0..20 {
+        for (verb, says) in [("stop", "stopped"), ("release", "released")] {
+            let o = live.jservo(&[verb]);
+            assert_eq!(code(&o), 0, "{verb} during the flood: {}", stderr(&o));
+            assert!(stdout(&o).contains(says), "{}", stdout(&o));
+        }
+    }
+    let st = live.status();
+    let l = &st["listeners"];
+    assert!(l["live"]["refused"].as_u64().unwrap() > 0, "{l}");
+    assert!(l["live"]["open"].as_u64().unwrap() <= 16, "{l}");
+    assert!(l["operators"]["refused"].as_u64().unwrap() > 0, "{l}");
+    assert!(l["operators"]["open"].as_u64().unwrap() <= 32, "{l}");
+    outsiders.kill9();
+    members.kill9();
+    // The live view is back: a client gets the channels advertised.
+    let mut req =
+        tungstenite::client::IntoClientRequest::into_client_request(format!("ws://{tcp}")).unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let mut advertised = false;
+    jservo_tests::wait_until("the live view to serve a client after the flood", || {
+        let Ok((mut ws, _)) = tungstenite::connect(req.clone()) else {
+            return false;
+        };
+        for _ in 0..2 {
+            if let Ok(m) = ws.read() {
+                advertised |= m.to_text().is_ok_and(|t| t.contains("\"advertise\""));
+            }
+        }
+        advertised
+    });
+    live.down();
+}

@@ -131,7 +131,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
          limits      {}\n\
-         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n\
+         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n{}\
          (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
         match st.stopped_step() {
@@ -176,7 +176,23 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.misses,
         st.rejected,
         st.losses,
+        listeners_text(st),
     )
+}
+
+/// The daemon's listeners, one line each (none without `--foxglove` or `--group`).
+fn listeners_text(st: &Status) -> String {
+    let mut out = String::new();
+    for (name, l) in [("live view", &st.live), ("operators", &st.operators)] {
+        if l.exists() {
+            out += &format!(
+                "{name:<11} {} open (at most {}, {} per user)   {} taken   {} refused   {} timed \
+                 out   {} failures\n",
+                l.open, l.cap, l.cap_per_peer, l.accepted, l.refused, l.timed_out, l.failed
+            );
+        }
+    }
+    out
 }
 
 /// One line of the status, for a log or a pipe.

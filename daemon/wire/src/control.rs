@@ -10,6 +10,7 @@ use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
 use crate::connect::Stamped;
+use crate::listen::ListenerCounts;
 use crate::{to_slots, UnknownCode, MAX_JOINTS};
 
 /// Bytes of text in a request or response.
@@ -206,7 +207,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v8")]
+#[type_name("jservo.Status.v9")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -311,6 +312,10 @@ pub struct Status {
     pub target_orientation: [f64; 4],
     /// The angle from the tip's orientation to the target's, rad (pose task; else NaN).
     pub orientation_error_rad: f64,
+    /// The Foxglove live view's listener (`--foxglove`; all 0 without one).
+    pub live: ListenerCounts,
+    /// The operators' socket (`--group`; all 0 without one).
+    pub operators: ListenerCounts,
 }
 
 impl Status {
@@ -383,6 +388,8 @@ impl Status {
         tip_orientation: [f64::NAN; 4],
         target_orientation: [f64::NAN; 4],
         orientation_error_rad: f64::NAN,
+        live: ListenerCounts::NONE,
+        operators: ListenerCounts::NONE,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -438,6 +445,8 @@ impl Status {
             tip_orientation: st.tip_orientation.unwrap_or([f64::NAN; 4]),
             target_orientation: st.target_orientation.unwrap_or([f64::NAN; 4]),
             orientation_error_rad: st.orientation_error_rad.unwrap_or(f64::NAN),
+            live: ListenerCounts::NONE,
+            operators: ListenerCounts::NONE,
         }
     }
 

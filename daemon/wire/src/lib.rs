@@ -17,6 +17,7 @@ pub mod control;
 pub mod domain;
 pub mod fatal;
 pub mod hist;
+pub mod listen;
 pub mod operators;
 pub mod report;
 pub mod rt;

@@ -15,6 +15,13 @@
 //!   write a file (`record`, `stats --hgrm-dir`): the daemon would write it with the owner's
 //!   rights wherever the member names.
 //!
+//! The socket has a thread of its own, `jservo-ops` ([`OperatorsSocket::start`]), that never
+//! waits on a peer: it holds at most [`MAX_PEERS`] connections, [`MAX_PER_USER`] per user,
+//! hangs up on one that has not sent its whole request and got its answer within
+//! [`REQUEST_TIMEOUT`], and hands whole requests to the control server, which answers them
+//! between the owner's own (iceoryx2) requests. So no member, however many connections they
+//! open, delays the owner's `jservo stop`.
+//!
 //! A member's client finds the socket with `JSERVO_OWNER=<user or uid>` (the daemon's user).
 //! Frames: one byte (0 = status, 1 = control request) and, for a request, the
 //! [`ControlRequest`]'s bytes; the answer is the [`Status`] or [`ControlResponse`] bytes.
@@ -24,16 +31,21 @@ use std::os::fd::AsRawFd;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
 
 use crate::control::{ControlRequest, ControlResponse, Status};
 use crate::domain::{self, DomainError};
+use crate::listen::{
+    fds_left, out_of_descriptors, unix_peer_cred, Admission, ListenerStats, PeerKey, Refusal,
+    Spare, Ticket,
+};
 
 /// Environment variable naming the user whose robot a client addresses (a name or a uid).
 pub const OWNER_ENV: &str = "JSERVO_OWNER";
 
-/// How long the daemon waits for a connected peer's request, and a client for the answer.
-const PEER_TIMEOUT: Duration = Duration::from_millis(50);
+/// How long a client waits for the daemon's answer.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// Frame kinds.
@@ -122,28 +134,10 @@ pub enum Peer {
     Member,
 }
 
-/// The peer's uid and whether it is in group `gid` (its process's groups, read from `/proc`
-/// while it is connected), or `None` for anyone else.
-fn peer(stream: &UnixStream, gid: u32) -> Option<Peer> {
-    let mut cred: libc::ucred = libc::ucred {
-        pid: 0,
-        uid: u32::MAX,
-        gid: u32::MAX,
-    };
-    let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
-    // SAFETY: getsockopt writes at most `len` bytes into `cred`.
-    let rc = unsafe {
-        libc::getsockopt(
-            stream.as_raw_fd(),
-            libc::SOL_SOCKET,
-            libc::SO_PEERCRED,
-            (&mut cred as *mut libc::ucred).cast(),
-            &mut len,
-        )
-    };
-    if rc != 0 {
-        return None;
-    }
+/// Who the process with credentials `cred` is to the daemon: the owner (its user, or root), a
+/// member of group `gid` (its process's groups, read from `/proc` while it is connected), or
+/// `None` for anyone else.
+fn peer_of(cred: libc::ucred, gid: u32) -> Option<Peer> {
     if cred.uid == domain::uid() || cred.uid == 0 {
         return Some(Peer::Owner);
     }
@@ -170,6 +164,7 @@ pub struct OperatorsSocket {
 /// A request from a peer, as the daemon gets it. (Moved once per request, on the stack: boxing
 /// the large variant would only add an allocation.)
 #[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy)]
 pub enum Asked {
     /// The status.
     Status,
@@ -178,11 +173,73 @@ pub enum Asked {
 }
 
 /// What the daemon answers.
+#[allow(clippy::large_enum_variant)]
 pub enum Answer {
     /// The status now.
     Status(Status),
     /// The response to a control request.
     Response(ControlResponse),
+}
+
+/// One peer's whole request, waiting for the daemon's answer: the socket's thread reads it,
+/// the control server answers it with [`Pending::answer`] when it gets to it, and the socket's
+/// thread writes the answer. A request never answered is hung up on at its deadline.
+pub struct Pending {
+    /// Who asks.
+    pub peer: Peer,
+    /// What.
+    pub asked: Asked,
+    token: u64,
+    reply: mpsc::Sender<(u64, Answer)>,
+}
+
+impl Pending {
+    /// Sends the answer back to the socket's thread (which writes it to the peer, or drops it
+    /// if the peer has gone or its deadline passed).
+    pub fn answer(self, a: Answer) {
+        let _ = self.reply.send((self.token, a));
+    }
+}
+
+/// Connections the operators' socket holds at once, in all and per user.
+pub const MAX_PEERS: usize = 32;
+/// Connections one user may hold at once.
+pub const MAX_PER_USER: usize = 4;
+/// How long a peer has to send its whole request, and the daemon to answer it, before it is
+/// hung up on.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
+
+enum Phase {
+    Reading,
+    Waiting,
+    Writing(Vec<u8>, usize),
+}
+
+struct Conn {
+    stream: UnixStream,
+    peer: Peer,
+    _ticket: Ticket,
+    token: u64,
+    buf: Vec<u8>,
+    deadline: Instant,
+    phase: Phase,
+}
+
+/// The frame's whole length once its first byte is known (None: not a frame).
+fn frame_len(op: u8) -> Option<usize> {
+    match op {
+        OP_STATUS => Some(1),
+        OP_REQUEST => Some(1 + std::mem::size_of::<ControlRequest>()),
+        _ => None,
+    }
+}
+
+fn parse_frame(b: &[u8]) -> Option<Asked> {
+    match *b.first()? {
+        OP_STATUS if b.len() == 1 => Some(Asked::Status),
+        OP_REQUEST => from_bytes(&b[1..]).map(Asked::Request),
+        _ => None,
+    }
 }
 
 impl OperatorsSocket {
@@ -233,38 +290,209 @@ impl OperatorsSocket {
         &self.path
     }
 
-    /// Answers every connection waiting now, one request each, with `answer(peer, asked)`.
-    /// Peers that are neither the owner nor members are hung up on without an answer.
-    pub fn serve(&self, mut answer: impl FnMut(Peer, Asked) -> Answer) {
-        while let Ok((mut stream, _)) = self.listener.accept() {
-            let Some(who) = peer(&stream, self.gid) else {
-                continue;
-            };
-            if stream.set_nonblocking(false).is_err()
-                || stream.set_read_timeout(Some(PEER_TIMEOUT)).is_err()
-                || stream.set_write_timeout(Some(PEER_TIMEOUT)).is_err()
-            {
-                continue;
+    /// Serves the socket on its own thread `jservo-ops` until `stop` is set: every peer's
+    /// whole request goes to the returned receiver as a [`Pending`] for the control server to
+    /// answer. Nothing a peer does (connecting and staying silent, sending garbage, not
+    /// reading its answer, connecting thousands of times) makes the control server wait: the
+    /// thread holds at most [`MAX_PEERS`] connections, [`MAX_PER_USER`] per user, gives each
+    /// [`REQUEST_TIMEOUT`], never blocks on one, and counts all of it in `stats`.
+    pub fn start(
+        self,
+        stats: Arc<ListenerStats>,
+        stop: Arc<AtomicBool>,
+    ) -> std::io::Result<(std::thread::JoinHandle<()>, mpsc::Receiver<Pending>)> {
+        let (tx, rx) = mpsc::sync_channel(MAX_PEERS);
+        let admission = Admission::new(MAX_PEERS, MAX_PER_USER, stats);
+        let handle = std::thread::Builder::new()
+            .name("jservo-ops".into())
+            .spawn(move || self.serve(&admission, &tx, &stop))?;
+        Ok((handle, rx))
+    }
+
+    fn serve(&self, admission: &Admission, asks: &mpsc::SyncSender<Pending>, stop: &AtomicBool) {
+        let stats = Arc::clone(admission.stats());
+        let (reply_tx, replies) = mpsc::channel::<(u64, Answer)>();
+        let mut conns: Vec<Conn> = Vec::new();
+        let mut spare = Spare::new();
+        let mut next_token = 0u64;
+        let mut warned = Warned::default();
+        let mut fds: Vec<libc::pollfd> = Vec::new();
+        while !stop.load(Ordering::Relaxed) {
+            fds.clear();
+            fds.push(libc::pollfd {
+                fd: self.listener.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            });
+            for c in &conns {
+                let events = match c.phase {
+                    Phase::Reading => libc::POLLIN,
+                    Phase::Waiting => 0,
+                    Phase::Writing(..) => libc::POLLOUT,
+                };
+                fds.push(libc::pollfd {
+                    fd: c.stream.as_raw_fd(),
+                    events,
+                    revents: 0,
+                });
             }
-            let mut op = [0u8];
-            if stream.read_exact(&mut op).is_err() {
-                continue;
+            // Short, so that answers from the control server go out at once.
+            // SAFETY: fds is a valid array of pollfd of the length given.
+            unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 2) };
+            let now = Instant::now();
+            // Answers the control server gave.
+            while let Ok((token, answer)) = replies.try_recv() {
+                if let Some(c) = conns.iter_mut().find(|c| c.token == token) {
+                    let bytes = match &answer {
+                        Answer::Status(s) => bytes_of(s).to_vec(),
+                        Answer::Response(r) => bytes_of(r).to_vec(),
+                    };
+                    c.phase = Phase::Writing(bytes, 0);
+                }
             }
-            let asked = match op[0] {
-                OP_STATUS => Asked::Status,
-                OP_REQUEST => {
-                    let mut b = vec![0u8; std::mem::size_of::<ControlRequest>()];
-                    match stream.read_exact(&mut b).ok().and_then(|()| from_bytes(&b)) {
-                        Some(req) => Asked::Request(req),
-                        None => continue,
+            // Each connection, as far as it can go without waiting.
+            conns.retain_mut(|c| {
+                if now >= c.deadline {
+                    stats.timed_out();
+                    return false;
+                }
+                match &mut c.phase {
+                    Phase::Reading => {
+                        let need = c.buf.first().and_then(|op| frame_len(*op)).unwrap_or(1);
+                        let mut chunk = [0u8; 512];
+                        let want = (need - c.buf.len()).min(chunk.len());
+                        match c.stream.read(&mut chunk[..want]) {
+                            Ok(0) => return false,
+                            Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
+                            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return true,
+                            Err(_) => return false,
+                        }
+                        let Some(len) = frame_len(c.buf[0]) else {
+                            return false;
+                        };
+                        if c.buf.len() < len {
+                            return true;
+                        }
+                        let Some(asked) = parse_frame(&c.buf) else {
+                            return false;
+                        };
+                        let p = Pending {
+                            peer: c.peer,
+                            asked,
+                            token: c.token,
+                            reply: reply_tx.clone(),
+                        };
+                        // The server takes at most MAX_PEERS requests waiting: more cannot be,
+                        // as each connection asks once.
+                        if asks.try_send(p).is_err() {
+                            return false;
+                        }
+                        c.phase = Phase::Waiting;
+                        true
+                    }
+                    Phase::Waiting => true,
+                    Phase::Writing(bytes, done) => match c.stream.write(&bytes[*done..]) {
+                        Ok(n) => {
+                            *done += n;
+                            *done < bytes.len()
+                        }
+                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => true,
+                        Err(_) => false,
+                    },
+                }
+            });
+            // New connections.
+            loop {
+                match self.listener.accept() {
+                    Ok((stream, _)) => {
+                        let Some(cred) = unix_peer_cred(stream.as_raw_fd()) else {
+                            continue;
+                        };
+                        let Some(who) = peer_of(cred, self.gid) else {
+                            // Neither the owner nor a member: hung up on, unanswered.
+                            continue;
+                        };
+                        let ticket = match admission.admit(PeerKey::Uid(cred.uid), fds_left()) {
+                            Ok(t) => t,
+                            Err(why) => {
+                                warned.refused(&self.path, why, cred.uid);
+                                continue;
+                            }
+                        };
+                        if stream.set_nonblocking(true).is_err() {
+                            continue;
+                        }
+                        next_token += 1;
+                        conns.push(Conn {
+                            stream,
+                            peer: who,
+                            _ticket: ticket,
+                            token: next_token,
+                            buf: Vec::with_capacity(1 + std::mem::size_of::<ControlRequest>()),
+                            deadline: now + REQUEST_TIMEOUT,
+                            phase: Phase::Reading,
+                        });
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) if out_of_descriptors(&e) => {
+                        stats.failed();
+                        warned.failed(&self.path, &e);
+                        spare.shed(self.listener.as_raw_fd());
+                        break;
+                    }
+                    Err(e) => {
+                        stats.failed();
+                        warned.failed(&self.path, &e);
+                        break;
                     }
                 }
-                _ => continue,
-            };
-            let _ = match answer(who, asked) {
-                Answer::Status(s) => stream.write_all(bytes_of(&s)),
-                Answer::Response(r) => stream.write_all(bytes_of(&r)),
-            };
+            }
+        }
+    }
+}
+
+/// Says what a listener refused or what failed, at most once per [`WARN_EVERY`] per kind, with
+/// the number since the last line (a flood writes a few lines, not one per connection).
+#[derive(Default)]
+struct Warned {
+    refused_at: Option<Instant>,
+    refused_since: u64,
+    failed_at: Option<Instant>,
+    failed_since: u64,
+}
+
+/// The shortest time between two warnings of one kind.
+const WARN_EVERY: Duration = Duration::from_secs(10);
+
+fn due(at: &mut Option<Instant>, since: &mut u64) -> Option<u64> {
+    *since += 1;
+    let now = Instant::now();
+    if at.is_some_and(|t| now.duration_since(t) < WARN_EVERY) {
+        return None;
+    }
+    *at = Some(now);
+    Some(std::mem::take(since))
+}
+
+impl Warned {
+    fn refused(&mut self, path: &Path, why: Refusal, uid: u32) {
+        if let Some(n) = due(&mut self.refused_at, &mut self.refused_since) {
+            eprintln!(
+                "jservod: operators' socket {}: refused a connection of uid {uid}: {why} \
+                 ({MAX_PEERS} in all, {MAX_PER_USER} per user; {n} refused since the last \
+                 such line)",
+                path.display()
+            );
+        }
+    }
+
+    fn failed(&mut self, path: &Path, e: &std::io::Error) {
+        if let Some(n) = due(&mut self.failed_at, &mut self.failed_since) {
+            eprintln!(
+                "jservod: operators' socket {}: accept failed: {e} ({n} failures since the \
+                 last such line); it goes on serving",
+                path.display()
+            );
         }
     }
 }

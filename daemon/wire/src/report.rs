@@ -81,6 +81,19 @@ pub fn status(st: &Status) -> Value {
     v["tip_orientation"] = json!(o.map(|(tip, _, _)| tip));
     v["target_orientation"] = json!(o.map(|(_, target, _)| target));
     v["orientation_error_rad"] = json!(o.map(|(_, _, angle)| angle));
+    let listener = |l: &crate::listen::ListenerCounts| {
+        l.exists().then(|| {
+            json!({
+                "cap": l.cap, "cap_per_peer": l.cap_per_peer, "open": l.open,
+                "accepted": l.accepted, "refused": l.refused, "timed_out": l.timed_out,
+                "failed": l.failed,
+            })
+        })
+    };
+    v["listeners"] = json!({
+        "live": listener(&st.live),
+        "operators": listener(&st.operators),
+    });
     v
 }
 
