@@ -6,8 +6,9 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use jservo_core::defaults;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::offline::Scenario;
-use jservo_flags::args::seconds;
-use jservo_flags::parse::{finite, gains, named, positive, vec3};
+use jservo_flags::parse::{
+    coordinate, finite, gains, named, position, positive, rate_hz, seconds, vec3,
+};
 pub use jservo_flags::{ControlArgs, DescriptionArgs, PlantArgs, RobotArgs, UpArgs};
 
 /// Exit codes, as documented in `--help` and the README.
@@ -228,10 +229,10 @@ pub struct GotoArgs {
     #[arg(value_name = "X|X,Y,Z", value_parser = coord, allow_hyphen_values = true)]
     x: Coord,
     /// Target y, metres (not with X,Y,Z).
-    #[arg(value_parser = finite)]
+    #[arg(value_parser = coordinate)]
     y: Option<f64>,
     /// Target z, metres (not with X,Y,Z).
-    #[arg(value_parser = finite)]
+    #[arg(value_parser = coordinate)]
     z: Option<f64>,
     /// Return only when the tip is within --tolerance of the target (exit 0) or --timeout passed
     /// (exit 5).
@@ -298,9 +299,9 @@ enum Coord {
 
 fn coord(s: &str) -> Result<Coord, String> {
     if s.contains(',') {
-        vec3(s).map(Coord::Three)
+        position(s).map(Coord::Three)
     } else {
-        finite(s).map(Coord::One)
+        coordinate(s).map(Coord::One)
     }
 }
 
@@ -358,7 +359,7 @@ pub struct TrackArgs {
     #[arg(value_enum)]
     pub name: TrackName,
     /// Circle centre, metres.
-    #[arg(long, value_name = "X,Y,Z", value_parser = vec3, default_value = "0.5,0,0.3",
+    #[arg(long, value_name = "X,Y,Z", value_parser = position, default_value = "0.5,0,0.3",
           allow_negative_numbers = true)]
     pub center: [f64; 3],
     /// Circle radius, metres.
@@ -490,9 +491,9 @@ pub struct FaultsArgs {
 /// `jservo stream`.
 #[derive(Debug, Args)]
 pub struct StreamArgs {
-    /// Send at most this many setpoints a second (a file read at full speed would otherwise
-    /// go as fast as the daemon answers) [default: as they come].
-    #[arg(long, value_parser = positive)]
+    /// Send at most this many setpoints a second, up to 100000 (a file read at full speed
+    /// would otherwise go as fast as the daemon answers) [default: as they come].
+    #[arg(long, value_parser = rate_hz)]
     pub rate: Option<f64>,
     /// Print the summary as one JSON object.
     #[arg(long)]
@@ -582,7 +583,7 @@ pub struct SimArgs {
     pub duration: Option<f64>,
     /// The regulation's target, metres, instead of the paper's [1, 0.75, 0.25] (checked
     /// against the robot's reach).
-    #[arg(long, value_name = "X,Y,Z", value_parser = vec3, allow_negative_numbers = true)]
+    #[arg(long, value_name = "X,Y,Z", value_parser = position, allow_negative_numbers = true)]
     pub target: Option<[f64; 3]>,
     /// With `--task pose`: the target orientation as roll, pitch and yaw in radians about the
     /// sensor frame's fixed x, y and z axes (R = Rz(yaw)·Ry(pitch)·Rx(roll)) [default: the
@@ -742,7 +743,7 @@ pub enum Placement {
 #[derive(Debug, Args)]
 pub struct LatencyArgs {
     /// Seconds per series.
-    #[arg(long, default_value_t = 10.0, value_parser = positive)]
+    #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub duration: f64,
     /// Loop rate, Hz (50..=10000).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(50..=10_000))]

@@ -258,7 +258,11 @@ fn run_loop<const N: usize, const M: usize>(
                 start_ns: monotonic_ns(),
                 duration_ns: None,
             })
-            .map_err(|e| anyhow!("--record: {e}"))?;
+            .map_err(|e| {
+                // The file this start created holds nothing: it goes.
+                let _ = std::fs::remove_file(path);
+                anyhow!("--record: {e}")
+            })?;
     }
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -646,8 +650,7 @@ fn summary<const N: usize>(
         for (k, v) in extra.as_object().expect("an object") {
             doc[k] = v.clone();
         }
-        std::fs::write(path, doc.to_string())
-            .with_context(|| format!("writing {}", path.display()))?;
+        jservo_wire::files::write_atomically(path, doc.to_string().as_bytes(), 0o644)?;
     }
     if let Some(dir) = &daemon.hgrm_dir {
         let files = stats::write_hgrm(&report.timing, dir)

@@ -325,6 +325,7 @@ pub fn run<const N: usize, const M: usize>(
             let mut published = Status::from_loop(&st, done);
             published.live = ch.listeners.live.counts();
             published.operators = ch.listeners.operators.counts();
+            published.recording = ch.record.state() as u32;
             status.update_with_copy(published);
             if recording {
                 let mut rec =

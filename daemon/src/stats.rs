@@ -97,12 +97,15 @@ pub fn table(t: &Timing) -> String {
 }
 
 /// Writes `<dir>/<series>.hgrm` for every series; returns the paths.
+/// Each file is replaced atomically: a symlink planted at its name is replaced, never written
+/// through (the daemon may run as root).
 pub fn write_hgrm(t: &Timing, dir: &Path) -> std::io::Result<Vec<std::path::PathBuf>> {
     std::fs::create_dir_all(dir)?;
     let mut out = Vec::new();
     for (file, _, h) in t.series() {
         let path = dir.join(format!("{file}.hgrm"));
-        std::fs::write(&path, hist::hgrm(h))?;
+        jservo_wire::files::write_atomically(&path, hist::hgrm(h).as_bytes(), 0o644)
+            .map_err(|e| std::io::Error::other(e.0))?;
         out.push(path);
     }
     Ok(out)

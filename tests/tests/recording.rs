@@ -420,3 +420,122 @@ fn the_foxglove_live_view_serves_messages_that_decode() {
         daemon.stdout()
     );
 }
+
+/// A small file system of its own (tmpfs), unmounted when the test ends, however it ends.
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    /// A tmpfs of `size` at a scratch directory, or why not (not root, no `mount`).
+    fn mount(tag: &str, size: &str) -> Result<SmallDisk, String> {
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: cannot mount a small file system".into());
+        }
+        let dir = scratch(tag);
+        let o = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .output()
+            .map_err(|e| format!("mount: {e}"))?;
+        if !o.status.success() {
+            return Err(format!("mount: {}", stderr(&o)));
+        }
+        Ok(SmallDisk(dir))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).output();
+    }
+}
+
+/// A disk that fills during `jservo record`: the daemon says so at once, `record` exits 1
+/// with the reason instead of waiting and blaming the daemon, and the steps it reports are
+/// the ones the file holds (read back here). On a disk already full, the file that could not
+/// be started is removed. The daemon records on afterwards as if nothing happened.
+#[test]
+fn a_full_disk_is_reported_at_once_and_the_steps_on_it_are_counted_truly() {
+    let disk = match SmallDisk::mount("fulldisk", "3m") {
+        Ok(d) => d,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
+    let r = robot("fulldisk");
+    let (mut daemon, mut plant) = daemon_and_plant(&r, &[]);
+    wait_steps(&r, 100);
+    let f = disk.0.join("big.mcap");
+    let fs = f.to_str().unwrap();
+    let o = run(
+        "jservo",
+        &["record", fs, "--duration", "600", "--robot", &r],
+        "",
+    );
+    assert_eq!(code(&o), 1, "{}\n{}", stdout(&o), stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("the recording failed") && err.contains("No space left on device"),
+        "{err}"
+    );
+    daemon.expect("jservod: recording failed");
+    let said: u64 = err
+        .split("recorded ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no step count in {err}"));
+    assert!(said > 0, "{err}");
+    // Counted with the `mcap` crate's reader, to the last whole chunk of the cut file.
+    let bytes = std::fs::read(&f).unwrap();
+    let options = mcap::read::Options::IgnoreEndMagic.into();
+    let steps_in_file = mcap::MessageStream::new_with_options(&bytes, options)
+        .unwrap()
+        .map_while(Result::ok)
+        .filter(|m| m.channel.topic == "/jservo/state")
+        .count() as u64;
+    assert_eq!(said, steps_in_file, "{err}");
+    // Full to the last byte: nothing can start, and no empty file is left behind.
+    std::fs::remove_file(&f).unwrap();
+    let filler = disk.0.join("filler");
+    let _ = std::fs::write(&filler, vec![0u8; 4 << 20]);
+    let g = disk.0.join("none.mcap");
+    let o = run(
+        "jservo",
+        &[
+            "record",
+            g.to_str().unwrap(),
+            "--duration",
+            "5",
+            "--robot",
+            &r,
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 1, "{}\n{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("No space left on device"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!g.exists(), "an empty file was left behind");
+    // The daemon goes on, and records again where there is room.
+    std::fs::remove_file(&filler).unwrap();
+    let h = disk.0.join("small.mcap");
+    let o = run(
+        "jservo",
+        &[
+            "record",
+            h.to_str().unwrap(),
+            "--duration",
+            "0.2",
+            "--robot",
+            &r,
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}\n{}", stdout(&o), stderr(&o));
+    assert_eq!(daemon.stop(), 0, "{}", daemon.stderr());
+    plant.stop();
+    drop(disk);
+}

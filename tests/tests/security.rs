@@ -748,3 +748,54 @@ fn no_flood_of_connections_blocks_the_owners_stop() {
     });
     live.down();
 }
+
+/// Every file the programs write replaces a symlink planted at its name instead of writing
+/// through it: `stats --hgrm-dir` (the daemon writes it, perhaps as root), `sim --out`, the
+/// figures of `plot`, the daemon's `--summary-json`. The files the links pointed at keep
+/// their contents.
+#[test]
+fn no_written_file_follows_a_planted_symlink() {
+    let dir = scratch("nofollow-files");
+    let victim = dir.join("victim");
+    std::fs::write(&victim, "precious").unwrap();
+    let plant_link = |name: &str| {
+        let p = dir.join(name);
+        std::os::unix::fs::symlink(&victim, &p).unwrap();
+        p
+    };
+    let hgrm = dir.join("hgrm");
+    std::fs::create_dir_all(&hgrm).unwrap();
+    std::os::unix::fs::symlink(&victim, hgrm.join("wake.hgrm")).unwrap();
+    let summary = plant_link("summary.json");
+    let live = jservo_tests::Live::new("nofollow");
+    live.up(&["--no-rt", "--summary-json", summary.to_str().unwrap()]);
+    let o = live.jservo(&["stats", "--hgrm-dir", hgrm.to_str().unwrap()]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    live.down();
+    let csv = plant_link("run.csv");
+    let o = run(
+        "jservo",
+        &["sim", "--duration", "0.5", "--out", csv.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let plots = dir.join("plots");
+    std::fs::create_dir_all(&plots).unwrap();
+    std::os::unix::fs::symlink(&victim, plots.join("tip.png")).unwrap();
+    let o = run(
+        "jservo",
+        &[
+            "plot",
+            csv.to_str().unwrap(),
+            "--out",
+            plots.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
+    for written in [hgrm.join("wake.hgrm"), summary, csv, plots.join("tip.png")] {
+        let m = std::fs::symlink_metadata(&written).unwrap();
+        assert!(m.is_file() && m.len() > 0, "{}", written.display());
+    }
+}

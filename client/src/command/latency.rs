@@ -366,10 +366,23 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
     );
     let rec = product(args, placement, 0, out, &format!("{name}-record"), true)?;
 
-    std::fs::write(out.join(format!("timer-{name}.hgrm")), hgrm(&timer))?;
-    std::fs::write(out.join(format!("ipc-{name}.hgrm")), hgrm(&ipc))?;
+    use jservo_wire::files::write_atomically;
+    write_atomically(
+        &out.join(format!("timer-{name}.hgrm")),
+        hgrm(&timer).as_bytes(),
+        0o644,
+    )?;
+    write_atomically(
+        &out.join(format!("ipc-{name}.hgrm")),
+        hgrm(&ipc).as_bytes(),
+        0o644,
+    )?;
     if let Some((h, _)) = &cyc {
-        std::fs::write(out.join(format!("cyclictest-{name}.hgrm")), hgrm(h))?;
+        write_atomically(
+            &out.join(format!("cyclictest-{name}.hgrm")),
+            hgrm(h).as_bytes(),
+            0o644,
+        )?;
     }
 
     let p = |v: &Value, s: &str, k: &str| v["series"][s][k].as_f64().unwrap_or(0.0);
@@ -551,7 +564,11 @@ pub fn latency(args: &LatencyArgs) -> Result<u8> {
         "placements": results,
     });
     if args.out.is_some() {
-        std::fs::write(out.join("latency.json"), doc.to_string())?;
+        jservo_wire::files::write_atomically(
+            &out.join("latency.json"),
+            doc.to_string().as_bytes(),
+            0o644,
+        )?;
         plot(&doc, &out)?;
     }
     if args.json {
@@ -634,60 +651,62 @@ fn plot(doc: &Value, out: &Path) -> Result<()> {
             }
         }
         let path = out.join(format!("latency-{name}.png"));
-        let root = BitMapBackend::new(&path, (1100, 650)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let y_max = series
-            .iter()
-            .flat_map(|(_, p)| p.iter().map(|q| q.1))
-            .fold(1.0, f64::max)
-            * 2.0;
-        // The axis ends one decade past the deepest percentile recorded, not at a fixed 99.999 %.
-        let x_max = series
-            .iter()
-            .flat_map(|(_, p)| p.iter().map(|q| q.0))
-            .fold(10.0, f64::max);
-        let x_max = 10f64.powf(x_max.log10().ceil());
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!("Latency by percentile, {name} placement"),
-                ("sans-serif", 24),
-            )
-            .margin(15)
-            .margin_right(45)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d((1.0..x_max).log_scale(), (0.1..y_max).log_scale())?;
-        chart
-            .configure_mesh()
-            .x_desc("percentile")
-            .y_desc("latency [µs] (below 0.1 µs drawn at 0.1)")
-            .x_label_formatter(&|x: &f64| {
-                let p = 100.0 * (1.0 - 1.0 / x);
-                format!("{}%", (p * 1000.0).round() / 1000.0)
-            })
-            .y_label_formatter(&|y: &f64| crate::command::plot::log_tick(*y))
-            .label_style(("sans-serif", 14))
-            .axis_desc_style(("sans-serif", 16))
-            .draw()?;
-        let palette = [
-            RGBColor(31, 119, 180),
-            RGBColor(214, 39, 40),
-            RGBColor(255, 127, 14),
-            RGBColor(44, 160, 44),
-            RGBColor(148, 103, 189),
-            RGBColor(140, 86, 75),
-        ];
-        for (i, (label, pts)) in series.iter().enumerate() {
-            let c = palette[i % palette.len()];
+        crate::command::plot::write_png(&path, (1100, 650), |root| {
+            root.fill(&WHITE)?;
+            let y_max = series
+                .iter()
+                .flat_map(|(_, p)| p.iter().map(|q| q.1))
+                .fold(1.0, f64::max)
+                * 2.0;
+            // The axis ends one decade past the deepest percentile recorded, not at a fixed 99.999 %.
+            let x_max = series
+                .iter()
+                .flat_map(|(_, p)| p.iter().map(|q| q.0))
+                .fold(10.0, f64::max);
+            let x_max = 10f64.powf(x_max.log10().ceil());
+            let mut chart = ChartBuilder::on(root)
+                .caption(
+                    format!("Latency by percentile, {name} placement"),
+                    ("sans-serif", 24),
+                )
+                .margin(15)
+                .margin_right(45)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d((1.0..x_max).log_scale(), (0.1..y_max).log_scale())?;
             chart
-                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
-                .label(label.as_str())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
-        }
-        crate::command::plot::legend!(chart, SeriesLabelPosition::UpperLeft, 14);
-        root.present()?;
+                .configure_mesh()
+                .x_desc("percentile")
+                .y_desc("latency [µs] (below 0.1 µs drawn at 0.1)")
+                .x_label_formatter(&|x: &f64| {
+                    let p = 100.0 * (1.0 - 1.0 / x);
+                    format!("{}%", (p * 1000.0).round() / 1000.0)
+                })
+                .y_label_formatter(&|y: &f64| crate::command::plot::log_tick(*y))
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .draw()?;
+            let palette = [
+                RGBColor(31, 119, 180),
+                RGBColor(214, 39, 40),
+                RGBColor(255, 127, 14),
+                RGBColor(44, 160, 44),
+                RGBColor(148, 103, 189),
+                RGBColor(140, 86, 75),
+            ];
+            for (i, (label, pts)) in series.iter().enumerate() {
+                let c = palette[i % palette.len()];
+                chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
+                    .label(label.as_str())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
+            }
+            crate::command::plot::legend!(chart, SeriesLabelPosition::UpperLeft, 14);
+            root.present()?;
+            Ok(())
+        })?;
     }
     Ok(())
 }

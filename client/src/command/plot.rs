@@ -388,104 +388,104 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<Vec<String>> {
     let mut notes = Vec::new();
     let per_panel = if panels.len() == 1 { 420 } else { 330 };
     let height = per_panel * panels.len() as u32 + 60;
-    let root = BitMapBackend::new(path, (1100, height)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 26))?;
-    let areas = root.split_evenly((panels.len(), 1));
-    for (area, panel) in areas.iter().zip(panels) {
-        let t_min = panel
-            .series
-            .iter()
-            .flat_map(|s| s.points.first())
-            .map(|p| p.0)
-            .fold(0.0, f64::min);
-        let t_max = panel
-            .series
-            .iter()
-            .flat_map(|s| s.points.last())
-            .map(|p| p.0)
-            .fold(0.0, f64::max)
-            .max(t_min + 1e-9);
-        let (lo, hi) = y_range(panel);
-        let empty = !panel.has_data();
-        let mut builder = ChartBuilder::on(area);
-        builder
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(90);
-        macro_rules! finish {
-            ($chart:expr, $ytick:expr) => {{
-                let mut chart = $chart;
-                chart
-                    .configure_mesh()
-                    .x_desc("time [s]")
-                    .y_desc(panel.y_label.as_str())
-                    .y_label_formatter(&$ytick)
-                    .x_label_formatter(&|v: &f64| tick(*v, t_min, t_max))
-                    .label_style(("sans-serif", 15))
-                    .axis_desc_style(("sans-serif", 17))
-                    .draw()?;
-                for s in &panel.series {
-                    // Width 1: plotters draws wider polylines with miter spikes at sharp turns.
-                    let style = s.color.stroke_width(1);
-                    let anno = if s.dashed {
-                        chart.draw_series(DashedLineSeries::new(
-                            s.points.iter().copied(),
-                            8,
-                            5,
-                            style,
-                        ))?
-                    } else {
-                        chart.draw_series(LineSeries::new(s.points.iter().copied(), style))?
-                    };
-                    if !s.label.is_empty() {
-                        // The legend's sample is drawn the way the curve is: dashed or solid.
-                        let (c, dashed) = (s.color, s.dashed);
-                        anno.label(s.label.as_str()).legend(move |(x, y)| {
-                            let style = c.stroke_width(2);
-                            let (a, b) = ((x, y), (x + 26, y));
-                            if dashed {
-                                DashedPathElement::new(vec![a, b], 8, 5, style).into_dyn()
-                            } else {
-                                PathElement::new(vec![a, b], style).into_dyn()
-                            }
-                        });
+    write_png(path, (1100, height), |root| {
+        root.fill(&WHITE)?;
+        let root = root.titled(title, ("sans-serif", 26))?;
+        let areas = root.split_evenly((panels.len(), 1));
+        for (area, panel) in areas.iter().zip(panels) {
+            let t_min = panel
+                .series
+                .iter()
+                .flat_map(|s| s.points.first())
+                .map(|p| p.0)
+                .fold(0.0, f64::min);
+            let t_max = panel
+                .series
+                .iter()
+                .flat_map(|s| s.points.last())
+                .map(|p| p.0)
+                .fold(0.0, f64::max)
+                .max(t_min + 1e-9);
+            let (lo, hi) = y_range(panel);
+            let empty = !panel.has_data();
+            let mut builder = ChartBuilder::on(area);
+            builder
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(90);
+            macro_rules! finish {
+                ($chart:expr, $ytick:expr) => {{
+                    let mut chart = $chart;
+                    chart
+                        .configure_mesh()
+                        .x_desc("time [s]")
+                        .y_desc(panel.y_label.as_str())
+                        .y_label_formatter(&$ytick)
+                        .x_label_formatter(&|v: &f64| tick(*v, t_min, t_max))
+                        .label_style(("sans-serif", 15))
+                        .axis_desc_style(("sans-serif", 17))
+                        .draw()?;
+                    for s in &panel.series {
+                        // Width 1: plotters draws wider polylines with miter spikes at sharp turns.
+                        let style = s.color.stroke_width(1);
+                        let anno = if s.dashed {
+                            chart.draw_series(DashedLineSeries::new(
+                                s.points.iter().copied(),
+                                8,
+                                5,
+                                style,
+                            ))?
+                        } else {
+                            chart.draw_series(LineSeries::new(s.points.iter().copied(), style))?
+                        };
+                        if !s.label.is_empty() {
+                            // The legend's sample is drawn the way the curve is: dashed or solid.
+                            let (c, dashed) = (s.color, s.dashed);
+                            anno.label(s.label.as_str()).legend(move |(x, y)| {
+                                let style = c.stroke_width(2);
+                                let (a, b) = ((x, y), (x + 26, y));
+                                if dashed {
+                                    DashedPathElement::new(vec![a, b], 8, 5, style).into_dyn()
+                                } else {
+                                    PathElement::new(vec![a, b], style).into_dyn()
+                                }
+                            });
+                        }
                     }
-                }
-                if !empty && panel.series.iter().any(|s| !s.label.is_empty()) {
-                    legend!(chart, SeriesLabelPosition::UpperRight, 13);
-                }
-            }};
-        }
-        if panel.log_y {
-            finish!(
-                builder.build_cartesian_2d(t_min..t_max, (lo..hi).log_scale())?,
-                |v: &f64| log_tick(*v)
-            );
-        } else {
-            finish!(
-                builder.build_cartesian_2d(t_min..t_max, lo..hi)?,
-                |v: &f64| tick(*v, lo, hi)
-            );
-        }
-        if empty {
-            let (_, h) = area.dim_in_pixel();
-            let why = if panel.if_empty.is_empty() {
-                "nothing to show: every sample is zero or missing"
+                    if !empty && panel.series.iter().any(|s| !s.label.is_empty()) {
+                        legend!(chart, SeriesLabelPosition::UpperRight, 13);
+                    }
+                }};
+            }
+            if panel.log_y {
+                finish!(
+                    builder.build_cartesian_2d(t_min..t_max, (lo..hi).log_scale())?,
+                    |v: &f64| log_tick(*v)
+                );
             } else {
-                panel.if_empty.as_str()
-            };
-            notes.push(format!("{}`: {why}", panel.y_label));
-            area.draw_text(
-                why,
-                &("sans-serif", 20).into_font().color(&RGBColor(120, 0, 0)),
-                (90 + 20, (h / 2) as i32),
-            )?;
+                finish!(
+                    builder.build_cartesian_2d(t_min..t_max, lo..hi)?,
+                    |v: &f64| tick(*v, lo, hi)
+                );
+            }
+            if empty {
+                let (_, h) = area.dim_in_pixel();
+                let why = if panel.if_empty.is_empty() {
+                    "nothing to show: every sample is zero or missing"
+                } else {
+                    panel.if_empty.as_str()
+                };
+                notes.push(format!("{}`: {why}", panel.y_label));
+                area.draw_text(
+                    why,
+                    &("sans-serif", 20).into_font().color(&RGBColor(120, 0, 0)),
+                    (90 + 20, (h / 2) as i32),
+                )?;
+            }
         }
-    }
-    root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(notes)
+        root.present()?;
+        Ok(notes)
+    })
 }
 
 fn series(run: &Run, name: &str, label: &str, color: RGBColor, dashed: bool) -> Result<Series> {
@@ -495,6 +495,27 @@ fn series(run: &Run, name: &str, label: &str, color: RGBColor, dashed: bool) -> 
         dashed,
         points: run.points(name)?,
     })
+}
+
+/// Draws a `size` picture with `draw` into memory, then writes it to `path` as PNG, atomically
+/// (a symlink planted at `path` is replaced, never written through).
+pub fn write_png<T>(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<T>,
+) -> Result<T> {
+    use image::ImageEncoder;
+    let mut pixels = vec![0u8; w as usize * h as usize * 3];
+    let out = {
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+        draw(&root)?
+    };
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(&pixels, w, h, image::ColorType::Rgb8)
+        .with_context(|| format!("cannot encode {}", path.display()))?;
+    jservo_wire::files::write_atomically(path, &png, 0o644)?;
+    Ok(out)
 }
 
 /// Makes the compiled-in font plotters' "sans-serif" (idempotent).
@@ -745,92 +766,94 @@ fn jacobian_figures(
 
 /// The tip's path against the target's in three projections (every sample drawn).
 fn draw_paths(run: &Run, path: &Path) -> Result<()> {
-    let root = BitMapBackend::new(path, (1500, 560)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(
-        "Tip path against the target (projections of the 3-D path)",
-        ("sans-serif", 26),
-    )?;
-    let areas = root.split_evenly((1, 3));
-    for (area, (a, b)) in areas.iter().zip([(0, 1), (0, 2), (1, 2)]) {
-        let (ta, tb) = (
-            run.col(&columns::target(AXES[a]))?,
-            run.col(&columns::target(AXES[b]))?,
-        );
-        let (pa, pb) = (
-            run.col(&columns::tip(AXES[a]))?,
-            run.col(&columns::tip(AXES[b]))?,
-        );
-        let finite = |v: &&f64| v.is_finite();
-        let range = |u: &[f64], v: &[f64]| {
-            let lo = u
-                .iter()
-                .chain(v)
-                .filter(finite)
-                .fold(f64::INFINITY, |m, x| m.min(*x));
-            let hi = u
-                .iter()
-                .chain(v)
-                .filter(finite)
-                .fold(f64::NEG_INFINITY, |m, x| m.max(*x));
-            if lo.is_finite() {
-                let pad = ((hi - lo) * 0.05).max(1e-3);
-                (lo - pad, hi + pad)
-            } else {
-                (-1.0, 1.0)
+    write_png(path, (1500, 560), |root| {
+        root.fill(&WHITE)?;
+        let root = root.titled(
+            "Tip path against the target (projections of the 3-D path)",
+            ("sans-serif", 26),
+        )?;
+        let areas = root.split_evenly((1, 3));
+        for (area, (a, b)) in areas.iter().zip([(0, 1), (0, 2), (1, 2)]) {
+            let (ta, tb) = (
+                run.col(&columns::target(AXES[a]))?,
+                run.col(&columns::target(AXES[b]))?,
+            );
+            let (pa, pb) = (
+                run.col(&columns::tip(AXES[a]))?,
+                run.col(&columns::tip(AXES[b]))?,
+            );
+            let finite = |v: &&f64| v.is_finite();
+            let range = |u: &[f64], v: &[f64]| {
+                let lo = u
+                    .iter()
+                    .chain(v)
+                    .filter(finite)
+                    .fold(f64::INFINITY, |m, x| m.min(*x));
+                let hi = u
+                    .iter()
+                    .chain(v)
+                    .filter(finite)
+                    .fold(f64::NEG_INFINITY, |m, x| m.max(*x));
+                if lo.is_finite() {
+                    let pad = ((hi - lo) * 0.05).max(1e-3);
+                    (lo - pad, hi + pad)
+                } else {
+                    (-1.0, 1.0)
+                }
+            };
+            let (xlo, xhi) = range(ta, pa);
+            let (ylo, yhi) = range(tb, pb);
+            let mut chart = ChartBuilder::on(area)
+                .margin(14)
+                .x_label_area_size(40)
+                .y_label_area_size(70)
+                .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
+            chart
+                .configure_mesh()
+                .x_desc(format!("{} [m]", AXES[a]))
+                .y_desc(format!("{} [m]", AXES[b]))
+                .x_label_formatter(&|v: &f64| tick(*v, xlo, xhi))
+                .y_label_formatter(&|v: &f64| tick(*v, ylo, yhi))
+                .label_style(("sans-serif", 15))
+                .axis_desc_style(("sans-serif", 17))
+                .draw()?;
+            let pts = |u: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
+                u.iter()
+                    .zip(v)
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .map(|(x, y)| (*x, *y))
+                    .collect()
+            };
+            let style = PALETTE[3].stroke_width(1);
+            chart
+                .draw_series(DashedLineSeries::new(pts(ta, tb), 8, 5, style))?
+                .label("target")
+                .legend(move |(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 26, y)], 8, 5, style)
+                });
+            let style = PALETTE[0].stroke_width(1);
+            chart
+                .draw_series(LineSeries::new(pts(pa, pb), style))?
+                .label("tip")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], style));
+            let start = pts(pa, pb).first().copied();
+            if let Some(p) = start {
+                chart.draw_series(std::iter::once(Circle::new(p, 5, PALETTE[2].filled())))?;
             }
-        };
-        let (xlo, xhi) = range(ta, pa);
-        let (ylo, yhi) = range(tb, pb);
-        let mut chart = ChartBuilder::on(area)
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
-        chart
-            .configure_mesh()
-            .x_desc(format!("{} [m]", AXES[a]))
-            .y_desc(format!("{} [m]", AXES[b]))
-            .x_label_formatter(&|v: &f64| tick(*v, xlo, xhi))
-            .y_label_formatter(&|v: &f64| tick(*v, ylo, yhi))
-            .label_style(("sans-serif", 15))
-            .axis_desc_style(("sans-serif", 17))
-            .draw()?;
-        let pts = |u: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
-            u.iter()
-                .zip(v)
-                .filter(|(x, y)| x.is_finite() && y.is_finite())
-                .map(|(x, y)| (*x, *y))
-                .collect()
-        };
-        let style = PALETTE[3].stroke_width(1);
-        chart
-            .draw_series(DashedLineSeries::new(pts(ta, tb), 8, 5, style))?
-            .label("target")
-            .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 26, y)], 8, 5, style));
-        let style = PALETTE[0].stroke_width(1);
-        chart
-            .draw_series(LineSeries::new(pts(pa, pb), style))?
-            .label("tip")
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], style));
-        let start = pts(pa, pb).first().copied();
-        if let Some(p) = start {
-            chart.draw_series(std::iter::once(Circle::new(p, 5, PALETTE[2].filled())))?;
+            legend!(chart, SeriesLabelPosition::UpperRight, 13);
         }
-        legend!(chart, SeriesLabelPosition::UpperRight, 13);
-    }
-    root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+        root.present()?;
+        Ok(())
+    })
 }
 
 /// Runs `jservo plot`; returns the exit code.
 pub fn run(args: &PlotArgs) -> Result<u8> {
-    let bytes =
-        fs::read(&args.csv).with_context(|| format!("cannot read {}", args.csv.display()))?;
+    use jservo_wire::files::{read_bounded, RECORDING_MAX_BYTES};
+    let bytes = read_bounded(&args.csv, RECORDING_MAX_BYTES, "a CSV or a recording")?;
     let run = if bytes.starts_with(b"\x89MCAP") {
-        drop(bytes);
-        let rec = Recording::open(&args.csv)?;
+        let rec = Recording::from_bytes(bytes)
+            .map_err(|e| anyhow::anyhow!("{}{}", args.csv.display(), e.0))?;
         crate::command::recording::youbot_only(&rec.config()?, &args.csv, "plot")?;
         Run::from_recording(&rec).with_context(|| format!("{}", args.csv.display()))?
     } else {

@@ -159,6 +159,15 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
             stop_sent = true;
             let _ = link.request(ControlRequest::new(RequestKind::Record, &[0.0]));
         }
+        if link.status().is_ok_and(|st| st.recording == 2) {
+            // A write failed (a full disk, an I/O error): the daemon ended the recording and
+            // counted what reached the disk.
+            let why = link
+                .request(ControlRequest::new(RequestKind::Record, &[0.0]))
+                .map(|r| r.message().to_owned())
+                .unwrap_or_else(|e| format!("(the daemon did not say why: {e:#})"));
+            return Err(Exit::new(exit::FAILED, format!("the recording failed: {why}")).into());
+        }
         if link.status().is_err() && !file::is_complete_file(&abs) {
             // The daemon is gone (or its loop stopped): the file will not be finished.
             return Err(Exit::new(

@@ -1,6 +1,5 @@
 //! `jservo sim`: the offline simulator at the command line.
 
-use std::fs::File;
 use std::io::{BufWriter, Write};
 
 use anyhow::{Context, Result};
@@ -349,8 +348,9 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     let spec = spec(args)?;
     let mut csv = match &args.out {
         Some(path) => {
-            let file =
-                File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+            // Written beside the name and renamed over it at the end: a symlink at the name
+            // is replaced, never written through, and a run that fails leaves no half file.
+            let file = jservo_wire::files::AtomicFile::create(path, 0o644)?;
             let mut w = BufWriter::new(file);
             let header = columns::header(innovation_unit(spec.estimator));
             writeln!(w, "{}", header.join(","))?;
@@ -377,8 +377,10 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     .map_err(|e| UsageError(e.to_string()))?;
     progress.finish();
     let summary = outcome.context("cannot write the CSV file")?;
-    if let Some(mut w) = csv {
-        w.flush().context("cannot write the CSV file")?;
+    if let Some(w) = csv {
+        w.into_inner()
+            .map_err(|e| anyhow::anyhow!("cannot write the CSV file: {}", e.error()))?
+            .commit()?;
     }
     if let Some(rec) = recording {
         eprintln!("jservo sim: {}", rec.finish()?);

@@ -66,6 +66,57 @@ pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
     )))
 }
 
+/// The longest line `stream` takes, bytes (a setpoint in JSON is under 200).
+pub const MAX_LINE: usize = 4096;
+
+/// The next line of `input` (without its newline), or why it cannot be one: longer than
+/// [`MAX_LINE`] (the rest of it is skipped) or not UTF-8. `None` at the end of the input. The
+/// input's own read errors end it.
+pub fn next_line(
+    input: &mut impl BufRead,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<Option<Result<String, String>>> {
+    use std::io::Read;
+    buf.clear();
+    let n = input
+        .by_ref()
+        .take(MAX_LINE as u64 + 1)
+        .read_until(b'\n', buf)?;
+    if n == 0 {
+        return Ok(None);
+    }
+    let ended = buf.last() == Some(&b'\n');
+    if ended {
+        buf.pop();
+    }
+    if buf.len() > MAX_LINE {
+        // Skip to the end of this line.
+        let mut rest = Vec::new();
+        if !ended {
+            loop {
+                rest.clear();
+                let k = input.by_ref().take(1 << 16).read_until(b'\n', &mut rest)?;
+                if k == 0 || rest.last() == Some(&b'\n') {
+                    break;
+                }
+            }
+        }
+        return Ok(Some(Err(format!(
+            "longer than {MAX_LINE} bytes: not a setpoint"
+        ))));
+    }
+    if buf.last() == Some(&b'\r') {
+        buf.pop();
+    }
+    Ok(Some(match std::str::from_utf8(buf) {
+        Ok(t) => Ok(t.to_owned()),
+        Err(e) => Err(format!(
+            "not UTF-8 text (byte {} is not)",
+            e.valid_up_to() + 1
+        )),
+    }))
+}
+
 /// The `q`-quantile of sorted `v`, µs.
 fn quantile_us(v: &[f64], q: f64) -> Option<f64> {
     (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize] * 1e6)
@@ -80,11 +131,17 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
     let mut latencies = Vec::new();
     let mut next_send = Instant::now();
     let stdin = std::io::stdin();
-    for (i, line) in stdin.lock().lines().enumerate() {
-        let n = i + 1;
-        let line = line.with_context(|| format!("reading line {n} of stdin"))?;
+    let mut input = stdin.lock();
+    let mut buf = Vec::with_capacity(MAX_LINE + 1);
+    for n in 1u64.. {
+        let Some(line) = next_line(&mut input, &mut buf)
+            .with_context(|| format!("reading line {n} of stdin"))?
+        else {
+            break;
+        };
         let mut read_at = Instant::now();
-        let (p, v) = match parse_line(&line) {
+        let parsed = line.and_then(|l| parse_line(&l));
+        let (p, v) = match parsed {
             Ok(None) => continue,
             Ok(Some(sp)) => sp,
             Err(why) => {
@@ -169,5 +226,27 @@ mod tests {
             let e = parse_line(bad).unwrap_err();
             assert!(e.contains(why), "{bad}: {e}");
         }
+    }
+
+    /// A line that is not UTF-8, or too long, is refused by itself: the lines after it are
+    /// read as usual (one such line used to end the stream).
+    #[test]
+    fn bad_lines_are_refused_and_the_stream_goes_on() {
+        let mut input: Vec<u8> = b"1,0,0.3\n".to_vec();
+        input.extend_from_slice(&[0xff, 0xfe, b'\n']);
+        input.extend(std::iter::repeat_n(b'9', 10_000));
+        input.extend_from_slice(b"\n0.5,0,0.3\r\nlast");
+        let mut r = std::io::BufReader::new(&input[..]);
+        let mut buf = Vec::new();
+        let mut got = Vec::new();
+        while let Some(l) = next_line(&mut r, &mut buf).unwrap() {
+            got.push(l);
+        }
+        assert_eq!(got.len(), 5, "{got:?}");
+        assert_eq!(got[0].as_deref(), Ok("1,0,0.3"));
+        assert!(got[1].as_ref().unwrap_err().contains("not UTF-8"));
+        assert!(got[2].as_ref().unwrap_err().contains("longer than 4096"));
+        assert_eq!(got[3].as_deref(), Ok("0.5,0,0.3"));
+        assert_eq!(got[4].as_deref(), Ok("last"));
     }
 }

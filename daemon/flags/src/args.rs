@@ -27,19 +27,7 @@ use nalgebra::{SVector, Vector3};
 
 use crate::parse::{self, num, num3, JointList};
 
-/// Longest duration or timeout any flag accepts, seconds (~116 days): a bound, so that no
-/// value a user can type overflows a clock.
-pub const MAX_SECONDS: f64 = 1e7;
-
-/// A duration in seconds: finite, > 0 and <= [`MAX_SECONDS`].
-pub fn seconds(s: &str) -> Result<f64, String> {
-    let v = parse::positive(s)?;
-    if v <= MAX_SECONDS {
-        Ok(v)
-    } else {
-        Err(format!("`{s}` is longer than {MAX_SECONDS} s"))
-    }
-}
+pub use crate::parse::{seconds, MAX_SECONDS};
 
 /// A robot name (the iceoryx2 service prefix): 1..=32 of `A-Z a-z 0-9 - _`.
 pub fn robot(s: &str) -> Result<String, String> {
@@ -483,7 +471,7 @@ pub struct DaemonArgs {
     #[arg(long, value_name = "CPU")]
     pub cpu: Option<usize>,
     /// Start by driving the tip to X,Y,Z (metres, measurement frame).
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, conflicts_with = "track",
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse::position, conflicts_with = "track",
           allow_negative_numbers = true)]
     pub goto: Option<[f64; 3]>,
     /// Start by following a trajectory (with the paper's tracking gain and feed-forward unless
@@ -722,7 +710,7 @@ pub struct PlantArgs {
     pub sensor_yaw_deg: f64,
     /// Origin of the measurement frame, metres.
     // (PlantOptions::default's, as text: `defaults_come_from_the_declarations` checks they agree.)
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse::vec3, default_value = "0,0,0",
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse::position, default_value = "0,0,0",
           allow_negative_numbers = true)]
     pub sensor_offset: [f64; 3],
     /// The measurement lags the robot by this many control steps (on top of the latency).

@@ -75,12 +75,12 @@ fn flag_value(v: &toml::Value) -> Result<Option<String>, String> {
 /// skipping the keys in `skip`. Keys of another jservo process are left out; unknown keys and
 /// values the flag refuses are errors naming the key and the file.
 fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>, clap::Error> {
-    let text = std::fs::read_to_string(file).map_err(|e| {
-        error(format!(
-            "cannot read the config file {}: {e}",
-            file.display()
-        ))
-    })?;
+    let text = jservo_wire::files::read_text_bounded(
+        file,
+        jservo_wire::files::CONFIG_MAX_BYTES,
+        "a config file",
+    )
+    .map_err(|e| error(e.to_string()))?;
     let table: toml::Table = text
         .parse()
         .map_err(|e| error(format!("config file {}: {e}", file.display())))?;
@@ -124,11 +124,17 @@ fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>
             (Some(v), false) => format!("--{key}={v}"),
             (None, false) => unreachable!("only booleans give no value"),
         };
-        // Each value alone through its flag's parser, so that the error names the key.
-        if let Err(e) = cmd
-            .clone()
-            .try_get_matches_from([OsString::from("config"), OsString::from(&word)])
-        {
+        // Each value alone through its flag's own parser, so that the error names the key
+        // (not through the whole command: a flag that requires another, `robot-model` and
+        // `tip-link`, is checked with its partner when all the words are parsed together).
+        let alone = Command::new("config")
+            .arg(
+                arg.clone()
+                    .requires(clap::builder::Resettable::Reset)
+                    .conflicts_with(clap::builder::Resettable::Reset),
+            )
+            .no_binary_name(true);
+        if let Err(e) = alone.try_get_matches_from([OsString::from(&word)]) {
             let why = e.to_string();
             let why = why
                 .lines()
@@ -159,7 +165,12 @@ pub fn parse_with_file<A: Args + FromArgMatches>(
             .chain(words.iter().cloned())
             .collect::<Vec<_>>()
     };
-    let given = cmd.clone().try_get_matches_from(argv(tail))?;
+    // Which flags the command line gives (what they require may be in the file: checked
+    // when everything is parsed together below).
+    let given = cmd
+        .clone()
+        .mut_args(|a| a.requires(clap::builder::Resettable::Reset))
+        .try_get_matches_from(argv(tail))?;
     // A flag on the command line drops the file keys it conflicts with (either way round).
     let on_cli: Vec<&clap::Arg> = cmd
         .get_arguments()

@@ -1,6 +1,8 @@
 //! The value parsers every flag uses, one per kind of value: numbers must be finite, vectors
 //! have exactly three components, gains are in the controller's range, names are one of a
-//! closed list (shown in `--help` and in the error).
+//! closed list (shown in `--help` and in the error). Every physical quantity a user types has
+//! one bound, defined here: positions and offsets ([`MAX_DISTANCE_M`]), durations and
+//! timeouts ([`MAX_SECONDS`]), rates ([`MAX_RATE_HZ`]).
 
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use jservo_core::controller::MAX_KP;
@@ -22,6 +24,59 @@ pub fn positive(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("`{s}` must be > 0"))
+    }
+}
+
+/// The farthest a position or offset may be from its frame's origin, m: far past any robot's
+/// reach (the workspace refuses targets much nearer), near enough that every figure derived
+/// from it prints as a number a person can read.
+pub const MAX_DISTANCE_M: f64 = 1000.0;
+
+/// Longest duration or timeout any flag accepts, seconds (~116 days): a bound, so that no
+/// value a user can type overflows a clock.
+pub const MAX_SECONDS: f64 = 1e7;
+
+/// The fastest rate any flag accepts, Hz.
+pub const MAX_RATE_HZ: f64 = 1e5;
+
+/// A coordinate, m: finite, within ±[`MAX_DISTANCE_M`].
+pub fn coordinate(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v.abs() <= MAX_DISTANCE_M {
+        Ok(v)
+    } else {
+        Err(format!(
+            "`{s}` is more than {MAX_DISTANCE_M} m from the origin"
+        ))
+    }
+}
+
+/// A position or offset `X,Y,Z`, m: each within ±[`MAX_DISTANCE_M`].
+pub fn position(s: &str) -> Result<[f64; 3], String> {
+    let v = vec3(s)?;
+    for c in v {
+        coordinate(&num(c))?;
+    }
+    Ok(v)
+}
+
+/// A duration in seconds: finite, > 0 and <= [`MAX_SECONDS`].
+pub fn seconds(s: &str) -> Result<f64, String> {
+    let v = positive(s)?;
+    if v <= MAX_SECONDS {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is longer than {MAX_SECONDS} s"))
+    }
+}
+
+/// A rate, Hz: finite, > 0 and <= [`MAX_RATE_HZ`].
+pub fn rate_hz(s: &str) -> Result<f64, String> {
+    let v = positive(s)?;
+    if v <= MAX_RATE_HZ {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is faster than {MAX_RATE_HZ} Hz"))
     }
 }
 

@@ -1,7 +1,7 @@
 //! The MCAP file: written chunked and zstd-compressed with a summary and indexes (so Foxglove
 //! seeks in it), read back as a stream of (topic, time, JSON).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
@@ -46,7 +46,11 @@ impl std::fmt::Display for FileError {
 impl std::error::Error for FileError {}
 
 fn err(what: &str) -> impl Fn(mcap::McapError) -> FileError + '_ {
-    move |e| FileError(format!("{what}: {e}"))
+    move |e| {
+        // The OS's own words ("No space left on device"), not only the crate's.
+        let cause = std::error::Error::source(&e).map_or(String::new(), |c| format!(": {c}"));
+        FileError(format!("{what}: {e}{cause}"))
+    }
 }
 
 /// A recording being written.
@@ -126,17 +130,80 @@ pub struct Recording {
 /// MCAP's magic, at both ends of a complete file.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
+/// The most one chunk may hold decompressed (jservo writes chunks of 1 MiB).
+pub const MAX_CHUNK_BYTES: u64 = 64 << 20;
+/// The most a chunk may grow when decompressed (jservo's JSON compresses about tenfold): a
+/// file of a few kilobytes that would unpack to gigabytes is refused before it is unpacked.
+pub const MAX_RATIO: u64 = 1000;
+/// The most chunks a recording may have.
+pub const MAX_CHUNKS: u64 = 1 << 20;
+
+fn read_error(e: impl std::fmt::Display) -> FileError {
+    FileError(format!("cannot read the recording: {e}"))
+}
+
+/// A chunk's records, decompressed within the limits.
+fn unpack<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: &'a [u8],
+) -> Result<std::borrow::Cow<'a, [u8]>, FileError> {
+    let (size, packed) = (header.uncompressed_size, data.len() as u64);
+    if size > MAX_CHUNK_BYTES {
+        return Err(read_error(format!(
+            "a chunk says it holds {} decompressed, more than a chunk may ({})",
+            jservo_wire::files::bytes(size),
+            jservo_wire::files::bytes(MAX_CHUNK_BYTES)
+        )));
+    }
+    if size > MAX_RATIO * packed + 4096 {
+        return Err(read_error(format!(
+            "a chunk of {} says it holds {} decompressed: more than {MAX_RATIO} times its size, \
+             which no recording compresses to",
+            jservo_wire::files::bytes(packed),
+            jservo_wire::files::bytes(size)
+        )));
+    }
+    match header.compression.as_str() {
+        "" if packed == size => Ok(std::borrow::Cow::Borrowed(data)),
+        "" => Err(read_error(
+            "an uncompressed chunk whose size is not its own",
+        )),
+        "zstd" => {
+            let out = zstd::bulk::decompress(data, size as usize)
+                .map_err(|e| read_error(format!("a chunk does not decompress: {e}")))?;
+            if out.len() as u64 != size {
+                return Err(read_error(
+                    "a chunk decompresses to another size than it says",
+                ));
+            }
+            Ok(std::borrow::Cow::Owned(out))
+        }
+        other => Err(read_error(format!(
+            "a chunk is compressed with `{other}`; jservo reads zstd and uncompressed chunks"
+        ))),
+    }
+}
+
 impl Recording {
-    /// Reads `path`.
+    /// Reads `path` (a regular file of at most [`jservo_wire::files::RECORDING_MAX_BYTES`]).
     pub fn open(path: &Path) -> Result<Recording, FileError> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| FileError(format!("cannot read {}: {e}", path.display())))?;
+        let bytes = jservo_wire::files::read_bounded(
+            path,
+            jservo_wire::files::RECORDING_MAX_BYTES,
+            "a recording",
+        )
+        .map_err(|e| FileError(e.to_string()))?;
+        Recording::from_bytes(bytes).map_err(|e| FileError(format!("{}{}", path.display(), e.0)))
+    }
+
+    /// A recording from its bytes (the error, without a file name, starts with `: `).
+    pub fn from_bytes(bytes: Vec<u8>) -> Result<Recording, FileError> {
         if !bytes.starts_with(MAGIC) {
-            return Err(FileError(format!(
-                "{} is not an MCAP file (a recording of `jservod --record`, `jservo record` \
-                 or `jservo sim --record`)",
-                path.display()
-            )));
+            return Err(FileError(
+                " is not an MCAP file (a recording of `jservod --record`, `jservo record` or \
+                 `jservo sim --record`)"
+                    .into(),
+            ));
         }
         Ok(Recording { bytes })
     }
@@ -161,30 +228,66 @@ impl Recording {
 
     /// Calls `f(topic, log_time, message)` for each jservo message in file order (messages
     /// of other channels are skipped); stops at `f`'s first error. A file cut short (the
-    /// writer was killed) is read up to its last whole chunk.
+    /// writer was killed) is read up to its last whole chunk. Bounded whatever the file says:
+    /// at most [`MAX_CHUNKS`] chunks of at most [`MAX_CHUNK_BYTES`] each, none decompressing
+    /// to more than [`MAX_RATIO`] times its size, and records no longer than what holds them.
     pub fn for_each<E: From<FileError>>(
         &self,
         mut f: impl FnMut(Topic, u64, &Value) -> Result<(), E>,
     ) -> Result<(), E> {
-        let stream = mcap::MessageStream::new(&self.bytes)
-            .map_err(|e| FileError(format!("cannot read the recording: {e}")))?;
+        use mcap::records::Record;
         let complete = self.is_complete();
-        for m in stream {
-            let m = match m {
-                Ok(m) => m,
+        let options = if complete {
+            enumset::EnumSet::empty()
+        } else {
+            enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
+        };
+        let stream =
+            mcap::read::LinearReader::new_with_options(&self.bytes, options).map_err(read_error)?;
+        let mut topics: HashMap<u16, Option<Topic>> = HashMap::new();
+        let mut handle = |rec: Record| -> Result<(), E> {
+            match rec {
+                Record::Channel(c) => {
+                    topics.insert(c.id, Topic::of(&c.topic));
+                }
+                Record::Message { header, data } => {
+                    let Some(Some(topic)) = topics.get(&header.channel_id).copied() else {
+                        return Ok(());
+                    };
+                    let v: Value = serde_json::from_slice(&data).map_err(|e| {
+                        FileError(format!(
+                            "a {} message (sequence {}) is not JSON: {e}",
+                            topic.channel().topic,
+                            header.sequence
+                        ))
+                    })?;
+                    f(topic, header.log_time, &v)?;
+                }
+                _ => {}
+            }
+            Ok(())
+        };
+        let mut chunks = 0u64;
+        for rec in stream {
+            let rec = match rec {
+                Ok(r) => r,
                 Err(_) if !complete => break,
-                Err(e) => return Err(FileError(format!("cannot read the recording: {e}")).into()),
+                Err(e) => return Err(read_error(e).into()),
             };
-            let Some(topic) = Topic::of(&m.channel.topic) else {
+            let Record::Chunk { header, data } = rec else {
+                handle(rec)?;
                 continue;
             };
-            let v: Value = serde_json::from_slice(&m.data).map_err(|e| {
-                FileError(format!(
-                    "a {} message (sequence {}) is not JSON: {e}",
-                    m.channel.topic, m.sequence
-                ))
-            })?;
-            f(topic, m.log_time, &v)?;
+            chunks += 1;
+            if chunks > MAX_CHUNKS {
+                return Err(read_error(format!("more than {MAX_CHUNKS} chunks")).into());
+            }
+            // A chunk the reader gave whole is there whole: its errors are the file's, cut
+            // short or not.
+            let inner = unpack(&header, &data)?;
+            for r in mcap::read::LinearReader::sans_magic(&inner) {
+                handle(r.map_err(read_error)?)?;
+            }
         }
         Ok(())
     }
@@ -219,4 +322,72 @@ pub fn is_complete_file(path: &Path) -> bool {
 /// Whether `bytes` end with MCAP's closing magic.
 pub fn is_complete(bytes: &[u8]) -> bool {
     bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An MCAP file of one chunk record that claims `size` bytes decompressed and holds
+    /// `data`, with the closing magic.
+    fn one_chunk(size: u64, compression: &str, data: &[u8]) -> Vec<u8> {
+        let mut body = Vec::new();
+        body.extend_from_slice(&0u64.to_le_bytes()); // start time
+        body.extend_from_slice(&0u64.to_le_bytes()); // end time
+        body.extend_from_slice(&size.to_le_bytes());
+        body.extend_from_slice(&0u32.to_le_bytes()); // crc
+        body.extend_from_slice(&(compression.len() as u32).to_le_bytes());
+        body.extend_from_slice(compression.as_bytes());
+        body.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        body.extend_from_slice(data);
+        let mut f = MAGIC.to_vec();
+        // A header record: profile and library, both empty.
+        f.push(0x01);
+        f.extend_from_slice(&8u64.to_le_bytes());
+        f.extend_from_slice(&[0; 8]);
+        f.push(0x06);
+        f.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        f.extend_from_slice(&body);
+        f.extend_from_slice(MAGIC);
+        f
+    }
+
+    fn read_all(bytes: Vec<u8>) -> Result<usize, FileError> {
+        let rec = Recording::from_bytes(bytes)?;
+        let mut n = 0;
+        rec.for_each(|_, _, _| -> Result<(), FileError> {
+            n += 1;
+            Ok(())
+        })?;
+        Ok(n)
+    }
+
+    /// A zstd chunk that claims 2 GiB (it took 4.2 GB to read before), one that claims far
+    /// more than its data could hold, one that lies about its size and an unknown compression
+    /// are refused before anything large is allocated.
+    #[test]
+    fn chunks_that_would_unpack_to_gigabytes_are_refused() {
+        let zeros = zstd::bulk::compress(&vec![0u8; 1 << 20], 19).unwrap();
+        for (size, compression, data, says) in [
+            (
+                2u64 << 30,
+                "zstd",
+                &zeros[..],
+                "more than a chunk may (64 MiB)",
+            ),
+            (
+                60 << 20,
+                "zstd",
+                &zeros[..],
+                "more than 1000 times its size",
+            ),
+            (50_000, "zstd", &zeros[..], "does not decompress"),
+            (10, "lz4", &[0u8; 10][..], "compressed with `lz4`"),
+        ] {
+            let e = read_all(one_chunk(size, compression, data)).unwrap_err().0;
+            assert!(e.contains(says), "{size} {compression}: {e}");
+        }
+        let e = Recording::from_bytes(b"not mcap".to_vec()).err().unwrap().0;
+        assert!(e.contains("is not an MCAP file"), "{e}");
+    }
 }

@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::Duration;
@@ -27,6 +27,31 @@ struct Shared {
     on: AtomicBool,
     /// Records the loop could not push (ring full) since the session started.
     dropped: AtomicU64,
+    /// The [`RecorderState`] code.
+    state: AtomicU8,
+}
+
+/// What the recorder is doing, as the status shows it (`jservo record` watches it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecorderState {
+    /// No recording (none yet, or the last one ended well).
+    Idle = 0,
+    /// Writing a file.
+    Writing = 1,
+    /// The last recording ended because a write failed (a full disk, an I/O error); what
+    /// the file holds was counted from the file itself.
+    Failed = 2,
+}
+
+impl RecorderState {
+    /// From its code (an unknown code is `Idle`).
+    pub fn from_code(c: u32) -> RecorderState {
+        match c {
+            1 => RecorderState::Writing,
+            2 => RecorderState::Failed,
+            _ => RecorderState::Idle,
+        }
+    }
 }
 
 /// One ring of the control thread's end: a push never blocks; a full ring drops the record
@@ -62,6 +87,12 @@ impl<const N: usize> Tx<N> {
     #[inline]
     pub fn on(&self) -> bool {
         self.shared.on.load(Ordering::Relaxed)
+    }
+
+    /// What the recorder is doing (one relaxed load), for the status.
+    #[inline]
+    pub fn state(&self) -> RecorderState {
+        RecorderState::from_code(u32::from(self.shared.state.load(Ordering::Relaxed)))
     }
 }
 
@@ -209,10 +240,48 @@ impl Active {
                 self.error = Some(e.to_string());
             }
         }
-        o.error = self.error;
         o.file_bytes = std::fs::metadata(&o.path).map_or(0, |m| m.len());
+        if let Some(e) = self.error {
+            // What is on disk, counted from the file itself (steps handed to the writer
+            // after the last chunk that reached the disk are not there).
+            let (steps, first, last) = steps_in(&o.path);
+            o.steps = steps;
+            o.first_step = first;
+            o.last_step = last;
+            if steps == 0 {
+                // Nothing of use reached the disk: the file goes.
+                let _ = std::fs::remove_file(&o.path);
+                o.error = Some(format!(
+                    "{e}; nothing reached the disk, so the file was removed"
+                ));
+                o.file_bytes = 0;
+            } else {
+                o.error = Some(e);
+            }
+        }
         o
     }
+}
+
+/// How many steps the recording at `path` holds, read back from the file (a file cut short is
+/// read to its last whole chunk), with the first and last.
+fn steps_in(path: &std::path::Path) -> (u64, Option<u64>, Option<u64>) {
+    let Ok(rec) = crate::file::Recording::open(path) else {
+        return (0, None, None);
+    };
+    let (mut n, mut first, mut last) = (0u64, None, None);
+    let _ = rec.for_each(|topic, _, v| -> Result<(), crate::file::FileError> {
+        if topic == Topic::State {
+            n += 1;
+            let step = v["step"].as_u64();
+            if first.is_none() {
+                first = step;
+            }
+            last = step.or(last);
+        }
+        Ok(())
+    });
+    (n, first, last)
 }
 
 fn empty_outcome(path: PathBuf) -> Outcome {
@@ -250,6 +319,7 @@ impl Recorder {
             // loop's CLOCK_MONOTONIC stamps.
             offset: wall_minus_monotonic_ns(),
             shared: Arc::clone(&shared),
+            ended: None,
         };
         let thread = std::thread::Builder::new()
             .name("jservo-record".into())
@@ -326,6 +396,9 @@ struct Worker<const N: usize> {
     /// CLOCK_REALTIME − CLOCK_MONOTONIC, ns: added to message times.
     offset: u64,
     shared: Arc<Shared>,
+    /// A recording that ended by itself (its duration, or a failed write), until someone
+    /// asks ([`Recorder::stop`]).
+    ended: Option<Outcome>,
 }
 
 impl<const N: usize> Worker<N> {
@@ -364,7 +437,15 @@ impl<const N: usize> Worker<N> {
             if self.active.as_ref().is_some_and(|a| a.until_ns == Some(0)) {
                 // The session reached its end time.
                 self.set_on(!self.sinks.is_empty());
-                let _ = self.finish();
+                self.ended = self.finish();
+            }
+            if self.active.as_ref().is_some_and(|a| a.error.is_some()) {
+                // A write failed: the recording ends now, and says so at once.
+                self.set_on(!self.sinks.is_empty());
+                if let Some(o) = self.finish() {
+                    eprintln!("jservod: recording failed: {}", o.describe());
+                    self.ended = Some(o);
+                }
             }
             if n == 0 {
                 std::thread::sleep(Duration::from_millis(2));
@@ -388,8 +469,12 @@ impl<const N: usize> Worker<N> {
             while self.events.pop().is_ok() {}
         }
         self.shared.dropped.store(0, Ordering::Relaxed);
+        self.ended = None;
         let w = Writer::create(s.file, &s.config, s.start_ns + self.offset)
             .map_err(|e| e.to_string())?;
+        self.shared
+            .state
+            .store(RecorderState::Writing as u8, Ordering::Relaxed);
         self.active = Some(Active {
             writer: Some(w),
             outcome: empty_outcome(s.path),
@@ -403,10 +488,20 @@ impl<const N: usize> Worker<N> {
         Ok(())
     }
 
-    /// Ends the running recording, if any.
+    /// Ends the running recording, if any; or hands over the one that ended by itself.
     fn finish(&mut self) -> Option<Outcome> {
         let dropped = self.shared.dropped.swap(0, Ordering::Relaxed);
-        self.active.take().map(|a| a.finish(dropped))
+        let Some(a) = self.active.take() else {
+            return self.ended.take();
+        };
+        let o = a.finish(dropped);
+        let state = if o.error.is_some() {
+            RecorderState::Failed
+        } else {
+            RecorderState::Idle
+        };
+        self.shared.state.store(state as u8, Ordering::Relaxed);
+        Some(o)
     }
 
     /// Writes what the rings hold; returns how many records it took.
@@ -460,7 +555,9 @@ impl<const N: usize> Worker<N> {
                     a.until_ns = Some(0);
                 }
             }
-            let writing = active.as_ref().is_some_and(|a| a.until_ns != Some(0));
+            let writing = active
+                .as_ref()
+                .is_some_and(|a| a.until_ns != Some(0) && a.error.is_none());
             if !writing && sinks.is_empty() {
                 continue;
             }

@@ -316,6 +316,11 @@ pub struct Status {
     pub live: ListenerCounts,
     /// The operators' socket (`--group`; all 0 without one).
     pub operators: ListenerCounts,
+    /// The recorder: 0 idle, 1 writing a file, 2 the last recording failed (a write error;
+    /// `jservo record` says why).
+    pub recording: u32,
+    /// Padding, 0.
+    pub reserved3: u32,
 }
 
 impl Status {
@@ -390,6 +395,8 @@ impl Status {
         orientation_error_rad: f64::NAN,
         live: ListenerCounts::NONE,
         operators: ListenerCounts::NONE,
+        recording: 0,
+        reserved3: 0,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -447,6 +454,8 @@ impl Status {
             orientation_error_rad: st.orientation_error_rad.unwrap_or(f64::NAN),
             live: ListenerCounts::NONE,
             operators: ListenerCounts::NONE,
+            recording: 0,
+            reserved3: 0,
         }
     }
 

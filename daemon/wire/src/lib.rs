@@ -16,6 +16,7 @@ pub mod connect;
 pub mod control;
 pub mod domain;
 pub mod fatal;
+pub mod files;
 pub mod hist;
 pub mod listen;
 pub mod operators;

@@ -5,9 +5,15 @@
 //! `fixed` (folded into the next joint's origin, or the tip's offset). Any other type on the
 //! path, a link the file does not have, a link with two parents (a loop) or no path from the
 //! base to the tip is an error that names the element. Joints off the path are ignored.
+//!
+//! Bounded, whatever the file: at most [`jservo_wire::files::URDF_MAX_BYTES`], elements nested
+//! at most [`MAX_DEPTH`] deep (checked by a linear scan before the XML parser, which recurses
+//! and would overflow the stack), every check linear in the file's links and joints, and every
+//! number on the path finite and physical ([`MAX_OFFSET_M`], [`MAX_ANGLE_RAD`],
+//! [`MAX_LIMIT`], [`MAX_SPEED`]), refused at load with the joint named.
 #![warn(missing_docs)]
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::fmt;
 use std::path::Path;
 
@@ -31,29 +37,175 @@ fn err(msg: String) -> UrdfError {
     UrdfError(msg)
 }
 
+/// How deep elements may nest (a URDF's own depth is 4: robot, joint, limit; or link,
+/// visual, geometry, mesh).
+pub const MAX_DEPTH: usize = 32;
+/// The farthest a joint's origin may be from its parent's frame, m.
+pub const MAX_OFFSET_M: f64 = 100.0;
+/// The largest angle in an origin's `rpy`, rad (±16 turns).
+pub const MAX_ANGLE_RAD: f64 = 100.0;
+/// The widest position limit of a joint, rad or m (a mobile base's prismatic joints span a
+/// floor: the youBot's are ±1000 m).
+pub const MAX_LIMIT: f64 = 1e4;
+/// The largest velocity limit, rad/s or m/s.
+pub const MAX_SPEED: f64 = 1000.0;
+
+/// How deep the elements of `xml` nest, or an error at the first element deeper than
+/// [`MAX_DEPTH`]. Linear, with no recursion: it skips comments, processing instructions,
+/// declarations and CDATA, and reads attribute values as quoted text.
+pub fn nesting_depth(xml: &str) -> Result<usize, UrdfError> {
+    let b = xml.as_bytes();
+    let (mut i, mut depth, mut deepest) = (0usize, 0usize, 0usize);
+    let skip_to = |from: usize, end: &[u8]| -> usize {
+        b[from..]
+            .windows(end.len())
+            .position(|w| w == end)
+            .map_or(b.len(), |p| from + p + end.len())
+    };
+    while i < b.len() {
+        if b[i] != b'<' {
+            i += 1;
+            continue;
+        }
+        let rest = &b[i..];
+        if rest.starts_with(b"<!--") {
+            i = skip_to(i + 4, b"-->");
+        } else if rest.starts_with(b"<![CDATA[") {
+            i = skip_to(i + 9, b"]]>");
+        } else if rest.starts_with(b"<?") {
+            i = skip_to(i + 2, b"?>");
+        } else if rest.starts_with(b"<!") {
+            i = skip_to(i + 2, b">");
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            i = skip_to(i + 2, b">");
+        } else {
+            // An element's start tag: to its `>`, quoted values read as text.
+            let mut j = i + 1;
+            let mut quote = None;
+            while j < b.len() {
+                match (quote, b[j]) {
+                    (None, q @ (b'"' | b'\'')) => quote = Some(q),
+                    (Some(q), c) if c == q => quote = None,
+                    (None, b'>') => break,
+                    _ => {}
+                }
+                j += 1;
+            }
+            let self_closing = j > i && b.get(j - 1) == Some(&b'/');
+            if !self_closing {
+                depth += 1;
+                deepest = deepest.max(depth);
+                if depth > MAX_DEPTH {
+                    let line = 1 + b[..i].iter().filter(|c| **c == b'\n').count();
+                    return Err(err(format!(
+                        "elements nested more than {MAX_DEPTH} deep (line {line}): not a robot \
+                         description"
+                    )));
+                }
+            }
+            i = j + 1;
+        }
+    }
+    Ok(deepest)
+}
+
 /// The chain from `base` (None: the tree's root) to `tip` in the URDF text `xml`.
 pub fn chain_from_str(xml: &str, base: Option<&str>, tip: &str) -> Result<Chain, UrdfError> {
+    if xml.len() as u64 > jservo_wire::files::URDF_MAX_BYTES {
+        return Err(err(format!(
+            "{} is more than a robot description may be ({})",
+            jservo_wire::files::bytes(xml.len() as u64),
+            jservo_wire::files::bytes(jservo_wire::files::URDF_MAX_BYTES)
+        )));
+    }
+    nesting_depth(xml)?;
     let robot = urdf_rs::read_from_string(xml).map_err(|e| err(format!("not a URDF: {e}")))?;
     chain_of(&robot, base, tip)
 }
 
-/// The chain from `base` (None: the tree's root) to `tip` in the URDF file `path`.
+/// The chain from `base` (None: the tree's root) to `tip` in the URDF file `path` (a regular
+/// file of at most [`jservo_wire::files::URDF_MAX_BYTES`]).
 pub fn chain_from_file(path: &Path, base: Option<&str>, tip: &str) -> Result<Chain, UrdfError> {
-    let xml = std::fs::read_to_string(path)
-        .map_err(|e| err(format!("cannot read {}: {e}", path.display())))?;
+    let xml = jservo_wire::files::read_text_bounded(
+        path,
+        jservo_wire::files::URDF_MAX_BYTES,
+        "a robot description",
+    )
+    .map_err(|e| err(e.to_string()))?;
     chain_from_str(&xml, base, tip).map_err(|e| err(format!("{}: {e}", path.display())))
+}
+
+/// Checks that a joint's numbers are finite and physical, naming the joint and the element.
+fn check_numbers(j: &urdf_rs::Joint) -> Result<(), UrdfError> {
+    let bad = |what: &str, v: String, why: String| {
+        Err(err(format!("joint `{}`: {what} {v}: {why}", j.name)))
+    };
+    let (xyz, rpy, axis) = (j.origin.xyz.0, j.origin.rpy.0, j.axis.xyz.0);
+    if !xyz.iter().all(|v| v.is_finite() && v.abs() <= MAX_OFFSET_M) {
+        return bad(
+            "<origin xyz>",
+            format!("{xyz:?}"),
+            format!("each must be finite, within ±{MAX_OFFSET_M} m"),
+        );
+    }
+    if !rpy
+        .iter()
+        .all(|v| v.is_finite() && v.abs() <= MAX_ANGLE_RAD)
+    {
+        return bad(
+            "<origin rpy>",
+            format!("{rpy:?}"),
+            format!("each must be finite, within ±{MAX_ANGLE_RAD} rad"),
+        );
+    }
+    if !axis.iter().all(|v| v.is_finite() && v.abs() <= 1e6) {
+        return bad(
+            "<axis xyz>",
+            format!("{axis:?}"),
+            "each must be a finite number".into(),
+        );
+    }
+    let (l, range) = (&j.limit, MAX_LIMIT);
+    let moving = matches!(
+        j.joint_type,
+        urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic
+    );
+    if moving && !(l.lower.abs() <= range && l.upper.abs() <= range) {
+        return bad(
+            "<limit lower upper>",
+            format!("[{}, {}]", l.lower, l.upper),
+            format!("each must be finite, within ±{range}"),
+        );
+    }
+    if j.joint_type != urdf_rs::JointType::Fixed
+        && !(l.velocity.is_finite() && l.velocity.abs() <= MAX_SPEED)
+    {
+        return bad(
+            "<limit velocity>",
+            l.velocity.to_string(),
+            format!("it must be finite, at most {MAX_SPEED}"),
+        );
+    }
+    Ok(())
 }
 
 fn chain_of(robot: &urdf_rs::Robot, base: Option<&str>, tip: &str) -> Result<Chain, UrdfError> {
     let links: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
+    let set: HashSet<&str> = links.iter().copied().collect();
     let known = |name: &str, what: &str| -> Result<(), UrdfError> {
-        if links.contains(&name) {
+        if set.contains(name) {
             Ok(())
         } else {
+            // At most 20 names: a file of thousands of links gives a readable error.
+            let mut some: Vec<&str> = links.iter().copied().take(20).collect();
+            if links.len() > 20 {
+                some.push("…");
+            }
             Err(err(format!(
                 "{what} link `{name}` is not in robot `{}` (its links: {})",
                 robot.name,
-                links.join(", ")
+                some.join(", ")
             )))
         }
     };
@@ -89,7 +241,12 @@ fn chain_of(robot: &urdf_rs::Robot, base: Option<&str>, tip: &str) -> Result<Cha
                         "robot `{}` has {} root links ({}): name the base link",
                         robot.name,
                         roots.len(),
-                        roots.join(", ")
+                        roots
+                            .iter()
+                            .take(20)
+                            .copied()
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     )))
                 }
             }
@@ -112,6 +269,9 @@ fn chain_of(robot: &urdf_rs::Robot, base: Option<&str>, tip: &str) -> Result<Cha
         link = &j.parent.link;
     }
     path.reverse();
+    for j in &path {
+        check_numbers(j)?;
+    }
 
     let mut joints = Vec::new();
     // The fixed transforms since the last moving joint.

@@ -295,3 +295,69 @@ fn the_orientation_chart_has_the_jacobian_it_claims() {
         "the poses reached far from the reference: {farthest}"
     );
 }
+
+/// Hostile descriptions end at once with the reason: nesting far past any URDF's (which
+/// overflowed the stack of every process that loaded it), non-finite or absurd numbers on the
+/// path (each joint named), a file past the size limit, and a file of many joints off the
+/// path, which is checked in linear time.
+#[test]
+fn hostile_descriptions_are_refused_at_load() {
+    let deep = format!(
+        "<robot name=\"r\">{}{}</robot>",
+        "<a>".repeat(100_000),
+        "</a>".repeat(100_000)
+    );
+    let e = chain_from_str(&deep, None, "b").unwrap_err().to_string();
+    assert!(e.contains("nested more than 32 deep (line 1)"), "{e}");
+    assert_eq!(
+        jservo_urdf::nesting_depth(r#"<robot a="<x>"><!-- <b> --><link name="a"/><c></c></robot>"#)
+            .unwrap(),
+        2
+    );
+    for (extra, says) in [
+        (
+            r#"<origin xyz="nan 0 0"/>"#,
+            "joint `j1`: <origin xyz> [NaN, 0.0, 0.0]",
+        ),
+        (r#"<origin xyz="0 0 1e300"/>"#, "within ±100 m"),
+        (r#"<origin rpy="0 inf 0"/>"#, "joint `j1`: <origin rpy>"),
+    ] {
+        let xml = TWO_LINKS
+            .replace("TYPE", "revolute")
+            .replace("<axis", &format!("{extra}<axis"))
+            .replace("EXTRA", "");
+        let e = chain_from_str(&xml, Some("a"), "b")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(says), "{extra}: {e}");
+    }
+    let xml = TWO_LINKS
+        .replace("TYPE", "revolute")
+        .replace("velocity=\"1\"", "velocity=\"1e9\"")
+        .replace("EXTRA", "");
+    let e = chain_from_str(&xml, Some("a"), "b")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("<limit velocity> 1000000000"), "{e}");
+    let huge = " ".repeat(5 << 20);
+    let e = chain_from_str(&huge, None, "b").unwrap_err().to_string();
+    assert!(
+        e.contains("more than a robot description may be (4 MiB)"),
+        "{e}"
+    );
+    // 20,000 joints off the path: linear checks, so this is quick.
+    let mut many = String::from(r#"<robot name="r"><link name="a"/><link name="b"/>"#);
+    for i in 0..20_000 {
+        many += &format!(
+            r#"<link name="x{i}"/><joint name="f{i}" type="fixed"><parent link="a"/><child link="x{i}"/></joint>"#
+        );
+    }
+    many += r#"<joint name="j1" type="revolute"><parent link="a"/><child link="b"/>
+        <axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1"/></joint></robot>"#;
+    let c = chain_from_str(&many, Some("a"), "b").unwrap();
+    assert_eq!(c.dof(), 1);
+    let e = chain_from_str(&many, Some("a"), "nowhere")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("…") && e.len() < 1000, "{e}");
+}

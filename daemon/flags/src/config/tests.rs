@@ -206,9 +206,55 @@ fn unknown_keys_and_bad_values_name_the_key_and_the_file() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("cannot read the config file /nonexistent.toml"),
+        e.contains("cannot read /nonexistent.toml (a config file)"),
         "{e}"
     );
+    let e = parse_with_file::<JservodArgs>("jservod", &[], Path::new("/dev/zero"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not a regular file"), "{e}");
+}
+
+/// A `--key=value` word of [`EVERY_FLAG`] as a TOML line.
+fn toml_line(word: &str) -> (String, String) {
+    let w = word.trim_start_matches("--");
+    match w.split_once('=') {
+        Some((k, v)) => (k.to_owned(), format!("{k} = {v:?}\n")),
+        None => (w.to_owned(), format!("{w} = true\n")),
+    }
+}
+
+/// Every key `jservo config --default` lists works in a file: all of them in one file, and
+/// each alone in a file with the others on the command line, give what the flags give. (Keys
+/// used to be checked one at a time against the whole command, so `robot-model`, `tip-link`,
+/// `base-link` and `group-may-command`, which require each other, were refused.)
+#[test]
+fn every_key_works_in_a_file_alone_and_with_flags() {
+    let every: Vec<&str> = EVERY_FLAG
+        .iter()
+        .copied()
+        .filter(|w| !w.starts_with("--config="))
+        .collect();
+    let want: UpArgs = parse(&every);
+    let template = template();
+    let all: String = every.iter().map(|w| toml_line(w).1).collect();
+    let f = file("every-key", &all);
+    let up: UpArgs = parse_with_file("up", &[], &f).unwrap_or_else(|e| panic!("{e}\n{all}"));
+    assert_eq!(up, want);
+    for (i, w) in every.iter().enumerate() {
+        let (key, line) = toml_line(w);
+        assert!(template.contains(&format!("\n#{key} = ")), "{key}");
+        let f = file("one-key", &line);
+        let rest: Vec<OsString> = every
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, w)| OsString::from(w))
+            .collect();
+        let up: UpArgs = parse_with_file("up", &rest, &f).unwrap_or_else(|e| panic!("{key}: {e}"));
+        assert_eq!(up, want, "{key}");
+    }
+    let _ = std::fs::remove_file(f);
 }
 
 #[test]
