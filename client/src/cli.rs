@@ -11,31 +11,10 @@ use jservo_flags::parse::{
 };
 pub use jservo_flags::{ControlArgs, DescriptionArgs, PlantArgs, RobotArgs, UpArgs};
 
-/// Exit codes, as documented in `--help` and the README.
-pub mod exit {
-    /// Success.
-    pub const OK: u8 = 0;
-    /// The command failed (I/O error, bad data file, ...).
-    pub const FAILED: u8 = 1;
-    /// Usage error: a flag or value clap or our validation refused.
-    pub const USAGE: u8 = 2;
-    /// No daemon runs for the robot (or it does not answer).
-    pub const NO_DAEMON: u8 = 3;
-    /// A simulation ran but its control diverged and was stopped.
-    pub const DIVERGED: u8 = 4;
-    /// `goto --wait`: the tip did not get within tolerance before the timeout.
-    pub const TIMEOUT: u8 = 5;
-    /// `goto --wait`: another command replaced the goal before the tip arrived.
-    pub const OVERTAKEN: u8 = 6;
-    /// Interrupted (Ctrl-C); what the command started was stopped.
-    pub const INTERRUPTED: u8 = 130;
-}
+/// Exit codes: the one table of every jservo program.
+pub use jservo_wire::exit;
 
-const EXIT_CODES: &str = "Exit codes: 0 ok (also when stdout is closed early, e.g. by `head`), \
-1 failed or rejected by the daemon (the reason is printed; nothing changed), 2 usage error (bad \
-flag, value or config file), 3 no daemon running for the robot, 4 simulation diverged (stopped \
-safely, results still printed), 5 `goto --wait` timed out, 6 `goto --wait` overtaken by another \
-goal, 130 interrupted (`demo` stops what it started).";
+const EXIT_CODES: &str = jservo_wire::exit::TABLE;
 
 /// What the symbols of `status` and `watch` mean (their help ends with it).
 const STATUS_LEGEND: &str = "What the status shows:

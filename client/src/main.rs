@@ -26,6 +26,10 @@ fn config(args: &cli::ConfigArgs) -> anyhow::Result<u8> {
 
 fn main() -> ExitCode {
     let mut cli = Cli::parse().checked().unwrap_or_else(|e| e.exit());
+    if let Err(e) = jservo_wire::operators::check_environment() {
+        eprintln!("jservo: error: {e}");
+        return ExitCode::from(exit::USAGE);
+    }
     jservo_wire::fatal::install(
         "jservo",
         "this command died; the daemon and the plant are other processes and go on. If \

@@ -37,9 +37,9 @@ use rt::{Note, Setup};
 #[global_allocator]
 static ALLOC: CountingAlloc = CountingAlloc;
 
-const EXIT_CODES: &str = "Exit codes: 0 clean stop (SIGINT, SIGTERM or --duration), \
-1 failure (IPC error, another jservod already runs for this robot, control thread died), \
-2 usage error (a bad flag, value or config file).";
+/// The one exit-code table (for jservod: 0 is a clean stop by SIGINT, SIGTERM or --duration;
+/// 1 an IPC error, another jservod for the robot, a control thread that died).
+const EXIT_CODES: &str = jservo_wire::exit::TABLE;
 
 /// jservod: the real-time task-space controller with online Jacobian estimation.
 ///
@@ -663,7 +663,12 @@ fn summary<const N: usize>(
 }
 
 fn main() -> ExitCode {
+    use jservo_wire::exit;
     let mut cli = Cli::parse();
+    if let Err(e) = jservo_wire::operators::check_environment() {
+        eprintln!("jservod: error: {e}");
+        return ExitCode::from(exit::USAGE);
+    }
     if let Some(file) = cli.args.shared.config.clone() {
         let tail: Vec<OsString> = std::env::args_os().skip(1).collect();
         cli.args = jservo_flags::config::parse_with_file("jservod", &tail, &file)
@@ -677,7 +682,11 @@ fn main() -> ExitCode {
         Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("jservod: error: {e:#}");
-            ExitCode::from(if e.is::<UsageError>() { 2 } else { 1 })
+            ExitCode::from(if e.is::<UsageError>() {
+                exit::USAGE
+            } else {
+                exit::FAILED
+            })
         }
     }
 }

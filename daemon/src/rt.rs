@@ -352,7 +352,9 @@ pub fn run<const N: usize, const M: usize>(
                 omega: out.command.omega,
             });
 
-            let with_plant = state_at_wake == LoopState::Running && st.state == LoopState::Running;
+            let with_plant = state_at_wake == LoopState::Running
+                && st.state == LoopState::Running
+                && m.flags & jservo_wire::flags::LEAVING == 0;
             if armed && !(with_plant && out.fresh) {
                 // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a dead
                 // listener's connection, and its first notification to a new listener allocates):

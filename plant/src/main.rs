@@ -24,10 +24,7 @@ static ALLOC: CountingAlloc = CountingAlloc;
 /// The robot side of jservo: the simulated youBot process, and its kinematic models.
 #[derive(Debug, Parser)]
 #[command(name = "jservo-plant", version, about)]
-#[command(
-    after_help = "Exit codes: 0 ok, 1 failure (some input line failed, I/O or IPC error, \
-another plant already runs for the robot), 2 usage error (a bad flag, value or config file)."
-)]
+#[command(after_help = jservo_wire::exit::TABLE)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -152,7 +149,12 @@ fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::
 }
 
 fn main() -> ExitCode {
+    use jservo_wire::exit;
     let cli = Cli::parse();
+    if let Err(e) = jservo_wire::operators::check_environment() {
+        eprintln!("jservo-plant: error: {e}");
+        return ExitCode::from(exit::USAGE);
+    }
     match cli.command {
         Command::Sim(mut args) => {
             if let Some(file) = args.shared.config.clone() {
@@ -168,7 +170,11 @@ fn main() -> ExitCode {
                 Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("jservo-plant: error: {e:#}");
-                    ExitCode::from(if e.is::<UsageError>() { 2 } else { 1 })
+                    ExitCode::from(if e.is::<UsageError>() {
+                        exit::USAGE
+                    } else {
+                        exit::FAILED
+                    })
                 }
             }
         }
@@ -178,7 +184,7 @@ fn main() -> ExitCode {
                 Ok(None) => Box::new(model.build()),
                 Err(e) => {
                     eprintln!("jservo-plant: error: {e}");
-                    return ExitCode::from(2);
+                    return ExitCode::from(exit::USAGE);
                 }
             };
             let stdin = io::stdin().lock();
@@ -191,12 +197,12 @@ fn main() -> ExitCode {
                         summary.failed,
                         summary.failed + summary.ok
                     );
-                    ExitCode::from(1)
+                    ExitCode::from(exit::FAILED)
                 }
                 Err(e) if e.kind() == ErrorKind::BrokenPipe => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("jservo-plant: {e}");
-                    ExitCode::from(1)
+                    ExitCode::from(exit::FAILED)
                 }
             }
         }

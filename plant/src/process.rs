@@ -29,6 +29,11 @@ const MAX_WAIT_NS: u64 = 20_000_000;
 /// integrate one rate for a second).
 const MAX_STEP_S: f64 = 0.1;
 
+/// How long the plant keeps its listener after its goodbye measurement, ms: far longer than
+/// the daemon's read-to-notify time, so the daemon has seen the goodbye before its notifier
+/// finds the listener gone.
+const LEAVING_GRACE_MS: u64 = 5;
+
 /// The watchdog waits at least this many of the daemon's command periods.
 pub const WATCHDOG_PERIODS: u64 = 3;
 
@@ -282,6 +287,23 @@ pub fn run<const N: usize>(
     }));
     alloc_count::arm(false);
     robot.stop();
+    if outcome.is_ok() {
+        // Goodbye: the last measurement says the plant is leaving, and the listener stays a
+        // little longer, so that the daemon has read it before its notifier finds the
+        // listener gone (which allocates inside iceoryx2: booked apart when it knows).
+        state = robot.read();
+        seq += 1;
+        let bits = simulated_flag | flags::LEAVING;
+        writer.update_with_copy(measurement(
+            seq,
+            &last_cmd,
+            &state,
+            &SVector::zeros(),
+            t0,
+            bits,
+        ));
+        std::thread::sleep(std::time::Duration::from_millis(LEAVING_GRACE_MS));
+    }
     if let Err(panic) = outcome {
         eprintln!("jservo-plant: the loop panicked (the message is above); the robot was stopped");
         std::panic::resume_unwind(panic);

@@ -7,7 +7,7 @@ use std::io::BufRead;
 use std::time::{Duration, Instant};
 
 use jservo_core::supervisor::LoopState;
-use jservo_tests::{code, robot, run, scratch, stderr, stdout, StatusReader};
+use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader};
 use jservo_wire::connect::Connection;
 use jservo_wire::control::{ControlRequest, RequestKind, Status};
 use jservo_wire::Names;
@@ -1084,6 +1084,22 @@ fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
     // Still running and answering.
     let st = up.status();
     assert!(st["steps"].as_u64().unwrap() > 0, "{st}");
+    // Frozen for good: `down` kills it after its grace, and says so.
+    let mut up = up;
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let o = run(
+        "jservo",
+        &["down", "--robot", &up.robot, "--run-dir", &up.dir],
+        "",
+    );
+    up.dir.clear();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("did not stop within 10 s of SIGINT")
+            && stderr(&o).contains("killed it with SIGKILL"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
@@ -1123,4 +1139,46 @@ fn the_top_of_the_reach_slows_the_approach_to_the_singularity_and_leaving_works(
     let st = up.status();
     assert_eq!(st["singularity"], "clear", "{st}");
     assert!(f(&st, "sigma_min") > band.release(), "{st}");
+}
+
+/// The exit codes only a running robot gives: 5 (`goto --wait` timed out), 6 (`goto --wait`
+/// overtaken by another goal) and 130 (`demo` interrupted: it stops what it started).
+#[test]
+fn exit_codes_of_a_running_robot() {
+    let up = Up::new("exits", &[]);
+    let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "0.05"]);
+    assert_eq!(code(&o), 5, "{}{}", stdout(&o), stderr(&o));
+    let mut waiting = Proc::spawn(
+        "jservo",
+        &[
+            "goto",
+            "1",
+            "-0.75",
+            "0.25",
+            "--wait",
+            "--timeout",
+            "600",
+            "--robot",
+            &up.robot,
+        ],
+    );
+    StatusReader::new(&up.robot).wait("the waited-for goal to be set", |st| st.target[1] < -0.7);
+    let o = up.jservo(&["goto", "1", "0.75", "0.25"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(waiting.wait(), 6, "{}", waiting.stderr());
+    assert!(
+        waiting.stderr().contains("overtaken"),
+        "{}",
+        waiting.stderr()
+    );
+    drop(up);
+    let demo_robot = robot("exits-demo");
+    let mut demo = Proc::spawn("jservo", &["demo", "--robot", &demo_robot]);
+    demo.expect("t = ");
+    demo.signal(libc::SIGINT);
+    assert_eq!(demo.wait(), 130, "{}\n{}", demo.stdout(), demo.stderr());
+    assert!(demo.stderr().contains("interrupted"), "{}", demo.stderr());
+    // What it started is gone: no daemon answers for its robot.
+    let o = run("jservo", &["status", "--robot", &demo_robot], "");
+    assert_eq!(code(&o), 3, "{}", stderr(&o));
 }

@@ -192,3 +192,126 @@ fn long_jobs_report_progress_on_stderr_only() {
     assert!(stderr(&o).contains("jservo sim: "), "{}", stderr(&o));
     assert!(serde_json::from_str::<serde_json::Value>(stdout(&o).trim()).is_ok());
 }
+
+/// The one exit-code table: every program's `--help` ends with it, and each code it lists
+/// that needs no running robot is produced here by a real command (5, 6 and 130 need one:
+/// `operator.rs`, `exit_codes_of_a_running_robot`).
+#[test]
+fn every_program_keeps_the_one_exit_code_table() {
+    for program in ["jservod", "jservo-plant", "jservo"] {
+        let o = run(program, &["--help"], "");
+        assert_eq!(code(&o), 0, "{program}: {}", stderr(&o));
+        let text = stdout(&o).split_whitespace().collect::<Vec<_>>().join(" ");
+        let table = jservo_wire::exit::TABLE
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(" ");
+        assert!(
+            text.contains(&table),
+            "{program} --help lacks the table:\n{text}"
+        );
+    }
+    let dir = scratch("exitcodes");
+    let junk = dir.join("junk.txt");
+    std::fs::write(&junk, [0xffu8, 0, 1, 2]).unwrap();
+    let junk = junk.to_str().unwrap();
+    let (replay, plot) = (["replay", junk], ["plot", junk]);
+    let cases: Vec<(&[&str], Vec<(&str, &str)>, &str, i32, &str)> = vec![
+        (&["config", "--default"], vec![], "jservo", 0, ""),
+        (
+            &[
+                "sim",
+                "--duration",
+                "0.1",
+                "--out",
+                "/nonexistent-dir/run.csv",
+            ],
+            vec![],
+            "jservo",
+            1,
+            "cannot write /nonexistent-dir/run.csv",
+        ),
+        (
+            &["sim", "--rate", "nan"],
+            vec![],
+            "jservo",
+            2,
+            "not a finite number",
+        ),
+        (&replay, vec![], "jservo", 2, "is not an MCAP file"),
+        (&plot, vec![], "jservo", 2, "neither a CSV nor an MCAP"),
+        (
+            &["plot", "/dev/zero"],
+            vec![],
+            "jservo",
+            2,
+            "not a regular file",
+        ),
+        (
+            &["sim", "--robot-model", "/dev/zero", "--tip-link", "t"],
+            vec![],
+            "jservo",
+            2,
+            "not a regular file",
+        ),
+        (
+            &["status"],
+            vec![("JSERVO_DOMAIN", "Not/A/Name")],
+            "jservo",
+            2,
+            "JSERVO_DOMAIN",
+        ),
+        (
+            &["status"],
+            vec![("JSERVO_OWNER", "no-such-user-here")],
+            "jservo",
+            2,
+            "no such user",
+        ),
+        (
+            &["--goto", "1,0.75,0.25"],
+            vec![("JSERVO_DOMAIN", "Not/A/Name")],
+            "jservod",
+            2,
+            "JSERVO_DOMAIN",
+        ),
+        (
+            &["sim"],
+            vec![("JSERVO_DOMAIN", "Not/A/Name")],
+            "jservo-plant",
+            2,
+            "JSERVO_DOMAIN",
+        ),
+        (
+            &["--config", "/dev/zero"],
+            vec![],
+            "jservod",
+            2,
+            "not a regular file",
+        ),
+        (
+            &["status", "--robot", "nobody-runs-this-one"],
+            vec![],
+            "jservo",
+            3,
+            "",
+        ),
+        (
+            &["sim", "--estimator", "model", "--sensor-yaw-deg", "120"],
+            vec![],
+            "jservo",
+            4,
+            "",
+        ),
+    ];
+    for (args, env, program, want, says) in cases {
+        let o = jservo_tests::run_env(program, args, "", &env);
+        assert_eq!(code(&o), want, "{program} {args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(says),
+            "{program} {args:?}: {}",
+            stderr(&o)
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -95,10 +95,11 @@ fn a_figure_with_nothing_to_show_says_why() {
         listed.contains("J-hat equals J throughout"),
         "the model's Ĵ is the truth: {listed}"
     );
-    // A file from before the columns carried units is refused with what to do.
+    // A file from before the columns carried units is refused with what to do (an input
+    // that cannot be used: a usage error, as in the exit-code table).
     std::fs::write(&csv, "t,x\n0,1\n1,2\n").unwrap();
     let o = run("jservo", &["plot", csv.to_str().unwrap()], "");
-    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
     assert!(
         stderr(&o).contains("re-run `jservo sim --out`"),
         "{}",

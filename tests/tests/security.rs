@@ -799,3 +799,77 @@ fn no_written_file_follows_a_planted_symlink() {
         assert!(m.is_file() && m.len() > 0, "{}", written.display());
     }
 }
+
+/// Another user who creates `/tmp/jservo-<uid>` and `/tmp/jservo-ops-<uid>` of a user before
+/// that user ever runs jservo does not keep them from starting a robot: the squatted names are
+/// moved past (to `.1`), never used, and the robot starts, answers and stops as usual, with
+/// its operators' socket too.
+#[test]
+fn a_squatted_base_directory_is_moved_past() {
+    let made = TestUser::make(&user_name("sv"), None).and_then(|victim| {
+        let squatter = TestUser::make(&user_name("ss"), None)?;
+        Ok((victim, squatter))
+    });
+    let (victim, squatter) = match made {
+        Ok(m) => m,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
+    if std::path::Path::new(&format!("/run/user/{}", victim.uid)).exists() {
+        println!("skipped: the victim has /run/user, which nobody can squat");
+        return;
+    }
+    let base = format!("/tmp/jservo-{}", victim.uid);
+    let ops = format!("/tmp/jservo-ops-{}", victim.uid);
+    struct Gone(Vec<String>);
+    impl Drop for Gone {
+        fn drop(&mut self) {
+            for d in &self.0 {
+                let _ = std::fs::remove_dir_all(d);
+            }
+        }
+    }
+    let _gone = Gone(vec![
+        base.clone(),
+        format!("{base}.1"),
+        ops.clone(),
+        format!("{ops}.1"),
+    ]);
+    // (A user of this uid made and removed by an earlier test may have left them.)
+    for d in &_gone.0 {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    for d in [&base, &ops] {
+        let o = squatter
+            .cmd("mkdir")
+            .args(["-m", "0777", d])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let group = succeed(Command::new("id").args(["-gn", &victim.name])).unwrap();
+    let r = robot("squat");
+    let as_victim = |args: &[&str]| victim.cmd(bin("jservo")).args(args).output().unwrap();
+    let o = as_victim(&["up", "--robot", &r, "--no-rt", "--group", &group]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let o = as_victim(&["status", "--robot", &r]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        std::path::Path::new(&format!("{base}.1")).is_dir(),
+        "the robot lives past the squatted name"
+    );
+    let sock = jservo_wire::operators::socket_path(victim.uid, &r).unwrap();
+    assert!(
+        sock.starts_with(format!("{ops}.1")) && sock.exists(),
+        "{}",
+        sock.display()
+    );
+    let o = as_victim(&["down", "--robot", &r]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // Nothing of the victim's went into the squatted directories.
+    for d in [&base, &ops] {
+        assert_eq!(std::fs::read_dir(d).unwrap().count(), 0, "{d}");
+    }
+}

@@ -23,6 +23,7 @@ use jservo_wire::outln;
 
 use crate::cli::{exit, PlotArgs};
 use crate::command::columns::{self, AXES};
+use crate::command::UsageError;
 
 /// The font is compiled in, so plotting needs no system font library.
 static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
@@ -850,17 +851,23 @@ fn draw_paths(run: &Run, path: &Path) -> Result<()> {
 /// Runs `jservo plot`; returns the exit code.
 pub fn run(args: &PlotArgs) -> Result<u8> {
     use jservo_wire::files::{read_bounded, RECORDING_MAX_BYTES};
-    let bytes = read_bounded(&args.csv, RECORDING_MAX_BYTES, "a CSV or a recording")?;
+    // An input that cannot be what it is given as is a usage error, as for `replay`.
+    let bytes = read_bounded(&args.csv, RECORDING_MAX_BYTES, "a CSV or a recording")
+        .map_err(|e| UsageError(e.0))?;
     let run = if bytes.starts_with(b"\x89MCAP") {
         let rec = Recording::from_bytes(bytes)
-            .map_err(|e| anyhow::anyhow!("{}{}", args.csv.display(), e.0))?;
+            .map_err(|e| UsageError(format!("{}{}", args.csv.display(), e.0)))?;
         crate::command::recording::youbot_only(&rec.config()?, &args.csv, "plot")?;
-        Run::from_recording(&rec).with_context(|| format!("{}", args.csv.display()))?
+        Run::from_recording(&rec)
+            .map_err(|e| UsageError(format!("{}: {e:#}", args.csv.display())))?
     } else {
         let text = String::from_utf8(bytes).map_err(|_| {
-            anyhow::anyhow!("{} is neither a CSV nor an MCAP file", args.csv.display())
+            UsageError(format!(
+                "{} is neither a CSV nor an MCAP file",
+                args.csv.display()
+            ))
         })?;
-        Run::parse(&text).with_context(|| format!("{}", args.csv.display()))?
+        Run::parse(&text).map_err(|e| UsageError(format!("{}: {e:#}", args.csv.display())))?
     };
     for (path, notes) in render(&run, &args.out)? {
         outln!("{}", path.display());

@@ -97,12 +97,18 @@ impl Progress {
 
     /// Clears the terminal line (if one was drawn), so the results start on a clean line.
     pub fn finish(self) {}
+
+    /// Clears the line now, so that a message can be printed (the next tick draws it again).
+    pub fn clear(&mut self) {
+        if self.drawn && self.mode == Mode::Tty {
+            let _ = write!(std::io::stderr(), "\r\x1b[2K");
+            self.drawn = false;
+        }
+    }
 }
 
 impl Drop for Progress {
     fn drop(&mut self) {
-        if self.drawn && self.mode == Mode::Tty {
-            let _ = write!(std::io::stderr(), "\r\x1b[2K");
-        }
+        self.clear();
     }
 }

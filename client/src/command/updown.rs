@@ -32,18 +32,11 @@ pub fn default_run_dir(robot: &str) -> PathBuf {
     runtime_base().join(robot)
 }
 
-/// Where run directories live: `$XDG_RUNTIME_DIR/jservo` when that is set and is the user's own
-/// directory (a tmpfs only the user can enter), else the user's private `/tmp/jservo-<uid>`.
+/// Where run directories live: the user's base directory (`jservo_wire::domain::user_base`:
+/// `/run/user/<uid>/jservo`, or a private `/tmp/jservo-<uid>` no other user holds).
 fn runtime_base() -> PathBuf {
-    use std::os::unix::fs::MetadataExt;
-    if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
-        let ours = fs::symlink_metadata(&xdg)
-            .is_ok_and(|m| m.is_dir() && m.uid() == jservo_wire::domain::uid());
-        if xdg.is_absolute() && ours {
-            return xdg.join("jservo");
-        }
-    }
-    PathBuf::from(format!("/tmp/jservo-{}", jservo_wire::domain::uid()))
+    jservo_wire::domain::user_base()
+        .unwrap_or_else(|_| PathBuf::from(format!("/tmp/jservo-{}", jservo_wire::domain::uid())))
 }
 
 /// Makes `dir` and its parent private directories of the user (0700, owner checked, no
@@ -347,8 +340,9 @@ fn target(path: &Path) -> Result<Target> {
     }
 }
 
-/// SIGINT, then wait for the process to go away (SIGKILL after `grace`).
-fn stop_pid(pid: i32, grace: Duration, progress: &mut Progress, name: &str) {
+/// SIGINT, then wait for the process to go away (SIGKILL after `grace`, said on stderr);
+/// true if it had to be killed.
+fn stop_pid(pid: i32, grace: Duration, progress: &mut Progress, name: &str) -> bool {
     // SAFETY: plain syscall; `pid` was checked to be the process `up` started.
     unsafe { libc::kill(pid, libc::SIGINT) };
     let until = Instant::now() + grace;
@@ -358,13 +352,25 @@ fn stop_pid(pid: i32, grace: Duration, progress: &mut Progress, name: &str) {
         if Instant::now() >= until {
             // SAFETY: as above.
             unsafe { libc::kill(pid, libc::SIGKILL) };
-            break;
+            progress.clear();
+            eprintln!(
+                "jservo down: {name} (pid {pid}) did not stop within {} s of SIGINT (frozen or \
+                 stopped?): killed it with SIGKILL{}",
+                grace.as_secs(),
+                if name == "jservod" {
+                    "; the plant's watchdog stopped the robot"
+                } else {
+                    ""
+                }
+            );
+            return true;
         }
         // Reap it if it is our own child (after `start` in the same process).
         // SAFETY: non-blocking waitpid on a specific pid.
         unsafe { libc::waitpid(pid, std::ptr::null_mut(), libc::WNOHANG) };
         std::thread::sleep(Duration::from_millis(5));
     }
+    false
 }
 
 /// Stops what `up` started in `dir`; returns the daemon's summary from its log (None: nothing
@@ -377,7 +383,7 @@ pub fn stop(dir: &Path) -> Result<Option<String>> {
     // The plant after the daemon: the daemon's last command is a hold.
     for (t, name) in [(daemon, "jservod"), (plant, "jservo-plant")] {
         if let Target::Ours(pid) = t {
-            stop_pid(pid, STOP_GRACE, &mut progress, name);
+            let _ = stop_pid(pid, STOP_GRACE, &mut progress, name);
             any = true;
         }
     }

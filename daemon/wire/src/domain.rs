@@ -229,7 +229,8 @@ pub fn uid() -> u32 {
 }
 
 /// The domain name from `JSERVO_DOMAIN` (`None`: the user's default domain).
-fn domain_name() -> Result<Option<String>, DomainError> {
+/// The `JSERVO_DOMAIN` name, if set (an invalid one is an error).
+pub fn domain_name() -> Result<Option<String>, DomainError> {
     match std::env::var(DOMAIN_ENV) {
         Err(_) => Ok(None),
         Ok(n) if n.is_empty() => Ok(None),
@@ -297,15 +298,68 @@ pub fn private_dir(dir: &Path) -> Result<(), DomainError> {
     Ok(())
 }
 
+/// How many fallback names under `/tmp` are tried after the first (`/tmp/jservo-<uid>.1` …).
+const FALLBACKS: usize = 8;
+
+/// Whether `dir` is a real directory of this user's, closed to group and others.
+fn owned_private(dir: &Path) -> bool {
+    std::fs::symlink_metadata(dir)
+        .is_ok_and(|m| m.is_dir() && m.uid() == uid() && m.mode() & 0o077 == 0)
+}
+
+/// The user's base directory for everything jservo keeps on this machine (the robots'
+/// domains, the run directories of `up`), the same in every process of the user, made and
+/// checked private (`0700`, the user's, no symlink), and one no other user can take first:
+///
+/// 1. `/run/user/<uid>/jservo` when `/run/user/<uid>` is the user's own private directory
+///    (the login manager makes it; only root can create it, so no other user can squat it);
+/// 2. else `/tmp/jservo-<uid>`, or if another user (or a symlink) holds that name, the first
+///    of `/tmp/jservo-<uid>.1` … `.8` that is free or the user's: a squatted name is moved
+///    past, never used;
+/// 3. else an error naming every squatted name and the remedies.
+///
+/// Worked out once per process.
+pub fn user_base() -> Result<PathBuf, DomainError> {
+    static BASE: std::sync::OnceLock<Result<PathBuf, DomainError>> = std::sync::OnceLock::new();
+    BASE.get_or_init(find_base).clone()
+}
+
+fn find_base() -> Result<PathBuf, DomainError> {
+    let uid = uid();
+    let run = PathBuf::from(format!("/run/user/{uid}"));
+    if owned_private(&run) {
+        let base = run.join("jservo");
+        private_dir(&base)?;
+        return Ok(base);
+    }
+    let mut squatted = Vec::new();
+    for i in 0..=FALLBACKS {
+        let dir = PathBuf::from(if i == 0 {
+            format!("/tmp/jservo-{uid}")
+        } else {
+            format!("/tmp/jservo-{uid}.{i}")
+        });
+        match private_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) => squatted.push(e.0),
+        }
+    }
+    Err(DomainError(format!(
+        "no private directory for jservo: {} (every name under /tmp is taken by someone \
+         else). Remedies: have root remove them (`rm -rf /tmp/jservo-{uid}*`), or run in a \
+         login session that has /run/user/{uid} (systemd-logind makes it; no other user can \
+         create it)",
+        squatted.join("; ")
+    )))
+}
+
 impl Domain {
     /// Opens robot `robot`'s domain: directories made and checked, the users' lock taken (and
     /// the files of a domain nobody uses removed first), iceoryx2's global configuration
     /// pinned, the files checked.
     fn open(robot: &str) -> Result<Domain, DomainError> {
-        let uid = uid();
         let name = domain_name()?;
-        let dir = PathBuf::from(format!("/tmp/jservo-{uid}"));
-        private_dir(&dir)?;
+        let dir = user_base()?;
         let name = name.as_deref().unwrap_or("");
         let prefix = prefix(name, robot);
         let root = dir.join(format!("s-{}", tag(name, robot)));

@@ -15,6 +15,7 @@ pub mod alloc_count;
 pub mod connect;
 pub mod control;
 pub mod domain;
+pub mod exit;
 pub mod fatal;
 pub mod files;
 pub mod hist;
@@ -56,6 +57,10 @@ pub mod flags {
     pub const SIMULATED: u32 = 4;
     /// The frame has the tip's orientation (`tip_orientation` holds it).
     pub const ORIENTATION: u32 = 8;
+    /// The plant is leaving (a clean exit): its last measurement. Its listener goes a few
+    /// milliseconds later, and the daemon books the allocation iceoryx2's notifier makes then
+    /// with the other steps without a plant.
+    pub const LEAVING: u32 = 16;
 }
 
 /// Daemon → plant: the joint-rate command of one control period.

@@ -74,11 +74,47 @@ fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
         .then(|| unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
 }
 
-/// The operators' socket of `robot` (in the `JSERVO_DOMAIN` of this process) of user `owner`.
+/// The names the operators' directory of user `owner` may have: `/tmp/jservo-ops-<uid>`, and
+/// if another user holds that, `.1` … `.8` (a squatted name is moved past, never used).
+fn ops_dirs(owner: u32) -> impl Iterator<Item = PathBuf> {
+    (0..=8).map(move |i| {
+        PathBuf::from(if i == 0 {
+            format!("/tmp/jservo-ops-{owner}")
+        } else {
+            format!("/tmp/jservo-ops-{owner}.{i}")
+        })
+    })
+}
+
+/// Whether `dir` is a real directory owned by `owner`.
+fn owned_by(dir: &Path, owner: u32) -> bool {
+    std::fs::symlink_metadata(dir).is_ok_and(|m| m.is_dir() && m.uid() == owner)
+}
+
+/// The operators' socket of `robot` (in the `JSERVO_DOMAIN` of this process) of user `owner`,
+/// as a client finds it: in the first of the owner's operators' directories that is really
+/// the owner's (the first name if there is none yet).
 pub fn socket_path(owner: u32, robot: &str) -> Result<PathBuf, DomainError> {
-    Ok(PathBuf::from(format!("/tmp/jservo-ops-{owner}"))
-        .join(domain::tag_of(robot)?)
-        .join("control.sock"))
+    let dir = ops_dirs(owner)
+        .find(|d| owned_by(d, owner))
+        .unwrap_or_else(|| PathBuf::from(format!("/tmp/jservo-ops-{owner}")));
+    Ok(dir.join(domain::tag_of(robot)?).join("control.sock"))
+}
+
+/// The operators' directory this user's daemon uses: the first name that is free or already
+/// this user's (made private here; `shared_dir` opens it to pass-through).
+fn own_ops_dir() -> Result<PathBuf, DomainError> {
+    let mut squatted = Vec::new();
+    for d in ops_dirs(domain::uid()) {
+        match domain::private_dir(&d) {
+            Ok(()) => return Ok(d),
+            Err(e) => squatted.push(e.0),
+        }
+    }
+    Err(DomainError(format!(
+        "no directory for the operators' socket: {} (have root remove them)",
+        squatted.join("; ")
+    )))
 }
 
 /// The uid named by `JSERVO_OWNER`, if it is set and names another user than this one.
@@ -95,6 +131,14 @@ pub fn owner() -> Result<Option<u32>, String> {
         Err(_) => user_id(&v).ok_or_else(|| format!("{OWNER_ENV}={v}: no such user"))?,
     };
     Ok((uid != domain::uid()).then_some(uid))
+}
+
+/// Whether the environment variables every jservo program reads are valid (`JSERVO_DOMAIN`,
+/// `JSERVO_OWNER`): each program checks this first and exits with the usage code if not.
+pub fn check_environment() -> Result<(), String> {
+    domain::domain_name().map_err(|e| e.0)?;
+    owner()?;
+    Ok(())
 }
 
 fn c_name(name: &str) -> Option<std::ffi::CString> {
@@ -248,9 +292,9 @@ impl OperatorsSocket {
     pub fn bind(robot: &str, group: &str, may_command: bool) -> Result<Self, DomainError> {
         let err = |m: String| DomainError(m);
         let gid = group_id(group).ok_or_else(|| err(format!("--group {group}: no such group")))?;
-        let path = socket_path(domain::uid(), robot)?;
-        let dir = path.parent().expect("the socket is in a directory");
-        shared_dir(dir, gid)?;
+        let dir = own_ops_dir()?.join(domain::tag_of(robot)?);
+        let path = dir.join("control.sock");
+        shared_dir(&dir, gid)?;
         match std::fs::symlink_metadata(&path) {
             Ok(m) if m.file_type().is_symlink() || m.uid() != domain::uid() => {
                 return Err(err(format!(
