@@ -216,7 +216,9 @@ fn every_program_keeps_the_one_exit_code_table() {
     std::fs::write(&junk, [0xffu8, 0, 1, 2]).unwrap();
     let junk = junk.to_str().unwrap();
     let (replay, plot) = (["replay", junk], ["plot", junk]);
-    let cases: Vec<(&[&str], Vec<(&str, &str)>, &str, i32, &str)> = vec![
+    // (arguments, environment, program, exit code, what stderr says)
+    type Case<'a> = (&'a [&'a str], Vec<(&'a str, &'a str)>, &'a str, i32, &'a str);
+    let cases: Vec<Case> = vec![
         (&["config", "--default"], vec![], "jservo", 0, ""),
         (
             &[
