@@ -7,7 +7,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 
 use clap::Parser;
-use jservo_wire::control::RequestKind;
+use jservo_wire::control::Request;
 use jservo_wire::report;
 
 use cli::{exit, BenchCommand, Cli, Command};
@@ -88,14 +88,12 @@ fn main() -> ExitCode {
         Command::Config(args) => config(args),
         Command::Goto(args) => command::ops::goto(args),
         Command::Track(args) => command::ops::track(args),
-        Command::Hold(args) => command::ops::simple(&args.robot, RequestKind::Hold),
-        Command::Stop(args) => command::ops::simple(&args.robot, RequestKind::Stop),
-        Command::Release(args) => command::ops::simple(&args.robot, RequestKind::Release),
+        Command::Hold(args) => command::ops::simple(&args.robot, Request::Hold),
+        Command::Stop(args) => command::ops::simple(&args.robot, Request::Stop),
+        Command::Release(args) => command::ops::simple(&args.robot, Request::Release),
         Command::Gains(args) => command::ops::gains(args),
         Command::Estimator(args) => command::ops::estimator(args),
-        Command::ResetEstimator(args) => {
-            command::ops::simple(&args.robot, RequestKind::ResetEstimator)
-        }
+        Command::ResetEstimator(args) => command::ops::simple(&args.robot, Request::ResetEstimator),
         Command::Feedforward(args) => command::ops::feedforward(args),
         Command::Stream(args) => command::stream::run(args),
         Command::Faults(args) => command::ops::faults(args),

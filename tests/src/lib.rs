@@ -6,6 +6,8 @@
 //! runs); they are found next to the test executable's `deps/` directory, or in
 //! `$JSERVO_BIN_DIR` when that is set.
 
+pub mod fuzz;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use jservo_core::supervisor::LoopState;
 use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader};
 use jservo_wire::connect::Connection;
-use jservo_wire::control::{ControlRequest, RequestKind, Status};
+use jservo_wire::control::{ControlRequest, Request, RequestKind, Status};
 use jservo_wire::Names;
 use serde_json::Value;
 
@@ -416,7 +416,7 @@ fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
             .unwrap()
             .expect("daemon");
         for _ in 0..200 {
-            if let Ok(pending) = client.send_copy(ControlRequest::new(RequestKind::Ping, &[])) {
+            if let Ok(pending) = client.send_copy(ControlRequest::of(&Request::Ping).unwrap()) {
                 drop(pending);
             }
         }
@@ -474,14 +474,12 @@ fn storm(robot: &str, seed: u64, n: usize) -> (usize, usize) {
         let r = next();
         let mut req = if i % 4 == 0 {
             // Valid: small moves and gain changes.
-            match r % 3 {
-                0 => ControlRequest::new(
-                    RequestKind::Goto,
-                    &[0.5 + (r % 100) as f64 * 1e-3, 0.2, 0.3],
-                ),
-                1 => ControlRequest::new(RequestKind::Gains, &[1.0 + (r % 10) as f64 * 0.1; 3]),
-                _ => ControlRequest::new(RequestKind::Ping, &[]),
-            }
+            let valid = match r % 3 {
+                0 => Request::Goto([0.5 + (r % 100) as f64 * 1e-3, 0.2, 0.3]),
+                1 => Request::Gains([1.0 + (r % 10) as f64 * 0.1; 3]),
+                _ => Request::Ping,
+            };
+            ControlRequest::of(&valid).unwrap()
         } else {
             // Garbage: random kinds, NaN and huge numbers, random text bytes and lengths.
             let mut q = ControlRequest {
@@ -698,8 +696,7 @@ fn filter_settings_change_live_and_bad_ones_are_refused() {
         .unwrap()
         .expect("daemon");
     for text in ["q-motion=abc", "sensor-noise-m=1e9", "=", ""] {
-        let mut req = ControlRequest::new(RequestKind::Filter, &[]);
-        req.set_text(text);
+        let req = ControlRequest::raw(RequestKind::Filter.code(), &[], text);
         let pending = client.send_copy(req).unwrap();
         let until = Instant::now() + Duration::from_secs(30);
         let resp = loop {

@@ -217,7 +217,13 @@ fn every_program_keeps_the_one_exit_code_table() {
     let junk = junk.to_str().unwrap();
     let (replay, plot) = (["replay", junk], ["plot", junk]);
     // (arguments, environment, program, exit code, what stderr says)
-    type Case<'a> = (&'a [&'a str], Vec<(&'a str, &'a str)>, &'a str, i32, &'a str);
+    type Case<'a> = (
+        &'a [&'a str],
+        Vec<(&'a str, &'a str)>,
+        &'a str,
+        i32,
+        &'a str,
+    );
     let cases: Vec<Case> = vec![
         (&["config", "--default"], vec![], "jservo", 0, ""),
         (

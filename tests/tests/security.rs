@@ -657,10 +657,10 @@ fn garbage_on_the_operators_socket_changes_nothing() {
     assert_eq!(after["state"], "running", "{after}");
     assert_eq!(after["target"], before);
     let client = jservo_wire::operators::OperatorsClient::new(domain::uid(), &r).unwrap();
-    let req = jservo_wire::control::ControlRequest::new(
-        jservo_wire::control::RequestKind::Goto,
-        &[0.2, 0.0, 0.6],
-    );
+    let req = jservo_wire::control::ControlRequest::of(&jservo_wire::control::Request::Goto([
+        0.2, 0.0, 0.6,
+    ]))
+    .unwrap();
     let resp = client.request(&req).unwrap();
     assert!(resp.accepted(), "{}", resp.message());
     assert!(client.status().unwrap().steps > 0);

@@ -12,7 +12,7 @@ use anyhow::{bail, Context, Result};
 use jservo_core::defaults;
 use jservo_core::human::si;
 use jservo_flags::config::defaults_of;
-use jservo_wire::control::{ControlRequest, RequestKind, Status};
+use jservo_wire::control::{Request, Status};
 use jservo_wire::outln;
 use serde_json::Value;
 
@@ -37,7 +37,7 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-fn send(link: &Link, req: ControlRequest) -> Result<()> {
+fn send(link: &Link, req: &Request) -> Result<()> {
     let r = link.request(req)?;
     if !r.accepted() {
         bail!("the daemon refused a demo step: {}", r.message());
@@ -116,16 +116,15 @@ pub fn run(args: &DemoArgs) -> Result<u8> {
     let result = (|| -> Result<(Status, Status)> {
         let link = Link::new(&args.robot)?;
         outln!("== regulation: home -> [1, 0.75, 0.25], Kp 0.7 (the paper's Fig. 4-5)");
-        send(
-            &link,
-            ControlRequest::new(RequestKind::Goto, &jservo_core::trajectory::PAPER_TARGET),
-        )?;
+        send(&link, &Request::Goto(jservo_core::trajectory::PAPER_TARGET))?;
         let reg = phase(&link, args.regulation_s, &interrupted)?;
         outln!("\n== tracking: the paper's double loop, Kp 1.75, with feed-forward (Fig. 7-8)");
         // The path, its gain and the feed-forward in one change, applied in one step.
-        let mut track = ControlRequest::new(RequestKind::TrackPaper, &[defaults::KP_TRACKING; 3]);
-        track.set_text("feedforward=on");
-        send(&link, track)?;
+        let track = Request::TrackPaper(jservo_core::request::PathSettings {
+            kp: Some([defaults::KP_TRACKING; 3]),
+            feedforward: Some(true),
+        });
+        send(&link, &track)?;
         let track = phase(&link, args.tracking_s, &interrupted)?;
         Ok((reg, track))
     })();

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use jservo_wire::connect::{Connection, ControlClient};
-use jservo_wire::control::{ControlRequest, ControlResponse, RequestKind, Status};
+use jservo_wire::control::{ControlRequest, ControlResponse, Request, Status};
 use jservo_wire::operators::{self, OperatorsClient, OpsError};
 use jservo_wire::{monotonic_ns, outln, Names};
 
@@ -109,17 +109,28 @@ impl Link {
     }
 
     /// Sends `req` and waits for the answer; exit code 3 if nobody answers.
-    pub fn request(&self, req: ControlRequest) -> Result<ControlResponse> {
+    pub fn request(&self, req: &Request) -> Result<ControlResponse> {
+        let wire = ControlRequest::of(req).map_err(UsageError)?;
         if let Some(remote) = &self.remote {
-            return remote.request(&req).map_err(ops_error);
+            return remote.request(&wire).map_err(ops_error);
         }
         let client = self.requester()?;
-        self.ask(&client, req, Duration::from_millis(1))
+        self.ask_wire(&client, wire, Duration::from_millis(1))
     }
 
     /// Sends `req` on `client` and waits for the answer, looking every `poll`; no answer
     /// within 2 s is the "no daemon" error.
     pub fn ask(
+        &self,
+        client: &ControlClient,
+        req: &Request,
+        poll: Duration,
+    ) -> Result<ControlResponse> {
+        let wire = ControlRequest::of(req).map_err(UsageError)?;
+        self.ask_wire(client, wire, poll)
+    }
+
+    fn ask_wire(
         &self,
         client: &ControlClient,
         req: ControlRequest,
@@ -152,12 +163,11 @@ impl Link {
 
     /// Whether the daemon's control service answers a ping now.
     pub fn answers(&self) -> bool {
-        self.request(ControlRequest::new(RequestKind::Ping, &[]))
-            .is_ok_and(|r| r.accepted())
+        self.request(&Request::Ping).is_ok_and(|r| r.accepted())
     }
 
     /// Sends `req`; prints the daemon's "accepted" message, or turns a rejection into exit 1.
-    pub fn change(&self, req: ControlRequest) -> Result<ControlResponse> {
+    pub fn change(&self, req: &Request) -> Result<ControlResponse> {
         let resp = self.request(req)?;
         if resp.accepted() {
             outln!("accepted: {} (from step {})", resp.message(), resp.step);

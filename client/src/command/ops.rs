@@ -9,9 +9,10 @@ use anyhow::Result;
 use jservo_core::defaults;
 use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
+use jservo_core::request::PathSettings;
 use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::GoalKind;
-use jservo_wire::control::{ControlRequest, RequestKind, Status};
+use jservo_wire::control::{Request, Status};
 use jservo_wire::{monotonic_ns, out, outln, report};
 use serde_json::json;
 
@@ -257,13 +258,13 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
     let target = args.target().map_err(UsageError)?;
     let orientation = args.orientation();
     let request = match orientation {
-        Some(o) => ControlRequest::new(
-            RequestKind::GotoPose,
-            &[target[0], target[1], target[2], o[0], o[1], o[2], o[3]],
-        ),
-        None => ControlRequest::new(RequestKind::Goto, &target),
+        Some(o) => Request::GotoPose {
+            position: target,
+            orientation: o,
+        },
+        None => Request::Goto(target),
     };
-    let ack = link.change(request)?;
+    let ack = link.change(&request)?;
     if !args.wait {
         return Ok(exit::OK);
     }
@@ -341,49 +342,39 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
 /// `jservo track`.
 pub fn track(args: &TrackArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    // All zero: keep the current gains.
-    let kp = match args.kp {
-        None => [defaults::KP_TRACKING; 3],
-        Some(KpArg::Gains(k)) => k,
-        Some(KpArg::Keep) => [0.0; 3],
+    let settings = PathSettings {
+        kp: match args.kp {
+            None => Some([defaults::KP_TRACKING; 3]),
+            Some(KpArg::Gains(k)) => Some(k),
+            Some(KpArg::Keep) => None,
+        },
+        feedforward: match args.feedforward {
+            OnOffKeep::On => Some(true),
+            OnOffKeep::Off => Some(false),
+            OnOffKeep::Keep => None,
+        },
     };
-    let mut req = match args.name {
-        TrackName::Paper => ControlRequest::new(RequestKind::TrackPaper, &kp),
-        TrackName::Circle => {
-            let c = args.center;
-            ControlRequest::new(
-                RequestKind::TrackCircle,
-                &[
-                    c[0],
-                    c[1],
-                    c[2],
-                    args.radius,
-                    args.period,
-                    kp[0],
-                    kp[1],
-                    kp[2],
-                ],
-            )
-        }
+    let req = match args.name {
+        TrackName::Paper => Request::TrackPaper(settings),
+        TrackName::Circle => Request::TrackCircle {
+            center: args.center,
+            radius: args.radius,
+            period: args.period,
+            settings,
+        },
     };
-    let ff = match args.feedforward {
-        OnOffKeep::On => "feedforward=on",
-        OnOffKeep::Off => "feedforward=off",
-        OnOffKeep::Keep => "",
-    };
-    req.set_text(ff);
     if let Some(amplitude) = args.swing_rad {
         let period = args.swing_period.unwrap_or(match args.name {
             TrackName::Paper => 10.0,
             TrackName::Circle => args.period,
         });
-        let a = args.swing_axis;
-        link.change(ControlRequest::new(
-            RequestKind::Swing,
-            &[a[0], a[1], a[2], amplitude, period],
-        ))?;
+        link.change(&Request::Swing {
+            axis: args.swing_axis,
+            amplitude,
+            period,
+        })?;
     }
-    let ack = link.change(req)?;
+    let ack = link.change(&req)?;
     hint_if_trailing(&link, ack.step)?;
     Ok(exit::OK)
 }
@@ -408,17 +399,17 @@ fn hint_if_trailing(link: &Link, step: u64) -> Result<()> {
     }
 }
 
-/// `jservo hold`, `jservo reset-estimator`: requests without arguments.
-pub fn simple(robot: &str, kind: RequestKind) -> Result<u8> {
+/// `jservo hold`, `stop`, `release`, `reset-estimator`: requests without arguments.
+pub fn simple(robot: &str, request: Request) -> Result<u8> {
     let link = Link::new(robot)?;
-    link.change(ControlRequest::new(kind, &[]))?;
+    link.change(&request)?;
     Ok(exit::OK)
 }
 
 /// `jservo gains`.
 pub fn gains(args: &GainsArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    link.change(ControlRequest::new(RequestKind::Gains, &args.kp))?;
+    link.change(&Request::Gains(args.kp))?;
     Ok(exit::OK)
 }
 
@@ -426,14 +417,10 @@ pub fn gains(args: &GainsArgs) -> Result<u8> {
 pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     if let Some(kind) = args.kind {
-        let mut req = ControlRequest::new(RequestKind::Estimator, &[]);
-        req.set_text(kind.as_str());
-        link.change(req)?;
+        link.change(&Request::Estimator(kind))?;
     }
     for setting in &args.set {
-        let mut req = ControlRequest::new(RequestKind::Filter, &[]);
-        req.set_text(setting);
-        link.change(req)?;
+        link.change(&Request::Filter(setting.clone()))?;
     }
     Ok(exit::OK)
 }
@@ -441,8 +428,7 @@ pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
 /// `jservo feedforward`.
 pub fn feedforward(args: &FeedforwardArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    let on = if args.state == OnOff::On { 1.0 } else { 0.0 };
-    let ack = link.change(ControlRequest::new(RequestKind::Feedforward, &[on]))?;
+    let ack = link.change(&Request::Feedforward(args.state == OnOff::On))?;
     hint_if_trailing(&link, ack.step)?;
     Ok(exit::OK)
 }
@@ -540,17 +526,20 @@ pub fn faults(args: &FaultsArgs) -> Result<u8> {
 /// `jservo stats`.
 pub fn stats(args: &StatsArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
-    let mut req = ControlRequest::new(RequestKind::Stats, &[if args.reset { 1.0 } else { 0.0 }]);
-    if let Some(dir) = &args.hgrm_dir {
-        let abs = std::path::absolute(dir)?;
-        let text = abs
-            .to_str()
-            .ok_or_else(|| UsageError(format!("{} is not valid UTF-8", abs.display())))?;
-        if !req.set_text(text) {
-            return Err(UsageError(format!("the path {text} is too long")).into());
+    let hgrm_dir = match &args.hgrm_dir {
+        Some(dir) => {
+            let abs = std::path::absolute(dir)?;
+            let text = abs
+                .to_str()
+                .ok_or_else(|| UsageError(format!("{} is not valid UTF-8", abs.display())))?;
+            Some(text.to_owned())
         }
-    }
-    let resp = link.request(req)?;
+        None => None,
+    };
+    let resp = link.request(&Request::Stats {
+        reset: args.reset,
+        hgrm_dir,
+    })?;
     if !resp.accepted() {
         return Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into());
     }

@@ -18,7 +18,7 @@ use jservo_record::channels::Topic;
 use jservo_record::codec::{self, decode_control, decode_input, encode_step};
 use jservo_record::file::{self, Recording, Writer};
 use jservo_record::{rows_of, Step, Truth};
-use jservo_wire::control::{ControlRequest, RequestKind};
+use jservo_wire::control::Request;
 use jservo_wire::outln;
 use serde_json::{json, Value};
 
@@ -115,6 +115,12 @@ impl SimRecording {
     }
 }
 
+/// The request that ends the running recording.
+const STOP_RECORDING: Request = Request::Record {
+    file: None,
+    seconds: 0.0,
+};
+
 /// `jservo record`: asks the daemon to record, waits for the file to be finished.
 pub fn record(args: &RecordArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
@@ -134,11 +140,10 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
-    let mut req = ControlRequest::new(RequestKind::Record, &[args.duration]);
-    if !req.set_text(text) {
-        return Err(UsageError(format!("the path {text} is too long")).into());
-    }
-    let resp = link.request(req)?;
+    let resp = link.request(&Request::Record {
+        file: Some(text.to_owned()),
+        seconds: args.duration,
+    })?;
     if !resp.accepted() {
         return Err(Exit::new(exit::FAILED, format!("rejected: {}", resp.message())).into());
     }
@@ -157,13 +162,13 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
         if interrupted.load(Ordering::Relaxed) && !stop_sent {
             // Ctrl-C: end the recording now; the file is finished, nothing is lost.
             stop_sent = true;
-            let _ = link.request(ControlRequest::new(RequestKind::Record, &[0.0]));
+            let _ = link.request(&STOP_RECORDING);
         }
         if link.status().is_ok_and(|st| st.recording == 2) {
             // A write failed (a full disk, an I/O error): the daemon ended the recording and
             // counted what reached the disk.
             let why = link
-                .request(ControlRequest::new(RequestKind::Record, &[0.0]))
+                .request(&STOP_RECORDING)
                 .map(|r| r.message().to_owned())
                 .unwrap_or_else(|e| format!("(the daemon did not say why: {e:#})"));
             return Err(Exit::new(exit::FAILED, format!("the recording failed: {why}")).into());

@@ -24,6 +24,7 @@ pub mod latency;
 pub mod metrics;
 pub mod offline;
 pub mod pacing;
+pub mod request;
 pub mod servo;
 pub mod singularity;
 pub mod supervisor;

@@ -74,13 +74,12 @@ fn flag_value(v: &toml::Value) -> Result<Option<String>, String> {
 /// The words `--key=value` (or `--key` for a switch) that `file` gives for `cmd`'s flags,
 /// skipping the keys in `skip`. Keys of another jservo process are left out; unknown keys and
 /// values the flag refuses are errors naming the key and the file.
-fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>, clap::Error> {
-    let text = jservo_wire::files::read_text_bounded(
-        file,
-        jservo_wire::files::CONFIG_MAX_BYTES,
-        "a config file",
-    )
-    .map_err(|e| error(e.to_string()))?;
+fn file_flags(
+    cmd: &Command,
+    text: &str,
+    file: &Path,
+    skip: &[String],
+) -> Result<Vec<String>, clap::Error> {
     let table: toml::Table = text
         .parse()
         .map_err(|e| error(format!("config file {}: {e}", file.display())))?;
@@ -154,9 +153,26 @@ fn file_flags(cmd: &Command, file: &Path, skip: &[String]) -> Result<Vec<String>
 /// Parses `A` from `tail` (the words after the program or subcommand name) with the flags of
 /// the config `file` merged in, the command line winning (a file key is also dropped when a
 /// flag given on the command line conflicts with it, e.g. `--track` over the file's `goto`).
+/// The file is a regular file of at most [`jservo_wire::files::CONFIG_MAX_BYTES`].
 pub fn parse_with_file<A: Args + FromArgMatches>(
     name: &'static str,
     tail: &[OsString],
+    file: &Path,
+) -> Result<A, clap::Error> {
+    let text = jservo_wire::files::read_text_bounded(
+        file,
+        jservo_wire::files::CONFIG_MAX_BYTES,
+        "a config file",
+    )
+    .map_err(|e| error(e.to_string()))?;
+    parse_with_text(name, tail, &text, file)
+}
+
+/// [`parse_with_file`] with the file's `text` already read (`file` names it in errors).
+pub fn parse_with_text<A: Args + FromArgMatches>(
+    name: &'static str,
+    tail: &[OsString],
+    text: &str,
     file: &Path,
 ) -> Result<A, clap::Error> {
     let cmd = command_of::<A>(name);
@@ -193,7 +209,7 @@ pub fn parse_with_file<A: Args + FromArgMatches>(
         })
         .filter_map(|a| a.get_long().map(str::to_owned))
         .collect();
-    let mut words: Vec<OsString> = file_flags(&cmd, file, &skip)?
+    let mut words: Vec<OsString> = file_flags(&cmd, text, file, &skip)?
         .into_iter()
         .map(OsString::from)
         .collect();

@@ -13,55 +13,7 @@ use crate::connect::Stamped;
 use crate::listen::ListenerCounts;
 use crate::{to_slots, UnknownCode, MAX_JOINTS};
 
-/// Bytes of text in a request or response.
-pub const TEXT: usize = 240;
-
-jservo_core::named_enum! {
-    /// What a request asks for (`ControlRequest::kind`).
-    pub enum RequestKind: "request kind" {
-        /// Is anybody there? (no change)
-        Ping = 1 => "ping",
-        /// New setpoint `values[0..3]`.
-        Goto = 2 => "goto",
-        /// The paper's tracking path; gains `values[0..3]` (all 0: keep the current ones) and
-        /// `text` `feedforward=on|off` (empty: keep).
-        TrackPaper = 3 => "track-paper",
-        /// A circle: centre `values[0..3]`, radius `values[3]`, period `values[4]`; gains
-        /// `values[5..8]` and `text` as for [`RequestKind::TrackPaper`].
-        TrackCircle = 4 => "track-circle",
-        /// Stop where the tip is.
-        Hold = 5 => "hold",
-        /// Gains `values[0..3]`.
-        Gains = 6 => "gains",
-        /// Switch estimator to the one named in `text`.
-        Estimator = 7 => "estimator",
-        /// Restart the estimator from the nominal Jacobian at the current pose.
-        ResetEstimator = 8 => "reset-estimator",
-        /// Feed-forward on (`values[0]` = 1) or off (0).
-        Feedforward = 9 => "feedforward",
-        /// Timing percentiles now; `values[0]` = 1 resets them afterwards; a non-empty `text` is
-        /// a directory to write `.hgrm` files into.
-        Stats = 10 => "stats",
-        /// One filter setting, `text` = `key=value` (see `FilterChange::parse`).
-        Filter = 11 => "filter",
-        /// E-stop: zero rates at once, latched until `release`.
-        Stop = 12 => "stop",
-        /// End an e-stop: hold where the tip is.
-        Release = 13 => "release",
-        /// A streamed setpoint `values[0..3]` with its velocity `values[3..6]`.
-        Stream = 14 => "stream",
-        /// Record every step to the new file `text` (an absolute path) for `values[0]` seconds
-        /// (0: until asked to stop); an empty `text` stops the running recording.
-        Record = 15 => "record",
-        /// New setpoint `values[0..3]` and target orientation `values[3..7]`, a quaternion
-        /// `[x, y, z, w]` in the sensor's frame (the pose task; a position daemon refuses it).
-        GotoPose = 16 => "goto-pose",
-        /// How the pose task's target orientation moves while a path is tracked: a swing of
-        /// `values[3]` rad about the axis `values[0..3]` (sensor frame), `values[4]` seconds
-        /// per swing there and back; amplitude 0: still.
-        Swing = 17 => "swing",
-    }
-}
+pub use jservo_core::request::{Request, RequestKind, TEXT};
 
 jservo_core::named_enum! {
     /// The daemon's verdict on a request (`ControlResponse::code`).
@@ -106,26 +58,48 @@ impl Default for ControlRequest {
 }
 
 impl ControlRequest {
-    /// A request of `kind` with numeric `values` (the rest zero).
-    pub fn new(kind: RequestKind, values: &[f64]) -> ControlRequest {
+    /// `request` in its wire form, or why it has none (a text longer than [`TEXT`] bytes).
+    pub fn of(request: &Request) -> Result<ControlRequest, String> {
+        let w = request.encode();
+        let b = w.text.as_bytes();
+        if b.len() > TEXT {
+            return Err(format!("the text `{}` is longer than {TEXT} bytes", w.text));
+        }
         let mut r = ControlRequest {
-            kind: kind.code(),
+            kind: w.kind,
+            values: w.values,
+            text_len: b.len() as u32,
+            ..ControlRequest::default()
+        };
+        r.text[..b.len()].copy_from_slice(b);
+        Ok(r)
+    }
+
+    /// A wire form as given, valid or not (text cut to [`TEXT`] bytes): what a test or a fuzzer
+    /// sends to see it refused. Clients send [`ControlRequest::of`] a [`Request`].
+    pub fn raw(kind: u32, values: &[f64], text: &str) -> ControlRequest {
+        let mut r = ControlRequest {
+            kind,
             ..ControlRequest::default()
         };
         let n = values.len().min(8);
         r.values[..n].copy_from_slice(&values[..n]);
+        let b = &text.as_bytes()[..text.len().min(TEXT)];
+        r.text[..b.len()].copy_from_slice(b);
+        r.text_len = b.len() as u32;
         r
     }
 
-    /// Sets the text argument; false if it does not fit.
-    pub fn set_text(&mut self, text: &str) -> bool {
-        let b = text.as_bytes();
-        if b.len() > TEXT {
-            return false;
-        }
-        self.text[..b.len()].copy_from_slice(b);
-        self.text_len = b.len() as u32;
-        true
+    /// The request this carries, or why it carries none (whatever its bytes are).
+    pub fn request(&self) -> Result<Request, String> {
+        let text = self
+            .text()
+            .ok_or("the text is not valid UTF-8 of a valid length")?;
+        Request::decode(&jservo_core::request::WireForm {
+            kind: self.kind,
+            values: self.values,
+            text: text.to_owned(),
+        })
     }
 
     /// What is asked for; an unknown code is an error.
@@ -539,12 +513,15 @@ mod tests {
 
     #[test]
     fn text_round_trips_and_is_bounded() {
-        let mut r = ControlRequest::new(RequestKind::Estimator, &[]);
-        assert!(r.set_text("stkf-paper"));
+        let est = Request::Estimator(jservo_core::estimator::EstimatorKind::StkfPaper);
+        let mut r = ControlRequest::of(&est).unwrap();
         assert_eq!(r.text(), Some("stkf-paper"));
-        assert!(!r.set_text(&"x".repeat(TEXT + 1)));
+        assert_eq!(r.request(), Ok(est));
+        let long = Request::Filter("x".repeat(TEXT + 1));
+        assert!(ControlRequest::of(&long).is_err());
         r.text_len = 10_000;
         assert_eq!(r.text(), None);
+        assert!(r.request().is_err());
         r.text_len = 2;
         r.text[0] = 0xff;
         assert_eq!(r.text(), None, "invalid UTF-8 is no text");

@@ -21,8 +21,10 @@ pub mod files;
 pub mod hist;
 pub mod listen;
 pub mod operators;
+pub mod pod;
 pub mod report;
 pub mod rt;
+pub mod setpoints;
 
 use iceoryx2::prelude::ZeroCopySend;
 pub use jservo_core::ids::UnknownCode;

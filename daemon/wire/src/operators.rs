@@ -37,6 +37,7 @@ use std::time::{Duration, Instant};
 
 use crate::control::{ControlRequest, ControlResponse, Status};
 use crate::domain::{self, DomainError};
+use crate::pod::{bytes_of, from_bytes};
 use crate::listen::{
     fds_left, out_of_descriptors, unix_peer_cred, Admission, ListenerStats, PeerKey, Refusal,
     Spare, Ticket,
@@ -51,28 +52,6 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 /// Frame kinds.
 const OP_STATUS: u8 = 0;
 const OP_REQUEST: u8 = 1;
-
-/// The types that cross the socket as their bytes: `repr(C)`, made of integers and floats
-/// only, so every bit pattern is a valid value.
-///
-/// # Safety
-/// Only for types where any bytes of the right length are a valid value.
-unsafe trait Plain: Copy {}
-// SAFETY: all three are repr(C) structs of u32/u64/f64/u8 fields and arrays of them.
-unsafe impl Plain for Status {}
-unsafe impl Plain for ControlRequest {}
-unsafe impl Plain for ControlResponse {}
-
-fn bytes_of<T: Plain>(v: &T) -> &[u8] {
-    // SAFETY: T is Plain (plain old data); the slice covers exactly the value.
-    unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
-}
-
-fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
-    (b.len() == std::mem::size_of::<T>())
-        // SAFETY: the length matches and any bytes are a valid T (Plain).
-        .then(|| unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
-}
 
 /// The names the operators' directory of user `owner` may have: `/tmp/jservo-ops-<uid>`, and
 /// if another user holds that, `.1` … `.8` (a squatted name is moved past, never used).
@@ -650,19 +629,5 @@ impl OperatorsClient {
         frame.extend_from_slice(bytes_of(req));
         let b = self.ask(&frame, std::mem::size_of::<ControlResponse>())?;
         from_bytes(&b).ok_or_else(|| OpsError::Failed("a short response".into()))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::control::RequestKind;
-
-    #[test]
-    fn values_cross_as_their_bytes() {
-        let req = ControlRequest::new(RequestKind::Goto, &[1.0, -2.5, 0.25]);
-        let back: ControlRequest = from_bytes(bytes_of(&req)).unwrap();
-        assert_eq!(bytes_of(&back), bytes_of(&req));
-        assert!(from_bytes::<ControlRequest>(&bytes_of(&req)[1..]).is_none());
     }
 }
