@@ -147,8 +147,8 @@ pub enum Command {
     Feedforward(FeedforwardArgs),
     /// Drive the tip from setpoints on stdin, one per line: `X,Y,Z` or `X,Y,Z,VX,VY,VZ` (CSV),
     /// or JSON `{"p": [x, y, z], "v": [vx, vy, vz]}` ("v" optional), metres and m/s. Blank lines
-    /// and `#` comments are skipped; a refused line is reported with its number and the stream
-    /// goes on. When the lines stop for longer than jservod's --stream-timeout-ms (100 ms), the
+    /// and `#` comments are skipped; a refused line (not numbers, not finite, not UTF-8, longer
+    /// than 4096 bytes) is reported with its number and the stream goes on. When the lines stop for longer than jservod's --stream-timeout-ms (100 ms), the
     /// robot holds where it is. At the end: counts and the latency from reading a line to the
     /// step that applied it.
     #[command(after_help = EXIT_CODES)]

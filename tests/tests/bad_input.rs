@@ -129,3 +129,27 @@ fn plot_refuses_missing_and_malformed_files() {
         );
     }
 }
+
+/// The fuzz campaign's corpus (`tests/fuzz/corpus/<target>/`, committed), replayed through
+/// the same target bodies libFuzzer ran: every input ends without a panic and keeps what each
+/// target checks. This keeps every input the fuzzers found interesting, and each hostile
+/// input of the security review, a regression test.
+#[test]
+fn the_fuzz_corpus_replays_clean() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus");
+    for (name, target) in jservo_tests::fuzz::TARGETS {
+        let dir = root.join(name);
+        let mut inputs: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .collect();
+        inputs.sort();
+        assert!(!inputs.is_empty(), "no corpus for {name}");
+        for input in &inputs {
+            let data = std::fs::read(input).unwrap();
+            let run = std::panic::catch_unwind(|| target(&data));
+            assert!(run.is_ok(), "{name}: {} fails", input.display());
+        }
+        println!("{name}: {} inputs", inputs.len());
+    }
+}

@@ -857,7 +857,10 @@ pub fn run(args: &PlotArgs) -> Result<u8> {
     let run = if bytes.starts_with(b"\x89MCAP") {
         let rec = Recording::from_bytes(bytes)
             .map_err(|e| UsageError(format!("{}{}", args.csv.display(), e.0)))?;
-        crate::command::recording::youbot_only(&rec.config()?, &args.csv, "plot")?;
+        let config = rec
+            .config()
+            .map_err(|e| UsageError(format!("{}: {}", args.csv.display(), e.0)))?;
+        crate::command::recording::youbot_only(&config, &args.csv, "plot")?;
         Run::from_recording(&rec)
             .map_err(|e| UsageError(format!("{}: {e:#}", args.csv.display())))?
     } else {

@@ -369,7 +369,14 @@ pub fn youbot_only(
 /// `jservo replay`.
 pub fn replay(args: &ReplayArgs) -> Result<u8> {
     let rec = Recording::open(&args.file).map_err(|e| UsageError(e.to_string()))?;
-    let config = rec.config()?;
+    // A recording that cannot be read to the end is an input that cannot be used (exit 2).
+    let unusable = |e: anyhow::Error| -> anyhow::Error {
+        match e.downcast_ref::<file::FileError>() {
+            Some(f) => UsageError(format!("{}: {}", args.file.display(), f.0)).into(),
+            None => e,
+        }
+    };
+    let config = rec.config().map_err(|e| unusable(e.into()))?;
     youbot_only(&config, &args.file, "replay")?;
     if config["format"].as_u64() != Some(codec::FORMAT) {
         return Err(UsageError(format!(
@@ -396,7 +403,8 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
             controls.entry(c.step).or_default().push(c.msg);
         }
         Ok(())
-    })?;
+    })
+    .map_err(unusable)?;
 
     // Pass 2: feed the loop each recorded input, compare with each recorded estimate.
     let mut sup: Option<Supervisor<YOUBOT_DOF>> = None;
@@ -533,7 +541,8 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
             _ => {}
         }
         Ok(())
-    })?;
+    })
+    .map_err(unusable)?;
     progress.finish();
     let recorded = recorded_kind.ok_or_else(|| anyhow!("the recording has no steps"))?;
     let replayed = args.estimator.unwrap_or(recorded);

@@ -68,6 +68,7 @@ pub struct DescriptionArgs {
     /// in) is the nominal model and, in a simulator, the robot (`--nominal-model` and
     /// `--plant-model` are the youBot's and do not apply). Shipped: plant/robots/ur5e.urdf
     /// (tip tool0), panda.urdf (panda_link8), planar3r.urdf (tool), youbot.urdf (tip_link).
+    /// A regular file of at most 4 MiB, nested at most 32 deep (docs/data-files.md).
     #[arg(long, value_name = "FILE.urdf", requires = "tip_link")]
     pub robot_model: Option<PathBuf>,
     /// With --robot-model: the link whose position the task controls.
@@ -201,7 +202,8 @@ pub struct SharedArgs {
     #[arg(long)]
     pub no_rt: bool,
     /// Read flags from this TOML file: the keys are the flags' names without `--` (see
-    /// `jservo config --default`); flags on the command line win over the file.
+    /// `jservo config --default`); flags on the command line win over the file. A regular
+    /// file of at most 1 MiB.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
 }
