@@ -470,7 +470,7 @@ pub struct FaultsArgs {
 /// `jservo stream`.
 #[derive(Debug, Args)]
 pub struct StreamArgs {
-    /// Send at most this many setpoints a second, up to 100000 (a file read at full speed
+    /// Send at most this many setpoints a second, 0.001 to 100000 (a file read at full speed
     /// would otherwise go as fast as the daemon answers) [default: as they come].
     #[arg(long, value_parser = rate_hz)]
     pub rate: Option<f64>,

@@ -33,7 +33,11 @@ pub fn urdf(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
-    for (base, tip) in [(None, "tip"), (None, "tool0"), (Some("base_link"), "panda_link8")] {
+    for (base, tip) in [
+        (None, "tip"),
+        (None, "tool0"),
+        (Some("base_link"), "panda_link8"),
+    ] {
         if let Ok(chain) = jservo_urdf::chain_from_str(text, base, tip) {
             // A chain that loads has what the loop needs: finite numbers throughout.
             let q = vec![0.0; chain.dof()];
@@ -95,7 +99,10 @@ pub fn control_request(data: &[u8]) {
     };
     let again = ControlRequest::of(&r).expect("a decoded request encodes");
     // Bit for bit (NaN is not equal to itself, its bits are).
-    assert_eq!(format!("{:?}", again.request()), format!("{:?}", Ok::<_, String>(r.clone())));
+    assert_eq!(
+        format!("{:?}", again.request()),
+        format!("{:?}", Ok::<_, String>(r.clone()))
+    );
     let ws = Workspace::for_youbot(&jservo_model::Youbot::paper());
     for pose in [false, true] {
         let ctx = Context {
@@ -139,7 +146,10 @@ pub fn measurement(data: &[u8]) {
         let reading = m.reading::<{ jservo_model::YOUBOT_DOF }>();
         let out = sup.step(now, Some(&reading), [], |_| {});
         assert!(
-            out.command.omega.iter().all(|w| w.is_finite() && w.abs() < 100.0),
+            out.command
+                .omega
+                .iter()
+                .all(|w| w.is_finite() && w.abs() < 100.0),
             "{:?}",
             out.command
         );

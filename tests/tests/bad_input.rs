@@ -153,3 +153,25 @@ fn the_fuzz_corpus_replays_clean() {
         println!("{name}: {} inputs", inputs.len());
     }
 }
+
+/// Numbers past any physical range are refused where they are typed, each with its bound:
+/// an offset of 1e300 m (it made the status print 300-digit numbers), a benchmark of 1e300 s
+/// (it ran until killed), a stream rate of 1e-20 Hz (it panicked), a goto of 1e9 m.
+#[test]
+fn numbers_past_any_physical_range_are_refused() {
+    for (args, says) in [
+        (&["sim", "--sensor-offset=1e300,0,0"][..], "1000 m"),
+        (&["up", "--sensor-offset=0,0,-5000"], "1000 m"),
+        (&["bench", "latency", "--duration", "1e300"], "longer than"),
+        (&["stream", "--rate=1e-20"], "0.001..=100000 Hz"),
+        (&["stream", "--rate=1e9"], "0.001..=100000 Hz"),
+        (&["goto", "1e9", "0", "0"], "1000 m"),
+        (&["goto", "1,0,1e9"], "1000 m"),
+        (&["track", "circle", "--center", "0,0,1e6"], "1000 m"),
+    ] {
+        let o = run("jservo", args, "");
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{args:?}: {}", stderr(&o));
+    }
+}

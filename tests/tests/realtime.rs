@@ -118,6 +118,31 @@ fn the_control_thread_does_not_allocate_over_10000_moving_steps() {
     );
 }
 
+/// A plant that leaves cleanly (SIGINT) while the daemon runs on: the daemon's steps with a
+/// plant still allocate nothing. (The plant says goodbye and keeps its listener a moment, so
+/// the allocation iceoryx2's notifier makes when the listener goes falls in a step without a
+/// plant, booked apart; before, it counted as 1 real-time allocation.)
+#[test]
+fn a_plant_that_leaves_cleanly_costs_the_loop_no_allocation() {
+    let r = robot("leave");
+    let mut d = daemon(&r, &[]);
+    let mut p = plant(&r);
+    let mut status = StatusReader::new(&r);
+    status.wait("2,000 steps with the plant", |st| {
+        running(st) && st.steps > 2000
+    });
+    assert_eq!(p.stop(), 0, "{}", p.stderr());
+    status.wait("the plant lost", |st| {
+        st.state() == Ok(LoopState::PlantLost)
+    });
+    assert_eq!(d.stop(), 0, "{}", d.stderr());
+    let out = d.stdout();
+    assert!(
+        out.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{out}"
+    );
+}
+
 #[test]
 fn killing_the_plant_gives_plant_lost_and_a_new_plant_converges() {
     let r = robot("kp");

@@ -38,6 +38,9 @@ pub const MAX_SECONDS: f64 = 1e7;
 
 /// The fastest rate any flag accepts, Hz.
 pub const MAX_RATE_HZ: f64 = 1e5;
+/// The slowest rate any flag accepts, Hz (one a quarter of an hour: a period must fit a
+/// clock, and no setpoint stream is slower).
+pub const MIN_RATE_HZ: f64 = 1e-3;
 
 /// A coordinate, m: finite, within ±[`MAX_DISTANCE_M`].
 pub fn coordinate(s: &str) -> Result<f64, String> {
@@ -70,13 +73,15 @@ pub fn seconds(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A rate, Hz: finite, > 0 and <= [`MAX_RATE_HZ`].
+/// A rate, Hz: within [`MIN_RATE_HZ`]..=[`MAX_RATE_HZ`].
 pub fn rate_hz(s: &str) -> Result<f64, String> {
-    let v = positive(s)?;
-    if v <= MAX_RATE_HZ {
+    let v = finite(s)?;
+    if (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&v) {
         Ok(v)
     } else {
-        Err(format!("`{s}` is faster than {MAX_RATE_HZ} Hz"))
+        Err(format!(
+            "`{s}` must be within {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"
+        ))
     }
 }
 

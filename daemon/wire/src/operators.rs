@@ -37,11 +37,11 @@ use std::time::{Duration, Instant};
 
 use crate::control::{ControlRequest, ControlResponse, Status};
 use crate::domain::{self, DomainError};
-use crate::pod::{bytes_of, from_bytes};
 use crate::listen::{
     fds_left, out_of_descriptors, unix_peer_cred, Admission, ListenerStats, PeerKey, Refusal,
     Spare, Ticket,
 };
+use crate::pod::{bytes_of, from_bytes};
 
 /// Environment variable naming the user whose robot a client addresses (a name or a uid).
 pub const OWNER_ENV: &str = "JSERVO_OWNER";
