@@ -18,8 +18,11 @@ use jservo_wire::control::ControlRequest;
 use jservo_wire::pod::from_bytes;
 use jservo_wire::Measurement;
 
+/// A fuzz target's body.
+pub type Target = fn(&[u8]);
+
 /// The fuzz targets, by name (their corpus directories under `tests/fuzz/corpus/`).
-pub const TARGETS: [(&str, fn(&[u8])); 6] = [
+pub const TARGETS: [(&str, Target); 6] = [
     ("urdf", urdf),
     ("config", config),
     ("mcap", mcap),
