@@ -20,9 +20,9 @@ use jservo_wire::listen::ListenerStats;
 use jservo_wire::operators::{Answer, Asked, OperatorsSocket, Peer, Pending};
 use jservo_wire::Names;
 
-use crate::claims::{Claims, Withdrawal};
 use crate::rt::Sample;
 use crate::stats::{self, Timing};
+use jservo_core::claims::{Claims, Withdrawal};
 
 /// `--group`'s operators' socket, as the control server sees it: whole requests from its
 /// thread, and the status to answer members with.

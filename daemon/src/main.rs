@@ -7,7 +7,6 @@
 //! SIGINT/SIGTERM (or after `--duration`) stops both, prints the summary and writes the `.hgrm`
 //! files.
 
-mod claims;
 mod control;
 mod live;
 mod rt;
@@ -306,13 +305,12 @@ fn run_loop<const N: usize, const M: usize>(
     let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
     // 16 s of samples at 1 kHz: the server drains every millisecond.
     let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
-    let claims = Arc::new(claims::Claims::default());
+    let claims = Arc::new(jservo_core::claims::Claims::default());
     let channels = rt::Channels {
         notes: notes_tx,
         controls: controls_rx,
         acks: acks_tx,
         faults: faults_tx,
-        claims: Arc::clone(&claims),
         samples: samples_tx,
         record: record_tx,
         listeners: Arc::clone(&listeners),
@@ -332,6 +330,7 @@ fn run_loop<const N: usize, const M: usize>(
     let live = Arc::new(rt::Live::default());
     let handle = {
         let (names, stop, live) = (names.clone(), Arc::clone(&rt_stop), Arc::clone(&live));
+        let rt_claims = Arc::clone(&claims);
         std::thread::Builder::new()
             .name("jservo-rt".into())
             .spawn(move || {
@@ -346,7 +345,9 @@ fn run_loop<const N: usize, const M: usize>(
                 if go_rx.recv() != Ok(true) {
                     return None;
                 }
-                let sup = parts.supervisor(ports.epoch(), monotonic_ns());
+                let sup = parts
+                    .supervisor(ports.epoch(), monotonic_ns())
+                    .with_claims(rt_claims);
                 Some(rt::run(sup, ports, pacing, stop, live, channels, setup_tx))
             })
             .context("starting the control thread")?

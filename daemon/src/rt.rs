@@ -17,9 +17,8 @@ use jservo_wire::listen::Listeners;
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, monotonic_ns, Command, Measurement, Names};
 
-use crate::claims::Claims;
 use crate::stats::Timing;
-use jservo_core::faults::{Debounce, Fault, FaultKind, History, StepState};
+use jservo_core::faults::Fault;
 use jservo_record::{ControlRecord, EventRecord, Step};
 
 /// Steps after which the loop is warm and allocations are counted (the first notification to a
@@ -85,8 +84,6 @@ pub struct Channels<const N: usize> {
     pub controls: rtrb::Consumer<ControlMsg>,
     /// Acknowledgements to the control server: (request id, step).
     pub acks: rtrb::Producer<(u64, u64)>,
-    /// A change is applied only if the loop takes its claim before the server withdraws it.
-    pub claims: Arc<Claims>,
     /// Faults with their history, for the main thread to log and write to the faults file.
     pub faults: rtrb::Producer<Fault<N>>,
     /// Timing samples to the control server.
@@ -214,9 +211,6 @@ pub fn run<const N: usize, const M: usize>(
     let mut prev_wake = 0u64;
 
     let panic_at = jservo_wire::injected_panic_at("jservod");
-    // The last steps, for the faults to carry; and which faults are recorded.
-    let mut history = History::<N>::default();
-    let mut debounce = Debounce::default();
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
     // before the panic goes on to the main thread (which reports it).
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -233,7 +227,6 @@ pub fn run<const N: usize, const M: usize>(
                 }
             }
             let wake = monotonic_ns();
-            let state_at_wake = sup.state();
             let allocs_at_wake = alloc_count::counts();
 
             // The newest measurement: the slot we follow, or a restarted plant's slot.
@@ -244,33 +237,31 @@ pub fn run<const N: usize, const M: usize>(
             let reading = m.reading::<N>();
             let k = sup.counters().steps;
             let notes = &mut ch.notes;
-            let faults = &mut ch.faults;
             let acks = &mut ch.acks;
             let controls = &mut ch.controls;
-            let claims = &ch.claims;
             let recording = ch.record.on();
             let (recorded_controls, recorded_events) =
                 (&mut ch.record.controls, &mut ch.record.events);
+            // The change popped last: the supervisor says right after it whether it took it.
+            let popped = std::cell::Cell::new(None);
             let out = sup.step(
                 wake,
                 Some(&reading),
-                // A change the server has withdrawn (it answered "rejected") is dropped here.
-                std::iter::from_fn(|| loop {
+                std::iter::from_fn(|| {
                     let msg = controls.pop().ok()?;
-                    if claims.take(msg.id) {
-                        if recording {
+                    popped.set(Some(msg));
+                    Some(msg)
+                }),
+                |e| match e {
+                    Event::Applied { id, step } => {
+                        let _ = acks.push((id, step));
+                        if let Some(msg) = popped.get().filter(|m| recording && m.id == id) {
                             recorded_controls.push(ControlRecord {
                                 step: k,
                                 time_ns: wake,
                                 msg,
                             });
                         }
-                        return Some(msg);
-                    }
-                }),
-                |e| match e {
-                    Event::Applied { id, step } => {
-                        let _ = acks.push((id, step));
                     }
                     e => {
                         if recording {
@@ -280,20 +271,14 @@ pub fn run<const N: usize, const M: usize>(
                                 event: e,
                             });
                         }
-                        if let Some((kind, step)) = FaultKind::of(&e) {
-                            if debounce.admit(kind, step) {
-                                // A full ring drops the fault, never blocks the loop.
-                                let _ = faults.push(Fault {
-                                    kind,
-                                    step,
-                                    history,
-                                });
-                            }
-                        }
                         let _ = notes.push(Note::Loop(e));
                     }
                 },
             );
+            for f in sup.take_faults() {
+                // A full ring drops the fault, never blocks the loop.
+                let _ = ch.faults.push(f);
+            }
             let now = monotonic_ns();
             commands.update_with_copy(Command::from_loop(&out.command, now, period));
             // Compute time ends with the command written; the wake-up syscall is not computation.
@@ -342,23 +327,11 @@ pub fn run<const N: usize, const M: usize>(
             live.error_bits
                 .store(st.error_m.to_bits(), Ordering::Relaxed);
             live.state.store(st.state.code() as u8, Ordering::Relaxed);
-            history.push(StepState {
-                step: st.counters.steps.saturating_sub(1),
-                time_ns: wake,
-                state: st.state,
-                tip: st.tip,
-                target: st.target,
-                error_m: st.error_m,
-                omega: out.command.omega,
-            });
 
-            let with_plant = state_at_wake == LoopState::Running
-                && st.state == LoopState::Running
-                && m.flags & jservo_wire::flags::LEAVING == 0;
-            if armed && !(with_plant && out.fresh) {
-                // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a dead
-                // listener's connection, and its first notification to a new listener allocates):
-                // book steps without a plant's answer apart from the steady state.
+            if armed && !out.with_plant {
+                // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a
+                // dead listener's connection, and its first notification to a new listener
+                // allocates): the supervisor's rule books those steps apart.
                 let now = alloc_count::counts();
                 reconnect_allocs.0 += now.0 - allocs_at_wake.0;
                 reconnect_allocs.1 += now.1 - allocs_at_wake.1;

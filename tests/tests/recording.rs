@@ -539,3 +539,63 @@ fn a_full_disk_is_reported_at_once_and_the_steps_on_it_are_counted_truly() {
     plant.stop();
     drop(disk);
 }
+
+/// One set of rules: the faults a live loop raised (its faults file, `jservo faults --json`)
+/// are the faults its recording replays to (`jservo replay --json`), kind and step for kind
+/// and step. Here an e-stop and a plant killed with `kill -9` (plant-lost).
+#[test]
+fn a_live_run_and_its_replay_raise_the_same_faults() {
+    let r = robot("samefaults");
+    let dir = scratch("samefaults");
+    let file = dir.join("run.mcap");
+    let f = file.to_str().unwrap();
+    let (mut daemon, mut plant) = daemon_and_plant(&r, &["--record", f]);
+    wait_steps(&r, 700);
+    for verb in ["stop", "release"] {
+        let o = run("jservo", &[verb, "--robot", &r], "");
+        assert_eq!(code(&o), 0, "{verb}: {}", stderr(&o));
+    }
+    plant.kill9();
+    StatusReader::new(&r).wait("the plant lost", |st| {
+        st.state() == Ok(LoopState::PlantLost)
+    });
+    let mut plant = Proc::spawn("jservo-plant", &["sim", "--robot", &r]);
+    StatusReader::new(&r).wait("the new plant running", |st| {
+        st.state() == Ok(LoopState::Running)
+    });
+    assert_eq!(daemon.stop(), 0, "{}", daemon.stderr());
+    plant.stop();
+    let o = run("jservo", &["faults", "--json", "--robot", &r], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let live: Vec<(String, u64)> = json_out(&o)
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().unwrap().to_owned(),
+                f["step"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let kinds: Vec<&str> = live.iter().map(|(k, _)| k.as_str()).collect();
+    assert!(
+        kinds.contains(&"e-stop") && kinds.contains(&"plant-lost"),
+        "{live:?}"
+    );
+    let o = run("jservo", &["replay", f, "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let replayed: Vec<(String, u64)> = json_out(&o)["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().unwrap().to_owned(),
+                f["step"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(replayed, live);
+    let _ = std::fs::remove_dir_all(dir);
+}

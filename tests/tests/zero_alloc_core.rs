@@ -131,6 +131,7 @@ impl Loop {
             tip_seq: frame.seq,
             tip_orientation: None,
             watchdog: false,
+            leaving: false,
             joints: 8,
         };
         self.now = self.sup.deadline();

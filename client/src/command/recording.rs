@@ -366,6 +366,28 @@ pub fn youbot_only(
     )))
 }
 
+/// Faults as JSON: `[{"kind": ..., "step": ...}]`.
+pub fn faults_json(faults: &[(jservo_core::faults::FaultKind, u64)]) -> Value {
+    Value::Array(
+        faults
+            .iter()
+            .map(|(k, step)| json!({"kind": k.as_str(), "step": step}))
+            .collect(),
+    )
+}
+
+/// Faults for people: `none`, or `plant-lost at step 120, e-stop at step 900`.
+pub fn faults_text(faults: &[(jservo_core::faults::FaultKind, u64)]) -> String {
+    if faults.is_empty() {
+        return "none".into();
+    }
+    faults
+        .iter()
+        .map(|(k, step)| format!("{k} at step {step}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// `jservo replay`.
 pub fn replay(args: &ReplayArgs) -> Result<u8> {
     let rec = Recording::open(&args.file).map_err(|e| UsageError(e.to_string()))?;
@@ -422,6 +444,8 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
     // The previous frame: (number, tip, joints then).
     let mut last_frame: Option<(u64, [f64; 3], [f64; YOUBOT_DOF])> = None;
     let mut frame_step = false;
+    // The faults the replayed loop raises: the live loop's, for the same inputs.
+    let mut faults = Vec::new();
     let mut progress = Progress::start("jservo replay");
     rec.for_each(|t, _, v| -> Result<()> {
         if gap.is_some() {
@@ -458,6 +482,7 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
                     changes.extend(c);
                 }
                 let _ = s.step(input.wake_ns, input.reading.as_ref(), changes, |_| {});
+                faults.extend(s.take_faults().map(|f| (f.kind, f.step)));
                 s.finish(input.done_ns);
                 let est = s.servo().estimator();
                 let j = rows_of(est.jacobian());
@@ -567,6 +592,7 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
                 "prediction_error_recorded_m": pred_rec.json(),
                 "prediction_error_replayed_m": pred_rep.json(),
                 "tip_belief_difference_m": tip_diff.json(),
+                "faults": faults_json(&faults),
             })
         );
     } else {
@@ -611,6 +637,7 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
             pred_rep.n
         );
         outln!("tip belief difference rms {}", opt(&tip_diff, "m"));
+        outln!("faults                {}", faults_text(&faults));
         if let Some(g) = gap {
             outln!(
                 "the recording lost steps from step {g} (records dropped): replay stopped there"

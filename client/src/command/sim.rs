@@ -201,6 +201,7 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "steady_rms_orientation_rad": s.steady_rms_orientation_rad,
         "steps": s.steps,
         "diverged": s.diverged,
+        "faults": crate::command::recording::faults_json(&s.faults),
     });
     for (k, v) in results.as_object().expect("an object") {
         doc[k] = v.clone();
@@ -239,6 +240,12 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
         outln!(
             "  DIVERGED: the tip error grew past {} m; the run was stopped there",
             offline::DIVERGENCE_ERROR_M
+        );
+    }
+    if !s.faults.is_empty() {
+        outln!(
+            "  faults (the daemon's rules): {}",
+            crate::command::recording::faults_text(&s.faults)
         );
     }
     if s.estimator_health != Health::Ok {

@@ -1,7 +1,8 @@
 //! Typed faults with the history that led to them (libfranka's model): which events of the
 //! loop are faults, how they recover, and a fixed-size ring of the last [`HISTORY`] steps that
-//! a fault carries. Pure and allocation-free: the daemon's control thread keeps the ring and
-//! copies it into a fault; another thread writes it to disk.
+//! a fault carries. Pure and allocation-free: the [`Supervisor`](crate::supervisor::Supervisor)
+//! keeps the ring and the debounce and raises the faults, offline and live alike; the daemon's
+//! main thread writes them to disk.
 
 use crate::health::Health;
 use crate::supervisor::{Event, LoopState};
@@ -38,6 +39,11 @@ crate::named_enum! {
 }
 
 impl FaultKind {
+    /// Its place in [`FaultKind::ALL`].
+    pub fn index(self) -> usize {
+        FaultKind::ALL.iter().position(|k| *k == self).unwrap_or(0)
+    }
+
     /// The fault an event of the loop is, with its step, if it is one.
     pub fn of(e: &Event) -> Option<(FaultKind, u64)> {
         match *e {
@@ -164,8 +170,7 @@ pub struct Debounce {
 impl Debounce {
     /// Whether a fault of `kind` at `step` is recorded (and remembers it if so).
     pub fn admit(&mut self, kind: FaultKind, step: u64) -> bool {
-        let i = FaultKind::ALL.iter().position(|k| *k == kind).unwrap_or(0);
-        let slot = &mut self.last[i];
+        let slot = &mut self.last[kind.index()];
         let fresh = slot.is_none_or(|s| step >= s + DEBOUNCE_STEPS);
         if fresh {
             *slot = Some(step);

@@ -12,6 +12,7 @@
 
 pub mod ids;
 
+pub mod claims;
 pub mod controller;
 pub mod defaults;
 pub mod estimator;

@@ -335,6 +335,9 @@ pub struct Summary {
     /// The error grew past [`DIVERGENCE_ERROR_M`] or the command became non-finite; the run was
     /// stopped there.
     pub diverged: bool,
+    /// The faults the loop raised, in order (the same rules as the daemon's: the
+    /// [`Supervisor`]'s): kind and step.
+    pub faults: Vec<(crate::faults::FaultKind, u64)>,
 }
 
 /// The control loop of the run `spec` (checked), as `run` drives it: epoch 1, started at 0 on
@@ -479,6 +482,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
     let mut executed = SVector::<f64, N>::zeros();
     let mut last_cmd = 0;
     let mut diverged = false;
+    let mut faults = Vec::new();
     let mut done = 0;
     let ns = |t: f64| (t * 1e9).round().max(0.0) as u64;
     for k in 0..steps {
@@ -503,9 +507,11 @@ pub fn run_for<const N: usize, const M: usize, E>(
             tip_seq: frame.seq,
             tip_orientation: frame.orientation.as_ref().map(xyzw),
             watchdog: false,
+            leaving: false,
             joints: N as u32,
         };
         let out = sup.step(now, Some(&reading), [], |_| {});
+        faults.extend(sup.take_faults().map(|f| (f.kind, f.step)));
         sup.finish(now);
         last_cmd = out.command.seq;
         let st = sup.status();
@@ -632,6 +638,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
         },
         steps: done,
         diverged,
+        faults,
     }))
 }
 

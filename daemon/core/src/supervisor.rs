@@ -24,8 +24,10 @@ use jservo_model::so3::{self, Chart};
 use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
+use crate::claims::Claims;
 use crate::estimator::{EstimatorKind, FilterChange, Outcome};
 use crate::excitation::Excitation;
+use crate::faults::{Debounce, Fault, FaultKind, History, StepState};
 use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
@@ -136,6 +138,8 @@ pub struct Reading<const N: usize> {
     pub tip_orientation: Option<[f64; 4]>,
     /// The plant's watchdog stopped the robot.
     pub watchdog: bool,
+    /// The plant says it is leaving (a clean exit): its last reading.
+    pub leaving: bool,
     /// The plant's joint count (a reading from a plant of another robot is refused).
     pub joints: u32,
 }
@@ -391,6 +395,11 @@ pub struct StepOutput<const N: usize> {
     pub command: Command<N>,
     /// A fresh, valid reading was used in this step.
     pub fresh: bool,
+    /// The step ran with a plant from start to end: running before and after, a fresh
+    /// reading, the plant not leaving. The daemon books the allocations of other steps apart
+    /// (iceoryx2's notifier allocates when a plant's listener goes or comes), so the steady
+    /// state is shown to allocate nothing.
+    pub with_plant: bool,
 }
 
 /// Everything an operator or a log wants to know, as of the last step.
@@ -542,6 +551,14 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     wrong_plant: Option<u64>,
     singularity: Singularity,
     sigma_min: f64,
+    /// The last steps, for the faults to carry.
+    history: History<N>,
+    /// Which faults are recorded (each kind once per `DEBOUNCE_STEPS`).
+    debounce: Debounce,
+    /// Faults raised since the caller last took them, one slot per kind.
+    raised: [Option<Fault<N>>; FaultKind::ALL.len()],
+    /// Changes are applied only if the loop takes their claim (None: every change applies).
+    claims: Option<Arc<Claims>>,
 }
 
 impl<const N: usize, const M: usize> Supervisor<N, M> {
@@ -597,6 +614,10 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
             resets_seen: 0,
+            history: History::default(),
+            debounce: Debounce::default(),
+            raised: [None; FaultKind::ALL.len()],
+            claims: None,
         }
     }
 
@@ -869,14 +890,19 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
     ) -> StepOutput<N> {
         self.now_ns = now;
         let step = self.counters.steps;
+        let was_running = self.state == LoopState::Running;
 
-        // 0. Operators' changes, in the order they came.
+        // 0. Operators' changes, in the order they came; one the server has withdrawn (it
+        // answered "rejected") is dropped here.
         for msg in changes {
+            if self.claims.as_ref().is_some_and(|c| !c.take(msg.id)) {
+                continue;
+            }
             let was_stopped = self.stopped_step.is_some();
             self.apply(msg.change, step);
-            events(Event::Applied { id: msg.id, step });
+            self.emit(Event::Applied { id: msg.id, step }, &mut events);
             if !was_stopped && self.stopped_step.is_some() {
-                events(Event::EStop { step });
+                self.emit(Event::EStop { step }, &mut events);
             }
         }
         // A stream that went silent: hold where the tip is (the drives slow down within their
@@ -884,7 +910,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         if let Goal::Stream { at_ns, .. } = self.goal {
             if now.saturating_sub(at_ns) > self.cfg.stream_timeout_ns {
                 self.apply(Change::Hold, step);
-                events(Event::StreamTimeout { step });
+                self.emit(Event::StreamTimeout { step }, &mut events);
             }
         }
 
@@ -899,7 +925,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                     let told = matches!(why, Rejection::JointCount { .. })
                         && self.wrong_plant.replace(r.epoch) == Some(r.epoch);
                     if !told {
-                        events(Event::Rejected { step, why });
+                        self.emit(Event::Rejected { step, why }, &mut events);
                     }
                 }
                 None => fresh = Some(r),
@@ -921,7 +947,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                         // A plant that comes back may start anywhere: no jump check then.
                         self.last_frame = None;
                         self.counters.losses += 1;
-                        events(Event::PlantLost { step });
+                        self.emit(Event::PlantLost { step }, &mut events);
                     } else {
                         // Hold the last safe command for a few steps.
                         mode = Mode::Run;
@@ -944,6 +970,17 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         self.counters.steps += 1;
         let mut omega = [0.0; N];
         omega.copy_from_slice(self.omega.as_slice());
+        let with_plant =
+            was_running && self.state == LoopState::Running && fresh.is_some_and(|r| !r.leaving);
+        self.history.push(StepState {
+            step,
+            time_ns: now,
+            state: self.state,
+            tip: self.tip.into(),
+            target: self.target.into(),
+            error_m: (self.target - self.tip).norm(),
+            omega,
+        });
         StepOutput {
             command: Command {
                 seq: self.cmd_seq,
@@ -951,21 +988,51 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                 omega,
             },
             fresh: fresh.is_some(),
+            with_plant,
         }
+    }
+
+    /// Hands `e` to the caller's `events`, and raises the fault it is (if it is one and the
+    /// debounce admits it), with the steps before it.
+    fn emit(&mut self, e: Event, events: &mut impl FnMut(Event)) {
+        if let Some((kind, at)) = FaultKind::of(&e) {
+            if self.debounce.admit(kind, at) {
+                self.raised[kind.index()] = Some(Fault {
+                    kind,
+                    step: at,
+                    history: self.history,
+                });
+            }
+        }
+        events(e);
+    }
+
+    /// The faults raised since the last call, each with the steps before it (at most one per
+    /// kind per step; call after every step). Allocation-free.
+    pub fn take_faults(&mut self) -> impl Iterator<Item = Fault<N>> + '_ {
+        self.raised.iter_mut().filter_map(Option::take)
+    }
+
+    /// From now on a change applies only if this loop takes its claim first (the daemon's
+    /// control server withdraws a change the loop did not take in time, and answers
+    /// "rejected": such a change must never apply).
+    pub fn with_claims(mut self, claims: Arc<Claims>) -> Supervisor<N, M> {
+        self.claims = Some(claims);
+        self
     }
 
     /// Estimate and control with a fresh reading; returns the command mode.
     fn run(&mut self, now: u64, step: u64, r: &Reading<N>, events: &mut impl FnMut(Event)) -> Mode {
         // Joint motion pairs with tip motion only across consecutive readings that answer
         // this daemon's commands.
-        let gap = (r.epoch, r.seq) != (self.last_reading.0, self.last_reading.1 + 1)
+        let gap = (r.epoch, r.seq) != (self.last_reading.0, self.last_reading.1.wrapping_add(1))
             || r.cmd_epoch != self.epoch;
         self.last_reading = (r.epoch, r.seq);
         self.q = r.q;
         self.qdot = r.executed;
         let q = SVector::<f64, N>::from_column_slice(&r.q);
         if r.watchdog && !self.plant_watchdog {
-            events(Event::PlantWatchdog { step });
+            self.emit(Event::PlantWatchdog { step }, events);
         }
         self.plant_watchdog = r.watchdog;
         match self.state {
@@ -986,14 +1053,17 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                     self.goal_start_ns = now + (self.excitation.duration_s() * 1e9).round() as u64;
                 }
                 self.stats.reset();
-                events(Event::PlantConnected {
-                    step,
-                    tip: (r.tip_seq != 0).then_some(r.tip),
-                });
+                self.emit(
+                    Event::PlantConnected {
+                        step,
+                        tip: (r.tip_seq != 0).then_some(r.tip),
+                    },
+                    events,
+                );
             }
             LoopState::PlantLost => {
                 self.servo.forget_motion();
-                events(Event::PlantBack { step });
+                self.emit(Event::PlantBack { step }, events);
             }
             LoopState::Running if gap => self.servo.forget_motion(),
             LoopState::Running => {}
@@ -1012,7 +1082,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             Ok(f) => f,
             Err(why) => {
                 self.counters.rejected += 1;
-                events(Event::Rejected { step, why });
+                self.emit(Event::Rejected { step, why }, events);
                 None
             }
         };
@@ -1076,13 +1146,13 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             err,
         );
         if health != before {
-            events(Event::Health { step, health });
+            self.emit(Event::Health { step, health }, events);
         }
         let resets = self.servo.resets();
         if resets != self.resets_seen {
             self.resets_seen = resets;
             self.counters.resets = resets;
-            events(Event::EstimatorReset { total: resets });
+            self.emit(Event::EstimatorReset { total: resets }, events);
         }
         self.rate_scale = out.control.rate_scale;
         self.joints_at_limit = out.control.blocked_joints;

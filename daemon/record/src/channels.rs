@@ -126,7 +126,7 @@ pub const CHANNELS: [Channel; 9] = [
                 "reading",
                 Kind::Object,
                 "the plant's reading (null: none): epoch, seq, cmd_epoch, cmd_seq, time_ns, q, \
-                 executed, tip, tip_time_ns, tip_seq, watchdog, joints",
+                 executed, tip, tip_time_ns, tip_seq, watchdog, leaving, joints",
             ),
         ],
     },

@@ -275,6 +275,7 @@ fn reading<const N: usize>(o: &mut Obj, r: &Reading<N>) {
         None => o.raw("tip_orientation", "null"),
     };
     o.bool("watchdog", r.watchdog)
+        .bool("leaving", r.leaving)
         .int("joints", u64::from(r.joints));
 }
 
@@ -559,6 +560,8 @@ pub fn decode_input<const N: usize>(v: &Value) -> Result<Input<N>, DecodeError> 
             watchdog: r["watchdog"]
                 .as_bool()
                 .ok_or_else(|| bad("reading.watchdog"))?,
+            // Recordings from before the plant said goodbye have none.
+            leaving: r["leaving"].as_bool().unwrap_or(false),
             // Recordings from before the wire carried it: the recorded loop's own.
             joints: match &r["joints"] {
                 Value::Null => N as u32,

@@ -208,6 +208,7 @@ impl Measurement {
             tip_seq: self.tip_seq,
             tip_orientation: (self.flags & flags::ORIENTATION != 0).then_some(self.tip_orientation),
             watchdog: self.flags & flags::WATCHDOG != 0,
+            leaving: self.flags & flags::LEAVING != 0,
             joints: self.joints,
         }
     }

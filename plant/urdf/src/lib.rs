@@ -120,8 +120,40 @@ pub fn chain_from_str(xml: &str, base: Option<&str>, tip: &str) -> Result<Chain,
         )));
     }
     nesting_depth(xml)?;
-    let robot = urdf_rs::read_from_string(xml).map_err(|e| err(format!("not a URDF: {e}")))?;
+    let robot = contained(|| urdf_rs::read_from_string(xml))
+        .map_err(|why| err(format!("not a URDF: the XML reader failed on it ({why})")))?
+        .map_err(|e| err(format!("not a URDF: {e}")))?;
     chain_of(&robot, base, tip)
+}
+
+std::thread_local! {
+    /// Set while [`contained`] runs: the panic hook stays quiet on this thread.
+    static QUIET: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f`, a call into the XML reader, turning a panic of the reader's into an error. The
+/// reader (RustyXML, inside urdf-rs) panics on some malformed namespaces (`No namespace prefix
+/// bound`, found by fuzzing); a description must never take a process down. While `f` runs,
+/// the panic hook says nothing on this thread (the error says it instead).
+fn contained<T>(f: impl FnOnce() -> T + std::panic::UnwindSafe) -> Result<T, String> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET.with(std::cell::Cell::get) {
+                previous(info);
+            }
+        }));
+    });
+    QUIET.with(|q| q.set(true));
+    let outcome = std::panic::catch_unwind(f);
+    QUIET.with(|q| q.set(false));
+    outcome.map_err(|p| {
+        p.downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".to_owned())
+    })
 }
 
 /// The chain from `base` (None: the tree's root) to `tip` in the URDF file `path` (a regular

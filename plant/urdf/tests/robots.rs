@@ -339,6 +339,15 @@ fn hostile_descriptions_are_refused_at_load() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("<limit velocity> 1000000000"), "{e}");
+    // Namespaces the XML reader cannot print back made it panic (found by fuzzing): now an
+    // error like any other.
+    for odd in [
+        r#"<robot name="r" xmlns="x"><link name="a" :ink="d"/></robot>"#,
+        r#"<robot name="r"><link name="a" p:q="d"/></robot>"#,
+    ] {
+        let e = chain_from_str(odd, None, "a").unwrap_err().to_string();
+        assert!(e.starts_with("not a URDF"), "{odd}: {e}");
+    }
     let huge = " ".repeat(5 << 20);
     let e = chain_from_str(&huge, None, "b").unwrap_err().to_string();
     assert!(

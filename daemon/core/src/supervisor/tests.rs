@@ -96,6 +96,7 @@ impl Rig {
             tip_seq: frame.seq,
             tip_orientation: frame.orientation.as_ref().map(crate::supervisor::xyzw),
             watchdog: false,
+            leaving: false,
             joints: N as u32,
         }
     }
@@ -742,5 +743,106 @@ fn a_plant_of_another_joint_count_is_refused_and_told_once() {
     assert!(
         text.contains("6 joints") && text.contains("controls 8"),
         "{text}"
+    );
+}
+
+/// Faults are the loop's own rule now, offline and live alike: each fault event raises a
+/// fault carrying the steps before it, the same kind at most once per `DEBOUNCE_STEPS`, and
+/// the caller takes each once.
+#[test]
+fn faults_are_raised_with_their_history_and_debounced() {
+    use crate::faults::{FaultKind, DEBOUNCE_STEPS, HISTORY};
+    let mut r = rig(Goal::Point(Vector3::from(PAPER_TARGET)));
+    r.run(100);
+    assert_eq!(r.sup.take_faults().count(), 0, "none yet");
+    // The plant goes quiet: lost after LOST_AFTER missed steps.
+    for _ in 0..LOST_AFTER {
+        r.step_with(None, &[]);
+    }
+    let faults: Vec<_> = r.sup.take_faults().collect();
+    assert_eq!(
+        faults.len(),
+        1,
+        "{:?}",
+        faults.iter().map(|f| f.kind).collect::<Vec<_>>()
+    );
+    let f = faults[0];
+    assert_eq!(f.kind, FaultKind::PlantLost);
+    assert_eq!(f.step, 100 + u64::from(LOST_AFTER) - 1);
+    let steps: Vec<u64> = f.history.iter().map(|s| s.step).collect();
+    assert_eq!(steps.len(), HISTORY);
+    assert_eq!(
+        *steps.last().unwrap(),
+        f.step - 1,
+        "the steps before it, in order"
+    );
+    assert!(steps.windows(2).all(|w| w[1] == w[0] + 1));
+    assert_eq!(r.sup.take_faults().count(), 0, "taken once");
+    // Back, and lost again soon: the second loss is debounced; one much later is not.
+    r.run(10);
+    for _ in 0..LOST_AFTER {
+        r.step_with(None, &[]);
+    }
+    assert_eq!(r.sup.take_faults().count(), 0, "debounced");
+    r.run(DEBOUNCE_STEPS as usize);
+    for _ in 0..LOST_AFTER {
+        r.step_with(None, &[]);
+    }
+    assert_eq!(
+        r.sup.take_faults().map(|f| f.kind).collect::<Vec<_>>(),
+        vec![FaultKind::PlantLost]
+    );
+    // An e-stop is a fault too, raised in the step that applies it.
+    r.run(5);
+    let a = r.answer();
+    let out = r.step_with(Some(a), &[msg(9, Change::Stop)]);
+    assert_eq!(out.command.omega, [0.0; N]);
+    assert_eq!(
+        r.sup.take_faults().map(|f| f.kind).collect::<Vec<_>>(),
+        vec![FaultKind::EStop]
+    );
+}
+
+/// A change the daemon's control server withdrew (it answered "rejected": the loop did not
+/// take it in time) is never applied, not even acknowledged; one whose claim the loop takes
+/// applies as usual. Without claims (offline) every change applies.
+#[test]
+fn a_withdrawn_change_never_applies() {
+    use crate::claims::{Claims, Withdrawal};
+    let claims = Arc::new(Claims::default());
+    let mut r = rig(Goal::HoldStart);
+    r.sup =
+        std::mem::replace(&mut r.sup, rig(Goal::HoldStart).sup).with_claims(Arc::clone(&claims));
+    r.run(20);
+    let target = Vector3::new(1.0, 0.75, 0.25);
+    claims.pending(1);
+    assert_eq!(claims.withdraw(1), Withdrawal::Withdrawn);
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(1, Change::Goto(target))]);
+    assert_eq!(r.count(|e| matches!(e, Event::Applied { .. })), 0);
+    assert_ne!(r.sup.status().target, <[f64; 3]>::from(target));
+    claims.pending(2);
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(2, Change::Goto(target))]);
+    assert_eq!(r.count(|e| matches!(e, Event::Applied { id: 2, .. })), 1);
+    assert_eq!(claims.withdraw(2), Withdrawal::AlreadyTaken);
+    assert_eq!(r.sup.status().target, <[f64; 3]>::from(target));
+}
+
+/// The steps the daemon counts allocations in: those that ran with a plant from start to end
+/// (running before and after, a fresh reading, the plant not leaving).
+#[test]
+fn only_steps_with_a_plant_throughout_are_steady() {
+    let mut r = rig(Goal::HoldStart);
+    let first = r.reading(0, [0.0; N]);
+    assert!(!r.step_with(Some(first), &[]).with_plant, "connecting");
+    assert!(r.run(10).with_plant);
+    assert!(!r.step_with(None, &[]).with_plant, "a miss");
+    assert!(r.run(1).with_plant);
+    let mut goodbye = r.answer();
+    goodbye.leaving = true;
+    assert!(
+        !r.step_with(Some(goodbye), &[]).with_plant,
+        "the plant leaving"
     );
 }

@@ -6,7 +6,9 @@
 //! it pending before sending; the loop, popping the change, swaps pending → taken and applies
 //! it only if that succeeded; the server, on timeout, swaps pending → withdrawn and says
 //! "rejected" only if that succeeded. One compare-and-swap on one word decides, so the answer
-//! is true whatever the scheduler does. Lock-free and allocation-free on the loop's side.
+//! is true whatever the scheduler does. Lock-free and allocation-free on the loop's side. The
+//! [`Supervisor`](crate::supervisor::Supervisor) takes the claims (`with_claims`); the daemon's
+//! control server marks and withdraws them.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -95,6 +97,9 @@ mod tests {
     }
 
     #[test]
+    // The core starts no thread; this test does, because the claims are the one part of the
+    // core shared between two threads, and that is what it checks.
+    #[allow(clippy::disallowed_methods)]
     fn racing_threads_agree_on_every_outcome() {
         use std::sync::Arc;
         let c = Arc::new(Claims::default());
