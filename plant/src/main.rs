@@ -121,17 +121,31 @@ fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::
             cpu: args.process.plant_cpu,
         },
     };
-    let summary = std::thread::Builder::new()
+    let (notes_tx, mut notes) = rtrb::RingBuffer::new(64);
+    let handle = std::thread::Builder::new()
         .name("jservo-plant".into())
-        .spawn(move || process::run(&mut plant, &loop_opts, stop))
-        .context("starting the loop thread")?
+        .spawn(move || process::run(&mut plant, &loop_opts, stop, notes_tx))
+        .context("starting the loop thread")?;
+    // The loop says what happens through the ring; this thread prints it.
+    let print = |notes: &mut rtrb::Consumer<_>| {
+        while let Ok(e) = notes.pop() {
+            eprintln!("{}", process::describe(&e, N));
+        }
+    };
+    while !handle.is_finished() {
+        print(&mut notes);
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    print(&mut notes);
+    let summary = handle
         .join()
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
+    let c = summary.counts;
     outln!("jservo-plant: stopped");
-    outln!("  commands applied        {}", summary.commands);
-    outln!("  commands refused        {}", summary.refused);
-    outln!("  watchdog stops          {}", summary.watchdog_trips);
-    outln!("  joint clamps            {}", summary.clamped);
+    outln!("  commands applied        {}", c.commands);
+    outln!("  commands refused        {}", c.refused);
+    outln!("  watchdog stops          {}", c.watchdog_trips);
+    outln!("  joint clamps            {}", c.clamped);
     if let Some(t) = summary.true_tip {
         outln!(
             "  true tip                [{:.6}, {:.6}, {:.6}] m (the simulation's truth, not the \

@@ -9,6 +9,7 @@
 pub mod chain;
 pub mod joints;
 pub mod kinematics;
+pub mod plant_loop;
 pub mod robot;
 pub mod sim;
 pub mod so3;
