@@ -200,6 +200,9 @@ fn run(args: JservodArgs) -> Result<()> {
     args.clone().with_loop(Daemon(args)).map_err(UsageError)?
 }
 
+/// The daemon, phase by phase: the recorder and the live view, the domain, the control
+/// thread (opens the robot's services, then waits), the control server (creates the request
+/// service), the go, the watch until a signal or `--duration`, the shutdown and the summary.
 fn run_loop<const N: usize, const M: usize>(
     args: JservodArgs,
     parts: LoopParts<N, M>,
@@ -212,109 +215,18 @@ fn run_loop<const N: usize, const M: usize>(
             jservo_core::controller::TRAILING_HINT
         );
     }
-    let workspace = parts.workspace;
-    let goal = parts.goal;
-    let model = parts.nominal.name();
-    let (recorder, record_tx) =
-        jservo_record::recorder::Recorder::new::<N>().context("starting the recorder")?;
-    let recorder = Arc::new(recorder);
-    let record_config = {
-        let argv = JservodArgs {
-            shared: shared.clone(),
-            daemon: daemon.clone(),
-        }
-        .to_flags();
-        let joints = parts.nominal.joint_names().to_vec();
-        let (robot, rate) = (shared.robot.clone(), f64::from(daemon.rate));
-        Arc::new(move || {
-            jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
-        })
-    };
+    let (workspace, goal, model) = (parts.workspace, parts.goal, parts.nominal.name());
     let listeners = Arc::new(jservo_wire::listen::Listeners::default());
-    let foxglove = match &daemon.foxglove {
-        Some(addr) => {
-            let (server, sink) = live::start(addr, &shared.robot, Arc::clone(&listeners.live))?;
-            recorder.add_sink(Box::new(sink));
-            let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
-            eprintln!(
-                "jservod: Foxglove live view on ws://{host}:{} (open it in the Foxglove app: \
-                 Open connection → Foxglove WebSocket; at most {} clients, {} per user)",
-                server.port(),
-                live::MAX_CLIENTS,
-                live::MAX_PER_PEER,
-            );
-            Some(server)
-        }
-        None => None,
-    };
-    if let Some(path) = &daemon.record {
-        let file = jservo_record::file::create(path).map_err(|e| anyhow!("--record: {e}"))?;
-        recorder
-            .start(jservo_record::recorder::Session {
-                path: path.clone(),
-                file,
-                config: record_config(),
-                start_ns: monotonic_ns(),
-                duration_ns: None,
-            })
-            .map_err(|e| {
-                // The file this start created holds nothing: it goes.
-                let _ = std::fs::remove_file(path);
-                anyhow!("--record: {e}")
-            })?;
-    }
-
+    let (recording, record_tx) = Recording::start(&shared, &daemon, &parts, &listeners)?;
     let stop = Arc::new(AtomicBool::new(false));
-    let rt_stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
-    let (notes_tx, mut notes) = rtrb::RingBuffer::<Note>::new(1024);
-    // Faults are rare and large (their history): a short ring, drained with the notes.
-    let (faults_tx, mut faults) = rtrb::RingBuffer::<Fault<N>>::new(16);
-    let domain = jservo_wire::domain::domain(&names).map_err(|e| anyhow!("{e}"))?;
-    if domain.cleared() > 0 {
-        eprintln!(
-            "jservod: removed {} shared-memory files of robot `{}` that processes no longer \
-             running had left",
-            domain.cleared(),
-            shared.robot
-        );
-    }
-    let faults_file = domain.faults_file();
-    {
-        let record = open_faults(&faults_file);
-        let recovery = format!(
-            "none: the daemon died; the plant's watchdog stopped the robot. Restart with \
-             `jservo up --robot {}`",
-            shared.robot
-        );
-        jservo_wire::fatal::install(
-            "jservod",
-            &format!(
-                "the control loop is gone; the plant's watchdog stops the robot. Restart with \
-                 `jservo up --robot {}` (the stale shared memory is cleared by itself; \
-                 `jservo faults` keeps this crash)",
-                shared.robot
-            ),
-            record.ok().map(|f| (f, recovery.as_str())),
-        );
-    }
-    let (controls_tx, controls_rx) = rtrb::RingBuffer::new(64);
-    let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
-    // 16 s of samples at 1 kHz: the server drains every millisecond.
-    let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
+    let faults_file = open_domain(&names)?;
+    let rt_stop = Arc::new(AtomicBool::new(false));
+    let (channels, ends, server_ends) = wire_up::<N>(record_tx, &listeners);
     let claims = Arc::new(jservo_core::claims::Claims::default());
-    let channels = rt::Channels {
-        notes: notes_tx,
-        controls: controls_rx,
-        acks: acks_tx,
-        faults: faults_tx,
-        samples: samples_tx,
-        record: record_tx,
-        listeners: Arc::clone(&listeners),
-    };
     let pacing = rt::Pacing {
         rt: RtOptions {
             disabled: shared.no_rt,
@@ -323,15 +235,255 @@ fn run_loop<const N: usize, const M: usize>(
         },
         spin_ns: daemon.spin_us * 1000,
     };
-
-    // 1. The control thread opens the robot's services, then waits for the go.
-    let (setup_tx, setup_rx) = mpsc::channel();
-    let (go_tx, go_rx) = mpsc::channel::<bool>();
     let live = Arc::new(rt::Live::default());
-    let handle = {
-        let (names, stop, live) = (names.clone(), Arc::clone(&rt_stop), Arc::clone(&live));
-        let rt_claims = Arc::clone(&claims);
-        std::thread::Builder::new()
+    let control = ControlThread::start(&names, parts, pacing, &rt_stop, &live, channels, &claims)?;
+    let server = control::Server {
+        names: names.clone(),
+        workspace,
+        rate_hz: f64::from(daemon.rate),
+        pose: M == jservo_core::task::POSE_ROWS,
+        controls: server_ends.controls,
+        acks: server_ends.acks,
+        claims,
+        samples: server_ends.samples,
+        stopped: None,
+        stop: Arc::clone(&rt_stop),
+        recorder: Arc::clone(&recording.recorder),
+        record_config: Arc::clone(&recording.config),
+    };
+    let group = daemon.group.clone().map(|g| (g, daemon.group_may_command));
+    let server = match start_server(server, group, &listeners) {
+        Ok(s) => s,
+        Err(e) => {
+            control.abandon();
+            bail!("the control server could not start: {e}");
+        }
+    };
+    control.go()?;
+    eprintln!(
+        "jservod: robot `{}` ({model}, {N} joints) at {} Hz, estimator {}, {}; waiting for the \
+         plant (jservo-plant sim {})",
+        names.robot(),
+        daemon.rate,
+        daemon.control.estimator,
+        describe(&goal),
+        shared.to_flags().join(" ")
+    );
+    let started = Instant::now();
+    let mut ends = ends;
+    watch(
+        &daemon,
+        &stop,
+        &control,
+        &live,
+        &mut ends,
+        &faults_file,
+        started,
+    );
+    rt_stop.store(true, Ordering::Relaxed);
+    match server.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => eprintln!("jservod: warning: the control server failed: {e:#}"),
+        Err(_) => eprintln!("jservod: warning: the control server panicked"),
+    }
+    let report = control.join()?;
+    ends.drain(&faults_file);
+    let outcome = recording.shut_down();
+    summary(
+        &daemon,
+        &report,
+        outcome.as_ref(),
+        started.elapsed().as_secs_f64(),
+    )
+}
+
+/// The recorder, its `/jservo/config` message, the live view and `--record`'s session.
+struct Recording {
+    recorder: Arc<jservo_record::recorder::Recorder>,
+    config: Arc<dyn Fn() -> String + Send + Sync>,
+    live: Option<live::Server>,
+}
+
+impl Recording {
+    fn start<const N: usize, const M: usize>(
+        shared: &jservo_flags::SharedArgs,
+        daemon: &jservo_flags::DaemonArgs,
+        parts: &LoopParts<N, M>,
+        listeners: &jservo_wire::listen::Listeners,
+    ) -> Result<(Recording, jservo_record::recorder::Tx<N>)> {
+        let (recorder, record_tx) =
+            jservo_record::recorder::Recorder::new::<N>().context("starting the recorder")?;
+        let recorder = Arc::new(recorder);
+        let config: Arc<dyn Fn() -> String + Send + Sync> = {
+            let argv = JservodArgs {
+                shared: shared.clone(),
+                daemon: daemon.clone(),
+            }
+            .to_flags();
+            let joints = parts.nominal.joint_names().to_vec();
+            let (robot, rate) = (shared.robot.clone(), f64::from(daemon.rate));
+            Arc::new(move || {
+                jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
+            })
+        };
+        let live = match &daemon.foxglove {
+            Some(addr) => {
+                let (server, sink) = live::start(addr, &shared.robot, Arc::clone(&listeners.live))?;
+                recorder.add_sink(Box::new(sink));
+                let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
+                eprintln!(
+                    "jservod: Foxglove live view on ws://{host}:{} (open it in the Foxglove app: \
+                     Open connection → Foxglove WebSocket; at most {} clients, {} per user)",
+                    server.port(),
+                    live::MAX_CLIENTS,
+                    live::MAX_PER_PEER,
+                );
+                Some(server)
+            }
+            None => None,
+        };
+        if let Some(path) = &daemon.record {
+            let file = jservo_record::file::create(path).map_err(|e| anyhow!("--record: {e}"))?;
+            recorder
+                .start(jservo_record::recorder::Session {
+                    path: path.clone(),
+                    file,
+                    config: config(),
+                    start_ns: monotonic_ns(),
+                    duration_ns: None,
+                })
+                .map_err(|e| {
+                    // The file this start created holds nothing: it goes.
+                    let _ = std::fs::remove_file(path);
+                    anyhow!("--record: {e}")
+                })?;
+        }
+        let recording = Recording {
+            recorder,
+            config,
+            live,
+        };
+        Ok((recording, record_tx))
+    }
+
+    /// Ends the recording and the live view; what the recording holds.
+    fn shut_down(self) -> Option<jservo_record::recorder::Outcome> {
+        let outcome = self.recorder.shutdown();
+        if let Some(server) = self.live {
+            server.stop();
+        }
+        outcome
+    }
+}
+
+/// Opens the robot's domain (clearing what dead processes left) and installs the last words
+/// for a fatal signal, with their crash record in the faults file; returns that file.
+fn open_domain(names: &Names) -> Result<std::path::PathBuf> {
+    let robot = names.robot();
+    let domain = jservo_wire::domain::domain(names).map_err(|e| anyhow!("{e}"))?;
+    if domain.cleared() > 0 {
+        eprintln!(
+            "jservod: removed {} shared-memory files of robot `{robot}` that processes no \
+             longer running had left",
+            domain.cleared(),
+        );
+    }
+    let faults_file = domain.faults_file();
+    let record = open_faults(&faults_file);
+    let recovery = format!(
+        "none: the daemon died; the plant's watchdog stopped the robot. Restart with `jservo \
+         up --robot {robot}`"
+    );
+    jservo_wire::fatal::install(
+        "jservod",
+        &format!(
+            "the control loop is gone; the plant's watchdog stops the robot. Restart with \
+             `jservo up --robot {robot}` (the stale shared memory is cleared by itself; \
+             `jservo faults` keeps this crash)"
+        ),
+        record.ok().map(|f| (f, recovery.as_str())),
+    );
+    Ok(faults_file)
+}
+
+/// The main thread's ends of the control thread's rings.
+struct MainEnds<const N: usize> {
+    notes: rtrb::Consumer<Note>,
+    faults: rtrb::Consumer<Fault<N>>,
+}
+
+impl<const N: usize> MainEnds<N> {
+    /// Prints what the loop said and writes the faults it raised.
+    fn drain(&mut self, faults_file: &std::path::Path) {
+        while let Ok(n) = self.notes.pop() {
+            print_note(&n);
+        }
+        while let Ok(f) = self.faults.pop() {
+            record_fault(&f, faults_file);
+        }
+    }
+}
+
+/// The control server's ends.
+struct ServerEnds {
+    controls: rtrb::Producer<jservo_core::supervisor::ControlMsg>,
+    acks: rtrb::Consumer<(u64, u64)>,
+    samples: rtrb::Consumer<rt::Sample>,
+}
+
+/// Every ring between the control thread and the others.
+fn wire_up<const N: usize>(
+    record: jservo_record::recorder::Tx<N>,
+    listeners: &Arc<jservo_wire::listen::Listeners>,
+) -> (rt::Channels<N>, MainEnds<N>, ServerEnds) {
+    let (notes_tx, notes) = rtrb::RingBuffer::<Note>::new(1024);
+    // Faults are rare and large (their history): a short ring, drained with the notes.
+    let (faults_tx, faults) = rtrb::RingBuffer::<Fault<N>>::new(16);
+    let (controls_tx, controls_rx) = rtrb::RingBuffer::new(64);
+    let (acks_tx, acks_rx) = rtrb::RingBuffer::new(64);
+    // 16 s of samples at 1 kHz: the server drains every millisecond.
+    let (samples_tx, samples_rx) = rtrb::RingBuffer::<rt::Sample>::new(16_384);
+    let channels = rt::Channels {
+        notes: notes_tx,
+        controls: controls_rx,
+        acks: acks_tx,
+        faults: faults_tx,
+        samples: samples_tx,
+        record,
+        listeners: Arc::clone(listeners),
+    };
+    let server = ServerEnds {
+        controls: controls_tx,
+        acks: acks_rx,
+        samples: samples_rx,
+    };
+    (channels, MainEnds { notes, faults }, server)
+}
+
+/// The control thread `jservo-rt`, from opening the robot's services to its report.
+struct ControlThread<const N: usize> {
+    handle: std::thread::JoinHandle<Option<rt::Report<N>>>,
+    setup: mpsc::Receiver<Setup>,
+    go: mpsc::Sender<bool>,
+}
+
+impl<const N: usize> ControlThread<N> {
+    /// Starts it: it opens the robot's services (refusing if another daemon runs), says so,
+    /// and waits for the go.
+    fn start<const M: usize>(
+        names: &Names,
+        parts: LoopParts<N, M>,
+        pacing: rt::Pacing,
+        stop: &Arc<AtomicBool>,
+        live: &Arc<rt::Live>,
+        channels: rt::Channels<N>,
+        claims: &Arc<jservo_core::claims::Claims>,
+    ) -> Result<ControlThread<N>> {
+        let (setup_tx, setup) = mpsc::channel();
+        let (go, go_rx) = mpsc::channel::<bool>();
+        let (names, stop, live) = (names.clone(), Arc::clone(stop), Arc::clone(live));
+        let claims = Arc::clone(claims);
+        let handle = std::thread::Builder::new()
             .name("jservo-rt".into())
             .spawn(move || {
                 let ports = match rt::Ports::open(&names) {
@@ -347,43 +499,73 @@ fn run_loop<const N: usize, const M: usize>(
                 }
                 let sup = parts
                     .supervisor(ports.epoch(), monotonic_ns())
-                    .with_claims(rt_claims);
+                    .with_claims(claims);
                 Some(rt::run(sup, ports, pacing, stop, live, channels, setup_tx))
             })
-            .context("starting the control thread")?
-    };
-    match setup_rx.recv() {
-        Ok(Setup::Opened) => {}
-        Ok(Setup::Failed(e)) => {
-            let _ = handle.join();
-            bail!("{e}");
+            .context("starting the control thread")?;
+        match setup.recv() {
+            Ok(Setup::Opened) => Ok(ControlThread { handle, setup, go }),
+            Ok(Setup::Failed(e)) => {
+                let _ = handle.join();
+                bail!("{e}");
+            }
+            _ => bail!("the control thread died during setup"),
         }
-        _ => bail!("the control thread died during setup"),
     }
-    // 2. The control server creates the request service.
-    let server = control::Server {
-        names: names.clone(),
-        workspace,
-        rate_hz: f64::from(daemon.rate),
-        pose: M == jservo_core::task::POSE_ROWS,
-        controls: controls_tx,
-        acks: acks_rx,
-        claims,
-        samples: samples_rx,
-        stopped: None,
-        stop: Arc::clone(&rt_stop),
-        recorder: Arc::clone(&recorder),
-        record_config,
-    };
-    let (server_tx, server_rx) = mpsc::channel();
-    let group = daemon.group.clone().map(|g| (g, daemon.group_may_command));
-    let server = std::thread::Builder::new()
+
+    /// Starts the loop; says what its real-time setup refused.
+    fn go(&self) -> Result<()> {
+        let _ = self.go.send(true);
+        match self.setup.recv() {
+            Ok(Setup::Ready { warnings, cleaned }) => {
+                if cleaned > 0 {
+                    eprintln!("jservod: removed stale resources of {cleaned} dead process(es)");
+                }
+                for w in warnings {
+                    eprintln!("jservod: warning: {w}");
+                }
+                Ok(())
+            }
+            _ => bail!("the control thread died during setup"),
+        }
+    }
+
+    /// Ends it before it started the loop.
+    fn abandon(self) {
+        let _ = self.go.send(false);
+        let _ = self.handle.join();
+    }
+
+    /// Waits for its end; its report.
+    fn join(self) -> Result<rt::Report<N>> {
+        self.handle
+            .join()
+            .map_err(|_| {
+                anyhow!(
+                    "the control thread panicked (its message is above); it sent the robot a \
+                     final zero-rate hold first"
+                )
+            })?
+            .ok_or_else(|| anyhow!("the control thread ended without a report"))
+    }
+}
+
+/// Starts the control server thread `jservo-control`: it creates the request service (and
+/// `--group`'s operators' socket) and serves until the stop flag; the error if it cannot start.
+fn start_server(
+    server: control::Server,
+    group: Option<(String, bool)>,
+    listeners: &Arc<jservo_wire::listen::Listeners>,
+) -> Result<std::thread::JoinHandle<Result<()>>, String> {
+    let (started_tx, started) = mpsc::channel();
+    let listeners = Arc::clone(listeners);
+    let thread = std::thread::Builder::new()
         .name("jservo-control".into())
         .spawn(move || -> Result<()> {
             let (conn, port) = match control::Server::open(&server.names) {
                 Ok(p) => p,
                 Err(e) => {
-                    let _ = server_tx.send(Err(format!("{e:#}")));
+                    let _ = started_tx.send(Err(format!("{e:#}")));
                     return Ok(());
                 }
             };
@@ -395,17 +577,16 @@ fn run_loop<const N: usize, const M: usize>(
                     match control::Server::operators(&conn, g, *may_command, stats, stop) {
                         Ok(o) => Some(o),
                         Err(e) => {
-                            let _ = server_tx.send(Err(format!("{e:#}")));
+                            let _ = started_tx.send(Err(format!("{e:#}")));
                             return Ok(());
                         }
                     }
                 }
             };
-            if let Some(o) = &ops {
+            if let (Some(o), Some((g, _))) = (&ops, &group) {
                 eprintln!(
-                    "jservod: operators of group {} may {} through {} (JSERVO_OWNER={} jservo \
+                    "jservod: operators of group {g} may {} through {} (JSERVO_OWNER={} jservo \
                      status --robot {}; at most {} connections, {} per user)",
-                    group.as_ref().map_or("", |g| g.0.as_str()),
                     if o.may_command {
                         "read the status and command"
                     } else {
@@ -418,56 +599,36 @@ fn run_loop<const N: usize, const M: usize>(
                     jservo_wire::operators::MAX_PER_USER,
                 );
             }
-            let _ = server_tx.send(Ok(()));
+            let _ = started_tx.send(Ok(()));
             let _conn = conn;
             server.run(port, ops)
         })
-        .context("starting the control server thread")?;
-    match server_rx.recv() {
-        Ok(Ok(())) => {}
+        .map_err(|e| format!("cannot start its thread: {e}"))?;
+    match started.recv() {
+        Ok(Ok(())) => Ok(thread),
         failed => {
-            let _ = go_tx.send(false);
-            let _ = handle.join();
-            let _ = server.join();
-            bail!(
-                "the control server could not start: {}",
-                failed.map_or_else(|_| "it died".to_owned(), |r| r.unwrap_err())
-            );
+            let _ = thread.join();
+            Err(failed.map_or_else(|_| "it died".to_owned(), |r| r.unwrap_err()))
         }
     }
-    // 3. The loop.
-    let _ = go_tx.send(true);
-    match setup_rx.recv() {
-        Ok(Setup::Ready { warnings, cleaned }) => {
-            if cleaned > 0 {
-                eprintln!("jservod: removed stale resources of {cleaned} dead process(es)");
-            }
-            for w in warnings {
-                eprintln!("jservod: warning: {w}");
-            }
-        }
-        _ => bail!("the control thread died during setup"),
-    }
-    let plant_flags = shared.to_flags().join(" ");
-    eprintln!(
-        "jservod: robot `{}` ({model}, {N} joints) at {} Hz, estimator {}, {}; waiting for the \
-         plant (jservo-plant sim {plant_flags})",
-        names.robot(),
-        daemon.rate,
-        daemon.control.estimator,
-        describe(&goal),
-    );
+}
 
-    let started = Instant::now();
+/// The main thread while the loop runs: prints the loop's notes and writes its faults, says
+/// the progress once a second with `--progress`, until a signal, `--duration` or the loop's
+/// end.
+fn watch<const N: usize>(
+    daemon: &jservo_flags::DaemonArgs,
+    stop: &AtomicBool,
+    control: &ControlThread<N>,
+    live: &rt::Live,
+    ends: &mut MainEnds<N>,
+    faults_file: &std::path::Path,
+    started: Instant,
+) {
     let limit = daemon.duration.map(Duration::from_secs_f64);
     let mut next_progress = 1.0;
-    while !stop.load(Ordering::Relaxed) && !handle.is_finished() {
-        while let Ok(n) = notes.pop() {
-            print_note(&n);
-        }
-        while let Ok(f) = faults.pop() {
-            record_fault(&f, &faults_file);
-        }
+    while !stop.load(Ordering::Relaxed) && !control.handle.is_finished() {
+        ends.drain(faults_file);
         let t = started.elapsed().as_secs_f64();
         if daemon.progress && t >= next_progress {
             next_progress += 1.0;
@@ -487,37 +648,6 @@ fn run_loop<const N: usize, const M: usize>(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    rt_stop.store(true, Ordering::Relaxed);
-    match server.join() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => eprintln!("jservod: warning: the control server failed: {e:#}"),
-        Err(_) => eprintln!("jservod: warning: the control server panicked"),
-    }
-    let report = handle
-        .join()
-        .map_err(|_| {
-            anyhow!(
-                "the control thread panicked (its message is above); it sent the robot a final \
-                 zero-rate hold first"
-            )
-        })?
-        .ok_or_else(|| anyhow!("the control thread ended without a report"))?;
-    while let Ok(n) = notes.pop() {
-        print_note(&n);
-    }
-    while let Ok(f) = faults.pop() {
-        record_fault(&f, &faults_file);
-    }
-    let recording = recorder.shutdown();
-    if let Some(server) = foxglove {
-        server.stop();
-    }
-    summary(
-        &daemon,
-        &report,
-        recording.as_ref(),
-        started.elapsed().as_secs_f64(),
-    )
 }
 
 /// The shutdown summary on stdout, and the JSON and `.hgrm` files if asked for.
@@ -528,6 +658,22 @@ fn summary<const N: usize>(
     uptime: f64,
 ) -> Result<()> {
     let st = Status::from_loop(&report.status, monotonic_ns());
+    print_summary(&st, report, recording, uptime)?;
+    let cpu = cpu_seconds();
+    outln!(
+        "cpu use               {:.1} % of one core ({cpu:.2} s)",
+        100.0 * cpu / uptime
+    );
+    summary_files(daemon, &st, report, recording, uptime, cpu)
+}
+
+/// The summary for people.
+fn print_summary<const N: usize>(
+    st: &Status,
+    report: &rt::Report<N>,
+    recording: Option<&jservo_record::recorder::Outcome>,
+    uptime: f64,
+) -> Result<()> {
     let c = &report.status.counters;
     outln!(
         "jservod: stopped after {uptime:.1} s, {}{} with goal {} ({:.1} s old); the robot was \
@@ -617,11 +763,18 @@ fn summary<const N: usize>(
     if let Some(o) = recording {
         outln!("recording             {}", o.describe());
     }
-    let cpu = cpu_seconds();
-    outln!(
-        "cpu use               {:.1} % of one core ({cpu:.2} s)",
-        100.0 * cpu / uptime
-    );
+    Ok(())
+}
+
+/// `--summary-json` and `--hgrm-dir`.
+fn summary_files<const N: usize>(
+    daemon: &jservo_flags::DaemonArgs,
+    st: &Status,
+    report: &rt::Report<N>,
+    recording: Option<&jservo_record::recorder::Outcome>,
+    uptime: f64,
+    cpu: f64,
+) -> Result<()> {
     if let Some(path) = &daemon.summary_json {
         let series: serde_json::Map<String, serde_json::Value> = report
             .timing
@@ -634,7 +787,7 @@ fn summary<const N: usize>(
                 )
             })
             .collect();
-        let mut doc = report::status(&st);
+        let mut doc = report::status(st);
         let extra = serde_json::json!({
             "series": series,
             "rt_allocations": report.allocations.map(|(a, f)| serde_json::json!({"allocs": a, "frees": f})),

@@ -9,7 +9,9 @@ use std::sync::mpsc::Sender;
 use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
-use jservo_core::supervisor::{ControlMsg, Event, LoopState, LoopStatus, Supervisor};
+use jservo_core::supervisor::{
+    ControlMsg, Event, LoopState, LoopStatus, Reading, StepOutput, Supervisor,
+};
 use jservo_wire::connect::{self, ConnectError, Connection};
 use jservo_wire::control::Status;
 use jservo_wire::hist::SentRing;
@@ -180,6 +182,226 @@ pub struct Pacing {
     pub spin_ns: u64,
 }
 
+/// Sleeps to `deadline` (or to a margin before it, then spins the rest: bounded by the
+/// margin, so SCHED_FIFO throttling never bites); the time it woke.
+fn pace(pacing: &Pacing, deadline: u64) -> u64 {
+    if pacing.spin_ns == 0 {
+        rt::sleep_until(deadline);
+    } else {
+        rt::sleep_until(deadline.saturating_sub(pacing.spin_ns));
+        while monotonic_ns() < deadline {
+            std::hint::spin_loop();
+        }
+    }
+    monotonic_ns()
+}
+
+/// The control thread's state across steps: its ports and rings, the timing, the allocation
+/// count's booking.
+struct Loop<const N: usize> {
+    measurements: connect::Reader<Measurement>,
+    commands: connect::Writer<Command>,
+    status: connect::Writer<Status>,
+    notifier: connect::EventNotifier,
+    ch: Channels<N>,
+    live: Arc<Live>,
+    epoch: u64,
+    period: u64,
+    sent: SentRing,
+    timing: Timing,
+    prev_wake: u64,
+    armed: bool,
+    /// Allocations and frees in steps without a plant throughout (booked apart).
+    reconnect_allocs: (u64, u64),
+}
+
+impl<const N: usize> Loop<N> {
+    /// The newest measurement: the slot followed, or a restarted plant's slot.
+    fn read<const M: usize>(&mut self, sup: &Supervisor<N, M>) -> Measurement {
+        let m = self.measurements.get();
+        if sup.is_new(&m.reading::<N>()) {
+            m
+        } else {
+            self.measurements.rescan()
+        }
+    }
+
+    /// `Supervisor::step` with this step's changes in and its events out: acknowledgements to
+    /// the server, notes to the main thread, both to the recorder while it wants them; then
+    /// the faults raised to the main thread.
+    fn supervise<const M: usize>(
+        &mut self,
+        sup: &mut Supervisor<N, M>,
+        wake: u64,
+        reading: &Reading<N>,
+    ) -> StepOutput<N> {
+        let k = sup.counters().steps;
+        let ch = &mut self.ch;
+        let (notes, acks, controls) = (&mut ch.notes, &mut ch.acks, &mut ch.controls);
+        let recording = ch.record.on();
+        let (recorded_controls, recorded_events) = (&mut ch.record.controls, &mut ch.record.events);
+        // The change popped last: the supervisor says right after it whether it took it.
+        let popped = std::cell::Cell::new(None);
+        let out = sup.step(
+            wake,
+            Some(reading),
+            std::iter::from_fn(|| {
+                let msg = controls.pop().ok()?;
+                popped.set(Some(msg));
+                Some(msg)
+            }),
+            |e| match e {
+                Event::Applied { id, step } => {
+                    let _ = acks.push((id, step));
+                    if let Some(msg) = popped.get().filter(|m| recording && m.id == id) {
+                        recorded_controls.push(ControlRecord {
+                            step: k,
+                            time_ns: wake,
+                            msg,
+                        });
+                    }
+                }
+                e => {
+                    if recording {
+                        recorded_events.push(EventRecord {
+                            step: k,
+                            time_ns: wake,
+                            event: e,
+                        });
+                    }
+                    let _ = notes.push(Note::Loop(e));
+                }
+            },
+        );
+        for f in sup.take_faults() {
+            // A full ring drops the fault, never blocks the loop.
+            let _ = ch.faults.push(f);
+        }
+        out
+    }
+
+    /// Writes the command and wakes the plant; the step's timing (and its round trip, if the
+    /// measurement answered a command of ours).
+    fn send(
+        &mut self,
+        out: &StepOutput<N>,
+        m: &Measurement,
+        deadline: u64,
+        wake: u64,
+    ) -> (Sample, Option<u64>) {
+        let now = monotonic_ns();
+        self.commands
+            .update_with_copy(Command::from_loop(&out.command, now, self.period));
+        // Compute time ends with the command written; the wake-up syscall is not computation.
+        let compute = monotonic_ns() - wake;
+        connect::notify(&self.notifier);
+        self.sent.sent(out.command.seq, now);
+        let rtt = if out.fresh && m.cmd_epoch == self.epoch {
+            self.sent.answered(m.cmd_seq, m.time_ns)
+        } else {
+            None
+        };
+        // Statistics after the command is out: the histograms' count arrays cost cache misses
+        // that do not belong in the step.
+        let sample = Sample {
+            wake: wake.saturating_sub(deadline),
+            compute,
+            round_trip: rtt.unwrap_or(u64::MAX),
+            period: if self.prev_wake != 0 {
+                wake - self.prev_wake
+            } else {
+                u64::MAX
+            },
+        };
+        self.prev_wake = wake;
+        self.timing.record(&sample);
+        let _ = self.ch.samples.push(sample);
+        (sample, rtt)
+    }
+
+    /// Publishes the status (with the listeners' counters and the recorder's state), the step
+    /// to the recorder while it wants it, the few atomics other threads read; returns the time.
+    #[allow(clippy::too_many_arguments)]
+    fn publish<const M: usize>(
+        &mut self,
+        sup: &Supervisor<N, M>,
+        out: &StepOutput<N>,
+        reading: &Reading<N>,
+        (sample, rtt): (Sample, Option<u64>),
+        deadline: u64,
+        wake: u64,
+    ) -> (LoopStatus<N>, u64) {
+        let st = sup.status();
+        let done = monotonic_ns();
+        let mut published = Status::from_loop(&st, done);
+        published.live = self.ch.listeners.live.counts();
+        published.operators = self.ch.listeners.operators.counts();
+        published.recording = self.ch.record.state() as u32;
+        self.status.update_with_copy(published);
+        if self.ch.record.on() {
+            let mut rec = Step::capture(
+                sup,
+                &st,
+                out,
+                Some(reading),
+                self.epoch,
+                deadline,
+                wake,
+                done,
+            );
+            rec.timing = Some(jservo_record::Timing {
+                wake_ns: sample.wake,
+                compute_ns: sample.compute,
+                round_trip_ns: rtt,
+                period_ns: (sample.period != u64::MAX).then_some(sample.period),
+            });
+            self.ch.record.steps.push(rec);
+        }
+        self.live.steps.store(st.counters.steps, Ordering::Relaxed);
+        self.live
+            .error_bits
+            .store(st.error_m.to_bits(), Ordering::Relaxed);
+        self.live
+            .state
+            .store(st.state.code() as u8, Ordering::Relaxed);
+        (st, done)
+    }
+
+    /// Books the step's allocations: steps without a plant throughout apart (losing and
+    /// regaining a plant costs iceoryx2 allocations: its notifier drops a dead listener's
+    /// connection, and its first notification to a new listener allocates); arms the count
+    /// after warm-up.
+    fn book(&mut self, out: &StepOutput<N>, st: &LoopStatus<N>, at_wake: (u64, u64)) {
+        if self.armed && !out.with_plant {
+            let now = alloc_count::counts();
+            self.reconnect_allocs.0 += now.0 - at_wake.0;
+            self.reconnect_allocs.1 += now.1 - at_wake.1;
+        }
+        if !self.armed && st.counters.steps >= WARMUP_STEPS && st.state == LoopState::Running {
+            self.armed = true;
+            alloc_count::arm(true);
+            let _ = self.ch.notes.push(Note::Armed {
+                step: st.counters.steps,
+            });
+        }
+    }
+
+    /// One step: pace, read, supervise, send, publish, book.
+    fn step<const M: usize>(&mut self, sup: &mut Supervisor<N, M>, pacing: &Pacing) -> u64 {
+        let deadline = sup.deadline();
+        let wake = pace(pacing, deadline);
+        let at_wake = alloc_count::counts();
+        let m = self.read(sup);
+        let reading = m.reading::<N>();
+        let out = self.supervise(sup, wake, &reading);
+        let timing = self.send(&out, &m, deadline, wake);
+        let (st, done) = self.publish(sup, &out, &reading, timing, deadline, wake);
+        self.book(&out, &st, at_wake);
+        sup.finish(done);
+        st.counters.steps
+    }
+}
+
 /// Runs the control loop on the calling thread with `ports` until `stop` is set.
 pub fn run<const N: usize, const M: usize>(
     mut sup: Supervisor<N, M>,
@@ -187,184 +409,63 @@ pub fn run<const N: usize, const M: usize>(
     pacing: Pacing,
     stop: Arc<AtomicBool>,
     live: Arc<Live>,
-    mut ch: Channels<N>,
+    ch: Channels<N>,
     ready: Sender<Setup>,
 ) -> Report<N> {
     let warnings = rt::setup_current_thread(&pacing.rt);
-    let mut timing = Timing::new();
     let _ = ready.send(Setup::Ready {
         warnings,
         cleaned: ports.conn.cleaned_dead_nodes,
     });
     let Ports {
-        mut measurements,
+        measurements,
         commands,
         status,
         notifier,
         ..
     } = ports;
-    let epoch = commands.epoch();
-    let period = sup.status().period_ns;
-    let mut sent = SentRing::default();
-    let mut armed = false;
-    let mut reconnect_allocs = (0u64, 0u64);
-    let mut prev_wake = 0u64;
-
+    let mut lp = Loop {
+        epoch: commands.epoch(),
+        period: sup.status().period_ns,
+        measurements,
+        commands,
+        status,
+        notifier,
+        ch,
+        live,
+        sent: SentRing::default(),
+        timing: Timing::new(),
+        prev_wake: 0,
+        armed: false,
+        reconnect_allocs: (0, 0),
+    };
     let panic_at = jservo_wire::injected_panic_at("jservod");
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written
     // before the panic goes on to the main thread (which reports it).
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         while !stop.load(Ordering::Relaxed) {
-            let deadline = sup.deadline();
-            if pacing.spin_ns == 0 {
-                rt::sleep_until(deadline);
-            } else {
-                // Sleep to a margin before the deadline, then spin the rest: bounded by the margin,
-                // so SCHED_FIFO throttling never bites.
-                rt::sleep_until(deadline.saturating_sub(pacing.spin_ns));
-                while monotonic_ns() < deadline {
-                    std::hint::spin_loop();
-                }
-            }
-            let wake = monotonic_ns();
-            let allocs_at_wake = alloc_count::counts();
-
-            // The newest measurement: the slot we follow, or a restarted plant's slot.
-            let mut m = measurements.get();
-            if !sup.is_new(&m.reading::<N>()) {
-                m = measurements.rescan();
-            }
-            let reading = m.reading::<N>();
-            let k = sup.counters().steps;
-            let notes = &mut ch.notes;
-            let acks = &mut ch.acks;
-            let controls = &mut ch.controls;
-            let recording = ch.record.on();
-            let (recorded_controls, recorded_events) =
-                (&mut ch.record.controls, &mut ch.record.events);
-            // The change popped last: the supervisor says right after it whether it took it.
-            let popped = std::cell::Cell::new(None);
-            let out = sup.step(
-                wake,
-                Some(&reading),
-                std::iter::from_fn(|| {
-                    let msg = controls.pop().ok()?;
-                    popped.set(Some(msg));
-                    Some(msg)
-                }),
-                |e| match e {
-                    Event::Applied { id, step } => {
-                        let _ = acks.push((id, step));
-                        if let Some(msg) = popped.get().filter(|m| recording && m.id == id) {
-                            recorded_controls.push(ControlRecord {
-                                step: k,
-                                time_ns: wake,
-                                msg,
-                            });
-                        }
-                    }
-                    e => {
-                        if recording {
-                            recorded_events.push(EventRecord {
-                                step: k,
-                                time_ns: wake,
-                                event: e,
-                            });
-                        }
-                        let _ = notes.push(Note::Loop(e));
-                    }
-                },
-            );
-            for f in sup.take_faults() {
-                // A full ring drops the fault, never blocks the loop.
-                let _ = ch.faults.push(f);
-            }
-            let now = monotonic_ns();
-            commands.update_with_copy(Command::from_loop(&out.command, now, period));
-            // Compute time ends with the command written; the wake-up syscall is not computation.
-            let compute = monotonic_ns() - wake;
-            connect::notify(&notifier);
-            sent.sent(out.command.seq, now);
-            let rtt = if out.fresh && m.cmd_epoch == epoch {
-                sent.answered(m.cmd_seq, m.time_ns)
-            } else {
-                None
-            };
-            // Statistics after the command is out: the histograms' count arrays cost cache misses
-            // that do not belong in the step.
-            let sample = Sample {
-                wake: wake.saturating_sub(deadline),
-                compute,
-                round_trip: rtt.unwrap_or(u64::MAX),
-                period: if prev_wake != 0 {
-                    wake - prev_wake
-                } else {
-                    u64::MAX
-                },
-            };
-            prev_wake = wake;
-            timing.record(&sample);
-            let _ = ch.samples.push(sample);
-            let st = sup.status();
-            let done = monotonic_ns();
-            let mut published = Status::from_loop(&st, done);
-            published.live = ch.listeners.live.counts();
-            published.operators = ch.listeners.operators.counts();
-            published.recording = ch.record.state() as u32;
-            status.update_with_copy(published);
-            if recording {
-                let mut rec =
-                    Step::capture(&sup, &st, &out, Some(&reading), epoch, deadline, wake, done);
-                rec.timing = Some(jservo_record::Timing {
-                    wake_ns: sample.wake,
-                    compute_ns: sample.compute,
-                    round_trip_ns: rtt,
-                    period_ns: (sample.period != u64::MAX).then_some(sample.period),
-                });
-                ch.record.steps.push(rec);
-            }
-            live.steps.store(st.counters.steps, Ordering::Relaxed);
-            live.error_bits
-                .store(st.error_m.to_bits(), Ordering::Relaxed);
-            live.state.store(st.state.code() as u8, Ordering::Relaxed);
-
-            if armed && !out.with_plant {
-                // Losing and regaining a plant costs iceoryx2 allocations (its notifier drops a
-                // dead listener's connection, and its first notification to a new listener
-                // allocates): the supervisor's rule books those steps apart.
-                let now = alloc_count::counts();
-                reconnect_allocs.0 += now.0 - allocs_at_wake.0;
-                reconnect_allocs.1 += now.1 - allocs_at_wake.1;
-            }
-            if !armed && st.counters.steps >= WARMUP_STEPS && st.state == LoopState::Running {
-                armed = true;
-                alloc_count::arm(true);
-                let _ = ch.notes.push(Note::Armed {
-                    step: st.counters.steps,
-                });
-            }
-            sup.finish(done);
-            if panic_at == Some(st.counters.steps) {
-                panic!(
-                    "injected fault (JSERVO_FAULT): the control loop panics at step {}",
-                    st.counters.steps
-                );
+            let steps = lp.step(&mut sup, &pacing);
+            if panic_at == Some(steps) {
+                panic!("injected fault (JSERVO_FAULT): the control loop panics at step {steps}");
             }
         }
     }));
     alloc_count::arm(false);
-    let allocations = armed.then(|| {
+    let allocations = lp.armed.then(|| {
         let (a, f) = alloc_count::counts();
-        (a - reconnect_allocs.0, f - reconnect_allocs.1)
+        (a - lp.reconnect_allocs.0, f - lp.reconnect_allocs.1)
     });
 
     // Stop the robot before leaving.
     let hold = sup.final_hold();
-    commands.update_with_copy(Command::from_loop(&hold, monotonic_ns(), period));
-    connect::notify(&notifier);
+    lp.commands
+        .update_with_copy(Command::from_loop(&hold, monotonic_ns(), lp.period));
+    connect::notify(&lp.notifier);
     if let Err(panic) = outcome {
         std::panic::resume_unwind(panic);
     }
+    let reconnect_allocs = lp.reconnect_allocs;
+    let timing = lp.timing;
     Report {
         timing,
         status: sup.status(),

@@ -213,7 +213,11 @@ impl<const N: usize, const M: usize> Servo<N, M> {
         let mut outcome = Outcome::Skipped;
         if let Some(f) = input.frame.filter(|f| f.seq > self.last_frame) {
             if self.last_frame != 0 {
-                self.frames.dropped += f.seq - self.last_frame - 1;
+                // A plant that lies about its frame numbers cannot overflow the count.
+                self.frames.dropped = self
+                    .frames
+                    .dropped
+                    .saturating_add(f.seq - self.last_frame - 1);
             }
             self.last_frame = f.seq;
             let t = f.time - self.stamp_latency_s;

@@ -142,12 +142,84 @@ fn read_error(e: impl std::fmt::Display) -> FileError {
     FileError(format!("cannot read the recording: {e}"))
 }
 
+// The record kinds read (the MCAP specification's opcodes).
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+const OP_CHUNK: u8 = 0x06;
+const OP_METADATA: u8 = 0x0C;
+const OP_DATA_END: u8 = 0x0F;
+const OP_FOOTER: u8 = 0x02;
+
+/// A cursor over a record's body: every read is checked against what is there (a length
+/// field is never trusted to size an allocation).
+struct Cursor<'a> {
+    b: &'a [u8],
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let (head, rest) = (self.b.get(..n)?, self.b.get(n..)?);
+        self.b = rest;
+        Some(head)
+    }
+    fn u16(&mut self) -> Option<u16> {
+        self.take(2).map(|b| u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    fn string(&mut self) -> Option<&'a str> {
+        let n = self.u32()? as usize;
+        std::str::from_utf8(self.take(n)?).ok()
+    }
+    fn rest(self) -> &'a [u8] {
+        self.b
+    }
+}
+
+/// The records of `buf` (opcode, body) in order, each checked to be whole; the error says
+/// where a record was cut short or too long.
+fn records(buf: &[u8]) -> impl Iterator<Item = Result<(u8, &[u8]), FileError>> {
+    let mut c = Cursor { b: buf };
+    std::iter::from_fn(move || {
+        if c.b.is_empty() {
+            return None;
+        }
+        let (Some(op), Some(len)) = (c.take(1).map(|b| b[0]), c.u64()) else {
+            c.b = &[];
+            return Some(Err(read_error("a record cut short")));
+        };
+        match usize::try_from(len).ok().and_then(|n| c.take(n)) {
+            Some(body) => Some(Ok((op, body))),
+            None => {
+                c.b = &[];
+                Some(Err(read_error(format!(
+                    "a record says it is {len} bytes long, more than is left"
+                ))))
+            }
+        }
+    })
+}
+
 /// A chunk's records, decompressed within the limits.
-fn unpack<'a>(
-    header: &mcap::records::ChunkHeader,
-    data: &'a [u8],
-) -> Result<std::borrow::Cow<'a, [u8]>, FileError> {
-    let (size, packed) = (header.uncompressed_size, data.len() as u64);
+fn unpack(body: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>, FileError> {
+    let bad = || read_error("a chunk whose header is cut short");
+    let mut c = Cursor { b: body };
+    let (_start, _end) = (c.u64().ok_or_else(bad)?, c.u64().ok_or_else(bad)?);
+    let size = c.u64().ok_or_else(bad)?;
+    let _crc = c.u32().ok_or_else(bad)?;
+    let compression = c.string().ok_or_else(bad)?;
+    let packed = c.u64().ok_or_else(bad)?;
+    let data = c.rest();
+    if packed > data.len() as u64 {
+        return Err(read_error("a chunk says it holds more bytes than it does"));
+    }
+    let data = &data[..packed as usize];
     if size > MAX_CHUNK_BYTES {
         return Err(read_error(format!(
             "a chunk says it holds {} decompressed, more than a chunk may ({})",
@@ -163,7 +235,7 @@ fn unpack<'a>(
             jservo_wire::files::bytes(size)
         )));
     }
-    match header.compression.as_str() {
+    match compression {
         "" if packed == size => Ok(std::borrow::Cow::Borrowed(data)),
         "" => Err(read_error(
             "an uncompressed chunk whose size is not its own",
@@ -184,6 +256,20 @@ fn unpack<'a>(
     }
 }
 
+/// A `Metadata` record's name and map.
+fn metadata(body: &[u8]) -> Option<(&str, BTreeMap<String, String>)> {
+    let mut c = Cursor { b: body };
+    let name = c.string()?;
+    let len = c.u32()? as usize;
+    let mut m = Cursor { b: c.take(len)? };
+    let mut map = BTreeMap::new();
+    while !m.b.is_empty() {
+        let (k, v) = (m.string()?, m.string()?);
+        map.insert(k.to_owned(), v.to_owned());
+    }
+    Some((name, map))
+}
+
 impl Recording {
     /// Reads `path` (a regular file of at most [`jservo_wire::files::RECORDING_MAX_BYTES`]).
     pub fn open(path: &Path) -> Result<Recording, FileError> {
@@ -196,7 +282,7 @@ impl Recording {
         Recording::from_bytes(bytes).map_err(|e| FileError(format!("{}{}", path.display(), e.0)))
     }
 
-    /// A recording from its bytes (the error, without a file name, starts with `: `).
+    /// A recording from its bytes (the error, without a file name, starts with ` `).
     pub fn from_bytes(bytes: Vec<u8>) -> Result<Recording, FileError> {
         if !bytes.starts_with(MAGIC) {
             return Err(FileError(
@@ -214,79 +300,88 @@ impl Recording {
         is_complete(&self.bytes)
     }
 
+    /// The data section's records (after the magic, up to the data end), each whole.
+    fn data_records(&self) -> impl Iterator<Item = Result<(u8, &[u8]), FileError>> {
+        records(&self.bytes[MAGIC.len()..])
+            .take_while(|r| !matches!(r, Ok((OP_DATA_END | OP_FOOTER, _))))
+    }
+
     /// The summary the writer left (None: the file was not finished).
     pub fn summary(&self) -> Option<BTreeMap<String, String>> {
-        let summary = mcap::Summary::read(&self.bytes).ok()??;
-        let idx = summary
-            .metadata_indexes
-            .iter()
-            .find(|m| m.name == SUMMARY_METADATA)?;
-        mcap::read::metadata(&self.bytes, idx)
-            .ok()
-            .map(|m| m.metadata)
+        if !self.is_complete() {
+            return None;
+        }
+        self.data_records()
+            .map_while(Result::ok)
+            .filter(|(op, _)| *op == OP_METADATA)
+            .filter_map(|(_, body)| metadata(body))
+            .find(|(name, _)| *name == SUMMARY_METADATA)
+            .map(|(_, map)| map)
     }
 
     /// Calls `f(topic, log_time, message)` for each jservo message in file order (messages
     /// of other channels are skipped); stops at `f`'s first error. A file cut short (the
-    /// writer was killed) is read up to its last whole chunk. Bounded whatever the file says:
-    /// at most [`MAX_CHUNKS`] chunks of at most [`MAX_CHUNK_BYTES`] each, none decompressing
-    /// to more than [`MAX_RATIO`] times its size, and records no longer than what holds them.
+    /// writer was killed) is read up to its last whole chunk. jservo's own reader of the MCAP
+    /// records, bounded whatever the file says: no length field sizes an allocation, at most
+    /// [`MAX_CHUNKS`] chunks of at most [`MAX_CHUNK_BYTES`] each, none decompressing to more
+    /// than [`MAX_RATIO`] times its size.
     pub fn for_each<E: From<FileError>>(
         &self,
         mut f: impl FnMut(Topic, u64, &Value) -> Result<(), E>,
     ) -> Result<(), E> {
-        use mcap::records::Record;
         let complete = self.is_complete();
-        let options = if complete {
-            enumset::EnumSet::empty()
-        } else {
-            enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
-        };
-        let stream =
-            mcap::read::LinearReader::new_with_options(&self.bytes, options).map_err(read_error)?;
         let mut topics: HashMap<u16, Option<Topic>> = HashMap::new();
-        let mut handle = |rec: Record| -> Result<(), E> {
-            match rec {
-                Record::Channel(c) => {
-                    topics.insert(c.id, Topic::of(&c.topic));
+        let mut handle = |op: u8, body: &[u8]| -> Result<(), E> {
+            let bad = |what: &str| read_error(format!("a {what} record cut short"));
+            let mut c = Cursor { b: body };
+            match op {
+                OP_CHANNEL => {
+                    let id = c.u16().ok_or_else(|| bad("channel"))?;
+                    let _schema = c.u16().ok_or_else(|| bad("channel"))?;
+                    let topic = c.string().ok_or_else(|| bad("channel"))?;
+                    topics.insert(id, Topic::of(topic));
                 }
-                Record::Message { header, data } => {
-                    let Some(Some(topic)) = topics.get(&header.channel_id).copied() else {
+                OP_MESSAGE => {
+                    let channel = c.u16().ok_or_else(|| bad("message"))?;
+                    let sequence = c.u32().ok_or_else(|| bad("message"))?;
+                    let log_time = c.u64().ok_or_else(|| bad("message"))?;
+                    let _publish = c.u64().ok_or_else(|| bad("message"))?;
+                    let Some(Some(topic)) = topics.get(&channel).copied() else {
                         return Ok(());
                     };
-                    let v: Value = serde_json::from_slice(&data).map_err(|e| {
+                    let v: Value = serde_json::from_slice(c.rest()).map_err(|e| {
                         FileError(format!(
-                            "a {} message (sequence {}) is not JSON: {e}",
-                            topic.channel().topic,
-                            header.sequence
+                            "a {} message (sequence {sequence}) is not JSON: {e}",
+                            topic.channel().topic
                         ))
                     })?;
-                    f(topic, header.log_time, &v)?;
+                    f(topic, log_time, &v)?;
                 }
                 _ => {}
             }
             Ok(())
         };
         let mut chunks = 0u64;
-        for rec in stream {
-            let rec = match rec {
+        for rec in self.data_records() {
+            let (op, body) = match rec {
                 Ok(r) => r,
+                // A file cut short ends with a record cut short.
                 Err(_) if !complete => break,
-                Err(e) => return Err(read_error(e).into()),
+                Err(e) => return Err(e.into()),
             };
-            let Record::Chunk { header, data } = rec else {
-                handle(rec)?;
+            if op != OP_CHUNK {
+                handle(op, body)?;
                 continue;
-            };
+            }
             chunks += 1;
             if chunks > MAX_CHUNKS {
                 return Err(read_error(format!("more than {MAX_CHUNKS} chunks")).into());
             }
-            // A chunk the reader gave whole is there whole: its errors are the file's, cut
-            // short or not.
-            let inner = unpack(&header, &data)?;
-            for r in mcap::read::LinearReader::sans_magic(&inner) {
-                handle(r.map_err(read_error)?)?;
+            // A chunk that is here whole: its errors are the file's, cut short or not.
+            let inner = unpack(body)?;
+            for r in records(&inner) {
+                let (op, body) = r?;
+                handle(op, body)?;
             }
         }
         Ok(())
