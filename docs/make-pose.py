@@ -63,7 +63,7 @@ def paper_path(jservo):
     """The paper's eq. 26 path (two loops of 0.5 m in 10 s, 0-0.25 m high) in the pose task on
     the youBot, from a start on the path with the gripper pitched 47 degrees down, the
     orientation still or swinging +-0.3 rad about the vertical."""
-    start = "--start=-0.5093,0.5,0,0,0.6687,1.3103,0.4210,0"
+    start = "--start=-0.5093,0.5,0,0,0.5903,1.1179,0.6918,0"
     sensors = PATH_SENSORS
     print("| orientation | estimator | " + " | ".join(name for name, _ in sensors) + " |")
     print("|---|---|" + "---|" * len(sensors))

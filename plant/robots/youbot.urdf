@@ -1,9 +1,10 @@
 <?xml version="1.0"?>
 <!-- KUKA youBot, kinematics only: the holonomic base as three joints (x, y, yaw: the planar
      motion its mecanum wheels give) carrying the 5-DOF arm, with the offsets of jservo's
-     `youbot` model (the youbot_description chain: arm base 0.167 m ahead of and 0.08825 m above
-     base_link, joint 2 0.033 m out and 0.115 m up, links 0.155 and 0.135 m, tip 0.130 m past
-     joint 4 and 0.002 m off its axis). Arm zero = candle (the arm straight up), as in jservo's
+     `youbot` model (the maker's chain, mas-group youbot_description: the arm plate at
+     (0.143, 0, 0.046) on base_link and joint 1 0.024 m ahead of it, so joint 1 0.167 m ahead
+     of and 0.046 m above base_link; joint 2 0.033 m out and 0.115 m up (0.096 + 0.019), links
+     0.155 and 0.135 m, tip 0.130 m past joint 4 and 0.002 m off its axis). Arm zero = candle (the arm straight up), as in jservo's
      q; the maker's description counts from the folded pose. Limits and speeds as in
      docs/youbot.md; the base's translations get a room-sized +-1000 m (URDF has no unlimited
      prismatic joint). -->
@@ -33,12 +34,12 @@
   </joint>
   <joint name="arm_joint_0" type="fixed">
     <parent link="base_link"/><child link="arm_link_0"/>
-    <origin xyz="0.167 0 0.08825" rpy="0 0 0"/>
+    <origin xyz="0.167 0 0.046" rpy="0 0 0"/>
   </joint>
   <joint name="arm_joint_1" type="revolute">
     <parent link="arm_link_0"/><child link="arm_link_1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="-2.949606435870417" upper="2.949606435870417" effort="10" velocity="1.5707963267948966"/>
+    <limit lower="-2.9321531433504737" upper="2.9670597283903604" effort="10" velocity="1.5707963267948966"/>
   </joint>
   <joint name="arm_joint_2" type="revolute">
     <parent link="arm_link_1"/><child link="arm_link_2"/>

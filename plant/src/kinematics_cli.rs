@@ -164,7 +164,7 @@ mod tests {
         assert_eq!(w.len(), 1);
         let text = w[0].as_str().unwrap();
         assert!(
-            text.contains("arm_1") && text.contains("99") && text.contains("2.9496"),
+            text.contains("arm_1") && text.contains("99") && text.contains("2.9671"),
             "{text}"
         );
         assert!(v[0]["tip"].is_array(), "still answered");

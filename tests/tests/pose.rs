@@ -533,7 +533,7 @@ fn jservo_sim_tracks_a_circle_with_a_swinging_orientation() {
 /// turns it about the arm's horizontal), and its shoulder and elbow keep the leverage to follow
 /// the path's 0.31 m/s up and down within their 1.57 rad/s (a start with the arm folded or
 /// the tool level saturates them: 2–5 cm off for the exact model).
-const YOUBOT_ON_PATH: &str = "-0.5093,0.5,0,0,0.6687,1.3103,0.4210,0";
+const YOUBOT_ON_PATH: &str = "-0.5093,0.5,0,0,0.5903,1.1179,0.6918,0";
 
 /// The paper's tracking path in the pose task (issue 11): the youBot from its URDF follows
 /// eq. 26 (two loops of 0.5 m in 10 s, the tip going up and down 0.25 m) while holding its

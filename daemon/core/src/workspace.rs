@@ -187,6 +187,6 @@ mod tests {
         let e = near.check(&Vector3::new(1.0, 0.0, 0.62326)).unwrap_err();
         assert!(e.to_string().contains("0.62326 m > 0.6232 m"), "{e}");
         let urdf = Workspace::for_youbot(&Youbot::urdf());
-        assert!((urdf.min.z + 0.084).abs() < 1e-12 && (urdf.max.z - 0.62325).abs() < 1e-12);
+        assert!((urdf.min.z + 0.084).abs() < 1e-12 && (urdf.max.z - 0.581).abs() < 1e-12);
     }
 }

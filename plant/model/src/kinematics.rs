@@ -187,12 +187,17 @@ pub const YOUBOT_JOINT_NAMES: [&str; YOUBOT_DOF] = [
 pub const YOUBOT_JOINT_UNITS: [&str; YOUBOT_DOF] =
     ["m", "m", "rad", "rad", "rad", "rad", "rad", "rad"];
 
-/// Joint limits in the `q` convention (candle = 0), shared by both models.
+/// Joint limits in the `q` convention (candle = 0), shared by both models. The maker's
+/// description (mas-group `youbot_description`, `urdf/youbot_arm/arm.urdf.xacro` and
+/// `limits.urdf.xacro`) gives each joint a range `[0, L]` in its own angle `q_urdf`, with the
+/// candle at `c = [170, 65, -146, 102.5, 167.5]°` and `q = s·(q_urdf − c)`, `s = [-1, 1, 1, 1,
+/// -1]`: joint 1's `[0, 338°]` is `q1 ∈ [-168°, +170°]`, joint 2's `[0, 155°]` is `[-65°,
+/// +90°]`, and so on (`docs/youbot.md`).
 pub const YOUBOT_LIMITS: [JointLimit; YOUBOT_DOF] = [
     JointLimit::FREE,
     JointLimit::FREE,
     JointLimit::FREE,
-    JointLimit::deg(-169.0, 169.0),
+    JointLimit::deg(-168.0, 170.0),
     JointLimit::deg(-65.0, 90.0),
     JointLimit::deg(-151.0, 146.0),
     JointLimit::deg(-102.5, 102.5),
@@ -254,7 +259,10 @@ impl Youbot {
         }
     }
 
-    /// `youbot`: the URDF chain; home tip `[0.198, 0, 0.62325]` in `base_link` coordinates.
+    /// `youbot`: the maker's chain (mas-group `youbot_description`: the arm mounted at
+    /// `(0.143, 0, 0.046)` on `base_link`, joint 1 `(0.024, 0, 0.096)` above that, joint 2
+    /// `(0.033, 0, 0.019)` on, then 0.155, 0.135 and `(-0.002, 0, 0.130)` to `arm_link_5`, the
+    /// tip); home tip `[0.198, 0, 0.581]` in `base_link` coordinates.
     pub fn urdf() -> Youbot {
         Youbot {
             kind: ModelKind::Youbot,
@@ -262,7 +270,7 @@ impl Youbot {
                 base_h: 0.0,
                 mx: 0.143,
                 my: 0.0,
-                mz: 0.08825,
+                mz: 0.046,
                 j1x: 0.024,
                 d1: 0.115,
                 a1: 0.033,
@@ -446,7 +454,7 @@ mod tests {
         );
         let urdf = Youbot::urdf().forward(&q);
         assert!(
-            (urdf - Vector3::new(0.198, 0.0, 0.62325)).norm() < 1e-12,
+            (urdf - Vector3::new(0.198, 0.0, 0.581)).norm() < 1e-12,
             "{urdf}"
         );
     }
@@ -459,13 +467,13 @@ mod tests {
         let p = Youbot::paper().forward(&q);
         let want = Vector3::new(0.143 + 0.155 + 0.135 + 0.113, 0.0, 0.084 + 0.046 + 0.115);
         assert!((p - want).norm() < 1e-12, "{p}");
-        // URDF chain: shoulder offsets 0.024 + 0.033, flange 0.08825, tool 0.130 with a
-        // 0.002 sideways offset that now points down.
+        // URDF chain: shoulder offsets 0.024 + 0.033, plate 0.046, tool 0.130 with a 0.002
+        // sideways offset that now points down.
         let p = Youbot::urdf().forward(&q);
         let want = Vector3::new(
             0.143 + 0.024 + 0.033 + 0.155 + 0.135 + 0.130,
             0.0,
-            0.08825 + 0.115 + 0.002,
+            0.046 + 0.115 + 0.002,
         );
         assert!((p - want).norm() < 1e-12, "{p}");
     }
@@ -545,7 +553,7 @@ mod tests {
         let l = &YOUBOT_LIMITS;
         assert!(l[0].contains(1e9) && l[2].contains(-1e9));
         let close = |a: f64, b: f64| (a - b).abs() < 1e-4;
-        assert!(close(l[3].lower, -2.9496) && close(l[3].upper, 2.9496));
+        assert!(close(l[3].lower, -2.9322) && close(l[3].upper, 2.9671));
         assert!(close(l[4].lower, -1.1345) && close(l[4].upper, 1.5708));
         assert!(close(l[5].lower, -2.6354) && close(l[5].upper, 2.5482));
         assert!(close(l[6].lower, -1.7890) && close(l[6].upper, 1.7890));

@@ -122,8 +122,50 @@ pub fn chain_from_str(xml: &str, base: Option<&str>, tip: &str) -> Result<Chain,
     nesting_depth(xml)?;
     let robot = contained(|| urdf_rs::read_from_string(xml))
         .map_err(|why| err(format!("not a URDF: the XML reader failed on it ({why})")))?
-        .map_err(|e| err(format!("not a URDF: {e}")))?;
+        .map_err(|e| match duplicated(xml, &e.to_string()) {
+            Some(why) => err(why),
+            None => err(format!("not a URDF: {e}")),
+        })?;
     chain_of(&robot, base, tip)
+}
+
+/// For the reader's "duplicate field `X`": which element has two `<X>`, and what to do. (The
+/// maker's youBot description, expanded from its xacro, gives its wheel joints two `<limit>`
+/// elements.) A linear scan of the joints and links.
+fn duplicated(xml: &str, error: &str) -> Option<String> {
+    let field = error.split("duplicate field `").nth(1)?.split('`').next()?;
+    let open = format!("<{field}");
+    for kind in ["joint", "link"] {
+        let start_tag = format!("<{kind} ");
+        let end_tag = format!("</{kind}>");
+        let mut rest = xml;
+        while let Some(at) = rest.find(&start_tag) {
+            let body = &rest[at..];
+            let end = body
+                .find(&end_tag)
+                .map_or(body.len(), |e| e + end_tag.len());
+            let element = &body[..end];
+            let count = element
+                .match_indices(&open)
+                .filter(|(i, _)| element[i + open.len()..].starts_with([' ', '/', '>', '\t', '\n']))
+                .count();
+            if count > 1 {
+                let name = element
+                    .split("name=\"")
+                    .nth(1)
+                    .and_then(|n| n.split('"').next())
+                    .unwrap_or("?");
+                return Some(format!(
+                    "{kind} `{name}` has {count} <{field}> elements, and a URDF allows one: \
+                     keep one (the maker's youBot description, expanded from its xacro, gives \
+                     its wheel joints two <limit>s; they are off the arm's chain, so either \
+                     may go)"
+                ));
+            }
+            rest = &body[end..];
+        }
+    }
+    None
 }
 
 std::thread_local! {

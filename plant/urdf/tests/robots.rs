@@ -255,7 +255,7 @@ fn the_youbot_urdf_is_the_youbot_model() {
             "joint {i}"
         );
     }
-    assert!((c.forward(&[0.0; 8]) - Vector3::new(0.198, 0.0, 0.62325)).norm() < 1e-12);
+    assert!((c.forward(&[0.0; 8]) - Vector3::new(0.198, 0.0, 0.581)).norm() < 1e-12);
 }
 
 /// The pose task's orientation coordinates (the rotation vector from a reference
@@ -348,6 +348,16 @@ fn hostile_descriptions_are_refused_at_load() {
         let e = chain_from_str(odd, None, "a").unwrap_err().to_string();
         assert!(e.starts_with("not a URDF"), "{odd}: {e}");
     }
+    // Two <limit>s on one joint (as the maker's youBot gives its wheels): named, with the fix.
+    let dup = r#"<robot name="r"><link name="a"/><link name="tip"/>
+        <joint name="wheel_joint_fl" type="continuous"><parent link="a"/><child link="tip"/>
+        <limit effort="30" velocity="10"/><origin xyz="0 0 0"/><limit effort="30" velocity="10"/>
+        </joint></robot>"#;
+    let e = chain_from_str(dup, None, "tip").unwrap_err().to_string();
+    assert!(
+        e.contains("joint `wheel_joint_fl` has 2 <limit> elements") && e.contains("keep one"),
+        "{e}"
+    );
     let huge = " ".repeat(5 << 20);
     let e = chain_from_str(&huge, None, "b").unwrap_err().to_string();
     assert!(
@@ -369,4 +379,68 @@ fn hostile_descriptions_are_refused_at_load() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("…") && e.len() < 1000, "{e}");
+}
+
+/// The maker's youBot, computed here from the maker's own numbers (mas-group
+/// `youbot_description`: each joint's origin `xyz` and `rpy`, its axis and its angle
+/// `q_urdf = c + s·q` as `robots/youbot.urdf.xacro` and `urdf/youbot_arm/arm.urdf.xacro` give
+/// them), with nalgebra's isometries and none of jservo's chain code: both the closed-form
+/// `youbot` model and `plant/robots/youbot.urdf` are that chain, to 1e-9 m at 500 poses, and
+/// their joint-1 range is the maker's.
+#[test]
+fn the_youbot_is_the_makers_chain() {
+    use jservo_model::{Kinematics, Youbot, YoubotQ};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    let deg = f64::to_radians;
+    // One URDF joint: its origin (xyz, rpy), then a turn of `angle` about `axis`.
+    let joint = |xyz: [f64; 3], rpy: [f64; 3], axis: Vector3<f64>, angle: f64| {
+        Isometry3::from_parts(
+            Translation3::new(xyz[0], xyz[1], xyz[2]),
+            UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
+        ) * UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle)
+    };
+    let (z, y) = (Vector3::z(), Vector3::y());
+    let maker = |q: &[f64]| -> Vector3<f64> {
+        // q_urdf = c + s·q (the candle is q = 0).
+        let c = [170.0, 65.0, -146.0, 102.5, 167.5].map(deg);
+        let s = [-1.0, 1.0, 1.0, 1.0, -1.0];
+        let u: Vec<f64> = (0..5).map(|i| c[i] + s[i] * q[3 + i]).collect();
+        let base = Isometry3::from_parts(
+            Translation3::new(q[0], q[1], 0.0),
+            UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(z), q[2]),
+        );
+        let t = base
+            * joint([0.143, 0.0, 0.046], [0.0; 3], z, 0.0)
+            * joint([0.024, 0.0, 0.096], [0.0, 0.0, deg(170.0)], -z, u[0])
+            * joint([0.033, 0.0, 0.019], [0.0, deg(-65.0), 0.0], y, u[1])
+            * joint([0.0, 0.0, 0.155], [0.0, deg(146.0), 0.0], y, u[2])
+            * joint([0.0, 0.0, 0.135], [0.0, deg(-102.5), 0.0], y, u[3])
+            * joint([-0.002, 0.0, 0.130], [0.0, 0.0, deg(167.5)], -z, u[4]);
+        t.translation.vector
+    };
+    let chain = robot("youbot.urdf", "tip_link");
+    let model = Youbot::urdf();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (mut worst_model, mut worst_urdf) = (0.0f64, 0.0f64);
+    for _ in 0..500 {
+        let q: Vec<f64> = (0..8)
+            .map(|i| {
+                let l = model.limits()[i];
+                rng.random_range(l.lower.max(-2.0)..l.upper.min(2.0))
+            })
+            .collect();
+        let want = maker(&q);
+        worst_model =
+            worst_model.max((model.forward(&YoubotQ::from_column_slice(&q)) - want).norm());
+        worst_urdf = worst_urdf.max((chain.forward(&q) - want).norm());
+    }
+    assert!(
+        worst_model < 1e-9 && worst_urdf < 1e-9,
+        "model {worst_model}, URDF {worst_urdf}"
+    );
+    // The maker's range for joint 1: [0, 338°] of q_urdf = 170° − q1.
+    let l = model.limits()[3];
+    assert!((l.lower - deg(170.0 - 338.0)).abs() < 1e-12 && (l.upper - deg(170.0)).abs() < 1e-12);
+    assert!((chain.joints[3].limit.lower - l.lower).abs() < 1e-12);
+    assert!((chain.joints[3].limit.upper - l.upper).abs() < 1e-12);
 }
