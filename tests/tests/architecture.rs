@@ -143,3 +143,133 @@ fn nothing_points_outside_the_repository() {
         "these files cite notes outside the repository: {offenders:?}"
     );
 }
+
+/// Every Rust file of the project, as `git` lists it (the fuzz targets' crate included).
+fn rust_files() -> Vec<PathBuf> {
+    let out = Command::new("git")
+        .args(["ls-files", "*.rs"])
+        .current_dir(workspace())
+        .output()
+        .expect("git ls-files");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| workspace().join(l))
+        .collect()
+}
+
+/// Tidy, as rust-analyzer's `xtask tidy` is: every module says what it is for in its first
+/// line (`//!`), and no test sleeps a fixed time to let something happen: every sleep in a
+/// test is the pause of a poll loop that checks a deadline (`until`, `PATIENCE`, `Instant`),
+/// or a peer's pacing marked `// pacing: why` on the line before.
+#[test]
+fn tidy_every_module_is_documented_and_tests_wait_for_conditions() {
+    let files = rust_files();
+    if files.is_empty() {
+        eprintln!("not a git checkout: skipped");
+        return;
+    }
+    let mut undocumented = Vec::new();
+    let mut fixed_sleeps = Vec::new();
+    for f in &files {
+        let Ok(text) = std::fs::read_to_string(f) else {
+            continue;
+        };
+        let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+        if !first.starts_with("//!") {
+            undocumented.push(f.display().to_string());
+        }
+        let rel = f.strip_prefix(workspace()).unwrap_or(f);
+        // The tests and their helpers (not the hostile peer's binary, which holds on purpose).
+        if !rel.starts_with("tests") || rel.starts_with("tests/src/bin") {
+            continue;
+        }
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            if !code.contains("thread::sleep(") || code.contains('"') {
+                continue;
+            }
+            // A peer the test plays paces itself at a rate, and says so.
+            if i > 0 && lines[i - 1].trim_start().starts_with("// pacing:") {
+                continue;
+            }
+            // The loop the sleep is in: the nearest line above, less indented, that opens one.
+            let indent = line.len() - line.trim_start().len();
+            let start = (0..i).rev().find(|&j| {
+                let l = lines[j];
+                let d = l.len() - l.trim_start().len();
+                let t = l.trim_start();
+                d < indent
+                    && (t.starts_with("loop")
+                        || t.starts_with("while ")
+                        || t.starts_with("for ")
+                        || t.contains("= loop {")
+                        || t.contains("=> loop {")
+                        || t.contains("move || loop {"))
+            });
+            let polls = start.is_some_and(|s| {
+                lines[s..i].iter().any(|l| {
+                    ["until", "PATIENCE", "Instant", "deadline", "give_up"]
+                        .iter()
+                        .any(|w| l.contains(w))
+                })
+            });
+            if !polls {
+                fixed_sleeps.push(format!("{}:{}", rel.display(), i + 1));
+            }
+        }
+    }
+    assert!(
+        undocumented.is_empty(),
+        "modules without a `//!` line: {undocumented:?}"
+    );
+    assert!(
+        fixed_sleeps.is_empty(),
+        "sleeps that are not a poll loop's pause (wait for a condition under a deadline \
+         instead): {fixed_sleeps:?}"
+    );
+}
+
+/// The direct dependencies of `krate`.
+fn direct_dependencies(krate: &str) -> Vec<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
+    let out = Command::new(cargo)
+        .args(["tree", "-p", krate, "-e", "normal", "--depth", "1"])
+        .args(["--prefix", "none", "--offline", "--format", "{p}"])
+        .current_dir(workspace())
+        .output()
+        .expect("cargo tree");
+    assert!(out.status.success(), "cargo tree -p {krate}");
+    let mut names: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .filter(|n| n != krate)
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+/// The wire contract is iceoryx2, the core's types and the OS glue every process needs (the
+/// clock, real-time setup, histograms, the iceoryx2 configuration as TOML, the status as
+/// JSON): never a CLI, a recording, a robot description or a plotting crate.
+#[test]
+fn the_wire_crate_takes_only_iceoryx2_the_core_and_os_glue() {
+    const WIRE: &[&str] = &[
+        "hdrhistogram",
+        "iceoryx2",
+        "iceoryx2-bb-system-types",
+        "jservo-core",
+        "libc",
+        "serde_json",
+        "thread-priority",
+        "toml",
+    ];
+    for d in direct_dependencies("jservo-wire") {
+        assert!(
+            WIRE.contains(&d.as_str()),
+            "jservo-wire depends on `{d}`: the wire contract takes only iceoryx2, the core and \
+             OS glue (if `{d}` is OS glue, add it to WIRE)"
+        );
+    }
+}

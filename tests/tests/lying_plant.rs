@@ -53,6 +53,7 @@ fn nan_and_jumping_measurements_are_rejected_and_the_daemon_keeps_running() {
             }
             writer.update_with_copy(sent);
         }
+        // pacing: the lying plant answers at about 5 kHz (this closure is wait_until's poll)
         std::thread::sleep(Duration::from_micros(200));
         answered >= 700
     });
@@ -105,6 +106,7 @@ fn a_plant_with_another_joint_count_is_refused_once_with_the_reason() {
         m.seq += 1;
         m.time_ns = jservo_wire::monotonic_ns();
         writer.update_with_copy(*m);
+        // pacing: the fake plant answers at about 1 kHz
         std::thread::sleep(Duration::from_millis(1));
     };
     for _ in 0..300 {
@@ -159,6 +161,7 @@ fn a_daemon_with_another_joint_count_is_refused_by_the_plant() {
         cmd.seq = seq;
         cmd.time_ns = jservo_wire::monotonic_ns();
         writer.update_with_copy(cmd);
+        // pacing: the fake daemon commands at about 1 kHz
         std::thread::sleep(Duration::from_millis(1));
     }
     let m = readings.rescan();

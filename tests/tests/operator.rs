@@ -509,10 +509,14 @@ fn storm(robot: &str, seed: u64, n: usize) -> (usize, usize) {
         if i % 4 != 0 && r % 7 == 0 {
             req.kind = RequestKind::Stats.code(); // with a garbage directory and reset flag
         }
+        let until = Instant::now() + jservo_tests::PATIENCE;
         let pending = loop {
             match client.send_copy(req) {
                 Ok(p) => break p,
-                Err(_) => std::thread::sleep(Duration::from_millis(1)),
+                Err(e) => {
+                    assert!(Instant::now() < until, "cannot send: {e:?}");
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             }
         };
         let until = Instant::now() + Duration::from_secs(10);
@@ -861,6 +865,7 @@ fn stop_latches_zero_rates_until_release() {
             rest["tip"]
         );
         assert!(f(&st, "steps") > f(&rest, "steps") - 1.0);
+        // pacing: five looks 20 ms apart: the tip stays still however they fall
         std::thread::sleep(Duration::from_millis(20));
     }
     let text = stdout(&up.jservo(&["status"]));

@@ -9,6 +9,8 @@
 //! (checked by `tests/tests/architecture.rs`; clippy's `disallowed-methods` in this crate's
 //! `clippy.toml` refuses clocks, files, threads and printing).
 #![warn(missing_docs)]
+// Pure: no I/O, no clock, no threads, and no unsafe code either.
+#![forbid(unsafe_code)]
 
 pub mod ids;
 

@@ -5,6 +5,8 @@
 //! the step length passed in, randomness a seeded generator. The crate depends on no IPC, CLI,
 //! serialisation or OS crate (checked by `tests/tests/architecture.rs`).
 #![warn(missing_docs)]
+// Pure: no I/O, no clock, no threads, and no unsafe code either.
+#![forbid(unsafe_code)]
 
 pub mod chain;
 pub mod joints;

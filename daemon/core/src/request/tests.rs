@@ -1,3 +1,5 @@
+//! Requests: every kind through its wire form and back, and each refusal with its reason.
+
 use super::*;
 use jservo_model::Youbot;
 

@@ -1,3 +1,5 @@
+//! Config files: every key, alone and with flags, the template, and the errors that name the key.
+
 use std::ffi::OsString;
 
 use super::*;

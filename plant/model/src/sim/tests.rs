@@ -1,3 +1,5 @@
+//! The simulated plant: drives, clamps, the camera's rate, latency, noise and dropouts, on its own clock.
+
 use super::*;
 use crate::kinematics::{YoubotQ, YOUBOT_DOF, YOUBOT_VELOCITY_LIMITS};
 

@@ -1,3 +1,5 @@
+//! The anchored filters (`stkf`, `kf`) against their dense textbook form and on simulated motion.
+
 use std::f64::consts::PI;
 
 use nalgebra::Vector3;
