@@ -1,11 +1,13 @@
 //! `jservo-plant kinematics`: JSON lines in (`{"q": [one number per joint]}`), tip and
-//! Jacobian out, for a built-in youBot model or a chain from a URDF file.
+//! Jacobian out, for a built-in youBot model or a chain from a URDF file; for a chain (which
+//! knows the tip's orientation) also the orientation as a quaternion `[x, y, z, w]` and the
+//! 6×n pose Jacobian (linear rows, then angular).
 //!
 //! Written as a function over a reader and a writer so that tests drive it without a process.
 
 use std::io::{self, BufRead, Write};
 
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3, Vector6};
 use serde::Deserialize;
 
 use jservo_model::chain::Chain;
@@ -21,6 +23,14 @@ pub trait Arm {
     fn limit(&self, i: usize) -> JointLimit;
     /// The tip, and the Jacobian's columns.
     fn tip_and_jacobian(&self, q: &[f64]) -> (Vector3<f64>, Vec<Vector3<f64>>);
+    /// The tip's orientation and the pose Jacobian's columns (linear, angular), if the model
+    /// knows orientations.
+    fn orientation_and_pose_jacobian(
+        &self,
+        _q: &[f64],
+    ) -> Option<(UnitQuaternion<f64>, Vec<Vector6<f64>>)> {
+        None
+    }
 }
 
 impl Arm for Youbot {
@@ -57,6 +67,14 @@ impl Arm for Chain {
         let mut cols = vec![Vector3::zeros(); self.dof()];
         self.jacobian_into(q, &mut cols);
         (self.forward(q), cols)
+    }
+    fn orientation_and_pose_jacobian(
+        &self,
+        q: &[f64],
+    ) -> Option<(UnitQuaternion<f64>, Vec<Vector6<f64>>)> {
+        let mut cols = vec![Vector6::zeros(); self.dof()];
+        self.pose_jacobian_into(q, &mut cols);
+        Some((self.orientation(q), cols))
     }
 }
 
@@ -133,6 +151,13 @@ pub fn run(model: &dyn Arm, input: impl BufRead, mut output: impl Write) -> io::
                     .collect();
                 let mut value =
                     serde_json::json!({ "tip": [tip.x, tip.y, tip.z], "jacobian": rows });
+                if let Some((o, cols)) = model.orientation_and_pose_jacobian(&q) {
+                    let rows: Vec<Vec<f64>> = (0..6)
+                        .map(|r| cols.iter().map(|c| c[r]).collect())
+                        .collect();
+                    value["orientation"] = serde_json::json!([o.i, o.j, o.k, o.w]);
+                    value["pose_jacobian"] = serde_json::json!(rows);
+                }
                 let warnings = outside_limits(model, &q);
                 if !warnings.is_empty() {
                     value["warnings"] = serde_json::json!(warnings);
@@ -202,6 +227,40 @@ mod tests {
         assert!(out[2]["error"].as_str().unwrap().contains("8 numbers"));
         assert_eq!(out[3]["line"], 5);
         assert!(out[4]["tip"].is_array());
+    }
+
+    /// A chain from a description also gives the tip's orientation and the 6×n pose
+    /// Jacobian, whose linear rows are the position Jacobian.
+    #[test]
+    fn a_chain_gives_its_orientation_and_the_pose_jacobian() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/ur5e.urdf");
+        let description = jservo_flags::DescriptionArgs {
+            robot_model: Some(path),
+            tip_link: Some("tool0".into()),
+            base_link: None,
+        };
+        let chain = description.load().unwrap().unwrap().chain;
+        let mut out = Vec::new();
+        let s = run(
+            &chain,
+            &b"{\"q\": [0, -1.57, 1.57, 0, 1.57, 0]}\n"[..],
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(s.ok, 1);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let o: Vec<f64> = serde_json::from_value(v["orientation"].clone()).unwrap();
+        assert!(
+            (o.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-12,
+            "{o:?}"
+        );
+        let pose = v["pose_jacobian"].as_array().unwrap();
+        assert_eq!(pose.len(), 6);
+        assert_eq!(pose[0].as_array().unwrap().len(), 6);
+        assert_eq!(&pose[..3], v["jacobian"].as_array().unwrap().as_slice());
+        // The built-in youBot's closed form knows no orientation.
+        let (v, _) = answer("{\"q\": [0, 0, 0, 0, 0, 0, 0, 0]}\n");
+        assert!(v[0].get("orientation").is_none());
     }
 
     #[test]

@@ -37,7 +37,8 @@ enum Command {
     /// Each input line is `{"q": [x, y, phi, q1, q2, q3, q4, q5]}` (metres, radians; arm zero =
     /// candle) for a youBot model, one number per joint for a `--robot-model FILE.urdf` chain.
     /// Each answer line is `{"tip": [x, y, z], "jacobian": [[n], [n], [n]]}` with rows x, y,
-    /// z. An invalid line is answered `{"error": "...", "line": N}` and the rest is still
+    /// z; for a chain also `"orientation": [x, y, z, w]` (a unit quaternion) and
+    /// `"pose_jacobian"`, six rows (x, y, z, then the angular rates about x, y, z). An invalid line is answered `{"error": "...", "line": N}` and the rest is still
     /// processed; blank lines are skipped. Exit code 1 if any line failed. A joint outside the
     /// model's limits is still answered, with a `"warnings"` list naming it and its limits.
     Kinematics {
