@@ -90,8 +90,13 @@ fn unwritable_output_is_a_failure_not_a_panic() {
         ],
         "",
     );
+    // A write that fails is a failure while running (1), and says what it could not write.
     assert_eq!(code(&o), 1);
-    assert!(stderr(&o).contains("cannot create"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("cannot write /nonexistent/dir/run.csv"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
@@ -102,7 +107,8 @@ fn plot_refuses_missing_and_malformed_files() {
         &["plot", "/nonexistent.csv", "--out", dir.to_str().unwrap()],
         "",
     );
-    assert_eq!(code(&o), 1);
+    // An input that cannot be used, missing or malformed, is a usage error (2).
+    assert_eq!(code(&o), 2);
     assert!(stderr(&o).contains("cannot read"), "{}", stderr(&o));
     for (name, text) in [
         ("empty.csv", ""),
@@ -121,7 +127,7 @@ fn plot_refuses_missing_and_malformed_files() {
             ],
             "",
         );
-        assert_eq!(code(&o), 1, "{name}");
+        assert_eq!(code(&o), 2, "{name}");
         assert!(!stderr(&o).contains("panicked"), "{name}: {}", stderr(&o));
         assert!(
             stderr(&o).contains(name),
