@@ -108,11 +108,14 @@ impl HealthMonitor {
             self.nis_seen = true;
         }
         let high = sigma_pinned || (self.nis_seen && self.nis_mean > NIS_FACTOR * self.rows);
-        let jjt = j_hat * j_hat.transpose();
-        let ev = symmetric_eigenvalues3(&jjt);
-        // A NaN estimate counts as singular: it is no better.
-        let full_rank = ev[0].max(0.0) >= RANK_RATIO * RANK_RATIO * ev[2];
-        let singular = (ev.iter().any(|v| v.is_nan()) || !full_rank) && error_m > SINGULAR_ERROR_M;
+        // Near the target a thin estimate is no fault, so its spectrum is only worked out
+        // when the error is large (the eigenvalues are the costliest part of this step).
+        let singular = error_m > SINGULAR_ERROR_M && {
+            let ev = symmetric_eigenvalues3(&(j_hat * j_hat.transpose()));
+            // A NaN estimate counts as singular: it is no better.
+            let full_rank = ev[0].max(0.0) >= RANK_RATIO * RANK_RATIO * ev[2];
+            ev.iter().any(|v| v.is_nan()) || !full_rank
+        };
         let lasting = |since: &mut Option<f64>, on: bool| {
             if on {
                 t - *since.get_or_insert(t) >= PERSIST_S

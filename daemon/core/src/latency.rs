@@ -67,6 +67,8 @@ pub struct LatencyEstimator<const N: usize> {
     /// The stamp of the last frame taken.
     last_t: f64,
     counted: u64,
+    /// What the scores say, worked out each time they change (status reads it every step).
+    estimate: Option<f64>,
 }
 
 impl<const N: usize> LatencyEstimator<N> {
@@ -88,6 +90,7 @@ impl<const N: usize> LatencyEstimator<N> {
             last_q: None,
             last_t: f64::NEG_INFINITY,
             counted: 0,
+            estimate: None,
         }
     }
 
@@ -135,14 +138,21 @@ impl<const N: usize> LatencyEstimator<N> {
         let mid = qs[CANDIDATES / 2];
         let moved = self
             .last_q
-            .is_some_and(|last| (mid - last).norm() >= MIN_MOTION);
+            .is_none_or(|last| (mid - last).norm() >= MIN_MOTION);
+        if !moved {
+            // A frame of a robot at rest says nothing about a delay, and the filters learn
+            // nothing from it that the next frame with motion will not tell them: it is not
+            // fed (which makes the bank cost nothing while the robot holds still).
+            return;
+        }
+        let first = self.last_q.is_none();
         self.last_q = Some(mid);
         let mut fresh = [0.0; CANDIDATES];
         for ((f, q), s) in self.filters.iter_mut().zip(&qs).zip(fresh.iter_mut()) {
             f.update(z, q);
             *s = f.diagnostics().innovation.norm_squared();
         }
-        if !moved || !fresh.iter().all(|v| v.is_finite()) {
+        if first || !fresh.iter().all(|v| v.is_finite()) {
             return;
         }
         self.counted += 1;
@@ -150,11 +160,16 @@ impl<const N: usize> LatencyEstimator<N> {
         for (s, f) in self.score.iter_mut().zip(fresh) {
             *s += (f - *s) / w;
         }
+        self.estimate = self.work_out();
     }
 
     /// The estimated stamp error, s (positive: captured earlier than stamped), once enough
     /// frames with motion were seen and the candidates differ enough to tell.
     pub fn estimate_s(&self) -> Option<f64> {
+        self.estimate
+    }
+
+    fn work_out(&self) -> Option<f64> {
         if self.counted < MIN_FRAMES {
             return None;
         }

@@ -516,7 +516,8 @@ pub fn run_for<const N: usize, const M: usize, E>(
         last_cmd = out.command.seq;
         let st = sup.status();
         let desired = Vector3::from(st.target);
-        let error = desired - plant.true_tip();
+        let true_tip = plant.true_tip();
+        let error = desired - true_tip;
         let estimator = sup.servo().estimator();
         let diag = estimator.diagnostics();
         let omega = if out.command.mode == Mode::Run {
@@ -541,7 +542,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
             reading,
             output: out,
             status: st,
-            true_tip: plant.true_tip(),
+            true_tip,
         };
         let rate_limited = omega
             .iter()

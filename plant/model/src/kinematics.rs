@@ -75,6 +75,10 @@ pub trait Kinematics<const N: usize>: Send + Sync {
     fn forward(&self, q: &SVector<f64, N>) -> Vector3<f64>;
     /// Position Jacobian `∂p/∂q` (rows x, y, z), analytic.
     fn jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, 3, N>;
+    /// Both at once (a model may share the work between them: the youBot's trigonometry).
+    fn forward_and_jacobian(&self, q: &SVector<f64, N>) -> (Vector3<f64>, SMatrix<f64, 3, N>) {
+        (self.forward(q), self.jacobian(q))
+    }
     /// The tip's orientation in the world frame, if the model knows it (None: a model of
     /// the position only, like the closed-form youBot's).
     fn orientation(&self, _q: &SVector<f64, N>) -> Option<UnitQuaternion<f64>> {
@@ -352,9 +356,14 @@ impl Kinematics<YOUBOT_DOF> for Youbot {
     }
 
     fn jacobian(&self, q: &YoubotQ) -> SMatrix<f64, 3, YOUBOT_DOF> {
+        self.forward_and_jacobian(q).1
+    }
+
+    fn forward_and_jacobian(&self, q: &YoubotQ) -> (Vector3<f64>, SMatrix<f64, 3, YOUBOT_DOF>) {
         let (local, d) = self.arm(q);
         let rz = rot_z(q[2]);
-        let (s, c) = q[2].sin_cos();
+        let (s, c) = (rz[(1, 0)], rz[(0, 0)]);
+        let tip = Vector3::new(q[0], q[1], 0.0) + rz * local;
         let mut j = SMatrix::<f64, 3, YOUBOT_DOF>::zeros();
         j[(0, 0)] = 1.0;
         j[(1, 1)] = 1.0;

@@ -343,6 +343,12 @@ struct InFlight {
 pub struct SimPlant<const N: usize> {
     kin: Box<dyn Kinematics<N>>,
     q: SVector<f64, N>,
+    /// The tip at `q` in the robot's frame: worked out once each time `q` changes (the
+    /// camera, the truth a simulation reports and its error all read it).
+    tip: Vector3<f64>,
+    /// The Jacobian at `q` in the robot's frame, worked out with `tip` (a model shares the
+    /// work between the two).
+    jacobian: SMatrix<f64, 3, N>,
     /// Joint speeds the drives run at.
     qd: SVector<f64, N>,
     /// The encoders' last reading.
@@ -393,11 +399,14 @@ impl<const N: usize> SimPlant<N> {
         } else {
             (kin.velocity_limits(), kin.acceleration_limits())
         };
+        let (tip, jacobian) = kin.forward_and_jacobian(&q);
         let mut plant = SimPlant {
             vel_limits,
             acc_limits,
             kin,
             q,
+            tip,
+            jacobian,
             qd: SVector::zeros(),
             encoders: q,
             tau: options.actuator_tau_s,
@@ -459,6 +468,7 @@ impl<const N: usize> SimPlant<N> {
                 self.q[i] = next;
             }
             self.time += dt;
+            (self.tip, self.jacobian) = self.kin.forward_and_jacobian(&self.q);
         }
         self.clamps += u64::from(clamped);
         self.limited += u64::from(limited);
@@ -606,7 +616,7 @@ impl<const N: usize> SimPlant<N> {
 
     /// The true tip now, in the sensor frame (no noise, no delay).
     pub fn true_tip(&self) -> Vector3<f64> {
-        self.sensor.to_sensor(&self.kin.forward(&self.q))
+        self.sensor.to_sensor(&self.tip)
     }
 
     /// The tip's true orientation now, in the sensor frame (None: the model knows positions
@@ -618,7 +628,7 @@ impl<const N: usize> SimPlant<N> {
 
     /// The true Jacobian now, in the sensor frame: what an estimator should find.
     pub fn true_jacobian(&self) -> SMatrix<f64, 3, N> {
-        self.sensor.jacobian_to_sensor(&self.kin.jacobian(&self.q))
+        self.sensor.jacobian_to_sensor(&self.jacobian)
     }
 
     /// True joint positions now.
