@@ -321,9 +321,10 @@ impl Recording {
             }
             .to_flags();
             let joints = parts.nominal.joint_names().to_vec();
+            let units = parts.nominal.joint_units().to_vec();
             let (robot, rate) = (shared.robot.clone(), f64::from(daemon.rate));
             Arc::new(move || {
-                jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, rate)
+                jservo_record::codec::encode_config("jservod", &argv, &robot, &joints, &units, rate)
             })
         };
         let live = match &daemon.foxglove {

@@ -382,8 +382,11 @@ fn the_pose_task_runs_live_on_the_panda() {
     use jservo_tests::{code, stderr, stdout, Live};
     let model = robot_path("panda.urdf");
     let live = Live::new("pose");
+    let recording = live.dir.join("pose.mcap").to_str().unwrap().to_owned();
     let with = |args: &[&str]| live.jservo(args);
     live.up(&[
+        "--record",
+        &recording,
         "--robot-model",
         &model,
         "--tip-link",
@@ -472,6 +475,22 @@ fn the_pose_task_runs_live_on_the_panda() {
     let summary = live.down();
     assert!(summary.contains("final turn error"), "{summary}");
     live.assert_no_allocations(&summary);
+    // Its recording replays bit for bit on the rebuilt 7-joint, 6-row loop (turns, swing and
+    // all), and plots.
+    let o = jservo_tests::run("jservo", &["replay", &recording, "--json"], "");
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let replayed = v["steps"].as_u64().unwrap_or_default();
+    assert!(replayed > 2000, "{v}");
+    assert_eq!(v["bit_exact_steps"].as_u64(), Some(replayed), "{v}");
+    let plots = live.dir.join("plots");
+    let o = jservo_tests::run(
+        "jservo",
+        &["plot", &recording, "--out", plots.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(plots.join("jacobian.png").exists(), "{}", stdout(&o));
 }
 
 /// Tracking in the pose task (`jservo sim --scenario tracking` on another robot: a 5 cm circle

@@ -206,15 +206,23 @@ fn the_panda_runs_live_at_seven_joints() {
         .unwrap_or_else(|| panic!("{summary}"));
     assert!(steps > 2000, "{summary}");
     live.assert_no_allocations(&summary);
-    // Its recording is for Foxglove: plot and replay say they read the youBot's only.
-    for command in ["plot", "replay"] {
-        let o = run("jservo", &[command, &recording], "");
-        assert_eq!(code(&o), 2, "{}", stderr(&o));
-        assert!(
-            stderr(&o).contains("7 joints (panda_joint1"),
-            "{}",
-            stderr(&o)
-        );
+    // Its recording replays bit for bit on the rebuilt 7-joint loop, and plots.
+    let o = run("jservo", &["replay", &recording, "--json"], "");
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let replayed = v["steps"].as_u64().unwrap_or_default();
+    assert!(replayed > 2000, "{v}");
+    assert_eq!(v["bit_exact_steps"].as_u64(), Some(replayed), "{v}");
+    let plots = live.dir.join("plots");
+    let o = run(
+        "jservo",
+        &["plot", &recording, "--out", plots.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    for png in ["joints.png", "rates.png", "jacobian.png"] {
+        let len = std::fs::metadata(plots.join(png)).map_or(0, |m| m.len());
+        assert!(len > 10_000, "{png}: {len} bytes");
     }
     // The plant ran the Panda.
     let log = live.log("jservo-plant");

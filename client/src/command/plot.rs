@@ -14,8 +14,6 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
-use jservo_model::YOUBOT_DOF;
 use jservo_record::channels::Topic;
 use jservo_record::codec;
 use jservo_record::file::Recording;
@@ -48,6 +46,8 @@ pub(crate) use legend;
 /// A parsed run: column name → values.
 pub struct Run {
     columns: HashMap<String, Vec<f64>>,
+    /// The robot's joints, in joint-vector order.
+    joints: Vec<columns::Joint>,
     /// The run knows the truth (a simulation): the error is target − true tip, and the true
     /// Jacobian is there. A live recording knows only what the loop believed.
     truth: bool,
@@ -96,15 +96,24 @@ impl Run {
         if cols[0].len() < 2 {
             bail!("the file has fewer than two data rows");
         }
+        let joints = columns::joints_of_header(&names);
+        if joints.is_empty() {
+            bail!("the header names no joint (no `q_` column)");
+        }
         Ok(Run {
             columns: names.iter().map(|n| n.to_string()).zip(cols).collect(),
+            joints,
             truth: true,
         })
     }
 
     /// The columns of a recording (`jservod --record`, `jservo record`, `jservo sim
-    /// --record`), named as the CSV's; every step kept.
-    pub fn from_recording(rec: &Recording) -> Result<Run> {
+    /// --record`) of a robot with `joints`, named as the CSV's; every step kept.
+    pub fn from_recording(rec: &Recording, joints: Vec<columns::Joint>) -> Result<Run> {
+        let n = joints.len();
+        if n == 0 {
+            bail!("the recording's configuration names no joint");
+        }
         let mut cols: HashMap<String, Vec<f64>> = HashMap::new();
         let mut push = |name: String, v: f64| cols.entry(name).or_default().push(v);
         let mut truth = None;
@@ -132,11 +141,11 @@ impl Run {
                 }
                 Topic::Joints => {
                     steps[1] += 1;
-                    let q = codec::nums::<YOUBOT_DOF>(&v["q"], "q")?;
-                    let w = codec::nums::<YOUBOT_DOF>(&v["omega"], "omega")?;
-                    for i in 0..YOUBOT_DOF {
-                        push(columns::q(i), q[i]);
-                        push(columns::rate(i), w[i]);
+                    let q = codec::numbers(&v["q"], n, "q")?;
+                    let w = codec::numbers(&v["omega"], n, "omega")?;
+                    for (i, j) in joints.iter().enumerate() {
+                        push(columns::q(j), q[i]);
+                        push(columns::rate(j), w[i]);
                     }
                 }
                 Topic::Estimate => {
@@ -145,18 +154,18 @@ impl Run {
                         Some("stkf-paper" | "broyden") => "m_per_s",
                         _ => "m",
                     });
-                    let jh = codec::rows::<YOUBOT_DOF>(&v["j_hat"], "j_hat")?;
+                    let jh = codec::number_rows(&v["j_hat"], n, "j_hat")?;
                     let j = if v["j_true"].is_null() {
                         None
                     } else {
-                        Some(codec::rows::<YOUBOT_DOF>(&v["j_true"], "j_true")?)
+                        Some(codec::number_rows(&v["j_true"], n, "j_true")?)
                     };
                     let inn = codec::nums::<3>(&v["innovation"], "innovation")?;
                     for (r, a) in AXES.iter().enumerate() {
-                        for c in 0..YOUBOT_DOF {
-                            push(columns::jacobian("jhat", a, c), jh[r][c]);
+                        for (c, joint) in joints.iter().enumerate() {
+                            push(columns::jacobian("jhat", a, joint), jh[r][c]);
                             if let Some(j) = &j {
-                                push(columns::jacobian("j", a, c), j[r][c]);
+                                push(columns::jacobian("j", a, joint), j[r][c]);
                             }
                         }
                         push(columns::innovation(a, u), inn[r]);
@@ -184,6 +193,7 @@ impl Run {
         }
         Ok(Run {
             columns: cols,
+            joints,
             truth: truth.unwrap_or(false),
         })
     }
@@ -605,18 +615,18 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         (
             "joints.png",
             "Joint positions",
-            "q [m for base_x, base_y; rad]",
-            columns::q as fn(usize) -> String,
+            "q [m or rad]",
+            columns::q as fn(&columns::Joint) -> String,
         ),
         (
             "rates.png",
             "Joint-rate commands (control signals)",
-            "rate [m/s for base_x, base_y; rad/s]",
+            "rate [m/s or rad/s]",
             columns::rate,
         ),
     ] {
-        let s = (0..YOUBOT_DOF)
-            .map(|i| series(run, &name(i), YOUBOT_JOINT_NAMES[i], PALETTE[i % 8], false))
+        let s = (run.joints.iter().enumerate())
+            .map(|(i, j)| series(run, &name(j), &j.name, PALETTE[i % 8], false))
             .collect::<Result<Vec<_>>>()?;
         out(file, title, vec![Panel::new(unit, false, s)])?;
     }
@@ -627,12 +637,12 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         // A live run: no true Jacobian to compare with; the estimate itself, per entry.
         let mut jpanels = Vec::new();
         for a in AXES {
-            let s = (0..YOUBOT_DOF)
-                .map(|c| {
+            let s = (run.joints.iter().enumerate())
+                .map(|(c, j)| {
                     series(
                         run,
-                        &columns::jacobian("jhat", a, c),
-                        YOUBOT_JOINT_NAMES[c],
+                        &columns::jacobian("jhat", a, j),
+                        &j.name,
                         PALETTE[c % 8],
                         false,
                     )
@@ -709,11 +719,11 @@ fn jacobian_figures(
     let mut jpanels = Vec::new();
     for a in AXES {
         let mut s = Vec::new();
-        for (c, joint) in YOUBOT_JOINT_NAMES.iter().enumerate() {
-            let j = run.col(&columns::jacobian("j", a, c))?;
-            let jh = run.col(&columns::jacobian("jhat", a, c))?;
+        for (c, joint) in run.joints.iter().enumerate() {
+            let j = run.col(&columns::jacobian("j", a, joint))?;
+            let jh = run.col(&columns::jacobian("jhat", a, joint))?;
             s.push(Series {
-                label: (*joint).to_owned(),
+                label: joint.name.clone(),
                 color: PALETTE[c % 8],
                 dashed: false,
                 points: run.derived(|k| jh[k] - j[k])?,
@@ -732,11 +742,11 @@ fn jacobian_figures(
 
     let pairs: Vec<(&[f64], &[f64])> = AXES
         .iter()
-        .flat_map(|a| (0..YOUBOT_DOF).map(move |c| (*a, c)))
-        .map(|(a, c)| {
+        .flat_map(|a| run.joints.iter().map(move |j| (*a, j)))
+        .map(|(a, j)| {
             Ok((
-                run.col(&columns::jacobian("j", a, c))?,
-                run.col(&columns::jacobian("jhat", a, c))?,
+                run.col(&columns::jacobian("j", a, j))?,
+                run.col(&columns::jacobian("jhat", a, j))?,
             ))
         })
         .collect::<Result<_>>()?;
@@ -860,8 +870,7 @@ pub fn run(args: &PlotArgs) -> Result<u8> {
         let config = rec
             .config()
             .map_err(|e| UsageError(format!("{}: {}", args.csv.display(), e.0)))?;
-        crate::command::recording::youbot_only(&config, &args.csv, "plot")?;
-        Run::from_recording(&rec)
+        Run::from_recording(&rec, columns::joints_of_config(&config))
             .map_err(|e| UsageError(format!("{}: {e:#}", args.csv.display())))?
     } else {
         let text = String::from_utf8(bytes).map_err(|_| {
@@ -935,7 +944,9 @@ mod tests {
 
     #[test]
     fn missing_columns_are_named() {
-        let run = Run::parse("t_s,x\n0,1\n1,2\n").unwrap();
+        let err = Run::parse("t_s,x\n0,1\n1,2\n").err().unwrap();
+        assert!(format!("{err:#}").contains("no joint"), "{err:#}");
+        let run = Run::parse("t_s,q_a_rad\n0,1\n1,2\n").unwrap();
         let dir = std::env::temp_dir().join(format!("jservo-plot-test-{}", std::process::id()));
         let err = render(&run, &dir).err().unwrap();
         assert!(format!("{err:#}").contains("no column"), "{err:#}");

@@ -1,22 +1,22 @@
 //! `jservo record`, `jservo replay` and `jservo sim --record`: recordings written and read.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use clap::Parser;
 use jservo_core::estimator::{EstimatorKind, FilterChange};
 use jservo_core::human::si;
 use jservo_core::offline::StepRecord;
-use jservo_core::supervisor::{Change, ControlMsg, Supervisor};
-use jservo_flags::JservodArgs;
-use jservo_model::YOUBOT_DOF;
+use jservo_core::supervisor::{Change, ControlMsg};
+use jservo_flags::{JservodArgs, LoopParts, WithLoop};
 use jservo_record::channels::Topic;
-use jservo_record::codec::{self, decode_control, decode_input, encode_step};
+use jservo_record::codec::{self, encode_step};
 use jservo_record::file::{self, Recording, Writer};
+use jservo_record::replay::{Controls, ReplayError, ReplayReport, Replayer, Rms};
 use jservo_record::{rows_of, Step, Truth};
 use jservo_wire::control::Request;
 use jservo_wire::outln;
@@ -40,9 +40,11 @@ impl SimRecording {
     /// A new file at `path` for the run of `args`.
     pub fn create(path: &Path, args: &SimArgs) -> Result<SimRecording> {
         let f = file::create(path).map_err(|e| UsageError(format!("--record: {e}")))?;
-        let names = args.control.nominal_model.build();
-        let names = jservo_model::Kinematics::joint_names(&names).to_vec();
-        let config = codec::encode_config("sim", &args.to_flags(), "sim", &names, args.rate);
+        let model = args.control.nominal_model.build();
+        let names = jservo_model::Kinematics::joint_names(&model).to_vec();
+        let units = jservo_model::Kinematics::joint_units(&model);
+        let config =
+            codec::encode_config("sim", &args.to_flags(), "sim", &names, &units, args.rate);
         let writer = Writer::create(f, &config, 0).map_err(|e| anyhow!("{e}"))?;
         Ok(SimRecording {
             writer,
@@ -248,14 +250,15 @@ struct SimArgv {
     args: SimArgs,
 }
 
-/// The recorded loop, rebuilt from its configuration (with `estimator` instead of the
-/// recorded one); and the recorded estimator.
-fn rebuild(
+/// Pass 2, on the loop the recording's configuration describes (with `estimator` instead of
+/// the recorded one): the report, and the recorded estimator.
+fn replay_on_recorded_loop(
+    rec: &Recording,
     config: &Value,
     estimator: Option<EstimatorKind>,
-    epoch: u64,
-    started_ns: u64,
-) -> Result<(Supervisor<YOUBOT_DOF>, EstimatorKind)> {
+    overrides: Vec<ControlMsg>,
+    controls: Controls,
+) -> Result<(ReplayReport, EstimatorKind)> {
     let argv: Vec<String> = config["argv"]
         .as_array()
         .ok_or_else(|| anyhow!("the recording's configuration has no flags (`argv`)"))?
@@ -270,8 +273,33 @@ fn rebuild(
             if let Some(e) = estimator {
                 a.daemon.control.estimator = e;
             }
-            let parts = a.daemon.loop_parts().map_err(|e| anyhow!(e))?;
-            Ok((parts.supervisor(epoch, started_ns), recorded))
+            struct OnLoop<'a> {
+                rec: &'a Recording,
+                overrides: Vec<ControlMsg>,
+                controls: Controls,
+            }
+            impl WithLoop for OnLoop<'_> {
+                type Output = Result<ReplayReport>;
+                fn run<const N: usize, const M: usize>(
+                    self,
+                    parts: LoopParts<N, M>,
+                ) -> Self::Output {
+                    let build = Box::new(move |epoch, started| parts.supervisor(epoch, started));
+                    feed(
+                        self.rec,
+                        Replayer::new(build, self.overrides, self.controls),
+                    )
+                }
+            }
+            let work = OnLoop {
+                rec,
+                overrides,
+                controls,
+            };
+            let report = a
+                .with_loop(work)
+                .map_err(|e| anyhow!("the recorded loop cannot be rebuilt here: {e}"))??;
+            Ok((report, recorded))
         }
         Some("sim") => {
             let mut a = SimArgv::try_parse_from(&argv).map_err(bad)?.args;
@@ -281,7 +309,9 @@ fn rebuild(
             }
             let spec = crate::command::sim::spec(&a).map_err(|e| anyhow!("{e}"))?;
             let sup = jservo_core::offline::supervisor(&spec).map_err(|e| anyhow!("{e}"))?;
-            Ok((sup, recorded))
+            let build = Box::new(move |_, _| sup);
+            let report = feed(rec, Replayer::new(build, overrides, controls))?;
+            Ok((report, recorded))
         }
         other => Err(anyhow!(
             "the recording's source is {other:?}: replay knows `jservod` and `sim`"
@@ -289,81 +319,29 @@ fn rebuild(
     }
 }
 
-/// Running sums for an RMS.
-#[derive(Default, Clone, Copy)]
-struct Rms {
-    sum: f64,
-    n: u64,
-    max: f64,
+/// Every message of `rec` to `replayer`, with progress.
+fn feed<const N: usize, const M: usize>(
+    rec: &Recording,
+    mut replayer: Replayer<N, M>,
+) -> Result<ReplayReport> {
+    let mut progress = Progress::start("jservo replay");
+    rec.for_each(|t, _, v| -> Result<()> {
+        replayer.message(t, v).map_err(replay_error)?;
+        if t == Topic::Input {
+            progress.tick(None, "steps replayed");
+        }
+        Ok(())
+    })?;
+    progress.finish();
+    Ok(replayer.report())
 }
 
-impl Rms {
-    fn add(&mut self, v: f64) {
-        self.sum += v * v;
-        self.n += 1;
-        self.max = self.max.max(v);
+/// A recording that joined late is an input replay cannot use (exit 2).
+fn replay_error(e: ReplayError) -> anyhow::Error {
+    match e {
+        ReplayError::JoinedLate(_) => UsageError(e.to_string()).into(),
+        ReplayError::Decode(_) => anyhow!(e),
     }
-
-    fn get(&self) -> Option<f64> {
-        (self.n > 0).then(|| (self.sum / self.n as f64).sqrt())
-    }
-
-    fn json(&self) -> Value {
-        json!({"rms": self.get(), "max": (self.n > 0).then_some(self.max), "count": self.n})
-    }
-}
-
-struct Replayed {
-    step: u64,
-    j: [[f64; YOUBOT_DOF]; 3],
-    innovation: [f64; 3],
-    tip: [f64; 3],
-}
-
-fn fro(a: &[[f64; YOUBOT_DOF]; 3], b: &[[f64; YOUBOT_DOF]; 3]) -> f64 {
-    a.iter()
-        .flatten()
-        .zip(b.iter().flatten())
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt()
-}
-
-fn norm3(v: &[f64; 3]) -> f64 {
-    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
-}
-
-/// ‖Δz − J Δq‖: how well `j` predicted the tip's motion between two frames.
-fn prediction_error(j: &[[f64; YOUBOT_DOF]; 3], dz: &[f64; 3], dq: &[f64; YOUBOT_DOF]) -> f64 {
-    let mut e = [0.0; 3];
-    for r in 0..3 {
-        let p: f64 = j[r].iter().zip(dq).map(|(a, b)| a * b).sum();
-        e[r] = dz[r] - p;
-    }
-    norm3(&e)
-}
-
-/// Refuses a recording of a robot without the youBot's 8 joints, for `command` (`plot`,
-/// `replay`), which read those only so far.
-pub fn youbot_only(
-    config: &Value,
-    file: &std::path::Path,
-    command: &str,
-) -> Result<(), UsageError> {
-    let joints: Vec<&str> = config["joints"]
-        .as_array()
-        .map(|a| a.iter().filter_map(Value::as_str).collect())
-        .unwrap_or_default();
-    if joints.len() == YOUBOT_DOF {
-        return Ok(());
-    }
-    Err(UsageError(format!(
-        "{} was recorded from a robot with {} joints ({}): `jservo {command}` reads recordings \
-         of 8-joint robots (the youBot) only so far; Foxglove opens any recording",
-        file.display(),
-        joints.len(),
-        joints.join(", ")
-    )))
 }
 
 /// Faults as JSON: `[{"kind": ..., "step": ...}]`.
@@ -399,7 +377,6 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
         }
     };
     let config = rec.config().map_err(|e| unusable(e.into()))?;
-    youbot_only(&config, &args.file, "replay")?;
     if config["format"].as_u64() != Some(codec::FORMAT) {
         return Err(UsageError(format!(
             "{} is recording format {}, this jservo reads format {}",
@@ -418,160 +395,37 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
         });
     }
     // Pass 1: the operators' changes, by step (few; a change may be written after its step).
-    let mut controls: BTreeMap<u64, Vec<ControlMsg>> = BTreeMap::new();
-    rec.for_each(|t, _, v| -> Result<()> {
-        if t == Topic::Control {
-            let c = decode_control(v).context("a /jservo/control message")?;
-            controls.entry(c.step).or_default().push(c.msg);
-        }
-        Ok(())
-    })
-    .map_err(unusable)?;
-
+    let mut controls = Controls::default();
+    rec.for_each(|t, _, v| controls.message(t, v).map_err(replay_error))
+        .map_err(unusable)?;
     // Pass 2: feed the loop each recorded input, compare with each recorded estimate.
-    let mut sup: Option<Supervisor<YOUBOT_DOF>> = None;
-    let mut recorded_kind = None;
-    let mut next_step = 0u64;
-    let mut gap: Option<u64> = None;
-    let mut pending: VecDeque<Replayed> = VecDeque::new();
-    let (mut steps, mut exact) = (0u64, 0u64);
-    let mut first_mismatch: Option<u64> = None;
-    let (mut j_diff, mut tip_diff) = (Rms::default(), Rms::default());
-    let (mut innov_rec, mut innov_rep) = (Rms::default(), Rms::default());
-    let (mut pred_rec, mut pred_rep) = (Rms::default(), Rms::default());
-    let mut last_rec_j: Option<[[f64; YOUBOT_DOF]; 3]> = None;
-    let mut last_rep_j: Option<[[f64; YOUBOT_DOF]; 3]> = None;
-    // The previous frame: (number, tip, joints then).
-    let mut last_frame: Option<(u64, [f64; 3], [f64; YOUBOT_DOF])> = None;
-    let mut frame_step = false;
-    // The faults the replayed loop raises: the live loop's, for the same inputs.
-    let mut faults = Vec::new();
-    let mut progress = Progress::start("jservo replay");
-    rec.for_each(|t, _, v| -> Result<()> {
-        if gap.is_some() {
-            return Ok(());
-        }
-        match t {
-            Topic::Input => {
-                let input = decode_input::<YOUBOT_DOF>(v).context("a /jservo/input message")?;
-                if sup.is_none() {
-                    if input.step != 0 {
-                        return Err(UsageError(format!(
-                            "the recording starts at step {} (`jservo record` joins a running \
-                             loop): replay needs one from the loop's start (`jservod \
-                             --record` or `jservo sim --record`); `jservo plot` draws it",
-                            input.step
-                        ))
-                        .into());
-                    }
-                    let (s, kind) =
-                        rebuild(&config, args.estimator, input.epoch, input.started_ns)?;
-                    sup = Some(s);
-                    recorded_kind = Some(kind);
-                }
-                if input.step != next_step {
-                    gap = Some(next_step);
-                    return Ok(());
-                }
-                let s = sup.as_mut().expect("built above");
-                let mut changes: Vec<ControlMsg> = Vec::new();
-                if input.step == 0 {
-                    changes.extend(&overrides);
-                }
-                if let Some(c) = controls.get(&input.step) {
-                    changes.extend(c);
-                }
-                let _ = s.step(input.wake_ns, input.reading.as_ref(), changes, |_| {});
-                faults.extend(s.take_faults().map(|f| (f.kind, f.step)));
-                s.finish(input.done_ns);
-                let est = s.servo().estimator();
-                let j = rows_of(est.jacobian());
-                frame_step = false;
-                if let Some(r) = &input.reading {
-                    if r.tip_seq != 0 {
-                        if let Some((seq, tip, q)) = last_frame {
-                            if r.tip_seq == seq + 1 {
-                                let dz = [r.tip[0] - tip[0], r.tip[1] - tip[1], r.tip[2] - tip[2]];
-                                let mut dq = [0.0; YOUBOT_DOF];
-                                for (d, (a, b)) in dq.iter_mut().zip(r.q.iter().zip(&q)) {
-                                    *d = a - b;
-                                }
-                                if let Some(jp) = &last_rep_j {
-                                    pred_rep.add(prediction_error(jp, &dz, &dq));
-                                }
-                                // The recorded estimate of the previous step is compared when
-                                // this step's estimate arrives (it is still the last one).
-                                if let Some(jp) = &last_rec_j {
-                                    pred_rec.add(prediction_error(jp, &dz, &dq));
-                                }
-                                frame_step = true;
-                            }
-                        }
-                        if last_frame.is_none_or(|(seq, _, _)| r.tip_seq != seq) {
-                            last_frame = Some((r.tip_seq, r.tip, r.q));
-                        }
-                    }
-                }
-                last_rep_j = Some(j);
-                pending.push_back(Replayed {
-                    step: input.step,
-                    j,
-                    innovation: est.diagnostics().innovation.into(),
-                    tip: s.status().tip,
-                });
-                next_step += 1;
-                progress.tick(None, "steps replayed");
-            }
-            Topic::Estimate => {
-                let step = codec::int(&v["step"], "step")?;
-                let j = codec::rows::<YOUBOT_DOF>(&v["j_hat"], "j_hat")?;
-                let innovation = codec::nums::<3>(&v["innovation"], "innovation")?;
-                last_rec_j = Some(j);
-                while pending.front().is_some_and(|p| p.step < step) {
-                    pending.pop_front();
-                }
-                let Some(p) = pending.pop_front() else {
-                    return Ok(());
-                };
-                if p.step != step {
-                    pending.push_front(p);
-                    return Ok(());
-                }
-                steps += 1;
-                let same =
-                    p.j.iter()
-                        .flatten()
-                        .zip(j.iter().flatten())
-                        .all(|(a, b)| a.to_bits() == b.to_bits());
-                if same {
-                    exact += 1;
-                } else {
-                    first_mismatch.get_or_insert(step);
-                }
-                j_diff.add(fro(&p.j, &j));
-                if frame_step {
-                    innov_rec.add(norm3(&innovation));
-                    innov_rep.add(norm3(&p.innovation));
-                }
-            }
-            Topic::Tip => {
-                // The step's tip comes before its estimate: its replayed entry is pending.
-                let step = codec::int(&v["step"], "step")?;
-                let tip = codec::nums::<3>(&v["tip"], "tip")?;
-                if let Some(p) = pending.iter().find(|p| p.step == step) {
-                    let d = [p.tip[0] - tip[0], p.tip[1] - tip[1], p.tip[2] - tip[2]];
-                    tip_diff.add(norm3(&d));
-                }
-            }
-            _ => {}
-        }
-        Ok(())
-    })
-    .map_err(unusable)?;
-    progress.finish();
-    let recorded = recorded_kind.ok_or_else(|| anyhow!("the recording has no steps"))?;
+    let (report, recorded) =
+        replay_on_recorded_loop(&rec, &config, args.estimator, overrides, controls)
+            .map_err(unusable)?;
+    if !report.started {
+        return Err(anyhow!("the recording has no steps"));
+    }
+    print_replay(args, &config, &report, recorded)?;
+    let same_settings = args.estimator.is_none_or(|e| e == recorded) && args.set.is_empty();
+    if same_settings && report.gap_at_step.is_none() && report.bit_exact_steps != report.steps {
+        eprintln!(
+            "jservo: replay: with the recorded estimator and settings the replayed Ĵ differs \
+             from the recorded one from step {} on: the recording and this jservo disagree",
+            report.first_mismatch_step.unwrap_or_default()
+        );
+        return Ok(exit::FAILED);
+    }
+    Ok(exit::OK)
+}
+
+/// The replay's report, as text or JSON.
+fn print_replay(
+    args: &ReplayArgs,
+    config: &Value,
+    r: &ReplayReport,
+    recorded: EstimatorKind,
+) -> Result<()> {
     let replayed = args.estimator.unwrap_or(recorded);
-    let same_settings = replayed == recorded && args.set.is_empty();
     let source = config["source"].as_str().unwrap_or("?");
     if args.json {
         outln!(
@@ -582,75 +436,70 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
                 "recorded_estimator": recorded.as_str(),
                 "replayed_estimator": replayed.as_str(),
                 "settings": args.set,
-                "steps": steps,
-                "bit_exact_steps": exact,
-                "first_mismatch_step": first_mismatch,
-                "gap_at_step": gap,
-                "j_difference_fro": j_diff.json(),
-                "innovation_recorded": innov_rec.json(),
-                "innovation_replayed": innov_rep.json(),
-                "prediction_error_recorded_m": pred_rec.json(),
-                "prediction_error_replayed_m": pred_rep.json(),
-                "tip_belief_difference_m": tip_diff.json(),
-                "faults": faults_json(&faults),
+                "steps": r.steps,
+                "bit_exact_steps": r.bit_exact_steps,
+                "first_mismatch_step": r.first_mismatch_step,
+                "gap_at_step": r.gap_at_step,
+                "j_difference_fro": r.j_difference.json(),
+                "innovation_recorded": r.innovation_recorded.json(),
+                "innovation_replayed": r.innovation_replayed.json(),
+                "prediction_error_recorded_m": r.prediction_recorded_m.json(),
+                "prediction_error_replayed_m": r.prediction_replayed_m.json(),
+                "tip_belief_difference_m": r.tip_belief_difference_m.json(),
+                "faults": faults_json(&r.faults),
             })
         );
+        return Ok(());
+    }
+    let opt = |r: &Rms, unit: &str| r.get().map_or("-".to_owned(), |v| si(v, unit).to_string());
+    let with = if args.set.is_empty() {
+        String::new()
     } else {
-        let opt = |r: &Rms, unit: &str| r.get().map_or("-".to_owned(), |v| si(v, unit).to_string());
-        outln!(
-            "replay of {} ({source}): recorded estimator {recorded}, replayed {replayed}{}",
-            args.file.display(),
-            if args.set.is_empty() {
-                String::new()
-            } else {
-                format!(" with {}", args.set.join(", "))
-            }
-        );
-        outln!("steps                 {steps}");
-        outln!(
-            "Ĵ bit-identical       in {exact} of {steps} steps{}",
-            first_mismatch.map_or(String::new(), |s| format!(
-                " (first difference at step {s})"
-            ))
-        );
-        outln!(
-            "‖Ĵ − Ĵ recorded‖_F    rms {:.3e}, max {:.3e}",
-            j_diff.get().unwrap_or(0.0),
-            j_diff.max
-        );
-        // The anchored filters' innovation is a position, the velocity form's a velocity.
-        let unit = |k: EstimatorKind| match k {
-            EstimatorKind::StkfPaper | EstimatorKind::Broyden => "m/s",
-            _ => "m",
-        };
-        outln!(
-            "innovation rms        recorded {}, replayed {} (over {} frames)",
-            opt(&innov_rec, unit(recorded)),
-            opt(&innov_rep, unit(replayed)),
-            innov_rep.n
-        );
-        outln!(
-            "prediction error rms  recorded {}, replayed {} per frame: ‖Δtip − Ĵ Δq‖ between \
-             consecutive frames ({} pairs)",
-            opt(&pred_rec, "m"),
-            opt(&pred_rep, "m"),
-            pred_rep.n
-        );
-        outln!("tip belief difference rms {}", opt(&tip_diff, "m"));
-        outln!("faults                {}", faults_text(&faults));
-        if let Some(g) = gap {
-            outln!(
-                "the recording lost steps from step {g} (records dropped): replay stopped there"
-            );
-        }
+        format!(" with {}", args.set.join(", "))
+    };
+    outln!(
+        "replay of {} ({source}): recorded estimator {recorded}, replayed {replayed}{with}",
+        args.file.display()
+    );
+    outln!("steps                 {}", r.steps);
+    let first = r.first_mismatch_step.map_or(String::new(), |s| {
+        format!(" (first difference at step {s})")
+    });
+    outln!(
+        "Ĵ bit-identical       in {} of {} steps{first}",
+        r.bit_exact_steps,
+        r.steps
+    );
+    outln!(
+        "‖Ĵ − Ĵ recorded‖_F    rms {:.3e}, max {:.3e}",
+        r.j_difference.get().unwrap_or(0.0),
+        r.j_difference.max
+    );
+    // The anchored filters' innovation is a position, the velocity form's a velocity.
+    let unit = |k: EstimatorKind| match k {
+        EstimatorKind::StkfPaper | EstimatorKind::Broyden => "m/s",
+        _ => "m",
+    };
+    outln!(
+        "innovation rms        recorded {}, replayed {} (over {} frames)",
+        opt(&r.innovation_recorded, unit(recorded)),
+        opt(&r.innovation_replayed, unit(replayed)),
+        r.innovation_replayed.n
+    );
+    outln!(
+        "prediction error rms  recorded {}, replayed {} per frame: ‖Δtip − Ĵ Δq‖ between \
+         consecutive frames ({} pairs)",
+        opt(&r.prediction_recorded_m, "m"),
+        opt(&r.prediction_replayed_m, "m"),
+        r.prediction_replayed_m.n
+    );
+    outln!(
+        "tip belief difference rms {}",
+        opt(&r.tip_belief_difference_m, "m")
+    );
+    outln!("faults                {}", faults_text(&r.faults));
+    if let Some(g) = r.gap_at_step {
+        outln!("the recording lost steps from step {g} (records dropped): replay stopped there");
     }
-    if same_settings && gap.is_none() && exact != steps {
-        eprintln!(
-            "jservo: replay: with the recorded estimator and settings the replayed Ĵ differs \
-             from the recorded one from step {} on: the recording and this jservo disagree",
-            first_mismatch.unwrap_or_default()
-        );
-        return Ok(exit::FAILED);
-    }
-    Ok(exit::OK)
+    Ok(())
 }

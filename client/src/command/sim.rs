@@ -8,8 +8,7 @@ use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
 use jservo_core::offline::{self, Scenario, SimSpec, StepRecord, Summary};
 use jservo_core::task::TaskKind;
-use jservo_model::kinematics::YOUBOT_JOINT_NAMES;
-use jservo_model::YOUBOT_DOF;
+use jservo_model::Kinematics;
 use jservo_wire::outln;
 use serde_json::json;
 
@@ -94,8 +93,8 @@ fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
     }
     for m in [&r.j_hat, &r.j_true] {
         for row in 0..3 {
-            for c in 0..YOUBOT_DOF {
-                write!(out, ",{}", m[(row, c)])?;
+            for v in m.row(row).iter() {
+                write!(out, ",{v}")?;
             }
         }
     }
@@ -121,11 +120,16 @@ pub struct RobotInfo {
 impl RobotInfo {
     /// The youBot models of `spec`.
     pub fn youbot(spec: &SimSpec) -> RobotInfo {
+        let model = spec.nominal.build();
         RobotInfo {
             plant: spec.plant.model.as_str().to_owned(),
             nominal: spec.nominal.as_str().to_owned(),
-            joints: YOUBOT_JOINT_NAMES.iter().map(|n| (*n).to_owned()).collect(),
-            units: jservo_model::kinematics::YOUBOT_JOINT_UNITS.to_vec(),
+            joints: model
+                .joint_names()
+                .iter()
+                .map(|n| (*n).to_owned())
+                .collect(),
+            units: model.joint_units().to_vec(),
         }
     }
 }
@@ -359,7 +363,12 @@ pub fn run(args: &SimArgs) -> Result<u8> {
             // is replaced, never written through, and a run that fails leaves no half file.
             let file = jservo_wire::files::AtomicFile::create(path, 0o644)?;
             let mut w = BufWriter::new(file);
-            let header = columns::header(innovation_unit(spec.estimator));
+            let robot = RobotInfo::youbot(&spec);
+            let joints = columns::joints(
+                &robot.joints.iter().map(String::as_str).collect::<Vec<_>>(),
+                &robot.units,
+            );
+            let header = columns::header(&joints, innovation_unit(spec.estimator));
             writeln!(w, "{}", header.join(","))?;
             Some(w)
         }
@@ -633,8 +642,15 @@ mod tests {
 
     #[test]
     fn header_and_row_have_the_same_width() {
-        let cols = columns::header("m").len();
-        assert_eq!(cols, 10 + 2 * YOUBOT_DOF + 2 * 3 * YOUBOT_DOF + 5);
+        let spec0 = SimSpec::paper(
+            jservo_core::offline::Scenario::Regulation,
+            jservo_core::estimator::EstimatorKind::Stkf,
+        );
+        let robot = RobotInfo::youbot(&spec0);
+        let names: Vec<&str> = robot.joints.iter().map(String::as_str).collect();
+        let cols = columns::header(&columns::joints(&names, &robot.units), "m").len();
+        let n = names.len();
+        assert_eq!(cols, 10 + 2 * n + 2 * 3 * n + 5);
         let spec = SimSpec::paper(
             jservo_core::offline::Scenario::Regulation,
             jservo_core::estimator::EstimatorKind::Stkf,

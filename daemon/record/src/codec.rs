@@ -423,12 +423,13 @@ pub fn encode_event(e: &EventRecord, buf: &mut String) {
 pub const FORMAT: u64 = 1;
 
 /// The `/jservo/config` message: `source` (`jservod` or `sim`) and the flags `argv` that
-/// rebuild its loop, the robot and its joints, and the rate.
+/// rebuild its loop, the robot, its joints and their units (`rad` or `m`), and the rate.
 pub fn encode_config(
     source: &str,
     argv: &[String],
     robot: &str,
     joints: &[&str],
+    units: &[&str],
     rate_hz: f64,
 ) -> String {
     serde_json::json!({
@@ -436,6 +437,7 @@ pub fn encode_config(
         "argv": argv,
         "robot": robot,
         "joints": joints,
+        "joint_units": units,
         "rate_hz": rate_hz,
         "version": env!("CARGO_PKG_VERSION"),
         "format": FORMAT,
@@ -486,6 +488,28 @@ pub fn nums<const N: usize>(v: &Value, what: &str) -> Result<[f64; N], DecodeErr
         *o = num(x, what)?;
     }
     Ok(out)
+}
+
+/// `n` numbers, `n` known only at run time (a reader of any arm).
+pub fn numbers(v: &Value, n: usize, what: &str) -> Result<Vec<f64>, DecodeError> {
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == n)
+        .ok_or_else(|| bad(what))?;
+    a.iter().map(|x| num(x, what)).collect()
+}
+
+/// Three rows of `n` numbers, `n` known only at run time.
+pub fn number_rows(v: &Value, n: usize, what: &str) -> Result<[Vec<f64>; 3], DecodeError> {
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| bad(what))?;
+    Ok([
+        numbers(&a[0], n, what)?,
+        numbers(&a[1], n, what)?,
+        numbers(&a[2], n, what)?,
+    ])
 }
 
 /// Three rows of `N` numbers.

@@ -16,6 +16,7 @@ pub mod channels;
 pub mod codec;
 pub mod file;
 pub mod recorder;
+pub mod replay;
 
 use jservo_core::supervisor::{Command, ControlMsg, Event, LoopStatus, Reading, StepOutput};
 

@@ -216,6 +216,9 @@ impl<const N: usize> Kinematics<N> for ChainModel<N> {
     fn joint_names(&self) -> &[&'static str; N] {
         &self.names
     }
+    fn joint_units(&self) -> [&'static str; N] {
+        std::array::from_fn(|i| self.chain.joints[i].kind.unit())
+    }
     fn limits(&self) -> &[JointLimit; N] {
         &self.limits
     }

@@ -56,6 +56,10 @@ pub trait Kinematics<const N: usize>: Send + Sync {
     fn name(&self) -> &'static str;
     /// Joint names, in joint-vector order.
     fn joint_names(&self) -> &[&'static str; N];
+    /// Each joint's position unit, `rad` (turns) or `m` (translates), in joint-vector order.
+    fn joint_units(&self) -> [&'static str; N] {
+        ["rad"; N]
+    }
     /// Joint position limits, in joint-vector order.
     fn limits(&self) -> &[JointLimit; N];
     /// Largest joint speed the drives reach, m/s or rad/s, in joint-vector order.
@@ -334,6 +338,10 @@ impl Kinematics<YOUBOT_DOF> for Youbot {
         &YOUBOT_JOINT_NAMES
     }
 
+    fn joint_units(&self) -> [&'static str; YOUBOT_DOF] {
+        YOUBOT_JOINT_UNITS
+    }
+
     fn limits(&self) -> &[JointLimit; YOUBOT_DOF] {
         &YOUBOT_LIMITS
     }
@@ -372,7 +380,7 @@ impl Kinematics<YOUBOT_DOF> for Youbot {
         for (k, dk) in d.iter().enumerate() {
             j.set_column(3 + k, &(rz * dk));
         }
-        j
+        (tip, j)
     }
 }
 
