@@ -636,6 +636,7 @@ impl SimArgs {
         if let Some(a) = self.swing_rad {
             out.push(format!("--swing-rad={}", jservo_flags::parse::num(a)));
         }
+        out.extend(self.description.to_flags());
         out.extend(self.control.to_flags());
         out.extend(self.plant.to_flags());
         out

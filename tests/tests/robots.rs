@@ -34,6 +34,84 @@ fn ur5e_and_panda_regulate_and_stkf_survives_a_turned_camera() {
     }
 }
 
+/// Another arm's offline run writes its CSV (`--out`) and its recording (`--record`) with
+/// its own joints; the recording replays bit for bit on the loop rebuilt from its flags (the
+/// UR5e in the position task, the Panda in the pose task along a swinging path, and with
+/// another estimator), and both files plot.
+#[test]
+fn another_arms_sim_writes_files_that_replay_and_plot() {
+    let dir = jservo_tests::scratch("arm-files");
+    let file = |n: &str| dir.join(n).to_str().unwrap().to_owned();
+    let (ur5e, panda) = (robot("ur5e.urdf"), robot("panda.urdf"));
+    let runs: [(&str, Vec<&str>); 2] = [
+        (
+            "ur5e",
+            vec![
+                "--robot-model",
+                &ur5e,
+                "--tip-link",
+                "tool0",
+                "--duration",
+                "3",
+            ],
+        ),
+        (
+            "panda",
+            vec![
+                "--robot-model",
+                &panda,
+                "--tip-link",
+                "panda_link8",
+                "--task",
+                "pose",
+                "--scenario",
+                "tracking",
+                "--swing-rad",
+                "0.3",
+                "--duration",
+                "3",
+            ],
+        ),
+    ];
+    for (name, flags) in runs {
+        let (csv, mcap) = (file(&format!("{name}.csv")), file(&format!("{name}.mcap")));
+        let args = [&["sim"][..], &flags, &["--out", &csv, "--record", &mcap]].concat();
+        let o = run("jservo", &args, "");
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        let header = std::fs::read_to_string(&csv).unwrap();
+        let header = header.lines().next().unwrap().to_owned();
+        let joint = if name == "ur5e" {
+            "q_wrist_3_joint_rad"
+        } else {
+            "q_panda_joint7_rad"
+        };
+        assert!(header.split(',').any(|c| c == joint), "{name}: {header}");
+        for extra in [&[][..], &["--estimator", "broyden"]] {
+            let o = run(
+                "jservo",
+                &[&["replay", &mcap, "--json"][..], extra].concat(),
+                "",
+            );
+            assert_eq!(code(&o), 0, "{name} {extra:?}: {}", stderr(&o));
+            let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+            let steps = v["steps"].as_u64().unwrap_or_default();
+            assert!(steps > 3000, "{name}: {v}");
+            if extra.is_empty() {
+                assert_eq!(v["bit_exact_steps"].as_u64(), Some(steps), "{name}: {v}");
+            } else {
+                assert!(f(&v["j_difference_fro"], "rms") > 0.0, "{name}: {v}");
+            }
+        }
+        for input in [&csv, &mcap] {
+            let out = file(&format!("{name}-plots"));
+            let o = run("jservo", &["plot", input, "--out", &out], "");
+            assert_eq!(code(&o), 0, "{input}: {}", stderr(&o));
+            assert!(Path::new(&out).join("jacobian.png").exists(), "{input}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 /// A camera at 30 Hz, 30 ms late, 0.5 mm noisy: the UR5e still gets within a millimetre.
 #[test]
 fn a_real_camera_on_the_ur5e() {

@@ -37,14 +37,16 @@ pub struct SimRecording {
 }
 
 impl SimRecording {
-    /// A new file at `path` for the run of `args`.
-    pub fn create(path: &Path, args: &SimArgs) -> Result<SimRecording> {
+    /// A new file at `path` for the run of `args` on the robot whose joints are `names`, in
+    /// `units`.
+    pub fn create(
+        path: &Path,
+        args: &SimArgs,
+        names: &[&str],
+        units: &[&str],
+    ) -> Result<SimRecording> {
         let f = file::create(path).map_err(|e| UsageError(format!("--record: {e}")))?;
-        let model = args.control.nominal_model.build();
-        let names = jservo_model::Kinematics::joint_names(&model).to_vec();
-        let units = jservo_model::Kinematics::joint_units(&model);
-        let config =
-            codec::encode_config("sim", &args.to_flags(), "sim", &names, &units, args.rate);
+        let config = codec::encode_config("sim", &args.to_flags(), "sim", names, units, args.rate);
         let writer = Writer::create(f, &config, 0).map_err(|e| anyhow!("{e}"))?;
         Ok(SimRecording {
             writer,
@@ -56,7 +58,7 @@ impl SimRecording {
     }
 
     /// Writes one step.
-    pub fn step(&mut self, r: &StepRecord) {
+    pub fn step<const N: usize>(&mut self, r: &StepRecord<N>) {
         let step = Step {
             step: r.k,
             epoch: 1,
@@ -307,16 +309,80 @@ fn replay_on_recorded_loop(
             if let Some(e) = estimator {
                 a.control.estimator = e;
             }
-            let spec = crate::command::sim::spec(&a).map_err(|e| anyhow!("{e}"))?;
-            let sup = jservo_core::offline::supervisor(&spec).map_err(|e| anyhow!("{e}"))?;
-            let build = Box::new(move |_, _| sup);
-            let report = feed(rec, Replayer::new(build, overrides, controls))?;
+            let report = if a.description.robot_model.is_some() {
+                replay_sim_arm(rec, &a, overrides, controls)?
+            } else {
+                let spec = crate::command::sim::spec(&a).map_err(|e| anyhow!("{e}"))?;
+                let sup = jservo_core::offline::supervisor(&spec).map_err(|e| anyhow!("{e}"))?;
+                let build = Box::new(move |_, _| sup);
+                feed(rec, Replayer::new(build, overrides, controls))?
+            };
             Ok((report, recorded))
         }
         other => Err(anyhow!(
             "the recording's source is {other:?}: replay knows `jservod` and `sim`"
         )),
     }
+}
+
+/// A `jservo sim --robot-model` recording replayed: the arm is loaded from the recorded path
+/// and the run prepared from the recorded flags as `sim` prepared it.
+fn replay_sim_arm(
+    rec: &Recording,
+    args: &SimArgs,
+    overrides: Vec<ControlMsg>,
+    controls: Controls,
+) -> Result<ReplayReport> {
+    use jservo_core::offline::supervisor_for;
+    use jservo_core::task::TaskKind;
+    use jservo_model::joints::{at_joints, AtJoints};
+    let robot = args
+        .description
+        .load()
+        .map_err(|e| UsageError(format!("the recorded robot: {e}")))?
+        .expect("a --robot-model recording");
+    struct Go<'a> {
+        rec: &'a Recording,
+        args: &'a SimArgs,
+        robot: &'a jservo_flags::Described,
+        overrides: Vec<ControlMsg>,
+        controls: Controls,
+    }
+    impl AtJoints for Go<'_> {
+        type Output = Result<ReplayReport>;
+        fn at<const N: usize>(self) -> Result<ReplayReport> {
+            let arm = crate::command::sim::urdf::prepare::<N>(self.args, self.robot)?;
+            let nominal: std::sync::Arc<dyn jservo_model::Kinematics<N>> =
+                std::sync::Arc::new(arm.model);
+            let e = |e: jservo_core::offline::SimError| anyhow!("{e}");
+            match arm.spec.task {
+                TaskKind::Position => {
+                    let sup = supervisor_for::<N, 3>(&arm.spec, nominal, &arm.q0).map_err(e)?;
+                    let build = Box::new(move |_, _| sup);
+                    feed(
+                        self.rec,
+                        Replayer::new(build, self.overrides, self.controls),
+                    )
+                }
+                TaskKind::Pose => {
+                    let sup = supervisor_for::<N, 6>(&arm.spec, nominal, &arm.q0).map_err(e)?;
+                    let build = Box::new(move |_, _| sup);
+                    feed(
+                        self.rec,
+                        Replayer::new(build, self.overrides, self.controls),
+                    )
+                }
+            }
+        }
+    }
+    let go = Go {
+        rec,
+        args,
+        robot: &robot,
+        overrides,
+        controls,
+    };
+    at_joints(robot.chain.dof(), go).expect("load() checked the count")
 }
 
 /// Every message of `rec` to `replayer`, with progress.

@@ -82,7 +82,7 @@ fn innovation_unit(kind: EstimatorKind) -> &'static str {
 }
 
 /// Writes one row in the order of [`columns::header`].
-fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
+fn write_row<const N: usize>(out: &mut impl Write, r: &StepRecord<N>) -> std::io::Result<()> {
     write!(out, "{}", r.t)?;
     let vectors = [&r.desired, &r.measured, &r.error];
     for v in vectors {
@@ -103,6 +103,63 @@ fn write_row(out: &mut impl Write, r: &StepRecord) -> std::io::Result<()> {
         ",{},{},{},{},{}",
         r.innovation.x, r.innovation.y, r.innovation.z, r.lambda, r.trace_p
     )
+}
+
+/// Where a run's steps go besides the summary: the CSV (`--out`) and the recording
+/// (`--record`), for any robot.
+struct Outputs {
+    csv: Option<BufWriter<jservo_wire::files::AtomicFile>>,
+    recording: Option<SimRecording>,
+}
+
+impl Outputs {
+    /// Opens what `args` asks for, for `robot`'s joints.
+    fn open(args: &SimArgs, robot: &RobotInfo, estimator: EstimatorKind) -> Result<Outputs> {
+        let names: Vec<&str> = robot.joints.iter().map(String::as_str).collect();
+        let csv = match &args.out {
+            Some(path) => {
+                // Written beside the name and renamed over it at the end: a symlink at the
+                // name is replaced, never written through, and a run that fails leaves no
+                // half file.
+                let file = jservo_wire::files::AtomicFile::create(path, 0o644)?;
+                let mut w = BufWriter::new(file);
+                let joints = columns::joints(&names, &robot.units);
+                let header = columns::header(&joints, innovation_unit(estimator));
+                writeln!(w, "{}", header.join(","))?;
+                Some(w)
+            }
+            None => None,
+        };
+        let recording = match &args.record {
+            Some(path) => Some(SimRecording::create(path, args, &names, &robot.units)?),
+            None => None,
+        };
+        Ok(Outputs { csv, recording })
+    }
+
+    /// One step to each.
+    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
+        if let Some(rec) = self.recording.as_mut() {
+            rec.step(r);
+        }
+        match self.csv.as_mut() {
+            Some(w) => write_row(w, r),
+            None => Ok(()),
+        }
+    }
+
+    /// Finishes the files (the CSV is renamed into place only now).
+    fn finish(self) -> Result<()> {
+        if let Some(w) = self.csv {
+            w.into_inner()
+                .map_err(|e| anyhow::anyhow!("cannot write the CSV file: {}", e.error()))?
+                .commit()?;
+        }
+        if let Some(rec) = self.recording {
+            eprintln!("jservo sim: {}", rec.finish()?);
+        }
+        Ok(())
+    }
 }
 
 /// What a summary says about the robot: its models' names and its joints' names and units.
@@ -357,51 +414,19 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         .into());
     }
     let spec = spec(args)?;
-    let mut csv = match &args.out {
-        Some(path) => {
-            // Written beside the name and renamed over it at the end: a symlink at the name
-            // is replaced, never written through, and a run that fails leaves no half file.
-            let file = jservo_wire::files::AtomicFile::create(path, 0o644)?;
-            let mut w = BufWriter::new(file);
-            let robot = RobotInfo::youbot(&spec);
-            let joints = columns::joints(
-                &robot.joints.iter().map(String::as_str).collect::<Vec<_>>(),
-                &robot.units,
-            );
-            let header = columns::header(&joints, innovation_unit(spec.estimator));
-            writeln!(w, "{}", header.join(","))?;
-            Some(w)
-        }
-        None => None,
-    };
-    let mut recording = match &args.record {
-        Some(path) => Some(SimRecording::create(path, args)?),
-        None => None,
-    };
+    let robot = RobotInfo::youbot(&spec);
+    let mut outputs = Outputs::open(args, &robot, spec.estimator)?;
     let mut progress = Progress::start("jservo sim");
     let total = spec.duration_s + spec.excite_s;
     let outcome = offline::run(&spec, |r| {
         progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
-        if let Some(rec) = recording.as_mut() {
-            rec.step(r);
-        }
-        match csv.as_mut() {
-            Some(w) => write_row(w, r),
-            None => Ok(()),
-        }
+        outputs.step(r)
     })
     .map_err(|e| UsageError(e.to_string()))?;
     progress.finish();
     let summary = outcome.context("cannot write the CSV file")?;
-    if let Some(w) = csv {
-        w.into_inner()
-            .map_err(|e| anyhow::anyhow!("cannot write the CSV file: {}", e.error()))?
-            .commit()?;
-    }
-    if let Some(rec) = recording {
-        eprintln!("jservo sim: {}", rec.finish()?);
-    }
-    report(args, &spec, &RobotInfo::youbot(&spec), &summary)
+    outputs.finish()?;
+    report(args, &spec, &robot, &summary)
 }
 
 /// Prints the summary as asked; the exit code.
@@ -419,7 +444,7 @@ fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) 
 }
 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
-mod urdf {
+pub(crate) mod urdf {
     use anyhow::Result;
     use jservo_core::controller::{smallest_eigenvalue_psd, symmetric_eigenvalues3};
     use jservo_core::offline;
@@ -431,10 +456,13 @@ mod urdf {
     use jservo_model::{Kinematics, SensorFrame};
     use nalgebra::{SVector, UnitQuaternion, Vector3};
 
-    use super::{base_spec, report, RobotInfo};
+    use super::{base_spec, report, Outputs, RobotInfo};
     use crate::cli::{PathArg, SimArgs};
     use crate::command::progress::Progress;
     use crate::command::UsageError;
+    use anyhow::Context;
+    use jservo_core::offline::SimSpec;
+    use jservo_model::chain::ChainModel;
 
     /// How far the default target is from the start's tip, along +x, +y and −z, m.
     const DEFAULT_STEP_M: f64 = 0.05;
@@ -444,11 +472,6 @@ mod urdf {
     const CIRCLE_PERIOD_S: f64 = 10.0;
 
     pub fn run(args: &SimArgs) -> Result<u8> {
-        let refuse = |what: &str| Err(UsageError(format!("--robot-model: {what}")).into());
-
-        if args.out.is_some() || args.record.is_some() {
-            return refuse("--out and --record write the youBot's 8 joints so far: drop them");
-        }
         let robot = args
             .description
             .load()
@@ -465,6 +488,46 @@ mod urdf {
     }
 
     fn go<const N: usize>(args: &SimArgs, robot: &Described) -> Result<u8> {
+        let arm = prepare::<N>(args, robot)?;
+        warn_about_start(&arm);
+        let Arm {
+            spec,
+            model,
+            q0,
+            robot,
+        } = arm;
+        let mut outputs = Outputs::open(args, &robot, spec.estimator)?;
+        let nominal: std::sync::Arc<dyn Kinematics<N>> = std::sync::Arc::new(model.clone());
+        let mut progress = Progress::start("jservo sim");
+        let total = spec.duration_s + spec.excite_s;
+        let observe = |r: &offline::StepRecord<N>| {
+            progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+            outputs.step(r)
+        };
+        let plant = Box::new(model);
+        let outcome = match spec.task {
+            TaskKind::Position => offline::run_for::<N, 3, _>(&spec, plant, nominal, &q0, observe),
+            TaskKind::Pose => offline::run_for::<N, 6, _>(&spec, plant, nominal, &q0, observe),
+        }
+        .map_err(|e| UsageError(e.to_string()))?;
+        progress.finish();
+        let summary = outcome.context("cannot write the CSV file")?;
+        outputs.finish()?;
+        report(args, &spec, &robot, &summary)
+    }
+
+    /// A run of `args` on another robot, ready: its specification (with the default target,
+    /// path and orientation filled in), its model, its start and what the summary says of it.
+    /// `jservo replay` rebuilds a recorded run from the same.
+    pub struct Arm<const N: usize> {
+        pub spec: SimSpec,
+        pub model: ChainModel<N>,
+        pub q0: SVector<f64, N>,
+        pub robot: RobotInfo,
+    }
+
+    /// The run `args` asks for on `robot`, or why not.
+    pub fn prepare<const N: usize>(args: &SimArgs, robot: &Described) -> Result<Arm<N>> {
         let mut spec = base_spec(args)?;
         let q0 = robot
             .start::<N>(args.plant.start.as_ref())
@@ -473,59 +536,6 @@ mod urdf {
         let model = robot.model::<N>();
         let sensor = SensorFrame::new(spec.plant.sensor_yaw_deg, spec.plant.sensor_offset);
         let tip0 = sensor.to_sensor(&model.forward(&q0));
-        // How many directions the tip can move in: anywhere (20 poses spread over the
-        // limits: a planar arm has 2), and at the start with σ above the singularity band.
-        let directions = |q: &SVector<f64, N>, floor: f64| {
-            let j = model.jacobian(q);
-            let ev = symmetric_eigenvalues3(&(j * j.transpose()));
-            ev.iter().filter(|l| **l > floor * floor).count()
-        };
-        let limits = *model.limits();
-        let anywhere = (1..=20)
-            .map(|k| {
-                let q = SVector::<f64, N>::from_fn(|i, _| {
-                    let l = limits[i];
-                    let (lo, hi) = (l.lower.max(-3.0), l.upper.min(3.0));
-                    lo + (hi - lo) * ((k * (i + 3) * 7919 % 1000) as f64 / 1000.0)
-                });
-                directions(&q, 1e-6)
-            })
-            .max()
-            .unwrap_or(0);
-        if anywhere < 3 {
-            eprintln!(
-                "jservo sim: note: {name} moves its tip in {anywhere} directions only (a planar \
-                 arm?): a target off them cannot be reached"
-            );
-        }
-        if directions(&q0, SingularityBand::default().slow) < anywhere {
-            eprintln!(
-                "jservo sim: warning: the start is near a singularity (σ_min below {} m/rad \
-                 in a direction the arm can move in elsewhere): give --start with the arm bent",
-                SingularityBand::default().slow
-            );
-        }
-        if spec.task == TaskKind::Pose {
-            let jp = model.jacobian(&q0);
-            let jo = model
-                .angular_jacobian(&q0)
-                .expect("a chain has orientations");
-            let j6 = nalgebra::SMatrix::<f64, 6, N>::from_fn(|r, c| {
-                if r < 3 {
-                    jp[(r, c)]
-                } else {
-                    jo[(r - 3, c)] * spec.pose.weight
-                }
-            });
-            let sigma = smallest_eigenvalue_psd(&(j6 * j6.transpose())).sqrt();
-            if sigma < SingularityBand::default().slow {
-                eprintln!(
-                    "jservo sim: warning: the start is near a singularity of the pose task \
-                     (σ_min of the weighted 6×{N} Jacobian {sigma:.2e}): the tip cannot turn \
-                     or move in every direction there; give --start with the arm bent"
-                );
-            }
-        }
         // Tracking: a horizontal circle of 5 cm around the start's tip, 10 s per loop (the
         // paper's path is the youBot's), with the pose task's orientation swinging about the
         // sensor's z axis once per loop by --swing-rad.
@@ -617,22 +627,74 @@ mod urdf {
             };
             spec.target_orientation = Some(xyzw(&target));
         }
-        let nominal: std::sync::Arc<dyn Kinematics<N>> = std::sync::Arc::new(model.clone());
-        let mut progress = Progress::start("jservo sim");
-        let total = spec.duration_s + spec.excite_s;
-        let observe = |r: &offline::StepRecord<N>| {
-            progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
-            Ok::<(), std::convert::Infallible>(())
+        Ok(Arm {
+            spec,
+            model,
+            q0,
+            robot,
+        })
+    }
+
+    /// Notes on the start: an arm that cannot move its tip in 3 directions, a start near a
+    /// singularity (of the position or the pose task).
+    fn warn_about_start<const N: usize>(arm: &Arm<N>) {
+        let Arm {
+            spec, model, q0, ..
+        } = arm;
+        let name = &arm.robot.plant;
+        // How many directions the tip can move in: anywhere (20 poses spread over the
+        // limits: a planar arm has 2), and at the start with σ above the singularity band.
+        let directions = |q: &SVector<f64, N>, floor: f64| {
+            let j = model.jacobian(q);
+            let ev = symmetric_eigenvalues3(&(j * j.transpose()));
+            ev.iter().filter(|l| **l > floor * floor).count()
         };
-        let plant = Box::new(model);
-        let summary = match spec.task {
-            TaskKind::Position => offline::run_for::<N, 3, _>(&spec, plant, nominal, &q0, observe),
-            TaskKind::Pose => offline::run_for::<N, 6, _>(&spec, plant, nominal, &q0, observe),
+        let limits = *model.limits();
+        let anywhere = (1..=20)
+            .map(|k| {
+                let q = SVector::<f64, N>::from_fn(|i, _| {
+                    let l = limits[i];
+                    let (lo, hi) = (l.lower.max(-3.0), l.upper.min(3.0));
+                    lo + (hi - lo) * ((k * (i + 3) * 7919 % 1000) as f64 / 1000.0)
+                });
+                directions(&q, 1e-6)
+            })
+            .max()
+            .unwrap_or(0);
+        if anywhere < 3 {
+            eprintln!(
+                "jservo sim: note: {name} moves its tip in {anywhere} directions only (a planar \
+                 arm?): a target off them cannot be reached"
+            );
         }
-        .map_err(|e| UsageError(e.to_string()))?
-        .unwrap_or_else(|never| match never {});
-        progress.finish();
-        report(args, &spec, &robot, &summary)
+        if directions(q0, SingularityBand::default().slow) < anywhere {
+            eprintln!(
+                "jservo sim: warning: the start is near a singularity (σ_min below {} m/rad \
+                 in a direction the arm can move in elsewhere): give --start with the arm bent",
+                SingularityBand::default().slow
+            );
+        }
+        if spec.task == TaskKind::Pose {
+            let jp = model.jacobian(q0);
+            let jo = model
+                .angular_jacobian(q0)
+                .expect("a chain has orientations");
+            let j6 = nalgebra::SMatrix::<f64, 6, N>::from_fn(|r, c| {
+                if r < 3 {
+                    jp[(r, c)]
+                } else {
+                    jo[(r - 3, c)] * spec.pose.weight
+                }
+            });
+            let sigma = smallest_eigenvalue_psd(&(j6 * j6.transpose())).sqrt();
+            if sigma < SingularityBand::default().slow {
+                eprintln!(
+                    "jservo sim: warning: the start is near a singularity of the pose task \
+                     (σ_min of the weighted 6×{N} Jacobian {sigma:.2e}): the tip cannot turn \
+                     or move in every direction there; give --start with the arm bent"
+                );
+            }
+        }
     }
 }
 
