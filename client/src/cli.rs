@@ -953,6 +953,10 @@ mod tests {
             panic!("not gains")
         };
         assert_eq!(k.kp, [2.0; 3]);
+    }
+
+    #[test]
+    fn settings_and_process_commands_parse() {
         let Command::Estimator(e) = parse(&["estimator", "broyden"]).unwrap().command else {
             panic!("not estimator")
         };

@@ -395,9 +395,39 @@ fn planar<const N: usize>() -> Arc<dyn Kinematics<N>> {
     Arc::new(Planar(["joint"; N], [jservo_model::JointLimit::FREE; N]))
 }
 
+/// What `jservo bench step` measured, ns per step.
+struct StepFigures {
+    steps: u64,
+    /// Each estimator at the youBot's 8 joints.
+    at8: Vec<(&'static str, f64)>,
+    path_ns: f64,
+    path_no_guard_ns: f64,
+    path_singular_ns: f64,
+    servo_ns: f64,
+    dense8: f64,
+    stkf8: f64,
+    paper_block8: f64,
+    paper_dense8: f64,
+    pose_block: f64,
+    pose_dense: f64,
+    pose_servo_ns: f64,
+    /// (joints, stkf, dense) at 4, 6, 8, 10 and 16 joints.
+    scaling: [(usize, f64, f64); 5],
+}
+
 /// Runs `jservo bench step`; returns the exit code.
 pub fn step(args: &BenchStepArgs) -> Result<u8> {
-    let steps = args.steps;
+    let f = measure_steps(args.steps);
+    if args.json {
+        outln!("{}", step_json(&f));
+    } else {
+        print_steps(&f)?;
+    }
+    Ok(exit::OK)
+}
+
+/// Times every stage, with progress on stderr.
+fn measure_steps(steps: u64) -> StepFigures {
     let youbot: Arc<dyn Kinematics<YOUBOT_DOF>> = Arc::new(Youbot::paper());
     // Five estimators, then the dense and velocity-form comparisons, then the scaling runs.
     let stages = EstimatorKind::ALL.len() as f64 + 14.0;
@@ -465,39 +495,61 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         (10, ten.0, ten.1),
         (16, sixteen.0, sixteen.1),
     ];
-    if args.json {
-        let per: serde_json::Map<String, serde_json::Value> = at8
-            .iter()
-            .map(|(k, ns)| (k.to_string(), json!(ns)))
-            .collect();
-        let out = json!({
-            "joints": YOUBOT_DOF,
-            "steps": steps,
-            "ns_per_step": per,
-            "command_path_ns": path_ns,
-            "command_path_no_singularity_guard_ns": path_no_guard_ns,
-            "command_path_at_a_singularity_ns": path_singular_ns,
-            "servo_step_ns": servo_ns,
-            "dense_stkf_ns": dense8,
-            "dense_over_stkf": dense8 / stkf8,
-            "velocity_form": {"block_ns": paper_block8, "dense_ns": paper_dense8,
-                              "dense_over_block": paper_dense8 / paper_block8},
-            "pose_6x7_filter": {"stkf_ns": pose_block, "dense_ns": pose_dense,
-                                "dense_over_stkf": pose_dense / pose_block},
-            "pose_6x7_servo_step_ns": pose_servo_ns,
-            "scaling": scaling.iter().map(|(n, s, d)| json!({
-                "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
-            })).collect::<Vec<_>>(),
-        });
-        outln!("{out}");
-        return Ok(exit::OK);
+    StepFigures {
+        steps,
+        at8,
+        path_ns,
+        path_no_guard_ns,
+        path_singular_ns,
+        servo_ns,
+        dense8,
+        stkf8,
+        paper_block8,
+        paper_dense8,
+        pose_block,
+        pose_dense,
+        pose_servo_ns,
+        scaling,
     }
+}
+
+/// The figures as the documented JSON object.
+fn step_json(f: &StepFigures) -> serde_json::Value {
+    let per: serde_json::Map<String, serde_json::Value> = f
+        .at8
+        .iter()
+        .map(|(k, ns)| (k.to_string(), json!(ns)))
+        .collect();
+    json!({
+        "joints": YOUBOT_DOF,
+        "steps": f.steps,
+        "ns_per_step": per,
+        "command_path_ns": f.path_ns,
+        "command_path_no_singularity_guard_ns": f.path_no_guard_ns,
+        "command_path_at_a_singularity_ns": f.path_singular_ns,
+        "servo_step_ns": f.servo_ns,
+        "dense_stkf_ns": f.dense8,
+        "dense_over_stkf": f.dense8 / f.stkf8,
+        "velocity_form": {"block_ns": f.paper_block8, "dense_ns": f.paper_dense8,
+                          "dense_over_block": f.paper_dense8 / f.paper_block8},
+        "pose_6x7_filter": {"stkf_ns": f.pose_block, "dense_ns": f.pose_dense,
+                            "dense_over_stkf": f.pose_dense / f.pose_block},
+        "pose_6x7_servo_step_ns": f.pose_servo_ns,
+        "scaling": f.scaling.iter().map(|(n, s, d)| json!({
+            "joints": n, "stkf_ns": s, "dense_ns": d, "dense_over_stkf": d / s,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The figures for a human.
+fn print_steps(f: &StepFigures) -> Result<()> {
     outln!("One step = estimator update + controller (DLS pseudo-inverse, rate limits).");
     outln!(
-        "Median of {BATCHES} batches of {steps} steps; absolute figures vary with the machine.\n"
+        "Median of {BATCHES} batches of {} steps; absolute figures vary with the machine.\n",
+        f.steps
     );
     outln!("{:<22} {:>10}", "estimator (8 DOF)", "ns/step");
-    for (kind, ns) in &at8 {
+    for (kind, ns) in &f.at8 {
         outln!("{kind:<22} {ns:>10.0}");
     }
     outln!(
@@ -505,43 +557,43 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
          avoidance in the null space, singularity guard; {:.0} without the guard, {:.0} at the \
          singular home pose where the guard works every step)",
         "stkf + command path",
-        path_ns,
-        path_no_guard_ns,
-        path_singular_ns
+        f.path_ns,
+        f.path_no_guard_ns,
+        f.path_singular_ns
     );
     outln!(
         "{:<22} {:>10.0}   (the daemon's servo step: the above on a frame paired with the joints \
          at its capture time, plus the stamp-delay estimator)",
         "servo step (stkf)",
-        servo_ns
+        f.servo_ns
     );
     outln!(
         "{:<22} {:>10.0}   ({:.1}x the stkf, which stores one row's covariance for every row)",
         "dense 27-state stkf",
-        dense8,
-        dense8 / stkf8
+        f.dense8,
+        f.dense8 / f.stkf8
     );
     outln!(
         "{:<22} {:>10.0}   (the paper's velocity form: block {:.0} ns, dense {:.1}x)",
         "dense 24-state paper",
-        paper_dense8,
-        paper_block8,
-        paper_dense8 / paper_block8
+        f.paper_dense8,
+        f.paper_block8,
+        f.paper_dense8 / f.paper_block8
     );
     outln!(
         "{:<22} {:>10.0}   (the 6×7 pose task's filter, Anchored<6, 7>, + the controller's \
          inverse at 6 rows; the dense 48-state form: {:.0} ns, {:.1}x)",
         "stkf 6×7 pose filter",
-        pose_block,
-        pose_dense,
-        pose_dense / pose_block
+        f.pose_block,
+        f.pose_dense,
+        f.pose_dense / f.pose_block
     );
     outln!(
         "{:<22} {:>10.0}   (the servo step in the pose task, Servo<7, 6>: the above on a frame \
          paired with the joints at its capture time, the orientation error through the chart, \
          limit avoidance, the stamp-delay estimator)",
         "pose servo step (stkf)",
-        pose_servo_ns
+        f.pose_servo_ns
     );
     outln!(
         "\n{:<8} {:>12} {:>12} {:>8}",
@@ -550,10 +602,10 @@ pub fn step(args: &BenchStepArgs) -> Result<u8> {
         "dense ns",
         "ratio"
     );
-    for (n, s, d) in scaling {
+    for (n, s, d) in f.scaling {
         outln!("{n:<8} {s:>12.0} {d:>12.0} {:>8.1}", d / s);
     }
-    Ok(exit::OK)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -366,80 +366,121 @@ fn placement_run(args: &LatencyArgs, placement: Placement, out: &Path) -> Result
     );
     let rec = product(args, placement, 0, out, &format!("{name}-record"), true)?;
 
+    write_histograms(out, name, &timer, &ipc, cyc.as_ref().map(|(h, _)| h))?;
+    let m = Measured {
+        timer,
+        timer_missed,
+        cyc,
+        ipc,
+        ipc_missed,
+        prod,
+        spin,
+        rec,
+    };
+    Ok(placement_json(args, name, &m))
+}
+
+/// What one placement measured: the baselines and the product's three runs.
+struct Measured {
+    timer: Histogram<u64>,
+    timer_missed: u64,
+    cyc: Option<(Histogram<u64>, u64)>,
+    ipc: Histogram<u64>,
+    ipc_missed: u64,
+    prod: Value,
+    spin: Value,
+    rec: Value,
+}
+
+/// The baselines' histograms as `.hgrm` files in `out`.
+fn write_histograms(
+    out: &Path,
+    name: &str,
+    timer: &Histogram<u64>,
+    ipc: &Histogram<u64>,
+    cyc: Option<&Histogram<u64>>,
+) -> Result<()> {
     use jservo_wire::files::write_atomically;
-    write_atomically(
-        &out.join(format!("timer-{name}.hgrm")),
-        hgrm(&timer).as_bytes(),
-        0o644,
-    )?;
-    write_atomically(
-        &out.join(format!("ipc-{name}.hgrm")),
-        hgrm(&ipc).as_bytes(),
-        0o644,
-    )?;
-    if let Some((h, _)) = &cyc {
+    let mut files = vec![("timer", timer), ("ipc", ipc)];
+    files.extend(cyc.map(|h| ("cyclictest", h)));
+    for (what, h) in files {
         write_atomically(
-            &out.join(format!("cyclictest-{name}.hgrm")),
+            &out.join(format!("{what}-{name}.hgrm")),
             hgrm(h).as_bytes(),
             0o644,
         )?;
     }
+    Ok(())
+}
 
+/// One placement's series, ratios and goals as JSON.
+fn placement_json(args: &LatencyArgs, name: &str, m: &Measured) -> Value {
+    let Measured {
+        timer,
+        timer_missed,
+        cyc,
+        ipc,
+        ipc_missed,
+        prod,
+        spin,
+        rec,
+    } = m;
+    let timer_missed = *timer_missed;
     let p = |v: &Value, s: &str, k: &str| v["series"][s][k].as_f64().unwrap_or(0.0);
-    let t = percentiles_us(&timer);
-    let i = percentiles_us(&ipc);
+    let t = percentiles_us(timer);
+    let i = percentiles_us(ipc);
     let cpu = |v: &Value| {
         100.0 * v["cpu_s"].as_f64().unwrap_or(0.0) / v["uptime_s"].as_f64().unwrap_or(1.0)
     };
-    Ok(json!({
+    json!({
         "placement": name,
-        "timer": {"wake": series_json(&timer), "missed": timer_missed},
+        "timer": {"wake": series_json(timer), "missed": timer_missed},
         "cyclictest": cyc.as_ref().map(|(h, over)| json!({"wake": series_json(h), "overflows": over})),
-        "ipc": {"round_trip": series_json(&ipc), "missed": ipc_missed},
+        "ipc": {"round_trip": series_json(ipc), "missed": ipc_missed},
         "product": {
             "wake": prod["series"]["wake"], "compute": prod["series"]["compute"],
             "round_trip": prod["series"]["round_trip"], "period": prod["series"]["period"],
             "overruns": prod["overruns"], "misses": prod["misses"], "steps": prod["steps"],
-            "cpu_percent": cpu(&prod),
+            "cpu_percent": cpu(prod),
         },
         "product_spin": {
             "spin_us": args.spin_us,
             "wake": spin["series"]["wake"], "compute": spin["series"]["compute"],
             "round_trip": spin["series"]["round_trip"],
-            "overruns": spin["overruns"], "misses": spin["misses"], "cpu_percent": cpu(&spin),
+            "overruns": spin["overruns"], "misses": spin["misses"], "cpu_percent": cpu(spin),
         },
         "product_record": {
             "wake": rec["series"]["wake"], "compute": rec["series"]["compute"],
             "round_trip": rec["series"]["round_trip"],
-            "overruns": rec["overruns"], "misses": rec["misses"], "cpu_percent": cpu(&rec),
+            "overruns": rec["overruns"], "misses": rec["misses"], "cpu_percent": cpu(rec),
             "recording": rec["recording"],
         },
         "ratios": {
-            "wake_p50_product_over_timer": ratio(p(&prod, "wake", "p50_us"), t[0]),
-            "wake_p99_product_over_timer": ratio(p(&prod, "wake", "p99_us"), t[2]),
-            "round_trip_p50_product_over_ipc": ratio(p(&prod, "round_trip", "p50_us"), i[0]),
-            "round_trip_p99_product_over_ipc": ratio(p(&prod, "round_trip", "p99_us"), i[2]),
+            "wake_p50_product_over_timer": ratio(p(prod, "wake", "p50_us"), t[0]),
+            "wake_p99_product_over_timer": ratio(p(prod, "wake", "p99_us"), t[2]),
+            "round_trip_p50_product_over_ipc": ratio(p(prod, "round_trip", "p50_us"), i[0]),
+            "round_trip_p99_product_over_ipc": ratio(p(prod, "round_trip", "p99_us"), i[2]),
             "overruns_over_timer_missed": ratio(prod["overruns"].as_f64().unwrap_or(0.0), timer_missed as f64),
-            "spin_wake_p50_over_timer": ratio(p(&spin, "wake", "p50_us"), t[0]),
-            "spin_wake_p99_over_timer": ratio(p(&spin, "wake", "p99_us"), t[2]),
-            "spin_cpu_percent_minus_plain": cpu(&spin) - cpu(&prod),
-            "record_wake_p99_over_plain": ratio(p(&rec, "wake", "p99_us"), p(&prod, "wake", "p99_us")),
-            "record_compute_p99_over_plain": ratio(p(&rec, "compute", "p99_us"), p(&prod, "compute", "p99_us")),
+            "spin_wake_p50_over_timer": ratio(p(spin, "wake", "p50_us"), t[0]),
+            "spin_wake_p99_over_timer": ratio(p(spin, "wake", "p99_us"), t[2]),
+            "spin_cpu_percent_minus_plain": cpu(spin) - cpu(prod),
+            "record_wake_p99_over_plain": ratio(p(rec, "wake", "p99_us"), p(prod, "wake", "p99_us")),
+            "record_compute_p99_over_plain": ratio(p(rec, "compute", "p99_us"), p(prod, "compute", "p99_us")),
         },
         "goals": {
             "wake_p50_and_p99_within_1_1x_timer":
-                p(&prod, "wake", "p50_us") <= 1.1 * t[0] && p(&prod, "wake", "p99_us") <= 1.1 * t[2],
-            "spin_wake_p50_under_5us": p(&spin, "wake", "p50_us") < 5.0,
-            "round_trip_p50_within_1_2x_ipc": p(&prod, "round_trip", "p50_us") <= 1.2 * i[0],
-            "compute_p99_under_5us": p(&prod, "compute", "p99_us") < 5.0,
+                p(prod, "wake", "p50_us") <= 1.1 * t[0] && p(prod, "wake", "p99_us") <= 1.1 * t[2],
+            "spin_wake_p50_under_5us": p(spin, "wake", "p50_us") < 5.0,
+            "round_trip_p50_within_1_2x_ipc": p(prod, "round_trip", "p50_us") <= 1.2 * i[0],
+            "compute_p99_under_5us": p(prod, "compute", "p99_us") < 5.0,
             "overruns_within_1_1x_timer_missed":
                 prod["overruns"].as_f64().unwrap_or(0.0) <= 1.1 * timer_missed as f64,
             "recording_wake_and_compute_p99_within_1_1x_plain":
-                p(&rec, "wake", "p99_us") <= 1.1 * p(&prod, "wake", "p99_us")
-                    && p(&rec, "compute", "p99_us") <= 1.1 * p(&prod, "compute", "p99_us"),
+                p(rec, "wake", "p99_us") <= 1.1 * p(prod, "wake", "p99_us")
+                    && p(rec, "compute", "p99_us") <= 1.1 * p(prod, "compute", "p99_us"),
             "recording_drops_nothing": rec["recording"]["dropped"].as_u64() == Some(0),
         },
-    }))
+    })
 }
 
 fn print_table(r: &Value) -> Result<()> {

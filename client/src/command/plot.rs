@@ -547,6 +547,25 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         Ok(())
     };
 
+    tip_figure(run, &mut out)?;
+    error_figure(run, &mut out)?;
+    joint_figures(run, &mut out)?;
+    if run.truth {
+        jacobian_figures(run, &mut out)?;
+    } else {
+        live_jacobian_figure(run, &mut out)?;
+    }
+    innovation_figure(run, &mut out)?;
+    filter_figure(run, &mut out)?;
+
+    let path = dir.join("path.png");
+    draw_paths(run, &path)?;
+    written.push((path, Vec::new()));
+    Ok(written)
+}
+
+/// `tip.png`: each axis, target and measured.
+fn tip_figure(run: &Run, out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>) -> Result<()> {
     let mut panels = Vec::new();
     for (i, a) in AXES.iter().enumerate() {
         panels.push(Panel::new(
@@ -571,7 +590,14 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         ));
     }
     out("tip.png", "Target and measured tip position", panels)?;
+    Ok(())
+}
 
+/// `error.png`: the error per axis and its norm.
+fn error_figure(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
     let mut err = Vec::new();
     for (i, a) in AXES.iter().enumerate() {
         err.push(series(
@@ -610,7 +636,14 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
             .if_empty("no error: the tip sat on the target"),
         ],
     )?;
+    Ok(())
+}
 
+/// `joints.png`, `rates.png`: one line per joint, named by the robot.
+fn joint_figures(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
     for (file, title, unit, name) in [
         (
             "joints.png",
@@ -630,33 +663,44 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
             .collect::<Result<Vec<_>>>()?;
         out(file, title, vec![Panel::new(unit, false, s)])?;
     }
+    Ok(())
+}
 
-    if run.truth {
-        jacobian_figures(run, &mut out)?;
-    } else {
-        // A live run: no true Jacobian to compare with; the estimate itself, per entry.
-        let mut jpanels = Vec::new();
-        for a in AXES {
-            let s = (run.joints.iter().enumerate())
-                .map(|(c, j)| {
-                    series(
-                        run,
-                        &columns::jacobian("jhat", a, j),
-                        &j.name,
-                        PALETTE[c % 8],
-                        false,
-                    )
-                })
-                .collect::<Result<Vec<_>>>()?;
-            jpanels.push(Panel::new(format!("row {a}: J-hat"), false, s));
-        }
-        out(
-            "jacobian.png",
-            "Jacobian estimate per entry (a live run has no true Jacobian to compare with)",
-            jpanels,
-        )?;
+/// `jacobian.png` of a live run: no true Jacobian to compare with, so the estimate
+/// itself, per entry.
+fn live_jacobian_figure(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
+    // A live run: no true Jacobian to compare with; the estimate itself, per entry.
+    let mut jpanels = Vec::new();
+    for a in AXES {
+        let s = (run.joints.iter().enumerate())
+            .map(|(c, j)| {
+                series(
+                    run,
+                    &columns::jacobian("jhat", a, j),
+                    &j.name,
+                    PALETTE[c % 8],
+                    false,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        jpanels.push(Panel::new(format!("row {a}: J-hat"), false, s));
     }
+    out(
+        "jacobian.png",
+        "Jacobian estimate per entry (a live run has no true Jacobian to compare with)",
+        jpanels,
+    )?;
+    Ok(())
+}
 
+/// `innovation.png`: measured minus predicted motion, in the estimator's unit.
+fn innovation_figure(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
     let (unit, axis_unit) = if run.has(&columns::innovation("x", "m")) {
         ("m", "m")
     } else {
@@ -681,7 +725,14 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
         vec![Panel::new(format!("ν [{axis_unit}]"), false, inn)
             .if_empty("no innovation: this estimator (`model`) predicts nothing")],
     )?;
+    Ok(())
+}
 
+/// `filter.png`: the fading factor and the covariance's trace.
+fn filter_figure(
+    run: &Run,
+    out: &mut impl FnMut(&str, &str, Vec<Panel>) -> Result<()>,
+) -> Result<()> {
     out(
         "filter.png",
         "Fading factor and covariance",
@@ -702,11 +753,7 @@ pub fn render(run: &Run, dir: &Path) -> Result<Vec<(PathBuf, Vec<String>)>> {
             ),
         ],
     )?;
-
-    let path = dir.join("path.png");
-    draw_paths(run, &path)?;
-    written.push((path, Vec::new()));
-    Ok(written)
+    Ok(())
 }
 
 /// The true Jacobian is known: the estimate's error per entry, and its norm.
