@@ -750,6 +750,10 @@ pub struct LatencyArgs {
     /// wake-ups for every series alike, more power). Needs root.
     #[arg(long)]
     pub cpu_dma_latency_0: bool,
+    /// The robot the product runs (the youBot tracking the paper's path by default; another
+    /// arm holds its start, its estimator learning from every frame).
+    #[command(flatten)]
+    pub description: jservo_flags::DescriptionArgs,
 }
 
 /// `jservo bench pong`.

@@ -55,6 +55,37 @@ fn bench_latency_reports_every_series_and_ratio() {
     ] {
         assert!(dir.join(f).exists(), "{f} not written");
     }
+    assert_eq!(p.pointer("/product/joints"), Some(&serde_json::json!(8)));
+    // Another arm: the product runs the UR5e's daemon and plant at its 6 joints.
+    let ur5e = jservo_tests::robot_file("ur5e.urdf");
+    let o = run(
+        "jservo",
+        &[
+            "bench",
+            "latency",
+            "--duration",
+            "0.3",
+            "--placement",
+            "same-core",
+            "--robot-model",
+            &ur5e,
+            "--tip-link",
+            "tool0",
+            "--json",
+            "--out",
+            dir.join("ur5e").to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let p = &v["placements"][0];
+    assert_eq!(
+        p.pointer("/product/joints"),
+        Some(&serde_json::json!(6)),
+        "{p}"
+    );
+    assert!(p.pointer("/product/steps").unwrap().as_u64().unwrap() > 0);
     let _ = std::fs::remove_dir_all(dir);
 }
 

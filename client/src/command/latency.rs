@@ -265,12 +265,15 @@ fn product(
     let mut plant: PlantSimArgs = defaults_of();
     plant.shared.robot = robot.clone();
     plant.shared.no_rt = args.no_rt;
+    plant.shared.description = args.description.clone();
     plant.process.plant_cpu = Some(c1);
     plant.process.plant_priority = args.priority.saturating_sub(1).max(1);
     let mut daemon: JservodArgs = defaults_of();
     daemon.shared = plant.shared.clone();
     let d = &mut daemon.daemon;
-    d.track = Some(TrackArg::Paper);
+    if args.description.robot_model.is_none() {
+        d.track = Some(TrackArg::Paper);
+    }
     d.rate = args.rate;
     d.duration = Some(args.duration);
     d.cpu = Some(c0);
@@ -441,6 +444,7 @@ fn placement_json(args: &LatencyArgs, name: &str, m: &Measured) -> Value {
             "wake": prod["series"]["wake"], "compute": prod["series"]["compute"],
             "round_trip": prod["series"]["round_trip"], "period": prod["series"]["period"],
             "overruns": prod["overruns"], "misses": prod["misses"], "steps": prod["steps"],
+            "joints": prod["joints"],
             "cpu_percent": cpu(prod),
         },
         "product_spin": {
