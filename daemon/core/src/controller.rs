@@ -260,7 +260,7 @@ pub fn symmetric_eigenvalues3(a: &Matrix3<f64>) -> [f64; 3] {
 /// concave). Five times cheaper than [`symmetric_eigenvalues3`] (no trigonometry); NaN for a
 /// non-finite matrix.
 pub fn smallest_eigenvalue_psd3(a: &Matrix3<f64>) -> f64 {
-    if !a.iter().all(|v| v.is_finite()) {
+    if !a.as_slice().iter().all(|v| v.is_finite()) {
         return f64::NAN;
     }
     let tr = a.trace();
@@ -340,7 +340,7 @@ pub fn symmetric_eigenvalues<const M: usize>(a: &SMatrix<f64, M, M>) -> SVector<
 /// [`symmetric_eigenvalues`] as the fallback should it not settle. About 10× cheaper than
 /// the Jacobi rotations at 6×6. NaN for a non-finite matrix.
 pub fn smallest_eigenvalue_psd<const M: usize>(a: &SMatrix<f64, M, M>) -> f64 {
-    if !a.iter().all(|v| v.is_finite()) {
+    if !a.as_slice().iter().all(|v| v.is_finite()) {
         return f64::NAN;
     }
     if M == 3 {
@@ -567,7 +567,7 @@ fn solve<const M: usize, const N: usize>(
         omega += null - jw.transpose() * chol.solve(&(j_hat * null));
     }
     let rate_scale = scale_to_limits(&mut omega, &config.rate_limits);
-    if !omega.iter().all(|v| v.is_finite()) {
+    if !omega.as_slice().iter().all(|v| v.is_finite()) {
         return held;
     }
     Control {

@@ -102,7 +102,9 @@ impl<const N: usize> LatencyEstimator<N> {
     /// A frame: tip `z` stamped (and already corrected by any known latency) at `t`. It is fed
     /// to the bank once the history reaches past its negative candidates (20 ms later).
     pub fn observe(&mut self, t: f64, z: &Vector3<f64>, history: &History<N>) {
-        if !(t.is_finite() && z.iter().all(|v| v.is_finite())) || t - self.last_t < MIN_INTERVAL_S {
+        if !(t.is_finite() && z.as_slice().iter().all(|v| v.is_finite()))
+            || t - self.last_t < MIN_INTERVAL_S
+        {
             return;
         }
         self.last_t = t;
@@ -152,7 +154,7 @@ impl<const N: usize> LatencyEstimator<N> {
             f.update(z, q);
             *s = f.diagnostics().innovation.norm_squared();
         }
-        if first || !fresh.iter().all(|v| v.is_finite()) {
+        if first || !fresh.as_slice().iter().all(|v| v.is_finite()) {
             return;
         }
         self.counted += 1;

@@ -148,7 +148,7 @@ impl<const N: usize> Reading<N> {
     /// Whether every number is finite (the tip only once there is a frame; the orientation
     /// is the pose task's to check, [`Supervisor`] does).
     pub fn is_finite(&self) -> bool {
-        let tip_ok = self.tip_seq == 0 || self.tip.iter().all(|v| v.is_finite());
+        let tip_ok = self.tip_seq == 0 || self.tip.as_slice().iter().all(|v| v.is_finite());
         tip_ok && self.q.iter().chain(&self.executed).all(|v| v.is_finite())
     }
 }
@@ -164,6 +164,17 @@ pub fn quaternion(o: &[f64; 4]) -> Option<UnitQuaternion<f64>> {
 /// `[x, y, z, w]` of a unit quaternion.
 pub fn xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.i, q.j, q.k, q.w]
+}
+
+/// `a − b` in seconds, for nanosecond stamps either way round: the same number as through
+/// i128 (each direction's difference is exact in u64 and rounded once), without the slow
+/// 128-bit conversion.
+fn signed_secs(a: u64, b: u64) -> f64 {
+    if a >= b {
+        (a - b) as f64 * 1e-9
+    } else {
+        -((b - a) as f64) * 1e-9
+    }
 }
 
 /// Why a reading was refused.
@@ -852,7 +863,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
 
     /// A time on the loop's clock as seconds since the loop started.
     fn secs(&self, ns: u64) -> f64 {
-        (i128::from(ns) - i128::from(self.started_ns)) as f64 * 1e-9
+        signed_secs(ns, self.started_ns)
     }
 
     fn setpoint(&self, now: u64) -> Setpoint {
@@ -1212,7 +1223,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             error_m: (self.target - self.tip).norm(),
             steady_rms_error_m: self.stats.steady_rms(),
             settle_s: self.stats.settle_s(),
-            goal_age_s: (i128::from(self.now_ns) - i128::from(self.goal_start_ns)) as f64 * 1e-9,
+            goal_age_s: signed_secs(self.now_ns, self.goal_start_ns),
             goal_step: self.goal_step,
             stopped_step: self.stopped_step,
             rate_scale: self.rate_scale,

@@ -331,7 +331,12 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
 
     /// One sample: the tip `z` measured at the instant the joints were at `q`.
     pub fn update(&mut self, z: &SVector<f64, M>, q: &SVector<f64, N>) -> Outcome {
-        if !z.iter().chain(q.iter()).all(|v| v.is_finite()) {
+        if !z
+            .as_slice()
+            .iter()
+            .chain(q.as_slice())
+            .all(|v| v.is_finite())
+        {
             self.diag.skips += 1;
             return Outcome::Skipped;
         }
@@ -489,14 +494,22 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.ppp = ppp - ppp * ppp / s;
         self.c = c - c * (ppp / s);
         let g_new = g - c * c.transpose() / s;
-        // Kept exactly symmetric (round-off would otherwise accumulate).
-        self.g = (g_new + g_new.transpose()) * 0.5;
+        // Kept exactly symmetric: the fading's products round differently on either side of
+        // the diagonal. Without fading every term is symmetric to the bit already (c cᵀ is,
+        // products commute), so the mean would change nothing.
+        self.g = if lambda > 1.0 {
+            (g_new + g_new.transpose()) * 0.5
+        } else {
+            g_new
+        };
         self.diag.updates += 1;
         self.diag.trace_p = self.trace_p();
         self.diag.sigma = self.sigma();
 
-        let runaway = !self.j.iter().chain(self.p.iter()).all(|v| v.is_finite())
-            || self.j.amax() > self.cfg.max_jacobian_entry
+        // One pass: an entry that is not finite, or larger than the bound.
+        let max = self.cfg.max_jacobian_entry;
+        let runaway = (self.j.as_slice().iter()).any(|v| !v.is_finite() || v.abs() > max)
+            || !self.p.as_slice().iter().all(|v| v.is_finite())
             || !self.diag.trace_p.is_finite();
         if runaway {
             self.reset();

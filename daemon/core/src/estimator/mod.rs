@@ -60,9 +60,10 @@ pub struct Observation<const N: usize, const M: usize = 3> {
 impl<const N: usize, const M: usize> Observation<N, M> {
     /// Whether every number is finite.
     pub fn is_finite(&self) -> bool {
-        self.omega.iter().all(|v| v.is_finite())
-            && self.tip_velocity.iter().all(|v| v.is_finite())
-            && self.q.iter().all(|v| v.is_finite())
+        (self.omega.as_slice().iter())
+            .chain(self.tip_velocity.as_slice())
+            .chain(self.q.as_slice())
+            .all(|v| v.is_finite())
     }
 }
 
