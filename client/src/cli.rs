@@ -288,10 +288,7 @@ impl GotoArgs {
     /// The target orientation `[x, y, z, w]`, if one was given.
     pub fn orientation(&self) -> Option<[f64; 4]> {
         match (self.rpy, self.quat) {
-            (Some([r, p, y]), _) => {
-                let q = nalgebra::UnitQuaternion::from_euler_angles(r, p, y);
-                Some([q.i, q.j, q.k, q.w])
-            }
+            (Some(rpy), _) => Some(jservo_model::so3::xyzw_from_rpy(rpy)),
             (None, q) => q,
         }
     }

@@ -11,7 +11,7 @@ use nalgebra::{UnitQuaternion, Vector3, Vector6};
 use serde::Deserialize;
 
 use jservo_model::chain::Chain;
-use jservo_model::{JointLimit, Kinematics, Youbot, YoubotQ, YOUBOT_DOF};
+use jservo_model::{JointLimit, Kinematics, Youbot, YoubotQ};
 
 /// What the command needs of a model: its joints and its kinematics on a slice of positions.
 pub trait Arm {
@@ -35,7 +35,7 @@ pub trait Arm {
 
 impl Arm for Youbot {
     fn dof(&self) -> usize {
-        YOUBOT_DOF
+        self.joint_names().len()
     }
     fn joint_name(&self, i: usize) -> &str {
         self.joint_names()[i]
@@ -48,7 +48,7 @@ impl Arm for Youbot {
         let j = self.jacobian(&q);
         (
             self.forward(&q),
-            (0..YOUBOT_DOF).map(|c| j.column(c).into_owned()).collect(),
+            j.column_iter().map(|c| c.into_owned()).collect(),
         )
     }
 }

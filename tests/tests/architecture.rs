@@ -273,3 +273,24 @@ fn the_wire_crate_takes_only_iceoryx2_the_core_and_os_glue() {
         );
     }
 }
+
+/// The client is an operator's program: it prints, parses, plots and talks to the daemon, and
+/// leaves every piece of maths (kinematics, filters, the step benchmark's kernels, a run's
+/// set-up on another arm) to the libraries, so those are what a test or a binding can reuse.
+#[test]
+fn the_client_takes_no_maths_crate() {
+    const MATHS: &[&str] = &[
+        "nalgebra",
+        "simba",
+        "num-traits",
+        "rand",
+        "rand_distr",
+        "ndarray",
+    ];
+    for d in direct_dependencies("jservo-client") {
+        assert!(
+            !MATHS.contains(&d.as_str()),
+            "jservo-client depends on `{d}`: its maths belongs in jservo_core or jservo_model"
+        );
+    }
+}

@@ -180,7 +180,14 @@ fn bad_robot_flags_are_usage_errors_that_say_what_to_do() {
             ],
             "regulation's",
         ),
-        (vec!["--tip-link", "tool0", "--out", "x.csv"], "--out"),
+        (
+            vec!["--tip-link", "tool0", "--path", "circle"],
+            "tracking's",
+        ),
+        (
+            vec!["--tip-link", "tool0", "--swing-rad", "0.3"],
+            "--task pose",
+        ),
     ] {
         let o = run(
             "jservo",

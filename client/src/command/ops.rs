@@ -99,10 +99,7 @@ fn limits_text(st: &Status) -> String {
 /// and both orientations as roll, pitch, yaw.
 fn turn_text(st: &Status) -> String {
     let rpy = |q: &[f64; 4]| {
-        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            q[3], q[0], q[1], q[2],
-        ));
-        let (r, p, y) = q.euler_angles();
+        let [r, p, y] = jservo_model::so3::rpy_from_xyzw(q);
         format!("[{}, {}, {}]", sig(r, 4), sig(p, 4), sig(y, 4))
     };
     match st.orientations() {

@@ -28,7 +28,7 @@ pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
             ));
         }
         jservo_core::workspace::Workspace::for_youbot(&args.control.nominal_model.build())
-            .check(&nalgebra::Vector3::from(t))
+            .check_point(t)
             .map_err(|e| UsageError(format!("--target refused: {e}")))?;
         spec.target = Some(t);
     }
@@ -446,30 +446,19 @@ fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
 pub(crate) mod urdf {
     use anyhow::Result;
-    use jservo_core::controller::{smallest_eigenvalue_psd, symmetric_eigenvalues3};
-    use jservo_core::offline;
-    use jservo_core::singularity::SingularityBand;
-    use jservo_core::supervisor::xyzw;
+    use jservo_core::offline::arm::{self, ArmChoices, ArmPath};
+    use jservo_core::offline::{self, SimSpec};
     use jservo_core::task::TaskKind;
     use jservo_flags::Described;
+    use jservo_model::chain::ChainModel;
     use jservo_model::joints::{at_joints, AtJoints};
-    use jservo_model::{Kinematics, SensorFrame};
-    use nalgebra::{SVector, UnitQuaternion, Vector3};
+    use jservo_model::{JointVector, Kinematics};
 
     use super::{base_spec, report, Outputs, RobotInfo};
     use crate::cli::{PathArg, SimArgs};
     use crate::command::progress::Progress;
     use crate::command::UsageError;
     use anyhow::Context;
-    use jservo_core::offline::SimSpec;
-    use jservo_model::chain::ChainModel;
-
-    /// How far the default target is from the start's tip, along +x, +y and −z, m.
-    const DEFAULT_STEP_M: f64 = 0.05;
-    /// The pose task's default turn from the start's orientation, about the sensor's x, rad.
-    const DEFAULT_TURN_RAD: f64 = 0.3;
-    /// Another robot's tracking path: one loop of its circle, s.
-    const CIRCLE_PERIOD_S: f64 = 10.0;
 
     pub fn run(args: &SimArgs) -> Result<u8> {
         let robot = args
@@ -522,7 +511,7 @@ pub(crate) mod urdf {
     pub struct Arm<const N: usize> {
         pub spec: SimSpec,
         pub model: ChainModel<N>,
-        pub q0: SVector<f64, N>,
+        pub q0: JointVector<N>,
         pub robot: RobotInfo,
     }
 
@@ -532,75 +521,17 @@ pub(crate) mod urdf {
         let q0 = robot
             .start::<N>(args.plant.start.as_ref())
             .map_err(UsageError)?;
-        let name = robot.name.clone();
         let model = robot.model::<N>();
-        let sensor = SensorFrame::new(spec.plant.sensor_yaw_deg, spec.plant.sensor_offset);
-        let tip0 = sensor.to_sensor(&model.forward(&q0));
-        // Tracking: a horizontal circle of 5 cm around the start's tip, 10 s per loop (the
-        // paper's path is the youBot's), with the pose task's orientation swinging about the
-        // sensor's z axis once per loop by --swing-rad.
-        if spec.scenario == offline::Scenario::Tracking {
-            if args.target.is_some() {
-                return Err(UsageError(
-                    "--target is the regulation's: drop it or --scenario tracking".into(),
-                )
-                .into());
-            }
-            spec.path = Some(match args.path.unwrap_or(PathArg::Circle) {
-                PathArg::Circle => jservo_core::trajectory::Trajectory::Circle {
-                    center: tip0,
-                    radius: DEFAULT_STEP_M,
-                    period: CIRCLE_PERIOD_S,
-                },
-                PathArg::Paper => jservo_core::trajectory::Trajectory::PAPER,
-            });
-        } else if args.path.is_some() {
-            return Err(
-                UsageError("--path is the tracking's: add --scenario tracking".into()).into(),
-            );
-        }
-        if let Some(a) = args.swing_rad {
-            if spec.scenario != offline::Scenario::Tracking || spec.task != TaskKind::Pose {
-                return Err(UsageError(
-                    "--swing-rad swings the pose task's orientation along a path: add --task \
-                     pose --scenario tracking"
-                        .into(),
-                )
-                .into());
-            }
-            spec.orientation_path = jservo_core::trajectory::OrientationPath::Swing {
-                axis: Vector3::z(),
-                amplitude: a,
-                period: CIRCLE_PERIOD_S,
-            };
-        }
-        // By default a step the arm can make from the start: 5 cm along +x, +y and −z, less
-        // what its Jacobian there cannot do.
-        let target = match args.target {
-            Some(t) => {
-                let t = Vector3::from(t);
-                jservo_core::workspace::Workspace::for_chain(model.chain())
-                    .check(&t)
-                    .map_err(|e| UsageError(format!("--target refused: {e}")))?;
-                t
-            }
-            None => {
-                let step = Vector3::new(DEFAULT_STEP_M, DEFAULT_STEP_M, -DEFAULT_STEP_M);
-                let j = sensor.jacobian_to_sensor(&model.jacobian(&q0));
-                // The projection on J's range, from the eigenvectors of J Jᵀ.
-                let eig = (j * j.transpose()).symmetric_eigen();
-                let top = eig.eigenvalues.max();
-                let mut reach = Vector3::zeros();
-                for (i, l) in eig.eigenvalues.iter().enumerate() {
-                    if *l > 1e-12 * top {
-                        let v = eig.eigenvectors.column(i);
-                        reach += v * v.dot(&step);
-                    }
-                }
-                tip0 + reach
-            }
+        let choices = ArmChoices {
+            target: args.target,
+            target_rpy: args.target_rpy,
+            path: args.path.map(|p| match p {
+                PathArg::Circle => ArmPath::Circle,
+                PathArg::Paper => ArmPath::Paper,
+            }),
+            swing_rad: args.swing_rad,
         };
-        spec.target = Some(target.into());
+        arm::for_arm(&mut spec, &model, &q0, &choices).map_err(UsageError)?;
         let joints = model
             .chain()
             .joints
@@ -609,24 +540,11 @@ pub(crate) mod urdf {
             .collect();
         let units = model.chain().joints.iter().map(|j| j.kind.unit()).collect();
         let robot = RobotInfo {
-            plant: name.clone(),
-            nominal: name,
+            plant: robot.name.clone(),
+            nominal: robot.name.clone(),
             joints,
             units,
         };
-        if spec.task == TaskKind::Pose {
-            let start = model
-                .orientation(&q0)
-                .map(|r| sensor.orientation_to_sensor(&r))
-                .expect("a chain has orientations");
-            let target = match args.target_rpy {
-                Some([r, p, y]) => UnitQuaternion::from_euler_angles(r, p, y),
-                None => {
-                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), DEFAULT_TURN_RAD) * start
-                }
-            };
-            spec.target_orientation = Some(xyzw(&target));
-        }
         Ok(Arm {
             spec,
             model,
@@ -635,65 +553,11 @@ pub(crate) mod urdf {
         })
     }
 
-    /// Notes on the start: an arm that cannot move its tip in 3 directions, a start near a
-    /// singularity (of the position or the pose task).
+    /// Notes on the start (an arm that cannot move its tip in 3 directions, a start near a
+    /// singularity), on stderr.
     fn warn_about_start<const N: usize>(arm: &Arm<N>) {
-        let Arm {
-            spec, model, q0, ..
-        } = arm;
-        let name = &arm.robot.plant;
-        // How many directions the tip can move in: anywhere (20 poses spread over the
-        // limits: a planar arm has 2), and at the start with σ above the singularity band.
-        let directions = |q: &SVector<f64, N>, floor: f64| {
-            let j = model.jacobian(q);
-            let ev = symmetric_eigenvalues3(&(j * j.transpose()));
-            ev.iter().filter(|l| **l > floor * floor).count()
-        };
-        let limits = *model.limits();
-        let anywhere = (1..=20)
-            .map(|k| {
-                let q = SVector::<f64, N>::from_fn(|i, _| {
-                    let l = limits[i];
-                    let (lo, hi) = (l.lower.max(-3.0), l.upper.min(3.0));
-                    lo + (hi - lo) * ((k * (i + 3) * 7919 % 1000) as f64 / 1000.0)
-                });
-                directions(&q, 1e-6)
-            })
-            .max()
-            .unwrap_or(0);
-        if anywhere < 3 {
-            eprintln!(
-                "jservo sim: note: {name} moves its tip in {anywhere} directions only (a planar \
-                 arm?): a target off them cannot be reached"
-            );
-        }
-        if directions(q0, SingularityBand::default().slow) < anywhere {
-            eprintln!(
-                "jservo sim: warning: the start is near a singularity (σ_min below {} m/rad \
-                 in a direction the arm can move in elsewhere): give --start with the arm bent",
-                SingularityBand::default().slow
-            );
-        }
-        if spec.task == TaskKind::Pose {
-            let jp = model.jacobian(q0);
-            let jo = model
-                .angular_jacobian(q0)
-                .expect("a chain has orientations");
-            let j6 = nalgebra::SMatrix::<f64, 6, N>::from_fn(|r, c| {
-                if r < 3 {
-                    jp[(r, c)]
-                } else {
-                    jo[(r - 3, c)] * spec.pose.weight
-                }
-            });
-            let sigma = smallest_eigenvalue_psd(&(j6 * j6.transpose())).sqrt();
-            if sigma < SingularityBand::default().slow {
-                eprintln!(
-                    "jservo sim: warning: the start is near a singularity of the pose task \
-                     (σ_min of the weighted 6×{N} Jacobian {sigma:.2e}): the tip cannot turn \
-                     or move in every direction there; give --start with the arm bent"
-                );
-            }
+        for note in arm::start_notes(&arm.spec, &arm.model, &arm.q0, &arm.robot.plant) {
+            eprintln!("jservo sim: {note}");
         }
     }
 }

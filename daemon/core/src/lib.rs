@@ -14,6 +14,7 @@
 
 pub mod ids;
 
+pub mod bench;
 pub mod claims;
 pub mod controller;
 pub mod defaults;

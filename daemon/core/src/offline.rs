@@ -4,6 +4,8 @@
 //! faster than real time, and pure: each step is handed to an observer (the client writes it to
 //! CSV), nothing here does I/O.
 
+pub mod arm;
+
 use std::fmt;
 use std::sync::Arc;
 

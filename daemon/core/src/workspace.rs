@@ -133,6 +133,11 @@ impl Workspace {
         }
     }
 
+    /// [`Workspace::check`] of `[x, y, z]`.
+    pub fn check_point(&self, target: [f64; 3]) -> Result<(), TargetError> {
+        self.check(&Vector3::from(target))
+    }
+
     /// Accepts `target` or says why not.
     pub fn check(&self, target: &Vector3<f64>) -> Result<(), TargetError> {
         if !target.iter().all(|v| v.is_finite()) {

@@ -14,6 +14,8 @@ pub const YOUBOT_DOF: usize = 8;
 
 /// Joint positions of a youBot.
 pub type YoubotQ = SVector<f64, YOUBOT_DOF>;
+/// A vector of `N` joints' positions or rates (m or rad each, in joint-vector order).
+pub type JointVector<const N: usize> = SVector<f64, N>;
 
 /// A joint's position range, in metres or radians. Unbounded joints use infinities.
 #[derive(Debug, Clone, Copy, PartialEq)]

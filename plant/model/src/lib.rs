@@ -16,6 +16,6 @@ pub mod robot;
 pub mod sim;
 pub mod so3;
 
-pub use kinematics::{JointLimit, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
+pub use kinematics::{JointLimit, JointVector, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
 pub use robot::{Robot, RobotState};
 pub use sim::{Frame, PlantOptions, SensorFrame, SimPlant};

@@ -17,6 +17,20 @@ use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 /// Below this angle (rad) the series forms are used (the closed forms lose digits).
 const SMALL: f64 = 1e-4;
 
+/// The orientation of roll, pitch, yaw `[r, p, y]` (rad, about the fixed x, y, z axes in that
+/// order, as URDF writes them) as a unit quaternion `[x, y, z, w]`.
+pub fn xyzw_from_rpy([r, p, y]: [f64; 3]) -> [f64; 4] {
+    let q = UnitQuaternion::from_euler_angles(r, p, y);
+    [q.i, q.j, q.k, q.w]
+}
+
+/// Roll, pitch, yaw (rad) of the quaternion `[x, y, z, w]` (normalised first).
+pub fn rpy_from_xyzw(q: &[f64; 4]) -> [f64; 3] {
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+    let (r, p, y) = q.euler_angles();
+    [r, p, y]
+}
+
 /// The rotation vector of `r` (axis × angle, the angle in [0, π]).
 pub fn log(r: &UnitQuaternion<f64>) -> Vector3<f64> {
     r.scaled_axis()
