@@ -162,13 +162,17 @@ pub fn robot(tag: &str) -> String {
     name
 }
 
-/// A robot for one live test: its own robot name and run directory, the `jservo` commands
-/// addressed to it.
+/// A robot for one live test: its own robot name, run directory and (if given) domain, the
+/// `jservo` commands addressed to it. Dropped while up, it is brought down, so a failed
+/// assertion leaves no daemon behind. The one fixture every live test uses.
 pub struct Live {
     /// The robot name (the services' prefix).
     pub name: String,
     /// The run directory of `up` and `down` (a scratch directory).
     pub dir: PathBuf,
+    /// `JSERVO_DOMAIN` for every command (None: the user's own domain).
+    pub domain: Option<String>,
+    up: std::cell::Cell<bool>,
 }
 
 impl Live {
@@ -177,19 +181,70 @@ impl Live {
         Live {
             name: robot(tag),
             dir: scratch(tag),
+            domain: None,
+            up: std::cell::Cell::new(false),
         }
     }
 
-    /// `jservo up --run-dir DIR ARGS...`, which must succeed.
-    pub fn up(&self, args: &[&str]) {
-        let dir = self.dir.to_str().expect("a UTF-8 path");
-        let o = self.jservo(&[&["up", "--run-dir", dir][..], args].concat());
-        assert_eq!(code(&o), 0, "up {args:?}: {}{}", stdout(&o), stderr(&o));
+    /// [`Live::new`] in the domain `domain` (`JSERVO_DOMAIN`).
+    pub fn in_domain(domain: &str, tag: &str) -> Live {
+        let mut live = Live::new(tag);
+        live.domain = Some(domain.to_owned());
+        live
     }
 
-    /// `jservo ARGS... --robot NAME`.
+    /// [`Live::new`], then [`Live::up`] with `args`.
+    pub fn started(tag: &str, args: &[&str]) -> Live {
+        let live = Live::new(tag);
+        live.up(args);
+        live
+    }
+
+    /// `jservo up ARGS...`, which must succeed; its output.
+    pub fn up(&self, args: &[&str]) -> String {
+        let o = self.jservo(&[&["up"][..], args].concat());
+        assert_eq!(code(&o), 0, "up {args:?}: {}{}", stdout(&o), stderr(&o));
+        stdout(&o)
+    }
+
+    /// `jservo up ARGS...`; the daemon's and the plant's PIDs, or what went wrong.
+    pub fn try_up(&self, args: &[&str]) -> Result<(i32, i32), String> {
+        let o = self.jservo(&[&["up"][..], args].concat());
+        if code(&o) != 0 {
+            return Err(format!("up failed: {}{}", stdout(&o), stderr(&o)));
+        }
+        let pid = |who: &str| {
+            stdout(&o)
+                .lines()
+                .find(|l| l.trim_start().starts_with(who))
+                .and_then(|l| l.split_whitespace().nth(2))
+                .and_then(|p| p.parse().ok())
+                .ok_or_else(|| format!("no {who} pid in {}", stdout(&o)))
+        };
+        Ok((pid("jservod ")?, pid("jservo-plant ")?))
+    }
+
+    /// `jservo ARGS... --robot NAME` (and `--run-dir DIR` for `up` and `down`), in the
+    /// robot's domain if it has one.
     pub fn jservo(&self, args: &[&str]) -> Output {
-        run("jservo", &[args, &["--robot", &self.name]].concat(), "")
+        let dir = self.dir.to_str().expect("a UTF-8 path");
+        let first = args.first().copied();
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(["--robot", &self.name]);
+        if matches!(first, Some("up" | "down")) {
+            all.extend(["--run-dir", dir]);
+        }
+        let env: Vec<(&str, &str)> = match &self.domain {
+            Some(d) => vec![("JSERVO_DOMAIN", d.as_str())],
+            None => Vec::new(),
+        };
+        let o = run_env("jservo", &all, "", &env);
+        match first {
+            Some("up") => self.up.set(self.up.get() || code(&o) == 0),
+            Some("down") => self.up.set(false),
+            _ => {}
+        }
+        o
     }
 
     /// `jservo status --json`, which must answer.
@@ -202,15 +257,14 @@ impl Live {
 
     /// `jservo down`, which must succeed; its summary.
     pub fn down(&self) -> String {
-        let dir = self.dir.to_str().expect("a UTF-8 path");
-        let o = self.jservo(&["down", "--run-dir", dir]);
+        let o = self.jservo(&["down"]);
         assert_eq!(code(&o), 0, "down: {}{}", stdout(&o), stderr(&o));
         stdout(&o)
     }
 
-    /// The log of `jservod` or `jservo-plant` in the run directory.
+    /// The log of `jservod` or `jservo-plant` in the run directory ("" before there is one).
     pub fn log(&self, program: &str) -> String {
-        std::fs::read_to_string(self.dir.join(format!("{program}.log"))).expect("the log")
+        std::fs::read_to_string(self.dir.join(format!("{program}.log"))).unwrap_or_default()
     }
 
     /// After `down`: neither loop allocated after warm-up (the daemon's summary, the plant's
@@ -225,6 +279,14 @@ impl Live {
             log.contains("loop allocations        0 allocs, 0 frees after warm-up"),
             "{log}"
         );
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        if self.up.get() {
+            let _ = self.jservo(&["down"]);
+        }
     }
 }
 

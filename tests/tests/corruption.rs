@@ -16,11 +16,10 @@
 
 use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
-use std::process::Output;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use jservo_tests::{code, robot, run_env, scratch, stderr, stdout, PATIENCE};
+use jservo_tests::{code, stderr, stdout, Live, PATIENCE};
 use jservo_wire::domain;
 
 /// Cases run at once: each is a daemon and a plant at 1 kHz, mostly asleep.
@@ -34,75 +33,24 @@ enum Damage {
     Truncate,
 }
 
-/// One robot of the test: its own name and run directory, in the test's own domain.
-struct Robot {
-    domain: String,
-    name: String,
-    dir: PathBuf,
-}
-
-impl Robot {
-    fn new(domain: &str, tag: &str) -> Robot {
-        Robot {
-            domain: domain.to_owned(),
-            name: robot(tag),
-            dir: scratch(tag),
-        }
-    }
-
-    fn jservo(&self, args: &[&str]) -> Output {
-        let dir = self.dir.to_str().unwrap();
-        let with_dir = matches!(args.first(), Some(&"up") | Some(&"down"));
-        let mut all: Vec<&str> = args.to_vec();
-        all.extend(["--robot", &self.name]);
-        if with_dir {
-            all.extend(["--run-dir", dir]);
-        }
-        if args.first() == Some(&"up") {
-            all.push("--no-rt");
-        }
-        run_env("jservo", &all, "", &[("JSERVO_DOMAIN", &self.domain)])
-    }
-
-    /// `up`, which must succeed; the daemon's and the plant's PIDs.
-    fn up(&self) -> Result<(i32, i32), String> {
-        let o = self.jservo(&["up"]);
-        if code(&o) != 0 {
-            return Err(format!("up failed: {}{}", stdout(&o), stderr(&o)));
-        }
-        let pid = |who: &str| {
-            stdout(&o)
-                .lines()
-                .find(|l| l.trim_start().starts_with(who))
-                .and_then(|l| l.split_whitespace().nth(2))
-                .and_then(|p| p.parse().ok())
-                .ok_or_else(|| format!("no {who} pid in {}", stdout(&o)))
-        };
-        Ok((pid("jservod ")?, pid("jservo-plant ")?))
-    }
-
-    /// This robot's `/dev/shm` files, sorted by name.
-    fn files(&self) -> Vec<PathBuf> {
-        let prefix = domain::prefix(&self.domain, &self.name);
-        let mut v: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-            .map(|e| e.path())
-            .collect();
-        v.sort();
-        v
-    }
-
-    fn log(&self, program: &str) -> String {
-        std::fs::read_to_string(self.dir.join(format!("{program}.log"))).unwrap_or_default()
-    }
+/// This robot's `/dev/shm` files, sorted by name.
+fn shm_files(r: &Live) -> Vec<PathBuf> {
+    let prefix = domain::prefix(r.domain.as_deref().expect("a test domain"), &r.name);
+    let mut v: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    v.sort();
+    v
 }
 
 /// A file's kind across runs: iceoryx2's type hash and suffix (the ids in between change).
-fn kind(robot: &Robot, file: &std::path::Path) -> String {
+fn kind(robot: &Live, file: &std::path::Path) -> String {
     let name = file.file_name().unwrap().to_string_lossy().into_owned();
-    let rest = &name[domain::prefix(&robot.domain, &robot.name).len()..];
+    let domain = robot.domain.as_deref().expect("a test domain");
+    let rest = &name[domain::prefix(domain, &robot.name).len()..];
     let hash = rest.get(..8).unwrap_or(rest);
     let suffix = rest.rsplit('.').next().unwrap_or("");
     format!("{suffix}:{hash}")
@@ -164,7 +112,7 @@ fn said_why(program: &str, log: &str) -> Option<String> {
 /// One case: up, damage the `rank`-th file of `kind`, check the outcome, down, up again.
 /// Returns a one-line account, or what went wrong.
 fn case(domain: &str, tag: &str, target: &(String, usize), how: Damage) -> Result<String, String> {
-    let r = Robot::new(domain, tag);
+    let r = Live::in_domain(domain, tag);
     let outcome = check(&r, target, how);
     if outcome.is_err() {
         // Whatever is left of this case, stopped (best effort: the error is what counts).
@@ -173,10 +121,9 @@ fn case(domain: &str, tag: &str, target: &(String, usize), how: Damage) -> Resul
     outcome
 }
 
-fn check(r: &Robot, target: &(String, usize), how: Damage) -> Result<String, String> {
-    let (daemon, plant) = r.up()?;
-    let files: Vec<PathBuf> = r
-        .files()
+fn check(r: &Live, target: &(String, usize), how: Damage) -> Result<String, String> {
+    let (daemon, plant) = r.try_up(&["--no-rt"])?;
+    let files: Vec<PathBuf> = shm_files(r)
         .into_iter()
         .filter(|f| kind(r, f) == target.0)
         .collect();
@@ -264,7 +211,9 @@ fn check(r: &Robot, target: &(String, usize), how: Damage) -> Result<String, Str
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    let (daemon2, plant2) = r.up().map_err(|e| format!("restart: {e}"))?;
+    let (daemon2, plant2) = r
+        .try_up(&["--no-rt"])
+        .map_err(|e| format!("restart: {e}"))?;
     let o = r.jservo(&["status", "--json"]);
     let restarted = o.status.code() == Some(0) && stdout(&o).contains("\"running\"");
     let o2 = r.jservo(&["down"]);
@@ -279,7 +228,7 @@ fn check(r: &Robot, target: &(String, usize), how: Damage) -> Result<String, Str
         return Err(format!("down after restart: {}", stderr(&o2)));
     }
     // The last process out left nothing in /dev/shm.
-    let left = r.files();
+    let left = shm_files(r);
     if !left.is_empty() {
         return Err(format!("left behind after down: {left:?}"));
     }
@@ -290,9 +239,9 @@ fn check(r: &Robot, target: &(String, usize), how: Damage) -> Result<String, Str
 fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
     let domain = format!("t{}-corrupt", std::process::id());
     // The files a running robot has, by kind and rank.
-    let reference = Robot::new(&domain, "ref");
-    reference.up().unwrap();
-    let files = reference.files();
+    let reference = Live::in_domain(&domain, "ref");
+    reference.try_up(&["--no-rt"]).unwrap();
+    let files = shm_files(&reference);
     let mut targets: Vec<(String, usize)> = Vec::new();
     for f in &files {
         let k = kind(&reference, f);
@@ -347,8 +296,8 @@ fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
 #[test]
 fn a_fatal_signal_leaves_last_words_a_crash_record_and_a_stopped_robot() {
     let domain = format!("t{}-fatal", std::process::id());
-    let r = Robot::new(&domain, "fatal");
-    let (daemon, plant) = r.up().unwrap();
+    let r = Live::in_domain(&domain, "fatal");
+    let (daemon, plant) = r.try_up(&["--no-rt"]).unwrap();
     // SAFETY: plain syscall on the daemon `up` started.
     unsafe { libc::kill(daemon, libc::SIGSEGV) };
     jservo_tests::wait_until("the plant's watchdog stops the joints", || {
@@ -379,7 +328,7 @@ fn a_fatal_signal_leaves_last_words_a_crash_record_and_a_stopped_robot() {
     assert!(!alive(plant));
 
     // Now the plant: the daemon holds in plant-lost and says so.
-    let (daemon, plant) = r.up().unwrap();
+    let (daemon, plant) = r.try_up(&["--no-rt"]).unwrap();
     // SAFETY: as above, the plant `up` started.
     unsafe { libc::kill(plant, libc::SIGBUS) };
     jservo_tests::wait_until("the daemon reports plant-lost", || {

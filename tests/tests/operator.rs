@@ -7,65 +7,11 @@ use std::io::BufRead;
 use std::time::{Duration, Instant};
 
 use jservo_core::supervisor::LoopState;
-use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader};
+use jservo_tests::{code, robot, run, scratch, stderr, stdout, Live, Proc, StatusReader};
 use jservo_wire::connect::Connection;
 use jservo_wire::control::{ControlRequest, Request, RequestKind, Status};
 use jservo_wire::Names;
 use serde_json::Value;
-
-/// `jservo up` for a test, `jservo down` when dropped.
-struct Up {
-    robot: String,
-    dir: String,
-}
-
-impl Up {
-    fn new(tag: &str, extra: &[&str]) -> Up {
-        let robot = robot(tag);
-        let dir = scratch(tag).to_str().unwrap().to_owned();
-        let o = run(
-            "jservo",
-            &[&["up", "--robot", &robot, "--run-dir", &dir][..], extra].concat(),
-            "",
-        );
-        assert_eq!(code(&o), 0, "up failed: {}{}", stdout(&o), stderr(&o));
-        assert!(stdout(&o).contains("pid"), "{}", stdout(&o));
-        Up { robot, dir }
-    }
-
-    fn jservo(&self, args: &[&str]) -> std::process::Output {
-        run("jservo", &[args, &["--robot", &self.robot]].concat(), "")
-    }
-
-    fn status(&self) -> Value {
-        let o = self.jservo(&["status", "--json"]);
-        assert_eq!(code(&o), 0, "{}", stderr(&o));
-        serde_json::from_str(stdout(&o).trim()).unwrap()
-    }
-
-    fn down(&mut self) -> String {
-        let o = run(
-            "jservo",
-            &["down", "--robot", &self.robot, "--run-dir", &self.dir],
-            "",
-        );
-        assert_eq!(code(&o), 0, "down failed: {}", stderr(&o));
-        self.dir.clear();
-        stdout(&o)
-    }
-}
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        if !self.dir.is_empty() {
-            let _ = run(
-                "jservo",
-                &["down", "--robot", &self.robot, "--run-dir", &self.dir],
-                "",
-            );
-        }
-    }
-}
 
 fn f(v: &Value, k: &str) -> f64 {
     v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"))
@@ -73,7 +19,7 @@ fn f(v: &Value, k: &str) -> f64 {
 
 #[test]
 fn up_goto_wait_status_down() {
-    let mut up = Up::new("updown", &["--kp", "2"]);
+    let up = Live::started("updown", &["--kp", "2"]);
     let o = up.jservo(&[
         "goto",
         "1",
@@ -152,13 +98,13 @@ fn up_goto_wait_status_down() {
     assert!(summary.contains("final error"), "{summary}");
     assert!(summary.contains("goal                  point"), "{summary}");
     // Nothing runs any more.
-    let o = run("jservo", &["status", "--robot", &up.robot], "");
+    let o = run("jservo", &["status", "--robot", &up.name], "");
     assert_eq!(code(&o), 3, "{}", stderr(&o));
 }
 
 #[test]
 fn gains_estimator_feedforward_and_track_switch_live() {
-    let up = Up::new("live", &[]);
+    let up = Live::started("live", &[]);
     let before = f(&up.status(), "steps");
     for (args, want) in [
         (
@@ -234,7 +180,7 @@ fn gains_estimator_feedforward_and_track_switch_live() {
 
 #[test]
 fn bad_input_is_refused_and_changes_nothing() {
-    let up = Up::new("bad", &[]);
+    let up = Live::started("bad", &[]);
     let o = up.jservo(&["goto", "1", "0.75", "0.25"]);
     assert_eq!(code(&o), 0);
     let before = up.status();
@@ -299,14 +245,14 @@ fn bad_input_is_refused_and_changes_nothing() {
 
 #[test]
 fn thirty_watchers_at_once_all_see_the_status() {
-    let up = Up::new("many", &[]);
+    let up = Live::started("many", &[]);
     // Thirty live views re-read the status every 100 ms: far more readers and nodes at once
     // than iceoryx2's defaults (8 readers, 20 nodes per service) allow. Into a pipe, each
     // prints one plain line per update (no screen-clearing codes).
     let mut children: Vec<_> = (0..30)
         .map(|_| {
             std::process::Command::new(jservo_tests::bin("jservo"))
-                .args(["watch", "--robot", &up.robot])
+                .args(["watch", "--robot", &up.name])
                 .stdout(std::process::Stdio::piped())
                 .stderr(std::process::Stdio::piped())
                 .spawn()
@@ -376,9 +322,9 @@ fn without_a_daemon_every_command_says_so_quickly() {
 /// request is answered, the loop never stops, and the state stays consistent.
 #[test]
 fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
-    let up = Up::new("storm", &["--track", "paper"]);
-    let before: Status = read_status(&up.robot);
-    let robot = up.robot.clone();
+    let up = Live::started("storm", &["--track", "paper"]);
+    let before: Status = read_status(&up.name);
+    let robot = up.name.clone();
     let threads: Vec<_> = (0..8u64)
         .map(|t| {
             let robot = robot.clone();
@@ -397,7 +343,7 @@ fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
         accepted > 100 && accepted < 8000,
         "a mix of accepted ({accepted}) and rejected"
     );
-    let after = read_status(&up.robot);
+    let after = read_status(&up.name);
     assert_eq!(after.state(), Ok(LoopState::Running), "still running");
     assert!(
         after.steps > before.steps + 500,
@@ -409,7 +355,7 @@ fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
     // Clients that give up mid-request (send, then drop the pending answer unread) leave
     // nothing behind either.
     {
-        let names = Names::new(&up.robot).unwrap();
+        let names = Names::new(&up.name).unwrap();
         let conn = Connection::new(&names, "quitter").unwrap();
         let client = conn
             .control_client(&names.control())
@@ -432,13 +378,13 @@ fn a_storm_of_requests_from_eight_clients_does_not_disturb_the_loop() {
             "--timeout",
             "30",
             "--robot",
-            &up.robot,
+            &up.name,
         ])
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
     // Killed once its request is in: the goal has changed to it.
-    let mut status = StatusReader::new(&up.robot);
+    let mut status = StatusReader::new(&up.name);
     status.wait("the killed client's goto to apply", |st| {
         st.target == [1.0, 0.0, 0.3]
     });
@@ -606,7 +552,7 @@ fn up_fails_at_once_with_the_childs_own_error() {
     }
     // Negative values reach the plant as given: the home tip [0.143, 0, 0.648] seen by a
     // sensor rotated by -30° about z.
-    let mut up = Up::new("negative", &["--sensor-yaw-deg", "-30", "--no-rt"]);
+    let up = Live::started("negative", &["--sensor-yaw-deg", "-30", "--no-rt"]);
     let tip = up.status()["tip"].clone();
     let y = tip[1].as_f64().unwrap();
     assert!((y + 0.143 * 0.5).abs() < 1e-6, "tip {tip}");
@@ -624,7 +570,7 @@ fn up_reads_a_config_file_and_flags_win() {
          watchdog-ms = 60\n",
     )
     .unwrap();
-    let up = Up::new(
+    let up = Live::started(
         "upconfig",
         &["--config", file.to_str().unwrap(), "--kp", "2"],
     );
@@ -661,7 +607,7 @@ fn up_reads_a_config_file_and_flags_win() {
 /// (usage, exit 2) or, sent raw, by the daemon, and changes nothing.
 #[test]
 fn filter_settings_change_live_and_bad_ones_are_refused() {
-    let up = Up::new("filter", &[]);
+    let up = Live::started("filter", &[]);
     let o = up.jservo(&[
         "estimator",
         "--set",
@@ -676,7 +622,7 @@ fn filter_settings_change_live_and_bad_ones_are_refused() {
         "{out}"
     );
     assert!(out.contains("filter setting outlier-gate = 30"), "{out}");
-    StatusReader::new(&up.robot).wait("the filter working with σ = 0.5 mm", |st| {
+    StatusReader::new(&up.name).wait("the filter working with σ = 0.5 mm", |st| {
         st.sensor_sigma_m == 5e-4
     });
     for (args, msg) in [
@@ -693,7 +639,7 @@ fn filter_settings_change_live_and_bad_ones_are_refused() {
         assert!(stderr(&o).contains(msg), "{args:?}: {}", stderr(&o));
     }
     // The daemon checks for itself what a client might not have.
-    let names = Names::new(&up.robot).unwrap();
+    let names = Names::new(&up.name).unwrap();
     let conn = Connection::new(&names, "raw-filter").unwrap();
     let client = conn
         .control_client(&names.control())
@@ -722,7 +668,7 @@ fn filter_settings_change_live_and_bad_ones_are_refused() {
 /// new goal and the step, instead of waiting out its timeout.
 #[test]
 fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
-    let up = Up::new("overtaken", &[]);
+    let up = Live::started("overtaken", &[]);
     let started = Instant::now();
     let waiting = std::process::Command::new(jservo_tests::bin("jservo"))
         .args([
@@ -734,14 +680,14 @@ fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
             "--timeout",
             "120",
             "--robot",
-            &up.robot,
+            &up.name,
         ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     // Once the waiting goto's goal is in force (the status shows its target), replace it.
-    StatusReader::new(&up.robot).wait("the waiting goto's target in force", |st| {
+    StatusReader::new(&up.name).wait("the waiting goto's target in force", |st| {
         st.target == [1.0, 0.75, 0.25]
     });
     let o = up.jservo(&["hold"]);
@@ -764,7 +710,7 @@ fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
 /// three command periods, so a slow loop runs without a single spurious stop.
 #[test]
 fn a_slow_loop_gets_no_spurious_watchdog_stops() {
-    let mut up = Up::new("slow", &["--rate", "50"]);
+    let up = Live::started("slow", &["--rate", "50"]);
     let until = Instant::now() + Duration::from_secs(60);
     while f(&up.status(), "steps") < 200.0 {
         assert!(
@@ -773,7 +719,7 @@ fn a_slow_loop_gets_no_spurious_watchdog_stops() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let dir = std::path::PathBuf::from(&up.dir);
+    let dir = up.dir.clone();
     up.down();
     let log = std::fs::read_to_string(dir.join("jservo-plant.log")).unwrap();
     assert!(log.contains("watchdog 20 ms"), "{log}");
@@ -795,7 +741,7 @@ fn ack_step(o: &std::process::Output) -> u64 {
 /// until `release`, which holds where the robot stopped; then goals move it again.
 #[test]
 fn stop_latches_zero_rates_until_release() {
-    let up = Up::new("estop", &[]);
+    let up = Live::started("estop", &[]);
     // Moving: a far target. 3.5 m away at Kp 0.7 asks for ~2.5 m/s: the drives' speed limits
     // shape the command, and the status says so.
     assert_eq!(code(&up.jservo(&["goto", "3", "2", "0.3"])), 0);
@@ -890,7 +836,7 @@ fn stop_latches_zero_rates_until_release() {
 /// with its number while the stream goes on; when the lines stop, the loop holds by itself.
 #[test]
 fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
-    let up = Up::new("stream", &[]);
+    let up = Live::started("stream", &[]);
     let start = up.status()["tip"].clone();
     let x0 = start[0].as_f64().unwrap();
     let z0 = start[2].as_f64().unwrap();
@@ -909,7 +855,7 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
     input += &format!("{{\"p\": [{}, 0, {}]}}\n", x0 + 0.2, z0 - 0.1);
     let o = run(
         "jservo",
-        &["stream", "--rate", "200", "--json", "--robot", &up.robot],
+        &["stream", "--rate", "200", "--json", "--robot", &up.name],
         &input,
     );
     assert_eq!(
@@ -948,7 +894,7 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
     }
     // Refused while stopped, like any goal.
     assert_eq!(code(&up.jservo(&["stop"])), 0);
-    let o = run("jservo", &["stream", "--robot", &up.robot], "0.3,0,0.5\n");
+    let o = run("jservo", &["stream", "--robot", &up.name], "0.3,0,0.5\n");
     assert_eq!(code(&o), 1);
     assert!(
         stderr(&o).contains("line 1: rejected: the robot is stopped"),
@@ -961,11 +907,11 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
 /// faults`, and the daemon keeps running through them.
 #[test]
 fn faults_are_recorded_with_their_history_and_listed() {
-    let up = Up::new("faults", &[]);
+    let up = Live::started("faults", &[]);
     // A silent stream, then an e-stop and its release.
     let o = run(
         "jservo",
-        &["stream", "--robot", &up.robot],
+        &["stream", "--robot", &up.name],
         "0.2,0,0.6\n0.21,0,0.6\n",
     );
     assert_eq!(code(&o), 0, "{}", stderr(&o));
@@ -977,7 +923,7 @@ fn faults_are_recorded_with_their_history_and_listed() {
     assert_eq!(code(&up.jservo(&["stop"])), 0);
     assert_eq!(code(&up.jservo(&["release"])), 0);
     // The plant dies: plant-lost.
-    let pid_text = std::fs::read_to_string(format!("{}/jservo-plant.pid", up.dir)).unwrap();
+    let pid_text = std::fs::read_to_string(up.dir.join("jservo-plant.pid")).unwrap();
     let pid: i32 = pid_text.split_whitespace().next().unwrap().parse().unwrap();
     // SAFETY: plain syscall on the plant `up` started for this test.
     unsafe { libc::kill(pid, libc::SIGKILL) };
@@ -1019,7 +965,7 @@ fn faults_are_recorded_with_their_history_and_listed() {
 }
 
 /// The fault kinds in `jservo faults --json` now.
-fn fault_kinds(up: &Up) -> Vec<String> {
+fn fault_kinds(up: &Live) -> Vec<String> {
     let o = up.jservo(&["faults", "--json"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let list: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
@@ -1030,7 +976,7 @@ fn fault_kinds(up: &Up) -> Vec<String> {
         .collect()
 }
 
-fn wait_for_fault(up: &Up, kind: &str) {
+fn wait_for_fault(up: &Live, kind: &str) {
     let until = Instant::now() + jservo_tests::PATIENCE;
     loop {
         let kinds = fault_kinds(up);
@@ -1047,7 +993,7 @@ fn wait_for_fault(up: &Up, kind: &str) {
 /// long enough for the real plant's watchdog to stop the robot. The daemon runs on after both.
 #[test]
 fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
-    let up = Up::new(
+    let up = Live::started(
         "unhealthy",
         &[
             "--noise-m",
@@ -1061,9 +1007,9 @@ fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
     wait_for_fault(&up, "estimator-unhealthy");
     assert_eq!(up.status()["estimator_health"], "innovations-high");
 
-    let pid_text = std::fs::read_to_string(format!("{}/jservod.pid", up.dir)).unwrap();
+    let pid_text = std::fs::read_to_string(up.dir.join("jservod.pid")).unwrap();
     let pid: i32 = pid_text.split_whitespace().next().unwrap().parse().unwrap();
-    let plant_log = format!("{}/jservo-plant.log", up.dir);
+    let plant_log = up.dir.join("jservo-plant.log");
     let watchdogs = || {
         std::fs::read_to_string(&plant_log)
             .unwrap_or_default()
@@ -1087,14 +1033,8 @@ fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
     let st = up.status();
     assert!(st["steps"].as_u64().unwrap() > 0, "{st}");
     // Frozen for good: `down` kills it after its grace, and says so.
-    let mut up = up;
     unsafe { libc::kill(pid, libc::SIGSTOP) };
-    let o = run(
-        "jservo",
-        &["down", "--robot", &up.robot, "--run-dir", &up.dir],
-        "",
-    );
-    up.dir.clear();
+    let o = up.jservo(&["down"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(
         stderr(&o).contains("did not stop within 10 s of SIGINT")
@@ -1107,7 +1047,7 @@ fn an_unhealthy_estimator_and_the_plants_watchdog_are_faults() {
 #[test]
 fn the_top_of_the_reach_slows_the_approach_to_the_singularity_and_leaving_works() {
     // The exact Jacobian (`model`), so that the guard, not the estimate, decides.
-    let up = Up::new("singular", &["--estimator", "model", "--kp", "2"]);
+    let up = Live::started("singular", &["--estimator", "model", "--kp", "2"]);
     let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "60"]);
     assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
     let st = up.status();
@@ -1116,7 +1056,7 @@ fn the_top_of_the_reach_slows_the_approach_to_the_singularity_and_leaving_works(
     let o = up.jservo(&["goto", "1", "0.75", "0.648"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let band = jservo_core::singularity::SingularityBand::default();
-    let mut reader = StatusReader::new(&up.robot);
+    let mut reader = StatusReader::new(&up.name);
     let slowed = reader.wait("the approach to the singularity slowed", |st| {
         st.singularity()
             .is_ok_and(|s| s != jservo_core::singularity::Singularity::Clear)
@@ -1147,7 +1087,7 @@ fn the_top_of_the_reach_slows_the_approach_to_the_singularity_and_leaving_works(
 /// overtaken by another goal) and 130 (`demo` interrupted: it stops what it started).
 #[test]
 fn exit_codes_of_a_running_robot() {
-    let up = Up::new("exits", &[]);
+    let up = Live::started("exits", &[]);
     let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "0.05"]);
     assert_eq!(code(&o), 5, "{}{}", stdout(&o), stderr(&o));
     let mut waiting = Proc::spawn(
@@ -1161,10 +1101,10 @@ fn exit_codes_of_a_running_robot() {
             "--timeout",
             "600",
             "--robot",
-            &up.robot,
+            &up.name,
         ],
     );
-    StatusReader::new(&up.robot).wait("the waited-for goal to be set", |st| st.target[1] < -0.7);
+    StatusReader::new(&up.name).wait("the waited-for goal to be set", |st| st.target[1] < -0.7);
     let o = up.jservo(&["goto", "1", "0.75", "0.25"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert_eq!(waiting.wait(), 6, "{}", waiting.stderr());
