@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use jservo_core::defaults;
 use jservo_core::estimator::EstimatorKind;
-use jservo_core::offline::Scenario;
 use jservo_flags::parse::{
-    coordinate, finite, gains, named, position, positive, rate_hz, seconds, vec3,
+    coordinate, finite, gains, named, position, positive, rate_hz, seconds, swing, vec3,
 };
-pub use jservo_flags::{ControlArgs, DescriptionArgs, PlantArgs, RobotArgs, UpArgs};
+pub use jservo_flags::sim::{PathArg, SimArgs};
+pub use jservo_flags::{RobotArgs, UpArgs};
 
 /// Exit codes: the one table of every jservo program.
 pub use jservo_wire::exit;
@@ -238,16 +238,6 @@ pub struct GotoArgs {
     /// The robot.
     #[command(flatten)]
     pub robot: RobotArgs,
-}
-
-/// A swing's amplitude: finite, 0..=1.5 rad (short of the chart's edge at π either way).
-fn swing(s: &str) -> Result<f64, String> {
-    let a = finite(s)?;
-    if (0.0..=1.5).contains(&a) {
-        Ok(a)
-    } else {
-        Err(format!("a swing of 0 to 1.5 rad, got {a}"))
-    }
 }
 
 /// A unit quaternion `x,y,z,w`, normalised.
@@ -518,128 +508,6 @@ pub struct DemoArgs {
     pub no_rt: bool,
 }
 
-/// The paper's experiments, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ScenarioArg {
-    /// Home → [1, 0.75, 0.25], Kp 0.7, 15 s.
-    Regulation,
-    /// The paper's double loop (eq. 26), Kp 1.75, 10 s.
-    Tracking,
-}
-
-impl From<ScenarioArg> for Scenario {
-    fn from(s: ScenarioArg) -> Scenario {
-        match s {
-            ScenarioArg::Regulation => Scenario::Regulation,
-            ScenarioArg::Tracking => Scenario::Tracking,
-        }
-    }
-}
-
-/// The path of `jservo sim --scenario tracking --robot-model`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PathArg {
-    /// A horizontal circle of 5 cm around the start's tip, 10 s per loop.
-    Circle,
-    /// The paper's eq. 26 path, as the built-in youBot follows it.
-    Paper,
-}
-
-/// `jservo sim`.
-#[derive(Debug, Args)]
-pub struct SimArgs {
-    /// Which experiment.
-    #[arg(long, value_enum, default_value = "regulation")]
-    pub scenario: ScenarioArg,
-    /// Control rate in Hz (10..100000).
-    #[arg(long, default_value_t = f64::from(defaults::RATE_HZ), value_parser = finite)]
-    pub rate: f64,
-    /// Simulated seconds [default: 15 for regulation, 10 for tracking].
-    #[arg(long, value_name = "S", value_parser = seconds)]
-    pub duration: Option<f64>,
-    /// The regulation's target, metres, instead of the paper's [1, 0.75, 0.25] (checked
-    /// against the robot's reach).
-    #[arg(long, value_name = "X,Y,Z", value_parser = position, allow_negative_numbers = true)]
-    pub target: Option<[f64; 3]>,
-    /// With `--task pose`: the target orientation as roll, pitch and yaw in radians about the
-    /// sensor frame's fixed x, y and z axes (R = Rz(yaw)·Ry(pitch)·Rx(roll)) [default: the
-    /// start's orientation turned 0.3 rad about the sensor's x axis].
-    #[arg(long, value_name = "R,P,Y", value_parser = vec3, allow_negative_numbers = true)]
-    pub target_rpy: Option<[f64; 3]>,
-    /// With `--scenario tracking --robot-model`: the path the tip follows, `circle` (5 cm
-    /// around the start's tip, 10 s per loop) or `paper` (the youBot's eq. 26 path in the
-    /// sensor's frame: two loops of 0.5 m in 10 s, 0–0.25 m high; start the tip on it)
-    /// [default: circle; the built-in youBot always follows the paper's].
-    #[arg(long, value_enum, value_name = "PATH")]
-    pub path: Option<PathArg>,
-    /// With `--task pose --scenario tracking --robot-model`: swing the target orientation
-    /// about the sensor's z axis by ±RAD, once per loop of the path (absent: the orientation
-    /// stays still).
-    #[arg(long, value_name = "RAD", value_parser = swing)]
-    pub swing_rad: Option<f64>,
-    /// Estimator and controller: the same flags as `jservod`'s.
-    #[command(flatten)]
-    pub control: ControlArgs,
-    /// How the simulated robot really is: the same flags as `jservo-plant sim`'s.
-    #[command(flatten)]
-    pub plant: PlantArgs,
-    /// Write every step to this CSV file (for `jservo plot`).
-    #[arg(long, value_name = "FILE")]
-    pub out: Option<PathBuf>,
-    /// Record every step to this new MCAP file, as `jservod --record` does (Foxglove,
-    /// `jservo plot` and `jservo replay` read it).
-    #[arg(long, value_name = "FILE.mcap")]
-    pub record: Option<PathBuf>,
-    /// Print one JSON object with the results instead of the human summary.
-    #[arg(long)]
-    pub json: bool,
-    /// Simulate another robot: with --robot-model the task is a regulation to `--target`
-    /// (default: 5 cm from the start along +x, +y and −z, less what the arm cannot do there),
-    /// or with `--scenario tracking` a horizontal circle of 5 cm around the start's tip, 10 s
-    /// per loop, from `--start`; the sensor and drive flags apply as they do to the youBot.
-    #[command(flatten)]
-    pub description: DescriptionArgs,
-}
-
-impl SimArgs {
-    /// The flags that rebuild this run's loop (for a recording's configuration).
-    pub fn to_flags(&self) -> Vec<String> {
-        let scenario = match self.scenario {
-            ScenarioArg::Regulation => "regulation",
-            ScenarioArg::Tracking => "tracking",
-        };
-        let mut out = vec![
-            format!("--scenario={scenario}"),
-            format!("--rate={}", jservo_flags::parse::num(self.rate)),
-        ];
-        if let Some(d) = self.duration {
-            out.push(format!("--duration={}", jservo_flags::parse::num(d)));
-        }
-        if let Some(t) = &self.target {
-            out.push(format!("--target={}", jservo_flags::parse::num3(t)));
-        }
-        if let Some(t) = &self.target_rpy {
-            out.push(format!("--target-rpy={}", jservo_flags::parse::num3(t)));
-        }
-        if let Some(p) = self.path {
-            out.push(
-                match p {
-                    PathArg::Circle => "--path=circle",
-                    PathArg::Paper => "--path=paper",
-                }
-                .into(),
-            );
-        }
-        if let Some(a) = self.swing_rad {
-            out.push(format!("--swing-rad={}", jservo_flags::parse::num(a)));
-        }
-        out.extend(self.description.to_flags());
-        out.extend(self.control.to_flags());
-        out.extend(self.plant.to_flags());
-        out
-    }
-}
-
 /// `jservo record`.
 #[derive(Debug, Args)]
 pub struct RecordArgs {
@@ -795,7 +663,7 @@ mod tests {
         let Command::Sim(a) = parse(&["sim"]).unwrap().command else {
             panic!("not sim")
         };
-        assert_eq!(a.scenario, ScenarioArg::Regulation);
+        assert_eq!(a.scenario, jservo_flags::sim::ScenarioArg::Regulation);
         assert_eq!(a.control.estimator, EstimatorKind::Stkf);
         assert_eq!(a.rate, 1000.0);
         assert_eq!(a.duration, None);
@@ -846,7 +714,7 @@ mod tests {
         let Command::Sim(a) = cli.command else {
             panic!("not sim")
         };
-        assert_eq!(a.scenario, ScenarioArg::Tracking);
+        assert_eq!(a.scenario, jservo_flags::sim::ScenarioArg::Tracking);
         assert_eq!(a.control.estimator, EstimatorKind::StkfPaper);
         assert_eq!(
             (a.rate, a.duration, a.control.kp),

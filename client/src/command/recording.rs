@@ -312,7 +312,7 @@ fn replay_on_recorded_loop(
             let report = if a.description.robot_model.is_some() {
                 replay_sim_arm(rec, &a, overrides, controls)?
             } else {
-                let spec = crate::command::sim::spec(&a).map_err(|e| anyhow!("{e}"))?;
+                let spec = a.spec().map_err(|e| anyhow!("{e}"))?;
                 let sup = jservo_core::offline::supervisor(&spec).map_err(|e| anyhow!("{e}"))?;
                 let build = Box::new(move |_, _| sup);
                 feed(rec, Replayer::new(build, overrides, controls))?

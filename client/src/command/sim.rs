@@ -17,61 +17,6 @@ use crate::command::progress::Progress;
 use crate::command::recording::SimRecording;
 use crate::command::{columns, UsageError};
 
-/// Builds the run's specification from the flags.
-pub fn spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
-    args.plant.youbot_start().map_err(UsageError)?;
-    let mut spec = base_spec(args)?;
-    if let Some(t) = args.target {
-        if spec.scenario != Scenario::Regulation {
-            return Err(UsageError(
-                "--target is the regulation's target: drop it or use --scenario regulation".into(),
-            ));
-        }
-        jservo_core::workspace::Workspace::for_youbot(&args.control.nominal_model.build())
-            .check_point(t)
-            .map_err(|e| UsageError(format!("--target refused: {e}")))?;
-        spec.target = Some(t);
-    }
-    Ok(spec)
-}
-
-/// The specification from every flag but the target.
-fn base_spec(args: &SimArgs) -> Result<SimSpec, UsageError> {
-    let scenario: Scenario = args.scenario.into();
-    let c = &args.control;
-    let mut spec = SimSpec::paper(scenario, c.estimator);
-    spec.rate_hz = args.rate;
-    spec.duration_s = args.duration.unwrap_or(scenario.default_duration());
-    spec.kp = c.kp_or_paper(scenario == Scenario::Tracking);
-    spec.feedforward = c.feedforward;
-    spec.max_rate = c.max_rate;
-    spec.nominal = c.nominal_model;
-    spec.settle_s = c.settle_s;
-    spec.plant = args.plant.options();
-    spec.plant
-        .validate()
-        .map_err(|e| UsageError(e.to_string()))?;
-    spec.kalman = c.kalman().map_err(|e| UsageError(e.to_string()))?;
-    spec.anchored = c.anchored();
-    spec.stamp_latency_s = c.stamp_latency_s();
-    spec.posture_gain = c.posture_gain_or_default(scenario == Scenario::Tracking);
-    spec.limit_gain = c.limit_gain;
-    spec.speed_damping = c.speed_damping;
-    spec.singularity = c.singularity_band;
-    spec.singularity_source = c.singularity_source;
-    spec.excite_s = c.excite_s;
-    spec.task = c.task;
-    spec.pose = c
-        .pose()
-        .map_err(|e| UsageError(format!("--pose-weight: {e}")))?;
-    if args.target_rpy.is_some() && c.task != TaskKind::Pose {
-        return Err(UsageError(
-            "--target-rpy is the pose task's orientation: add --task pose".into(),
-        ));
-    }
-    Ok(spec)
-}
-
 /// The innovation's unit in the CSV: the anchored filters compare positions, the velocity-form
 /// ones velocities.
 fn innovation_unit(kind: EstimatorKind) -> &'static str {
@@ -413,7 +358,7 @@ pub fn run(args: &SimArgs) -> Result<u8> {
         )
         .into());
     }
-    let spec = spec(args)?;
+    let spec = args.spec().map_err(UsageError)?;
     let robot = RobotInfo::youbot(&spec);
     let mut outputs = Outputs::open(args, &robot, spec.estimator)?;
     let mut progress = Progress::start("jservo sim");
@@ -446,7 +391,7 @@ fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.
 pub(crate) mod urdf {
     use anyhow::Result;
-    use jservo_core::offline::arm::{self, ArmChoices, ArmPath};
+    use jservo_core::offline::arm;
     use jservo_core::offline::{self, SimSpec};
     use jservo_core::task::TaskKind;
     use jservo_flags::Described;
@@ -454,8 +399,8 @@ pub(crate) mod urdf {
     use jservo_model::joints::{at_joints, AtJoints};
     use jservo_model::{JointVector, Kinematics};
 
-    use super::{base_spec, report, Outputs, RobotInfo};
-    use crate::cli::{PathArg, SimArgs};
+    use super::{report, Outputs, RobotInfo};
+    use crate::cli::SimArgs;
     use crate::command::progress::Progress;
     use crate::command::UsageError;
     use anyhow::Context;
@@ -517,20 +462,12 @@ pub(crate) mod urdf {
 
     /// The run `args` asks for on `robot`, or why not.
     pub fn prepare<const N: usize>(args: &SimArgs, robot: &Described) -> Result<Arm<N>> {
-        let mut spec = base_spec(args)?;
+        let mut spec = args.base_spec().map_err(UsageError)?;
         let q0 = robot
             .start::<N>(args.plant.start.as_ref())
             .map_err(UsageError)?;
         let model = robot.model::<N>();
-        let choices = ArmChoices {
-            target: args.target,
-            target_rpy: args.target_rpy,
-            path: args.path.map(|p| match p {
-                PathArg::Circle => ArmPath::Circle,
-                PathArg::Paper => ArmPath::Paper,
-            }),
-            swing_rad: args.swing_rad,
-        };
+        let choices = args.arm_choices();
         arm::for_arm(&mut spec, &model, &q0, &choices).map_err(UsageError)?;
         let joints = model
             .chain()

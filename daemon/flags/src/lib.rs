@@ -9,6 +9,7 @@
 pub mod args;
 pub mod config;
 pub mod parse;
+pub mod sim;
 
 pub use args::{
     ControlArgs, DaemonArgs, Described, DescriptionArgs, JservodArgs, LoopParts, PlantArgs,

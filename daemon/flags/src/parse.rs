@@ -275,6 +275,16 @@ pub fn num3(v: &[f64; 3]) -> String {
     v.map(num).join(",")
 }
 
+/// A swing's amplitude: finite, 0..=1.5 rad (short of the chart's edge at π either way).
+pub fn swing(s: &str) -> Result<f64, String> {
+    let a = finite(s)?;
+    if (0.0..=1.5).contains(&a) {
+        Ok(a)
+    } else {
+        Err(format!("a swing of 0 to 1.5 rad, got {a}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
