@@ -69,11 +69,12 @@ pub struct Cli {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run estimator + controller + simulated youBot offline, on simulated time.
+    /// Run estimator + controller + a simulated robot offline, on simulated time.
     ///
-    /// Deterministic for a given --seed and much faster than real time. Defaults are the paper's:
-    /// regulation from home to [1, 0.75, 0.25] with Kp 0.7 for 15 s, or tracking of the paper's
-    /// double loop with Kp 1.75 for 10 s, at 1000 Hz.
+    /// Deterministic for a given --seed and much faster than real time. Defaults are the paper's
+    /// youBot: regulation from home to [1, 0.75, 0.25] with Kp 0.7 for 15 s, or tracking of the
+    /// paper's double loop with Kp 1.75 for 10 s, at 1000 Hz. With --robot-model, another arm
+    /// from its URDF, at its own joint count (--out, --record, replay and plot work for it too).
     #[command(after_help = EXIT_CODES)]
     Sim(SimArgs),
     /// Draw the figures of a run as PNG images: a `jservo sim --out run.csv` file, or a
