@@ -162,6 +162,24 @@ pub fn robot(tag: &str) -> String {
     name
 }
 
+/// `jservo replay FILE --json EXTRA...`, which must succeed; its report.
+pub fn replay(file: &str, extra: &[&str]) -> serde_json::Value {
+    let o = run(
+        "jservo",
+        &[&["replay", file, "--json"][..], extra].concat(),
+        "",
+    );
+    assert_eq!(
+        code(&o),
+        0,
+        "replay {file} {extra:?}: {}{}",
+        stdout(&o),
+        stderr(&o)
+    );
+    serde_json::from_str(stdout(&o).trim())
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", stdout(&o)))
+}
+
 /// A robot for one live test: its own robot name, run directory and (if given) domain, the
 /// `jservo` commands addressed to it. Dropped while up, it is brought down, so a failed
 /// assertion leaves no daemon behind. The one fixture every live test uses.

@@ -166,9 +166,7 @@ fn the_demo_runs_regulation_and_tracking_and_stops_everything() {
         "the tracking phase's changes are recorded"
     );
     // And its changes replay at their steps: the same estimate, bit for bit.
-    let o = run("jservo", &["replay", file.to_str().unwrap(), "--json"], "");
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let v = jservo_tests::replay(file.to_str().unwrap(), &[]);
     assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
     let _ = std::fs::remove_dir_all(dir);
 }

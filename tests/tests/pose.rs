@@ -477,9 +477,7 @@ fn the_pose_task_runs_live_on_the_panda() {
     live.assert_no_allocations(&summary);
     // Its recording replays bit for bit on the rebuilt 7-joint, 6-row loop (turns, swing and
     // all), and plots.
-    let o = jservo_tests::run("jservo", &["replay", &recording, "--json"], "");
-    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
-    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let v = jservo_tests::replay(&recording, &[]);
     let replayed = v["steps"].as_u64().unwrap_or_default();
     assert!(replayed > 2000, "{v}");
     assert_eq!(v["bit_exact_steps"].as_u64(), Some(replayed), "{v}");

@@ -10,7 +10,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use jservo_core::supervisor::LoopState;
-use jservo_tests::{code, robot, run, scratch, stderr, stdout, Proc, StatusReader, PATIENCE};
+use jservo_tests::{
+    code, replay, robot, run, scratch, stderr, stdout, Proc, StatusReader, PATIENCE,
+};
 use serde_json::Value;
 
 /// Message count per topic, read with the `mcap` crate (not jservo's own reader).
@@ -41,6 +43,18 @@ fn messages_per_topic(path: &Path) -> BTreeMap<String, u64> {
 fn json_out(o: &std::process::Output) -> Value {
     serde_json::from_str(stdout(o).trim())
         .unwrap_or_else(|e| panic!("not JSON ({e}): {}\n{}", stdout(o), stderr(o)))
+}
+
+/// A list of faults as (kind, step) pairs.
+fn kinds_and_steps(faults: &Value) -> Vec<(String, u64)> {
+    (faults.as_array().expect("a list of faults").iter())
+        .map(|f| {
+            (
+                f["kind"].as_str().unwrap().to_owned(),
+                f["step"].as_u64().unwrap(),
+            )
+        })
+        .collect()
 }
 
 /// A daemon and its plant for one test.
@@ -93,22 +107,14 @@ fn a_live_recording_opens_replays_bit_for_bit_and_plots() {
 
     // With the recorded estimator: the same Ĵ, bit for bit, in every step.
     let f = file.to_str().unwrap();
-    let o = run("jservo", &["replay", f, "--json"], "");
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let v = json_out(&o);
+    let v = replay(f, &[]);
     assert_eq!(v["steps"].as_u64(), Some(steps), "{v}");
     assert_eq!(v["bit_exact_steps"].as_u64(), Some(steps), "{v}");
     assert_eq!(v["j_difference_fro"]["max"].as_f64(), Some(0.0), "{v}");
     assert!(v["gap_at_step"].is_null());
 
     // Another estimator on the same data: a different estimate, measured against it.
-    let o = run(
-        "jservo",
-        &["replay", f, "--estimator", "broyden", "--json"],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let v = json_out(&o);
+    let v = replay(f, &["--estimator", "broyden"]);
     assert_eq!(v["replayed_estimator"], "broyden");
     assert!(v["bit_exact_steps"].as_u64().unwrap() < steps, "{v}");
     assert!(v["j_difference_fro"]["max"].as_f64().unwrap() > 1e-3, "{v}");
@@ -239,20 +245,13 @@ fn a_simulated_run_records_the_same_format_and_bad_files_are_refused() {
     let counts = messages_per_topic(&file);
     assert_eq!(counts["/jservo/input"], sim["steps"].as_u64().unwrap());
 
-    let o = run("jservo", &["replay", f, "--json"], "");
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let v = json_out(&o);
+    let v = replay(f, &[]);
     assert_eq!(v["source"], "sim");
     assert_eq!(v["bit_exact_steps"], v["steps"], "{v}");
 
     // A filter setting changes the estimate from the first step on.
-    let o = run(
-        "jservo",
-        &["replay", f, "--set", "q-motion=1", "--json"],
-        "",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert!(json_out(&o)["bit_exact_steps"].as_u64() < v["steps"].as_u64());
+    let changed = replay(f, &["--set", "q-motion=1"]);
+    assert!(changed["bit_exact_steps"].as_u64() < v["steps"].as_u64());
     let o = run("jservo", &["replay", f, "--set", "q-motion=-1"], "");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
 
@@ -567,35 +566,13 @@ fn a_live_run_and_its_replay_raise_the_same_faults() {
     plant.stop();
     let o = run("jservo", &["faults", "--json", "--robot", &r], "");
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let live: Vec<(String, u64)> = json_out(&o)
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| {
-            (
-                f["kind"].as_str().unwrap().to_owned(),
-                f["step"].as_u64().unwrap(),
-            )
-        })
-        .collect();
+    let live = kinds_and_steps(&json_out(&o));
     let kinds: Vec<&str> = live.iter().map(|(k, _)| k.as_str()).collect();
     assert!(
         kinds.contains(&"e-stop") && kinds.contains(&"plant-lost"),
         "{live:?}"
     );
-    let o = run("jservo", &["replay", f, "--json"], "");
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let replayed: Vec<(String, u64)> = json_out(&o)["faults"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| {
-            (
-                f["kind"].as_str().unwrap().to_owned(),
-                f["step"].as_u64().unwrap(),
-            )
-        })
-        .collect();
+    let replayed = kinds_and_steps(&replay(f, &[])["faults"]);
     assert_eq!(replayed, live);
     let _ = std::fs::remove_dir_all(dir);
 }

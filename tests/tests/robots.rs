@@ -87,13 +87,7 @@ fn another_arms_sim_writes_files_that_replay_and_plot() {
         };
         assert!(header.split(',').any(|c| c == joint), "{name}: {header}");
         for extra in [&[][..], &["--estimator", "broyden"]] {
-            let o = run(
-                "jservo",
-                &[&["replay", &mcap, "--json"][..], extra].concat(),
-                "",
-            );
-            assert_eq!(code(&o), 0, "{name} {extra:?}: {}", stderr(&o));
-            let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+            let v = jservo_tests::replay(&mcap, extra);
             let steps = v["steps"].as_u64().unwrap_or_default();
             assert!(steps > 3000, "{name}: {v}");
             if extra.is_empty() {
@@ -292,9 +286,7 @@ fn the_panda_runs_live_at_seven_joints() {
     assert!(steps > 2000, "{summary}");
     live.assert_no_allocations(&summary);
     // Its recording replays bit for bit on the rebuilt 7-joint loop, and plots.
-    let o = run("jservo", &["replay", &recording, "--json"], "");
-    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
-    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let v = jservo_tests::replay(&recording, &[]);
     let replayed = v["steps"].as_u64().unwrap_or_default();
     assert!(replayed > 2000, "{v}");
     assert_eq!(v["bit_exact_steps"].as_u64(), Some(replayed), "{v}");

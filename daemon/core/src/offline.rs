@@ -474,6 +474,8 @@ pub fn run_for<const N: usize, const M: usize, E>(
     let period_ns = sup.status().period_ns;
     let limits = *plant.limits();
     let mut plant = SimPlant::new(plant, *q0, &spec.plant).map_err(SimError::Plant)?;
+    // Its true Jacobian is read at every step.
+    plant.keep_jacobian();
     let mut min_limit_distance: Option<(f64, usize)> = None;
     let mut singularity_steps = (0, 0);
     let mut min_sigma = (f64::INFINITY, f64::INFINITY);

@@ -201,15 +201,7 @@ impl<const N: usize> PlantLoop<N> {
 
     /// The first measurement, before any command: the robot as it is, holding still.
     pub fn start(&mut self, robot: &mut dyn Robot<N>) -> Publish<N> {
-        let state = robot.read();
-        self.published = Some(state);
-        Publish {
-            state,
-            executed: SVector::zeros(),
-            answers: self.answering(),
-            watchdog: false,
-            clamped: false,
-        }
+        self.still(robot, false)
     }
 
     /// One wake-up at `now_ns` with the newest command `cmd`: takes it if it is new (refused
@@ -272,13 +264,18 @@ impl<const N: usize> PlantLoop<N> {
     pub fn goodbye(&mut self, robot: &mut dyn Robot<N>) -> Publish<N> {
         self.held = SVector::zeros();
         robot.stop();
+        self.still(robot, self.watchdog)
+    }
+
+    /// The robot as it is, published with nothing executed and nothing clamped.
+    fn still(&mut self, robot: &mut dyn Robot<N>, watchdog: bool) -> Publish<N> {
         let state = robot.read();
         self.published = Some(state);
         Publish {
             state,
             executed: SVector::zeros(),
             answers: self.answering(),
-            watchdog: self.watchdog,
+            watchdog,
             clamped: false,
         }
     }

@@ -347,8 +347,9 @@ pub struct SimPlant<const N: usize> {
     /// camera, the truth a simulation reports and its error all read it).
     tip: Vector3<f64>,
     /// The Jacobian at `q` in the robot's frame, worked out with `tip` (a model shares the
-    /// work between the two).
-    jacobian: SMatrix<f64, 3, N>,
+    /// work between the two) once a simulation asked to keep it ([`SimPlant::keep_jacobian`]);
+    /// None: worked out when asked for (a plant process never asks).
+    jacobian: Option<SMatrix<f64, 3, N>>,
     /// Joint speeds the drives run at.
     qd: SVector<f64, N>,
     /// The encoders' last reading.
@@ -399,14 +400,14 @@ impl<const N: usize> SimPlant<N> {
         } else {
             (kin.velocity_limits(), kin.acceleration_limits())
         };
-        let (tip, jacobian) = kin.forward_and_jacobian(&q);
+        let tip = kin.forward(&q);
         let mut plant = SimPlant {
             vel_limits,
             acc_limits,
             kin,
             q,
             tip,
-            jacobian,
+            jacobian: None,
             qd: SVector::zeros(),
             encoders: q,
             tau: options.actuator_tau_s,
@@ -468,7 +469,12 @@ impl<const N: usize> SimPlant<N> {
                 self.q[i] = next;
             }
             self.time += dt;
-            (self.tip, self.jacobian) = self.kin.forward_and_jacobian(&self.q);
+            if self.jacobian.is_some() {
+                let (tip, jacobian) = self.kin.forward_and_jacobian(&self.q);
+                (self.tip, self.jacobian) = (tip, Some(jacobian));
+            } else {
+                self.tip = self.kin.forward(&self.q);
+            }
         }
         self.clamps += u64::from(clamped);
         self.limited += u64::from(limited);
@@ -628,7 +634,15 @@ impl<const N: usize> SimPlant<N> {
 
     /// The true Jacobian now, in the sensor frame: what an estimator should find.
     pub fn true_jacobian(&self) -> SMatrix<f64, 3, N> {
-        self.sensor.jacobian_to_sensor(&self.jacobian)
+        let j = self.jacobian.unwrap_or_else(|| self.kin.jacobian(&self.q));
+        self.sensor.jacobian_to_sensor(&j)
+    }
+
+    /// Works the Jacobian out with the tip at every step from now on: for a simulation that
+    /// reads [`SimPlant::true_jacobian`] every step (a model may share the work, as the
+    /// youBot's trigonometry).
+    pub fn keep_jacobian(&mut self) {
+        self.jacobian = Some(self.kin.jacobian(&self.q));
     }
 
     /// True joint positions now.
