@@ -215,7 +215,7 @@ pub struct Control<const N: usize> {
     pub singularity: Singularity,
     /// σ_min of a Jacobian weighted as the inverse weighs it: the inverse's own from the
     /// controller, replaced by the one the singularity guard watches when it runs (the servo
-    /// reports NaN with the guard off).
+    /// reports NaN with the guard off; [`control_limited_weighted`] leaves it to the guard).
     pub sigma_min: f64,
 }
 
@@ -263,10 +263,7 @@ pub fn smallest_eigenvalue_psd3(a: &Matrix3<f64>) -> f64 {
     if !a.as_slice().iter().all(|v| v.is_finite()) {
         return f64::NAN;
     }
-    let tr = a.trace();
-    let minor = |i: usize, j: usize| a[(i, i)] * a[(j, j)] - a[(i, j)] * a[(j, i)];
-    let c2 = minor(0, 1) + minor(0, 2) + minor(1, 2);
-    let det = a.determinant();
+    let (tr, c2, det) = characteristic3(a);
     if det <= 0.0 || tr <= 0.0 {
         return 0.0;
     }
@@ -284,6 +281,29 @@ pub fn smallest_eigenvalue_psd3(a: &Matrix3<f64>) -> f64 {
         }
     }
     x
+}
+
+/// A floor under [`smallest_eigenvalue_psd3`] that costs no iteration: `det / c₂` (for a
+/// positive semi-definite matrix `λ₁λ₂λ₃ / (λ₁λ₂ + λ₁λ₃ + λ₂λ₃) ≤ λ₁`). It is that
+/// function's first Newton step from 0, computed alike, and the steps after it only climb:
+/// its result is never below this one, bit for bit. 0 where there is no such step, NaN for a
+/// non-finite matrix. For a caller that needs the exact value only below some bound.
+pub fn smallest_eigenvalue_psd3_floor(a: &Matrix3<f64>) -> f64 {
+    if !a.as_slice().iter().all(|v| v.is_finite()) {
+        return f64::NAN;
+    }
+    let (tr, c2, det) = characteristic3(a);
+    if det <= 0.0 || tr <= 0.0 || c2 <= 0.0 {
+        return 0.0;
+    }
+    det / c2
+}
+
+/// The coefficients of the characteristic polynomial `x³ − tr x² + c₂ x − det` of `a`.
+fn characteristic3(a: &Matrix3<f64>) -> (f64, f64, f64) {
+    let minor = |i: usize, j: usize| a[(i, i)] * a[(j, j)] - a[(i, j)] * a[(j, i)];
+    let c2 = minor(0, 1) + minor(0, 2) + minor(1, 2);
+    (a.trace(), c2, a.determinant())
 }
 
 /// Eigenvalues of a symmetric M×M matrix, unordered: cyclic Jacobi rotations until the
@@ -515,7 +535,23 @@ pub fn control_with<const M: usize, const N: usize>(
     task: &SVector<f64, M>,
     null: &SVector<f64, N>,
 ) -> Control<N> {
-    solve(config, j_hat, &weighted(config, j_hat), task, null)
+    solve(
+        config,
+        j_hat,
+        &weighted(config, j_hat),
+        task,
+        null,
+        SigmaMin::Report,
+    )
+}
+
+/// Whether a solve reports σ_min ([`Control::sigma_min`]) or leaves it NaN for a caller that
+/// has its own (the singularity guard): then the eigenvalue is worked out only when the
+/// damping needs it, in the position task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SigmaMin {
+    Report,
+    Unneeded,
 }
 
 /// The damping band `(ε, μ_max)` for the task velocity `task`: the fixed one, widened with the
@@ -545,15 +581,24 @@ fn solve<const M: usize, const N: usize>(
     wt: &Weighting<M, N>,
     task: &SVector<f64, M>,
     null: &SVector<f64, N>,
+    sigma: SigmaMin,
 ) -> Control<N> {
     let held = Control::hold();
     let (jw, jjt) = (&wt.j_w, &wt.gram);
     if !task.iter().chain(jjt.iter()).all(|v| v.is_finite()) {
         return held;
     }
-    let sigma_min_sq = smallest_eigenvalue_psd(jjt).max(0.0);
     let (epsilon, mu_max) = damping_band(config, task);
     let eps_sq = epsilon * epsilon;
+    // Above ε the damping is 0 whatever σ_min is exactly, and the floor is enough to say so.
+    let unneeded = sigma == SigmaMin::Unneeded
+        && M == 3
+        && smallest_eigenvalue_psd3_floor(&Matrix3::from_fn(|r, c| jjt[(r, c)])) >= eps_sq;
+    let sigma_min_sq = if unneeded {
+        f64::NAN
+    } else {
+        smallest_eigenvalue_psd(jjt).max(0.0)
+    };
     let damping = if sigma_min_sq < eps_sq {
         (1.0 - sigma_min_sq / eps_sq) * mu_max * mu_max
     } else {
@@ -577,7 +622,10 @@ fn solve<const M: usize, const N: usize>(
         held: false,
         blocked_joints: 0,
         singularity: Singularity::Clear,
-        sigma_min: sigma_min_sq.sqrt(),
+        sigma_min: match sigma {
+            SigmaMin::Report => sigma_min_sq.sqrt(),
+            SigmaMin::Unneeded => f64::NAN,
+        },
     }
 }
 
@@ -619,11 +667,14 @@ pub fn control_limited<const M: usize, const N: usize>(
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
 ) -> Control<N> {
-    control_limited_weighted(config, j_hat, &weighted(config, j_hat), task, q, limits)
+    let wt = weighted(config, j_hat);
+    limited(config, j_hat, &wt, task, q, limits, SigmaMin::Report)
 }
 
-/// [`control_limited`] for `j_hat` already weighted as `wt` (the servo weighs it once per step
-/// for the controller and the singularity guard).
+/// [`control_limited`] for `j_hat` already weighted as `wt`, for the singularity guard's
+/// servo: it weighs `j_hat` once per step for the controller and the guard, and the guard
+/// reports σ_min, so this leaves [`Control::sigma_min`] NaN (and skips the eigenvalue
+/// where the damping does not need it).
 pub fn control_limited_weighted<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
     j_hat: &SMatrix<f64, M, N>,
@@ -631,6 +682,18 @@ pub fn control_limited_weighted<const M: usize, const N: usize>(
     task: &SVector<f64, M>,
     q: &SVector<f64, N>,
     limits: &[JointLimit; N],
+) -> Control<N> {
+    limited(config, j_hat, wt, task, q, limits, SigmaMin::Unneeded)
+}
+
+fn limited<const M: usize, const N: usize>(
+    config: &ControllerConfig<N>,
+    j_hat: &SMatrix<f64, M, N>,
+    wt: &Weighting<M, N>,
+    task: &SVector<f64, M>,
+    q: &SVector<f64, N>,
+    limits: &[JointLimit; N],
+    sigma: SigmaMin,
 ) -> Control<N> {
     let mut null = if config.posture_gain > 0.0 {
         (config.posture - q).component_mul(&config.posture_weights) * config.posture_gain
@@ -640,7 +703,7 @@ pub fn control_limited_weighted<const M: usize, const N: usize>(
     if config.limit_gain > 0.0 {
         null += limit_avoidance(config, q, limits);
     }
-    let first = solve(config, j_hat, wt, task, &null);
+    let first = solve(config, j_hat, wt, task, &null, sigma);
     if first.held {
         return first;
     }
@@ -666,7 +729,7 @@ pub fn control_limited_weighted<const M: usize, const N: usize>(
     if blocked == 0 {
         return first;
     }
-    let mut c = control_with(config, &j, task, &null);
+    let mut c = solve(config, &j, &weighted(config, &j), task, &null, sigma);
     c.blocked_joints = blocked;
     c
 }
@@ -814,13 +877,18 @@ mod tests {
                 (got - want).abs() <= 1e-12 * a.trace(),
                 "{got} vs {want} for {a}"
             );
+            // The floor the callers skip the iteration on is never above it, bit for bit.
+            let floor = smallest_eigenvalue_psd3_floor(&a);
+            assert!(floor <= got, "floor {floor} above {got} for {a}");
         }
         assert_eq!(smallest_eigenvalue_psd3(&Matrix3::zeros()), 0.0);
+        assert_eq!(smallest_eigenvalue_psd3_floor(&Matrix3::zeros()), 0.0);
         let j = Youbot::paper().jacobian(&YoubotQ::zeros());
         assert!(smallest_eigenvalue_psd3(&(j * j.transpose())) < 1e-15);
         let mut bad = Matrix3::identity();
         bad[(1, 2)] = f64::NAN;
         assert!(smallest_eigenvalue_psd3(&bad).is_nan());
+        assert!(smallest_eigenvalue_psd3_floor(&bad).is_nan());
     }
 
     #[test]
@@ -889,6 +957,36 @@ mod tests {
         let mut bad = j;
         bad[(0, 0)] = f64::INFINITY;
         assert!(control(&cfg, &bad, &Vector3::x(), &Vector3::zeros()).held);
+    }
+
+    #[test]
+    fn the_guards_solve_commands_the_same_without_reporting_sigma() {
+        let m = Youbot::paper();
+        let mut unit = uniform(11);
+        let mut damped = 0;
+        for k in 0..500 {
+            let q = YoubotQ::from_fn(|_, _| unit() * 1.5);
+            let mut j = m.jacobian(&q);
+            if k % 2 == 0 {
+                // Nearly singular: the damping is on, and the exact σ_min decides it.
+                let r = j.row(0).into_owned() * unit();
+                j.set_row(2, &(r + j.row(2) * 1e-3));
+            }
+            let cfg = ControllerConfig::new(0.7, 1.0);
+            let e = Vector3::new(unit(), unit(), unit()) * 0.1;
+            let told = control_limited(&cfg, &j, &e, &q, m.limits());
+            let quiet = control_limited_weighted(&cfg, &j, &weighted(&cfg, &j), &e, &q, m.limits());
+            assert!(quiet.sigma_min.is_nan());
+            assert_eq!(
+                Control {
+                    sigma_min: told.sigma_min,
+                    ..quiet
+                },
+                told
+            );
+            damped += usize::from(told.damping > 0.0);
+        }
+        assert!(damped > 100, "only {damped} damped steps");
     }
 
     #[test]

@@ -13,7 +13,7 @@ use jservo_model::sim::PlantOptionError;
 use jservo_model::{Kinematics, ModelKind, PlantOptions, SimPlant, YoubotQ, YOUBOT_DOF};
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::controller::{smallest_eigenvalue_psd3, weighted};
+use crate::controller::{smallest_eigenvalue_psd3, smallest_eigenvalue_psd3_floor, weighted};
 use crate::controller::{ConfigError, ControllerConfig};
 use crate::defaults;
 use crate::estimator::{AnchoredConfig, EstimatorKind, EstimatorSetup, KalmanConfig};
@@ -567,8 +567,13 @@ pub fn run_for<const N: usize, const M: usize, E>(
                 Singularity::Halted => singularity_steps.1 += 1,
             }
             let gram = weighted(sup.servo().controller(), &record.j_true).gram;
-            let true_sigma = smallest_eigenvalue_psd3(&gram).max(0.0).sqrt();
-            min_sigma = (min_sigma.0.min(st.sigma_min), min_sigma.1.min(true_sigma));
+            // The exact σ_min only where it could be a new lowest (it never falls below the
+            // floor; a non-finite matrix has neither): its iteration cost 5% of a run.
+            if smallest_eigenvalue_psd3_floor(&gram).sqrt() < min_sigma.1 {
+                let true_sigma = smallest_eigenvalue_psd3(&gram).max(0.0).sqrt();
+                min_sigma.1 = min_sigma.1.min(true_sigma);
+            }
+            min_sigma.0 = min_sigma.0.min(st.sigma_min);
         }
         if let Err(e) = observer(&record) {
             return Ok(Err(e));
