@@ -6,6 +6,7 @@
 //! runs); they are found next to the test executable's `deps/` directory, or in
 //! `$JSERVO_BIN_DIR` when that is set.
 
+pub mod franka_sim;
 pub mod fuzz;
 
 use std::io::Write;
@@ -341,8 +342,13 @@ impl Proc {
             }
             None => Command::new(&path),
         };
+        cmd.args(args);
+        Proc::spawn_command(cmd, name)
+    }
+
+    /// Starts `cmd` (any program: a test peer), named `name` in errors.
+    pub fn spawn_command(mut cmd: Command, name: &str) -> Proc {
         let mut child = cmd
-            .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
