@@ -4,6 +4,8 @@
 //! - [`wire`]: the messages as bytes, both ways: the TCP command channel's requests and
 //!   replies, the 1 kHz UDP robot state (1377 bytes) and robot command (371 bytes). Pure: no
 //!   I/O, no clock, no allocation.
+//! - [`motion`]: the velocity stream the robot accepts (velocity, acceleration and jerk
+//!   limits, the FR3's position-based velocity bounds). Pure.
 //! - [`session`]: the TCP command session (connect with the version check, set collision
 //!   behaviour, start and stop a joint-velocity motion, error recovery) over `std::net`.
 //!
@@ -17,5 +19,6 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod motion;
 pub mod session;
 pub mod wire;

@@ -1,0 +1,279 @@
+//! What the robot accepts of a joint-velocity stream: [`VelocityLimiter`] turns the daemon's
+//! joint rates, which may step, into a 1 kHz velocity command whose velocity, acceleration
+//! and jerk stay inside the arm's limits at every cycle, and [`position_bounds`] gives the
+//! velocity bounds the FR3 allows at a joint position (the nearer a joint to its limit, the
+//! slower it may move towards it). Pure: no clock, no I/O, no allocation.
+//!
+//! The robot differentiates the commanded velocity itself (backward differences over its 1 ms
+//! cycle) and aborts the motion with a reflex when the acceleration or jerk it finds is over
+//! its limit (`joint_motion_generator_acceleration_discontinuity` in velocity mode), so the
+//! limiter works on the same differences. Towards a target it accelerates as fast as the
+//! jerk allows while still able to bring the acceleration back to zero by the time it arrives:
+//! `a = sign(e) (√((J dt/2)² + 2 J |e|) − J dt/2)` for the velocity error `e` (the discrete
+//! form of `√(2 J |e|)`), within `±A` and within `J dt` of the last cycle's acceleration.
+//! A stop is the same with a target of zero: braking never breaks a limit either.
+
+use crate::wire::JOINTS;
+
+/// The command cycle, seconds.
+pub const CYCLE_S: f64 = 1e-3;
+
+/// Per-joint limits of a velocity stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamLimits {
+    /// Velocity, rad/s.
+    pub velocity: [f64; JOINTS],
+    /// Acceleration, rad/s².
+    pub acceleration: [f64; JOINTS],
+    /// Jerk, rad/s³.
+    pub jerk: [f64; JOINTS],
+}
+
+/// The FR3's published joint limits (Franka's FR3 datasheet and description, as libfranka
+/// checks them) and the position-based velocity limit's parameters.
+pub mod fr3 {
+    use super::{StreamLimits, JOINTS};
+
+    /// Joint velocity limits, rad/s.
+    pub const VELOCITY: [f64; JOINTS] = [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26];
+    /// Joint acceleration limit, rad/s² (every joint).
+    pub const ACCELERATION: f64 = 10.0;
+    /// Joint jerk limit, rad/s³ (every joint).
+    pub const JERK: f64 = 5000.0;
+    /// The position range the robot's own velocity limit is computed from, rad: the
+    /// hardware's, a little wider than the description's soft limits in fr3.urdf.
+    pub const POSITION: [(f64, f64); JOINTS] = [
+        (-2.7501, 2.7501),
+        (-1.7918, 1.7918),
+        (-2.9065, 2.9065),
+        (-3.0481, -0.1458),
+        (-2.8101, 2.8101),
+        (0.54092, 4.5205),
+        (-3.0196, 3.0196),
+    ];
+    /// The position-based velocity limit's offset (rad/s) and deceleration (rad/s²) per joint.
+    pub const VELOCITY_OFFSET_DECELERATION: [(f64, f64); JOINTS] = [
+        (0.30, 6.0),
+        (0.20, 2.585),
+        (0.20, 3.5),
+        (0.30, 4.0),
+        (0.35, 17.0),
+        (0.35, 5.5),
+        (0.35, 17.0),
+    ];
+
+    /// The share of each limit the adapter uses: a margin for the robot's own rounding and
+    /// for its clock's jitter between the cycles it differentiates over.
+    pub const MARGIN: f64 = 0.8;
+
+    /// The stream limits the adapter keeps to: [`MARGIN`] of the published ones.
+    pub fn stream_limits() -> StreamLimits {
+        StreamLimits {
+            velocity: VELOCITY.map(|v| v * MARGIN),
+            acceleration: [ACCELERATION * MARGIN; JOINTS],
+            jerk: [JERK * MARGIN; JOINTS],
+        }
+    }
+}
+
+/// The velocity bounds `(lower, upper)` the FR3 allows joint `i` at position `q`, rad/s
+/// (libfranka's position-based limit: towards a limit no faster than the robot can brake at
+/// its deceleration less an offset; away from it the full velocity). `lower ≤ 0 ≤ upper`.
+pub fn position_bounds(i: usize, q: f64) -> (f64, f64) {
+    let (lo, hi) = fr3::POSITION[i];
+    let (offset, decel) = fr3::VELOCITY_OFFSET_DECELERATION[i];
+    let vmax = fr3::VELOCITY[i];
+    let towards = |room: f64| (-offset + (2.0 * decel * room.max(0.0)).sqrt()).max(0.0);
+    let upper = vmax.min(towards(hi - q));
+    let lower = -vmax.min(towards(q - lo));
+    if q.is_finite() {
+        (lower, upper)
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// The limiter's state: the last commanded velocity and its acceleration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VelocityLimiter {
+    limits: StreamLimits,
+    v: [f64; JOINTS],
+    a: [f64; JOINTS],
+}
+
+impl VelocityLimiter {
+    /// A limiter starting at the velocities `v0` (the robot's at the start of a motion) with
+    /// no acceleration.
+    pub fn new(limits: StreamLimits, v0: [f64; JOINTS]) -> VelocityLimiter {
+        VelocityLimiter {
+            limits,
+            v: v0.map(|v| if v.is_finite() { v } else { 0.0 }),
+            a: [0.0; JOINTS],
+        }
+    }
+
+    /// The last command.
+    pub fn velocity(&self) -> &[f64; JOINTS] {
+        &self.v
+    }
+
+    /// Whether the command is at rest (zero velocity and acceleration): a motion may end.
+    pub fn at_rest(&self) -> bool {
+        self.v.iter().chain(&self.a).all(|x| *x == 0.0)
+    }
+
+    /// The next cycle's command towards `target` (rad/s; a non-finite rate counts as zero),
+    /// each joint within `bounds` (its velocity range now, `lower ≤ 0 ≤ upper`) as far as the
+    /// acceleration and jerk limits let it get there.
+    pub fn next(&mut self, target: &[f64; JOINTS], bounds: &[(f64, f64); JOINTS]) -> [f64; JOINTS] {
+        let dt = CYCLE_S;
+        for i in 0..JOINTS {
+            let (j, amax, vmax) = (
+                self.limits.jerk[i],
+                self.limits.acceleration[i],
+                self.limits.velocity[i],
+            );
+            let (lo, hi) = (bounds[i].0.max(-vmax), bounds[i].1.min(vmax));
+            let u = if target[i].is_finite() {
+                target[i]
+            } else {
+                0.0
+            };
+            let e = u.clamp(lo.min(0.0), hi.max(0.0)) - self.v[i];
+            let half = 0.5 * j * dt;
+            let want = e.signum() * ((half * half + 2.0 * j * e.abs()).sqrt() - half);
+            let a = want
+                .clamp(-amax, amax)
+                .clamp(self.a[i] - j * dt, self.a[i] + j * dt);
+            let v = self.v[i] + a * dt;
+            // Arriving: land on the target when this cycle's step would pass it and the
+            // acceleration that takes is within the jerk of the last one (else keep braking).
+            let (v, a) = if e != 0.0 && (v - self.v[i] - e) * e.signum() >= 0.0 {
+                let landing = e / dt;
+                if (landing - self.a[i]).abs() <= j * dt && landing.abs() <= amax {
+                    (self.v[i] + e, landing)
+                } else {
+                    (v, a)
+                }
+            } else {
+                (v, a)
+            };
+            // At rest on the target: exactly there, not a rounding's width off.
+            if e == 0.0 && self.a[i].abs() <= j * dt {
+                self.a[i] = 0.0;
+            } else {
+                self.v[i] = v;
+                self.a[i] = a;
+            }
+        }
+        self.v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FREE: [(f64, f64); JOINTS] = [(-10.0, 10.0); JOINTS];
+
+    /// Runs `cycles` cycles towards `target(k)` and checks every difference the robot takes.
+    fn run(
+        lim: &mut VelocityLimiter,
+        cycles: usize,
+        target: impl Fn(usize) -> [f64; JOINTS],
+    ) -> Vec<[f64; JOINTS]> {
+        let l = lim.limits;
+        let mut out = vec![*lim.velocity()];
+        let mut last_a = lim.a;
+        for k in 0..cycles {
+            let v = lim.next(&target(k), &FREE);
+            let prev = out[out.len() - 1];
+            for i in 0..JOINTS {
+                let a = (v[i] - prev[i]) / CYCLE_S;
+                let jerk = (a - last_a[i]) / CYCLE_S;
+                assert!(
+                    a.abs() <= l.acceleration[i] * (1.0 + 1e-9),
+                    "cycle {k} joint {i}: a {a}"
+                );
+                assert!(
+                    jerk.abs() <= l.jerk[i] * (1.0 + 1e-6),
+                    "cycle {k} joint {i}: jerk {jerk}"
+                );
+                assert!(
+                    v[i].abs() <= l.velocity[i] * (1.0 + 1e-12),
+                    "cycle {k}: v {}",
+                    v[i]
+                );
+                last_a[i] = a;
+            }
+            out.push(v);
+        }
+        out
+    }
+
+    #[test]
+    fn a_step_is_followed_within_the_limits_and_arrives_exactly() {
+        let mut lim = VelocityLimiter::new(fr3::stream_limits(), [0.0; JOINTS]);
+        let step = [0.5, -0.5, 0.1, 0.0, 1.0, -2.0, 0.02];
+        let v = run(&mut lim, 1500, |_| step);
+        assert_eq!(v[v.len() - 1], step);
+        assert!(lim.a.iter().all(|a| *a == 0.0), "{:?}", lim.a);
+        // 0 to 0.5 rad/s at 8 rad/s² and 4000 rad/s³: about 0.5/8 + 8/4000 s = 65 ms.
+        let reached = v.iter().position(|v| v[0] == 0.5).unwrap();
+        assert!((60..=75).contains(&reached), "{reached} cycles");
+    }
+
+    #[test]
+    fn a_stop_brakes_within_the_limits_and_rests_at_zero() {
+        let lim_now = fr3::stream_limits();
+        let mut lim = VelocityLimiter::new(lim_now, [0.0; JOINTS]);
+        run(&mut lim, 400, |_| [1.5; JOINTS]);
+        let v = run(&mut lim, 600, |_| [0.0; JOINTS]);
+        assert_eq!(v[v.len() - 1], [0.0; JOINTS]);
+        assert!(lim.at_rest());
+        // Never past zero the other way by more than a jerk step's worth.
+        assert!(v.iter().flatten().all(|x| *x >= -1e-3), "overshoot");
+    }
+
+    #[test]
+    fn a_reversal_and_noisy_targets_stay_within_the_limits() {
+        let mut lim = VelocityLimiter::new(fr3::stream_limits(), [0.0; JOINTS]);
+        let mut seed = 12345u64;
+        let mut noise = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let targets: Vec<[f64; JOINTS]> = (0..3000)
+            .map(|k| {
+                let base = if k < 1500 { 1.0 } else { -1.0 };
+                [(); JOINTS].map(|_| base + 0.3 * noise())
+            })
+            .collect();
+        run(&mut lim, 3000, |k| targets[k]);
+        // A non-finite target is zero.
+        let v = run(&mut lim, 1500, |_| [f64::NAN; JOINTS]);
+        assert_eq!(v[v.len() - 1], [0.0; JOINTS]);
+    }
+
+    #[test]
+    fn the_fr3_slows_towards_its_limits() {
+        // Mid-range: the full velocity both ways.
+        assert_eq!(position_bounds(0, 0.0), (-2.62, 2.62));
+        // Near the upper limit: slower towards it, full away from it.
+        let (lo, hi) = position_bounds(0, 2.70);
+        assert!(hi < 0.6 && hi > 0.0 && lo == -2.62, "{lo} {hi}");
+        // At or past it: not at all towards it.
+        assert_eq!(position_bounds(0, 2.7501).1, 0.0);
+        assert_eq!(position_bounds(3, -0.1).1, 0.0);
+        assert_eq!(position_bounds(5, f64::NAN), (0.0, 0.0));
+        let mut lim = VelocityLimiter::new(fr3::stream_limits(), [0.0; JOINTS]);
+        let mut b = FREE;
+        b[0] = (-2.62, 0.1);
+        for _ in 0..500 {
+            lim.next(&[1.0; JOINTS], &b);
+        }
+        assert_eq!(lim.velocity()[0], 0.1);
+    }
+}
