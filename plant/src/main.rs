@@ -1,5 +1,6 @@
 //! `jservo-plant`: the robot side of jservo as its own process.
 
+mod franka;
 mod kinematics_cli;
 mod process;
 
@@ -10,7 +11,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use jservo_flags::{DescriptionArgs, PlantSimArgs, UsageError};
+use jservo_flags::{DescriptionArgs, PlantFrankaArgs, PlantSimArgs, UsageError};
 use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
@@ -59,6 +60,115 @@ enum Command {
     /// --watchdog-ms it stops the robot and says so; it resumes when commands return.
     /// Stop it with Ctrl-C or SIGTERM.
     Sim(Box<PlantSimArgs>),
+    /// Drive a Franka FR3 through its own protocol (FCI, robot server version 10; the FR3
+    /// with libfranka 0.18 or later), as the plant `jservod` commands over shared memory.
+    ///
+    /// It connects to the robot's command port, sets the collision thresholds, starts a
+    /// joint-velocity motion and answers each of the robot's 1 kHz states with a velocity
+    /// command: the daemon's rates in force, within the FR3's velocity, acceleration and jerk
+    /// limits (80 % of the published ones) and its position-based velocity bounds. It
+    /// publishes the measured joints and the end effector's position as the tip. With no
+    /// daemon command for --watchdog-ms it brakes to rest; Ctrl-C or SIGTERM brakes and ends
+    /// the motion. A reflex or error the robot reports ends the process with its names.
+    /// The daemon runs the FR3's model: `jservod --robot-model plant/robots/fr3.urdf
+    /// --tip-link fr3_link8`.
+    Franka(Box<PlantFrankaArgs>),
+}
+
+fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::net::ToSocketAddrs;
+    let names = Names::new(&args.shared.robot)?;
+    if let Some(robot) = args.shared.description.load().map_err(UsageError)? {
+        if robot.chain.dof() != jservo_franka::wire::JOINTS {
+            return Err(UsageError(format!(
+                "--robot-model {}: {} joints, and the FR3 has {} (leave it out for the \
+                 shipped FR3)",
+                robot.name,
+                robot.chain.dof(),
+                jservo_franka::wire::JOINTS
+            ))
+            .into());
+        }
+    }
+    let Some(address) = &args.link.robot_ip else {
+        return Err(UsageError(
+            "--robot-ip HOST[:PORT] is needed: the FR3's address (its command port is 1337 \
+             unless given)"
+                .to_owned(),
+        )
+        .into());
+    };
+    let robot = address
+        .to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| UsageError(format!("--robot-ip {address}: no such host")))?;
+    jservo_wire::fatal::install(
+        "jservo-plant",
+        "the FR3 adapter is gone: the robot stops by itself after 20 lost cycles",
+        None,
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let opts = franka::FrankaOptions {
+        names,
+        robot,
+        watchdog_ns: args.process.watchdog_ms * 1_000_000,
+        rt: RtOptions {
+            disabled: args.shared.no_rt,
+            priority: args.process.plant_priority,
+            cpu: args.process.plant_cpu,
+        },
+        flange_offset_m: args.link.flange_offset_m,
+    };
+    let (notes_tx, mut notes) = rtrb::RingBuffer::new(64);
+    let handle = std::thread::Builder::new()
+        .name("jservo-franka".into())
+        .spawn(move || franka::run(&opts, stop, notes_tx))
+        .context("starting the loop thread")?;
+    let print = |notes: &mut rtrb::Consumer<_>| {
+        while let Ok(n) = notes.pop() {
+            eprintln!("{}", franka::describe(&n));
+        }
+    };
+    while !handle.is_finished() {
+        print(&mut notes);
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    print(&mut notes);
+    let summary = handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
+    let (l, c) = (summary.link, summary.plant);
+    outln!("jservo-plant: stopped");
+    outln!("  robot states            {}", l.states);
+    outln!("  commands sent           {}", l.commands);
+    outln!("  states lost             {}", l.lost);
+    outln!("  malformed datagrams     {}", l.malformed);
+    outln!("  stale datagrams         {}", l.stale);
+    outln!("  lowest success rate     {:.3}", l.lowest_success_rate);
+    outln!(
+        "  daemon commands         {} applied, {} refused",
+        c.commands,
+        c.refused
+    );
+    outln!("  watchdog stops          {}", c.watchdog_trips);
+    match summary.ended {
+        Some(s) => outln!("  motion ended            {s}"),
+        None => outln!("  motion ended            not said by the robot"),
+    }
+    match summary.allocations {
+        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
+        None => outln!("  loop allocations        not measured (warm-up not finished)"),
+    }
+    if let Some(s) = summary.ended.filter(|s| !s.is_success()) {
+        anyhow::bail!("the robot ended the motion: {s}");
+    }
+    Ok(())
 }
 
 fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
@@ -183,6 +293,26 @@ fn main() -> ExitCode {
             match outcome {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("jservo-plant: error: {e:#}");
+                    ExitCode::from(if e.is::<UsageError>() {
+                        exit::USAGE
+                    } else {
+                        exit::FAILED
+                    })
+                }
+            }
+        }
+        Command::Franka(mut args) => {
+            if let Some(file) = args.shared.config.clone() {
+                let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
+                *args = jservo_flags::config::parse_with_file("jservo-plant franka", &tail, &file)
+                    .unwrap_or_else(|e| e.exit());
+            }
+            let outcome = run_franka(*args);
+            jservo_wire::domain::leave_all();
+            match outcome {
+                Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("jservo-plant: error: {e:#}");
                     ExitCode::from(if e.is::<UsageError>() {

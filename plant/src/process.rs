@@ -52,7 +52,7 @@ pub struct LoopSummary {
 }
 
 /// The daemon's command, as the plant's rules read it.
-fn plant_command<const N: usize>(c: &Command) -> PlantCommand<N> {
+pub fn plant_command<const N: usize>(c: &Command) -> PlantCommand<N> {
     PlantCommand {
         epoch: c.epoch,
         seq: c.seq,
@@ -64,7 +64,12 @@ fn plant_command<const N: usize>(c: &Command) -> PlantCommand<N> {
 }
 
 /// The wire measurement of `p`, the loop's `seq`-th, on a clock that started at `t0` (ns).
-fn measurement<const N: usize>(seq: u64, p: &Publish<N>, t0: u64, flag_bits: u32) -> Measurement {
+pub fn measurement<const N: usize>(
+    seq: u64,
+    p: &Publish<N>,
+    t0: u64,
+    flag_bits: u32,
+) -> Measurement {
     let ns = |t: f64| t0 + (t.max(0.0) * 1e9).round() as u64;
     let state = &p.state;
     let mut m = Measurement::NONE;
@@ -96,6 +101,56 @@ fn measurement<const N: usize>(seq: u64, p: &Publish<N>, t0: u64, flag_bits: u32
     m
 }
 
+/// A plant's side of the shared memory: the measurement it writes, the daemon's commands it
+/// reads and the event that says a command was written. Every plant process opens it alike.
+/// The fields drop in their order: the ports, then their services, then the connection.
+pub struct DaemonLink {
+    /// The measurement board's writer.
+    pub writer: connect::Writer<Measurement>,
+    /// The command board's reader.
+    pub commands: connect::Reader<Command>,
+    /// The command event's listener.
+    pub listener: connect::EventListener,
+    /// The services the ports belong to: the measurement and command boards, the event.
+    _services: ([connect::Board; 2], connect::Event),
+    /// The connection.
+    _conn: Connection,
+}
+
+impl DaemonLink {
+    /// Opens the robot's services; refuses a second plant of the same robot by name.
+    pub fn open(names: &Names) -> Result<DaemonLink> {
+        let conn = Connection::new(names, "plant").context("connecting to iceoryx2")?;
+        if conn.cleaned_dead_nodes > 0 {
+            eprintln!(
+                "jservo-plant: removed stale resources of {} dead process(es)",
+                conn.cleaned_dead_nodes
+            );
+        }
+        let meas_bb = conn.blackboard(&names.measurement(), Measurement::NONE)?;
+        let cmd_bb = conn.blackboard(&names.command(), Command::NONE)?;
+        let writer = match conn.writer::<Measurement>(&meas_bb, &names.measurement()) {
+            Err(connect::ConnectError::AlreadyWritten { .. }) => {
+                return Err(anyhow!(
+                    "another jservo-plant is already running for robot `{}`",
+                    names.robot()
+                ))
+            }
+            other => other?,
+        };
+        let commands = conn.reader::<Command>(&cmd_bb, &names.command())?;
+        let event = conn.event(&names.command_event())?;
+        let listener = conn.listener(&event)?;
+        Ok(DaemonLink {
+            writer,
+            commands,
+            listener,
+            _services: ([meas_bb, cmd_bb], event),
+            _conn: conn,
+        })
+    }
+}
+
 /// Runs the plant loop on the calling thread until `stop` is set: I/O around the pure
 /// [`PlantLoop`] (wait for the command event or the watchdog's deadline, run the robot up to
 /// now, hand the loop the newest command, publish what it says). What the loop has to say
@@ -107,28 +162,9 @@ pub fn run<const N: usize>(
     mut notes: rtrb::Producer<PlantEvent>,
 ) -> Result<LoopSummary> {
     let names = &opts.names;
-    let conn = Connection::new(names, "plant").context("connecting to iceoryx2")?;
-    if conn.cleaned_dead_nodes > 0 {
-        eprintln!(
-            "jservo-plant: removed stale resources of {} dead process(es)",
-            conn.cleaned_dead_nodes
-        );
-    }
-    let meas_bb = conn.blackboard(&names.measurement(), Measurement::NONE)?;
-    let cmd_bb = conn.blackboard(&names.command(), Command::NONE)?;
-    let writer = match conn.writer::<Measurement>(&meas_bb, &names.measurement()) {
-        Err(connect::ConnectError::AlreadyWritten { .. }) => {
-            return Err(anyhow!(
-                "another jservo-plant is already running for robot `{}`",
-                names.robot()
-            ))
-        }
-        other => other?,
-    };
-    let mut commands = conn.reader::<Command>(&cmd_bb, &names.command())?;
-    let event = conn.event(&names.command_event())?;
-    let listener = conn.listener(&event)?;
-    let fd = connect::listener_fd(&listener);
+    let link = DaemonLink::open(names)?;
+    let (writer, mut commands, listener) = (&link.writer, link.commands, &link.listener);
+    let fd = connect::listener_fd(listener);
 
     for w in rt::setup_current_thread(&opts.rt) {
         eprintln!("jservo-plant: warning: {w}");
@@ -162,7 +198,7 @@ pub fn run<const N: usize>(
                 panic!("injected fault (JSERVO_FAULT): the plant's loop panics at step {wakes}");
             }
             wait_readable(fd, rules.wait_ns(monotonic_ns()));
-            connect::drain(&listener);
+            connect::drain(listener);
             let now = monotonic_ns();
             rules.catch_up(robot, now.saturating_sub(t0) as f64 * 1e-9);
             // The newest command: the daemon we follow, or a restarted daemon's slot.

@@ -11,7 +11,7 @@ use jservo_franka::wire::{self, RobotMode, STATE_LEN};
 use jservo_model::chain::ChainModel;
 use jservo_model::Kinematics;
 use jservo_tests::franka_sim::FrankaSim;
-use jservo_tests::robot_file;
+use jservo_tests::{code, robot_file, stderr, stdout, wait_until, Live};
 
 const TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -75,4 +75,153 @@ fn a_server_of_another_version_is_refused_by_name() {
         said.contains("FCI version 5") && said.contains("version 10 only"),
         "{said}"
     );
+}
+
+/// `jservo up --plant franka` against a franka-sim server, on loopback (the server reports
+/// link 7 as the end effector: the tip is 0.107 m further on).
+/// Returns the fixture and the daemon's PID.
+fn up_on(sim: &FrankaSim, tag: &str) -> (Live, i32) {
+    let live = Live::new(tag);
+    let addr = sim.addr().to_string();
+    let (daemon, _) = live
+        .try_up(&[
+            "--plant",
+            "franka",
+            "--robot-ip",
+            &addr,
+            "--flange-offset-m",
+            "0.107",
+        ])
+        .unwrap_or_else(|e| panic!("{e}\n{}", sim.log()));
+    (live, daemon)
+}
+
+/// The tip in `status --json`.
+fn tip(st: &serde_json::Value) -> [f64; 3] {
+    let v: Vec<f64> = st["tip"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default();
+    v.try_into().unwrap_or_else(|_| panic!("no tip in {st}"))
+}
+
+#[test]
+fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
+    let sim = FrankaSim::start(&[]);
+    let (live, _) = up_on(&sim, "fr3-up");
+    let st = live.status();
+    assert_eq!(st["joints"], 7, "{st}");
+    let [x, y, z] = tip(&st);
+    // 5 cm away, to 0.1 mm.
+    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.0001",
+        "--timeout",
+        "80",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    // A circle, then the e-stop in the middle of it: the adapter brakes within the limits.
+    let center = format!("{:.5},{:.5},{:.5}", x, y, z);
+    let o = live.jservo(&[
+        "track", "circle", "--center", &center, "--radius", "0.05", "--period", "5",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let started = live.status()["steps"].as_u64().unwrap();
+    wait_until("a second of the circle", || {
+        live.status()["steps"].as_u64().unwrap() > started + 1000
+    });
+    let o = live.jservo(&["stop"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    wait_until("the arm at rest after the stop", || {
+        let st = live.status();
+        st["qdot"]
+            .as_array()
+            .is_some_and(|q| q.iter().all(|v| v.as_f64().unwrap().abs() < 1e-3))
+    });
+    let summary = live.down();
+    assert!(
+        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
+    let log = live.log("jservo-plant");
+    for want in [
+        "motion ended            Move: success",
+        "loop allocations        0 allocs, 0 frees after warm-up",
+        "malformed datagrams     0",
+    ] {
+        assert!(log.contains(want), "no `{want}` in\n{log}");
+    }
+    assert!(!log.contains("stopped the motion"), "{log}");
+    // The server saw no breach of its limits either (it logs every violation it latches).
+    let server = sim.log();
+    assert!(!server.contains("violation"), "{server}");
+}
+
+#[test]
+fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
+    // Usage errors, exit 2, nothing started.
+    let live = Live::new("fr3-bad");
+    let o = live.jservo(&["up", "--plant", "franka"]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("needs --robot-ip"), "{}", stderr(&o));
+    jservo_tests::assert_refused(
+        "jservo-plant",
+        &["franka", "--robot-ip", "1.2.3.4:99999"],
+        "not a port number",
+    );
+    let ur5e = robot_file("ur5e.urdf");
+    jservo_tests::assert_refused(
+        "jservo-plant",
+        &[
+            "franka",
+            "--robot-ip",
+            "127.0.0.1",
+            "--robot-model",
+            &ur5e,
+            "--tip-link",
+            "tool0",
+        ],
+        "the FR3 has 7",
+    );
+    jservo_tests::assert_refused(
+        "jservo-plant",
+        &[
+            "franka",
+            "--robot-ip",
+            "127.0.0.1",
+            "--flange-offset-m",
+            "inf",
+        ],
+        "inf",
+    );
+    // The daemon killed: the adapter's watchdog brakes the arm, no reflex.
+    let sim = FrankaSim::start(&[]);
+    let (live, daemon) = up_on(&sim, "fr3-kill");
+    let st = live.status();
+    let [x, y, z] = tip(&st);
+    let to = [x - 0.1, y + 0.1, z - 0.1].map(|v| format!("{v:.5}"));
+    assert_eq!(code(&live.jservo(&["goto", &to[0], &to[1], &to[2]])), 0);
+    let step = st["steps"].as_u64().unwrap();
+    wait_until("the arm moving", || {
+        live.status()["steps"].as_u64().unwrap() > step + 300
+    });
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(daemon, libc::SIGKILL) };
+    wait_until("the adapter's watchdog", || {
+        live.log("jservo-plant").contains("watchdog: no command")
+    });
+    assert!(!sim.log().contains("violation"), "{}", sim.log());
+    assert!(!live.log("jservo-plant").contains("stopped the motion"));
+    // The robot gone: the adapter says the link is lost and exits.
+    drop(sim);
+    wait_until("the adapter's exit", || {
+        live.log("jservo-plant").contains("the link is lost")
+    });
+    let _ = live.jservo(&["down"]);
 }

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use jservo_core::supervisor::LoopState;
+use jservo_flags::PlantKind;
 use jservo_wire::outln;
 
 use crate::cli::{exit, DownArgs, UpArgs};
@@ -172,19 +173,32 @@ fn stop_child(child: &mut Child, grace: Duration) {
 /// Starts daemon and plant for `args` and waits until they are connected and the control
 /// service answers.
 pub fn start(args: &UpArgs) -> Result<Started> {
+    let dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&args.shared.robot));
+    let franka = args.plant_kind == PlantKind::Franka;
+    let args = &if franka {
+        franka_up(args, &dir)?
+    } else {
+        args.clone()
+    };
     // Everything either program would refuse, refused now (usage error, nothing started).
     args.jservod().check().map_err(UsageError)?;
-    match args.shared.description.load().map_err(UsageError)? {
-        Some(robot) => robot
-            .start_pose(args.plant.start.as_ref())
-            .map(drop)
-            .map_err(UsageError)?,
-        None => args.plant.youbot_start().map_err(UsageError)?,
+    let described = args.shared.description.load().map_err(UsageError)?;
+    if !franka {
+        match described {
+            Some(robot) => robot
+                .start_pose(args.plant.start.as_ref())
+                .map(drop)
+                .map_err(UsageError)?,
+            None => args.plant.youbot_start().map_err(UsageError)?,
+        }
+        args.plant
+            .options()
+            .validate()
+            .map_err(|e| UsageError(e.to_string()))?;
     }
-    args.plant
-        .options()
-        .validate()
-        .map_err(|e| UsageError(e.to_string()))?;
     let robot = &args.shared.robot;
     let jservod = sibling("jservod")?;
     let plant_bin = sibling("jservo-plant")?;
@@ -199,16 +213,15 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         )
         .into());
     }
-    let dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| default_run_dir(robot));
     private_run_dir(&dir)?;
 
     let daemon_log = dir.join("jservod.log");
     let plant_log = dir.join("jservo-plant.log");
-    let mut plant_args = vec!["sim".to_owned()];
-    plant_args.extend(args.plant_sim().to_flags());
+    let plant_args = if franka {
+        [vec!["franka".to_owned()], args.plant_franka().to_flags()].concat()
+    } else {
+        [vec!["sim".to_owned()], args.plant_sim().to_flags()].concat()
+    };
     let mut started = Started {
         daemon: spawn(&jservod, &args.jservod().to_flags(), &daemon_log)?,
         plant: spawn(&plant_bin, &plant_args, &plant_log)?,
@@ -266,6 +279,28 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// `jservo up --plant franka`'s flags for both processes: the FR3's address is needed, and
+/// without a --robot-model the daemon runs the shipped FR3 (written into the run directory).
+fn franka_up(args: &UpArgs, dir: &Path) -> Result<UpArgs> {
+    if args.franka.robot_ip.is_none() {
+        return Err(UsageError(
+            "--plant franka needs --robot-ip HOST[:PORT], the FR3's address".to_owned(),
+        )
+        .into());
+    }
+    let mut args = args.clone();
+    if args.shared.description.robot_model.is_none() {
+        private_run_dir(dir)?;
+        let urdf = dir.join("fr3.urdf");
+        let mut f = create_private(&urdf)
+            .with_context(|| format!("writing the FR3's model to {}", urdf.display()))?;
+        std::io::Write::write_all(&mut f, jservo_flags::FR3_URDF.as_bytes())?;
+        args.shared.description.robot_model = Some(urdf);
+        args.shared.description.tip_link = Some(jservo_flags::FR3_TIP_LINK.to_owned());
+    }
+    Ok(args)
 }
 
 /// `jservo up`.

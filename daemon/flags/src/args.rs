@@ -855,6 +855,72 @@ impl PlantProcessArgs {
     }
 }
 
+/// Which plant process `jservo up` starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PlantKind {
+    /// The simulator, `jservo-plant sim` (the youBot, or --robot-model's arm).
+    #[default]
+    Sim,
+    /// A Franka FR3 through its own protocol, `jservo-plant franka` (needs --robot-ip).
+    Franka,
+}
+
+/// The FR3 shipped with jservo (`plant/robots/fr3.urdf`): the model `jservo up --plant
+/// franka` gives the daemon when no --robot-model is named.
+pub const FR3_URDF: &str = include_str!("../../../plant/robots/fr3.urdf");
+/// Its tip link, the flange.
+pub const FR3_TIP_LINK: &str = "fr3_link8";
+/// The Franka robot's command port (FCI).
+pub const FRANKA_COMMAND_PORT: u16 = 1337;
+
+/// How to reach a Franka FR3 (`jservo-plant franka`, `jservo up --plant franka`).
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct FrankaLinkArgs {
+    /// The robot's address, HOST or HOST:PORT (its command port, 1337 unless given).
+    #[arg(long, value_name = "HOST[:PORT]",
+          value_parser = |s: &str| parse::robot_address(s, FRANKA_COMMAND_PORT))]
+    pub robot_ip: Option<String>,
+    /// The tip lies this far past the end effector the robot reports, along the end
+    /// effector's z axis, m: 0 for the FR3, which reports its flange (or the TCP it was told);
+    /// 0.107 for the franka-sim simulator, which reports link 7.
+    #[arg(long, default_value_t = 0.0, value_name = "M", value_parser = parse::tool_offset)]
+    pub flange_offset_m: f64,
+}
+
+impl FrankaLinkArgs {
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push_opt(&mut out, "robot-ip", &self.robot_ip);
+        push(&mut out, "flange-offset-m", self.flange_offset_m);
+        out
+    }
+}
+
+/// Everything `jservo-plant franka` takes.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantFrankaArgs {
+    /// Shared with the daemon (a --robot-model must have the FR3's seven joints).
+    #[command(flatten)]
+    pub shared: SharedArgs,
+    /// The robot.
+    #[command(flatten)]
+    pub link: FrankaLinkArgs,
+    /// The process.
+    #[command(flatten)]
+    pub process: PlantProcessArgs,
+}
+
+impl PlantFrankaArgs {
+    /// The command line of a `jservo-plant franka` with these settings (after `franka`).
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = self.shared.to_flags();
+        out.extend(self.link.to_flags());
+        out.extend(self.process.to_flags());
+        out
+    }
+}
+
 /// Everything `jservod` takes.
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct JservodArgs {
@@ -984,6 +1050,13 @@ pub struct UpArgs {
     /// The plant process's.
     #[command(flatten)]
     pub process: PlantProcessArgs,
+    /// Which plant to start: the simulator, or a Franka FR3 at --robot-ip (then the daemon
+    /// runs the FR3's model unless --robot-model names another).
+    #[arg(long = "plant", value_name = "KIND", value_enum, default_value_t = PlantKind::Sim)]
+    pub plant_kind: PlantKind,
+    /// The FR3's address, with --plant franka.
+    #[command(flatten)]
+    pub franka: FrankaLinkArgs,
     /// Directory for logs and PID files, made private (0700, owner checked, no symlinks
     /// followed) [default: $XDG_RUNTIME_DIR/jservo/<robot>, else /tmp/jservo-<uid>/<robot>].
     #[arg(long, value_name = "DIR")]
@@ -996,6 +1069,15 @@ impl UpArgs {
         JservodArgs {
             shared: self.shared.clone(),
             daemon: self.daemon.clone(),
+        }
+    }
+
+    /// The FR3 adapter's part (with --plant franka).
+    pub fn plant_franka(&self) -> PlantFrankaArgs {
+        PlantFrankaArgs {
+            shared: self.shared.clone(),
+            link: self.franka.clone(),
+            process: self.process.clone(),
         }
     }
 

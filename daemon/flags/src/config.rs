@@ -13,7 +13,9 @@ use std::path::Path;
 use clap::error::ErrorKind;
 use clap::{ArgAction, Args, Command, FromArgMatches};
 
-use crate::args::{ControlArgs, DaemonArgs, PlantArgs, PlantProcessArgs, SharedArgs, UpArgs};
+use crate::args::{
+    ControlArgs, DaemonArgs, FrankaLinkArgs, PlantArgs, PlantProcessArgs, SharedArgs, UpArgs,
+};
 
 /// The long names of `cmd`'s arguments (without `help` and `version`).
 fn keys(cmd: &Command) -> Vec<String> {
@@ -288,8 +290,8 @@ fn textwrap(text: &str, width: usize) -> Vec<String> {
 /// --default`): remove the `#` in front of a key to set it.
 pub fn template() -> String {
     let mut out = String::from(
-        "# jservo configuration: give it to `jservod --config FILE`, `jservo-plant sim --config \
-         FILE`\n# or `jservo up --config FILE`. The keys are the flags' names; a flag on the \
+        "# jservo configuration: give it to `jservod --config FILE`, `jservo-plant sim|franka \
+         --config FILE`\n# or `jservo up --config FILE`. The keys are the flags' names; a flag on the \
          command line\n# wins over the file. Each process takes its own keys and leaves the \
          other's. Every key is\n# shown commented out at its default: remove the `#` in front \
          of a key to set it.\n",
@@ -322,12 +324,18 @@ pub fn template() -> String {
     );
     section(
         &mut out,
-        "jservo-plant sim: the process",
+        "jservo-plant franka: the FR3 (`jservo up --plant franka`)",
+        &command_of::<FrankaLinkArgs>("franka"),
+        &all,
+    );
+    section(
+        &mut out,
+        "jservo-plant sim and franka: the process",
         &command_of::<PlantProcessArgs>("process"),
         &all,
     );
     section(&mut out, "jservo up", &command_of::<UpArgs>("up"), &|k| {
-        k == "run-dir"
+        k == "run-dir" || k == "plant"
     });
     out
 }

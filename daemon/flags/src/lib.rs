@@ -12,8 +12,9 @@ pub mod parse;
 pub mod sim;
 
 pub use args::{
-    ControlArgs, DaemonArgs, Described, DescriptionArgs, JservodArgs, LoopParts, PlantArgs,
-    PlantProcessArgs, PlantSimArgs, RobotArgs, SharedArgs, TrackArg, UpArgs, WithLoop,
+    ControlArgs, DaemonArgs, Described, DescriptionArgs, FrankaLinkArgs, JservodArgs, LoopParts,
+    PlantArgs, PlantFrankaArgs, PlantKind, PlantProcessArgs, PlantSimArgs, RobotArgs, SharedArgs,
+    TrackArg, UpArgs, WithLoop, FR3_TIP_LINK, FR3_URDF,
 };
 
 /// A value that parsed but cannot be used (a target out of reach, a start outside the limits,

@@ -156,6 +156,40 @@ pub fn host_port(s: &str) -> Result<String, String> {
     Ok(s.to_owned())
 }
 
+/// A robot's address, `HOST` or `HOST:PORT`, as `HOST:PORT` with `default_port` where none
+/// is given (an IPv6 address in brackets, `[::1]:1337`, or bare).
+pub fn robot_address(s: &str, default_port: u16) -> Result<String, String> {
+    if s.is_empty() || s.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Err(format!(
+            "`{s}` is not an address: HOST or HOST:PORT (e.g. 172.16.0.2)"
+        ));
+    }
+    if s.parse::<std::net::Ipv6Addr>().is_ok() {
+        return Ok(format!("[{s}]:{default_port}"));
+    }
+    match s.rsplit_once(':') {
+        Some((host, port)) if !host.is_empty() && (!host.contains(':') || host.ends_with(']')) => {
+            port.parse::<u16>()
+                .map_err(|_| format!("`{port}` is not a port number (0..=65535)"))?;
+            Ok(s.to_owned())
+        }
+        Some(_) => Err(format!("`{s}` is not HOST or HOST:PORT")),
+        None => Ok(format!("{s}:{default_port}")),
+    }
+}
+
+/// A length along a tool, m: finite, at most 1 m either way.
+pub fn tool_offset(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v.abs() <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!(
+            "`{s}` m is longer than any tool: at most 1 m either way"
+        ))
+    }
+}
+
 /// A Unix group's name as `groupadd` takes it: 1 to 32 of a-z, 0-9, `_` and `-`, not starting
 /// with `-` (whether the group exists is the daemon's to check: it is the one that uses it).
 pub fn group_name(s: &str) -> Result<String, String> {
@@ -288,6 +322,27 @@ pub fn swing(s: &str) -> Result<f64, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_robot_address_gets_its_default_port() {
+        let a = |s| robot_address(s, 1337);
+        assert_eq!(a("172.16.0.2").as_deref(), Ok("172.16.0.2:1337"));
+        assert_eq!(a("fr3.local:1400").as_deref(), Ok("fr3.local:1400"));
+        assert_eq!(a("::1").as_deref(), Ok("[::1]:1337"));
+        assert_eq!(a("[::1]:9").as_deref(), Ok("[::1]:9"));
+        for bad in [
+            "",
+            "a b",
+            "host:port",
+            "1.2.3.4:70000",
+            ":1337",
+            "fe80::1:x:",
+        ] {
+            assert!(a(bad).is_err(), "{bad}");
+        }
+        assert_eq!(tool_offset("0.107"), Ok(0.107));
+        assert!(tool_offset("2").is_err() && tool_offset("nan").is_err());
+    }
 
     #[test]
     fn parsers_refuse_what_cannot_be_used() {

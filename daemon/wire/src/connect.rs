@@ -124,6 +124,10 @@ impl<T: Stamped> Reader<T> {
 pub type EventNotifier = Notifier<Svc>;
 /// A listener on an event service.
 pub type EventListener = Listener<Svc>;
+/// A blackboard service (keep it while its reader or writer is used).
+pub type Board = BlackboardFactory<Svc, Key>;
+/// An event service (keep it while its notifier or listener is used).
+pub type Event = EventFactory<Svc>;
 
 /// Event id used for "new command".
 pub const COMMAND_EVENT: usize = 1;

@@ -3,7 +3,7 @@
 use std::ffi::OsString;
 
 use super::*;
-use crate::args::{JservodArgs, PlantSimArgs, TrackArg};
+use crate::args::{JservodArgs, PlantFrankaArgs, PlantSimArgs, TrackArg};
 
 fn words(w: &[&str]) -> Vec<OsString> {
     w.iter().map(OsString::from).collect()
@@ -84,6 +84,9 @@ const EVERY_FLAG: &[&str] = &[
     "--plant-priority=60",
     "--plant-cpu=0",
     "--run-dir=/tmp/run",
+    "--plant=franka",
+    "--robot-ip=172.16.0.2:1337",
+    "--flange-offset-m=0.107",
     "--group=operators",
     "--group-may-command",
     "--config=/tmp/c.toml",
@@ -115,6 +118,10 @@ fn every_flag_passes_through_to_flags_unchanged() {
     let p = up.plant_sim();
     let back: PlantSimArgs = parse(&p.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!((&back.plant, &back.process), (&p.plant, &p.process));
+    let f = up.plant_franka();
+    let back: PlantFrankaArgs = parse(&f.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!((&back.link, &back.process), (&f.link, &f.process));
+    assert_eq!(back.link.robot_ip.as_deref(), Some("172.16.0.2:1337"));
     // Negative values travel as `--name=value`, never as a separate word.
     assert!(p
         .plant

@@ -1,0 +1,353 @@
+//! `jservo-plant franka`: the Franka FR3 through its own protocol (FCI, robot server version
+//! 10), driven by the daemon over shared memory like the simulator.
+//!
+//! The robot paces the loop: it sends its state at 1 kHz over UDP and expects a command for
+//! each within the cycle. Per state datagram the loop thread (`jservo-franka`):
+//! 1. checks it (the size, a number newer than the last: a malformed, stale or duplicate one
+//!    is counted and skipped) and decodes it;
+//! 2. hands it to the plant's rules ([`PlantLoop`], as `jservo-plant sim` does: which daemon
+//!    command is new, the refusals, the watchdog, the executed rates) through [`Fr3`], and
+//!    writes the measurement they publish;
+//! 3. turns the rates in force into the cycle's velocity command with
+//!    [`VelocityLimiter`] (the FR3's velocity, acceleration and jerk limits, and its
+//!    position-based velocity bounds) and sends it back under the state's number.
+//!
+//! A stop (the watchdog, Ctrl-C) brakes to rest within the same limits and then ends the
+//! motion; a reflex or an error the robot reports ends it on the robot's side, and is named.
+//! The TCP command session ([`Session`]) runs on the same thread, outside the 1 kHz part:
+//! before the motion, to poll for the motion's end every few cycles without waiting, and at
+//! the end.
+
+use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use jservo_franka::motion::{fr3, position_bounds, VelocityLimiter};
+use jservo_franka::session::Session;
+use jservo_franka::wire::{self, Errors, RobotMode, JOINTS, STATE_LEN};
+use jservo_model::plant_loop::{PlantEvent, PlantLoop};
+use jservo_model::robot::{Robot, RobotState};
+use jservo_model::sim::{Applied, Frame};
+use jservo_wire::rt::{self, RtOptions};
+use jservo_wire::{alloc_count, monotonic_ns, Names};
+use nalgebra::{SVector, Vector3};
+
+use crate::process::{measurement, plant_command, DaemonLink};
+
+/// States answered before the loop counts allocations (the first publications allocate).
+const WARMUP_STATES: u64 = 500;
+/// No state for this long: the link to the robot is lost (the robot stops by itself after
+/// 20 lost cycles).
+const LINK_TIMEOUT: Duration = Duration::from_millis(100);
+/// How long the TCP session waits for a reply.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
+/// Cycles between two looks at the command channel for the motion's end.
+const POLL_CYCLES: u64 = 10;
+
+/// Settings of the adapter.
+pub struct FrankaOptions {
+    /// Robot name (service prefix).
+    pub names: Names,
+    /// The robot's command address.
+    pub robot: SocketAddr,
+    /// Stop after this long without a daemon command, ns.
+    pub watchdog_ns: u64,
+    /// Real-time settings of the loop thread.
+    pub rt: RtOptions,
+    /// The tip is this far beyond the reported end effector along its z axis, m (0 for a
+    /// robot that reports its flange or TCP; franka-sim reports link 7, 0.107 m short).
+    pub flange_offset_m: f64,
+}
+
+/// What the link to the robot saw, for the exit summary.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+pub struct LinkCounts {
+    /// State datagrams taken.
+    pub states: u64,
+    /// Commands sent.
+    pub commands: u64,
+    /// Datagrams of the wrong size.
+    pub malformed: u64,
+    /// Datagrams not newer than the last (duplicate or reordered).
+    pub stale: u64,
+    /// States the robot numbered but that never came.
+    pub lost: u64,
+    /// The lowest `control_command_success_rate` the robot reported during the motion (its
+    /// share of the last 100 cycles answered in time, from the motion's 100th cycle on).
+    pub lowest_success_rate: f64,
+}
+
+/// Something the loop tells the main thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrankaNote {
+    /// One of the plant's rules' events.
+    Plant(PlantEvent),
+    /// The robot ended the motion: its errors now and the reflex's reasons.
+    Reflex {
+        /// Errors now.
+        errors: Errors,
+        /// What caused the reflex.
+        reasons: Errors,
+    },
+}
+
+/// What the loop did, printed at exit.
+#[derive(Debug, Clone, Copy)]
+pub struct FrankaSummary {
+    /// The link's counts.
+    pub link: LinkCounts,
+    /// The plant rules' counts.
+    pub plant: jservo_model::plant_loop::PlantCounts,
+    /// Allocations and frees on the loop thread after warm-up (None: warm-up not reached).
+    pub allocations: Option<(u64, u64)>,
+    /// How the motion ended, as the robot said.
+    pub ended: Option<wire::Status>,
+}
+
+/// The FR3 as the plant's rules see it: the newest state, and the rates asked of it.
+struct Fr3 {
+    state: RobotState<JOINTS>,
+    dq: SVector<f64, JOINTS>,
+    target: [f64; JOINTS],
+}
+
+impl Fr3 {
+    /// Takes state `s`, received at `t` seconds on the process clock, with the tip `tip`.
+    fn observe(&mut self, s: &wire::RobotState, t: f64, tip: Vector3<f64>) {
+        self.state.q = SVector::from(s.q);
+        self.dq = SVector::from(s.dq);
+        let f = &mut self.state.frame;
+        (f.tip, f.time, f.seq) = (tip, t, f.seq + 1);
+    }
+}
+
+impl Robot<JOINTS> for Fr3 {
+    fn read(&mut self) -> RobotState<JOINTS> {
+        self.state
+    }
+
+    fn apply(&mut self, omega: &SVector<f64, JOINTS>, dt: f64) -> Applied<JOINTS> {
+        // The rates become the velocity stream's target; the robot executes them over the
+        // next cycles. The clock the rules run on advances with what they applied.
+        self.target = omega.map(|w| if w.is_finite() { w } else { 0.0 }).into();
+        self.state.time += dt;
+        Applied {
+            executed: self.dq,
+            clamped_joints: 0,
+            limited_joints: 0,
+        }
+    }
+
+    fn stop(&mut self) {
+        // Braked to rest by the limiter, within the limits: never a jump to zero.
+        self.target = [0.0; JOINTS];
+    }
+
+    fn is_simulated(&self) -> bool {
+        false
+    }
+}
+
+/// The tip: the reported end effector's position moved `offset` along its z axis.
+fn tip_of(s: &wire::RobotState, offset: f64) -> Vector3<f64> {
+    let t = &s.o_t_ee;
+    Vector3::new(t[12], t[13], t[14]) + Vector3::new(t[8], t[9], t[10]) * offset
+}
+
+/// Connects to the robot and runs the adapter on the calling thread until `stop` is set.
+pub fn run(
+    opts: &FrankaOptions,
+    stop: Arc<AtomicBool>,
+    mut notes: rtrb::Producer<FrankaNote>,
+) -> Result<FrankaSummary> {
+    let link = DaemonLink::open(&opts.names)?;
+    let (writer, mut commands) = (&link.writer, link.commands);
+    let udp = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0)).context("opening the UDP port")?;
+    udp.set_read_timeout(Some(LINK_TIMEOUT))?;
+    let port = udp.local_addr()?.port();
+    let mut session = Session::connect(opts.robot, port, REPLY_TIMEOUT)
+        .with_context(|| format!("connecting to the robot at {}", opts.robot))?;
+    session.set_collision_behavior(&wire::CollisionThresholds::default())?;
+    let mut buf = [0u8; STATE_LEN + 1];
+    let (first, from) = first_state(&udp, &mut buf)?;
+    if first.robot_mode == RobotMode::Reflex || !first.errors.is_empty() {
+        eprintln!(
+            "jservo-plant: the robot reports {} (mode {:?}): recovering",
+            first.errors, first.robot_mode
+        );
+        session.recover()?;
+    }
+    for w in rt::setup_current_thread(&opts.rt) {
+        eprintln!("jservo-plant: warning: {w}");
+    }
+    let t0 = monotonic_ns();
+    let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+    let mut fr3 = Fr3 {
+        state: RobotState {
+            frame: Frame::NONE,
+            q: SVector::from(first.q),
+            time: 0.0,
+        },
+        dq: SVector::from(first.dq),
+        target: [0.0; JOINTS],
+    };
+    fr3.observe(&first, 0.0, tip_of(&first, opts.flange_offset_m));
+    let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
+    rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
+    let mut seq = 1;
+    writer.update_with_copy(measurement(seq, &rules.start(&mut fr3), t0, 0));
+    session.start_velocity_motion()?;
+    eprintln!(
+        "jservo-plant: robot `{}` {} (FR3 at {}, watchdog {} ms)",
+        opts.names.robot(),
+        jservo_wire::PLANT_READY,
+        opts.robot,
+        opts.watchdog_ns / 1_000_000
+    );
+    let mut limiter = VelocityLimiter::new(fr3::stream_limits(), first.dq);
+    let mut counts = LinkCounts {
+        lowest_success_rate: 1.0,
+        ..LinkCounts::default()
+    };
+    let mut last_id = first.message_id;
+    let mut out = [0u8; wire::COMMAND_LEN];
+    let mut ended = None;
+    let mut armed = false;
+    let mut braking = false;
+    loop {
+        let (n, src) = match udp.recv_from(&mut buf) {
+            Ok(got) => got,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                bail!("no state from the robot for {LINK_TIMEOUT:?}: the link is lost (the robot stops by itself)")
+            }
+            Err(e) => return Err(e).context("reading the robot's state"),
+        };
+        if src != from || n != STATE_LEN {
+            counts.malformed += 1;
+            continue;
+        }
+        let Ok(s) = wire::decode_state(&buf[..n]) else {
+            counts.malformed += 1;
+            continue;
+        };
+        if s.message_id <= last_id {
+            counts.stale += 1;
+            continue;
+        }
+        counts.lost += s.message_id - last_id - 1;
+        last_id = s.message_id;
+        counts.states += 1;
+        // The robot's rate is over its last 100 cycles: from the motion's 100th on.
+        if counts.states > 100 {
+            counts.lowest_success_rate = counts
+                .lowest_success_rate
+                .min(s.control_command_success_rate);
+        }
+        let now = monotonic_ns();
+        fr3.observe(&s, secs(now), tip_of(&s, opts.flange_offset_m));
+        rules.catch_up(&mut fr3, secs(now));
+        let cmd = plant_command::<JOINTS>(&commands.get());
+        let cmd = if rules.is_new(&cmd) {
+            cmd
+        } else {
+            plant_command::<JOINTS>(&commands.rescan())
+        };
+        if let Some(p) = rules.step(now, &mut fr3, &cmd, |e| {
+            let _ = notes.push(FrankaNote::Plant(e));
+        }) {
+            seq += 1;
+            writer.update_with_copy(measurement(seq, &p, t0, 0));
+        }
+        if !s.errors.is_empty() || s.robot_mode == RobotMode::Reflex {
+            let _ = notes.push(FrankaNote::Reflex {
+                errors: s.errors,
+                reasons: s.reflex_reason,
+            });
+            break;
+        }
+        if stop.load(Ordering::Relaxed) && !braking {
+            braking = true;
+            fr3.stop();
+        }
+        let bounds: [(f64, f64); JOINTS] = std::array::from_fn(|i| position_bounds(i, s.q[i]));
+        let target = if braking { [0.0; JOINTS] } else { fr3.target };
+        let dq_c = limiter.next(&target, &bounds);
+        let finished = braking && limiter.at_rest();
+        wire::encode_velocity_command(s.message_id, &dq_c, finished, &mut out);
+        udp.send_to(&out, src).context("sending the command")?;
+        counts.commands += 1;
+        if finished {
+            break;
+        }
+        if counts.states % POLL_CYCLES == 0 {
+            if let Some(status) = session.motion_ended()? {
+                ended = Some(status);
+                break;
+            }
+        }
+        if !armed && counts.states >= WARMUP_STATES {
+            armed = true;
+            alloc_count::arm(true);
+        }
+    }
+    alloc_count::arm(false);
+    // The motion's end, as the robot says it (a reflex's reply, or the end asked for).
+    if ended.is_none() {
+        ended = wait_for_end(&mut session, &udp, &mut buf)?;
+    }
+    seq += 1;
+    let bye = rules.goodbye(&mut fr3);
+    writer.update_with_copy(measurement(seq, &bye, t0, jservo_wire::flags::LEAVING));
+    Ok(FrankaSummary {
+        link: counts,
+        plant: rules.counts(),
+        allocations: armed.then(alloc_count::counts),
+        ended,
+    })
+}
+
+/// The first state datagram, and where it came from.
+fn first_state(
+    udp: &UdpSocket,
+    buf: &mut [u8; STATE_LEN + 1],
+) -> Result<(wire::RobotState, SocketAddr)> {
+    let (n, from) = udp
+        .recv_from(buf)
+        .context("waiting for the robot's first state")?;
+    let s = wire::decode_state(&buf[..n]).context("the robot's first state")?;
+    Ok((s, from))
+}
+
+/// Waits (draining the state stream) until the robot says how the motion ended.
+fn wait_for_end(
+    session: &mut Session,
+    udp: &UdpSocket,
+    buf: &mut [u8; STATE_LEN + 1],
+) -> Result<Option<wire::Status>> {
+    let until = std::time::Instant::now() + REPLY_TIMEOUT;
+    while std::time::Instant::now() < until {
+        if let Some(s) = session.motion_ended()? {
+            return Ok(Some(s));
+        }
+        let _ = udp.recv_from(buf);
+    }
+    Ok(None)
+}
+
+/// The line a note is, for the log.
+pub fn describe(n: &FrankaNote) -> String {
+    match n {
+        FrankaNote::Plant(e) => crate::process::describe(e, JOINTS),
+        FrankaNote::Reflex { errors, reasons } => format!(
+            "jservo-plant: the robot stopped the motion: errors [{errors}], reflex reasons \
+             [{reasons}]"
+        ),
+    }
+}
