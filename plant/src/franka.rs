@@ -24,6 +24,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
+use jservo_franka::intake::{Intake, IntakeCounts};
 use jservo_franka::motion::{fr3, position_bounds, VelocityLimiter};
 use jservo_franka::session::Session;
 use jservo_franka::wire::{self, Errors, RobotMode, JOINTS, STATE_LEN};
@@ -64,16 +65,10 @@ pub struct FrankaOptions {
 /// What the link to the robot saw, for the exit summary.
 #[derive(Debug, Default, Clone, Copy, PartialEq)]
 pub struct LinkCounts {
-    /// State datagrams taken.
-    pub states: u64,
+    /// The state port's datagrams: taken, and refused by kind.
+    pub intake: IntakeCounts,
     /// Commands sent.
     pub commands: u64,
-    /// Datagrams of the wrong size.
-    pub malformed: u64,
-    /// Datagrams not newer than the last (duplicate or reordered).
-    pub stale: u64,
-    /// States the robot numbered but that never came.
-    pub lost: u64,
     /// The lowest `control_command_success_rate` the robot reported during the motion (its
     /// share of the last 100 cycles answered in time, from the motion's 100th cycle on).
     pub lowest_success_rate: f64,
@@ -200,7 +195,8 @@ pub fn run(
     writer.update_with_copy(measurement(seq, &rules.start(&mut fr3), t0, 0));
     session.start_velocity_motion()?;
     eprintln!(
-        "jservo-plant: robot `{}` {} (FR3 at {}, watchdog {} ms)",
+        "jservo-plant: robot `{}` {} (FR3 at {}, its states on UDP port {port}, watchdog {} \
+         ms)",
         opts.names.robot(),
         jservo_wire::PLANT_READY,
         opts.robot,
@@ -211,7 +207,7 @@ pub fn run(
         lowest_success_rate: 1.0,
         ..LinkCounts::default()
     };
-    let mut last_id = first.message_id;
+    let mut intake = Intake::new(from, first.message_id);
     let mut out = [0u8; wire::COMMAND_LEN];
     let mut ended = None;
     let mut armed = false;
@@ -229,23 +225,12 @@ pub fn run(
             }
             Err(e) => return Err(e).context("reading the robot's state"),
         };
-        if src != from || n != STATE_LEN {
-            counts.malformed += 1;
-            continue;
-        }
-        let Ok(s) = wire::decode_state(&buf[..n]) else {
-            counts.malformed += 1;
+        let Some(s) = intake.take(&buf[..n], src) else {
             continue;
         };
-        if s.message_id <= last_id {
-            counts.stale += 1;
-            continue;
-        }
-        counts.lost += s.message_id - last_id - 1;
-        last_id = s.message_id;
-        counts.states += 1;
+        counts.intake = intake.counts();
         // The robot's rate is over its last 100 cycles: from the motion's 100th on.
-        if counts.states > 100 {
+        if counts.intake.taken > 100 {
             counts.lowest_success_rate = counts
                 .lowest_success_rate
                 .min(s.control_command_success_rate);
@@ -286,18 +271,19 @@ pub fn run(
         if finished {
             break;
         }
-        if counts.states % POLL_CYCLES == 0 {
+        if counts.intake.taken % POLL_CYCLES == 0 {
             if let Some(status) = session.motion_ended()? {
                 ended = Some(status);
                 break;
             }
         }
-        if !armed && counts.states >= WARMUP_STATES {
+        if !armed && counts.intake.taken >= WARMUP_STATES {
             armed = true;
             alloc_count::arm(true);
         }
     }
     alloc_count::arm(false);
+    counts.intake = intake.counts();
     // The motion's end, as the robot says it (a reflex's reply, or the end asked for).
     if ended.is_none() {
         ended = wait_for_end(&mut session, &udp, &mut buf)?;

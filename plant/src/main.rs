@@ -145,11 +145,22 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
     let (l, c) = (summary.link, summary.plant);
     outln!("jservo-plant: stopped");
-    outln!("  robot states            {}", l.states);
+    let i = l.intake;
+    outln!("  robot states            {}", i.taken);
     outln!("  commands sent           {}", l.commands);
-    outln!("  states lost             {}", l.lost);
-    outln!("  malformed datagrams     {}", l.malformed);
-    outln!("  stale datagrams         {}", l.stale);
+    outln!("  states lost             {}", i.lost);
+    outln!(
+        "  malformed datagrams     {} (truncated, oversized or not a state)",
+        i.malformed
+    );
+    outln!(
+        "  stale datagrams         {} (duplicate or reordered)",
+        i.stale
+    );
+    outln!(
+        "  foreign datagrams       {} (not from the robot)",
+        i.foreign
+    );
     outln!("  lowest success rate     {:.3}", l.lowest_success_rate);
     outln!(
         "  daemon commands         {} applied, {} refused",

@@ -62,6 +62,11 @@ impl FrankaSim {
         SocketAddr::from((Ipv4Addr::LOCALHOST, self.port))
     }
 
+    /// Sends it signal `sig` (`SIGSTOP`: a server that stops answering).
+    pub fn signal(&self, sig: i32) {
+        self.proc.signal(sig);
+    }
+
     /// What it logged so far.
     pub fn log(&self) -> String {
         self.proc.stderr()
@@ -70,6 +75,7 @@ impl FrankaSim {
 
 impl Drop for FrankaSim {
     fn drop(&mut self) {
+        self.proc.signal(libc::SIGCONT);
         self.proc.signal(libc::SIGINT);
         self.proc.wait();
     }

@@ -112,7 +112,23 @@ fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
     let st = live.status();
     assert_eq!(st["joints"], 7, "{st}");
     let [x, y, z] = tip(&st);
-    // 5 cm away, to 0.1 mm.
+    // Someone else floods the adapter's state port with what a robot never sends (empty,
+    // truncated, garbage, oversized, a state numbered past every other): each is counted and
+    // skipped. Then 5 cm away, to 0.1 mm.
+    let port: u16 = live
+        .log("jservo-plant")
+        .split("its states on UDP port ")
+        .nth(1)
+        .and_then(|t| t.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no state port in {}", live.log("jservo-plant")));
+    let hostile = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
+    let mut state = vec![0u8; STATE_LEN];
+    state[0..8].copy_from_slice(&u64::MAX.to_le_bytes());
+    let junk: [&[u8]; 5] = [&[], &[0xff; 100], &[0xab; STATE_LEN], &[0u8; 2000], &state];
+    for d in junk.iter().cycle().take(500) {
+        hostile.send_to(d, ("127.0.0.1", port)).unwrap();
+    }
     let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
     let o = live.jservo(&[
         "goto",
@@ -154,6 +170,8 @@ fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
         "motion ended            Move: success",
         "loop allocations        0 allocs, 0 frees after warm-up",
         "malformed datagrams     0",
+        "stale datagrams         0",
+        "foreign datagrams       500 (not from the robot)",
     ] {
         assert!(log.contains(want), "no `{want}` in\n{log}");
     }
@@ -218,8 +236,9 @@ fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
     });
     assert!(!sim.log().contains("violation"), "{}", sim.log());
     assert!(!live.log("jservo-plant").contains("stopped the motion"));
-    // The robot gone: the adapter says the link is lost and exits.
-    drop(sim);
+    // The robot stops answering (its process stopped): the adapter says the link is lost
+    // and exits.
+    sim.signal(libc::SIGSTOP);
     wait_until("the adapter's exit", || {
         live.log("jservo-plant").contains("the link is lost")
     });

@@ -4,6 +4,8 @@
 //! - [`wire`]: the messages as bytes, both ways: the TCP command channel's requests and
 //!   replies, the 1 kHz UDP robot state (1377 bytes) and robot command (371 bytes). Pure: no
 //!   I/O, no clock, no allocation.
+//! - [`intake`]: which datagrams are the robot's next state (sender, size, number), and
+//!   counts of the rest. Pure.
 //! - [`motion`]: the velocity stream the robot accepts (velocity, acceleration and jerk
 //!   limits, the FR3's position-based velocity bounds). Pure.
 //! - [`session`]: the TCP command session (connect with the version check, set collision
@@ -19,6 +21,7 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod intake;
 pub mod motion;
 pub mod session;
 pub mod wire;
