@@ -215,6 +215,8 @@ pub fn run(
     loop {
         let (n, src) = match udp.recv_from(&mut buf) {
             Ok(got) => got,
+            // A signal (the stop itself): the next state comes as usual.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(e)
                 if matches!(
                     e.kind(),
@@ -284,10 +286,14 @@ pub fn run(
     }
     alloc_count::arm(false);
     counts.intake = intake.counts();
-    // The motion's end, as the robot says it (a reflex's reply, or the end asked for).
+    // The motion's end, as the robot says it (a reflex's reply, or the end asked for: every
+    // state is answered with the last command, finished, until the robot says so, as
+    // libfranka does).
     if ended.is_none() {
-        ended = wait_for_end(&mut session, &udp, &mut buf)?;
+        let last = braking.then_some(*limiter.velocity());
+        ended = wait_for_end(&mut session, &udp, &mut intake, last)?;
     }
+    counts.intake = intake.counts();
     seq += 1;
     let bye = rules.goodbye(&mut fr3);
     writer.update_with_copy(measurement(seq, &bye, t0, jservo_wire::flags::LEAVING));
@@ -311,18 +317,28 @@ fn first_state(
     Ok((s, from))
 }
 
-/// Waits (draining the state stream) until the robot says how the motion ended.
+/// Waits until the robot says how the motion ended, answering each of its states with the
+/// command `finished` (the last one, with `motion_generation_finished`) when there is one.
 fn wait_for_end(
     session: &mut Session,
     udp: &UdpSocket,
-    buf: &mut [u8; STATE_LEN + 1],
+    intake: &mut Intake,
+    finished: Option<[f64; JOINTS]>,
 ) -> Result<Option<wire::Status>> {
     let until = std::time::Instant::now() + REPLY_TIMEOUT;
+    let mut buf = [0u8; STATE_LEN + 1];
+    let mut out = [0u8; wire::COMMAND_LEN];
     while std::time::Instant::now() < until {
         if let Some(s) = session.motion_ended()? {
             return Ok(Some(s));
         }
-        let _ = udp.recv_from(buf);
+        let Ok((n, src)) = udp.recv_from(&mut buf) else {
+            continue;
+        };
+        if let (Some(s), Some(dq)) = (intake.take(&buf[..n], src), finished) {
+            wire::encode_velocity_command(s.message_id, &dq, true, &mut out);
+            udp.send_to(&out, src).context("sending the last command")?;
+        }
     }
     Ok(None)
 }

@@ -146,15 +146,16 @@ impl VelocityLimiter {
                 .clamp(-amax, amax)
                 .clamp(self.a[i] - j * dt, self.a[i] + j * dt);
             let v = self.v[i] + a * dt;
-            // Arriving: land on the target when this cycle's step would pass it and the
-            // acceleration that takes is within the jerk of the last one (else keep braking).
-            let (v, a) = if e != 0.0 && (v - self.v[i] - e) * e.signum() >= 0.0 {
-                let landing = e / dt;
-                if (landing - self.a[i]).abs() <= j * dt && landing.abs() <= amax {
-                    (self.v[i] + e, landing)
-                } else {
-                    (v, a)
-                }
+            // Arriving: land on the target in this cycle whenever the acceleration that takes
+            // is within the jerk of the last one and can itself be zeroed in the next (a
+            // dead-beat end: the square-root law alone never closes an error whose step is
+            // below its rounding, 1e-20 rad/s, say).
+            let landing = e / dt;
+            let (v, a) = if e != 0.0
+                && (landing - self.a[i]).abs() <= j * dt
+                && landing.abs() <= (j * dt).min(amax)
+            {
+                (self.v[i] + e, landing)
             } else {
                 (v, a)
             };
@@ -255,6 +256,35 @@ mod tests {
         // A non-finite target is zero.
         let v = run(&mut lim, 1500, |_| [f64::NAN; JOINTS]);
         assert_eq!(v[v.len() - 1], [0.0; JOINTS]);
+    }
+
+    #[test]
+    fn from_any_state_a_stop_comes_to_rest() {
+        let mut seed = 99u64;
+        let mut unit = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let l = fr3::stream_limits();
+        for case in 0..2000 {
+            // A rounding's width from rest too (seen on the robot: -1.8e-20 rad/s for good).
+            let scale = [1.0, 1e-3, 1e-9, 1e-20][case % 4];
+            let mut lim = VelocityLimiter::new(l, [(); JOINTS].map(|_| unit() * scale));
+            lim.a = [(); JOINTS].map(|_| unit() * l.acceleration[0] * scale.min(1.0));
+            let mut k = 0;
+            while !lim.at_rest() {
+                lim.next(&[0.0; JOINTS], &FREE);
+                k += 1;
+                assert!(
+                    k < 3000,
+                    "case {case}: not at rest: v {:?} a {:?}",
+                    lim.v,
+                    lim.a
+                );
+            }
+        }
     }
 
     #[test]
