@@ -91,6 +91,13 @@ class Robot:
 
 def regulate(venv, estimator, offset, seconds=40.0):
     server = Server(venv)
+    try:
+        return regulate_on(server, estimator, offset, seconds)
+    finally:
+        server.stop()
+
+
+def regulate_on(server, estimator, offset, seconds):
     robot = Robot(server, f"mkfr-{os.getpid()}-{estimator}-{int(offset * 100)}", estimator)
     tip = robot.status()["tip"]
     target = [tip[0], tip[1] + offset, tip[2]]
@@ -104,7 +111,6 @@ def regulate(venv, estimator, offset, seconds=40.0):
         time.sleep(0.005)
     final = robot.status()["error_m"]
     link = robot.down()
-    server.stop()
     sim = json.loads(jservo("sim", "--json", "--robot-model", FR3, "--tip-link", "fr3_link8",
                             "--start", HOME_Q, "--target", ",".join(f"{v:.5f}" for v in target),
                             "--estimator", estimator, "--duration", str(seconds)).stdout)
@@ -113,6 +119,13 @@ def regulate(venv, estimator, offset, seconds=40.0):
 
 def track(venv, estimator, seconds=25.0):
     server = Server(venv)
+    try:
+        return track_on(server, estimator, seconds)
+    finally:
+        server.stop()
+
+
+def track_on(server, estimator, seconds):
     robot = Robot(server, f"mkfr-{os.getpid()}-{estimator}-circle", estimator)
     tip = robot.status()["tip"]
     jservo("track", "circle", "--center", ",".join(f"{v:.5f}" for v in tip), "--radius", "0.05",
@@ -120,7 +133,6 @@ def track(venv, estimator, seconds=25.0):
     time.sleep(seconds)
     st = robot.status()
     link = robot.down()
-    server.stop()
     return st["steady_rms_error_m"], link
 
 

@@ -250,7 +250,10 @@ pub fn run(
             let _ = notes.push(FrankaNote::Plant(e));
         }) {
             seq += 1;
-            writer.update_with_copy(measurement(seq, &p, t0, 0));
+            let mut m = measurement(seq, &p, t0, 0);
+            (m.link_success_rate, m.link_lost) =
+                (s.control_command_success_rate, intake.counts().lost);
+            writer.update_with_copy(m);
         }
         if !s.errors.is_empty() || s.robot_mode == RobotMode::Reflex {
             let _ = notes.push(FrankaNote::Reflex {

@@ -111,6 +111,18 @@ fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
     let (live, _) = up_on(&sim, "fr3-up");
     let st = live.status();
     assert_eq!(st["joints"], 7, "{st}");
+    // The robot's own figure for its link, in the status (the simulator has none).
+    wait_until("the link's success rate in the status", || {
+        live.status()["link_success_rate"]
+            .as_f64()
+            .is_some_and(|r| r > 0.5)
+    });
+    let o = live.jservo(&["status"]);
+    assert!(
+        stdout(&o).contains("robot link  commands in time"),
+        "{}",
+        stdout(&o)
+    );
     let [x, y, z] = tip(&st);
     // Someone else floods the adapter's state port with what a robot never sends (empty,
     // truncated, garbage, oversized, a state numbered past every other): each is counted and

@@ -218,6 +218,11 @@ fn the_panda_runs_live_at_seven_joints() {
     let st = status();
     assert_eq!(st["joints"], 7, "{st}");
     assert_eq!(st["q"].as_array().map(Vec::len), Some(7), "{st}");
+    // A simulated plant has no link to a robot to report on.
+    assert!(
+        st["link_success_rate"].is_null() && st["link_lost"].is_null(),
+        "{st}"
+    );
     // From the start (the middle of the limits, tip at [0.582, 0, 0.655]) to 7 cm away.
     let o = up(&[
         "goto",

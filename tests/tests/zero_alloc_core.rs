@@ -132,6 +132,8 @@ impl Loop {
             tip_orientation: None,
             watchdog: false,
             leaving: false,
+            link_success_rate: f64::NAN,
+            link_lost: 0,
             joints: 8,
         };
         self.now = self.sup.deadline();

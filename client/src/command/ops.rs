@@ -129,7 +129,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
          limits      {}\n\
-         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n{}\
+         counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n{}{}\
          (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
         match st.stopped_step() {
@@ -174,8 +174,20 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.misses,
         st.rejected,
         st.losses,
+        link_text(st),
         listeners_text(st),
     )
+}
+
+/// A hardware plant's link to its robot (nothing for the simulator).
+fn link_text(st: &Status) -> String {
+    match st.link() {
+        Some((rate, lost)) => format!(
+            "robot link  commands in time {:.1} % of the last 100 cycles   cycles lost {lost}\n",
+            rate * 100.0
+        ),
+        None => String::new(),
+    }
 }
 
 /// The daemon's listeners, one line each (none without `--foxglove` or `--group`).

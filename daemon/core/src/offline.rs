@@ -512,6 +512,8 @@ pub fn run_for<const N: usize, const M: usize, E>(
             tip_orientation: frame.orientation.as_ref().map(xyzw),
             watchdog: false,
             leaving: false,
+            link_success_rate: f64::NAN,
+            link_lost: 0,
             joints: N as u32,
         };
         let out = sup.step(now, Some(&reading), [], |_| {});

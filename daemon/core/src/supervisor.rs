@@ -140,6 +140,10 @@ pub struct Reading<const N: usize> {
     pub watchdog: bool,
     /// The plant says it is leaving (a clean exit): its last reading.
     pub leaving: bool,
+    /// A hardware link's share of cycles commanded in time (NaN: no such link).
+    pub link_success_rate: f64,
+    /// The robot's cycles the link lost so far.
+    pub link_lost: u64,
     /// The plant's joint count (a reading from a plant of another robot is refused).
     pub joints: u32,
 }
@@ -505,6 +509,11 @@ pub struct LoopStatus<const N: usize> {
     pub innovation_norm: f64,
     /// The plant's watchdog has stopped the robot.
     pub plant_watchdog: bool,
+    /// A hardware link's share of cycles commanded in time, from the plant's last reading
+    /// (NaN: no such link, or no reading yet).
+    pub link_success_rate: f64,
+    /// The robot's cycles the link lost so far.
+    pub link_lost: u64,
 }
 
 /// The control loop's state machine. See the module documentation.
@@ -551,6 +560,8 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     health: HealthMonitor,
     stats: GoalStats,
     plant_watchdog: bool,
+    /// The last reading's link figures.
+    link: (f64, u64),
     resets_seen: u64,
     /// The step an e-stop latched at (None: not stopped).
     stopped_step: Option<u64>,
@@ -624,6 +635,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             health: HealthMonitor::for_rows(M),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
+            link: (f64::NAN, 0),
             resets_seen: 0,
             history: History::default(),
             debounce: Debounce::default(),
@@ -1046,6 +1058,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             self.emit(Event::PlantWatchdog { step }, events);
         }
         self.plant_watchdog = r.watchdog;
+        self.link = (r.link_success_rate, r.link_lost);
         match self.state {
             LoopState::WaitingForPlant => {
                 self.servo.start_estimator(self.nominal_jacobian(&q));
@@ -1247,6 +1260,8 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             trace_p: diag.trace_p,
             innovation_norm: diag.innovation.norm(),
             plant_watchdog: self.plant_watchdog,
+            link_success_rate: self.link.0,
+            link_lost: self.link.1,
             health: self.health.health(),
             unhealthy_s: self.health.unhealthy_s(),
             nis_mean: self.health.nis_mean(),

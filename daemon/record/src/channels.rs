@@ -126,7 +126,8 @@ pub const CHANNELS: [Channel; 9] = [
                 "reading",
                 Kind::Object,
                 "the plant's reading (null: none): epoch, seq, cmd_epoch, cmd_seq, time_ns, q, \
-                 executed, tip, tip_time_ns, tip_seq, watchdog, leaving, joints",
+                 executed, tip, tip_time_ns, tip_seq, watchdog, leaving, joints, \
+                 link_success_rate (NaN: no hardware link), link_lost",
             ),
         ],
     },

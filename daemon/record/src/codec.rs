@@ -276,7 +276,9 @@ fn reading<const N: usize>(o: &mut Obj, r: &Reading<N>) {
     };
     o.bool("watchdog", r.watchdog)
         .bool("leaving", r.leaving)
-        .int("joints", u64::from(r.joints));
+        .int("joints", u64::from(r.joints))
+        .num("link_success_rate", r.link_success_rate)
+        .int("link_lost", r.link_lost);
 }
 
 fn trajectory(o: &mut Obj, t: &Trajectory) {
@@ -590,6 +592,15 @@ pub fn decode_input<const N: usize>(v: &Value) -> Result<Input<N>, DecodeError> 
             joints: match &r["joints"] {
                 Value::Null => N as u32,
                 j => u32::try_from(int(j, "reading.joints")?).map_err(|_| bad("reading.joints"))?,
+            },
+            // Recordings from before plants reported a link: none.
+            link_success_rate: match &r["link_success_rate"] {
+                Value::Null => f64::NAN,
+                v => num(v, "reading.link_success_rate")?,
+            },
+            link_lost: match &r["link_lost"] {
+                Value::Null => 0,
+                v => int(v, "reading.link_lost")?,
             },
         })
     };

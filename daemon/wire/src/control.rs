@@ -181,7 +181,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v9")]
+#[type_name("jservo.Status.v10")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -295,6 +295,11 @@ pub struct Status {
     pub recording: u32,
     /// Padding, 0.
     pub reserved3: u32,
+    /// A hardware plant's link: its share of the robot's last cycles commanded in time, 0 to
+    /// 1 (NaN: the simulator, or no reading yet).
+    pub link_success_rate: f64,
+    /// The robot's cycles the link lost so far.
+    pub link_lost: u64,
 }
 
 impl Status {
@@ -362,6 +367,8 @@ impl Status {
         frames_unaligned: 0,
         stamp_delay_estimate_ms: f64::NAN,
         sigma_min: f64::NAN,
+        link_success_rate: f64::NAN,
+        link_lost: 0,
         task_rows: 3,
         reserved: 0,
         tip_orientation: [f64::NAN; 4],
@@ -421,6 +428,8 @@ impl Status {
             frames_unaligned: st.frames_unaligned,
             stamp_delay_estimate_ms: st.stamp_delay_estimate_ms.unwrap_or(f64::NAN),
             sigma_min: st.sigma_min,
+            link_success_rate: st.link_success_rate,
+            link_lost: st.link_lost,
             task_rows: st.task_rows,
             reserved: 0,
             tip_orientation: st.tip_orientation.unwrap_or([f64::NAN; 4]),
@@ -463,6 +472,13 @@ impl Status {
     /// σ_min at the last command, once there was one.
     pub fn sigma_min(&self) -> Option<f64> {
         self.sigma_min.is_finite().then_some(self.sigma_min)
+    }
+
+    /// A hardware plant's link: its success rate and the cycles lost (None: no such link).
+    pub fn link(&self) -> Option<(f64, u64)> {
+        self.link_success_rate
+            .is_finite()
+            .then_some((self.link_success_rate, self.link_lost))
     }
 
     /// The estimate's health (an unknown code is an error).

@@ -143,7 +143,7 @@ impl Command {
 /// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v6")]
+#[type_name("jservo.Measurement.v7")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -172,6 +172,12 @@ pub struct Measurement {
     pub flags: u32,
     /// The plant's joint count (a daemon of another robot refuses its readings).
     pub joints: u32,
+    /// A hardware link's share of its last cycles whose command arrived in time, 0 to 1, as
+    /// the robot reports it (the FR3's `control_command_success_rate`); NaN for a plant
+    /// without one (the simulator).
+    pub link_success_rate: f64,
+    /// The robot's states (cycles) the link lost so far.
+    pub link_lost: u64,
 }
 
 impl Measurement {
@@ -190,6 +196,8 @@ impl Measurement {
         executed: [0.0; MAX_JOINTS],
         flags: 0,
         joints: 0,
+        link_success_rate: f64::NAN,
+        link_lost: 0,
     };
 
     /// The measurement as the control loop of an `N`-joint robot reads it (its first `N`
@@ -209,6 +217,8 @@ impl Measurement {
             tip_orientation: (self.flags & flags::ORIENTATION != 0).then_some(self.tip_orientation),
             watchdog: self.flags & flags::WATCHDOG != 0,
             leaving: self.flags & flags::LEAVING != 0,
+            link_success_rate: self.link_success_rate,
+            link_lost: self.link_lost,
             joints: self.joints,
         }
     }
@@ -368,7 +378,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * MAX_JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 5 + 8 * 3 + 8 * 4 + 8 * 2 + 16 * MAX_JOINTS + 8
+            8 * 5 + 8 * 3 + 8 * 4 + 8 * 2 + 16 * MAX_JOINTS + 8 + 8 * 2
         );
         let mut m = Measurement::NONE;
         assert!(m.reading::<8>().is_finite());

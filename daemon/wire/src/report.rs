@@ -72,6 +72,8 @@ pub fn status(st: &Status) -> Value {
     // Past `json!`'s recursion limit in one literal.
     v["singularity"] = json!(st.singularity().map_or("?", |s| s.as_str()));
     v["sigma_min"] = json!(st.sigma_min());
+    v["link_success_rate"] = json!(st.link().map(|l| l.0));
+    v["link_lost"] = json!(st.link().map(|l| l.1));
     v["task"] = json!(if st.task_rows == 6 {
         "pose"
     } else {

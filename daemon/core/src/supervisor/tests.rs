@@ -97,6 +97,8 @@ impl Rig {
             tip_orientation: frame.orientation.as_ref().map(crate::supervisor::xyzw),
             watchdog: false,
             leaving: false,
+            link_success_rate: f64::NAN,
+            link_lost: 0,
             joints: N as u32,
         }
     }
