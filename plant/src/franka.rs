@@ -109,6 +109,21 @@ struct Fr3 {
 }
 
 impl Fr3 {
+    /// The arm at its first state `s`, with the tip `tip`, holding still.
+    fn new(s: &wire::RobotState, tip: Vector3<f64>) -> Fr3 {
+        let mut fr3 = Fr3 {
+            state: RobotState {
+                frame: Frame::NONE,
+                q: SVector::from(s.q),
+                time: 0.0,
+            },
+            dq: SVector::from(s.dq),
+            target: [0.0; JOINTS],
+        };
+        fr3.observe(s, 0.0, tip);
+        fr3
+    }
+
     /// Takes state `s`, received at `t` seconds on the process clock, with the tip `tip`.
     fn observe(&mut self, s: &wire::RobotState, t: f64, tip: Vector3<f64>) {
         self.state.q = SVector::from(s.q);
@@ -159,36 +174,15 @@ pub fn run(
 ) -> Result<FrankaSummary> {
     let link = DaemonLink::open(&opts.names)?;
     let (writer, mut commands) = (&link.writer, link.commands);
-    let udp = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0)).context("opening the UDP port")?;
-    udp.set_read_timeout(Some(LINK_TIMEOUT))?;
+    let (mut session, udp, first, from) = open_robot(opts)?;
     let port = udp.local_addr()?.port();
-    let mut session = Session::connect(opts.robot, port, REPLY_TIMEOUT)
-        .with_context(|| format!("connecting to the robot at {}", opts.robot))?;
-    session.set_collision_behavior(&wire::CollisionThresholds::default())?;
     let mut buf = [0u8; STATE_LEN + 1];
-    let (first, from) = first_state(&udp, &mut buf)?;
-    if first.robot_mode == RobotMode::Reflex || !first.errors.is_empty() {
-        eprintln!(
-            "jservo-plant: the robot reports {} (mode {:?}): recovering",
-            first.errors, first.robot_mode
-        );
-        session.recover()?;
-    }
     for w in rt::setup_current_thread(&opts.rt) {
         eprintln!("jservo-plant: warning: {w}");
     }
     let t0 = monotonic_ns();
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
-    let mut fr3 = Fr3 {
-        state: RobotState {
-            frame: Frame::NONE,
-            q: SVector::from(first.q),
-            time: 0.0,
-        },
-        dq: SVector::from(first.dq),
-        target: [0.0; JOINTS],
-    };
-    fr3.observe(&first, 0.0, tip_of(&first, opts.flange_offset_m));
+    let mut fr3 = Fr3::new(&first, tip_of(&first, opts.flange_offset_m));
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
     let mut seq = 1;
@@ -213,19 +207,8 @@ pub fn run(
     let mut armed = false;
     let mut braking = false;
     loop {
-        let (n, src) = match udp.recv_from(&mut buf) {
-            Ok(got) => got,
-            // A signal (the stop itself): the next state comes as usual.
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                bail!("no state from the robot for {LINK_TIMEOUT:?}: the link is lost (the robot stops by itself)")
-            }
-            Err(e) => return Err(e).context("reading the robot's state"),
+        let Some((n, src)) = receive(&udp, &mut buf)? else {
+            continue;
         };
         let Some(s) = intake.take(&buf[..n], src) else {
             continue;
@@ -240,12 +223,11 @@ pub fn run(
         let now = monotonic_ns();
         fr3.observe(&s, secs(now), tip_of(&s, opts.flange_offset_m));
         rules.catch_up(&mut fr3, secs(now));
-        let cmd = plant_command::<JOINTS>(&commands.get());
-        let cmd = if rules.is_new(&cmd) {
-            cmd
-        } else {
-            plant_command::<JOINTS>(&commands.rescan())
-        };
+        // The newest command: the daemon we follow, or a restarted daemon's slot.
+        let mut cmd = plant_command::<JOINTS>(&commands.get());
+        if !rules.is_new(&cmd) {
+            cmd = plant_command::<JOINTS>(&commands.rescan());
+        }
         if let Some(p) = rules.step(now, &mut fr3, &cmd, |e| {
             let _ = notes.push(FrankaNote::Plant(e));
         }) {
@@ -266,12 +248,8 @@ pub fn run(
             braking = true;
             fr3.stop();
         }
-        let bounds: [(f64, f64); JOINTS] = std::array::from_fn(|i| position_bounds(i, s.q[i]));
         let target = if braking { [0.0; JOINTS] } else { fr3.target };
-        let dq_c = limiter.next(&target, &bounds);
-        let finished = braking && limiter.at_rest();
-        wire::encode_velocity_command(s.message_id, &dq_c, finished, &mut out);
-        udp.send_to(&out, src).context("sending the command")?;
+        let finished = answer(&udp, src, &s, &mut limiter, &target, braking, &mut out)?;
         counts.commands += 1;
         if finished {
             break;
@@ -306,6 +284,62 @@ pub fn run(
         allocations: armed.then(alloc_count::counts),
         ended,
     })
+}
+
+/// Connects to the robot: the command session (version checked, collision thresholds set)
+/// and the state port; reads the first state, and recovers from an error it reports.
+fn open_robot(opts: &FrankaOptions) -> Result<(Session, UdpSocket, wire::RobotState, SocketAddr)> {
+    let udp = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0)).context("opening the UDP port")?;
+    udp.set_read_timeout(Some(LINK_TIMEOUT))?;
+    let port = udp.local_addr()?.port();
+    let mut session = Session::connect(opts.robot, port, REPLY_TIMEOUT)
+        .with_context(|| format!("connecting to the robot at {}", opts.robot))?;
+    session.set_collision_behavior(&wire::CollisionThresholds::default())?;
+    let mut buf = [0u8; STATE_LEN + 1];
+    let (first, from) = first_state(&udp, &mut buf)?;
+    if first.robot_mode == RobotMode::Reflex || !first.errors.is_empty() {
+        eprintln!(
+            "jservo-plant: the robot reports {} (mode {:?}): recovering",
+            first.errors, first.robot_mode
+        );
+        session.recover()?;
+    }
+    Ok((session, udp, first, from))
+}
+
+/// Answers state `s` (from `src`) with the limiter's next command towards `target`, within
+/// the joints' position-based bounds; the last one of a stop (`braking`, at rest) says the
+/// motion is finished. Returns whether it did.
+fn answer(
+    udp: &UdpSocket,
+    src: SocketAddr,
+    s: &wire::RobotState,
+    limiter: &mut VelocityLimiter,
+    target: &[f64; JOINTS],
+    braking: bool,
+    out: &mut [u8; wire::COMMAND_LEN],
+) -> Result<bool> {
+    let bounds: [(f64, f64); JOINTS] = std::array::from_fn(|i| position_bounds(i, s.q[i]));
+    let dq_c = limiter.next(target, &bounds);
+    let finished = braking && limiter.at_rest();
+    wire::encode_velocity_command(s.message_id, &dq_c, finished, out);
+    udp.send_to(out, src).context("sending the command")?;
+    Ok(finished)
+}
+
+/// The next datagram on the state port and its sender; None when a signal (the stop itself)
+/// interrupted the wait. No datagram for [`LINK_TIMEOUT`] is the link lost.
+fn receive(udp: &UdpSocket, buf: &mut [u8; STATE_LEN + 1]) -> Result<Option<(usize, SocketAddr)>> {
+    use std::io::ErrorKind;
+    match udp.recv_from(buf) {
+        Ok(got) => Ok(Some(got)),
+        Err(e) if e.kind() == ErrorKind::Interrupted => Ok(None),
+        Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => bail!(
+            "no state from the robot for {LINK_TIMEOUT:?}: the link is lost (the robot stops \
+             by itself)"
+        ),
+        Err(e) => Err(e).context("reading the robot's state"),
+    }
 }
 
 /// The first state datagram, and where it came from.
