@@ -46,6 +46,9 @@ const LINK_TIMEOUT: Duration = Duration::from_millis(100);
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
 /// Cycles between two looks at the command channel for the motion's end.
 const POLL_CYCLES: u64 = 10;
+/// Reflexes recovered from before the adapter gives up (a robot that keeps stopping the
+/// motion needs a person).
+pub const MAX_REFLEXES: u64 = 3;
 
 /// Settings of the adapter.
 pub struct FrankaOptions {
@@ -72,6 +75,8 @@ pub struct LinkCounts {
     /// The lowest `control_command_success_rate` the robot reported during the motion (its
     /// share of the last 100 cycles answered in time, from the motion's 100th cycle on).
     pub lowest_success_rate: f64,
+    /// Motions the robot ended with a reflex or an error, each recovered from.
+    pub reflexes: u64,
 }
 
 /// Something the loop tells the main thread.
@@ -79,7 +84,8 @@ pub struct LinkCounts {
 pub enum FrankaNote {
     /// One of the plant's rules' events.
     Plant(PlantEvent),
-    /// The robot ended the motion: its errors now and the reflex's reasons.
+    /// The robot ended the motion (its errors now and the reflex's reasons); the adapter
+    /// recovers and starts a new one.
     Reflex {
         /// Errors now.
         errors: Errors,
@@ -206,6 +212,7 @@ pub fn run(
     let mut ended = None;
     let mut armed = false;
     let mut braking = false;
+    let inject_step = injected_step();
     loop {
         let Some((n, src)) = receive(&udp, &mut buf)? else {
             continue;
@@ -242,14 +249,34 @@ pub fn run(
                 errors: s.errors,
                 reasons: s.reflex_reason,
             });
-            break;
+            counts.reflexes += 1;
+            if counts.reflexes > MAX_REFLEXES || braking {
+                break;
+            }
+            // The motion is over on the robot's side: clear the error, start another from
+            // the arm's velocity now (the daemon holds meanwhile, or finds its plant lost).
+            wait_for_end(&mut session, &udp, &mut intake, None)?;
+            session.recover()?;
+            session.start_velocity_motion()?;
+            limiter = VelocityLimiter::new(fr3::stream_limits(), s.dq);
+            continue;
         }
         if stop.load(Ordering::Relaxed) && !braking {
             braking = true;
             fr3.stop();
         }
         let target = if braking { [0.0; JOINTS] } else { fr3.target };
-        let finished = answer(&udp, src, &s, &mut limiter, &target, braking, &mut out)?;
+        let finished = if inject_step == Some(counts.intake.taken) {
+            // JSERVO_FAULT: a velocity step no robot accepts, in place of this cycle's command.
+            let mut step = *limiter.velocity();
+            step[0] += 0.5;
+            wire::encode_velocity_command(s.message_id, &step, false, &mut out);
+            udp.send_to(&out, src)
+                .context("sending the injected step")?;
+            false
+        } else {
+            answer(&udp, src, &s, &mut limiter, &target, braking, &mut out)?
+        };
         counts.commands += 1;
         if finished {
             break;
@@ -340,6 +367,14 @@ fn receive(udp: &UdpSocket, buf: &mut [u8; STATE_LEN + 1]) -> Result<Option<(usi
         ),
         Err(e) => Err(e).context("reading the robot's state"),
     }
+}
+
+/// Fault injection for the tests of a reflex: `JSERVO_FAULT=jservo-plant-step-at=N` makes
+/// the adapter follow its N-th state's command with a velocity step of 0.5 rad/s on joint 1
+/// (answering the next state early), which the robot refuses with a reflex. Read once.
+fn injected_step() -> Option<u64> {
+    let spec = std::env::var("JSERVO_FAULT").ok()?;
+    spec.strip_prefix("jservo-plant-step-at=")?.parse().ok()
 }
 
 /// The first state datagram, and where it came from.

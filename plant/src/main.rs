@@ -163,6 +163,11 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
     );
     outln!("  lowest success rate     {:.3}", l.lowest_success_rate);
     outln!(
+        "  reflexes                {} (each recovered from, at most {})",
+        l.reflexes,
+        franka::MAX_REFLEXES
+    );
+    outln!(
         "  daemon commands         {} applied, {} refused",
         c.commands,
         c.refused

@@ -246,6 +246,12 @@ impl Live {
     /// `jservo ARGS... --robot NAME` (and `--run-dir DIR` for `up` and `down`), in the
     /// robot's domain if it has one.
     pub fn jservo(&self, args: &[&str]) -> Output {
+        self.jservo_env(args, &[])
+    }
+
+    /// [`Live::jservo`] with more environment variables (`JSERVO_FAULT`, say: `up` passes
+    /// them on to both processes).
+    pub fn jservo_env(&self, args: &[&str], extra: &[(&str, &str)]) -> Output {
         let dir = self.dir.to_str().expect("a UTF-8 path");
         let first = args.first().copied();
         let mut all: Vec<&str> = args.to_vec();
@@ -253,10 +259,11 @@ impl Live {
         if matches!(first, Some("up" | "down")) {
             all.extend(["--run-dir", dir]);
         }
-        let env: Vec<(&str, &str)> = match &self.domain {
+        let mut env: Vec<(&str, &str)> = match &self.domain {
             Some(d) => vec![("JSERVO_DOMAIN", d.as_str())],
             None => Vec::new(),
         };
+        env.extend_from_slice(extra);
         let o = run_env("jservo", &all, "", &env);
         match first {
             Some("up") => self.up.set(self.up.get() || code(&o) == 0),

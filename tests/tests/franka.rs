@@ -256,3 +256,51 @@ fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
     });
     let _ = live.jservo(&["down"]);
 }
+
+#[test]
+fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
+    // The adapter, told to (JSERVO_FAULT), sends one velocity step no robot accepts: the
+    // server aborts the motion with a reflex, as the FR3 would.
+    let sim = FrankaSim::start(&[]);
+    let live = Live::new("fr3-reflex");
+    let addr = sim.addr().to_string();
+    let o = live.jservo_env(
+        &[
+            "up",
+            "--plant",
+            "franka",
+            "--robot-ip",
+            &addr,
+            "--flange-offset-m",
+            "0.107",
+        ],
+        &[("JSERVO_FAULT", "jservo-plant-step-at=1500")],
+    );
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    let [x, y, z] = tip(&live.status());
+    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.0001",
+        "--timeout",
+        "80",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    live.down();
+    let log = live.log("jservo-plant");
+    for want in [
+        "the robot stopped the motion: errors [joint_motion_generator_acceleration_discontinuity]",
+        "reflexes                1 (each recovered from, at most 3)",
+        "motion ended            Move: success",
+    ] {
+        assert!(log.contains(want), "no `{want}` in\n{log}");
+    }
+    assert!(sim
+        .log()
+        .contains("joint_motion_generator_acceleration_discontinuity"));
+}
