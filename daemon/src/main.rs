@@ -98,6 +98,10 @@ fn print_note(n: &Note) {
         Event::PlantWatchdog { step } => {
             eprintln!("jservod: the plant reports its watchdog stopped the robot (step {step})")
         }
+        Event::RobotFault { step, name } => eprintln!(
+            "jservod: the robot stopped the motion itself (step {step}): {}",
+            jservo_wire::robot_fault_text(&name)
+        ),
         Event::EstimatorReset { total } => {
             eprintln!("jservod: estimator reset to its initial Jacobian ({total} so far)")
         }
@@ -150,13 +154,17 @@ fn record_fault<const N: usize>(f: &Fault<N>, file: &std::path::Path) {
     let unix_s = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64());
-    let line = serde_json::json!({
+    let mut line = serde_json::json!({
         "time_unix_s": unix_s,
         "kind": f.kind.as_str(),
         "step": f.step,
         "recovery": f.kind.recovery(),
         "history": history,
     });
+    let detail = jservo_wire::robot_fault_text(&f.detail);
+    if !detail.is_empty() {
+        line["detail"] = serde_json::json!(detail);
+    }
     use std::io::Write;
     let written = open_faults(file).and_then(|mut fh| writeln!(fh, "{line}"));
     match written {

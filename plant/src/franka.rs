@@ -32,7 +32,7 @@ use jservo_model::plant_loop::{PlantEvent, PlantLoop};
 use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame};
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{alloc_count, monotonic_ns, Names};
+use jservo_wire::{alloc_count, monotonic_ns, Names, ROBOT_FAULT_LEN};
 use nalgebra::{SVector, Vector3};
 
 use crate::process::{measurement, plant_command, DaemonLink};
@@ -213,6 +213,7 @@ pub fn run(
     let mut armed = false;
     let mut braking = false;
     let inject_step = injected_step();
+    let mut fault = [0u8; ROBOT_FAULT_LEN];
     loop {
         let Some((n, src)) = receive(&udp, &mut buf)? else {
             continue;
@@ -242,6 +243,7 @@ pub fn run(
             let mut m = measurement(seq, &p, t0, 0);
             (m.link_success_rate, m.link_lost) =
                 (s.control_command_success_rate, intake.counts().lost);
+            (m.robot_faults, m.robot_fault) = (counts.reflexes, fault);
             writer.update_with_copy(m);
         }
         if !s.errors.is_empty() || s.robot_mode == RobotMode::Reflex {
@@ -250,6 +252,16 @@ pub fn run(
                 reasons: s.reflex_reason,
             });
             counts.reflexes += 1;
+            // Said to the daemon at once (the robot holds still), before the recovery.
+            fault = reflex_name(if s.errors.is_empty() {
+                &s.reflex_reason
+            } else {
+                &s.errors
+            });
+            seq += 1;
+            let mut m = measurement(seq, &rules.start(&mut fr3), t0, 0);
+            (m.robot_faults, m.robot_fault) = (counts.reflexes, fault);
+            writer.update_with_copy(m);
             if counts.reflexes > MAX_REFLEXES || braking {
                 break;
             }
@@ -367,6 +379,23 @@ fn receive(udp: &UdpSocket, buf: &mut [u8; STATE_LEN + 1]) -> Result<Option<(usi
         ),
         Err(e) => Err(e).context("reading the robot's state"),
     }
+}
+
+/// `reflex: <names>` as a measurement carries it, cut to its room; allocation-free.
+fn reflex_name(errors: &Errors) -> [u8; ROBOT_FAULT_LEN] {
+    struct Room([u8; ROBOT_FAULT_LEN], usize);
+    impl std::fmt::Write for Room {
+        fn write_str(&mut self, s: &str) -> std::fmt::Result {
+            let take = s.len().min(ROBOT_FAULT_LEN - self.1);
+            self.0[self.1..self.1 + take].copy_from_slice(&s.as_bytes()[..take]);
+            self.1 += take;
+            Ok(())
+        }
+    }
+    let mut room = Room([0; ROBOT_FAULT_LEN], 0);
+    let _ = std::fmt::Write::write_fmt(&mut room, format_args!("reflex: {errors}"));
+    // The error names are ASCII: a cut never splits a character.
+    room.0
 }
 
 /// Fault injection for the tests of a reflex: `JSERVO_FAULT=jservo-plant-step-at=N` makes

@@ -291,7 +291,11 @@ fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
         "80",
     ]);
     assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
-    live.down();
+    let summary = live.down();
+    assert!(
+        summary.contains("0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
     let log = live.log("jservo-plant");
     for want in [
         "the robot stopped the motion: errors [joint_motion_generator_acceleration_discontinuity]",
@@ -303,4 +307,21 @@ fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
     assert!(sim
         .log()
         .contains("joint_motion_generator_acceleration_discontinuity"));
+    // The daemon recorded it as a fault of its own, with the robot's name for it.
+    let o = live.jservo(&["faults", "--json"]);
+    let faults: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let reflex = faults
+        .as_array()
+        .and_then(|f| f.iter().find(|f| f["kind"] == "robot-fault"))
+        .unwrap_or_else(|| panic!("no robot-fault in {faults}"));
+    assert_eq!(
+        reflex["detail"], "reflex: joint_motion_generator_acceleration_discontinuity",
+        "{reflex}"
+    );
+    let o = live.jservo(&["faults"]);
+    assert!(
+        stdout(&o).contains("the robot says: reflex: joint_motion_generator_acceleration"),
+        "{}",
+        stdout(&o)
+    );
 }

@@ -134,6 +134,8 @@ impl Loop {
             leaving: false,
             link_success_rate: f64::NAN,
             link_lost: 0,
+            robot_faults: 0,
+            robot_fault: [0; jservo_core::faults::ROBOT_FAULT_LEN],
             joints: 8,
         };
         self.now = self.sup.deadline();

@@ -511,6 +511,9 @@ pub fn faults(args: &FaultsArgs) -> Result<u8> {
             f["kind"].as_str().unwrap_or("?"),
             f["recovery"].as_str().unwrap_or("")
         );
+        if let Some(d) = f["detail"].as_str() {
+            outln!("                 the robot says: {d}");
+        }
         if let (Some(lo), Some(hi)) = (
             errors.iter().copied().reduce(f64::min),
             errors.iter().copied().reduce(f64::max),

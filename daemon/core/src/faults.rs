@@ -7,6 +7,31 @@
 use crate::health::Health;
 use crate::supervisor::{Event, LoopState};
 
+/// The room for a robot fault's name (in the plant's measurement, a fault's record), bytes.
+pub const ROBOT_FAULT_LEN: usize = 96;
+
+/// A robot fault's name as the measurement carries it: `text` cut at [`ROBOT_FAULT_LEN`]
+/// bytes (on a character boundary), NUL-padded. Allocation-free.
+pub fn robot_fault_name(text: &str) -> [u8; ROBOT_FAULT_LEN] {
+    let mut out = [0u8; ROBOT_FAULT_LEN];
+    let mut end = text.len().min(ROBOT_FAULT_LEN);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&text.as_bytes()[..end]);
+    out
+}
+
+/// The text of a name [`robot_fault_name`] made (empty: none; invalid UTF-8 up to where it
+/// is valid).
+pub fn robot_fault_text(name: &[u8; ROBOT_FAULT_LEN]) -> &str {
+    let end = name.iter().position(|b| *b == 0).unwrap_or(ROBOT_FAULT_LEN);
+    match std::str::from_utf8(&name[..end]) {
+        Ok(s) => s,
+        Err(e) => std::str::from_utf8(&name[..e.valid_up_to()]).unwrap_or(""),
+    }
+}
+
 /// Steps of history a fault carries.
 pub const HISTORY: usize = 50;
 
@@ -35,6 +60,9 @@ crate::named_enum! {
         StreamTimeout = 5 => "stream-timeout",
         /// An operator's e-stop. Needs `jservo release`, which holds where the tip stopped.
         EStop = 6 => "e-stop",
+        /// The robot itself stopped the motion (a reflex or an error its plant names). The
+        /// plant recovers the robot and starts a new motion.
+        RobotFault = 7 => "robot-fault",
     }
 }
 
@@ -55,6 +83,7 @@ impl FaultKind {
             Event::PlantWatchdog { step } => Some((FaultKind::PlantWatchdog, step)),
             Event::StreamTimeout { step } => Some((FaultKind::StreamTimeout, step)),
             Event::EStop { step } => Some((FaultKind::EStop, step)),
+            Event::RobotFault { step, .. } => Some((FaultKind::RobotFault, step)),
             _ => None,
         }
     }
@@ -70,6 +99,9 @@ impl FaultKind {
             FaultKind::PlantWatchdog => "clears with the next command",
             FaultKind::StreamTimeout => "the robot holds; a new goal or stream moves it again",
             FaultKind::EStop => "needs `jservo release` (the robot then holds where it stopped)",
+            FaultKind::RobotFault => {
+                "the plant recovers the robot and starts a new motion (at most 3 times)"
+            }
         }
     }
 }
@@ -158,6 +190,8 @@ pub struct Fault<const N: usize> {
     pub step: u64,
     /// The steps up to it, oldest first.
     pub history: History<N>,
+    /// What the robot called it (a robot fault's name, [`robot_fault_text`]; else all zero).
+    pub detail: [u8; ROBOT_FAULT_LEN],
 }
 
 /// Which faults to record: each kind at most once per [`DEBOUNCE_STEPS`].

@@ -514,6 +514,8 @@ pub fn run_for<const N: usize, const M: usize, E>(
             leaving: false,
             link_success_rate: f64::NAN,
             link_lost: 0,
+            robot_faults: 0,
+            robot_fault: [0; crate::faults::ROBOT_FAULT_LEN],
             joints: N as u32,
         };
         let out = sup.step(now, Some(&reading), [], |_| {});

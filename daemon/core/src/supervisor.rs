@@ -27,7 +27,7 @@ use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 use crate::claims::Claims;
 use crate::estimator::{EstimatorKind, FilterChange, Outcome};
 use crate::excitation::Excitation;
-use crate::faults::{Debounce, Fault, FaultKind, History, StepState};
+use crate::faults::{Debounce, Fault, FaultKind, History, StepState, ROBOT_FAULT_LEN};
 use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
@@ -144,6 +144,10 @@ pub struct Reading<const N: usize> {
     pub link_success_rate: f64,
     /// The robot's cycles the link lost so far.
     pub link_lost: u64,
+    /// Faults the robot itself raised so far (a new one has a higher count).
+    pub robot_faults: u64,
+    /// The newest one's name, UTF-8, NUL-padded.
+    pub robot_fault: [u8; ROBOT_FAULT_LEN],
     /// The plant's joint count (a reading from a plant of another robot is refused).
     pub joints: u32,
 }
@@ -331,6 +335,13 @@ pub enum Event {
     PlantWatchdog {
         /// Step index.
         step: u64,
+    },
+    /// The robot itself stopped the motion, as its plant reports (a reflex, an error).
+    RobotFault {
+        /// Step index.
+        step: u64,
+        /// Its name, UTF-8, NUL-padded.
+        name: [u8; ROBOT_FAULT_LEN],
     },
     /// The estimator was reset (runaway state, or on request).
     EstimatorReset {
@@ -562,6 +573,8 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     plant_watchdog: bool,
     /// The last reading's link figures.
     link: (f64, u64),
+    /// The plant's count of the robot's own faults at the last reading.
+    robot_faults: u64,
     resets_seen: u64,
     /// The step an e-stop latched at (None: not stopped).
     stopped_step: Option<u64>,
@@ -636,6 +649,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
             link: (f64::NAN, 0),
+            robot_faults: 0,
             resets_seen: 0,
             history: History::default(),
             debounce: Debounce::default(),
@@ -1024,6 +1038,10 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                     kind,
                     step: at,
                     history: self.history,
+                    detail: match e {
+                        Event::RobotFault { name, .. } => name,
+                        _ => [0; ROBOT_FAULT_LEN],
+                    },
                 });
             }
         }
@@ -1057,6 +1075,12 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         if r.watchdog && !self.plant_watchdog {
             self.emit(Event::PlantWatchdog { step }, events);
         }
+        // A count that moves is a new fault (a restarted plant counts from 0 again).
+        if r.robot_faults != self.robot_faults && r.robot_faults != 0 {
+            let name = r.robot_fault;
+            self.emit(Event::RobotFault { step, name }, events);
+        }
+        self.robot_faults = r.robot_faults;
         self.plant_watchdog = r.watchdog;
         self.link = (r.link_success_rate, r.link_lost);
         match self.state {

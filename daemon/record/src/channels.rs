@@ -127,7 +127,8 @@ pub const CHANNELS: [Channel; 9] = [
                 Kind::Object,
                 "the plant's reading (null: none): epoch, seq, cmd_epoch, cmd_seq, time_ns, q, \
                  executed, tip, tip_time_ns, tip_seq, watchdog, leaving, joints, \
-                 link_success_rate (NaN: no hardware link), link_lost",
+                 link_success_rate (NaN: no hardware link), link_lost, robot_faults, \
+                 robot_fault (the newest one's name)",
             ),
         ],
     },

@@ -8,6 +8,7 @@
 use std::fmt::Write as _;
 
 use jservo_core::estimator::{EstimatorKind, FilterChange};
+use jservo_core::faults::{robot_fault_name, robot_fault_text};
 use jservo_core::supervisor::{quaternion, xyzw, Change, ControlMsg, Event, Reading};
 use jservo_core::trajectory::{OrientationPath, Trajectory};
 use nalgebra::Vector3;
@@ -278,7 +279,9 @@ fn reading<const N: usize>(o: &mut Obj, r: &Reading<N>) {
         .bool("leaving", r.leaving)
         .int("joints", u64::from(r.joints))
         .num("link_success_rate", r.link_success_rate)
-        .int("link_lost", r.link_lost);
+        .int("link_lost", r.link_lost)
+        .int("robot_faults", r.robot_faults)
+        .text("robot_fault", robot_fault_text(&r.robot_fault));
 }
 
 fn trajectory(o: &mut Obj, t: &Trajectory) {
@@ -405,6 +408,7 @@ pub fn event_kind(e: &Event) -> &'static str {
         Event::EStop { .. } => "e-stop",
         Event::StreamTimeout { .. } => "stream-timeout",
         Event::PlantWatchdog { .. } => "plant-watchdog",
+        Event::RobotFault { .. } => "robot-fault",
         Event::EstimatorReset { .. } => "estimator-reset",
         Event::Health { .. } => "health",
         Event::Applied { .. } => "applied",
@@ -602,6 +606,11 @@ pub fn decode_input<const N: usize>(v: &Value) -> Result<Input<N>, DecodeError> 
                 Value::Null => 0,
                 v => int(v, "reading.link_lost")?,
             },
+            robot_faults: match &r["robot_faults"] {
+                Value::Null => 0,
+                v => int(v, "reading.robot_faults")?,
+            },
+            robot_fault: robot_fault_name(r["robot_fault"].as_str().unwrap_or("")),
         })
     };
     Ok(Input {

@@ -143,7 +143,7 @@ impl Command {
 /// the daemon and the plant share on one host.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Measurement.v7")]
+#[type_name("jservo.Measurement.v8")]
 pub struct Measurement {
     /// The writing plant's epoch (set by [`connect::Writer`]); a new plant has a newer one.
     pub epoch: u64,
@@ -178,7 +178,15 @@ pub struct Measurement {
     pub link_success_rate: f64,
     /// The robot's states (cycles) the link lost so far.
     pub link_lost: u64,
+    /// Faults the robot itself raised so far (a hardware plant's: the FR3's reflexes); a new
+    /// one has a higher count.
+    pub robot_faults: u64,
+    /// The newest one's name, UTF-8, NUL-padded (e.g. `reflex:
+    /// joint_motion_generator_acceleration_discontinuity`, cut at 96 bytes).
+    pub robot_fault: [u8; ROBOT_FAULT_LEN],
 }
+
+pub use jservo_core::faults::{robot_fault_name, robot_fault_text, ROBOT_FAULT_LEN};
 
 impl Measurement {
     /// The value the blackboard holds before the plant's first measurement.
@@ -198,6 +206,8 @@ impl Measurement {
         joints: 0,
         link_success_rate: f64::NAN,
         link_lost: 0,
+        robot_faults: 0,
+        robot_fault: [0; ROBOT_FAULT_LEN],
     };
 
     /// The measurement as the control loop of an `N`-joint robot reads it (its first `N`
@@ -219,6 +229,8 @@ impl Measurement {
             leaving: self.flags & flags::LEAVING != 0,
             link_success_rate: self.link_success_rate,
             link_lost: self.link_lost,
+            robot_faults: self.robot_faults,
+            robot_fault: self.robot_fault,
             joints: self.joints,
         }
     }
@@ -378,8 +390,13 @@ mod tests {
         assert_eq!(std::mem::size_of::<Command>(), 8 * 4 + 8 + 8 * MAX_JOINTS);
         assert_eq!(
             std::mem::size_of::<Measurement>(),
-            8 * 5 + 8 * 3 + 8 * 4 + 8 * 2 + 16 * MAX_JOINTS + 8 + 8 * 2
+            8 * 5 + 8 * 3 + 8 * 4 + 8 * 2 + 16 * MAX_JOINTS + 8 + 8 * 3 + ROBOT_FAULT_LEN
         );
+        let name = robot_fault_name("reflex: é");
+        assert_eq!(robot_fault_text(&name), "reflex: é");
+        // Cut on a character boundary, never inside one.
+        let long = "é".repeat(60);
+        assert_eq!(robot_fault_text(&robot_fault_name(&long)), "é".repeat(48));
         let mut m = Measurement::NONE;
         assert!(m.reading::<8>().is_finite());
         m.tip[0] = f64::NAN;

@@ -99,6 +99,8 @@ impl Rig {
             leaving: false,
             link_success_rate: f64::NAN,
             link_lost: 0,
+            robot_faults: 0,
+            robot_fault: [0; crate::faults::ROBOT_FAULT_LEN],
             joints: N as u32,
         }
     }
