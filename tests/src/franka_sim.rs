@@ -16,26 +16,34 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// The peer's venv, installed on first use; panics with the installer's output if that fails.
-pub fn venv() -> &'static Path {
-    static VENV: OnceLock<PathBuf> = OnceLock::new();
-    VENV.get_or_init(|| {
-        let out = Command::new(root().join("tests/peers/franka-sim/setup.sh"))
-            .output()
-            .expect("run tests/peers/franka-sim/setup.sh");
-        assert!(
-            out.status.success(),
-            "installing franka-sim failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
-    })
+/// The venv of `peer` (`franka-sim`, or `pylibfranka`, Franka's own Python client),
+/// installed on first use; panics with the installer's output if that fails.
+pub fn venv(peer: &str) -> PathBuf {
+    static VENVS: OnceLock<std::sync::Mutex<Vec<(String, PathBuf)>>> = OnceLock::new();
+    let mut known = VENVS.get_or_init(Default::default).lock().unwrap();
+    if let Some((_, p)) = known.iter().find(|(n, _)| n == peer) {
+        return p.clone();
+    }
+    let out = Command::new(root().join("tests/peers/franka-sim/setup.sh"))
+        .arg(peer)
+        .output()
+        .expect("run tests/peers/franka-sim/setup.sh");
+    assert!(
+        out.status.success(),
+        "installing {peer} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+    known.push((peer.to_owned(), path.clone()));
+    path
 }
 
 /// A running franka-sim server, stopped when dropped.
 pub struct FrankaSim {
     proc: Proc,
-    /// Its command (TCP) port on 127.0.0.1.
+    /// Its loopback address.
+    pub host: Ipv4Addr,
+    /// Its command (TCP) port.
     pub port: u16,
 }
 
@@ -43,23 +51,35 @@ impl FrankaSim {
     /// Starts a server with the project's FR3 model and waits until it listens; `extra` are
     /// more flags of `tests/peers/franka-sim/serve.py`.
     pub fn start(extra: &[&str]) -> FrankaSim {
-        let python = venv().join("bin/python");
         let port = TcpListener::bind((Ipv4Addr::LOCALHOST, 0))
             .and_then(|l| l.local_addr())
             .expect("a free port")
             .port();
+        FrankaSim::start_at(Ipv4Addr::LOCALHOST, port, extra)
+    }
+
+    /// A server on the robot's own port, 1337, at a loopback address of its own (libfranka
+    /// reaches a robot at that port only).
+    pub fn start_on_robot_port(extra: &[&str]) -> FrankaSim {
+        let pid = std::process::id();
+        let host = Ipv4Addr::new(127, 77, (pid >> 8) as u8, (pid as u8).max(2));
+        FrankaSim::start_at(host, jservo_franka::wire::COMMAND_PORT, extra)
+    }
+
+    fn start_at(host: Ipv4Addr, port: u16, extra: &[&str]) -> FrankaSim {
+        let python = venv("franka-sim").join("bin/python");
         let mut cmd = Command::new(python);
         cmd.arg(root().join("tests/peers/franka-sim/serve.py"))
-            .args(["--port", &port.to_string()])
+            .args(["--host", &host.to_string(), "--port", &port.to_string()])
             .args(extra);
         let proc = Proc::spawn_command(cmd, "franka-sim");
         proc.expect("franka-sim ready on");
-        FrankaSim { proc, port }
+        FrankaSim { proc, host, port }
     }
 
     /// Its command address.
     pub fn addr(&self) -> SocketAddr {
-        SocketAddr::from((Ipv4Addr::LOCALHOST, self.port))
+        SocketAddr::from((self.host, self.port))
     }
 
     /// Sends it signal `sig` (`SIGSTOP`: a server that stops answering).

@@ -325,3 +325,52 @@ fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
         stdout(&o)
     );
 }
+
+#[test]
+fn the_official_client_reads_the_same_state_as_the_adapters_decoder() {
+    // libfranka (through pylibfranka) and jservo_franka against one server, the arm at rest:
+    // the joints, their rates and O_T_EE agree to the protocol's precision (f32).
+    let sim = FrankaSim::start_on_robot_port(&[]);
+    let python = jservo_tests::franka_sim::venv("pylibfranka").join("bin/python");
+    let script = "import json, sys, pylibfranka\n\
+                  r = pylibfranka.Robot(sys.argv[1], pylibfranka.RealtimeConfig.kIgnore)\n\
+                  s = r.read_once()\n\
+                  print(json.dumps({'q': list(s.q), 'dq': list(s.dq), 'O_T_EE': list(s.O_T_EE)}))";
+    let out = std::process::Command::new(python)
+        .args(["-c", script, &sim.host.to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        sim.log()
+    );
+    let theirs: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let udp = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
+    udp.set_read_timeout(Some(TIMEOUT)).unwrap();
+    let port = udp.local_addr().unwrap().port();
+    let _session = Session::connect(sim.addr(), port, TIMEOUT).unwrap();
+    let ours = next_state(&udp);
+    let field = |name: &str| -> Vec<f64> {
+        theirs[name]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
+            .unwrap_or_default()
+    };
+    for (name, mine) in [
+        ("q", &ours.q[..]),
+        ("dq", &ours.dq[..]),
+        ("O_T_EE", &ours.o_t_ee[..]),
+    ] {
+        let other = field(name);
+        assert_eq!(other.len(), mine.len(), "{name}: {theirs}");
+        for (a, b) in other.iter().zip(mine) {
+            // The same f32 on the wire, read twice a few ms apart by an arm at rest.
+            assert!(
+                (a - b).abs() <= 1e-6,
+                "{name}: libfranka {other:?} vs ours {mine:?}"
+            );
+        }
+    }
+}

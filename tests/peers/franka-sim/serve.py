@@ -3,10 +3,11 @@ loopback only, with both of its enforcements on: lost command packets and motion
 breaches abort the motion with the robot's own errors, as on the real FR3.
 
 Usage (with the venv `setup.sh` made):
-    <venv>/bin/python tests/peers/franka-sim/serve.py --port PORT [--mjcf plant/robots/fr3.xml]
+    <venv>/bin/python tests/peers/franka-sim/serve.py --port PORT [--host 127.x.y.z]
+        [--mjcf plant/robots/fr3.xml]
 
 The arm model is the project's own FR3 (no download: the package would otherwise fetch one).
-It prints `franka-sim ready on 127.0.0.1:PORT` once the command port listens; SIGINT or
+It prints `franka-sim ready on HOST:PORT` once the command port listens; SIGINT or
 SIGTERM stops it.
 """
 import argparse
@@ -22,6 +23,9 @@ DEFAULT_MJCF = os.path.join(HERE, "..", "..", "..", "plant", "robots", "fr3.xml"
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--port", type=int, required=True, help="the FCI command (TCP) port")
+    ap.add_argument("--host", default="127.0.0.1",
+                    help="a loopback address to listen on (127.x.y.z: libfranka, which always "
+                         "uses port 1337, reaches one server per address)")
     ap.add_argument("--mjcf", default=DEFAULT_MJCF, help="the arm's MuJoCo model")
     ap.add_argument("--log-level", default="WARNING")
     ap.add_argument("--answer-version", type=int, default=10,
@@ -33,7 +37,9 @@ def main():
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from franka_sim.franka_sim_server import FrankaSimServer
 
-    server = FrankaSimServer(host="127.0.0.1", port=a.port, enable_vis=False,
+    if not a.host.startswith("127."):
+        sys.exit(f"--host {a.host}: loopback only (127.x.y.z)")
+    server = FrankaSimServer(host=a.host, port=a.port, enable_vis=False,
                              enable_gripper=False, enforce_comm_constraints=True,
                              enforce_motion_limits=True)
     server.library_version = a.answer_version
@@ -42,7 +48,7 @@ def main():
 
     def bound():
         bind()
-        print(f"franka-sim ready on 127.0.0.1:{a.port}", flush=True)
+        print(f"franka-sim ready on {a.host}:{a.port}", flush=True)
 
     server._bind_listener = bound
 
