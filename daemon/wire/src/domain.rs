@@ -617,8 +617,19 @@ mod tests {
         assert_eq!(second.cleared, 0);
         assert!(shm("1.dynamic").exists() && root.exists());
         drop((first, second));
-        // All gone: the next one clears again.
-        let third = UsersLock::take(&root, &prefix).unwrap();
+        // All gone: the next one clears again. (Once no forked process holds the lock: a test
+        // of this binary that spawns a child forks it, and until the child execs it holds
+        // copies of every open descriptor, these locks' too. Measured: 17 of 100 runs of the
+        // crate's tests took the third lock in such a window.)
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let third = loop {
+            let lock = UsersLock::take(&root, &prefix).unwrap();
+            if lock.cleared == 1 || std::time::Instant::now() > until {
+                break lock;
+            }
+            drop(lock);
+            std::thread::yield_now();
+        };
         assert_eq!(third.cleared, 1);
         drop(third);
         let _ = std::fs::remove_file(shm("node.global_mgmt"));
