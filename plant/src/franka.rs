@@ -25,17 +25,18 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use jservo_franka::intake::{Intake, IntakeCounts};
-use jservo_franka::motion::{fr3, position_bounds, VelocityLimiter};
+use jservo_franka::motion::{Answer, Motion};
 use jservo_franka::session::Session;
 use jservo_franka::wire::{self, Errors, RobotMode, JOINTS, STATE_LEN};
-use jservo_model::plant_loop::{PlantEvent, PlantLoop};
+use jservo_model::plant_loop::{PlantEvent, PlantLoop, Publish};
 use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame};
+use jservo_wire::connect;
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{alloc_count, monotonic_ns, Names, ROBOT_FAULT_LEN};
+use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, ROBOT_FAULT_LEN};
 use nalgebra::{SVector, Vector3};
 
-use crate::process::{measurement, plant_command, DaemonLink};
+use crate::process::{measurement, newest_command, plant_command, DaemonLink};
 
 /// States answered before the loop counts allocations (the first publications allocate).
 const WARMUP_STATES: u64 = 500;
@@ -46,9 +47,6 @@ const LINK_TIMEOUT: Duration = Duration::from_millis(100);
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
 /// Cycles between two looks at the command channel for the motion's end.
 const POLL_CYCLES: u64 = 10;
-/// Reflexes recovered from before the adapter gives up (a robot that keeps stopping the
-/// motion needs a person).
-pub const MAX_REFLEXES: u64 = 3;
 
 /// Settings of the adapter.
 pub struct FrankaOptions {
@@ -77,6 +75,17 @@ pub struct LinkCounts {
     pub lowest_success_rate: f64,
     /// Motions the robot ended with a reflex or an error, each recovered from.
     pub reflexes: u64,
+}
+
+impl LinkCounts {
+    fn of(intake: &Intake, commands: u64, motion: &Motion) -> LinkCounts {
+        LinkCounts {
+            intake: intake.counts(),
+            commands,
+            lowest_success_rate: motion.lowest_success_rate(),
+            reflexes: motion.reflexes(),
+        }
+    }
 }
 
 /// Something the loop tells the main thread.
@@ -172,6 +181,39 @@ fn tip_of(s: &wire::RobotState, offset: f64) -> Vector3<f64> {
     Vector3::new(t[12], t[13], t[14]) + Vector3::new(t[8], t[9], t[10]) * offset
 }
 
+/// The measurements the adapter writes: numbered, stamped on the loop's clock, with the
+/// link's figures and the robot's last fault.
+struct Reporter<'a> {
+    writer: &'a connect::Writer<Measurement>,
+    t0: u64,
+    seq: u64,
+    /// The robot's success rate and the cycles lost (NaN, 0 before the motion).
+    link: (f64, u64),
+    /// The robot's faults so far, and the newest one's name.
+    fault: (u64, [u8; ROBOT_FAULT_LEN]),
+}
+
+impl Reporter<'_> {
+    /// Measurements written by `writer`, on the clock that started at `t0` (ns).
+    fn new(writer: &connect::Writer<Measurement>, t0: u64) -> Reporter<'_> {
+        Reporter {
+            writer,
+            t0,
+            seq: 0,
+            link: (f64::NAN, 0),
+            fault: (0, [0; ROBOT_FAULT_LEN]),
+        }
+    }
+
+    fn publish(&mut self, p: &Publish<JOINTS>, flags: u32) {
+        self.seq += 1;
+        let mut m = measurement(self.seq, p, self.t0, flags);
+        (m.link_success_rate, m.link_lost) = self.link;
+        (m.robot_faults, m.robot_fault) = self.fault;
+        self.writer.update_with_copy(m);
+    }
+}
+
 /// Connects to the robot and runs the adapter on the calling thread until `stop` is set.
 pub fn run(
     opts: &FrankaOptions,
@@ -179,10 +221,8 @@ pub fn run(
     mut notes: rtrb::Producer<FrankaNote>,
 ) -> Result<FrankaSummary> {
     let link = DaemonLink::open(&opts.names)?;
-    let (writer, mut commands) = (&link.writer, link.commands);
+    let mut commands = link.commands;
     let (mut session, udp, first, from) = open_robot(opts)?;
-    let port = udp.local_addr()?.port();
-    let mut buf = [0u8; STATE_LEN + 1];
     for w in rt::setup_current_thread(&opts.rt) {
         eprintln!("jservo-plant: warning: {w}");
     }
@@ -191,29 +231,14 @@ pub fn run(
     let mut fr3 = Fr3::new(&first, tip_of(&first, opts.flange_offset_m));
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
-    let mut seq = 1;
-    writer.update_with_copy(measurement(seq, &rules.start(&mut fr3), t0, 0));
-    session.start_velocity_motion()?;
-    eprintln!(
-        "jservo-plant: robot `{}` {} (FR3 at {}, its states on UDP port {port}, watchdog {} \
-         ms)",
-        opts.names.robot(),
-        jservo_wire::PLANT_READY,
-        opts.robot,
-        opts.watchdog_ns / 1_000_000
-    );
-    let mut limiter = VelocityLimiter::new(fr3::stream_limits(), first.dq);
-    let mut counts = LinkCounts {
-        lowest_success_rate: 1.0,
-        ..LinkCounts::default()
-    };
+    let mut report = Reporter::new(&link.writer, t0);
+    report.publish(&rules.start(&mut fr3), 0);
+    start_motion(opts, &mut session, &udp)?;
+    let mut motion = Motion::new(first.dq);
     let mut intake = Intake::new(from, first.message_id);
-    let mut out = [0u8; wire::COMMAND_LEN];
-    let mut ended = None;
-    let mut armed = false;
-    let mut braking = false;
+    let (mut buf, mut out) = ([0u8; STATE_LEN + 1], [0u8; wire::COMMAND_LEN]);
+    let (mut commands_sent, mut ended, mut armed) = (0, None, false);
     let inject_step = injected_step();
-    let mut fault = [0u8; ROBOT_FAULT_LEN];
     loop {
         let Some((n, src)) = receive(&udp, &mut buf)? else {
             continue;
@@ -221,108 +246,94 @@ pub fn run(
         let Some(s) = intake.take(&buf[..n], src) else {
             continue;
         };
-        counts.intake = intake.counts();
-        // The robot's rate is over its last 100 cycles: from the motion's 100th on.
-        if counts.intake.taken > 100 {
-            counts.lowest_success_rate = counts
-                .lowest_success_rate
-                .min(s.control_command_success_rate);
-        }
+        let taken = intake.counts().taken;
         let now = monotonic_ns();
         fr3.observe(&s, secs(now), tip_of(&s, opts.flange_offset_m));
         rules.catch_up(&mut fr3, secs(now));
-        // The newest command: the daemon we follow, or a restarted daemon's slot.
-        let mut cmd = plant_command::<JOINTS>(&commands.get());
-        if !rules.is_new(&cmd) {
-            cmd = plant_command::<JOINTS>(&commands.rescan());
-        }
+        let cmd = newest_command(&rules, &mut commands);
+        report.link = (s.control_command_success_rate, intake.counts().lost);
         if let Some(p) = rules.step(now, &mut fr3, &cmd, |e| {
             let _ = notes.push(FrankaNote::Plant(e));
         }) {
-            seq += 1;
-            let mut m = measurement(seq, &p, t0, 0);
-            (m.link_success_rate, m.link_lost) =
-                (s.control_command_success_rate, intake.counts().lost);
-            (m.robot_faults, m.robot_fault) = (counts.reflexes, fault);
-            writer.update_with_copy(m);
+            report.publish(&p, 0);
         }
-        if !s.errors.is_empty() || s.robot_mode == RobotMode::Reflex {
-            let _ = notes.push(FrankaNote::Reflex {
-                errors: s.errors,
-                reasons: s.reflex_reason,
-            });
-            counts.reflexes += 1;
-            // Said to the daemon at once (the robot holds still), before the recovery.
-            fault = reflex_name(if s.errors.is_empty() {
-                &s.reflex_reason
-            } else {
-                &s.errors
-            });
-            seq += 1;
-            let mut m = measurement(seq, &rules.start(&mut fr3), t0, 0);
-            (m.robot_faults, m.robot_fault) = (counts.reflexes, fault);
-            writer.update_with_copy(m);
-            if counts.reflexes > MAX_REFLEXES || braking {
-                break;
+        if stop.load(Ordering::Relaxed) {
+            motion.stop();
+        }
+        match motion.answer(&s, &fr3.target) {
+            Answer::Reflex {
+                errors,
+                reasons,
+                give_up,
+            } => {
+                let _ = notes.push(FrankaNote::Reflex { errors, reasons });
+                // Said to the daemon at once (the robot holds still), before the recovery.
+                let named = if errors.is_empty() { &reasons } else { &errors };
+                report.fault = (motion.reflexes(), reflex_name(named));
+                report.publish(&rules.start(&mut fr3), 0);
+                if give_up {
+                    break;
+                }
+                // Over on the robot's side: clear the error, start another motion from the
+                // arm's velocity now (the daemon holds meanwhile, or finds its plant lost).
+                wait_for_end(&mut session, &udp, &mut intake, None)?;
+                session.recover()?;
+                session.start_velocity_motion()?;
+                motion.restart(s.dq);
+                continue;
             }
-            // The motion is over on the robot's side: clear the error, start another from
-            // the arm's velocity now (the daemon holds meanwhile, or finds its plant lost).
-            wait_for_end(&mut session, &udp, &mut intake, None)?;
-            session.recover()?;
-            session.start_velocity_motion()?;
-            limiter = VelocityLimiter::new(fr3::stream_limits(), s.dq);
-            continue;
+            Answer::Command { mut dq, finished } => {
+                if inject_step == Some(taken) {
+                    // JSERVO_FAULT: a velocity step no robot accepts, in place of this one.
+                    dq[0] += 0.5;
+                }
+                wire::encode_velocity_command(s.message_id, &dq, finished, &mut out);
+                udp.send_to(&out, src).context("sending the command")?;
+                commands_sent += 1;
+                if finished {
+                    break;
+                }
+            }
         }
-        if stop.load(Ordering::Relaxed) && !braking {
-            braking = true;
-            fr3.stop();
-        }
-        let target = if braking { [0.0; JOINTS] } else { fr3.target };
-        let finished = if inject_step == Some(counts.intake.taken) {
-            // JSERVO_FAULT: a velocity step no robot accepts, in place of this cycle's command.
-            let mut step = *limiter.velocity();
-            step[0] += 0.5;
-            wire::encode_velocity_command(s.message_id, &step, false, &mut out);
-            udp.send_to(&out, src)
-                .context("sending the injected step")?;
-            false
-        } else {
-            answer(&udp, src, &s, &mut limiter, &target, braking, &mut out)?
-        };
-        counts.commands += 1;
-        if finished {
-            break;
-        }
-        if counts.intake.taken % POLL_CYCLES == 0 {
+        if taken % POLL_CYCLES == 0 {
             if let Some(status) = session.motion_ended()? {
                 ended = Some(status);
                 break;
             }
         }
-        if !armed && counts.intake.taken >= WARMUP_STATES {
+        if !armed && taken >= WARMUP_STATES {
             armed = true;
             alloc_count::arm(true);
         }
     }
     alloc_count::arm(false);
-    counts.intake = intake.counts();
     // The motion's end, as the robot says it (a reflex's reply, or the end asked for: every
     // state is answered with the last command, finished, until the robot says so, as
     // libfranka does).
     if ended.is_none() {
-        let last = braking.then_some(*limiter.velocity());
-        ended = wait_for_end(&mut session, &udp, &mut intake, last)?;
+        ended = wait_for_end(&mut session, &udp, &mut intake, motion.last_command())?;
     }
-    counts.intake = intake.counts();
-    seq += 1;
-    let bye = rules.goodbye(&mut fr3);
-    writer.update_with_copy(measurement(seq, &bye, t0, jservo_wire::flags::LEAVING));
+    report.publish(&rules.goodbye(&mut fr3), jservo_wire::flags::LEAVING);
     Ok(FrankaSummary {
-        link: counts,
+        link: LinkCounts::of(&intake, commands_sent, &motion),
         plant: rules.counts(),
         allocations: armed.then(alloc_count::counts),
         ended,
     })
+}
+
+/// Starts the joint-velocity motion and says the plant is ready (what `jservo up` waits for).
+fn start_motion(opts: &FrankaOptions, session: &mut Session, udp: &UdpSocket) -> Result<()> {
+    session.start_velocity_motion()?;
+    eprintln!(
+        "jservo-plant: robot `{}` {} (FR3 at {}, its states on UDP port {}, watchdog {} ms)",
+        opts.names.robot(),
+        jservo_wire::PLANT_READY,
+        opts.robot,
+        udp.local_addr()?.port(),
+        opts.watchdog_ns / 1_000_000
+    );
+    Ok(())
 }
 
 /// Connects to the robot: the command session (version checked, collision thresholds set)
@@ -344,26 +355,6 @@ fn open_robot(opts: &FrankaOptions) -> Result<(Session, UdpSocket, wire::RobotSt
         session.recover()?;
     }
     Ok((session, udp, first, from))
-}
-
-/// Answers state `s` (from `src`) with the limiter's next command towards `target`, within
-/// the joints' position-based bounds; the last one of a stop (`braking`, at rest) says the
-/// motion is finished. Returns whether it did.
-fn answer(
-    udp: &UdpSocket,
-    src: SocketAddr,
-    s: &wire::RobotState,
-    limiter: &mut VelocityLimiter,
-    target: &[f64; JOINTS],
-    braking: bool,
-    out: &mut [u8; wire::COMMAND_LEN],
-) -> Result<bool> {
-    let bounds: [(f64, f64); JOINTS] = std::array::from_fn(|i| position_bounds(i, s.q[i]));
-    let dq_c = limiter.next(target, &bounds);
-    let finished = braking && limiter.at_rest();
-    wire::encode_velocity_command(s.message_id, &dq_c, finished, out);
-    udp.send_to(out, src).context("sending the command")?;
-    Ok(finished)
 }
 
 /// The next datagram on the state port and its sender; None when a signal (the stop itself)

@@ -11,7 +11,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use jservo_flags::{DescriptionArgs, PlantFrankaArgs, PlantSimArgs, UsageError};
+use jservo_flags::{DescriptionArgs, PlantFrankaArgs, PlantProcessArgs, PlantSimArgs, UsageError};
 use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
@@ -76,7 +76,6 @@ enum Command {
 }
 
 fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
-    use anyhow::Context;
     use std::net::ToSocketAddrs;
     let names = Names::new(&args.shared.robot)?;
     if let Some(robot) = args.shared.description.load().map_err(UsageError)? {
@@ -109,40 +108,19 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         "the FR3 adapter is gone: the robot stops by itself after 20 lost cycles",
         None,
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let stop = stop_on_signals()?;
     let opts = franka::FrankaOptions {
         names,
         robot,
         watchdog_ns: args.process.watchdog_ms * 1_000_000,
-        rt: RtOptions {
-            disabled: args.shared.no_rt,
-            priority: args.process.plant_priority,
-            cpu: args.process.plant_cpu,
-        },
+        rt: loop_rt(args.shared.no_rt, &args.process),
         flange_offset_m: args.link.flange_offset_m,
     };
-    let (notes_tx, mut notes) = rtrb::RingBuffer::new(64);
-    let handle = std::thread::Builder::new()
-        .name("jservo-franka".into())
-        .spawn(move || franka::run(&opts, stop, notes_tx))
-        .context("starting the loop thread")?;
-    let print = |notes: &mut rtrb::Consumer<_>| {
-        while let Ok(n) = notes.pop() {
-            eprintln!("{}", franka::describe(&n));
-        }
-    };
-    while !handle.is_finished() {
-        print(&mut notes);
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    print(&mut notes);
-    let summary = handle
-        .join()
-        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
+    let summary = on_loop_thread(
+        "jservo-franka",
+        move |notes| franka::run(&opts, stop, notes),
+        franka::describe,
+    )?;
     let (l, c) = (summary.link, summary.plant);
     outln!("jservo-plant: stopped");
     let i = l.intake;
@@ -165,7 +143,7 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
     outln!(
         "  reflexes                {} (each recovered from, at most {})",
         l.reflexes,
-        franka::MAX_REFLEXES
+        jservo_franka::motion::MAX_REFLEXES
     );
     outln!(
         "  daemon commands         {} applied, {} refused",
@@ -185,6 +163,87 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         anyhow::bail!("the robot ended the motion: {s}");
     }
     Ok(())
+}
+
+/// The loop thread's real-time settings (`--no-rt` turns them off).
+fn loop_rt(no_rt: bool, process: &PlantProcessArgs) -> RtOptions {
+    RtOptions {
+        disabled: no_rt,
+        priority: process.plant_priority,
+        cpu: process.plant_cpu,
+    }
+}
+
+/// A flag SIGINT and SIGTERM set: the loop's request to stop.
+fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
+    use anyhow::Context;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    Ok(stop)
+}
+
+/// Runs a plant's loop on a thread of its own named `name`, printing what it says through
+/// its notes ring (wait-free for the loop) with `describe` until it ends; its result.
+fn on_loop_thread<T: Send + 'static, E: Send + 'static>(
+    name: &str,
+    body: impl FnOnce(rtrb::Producer<E>) -> anyhow::Result<T> + Send + 'static,
+    describe: impl Fn(&E) -> String,
+) -> anyhow::Result<T> {
+    use anyhow::Context;
+    let (notes_tx, mut notes) = rtrb::RingBuffer::new(64);
+    let handle = std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || body(notes_tx))
+        .context("starting the loop thread")?;
+    let mut print = || {
+        while let Ok(n) = notes.pop() {
+            eprintln!("{}", describe(&n));
+        }
+    };
+    while !handle.is_finished() {
+        print();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    print();
+    handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?
+}
+
+/// The process's exit code for what a plant subcommand ended with (its error said first).
+fn exit_code(outcome: anyhow::Result<()>) -> ExitCode {
+    use jservo_wire::exit;
+    // Every connection is closed: the last process of the robot leaves nothing behind.
+    jservo_wire::domain::leave_all();
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("jservo-plant: error: {e:#}");
+            ExitCode::from(if e.is::<UsageError>() {
+                exit::USAGE
+            } else {
+                exit::FAILED
+            })
+        }
+    }
+}
+
+/// `args` with its `--config` file read in (flags on the command line win), for the
+/// subcommand `name`; a bad file exits as clap does.
+fn with_config<A: clap::Args + clap::FromArgMatches>(
+    name: &'static str,
+    args: A,
+    config: Option<&std::path::Path>,
+) -> A {
+    let Some(file) = config else {
+        return args;
+    };
+    let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
+    jservo_flags::config::parse_with_file(name, &tail, file).unwrap_or_else(|e| e.exit())
 }
 
 fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
@@ -223,7 +282,6 @@ fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
 }
 
 fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::Result<()> {
-    use anyhow::Context;
     let names = Names::new(&args.shared.robot)?;
     jservo_wire::fatal::install(
         "jservo-plant",
@@ -234,39 +292,17 @@ fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::
         ),
         None,
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let stop = stop_on_signals()?;
     let loop_opts = process::LoopOptions {
         names,
         watchdog_ns: args.process.watchdog_ms * 1_000_000,
-        rt: RtOptions {
-            disabled: args.shared.no_rt,
-            priority: args.process.plant_priority,
-            cpu: args.process.plant_cpu,
-        },
+        rt: loop_rt(args.shared.no_rt, &args.process),
     };
-    let (notes_tx, mut notes) = rtrb::RingBuffer::new(64);
-    let handle = std::thread::Builder::new()
-        .name("jservo-plant".into())
-        .spawn(move || process::run(&mut plant, &loop_opts, stop, notes_tx))
-        .context("starting the loop thread")?;
-    // The loop says what happens through the ring; this thread prints it.
-    let print = |notes: &mut rtrb::Consumer<_>| {
-        while let Ok(e) = notes.pop() {
-            eprintln!("{}", process::describe(&e, N));
-        }
-    };
-    while !handle.is_finished() {
-        print(&mut notes);
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    print(&mut notes);
-    let summary = handle
-        .join()
-        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))??;
+    let summary = on_loop_thread(
+        "jservo-plant",
+        move |notes| process::run(&mut plant, &loop_opts, stop, notes),
+        |e| process::describe(e, N),
+    )?;
     let c = summary.counts;
     outln!("jservo-plant: stopped");
     outln!("  commands applied        {}", c.commands);
@@ -297,47 +333,21 @@ fn main() -> ExitCode {
         return ExitCode::from(exit::USAGE);
     }
     match cli.command {
-        Command::Sim(mut args) => {
-            if let Some(file) = args.shared.config.clone() {
-                let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
-                *args = jservo_flags::config::parse_with_file("jservo-plant sim", &tail, &file)
-                    .unwrap_or_else(|e| e.exit());
-            }
-            let outcome = run_sim(*args);
-            // Every connection is closed: the last process of the robot leaves nothing behind.
-            jservo_wire::domain::leave_all();
-            match outcome {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("jservo-plant: error: {e:#}");
-                    ExitCode::from(if e.is::<UsageError>() {
-                        exit::USAGE
-                    } else {
-                        exit::FAILED
-                    })
-                }
-            }
+        Command::Sim(args) => {
+            let config = args.shared.config.clone();
+            exit_code(run_sim(with_config(
+                "jservo-plant sim",
+                *args,
+                config.as_deref(),
+            )))
         }
-        Command::Franka(mut args) => {
-            if let Some(file) = args.shared.config.clone() {
-                let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
-                *args = jservo_flags::config::parse_with_file("jservo-plant franka", &tail, &file)
-                    .unwrap_or_else(|e| e.exit());
-            }
-            let outcome = run_franka(*args);
-            jservo_wire::domain::leave_all();
-            match outcome {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("jservo-plant: error: {e:#}");
-                    ExitCode::from(if e.is::<UsageError>() {
-                        exit::USAGE
-                    } else {
-                        exit::FAILED
-                    })
-                }
-            }
+        Command::Franka(args) => {
+            let config = args.shared.config.clone();
+            exit_code(run_franka(with_config(
+                "jservo-plant franka",
+                *args,
+                config.as_deref(),
+            )))
         }
         Command::Kinematics { model, description } => {
             let arm: Box<dyn kinematics_cli::Arm> = match description.load() {

@@ -63,6 +63,20 @@ pub fn plant_command<const N: usize>(c: &Command) -> PlantCommand<N> {
     }
 }
 
+/// The newest command on the board: the daemon's the rules follow, or, when that one has
+/// nothing new, a restarted daemon's slot.
+pub fn newest_command<const N: usize>(
+    rules: &PlantLoop<N>,
+    commands: &mut connect::Reader<Command>,
+) -> PlantCommand<N> {
+    let cmd = plant_command::<N>(&commands.get());
+    if rules.is_new(&cmd) {
+        cmd
+    } else {
+        plant_command::<N>(&commands.rescan())
+    }
+}
+
 /// The wire measurement of `p`, the loop's `seq`-th, on a clock that started at `t0` (ns).
 pub fn measurement<const N: usize>(
     seq: u64,
@@ -201,11 +215,7 @@ pub fn run<const N: usize>(
             connect::drain(listener);
             let now = monotonic_ns();
             rules.catch_up(robot, now.saturating_sub(t0) as f64 * 1e-9);
-            // The newest command: the daemon we follow, or a restarted daemon's slot.
-            let mut cmd = plant_command::<N>(&commands.get());
-            if !rules.is_new(&cmd) {
-                cmd = plant_command::<N>(&commands.rescan());
-            }
+            let cmd = newest_command(&rules, &mut commands);
             let published = rules.step(now, robot, &cmd, |e| {
                 // A full ring drops the note, never blocks the loop.
                 let _ = notes.push(e);

@@ -7,7 +7,6 @@
 use std::net::{Ipv4Addr, SocketAddr, TcpListener};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 
 use crate::Proc;
 
@@ -17,13 +16,9 @@ fn root() -> PathBuf {
 }
 
 /// The venv of `peer` (`franka-sim`, or `pylibfranka`, Franka's own Python client),
-/// installed on first use; panics with the installer's output if that fails.
+/// installed on first use (the installer reuses a venv it made); panics with the installer's
+/// output if that fails.
 pub fn venv(peer: &str) -> PathBuf {
-    static VENVS: OnceLock<std::sync::Mutex<Vec<(String, PathBuf)>>> = OnceLock::new();
-    let mut known = VENVS.get_or_init(Default::default).lock().unwrap();
-    if let Some((_, p)) = known.iter().find(|(n, _)| n == peer) {
-        return p.clone();
-    }
     let out = Command::new(root().join("tests/peers/franka-sim/setup.sh"))
         .arg(peer)
         .output()
@@ -33,9 +28,7 @@ pub fn venv(peer: &str) -> PathBuf {
         "installing {peer} failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let path = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
-    known.push((peer.to_owned(), path.clone()));
-    path
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
 }
 
 /// A running franka-sim server, stopped when dropped.

@@ -96,6 +96,23 @@ fn up_on(sim: &FrankaSim, tag: &str) -> (Live, i32) {
     (live, daemon)
 }
 
+/// `goto` 5 cm along y from `tip`, waiting until it is within 0.1 mm (which it must be).
+fn arrive_5cm_away(live: &Live, sim: &FrankaSim, [x, y, z]: [f64; 3]) {
+    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.0001",
+        "--timeout",
+        "80",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+}
+
 /// The tip in `status --json`.
 fn tip(st: &serde_json::Value) -> [f64; 3] {
     let v: Vec<f64> = st["tip"]
@@ -141,19 +158,7 @@ fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
     for d in junk.iter().cycle().take(500) {
         hostile.send_to(d, ("127.0.0.1", port)).unwrap();
     }
-    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
-    let o = live.jservo(&[
-        "goto",
-        &to[0],
-        &to[1],
-        &to[2],
-        "--wait",
-        "--tolerance",
-        "0.0001",
-        "--timeout",
-        "80",
-    ]);
-    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    arrive_5cm_away(&live, &sim, [x, y, z]);
     // A circle, then the e-stop in the middle of it: the adapter brakes within the limits.
     let center = format!("{:.5},{:.5},{:.5}", x, y, z);
     let o = live.jservo(&[
@@ -278,19 +283,7 @@ fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
     );
     assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
     let [x, y, z] = tip(&live.status());
-    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
-    let o = live.jservo(&[
-        "goto",
-        &to[0],
-        &to[1],
-        &to[2],
-        "--wait",
-        "--tolerance",
-        "0.0001",
-        "--timeout",
-        "80",
-    ]);
-    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    arrive_5cm_away(&live, &sim, [x, y, z]);
     let summary = live.down();
     assert!(
         summary.contains("0 allocs, 0 frees after warm-up"),

@@ -686,6 +686,8 @@ pub fn control_limited_weighted<const M: usize, const N: usize>(
     limited(config, j_hat, wt, task, q, limits, SigmaMin::Unneeded)
 }
 
+/// [`control_limited`] and [`control_limited_weighted`], which differ only in whether the
+/// solve reports σ_min.
 fn limited<const M: usize, const N: usize>(
     config: &ControllerConfig<N>,
     j_hat: &SMatrix<f64, M, N>,

@@ -12,8 +12,12 @@
 //! `a = sign(e) (√((J dt/2)² + 2 J |e|) − J dt/2)` for the velocity error `e` (the discrete
 //! form of `√(2 J |e|)`), within `±A` and within `J dt` of the last cycle's acceleration.
 //! A stop is the same with a target of zero: braking never breaks a limit either.
+//!
+//! [`Motion`] is one joint-velocity motion as an adapter runs it: for each of the robot's
+//! states, the command that answers it (the limiter's, within the position bounds), the
+//! last one of a stop, or the robot's own end of the motion (a reflex) to recover from.
 
-use crate::wire::JOINTS;
+use crate::wire::{Errors, RobotMode, RobotState, JOINTS};
 
 /// The command cycle, seconds.
 pub const CYCLE_S: f64 = 1e-3;
@@ -171,11 +175,124 @@ impl VelocityLimiter {
     }
 }
 
+/// Reflexes an adapter recovers from before it gives up (a robot that keeps stopping the
+/// motion needs a person).
+pub const MAX_REFLEXES: u64 = 3;
+
+/// The robot's `control_command_success_rate` is over its last 100 cycles: it is taken from a
+/// motion's 100th state on.
+const RATE_WINDOW: u64 = 100;
+
+/// What to do with one of the robot's states.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Answer {
+    /// Send this velocity command under the state's number; `finished` on the last one of a
+    /// stop (the motion then ends).
+    Command {
+        /// The joint rates, rad/s.
+        dq: [f64; JOINTS],
+        /// `motion_generation_finished`.
+        finished: bool,
+    },
+    /// The robot ended the motion itself: recover and start another, unless `give_up`
+    /// (more than [`MAX_REFLEXES`], or during a stop).
+    Reflex {
+        /// Its errors now.
+        errors: Errors,
+        /// What caused the reflex.
+        reasons: Errors,
+        /// Do not recover.
+        give_up: bool,
+    },
+}
+
+/// One joint-velocity motion, state by state; see the module documentation.
+#[derive(Debug, Clone)]
+pub struct Motion {
+    limiter: VelocityLimiter,
+    braking: bool,
+    states: u64,
+    reflexes: u64,
+    lowest_success_rate: f64,
+}
+
+impl Motion {
+    /// A motion of the FR3 starting at its velocities `v0`, within [`fr3::stream_limits`].
+    pub fn new(v0: [f64; JOINTS]) -> Motion {
+        Motion {
+            limiter: VelocityLimiter::new(fr3::stream_limits(), v0),
+            braking: false,
+            states: 0,
+            reflexes: 0,
+            lowest_success_rate: 1.0,
+        }
+    }
+
+    /// Brake to rest from the next state on, and end the motion there.
+    pub fn stop(&mut self) {
+        self.braking = true;
+    }
+
+    /// After a reflex the robot has recovered from: a new motion from its velocities `v0`.
+    pub fn restart(&mut self, v0: [f64; JOINTS]) {
+        self.limiter = VelocityLimiter::new(fr3::stream_limits(), v0);
+    }
+
+    /// The answer to state `s`, with the rates `target` asked for (ignored once stopping).
+    pub fn answer(&mut self, s: &RobotState, target: &[f64; JOINTS]) -> Answer {
+        self.states += 1;
+        if self.states > RATE_WINDOW {
+            self.lowest_success_rate = self.lowest_success_rate.min(s.control_command_success_rate);
+        }
+        if !s.errors.is_empty() || s.robot_mode == RobotMode::Reflex {
+            self.reflexes += 1;
+            return Answer::Reflex {
+                errors: s.errors,
+                reasons: s.reflex_reason,
+                give_up: self.reflexes > MAX_REFLEXES || self.braking,
+            };
+        }
+        let bounds: [(f64, f64); JOINTS] = std::array::from_fn(|i| position_bounds(i, s.q[i]));
+        let target = if self.braking { &[0.0; JOINTS] } else { target };
+        let dq = self.limiter.next(target, &bounds);
+        Answer::Command {
+            dq,
+            finished: self.braking && self.limiter.at_rest(),
+        }
+    }
+
+    /// The command that ends a stop, to repeat until the robot says the motion ended (None
+    /// when not stopping: a reflex's end needs no command).
+    pub fn last_command(&self) -> Option<[f64; JOINTS]> {
+        self.braking.then_some(*self.limiter.velocity())
+    }
+
+    /// Reflexes so far.
+    pub fn reflexes(&self) -> u64 {
+        self.reflexes
+    }
+
+    /// The lowest success rate the robot reported, from a motion's 100th state on (1 before).
+    pub fn lowest_success_rate(&self) -> f64 {
+        self.lowest_success_rate
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     const FREE: [(f64, f64); JOINTS] = [(-10.0, 10.0); JOINTS];
+
+    /// Uniform numbers in [-1, 1) from a linear congruential generator: the same every run.
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
 
     /// Runs `cycles` cycles towards `target(k)` and checks every difference the robot takes.
     fn run(
@@ -239,13 +356,7 @@ mod tests {
     #[test]
     fn a_reversal_and_noisy_targets_stay_within_the_limits() {
         let mut lim = VelocityLimiter::new(fr3::stream_limits(), [0.0; JOINTS]);
-        let mut seed = 12345u64;
-        let mut noise = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut noise = uniform(12345);
         let targets: Vec<[f64; JOINTS]> = (0..3000)
             .map(|k| {
                 let base = if k < 1500 { 1.0 } else { -1.0 };
@@ -260,13 +371,7 @@ mod tests {
 
     #[test]
     fn from_any_state_a_stop_comes_to_rest() {
-        let mut seed = 99u64;
-        let mut unit = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut unit = uniform(99);
         let l = fr3::stream_limits();
         for case in 0..2000 {
             // A rounding's width from rest too (seen on the robot: -1.8e-20 rad/s for good).
@@ -285,6 +390,75 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A state of the arm in motion with the success rate `rate`, no error.
+    fn state(rate: f64) -> RobotState {
+        let mut s = crate::wire::decode_state(&[0u8; crate::wire::STATE_LEN]).unwrap();
+        s.q = [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0];
+        s.robot_mode = RobotMode::Move;
+        s.control_command_success_rate = rate;
+        s
+    }
+
+    #[test]
+    fn a_motion_answers_stops_and_counts_reflexes() {
+        let mut m = Motion::new([0.0; JOINTS]);
+        // The success rate counts from the 100th state on.
+        for k in 0..150 {
+            let rate = if k < 100 { 0.0 } else { 0.97 };
+            let a = m.answer(&state(rate), &[0.3; JOINTS]);
+            assert!(
+                matches!(
+                    a,
+                    Answer::Command {
+                        finished: false,
+                        ..
+                    }
+                ),
+                "{a:?}"
+            );
+        }
+        assert_eq!(m.lowest_success_rate(), 0.97);
+        assert_eq!(m.last_command(), None);
+        // A stop brakes to rest and says the last command is the finished one.
+        m.stop();
+        let mut cycles = 0;
+        loop {
+            cycles += 1;
+            match m.answer(&state(1.0), &[0.3; JOINTS]) {
+                Answer::Command { finished: true, dq } => {
+                    assert_eq!(dq, [0.0; JOINTS]);
+                    break;
+                }
+                Answer::Command { .. } => assert!(cycles < 1000, "never at rest"),
+                a => panic!("{a:?}"),
+            }
+        }
+        assert_eq!(m.last_command(), Some([0.0; JOINTS]));
+        // Reflexes: recovered from up to MAX_REFLEXES, then given up; any during a stop too.
+        let mut r = Motion::new([0.0; JOINTS]);
+        let mut reflex = state(1.0);
+        reflex.robot_mode = RobotMode::Reflex;
+        reflex.errors = Errors(1 << 15);
+        for k in 1..=MAX_REFLEXES + 1 {
+            let a = r.answer(&reflex, &[0.0; JOINTS]);
+            assert_eq!(
+                a,
+                Answer::Reflex {
+                    errors: Errors(1 << 15),
+                    reasons: Errors(0),
+                    give_up: k > MAX_REFLEXES
+                }
+            );
+            r.restart([0.0; JOINTS]);
+        }
+        assert_eq!(r.reflexes(), MAX_REFLEXES + 1);
+        m.restart([0.0; JOINTS]);
+        assert!(matches!(
+            m.answer(&reflex, &[0.0; JOINTS]),
+            Answer::Reflex { give_up: true, .. }
+        ));
     }
 
     #[test]
