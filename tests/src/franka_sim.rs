@@ -54,8 +54,16 @@ impl FrankaSim {
     /// A server on the robot's own port, 1337, at a loopback address of its own (libfranka
     /// reaches a robot at that port only).
     pub fn start_on_robot_port(extra: &[&str]) -> FrankaSim {
+        // One address per server of this process (the tests of one binary run side by side).
+        static SERVERS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = SERVERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let pid = std::process::id();
-        let host = Ipv4Addr::new(127, 77, (pid >> 8) as u8, (pid as u8).max(2));
+        let host = Ipv4Addr::new(
+            127,
+            77 + (n % 8) as u8,
+            (pid >> 8) as u8,
+            (pid as u8).max(2),
+        );
         FrankaSim::start_at(host, jservo_franka::wire::COMMAND_PORT, extra)
     }
 

@@ -16,10 +16,11 @@
 
 use std::os::unix::fs::FileExt;
 use std::path::PathBuf;
+use std::process::Output;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use jservo_tests::{code, stderr, stdout, Live, PATIENCE};
+use jservo_tests::{code, run_env, stderr, stdout, Live, PATIENCE};
 use jservo_wire::domain;
 
 /// Cases run at once: each is a daemon and a plant at 1 kHz, mostly asleep.
@@ -31,6 +32,16 @@ enum Damage {
     Flip,
     /// Cut to 0 bytes (a reader's mapping beyond the end faults with SIGBUS).
     Truncate,
+}
+
+impl Damage {
+    /// The letter the cases' names carry.
+    fn letter(self) -> &'static str {
+        match self {
+            Damage::Flip => "f",
+            Damage::Truncate => "t",
+        }
+    }
 }
 
 /// This robot's `/dev/shm` files, sorted by name.
@@ -132,21 +143,30 @@ fn check(r: &Live, target: &(String, usize), how: Damage) -> Result<String, Stri
     };
     damage(file, how).map_err(|e| format!("damaging {}: {e}", file.display()))?;
 
-    // Three clients read the robot through the damaged domain: each answers, refuses, or dies
-    // with its last words; none hangs (run_env fails the test past PATIENCE; the client's own
-    // deadline is 15 s).
-    let mut answers = Vec::new();
-    for _ in 0..3 {
+    // Three clients read the robot through the damaged domain at once: each answers, refuses,
+    // or dies with its last words; none hangs (run_env fails the test past PATIENCE; the
+    // client's own deadline is 15 s).
+    let (domain, name) = (r.domain.as_deref().expect("a test domain"), r.name.as_str());
+    let status = || {
         let t = Instant::now();
-        let o = r.jservo(&["status", "--json"]);
+        let args = ["status", "--json", "--robot", name];
+        let o = run_env("jservo", &args, "", &[("JSERVO_DOMAIN", domain)]);
+        (o, t.elapsed())
+    };
+    let reads: Vec<(Output, Duration)> = std::thread::scope(|s| {
+        let readers: Vec<_> = (0..3).map(|_| s.spawn(status)).collect();
+        readers.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let mut answers = Vec::new();
+    for (o, took) in reads {
         match o.status.code() {
             Some(c @ (0 | 1 | 3)) => answers.push(c.to_string()),
             Some(c) => return Err(format!("status exit {c}: {}", stderr(&o))),
             None if stderr(&o).contains("jservo: fatal ") => answers.push("sig".into()),
             None => return Err(format!("status died silently: {}", stderr(&o))),
         }
-        if t.elapsed() > Duration::from_secs(30) {
-            return Err(format!("status took {:?}", t.elapsed()));
+        if took > Duration::from_secs(30) {
+            return Err(format!("status took {took:?}"));
         }
     }
 
@@ -236,10 +256,21 @@ fn check(r: &Live, target: &(String, usize), how: Damage) -> Result<String, Stri
 }
 
 #[test]
-fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
-    let domain = format!("t{}-corrupt", std::process::id());
+fn flipping_bytes_of_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
+    corrupt_every_file(Damage::Flip);
+}
+
+#[test]
+fn truncating_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
+    corrupt_every_file(Damage::Truncate);
+}
+
+/// Every file of a running robot's domain damaged by `how`, one case per file, a few cases
+/// at once (the two kinds of damage are two tests, so the harness runs them side by side).
+fn corrupt_every_file(how: Damage) {
+    let domain = format!("t{}-corrupt-{}", std::process::id(), how.letter());
     // The files a running robot has, by kind and rank.
-    let reference = Live::in_domain(&domain, "ref");
+    let reference = Live::in_domain(&domain, &format!("ref-{}", how.letter()));
     reference.try_up(&["--no-rt"]).unwrap();
     let files = shm_files(&reference);
     let mut targets: Vec<(String, usize)> = Vec::new();
@@ -253,9 +284,7 @@ fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
         targets.len() >= 10,
         "a running robot has its blackboards, events and management segment: {files:?}"
     );
-    let mut work: Vec<(usize, Damage)> = (0..targets.len())
-        .flat_map(|i| [(i, Damage::Flip), (i, Damage::Truncate)])
-        .collect();
+    let mut work: Vec<(usize, Damage)> = (0..targets.len()).map(|i| (i, how)).collect();
     work.reverse();
     let work = Mutex::new(work);
     let results = Mutex::new(Vec::new());
@@ -265,21 +294,14 @@ fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
                 let Some((i, how)) = work.lock().unwrap().pop() else {
                     return;
                 };
-                let tag = format!(
-                    "c{i}{}",
-                    if matches!(how, Damage::Flip) {
-                        "f"
-                    } else {
-                        "t"
-                    }
-                );
+                let tag = format!("c{i}{}", how.letter());
                 let r = case(&domain, &tag, &targets[i], how);
                 results.lock().unwrap().push((i, how, r));
             });
         }
     });
     let mut results = results.into_inner().unwrap();
-    results.sort_by_key(|(i, how, _)| (*i, matches!(how, Damage::Truncate)));
+    results.sort_by_key(|(i, _, _)| *i);
     let mut failed = Vec::new();
     for (i, how, r) in &results {
         let t = &targets[*i];
@@ -288,7 +310,7 @@ fn corrupting_any_shared_memory_file_leaves_the_robot_safe_and_restartable() {
             Err(e) => failed.push(format!("{} #{} {how:?}: {e}", t.0, t.1)),
         }
     }
-    assert_eq!(results.len(), 2 * targets.len());
+    assert_eq!(results.len(), targets.len());
     assert!(failed.is_empty(), "{}", failed.join("\n\n"));
 }
 

@@ -15,11 +15,8 @@ use jservo_core::supervisor::{
 };
 use jservo_core::trajectory::Trajectory;
 use jservo_model::{Kinematics, PlantOptions, SimPlant, Youbot, YoubotQ, YOUBOT_DOF};
-use jservo_wire::alloc_count::{self, CountingAlloc};
+use jservo_wire::alloc_count;
 use nalgebra::{SVector, Vector3};
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
 
 const PERIOD: u64 = 1_000_000;
 
