@@ -722,9 +722,9 @@ mod tests {
             (100.0, Some(3.0), Some([2.0; 3]))
         );
         assert!(a.control.feedforward && a.json);
-        assert_eq!(a.plant.seed, 9);
-        assert_eq!(a.plant.sensor_offset, [0.1, -0.2, 0.0]);
-        assert_eq!(a.plant.delay_steps, 2);
+        assert_eq!(a.plant.sensor.seed, 9);
+        assert_eq!(a.plant.sensor.sensor_offset, [0.1, -0.2, 0.0]);
+        assert_eq!(a.plant.sensor.delay_steps, 2);
         assert_eq!(a.plant.plant_model, ModelKind::Youbot);
     }
 

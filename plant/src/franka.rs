@@ -28,9 +28,10 @@ use jservo_franka::intake::{Intake, IntakeCounts};
 use jservo_franka::motion::{Answer, Motion};
 use jservo_franka::session::Session;
 use jservo_franka::wire::{self, Errors, RobotMode, JOINTS, STATE_LEN};
+use jservo_model::camera::SeededCamera;
 use jservo_model::plant_loop::{PlantEvent, PlantLoop, Publish};
 use jservo_model::robot::{Robot, RobotState};
-use jservo_model::sim::{Applied, Frame};
+use jservo_model::sim::{Applied, Frame, PlantOptions, SensorCounts};
 use jservo_wire::connect;
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, ROBOT_FAULT_LEN};
@@ -61,6 +62,9 @@ pub struct FrankaOptions {
     /// The tip is this far beyond the reported end effector along its z axis, m (0 for a
     /// robot that reports its flange or TCP; franka-sim reports link 7, 0.107 m short).
     pub flange_offset_m: f64,
+    /// The sensor model the tip is seen through (`--tip-source camera`); None: the tip is
+    /// the robot's own, at every state.
+    pub camera: Option<PlantOptions>,
 }
 
 /// What the link to the robot saw, for the exit summary.
@@ -114,6 +118,8 @@ pub struct FrankaSummary {
     pub allocations: Option<(u64, u64)>,
     /// How the motion ended, as the robot said.
     pub ended: Option<wire::Status>,
+    /// What the camera model did (with `--tip-source camera`).
+    pub camera: Option<SensorCounts>,
 }
 
 /// The FR3 as the plant's rules see it: the newest state, and the rates asked of it.
@@ -124,8 +130,8 @@ struct Fr3 {
 }
 
 impl Fr3 {
-    /// The arm at its first state `s`, with the tip `tip`, holding still.
-    fn new(s: &wire::RobotState, tip: Vector3<f64>) -> Fr3 {
+    /// The arm at its first state `s`, its tip seen by `eye` at time 0, holding still.
+    fn new(s: &wire::RobotState, eye: &mut TipEye) -> Fr3 {
         let mut fr3 = Fr3 {
             state: RobotState {
                 frame: Frame::NONE,
@@ -135,16 +141,59 @@ impl Fr3 {
             dq: SVector::from(s.dq),
             target: [0.0; JOINTS],
         };
-        fr3.observe(s, 0.0, tip);
+        fr3.observe(s, 0.0, eye);
         fr3
     }
 
-    /// Takes state `s`, received at `t` seconds on the process clock, with the tip `tip`.
-    fn observe(&mut self, s: &wire::RobotState, t: f64, tip: Vector3<f64>) {
+    /// Takes state `s`, received at `t` seconds on the process clock, its tip seen by `eye`.
+    fn observe(&mut self, s: &wire::RobotState, t: f64, eye: &mut TipEye) {
         self.state.q = SVector::from(s.q);
         self.dq = SVector::from(s.dq);
-        let f = &mut self.state.frame;
-        (f.tip, f.time, f.seq) = (tip, t, f.seq + 1);
+        self.state.frame = eye.see(s, t, &self.state.frame);
+    }
+}
+
+/// How the tip the adapter reports is seen: the robot's own, or through a camera model.
+enum TipEye {
+    /// The reported end effector moved this far along its z axis, at every state.
+    Robot(f64),
+    /// That tip through a sensor model (rate, latency, noise, a turned frame, ...).
+    Camera(f64, Box<SeededCamera>),
+}
+
+impl TipEye {
+    fn new(opts: &FrankaOptions) -> Result<TipEye> {
+        Ok(match &opts.camera {
+            None => TipEye::Robot(opts.flange_offset_m),
+            Some(o) => TipEye::Camera(
+                opts.flange_offset_m,
+                Box::new(SeededCamera::new(o).map_err(|e| anyhow::anyhow!("{e}"))?),
+            ),
+        })
+    }
+
+    /// The tip frame at state `s`, received at `t` seconds, after the frame `last`.
+    fn see(&mut self, s: &wire::RobotState, t: f64, last: &Frame) -> Frame {
+        match self {
+            TipEye::Robot(offset) => Frame {
+                tip: tip_of(s, *offset),
+                orientation: None,
+                time: t,
+                seq: last.seq + 1,
+            },
+            TipEye::Camera(offset, camera) => {
+                camera.look(t, tip_of(s, *offset), None);
+                camera.frame()
+            }
+        }
+    }
+
+    /// The camera's counts (None: no camera).
+    fn counts(&self) -> Option<SensorCounts> {
+        match self {
+            TipEye::Robot(_) => None,
+            TipEye::Camera(_, c) => Some(c.counts()),
+        }
     }
 }
 
@@ -228,7 +277,8 @@ pub fn run(
     }
     let t0 = monotonic_ns();
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
-    let mut fr3 = Fr3::new(&first, tip_of(&first, opts.flange_offset_m));
+    let mut eye = TipEye::new(opts)?;
+    let mut fr3 = Fr3::new(&first, &mut eye);
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
     let mut report = Reporter::new(&link.writer, t0);
@@ -248,7 +298,7 @@ pub fn run(
         };
         let taken = intake.counts().taken;
         let now = monotonic_ns();
-        fr3.observe(&s, secs(now), tip_of(&s, opts.flange_offset_m));
+        fr3.observe(&s, secs(now), &mut eye);
         rules.catch_up(&mut fr3, secs(now));
         let cmd = newest_command(&rules, &mut commands);
         report.link = (s.control_command_success_rate, intake.counts().lost);
@@ -317,6 +367,7 @@ pub fn run(
     Ok(FrankaSummary {
         link: LinkCounts::of(&intake, commands_sent, &motion),
         plant: rules.counts(),
+        camera: eye.counts(),
         allocations: armed.then(alloc_count::counts),
         ended,
     })

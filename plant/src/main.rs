@@ -11,7 +11,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use jservo_flags::{DescriptionArgs, PlantFrankaArgs, PlantProcessArgs, PlantSimArgs, UsageError};
+use jservo_flags::{
+    DescriptionArgs, PlantFrankaArgs, PlantProcessArgs, PlantSimArgs, TipSource, UsageError,
+};
 use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
@@ -78,6 +80,7 @@ enum Command {
 fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
     use std::net::ToSocketAddrs;
     let names = Names::new(&args.shared.robot)?;
+    args.check().map_err(UsageError)?;
     if let Some(robot) = args.shared.description.load().map_err(UsageError)? {
         if robot.chain.dof() != jservo_franka::wire::JOINTS {
             return Err(UsageError(format!(
@@ -115,6 +118,7 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         watchdog_ns: args.process.watchdog_ms * 1_000_000,
         rt: loop_rt(args.shared.no_rt, &args.process),
         flange_offset_m: args.link.flange_offset_m,
+        camera: (args.link.tip_source == TipSource::Camera).then(|| args.camera.options()),
     };
     let summary = on_loop_thread(
         "jservo-franka",
@@ -151,6 +155,15 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         c.refused
     );
     outln!("  watchdog stops          {}", c.watchdog_trips);
+    if let Some(k) = summary.camera {
+        outln!(
+            "  camera frames           {} captured, {} delivered, {} lost, {} outliers",
+            k.captured,
+            k.delivered,
+            k.dropped,
+            k.outliers
+        );
+    }
     match summary.ended {
         Some(s) => outln!("  motion ended            {s}"),
         None => outln!("  motion ended            not said by the robot"),

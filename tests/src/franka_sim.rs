@@ -38,6 +38,8 @@ pub struct FrankaSim {
     pub host: Ipv4Addr,
     /// Its command (TCP) port.
     pub port: u16,
+    /// Killed and reaped already ([`FrankaSim::kill9`]).
+    killed: bool,
 }
 
 impl FrankaSim {
@@ -75,7 +77,12 @@ impl FrankaSim {
             .args(extra);
         let proc = Proc::spawn_command(cmd, "franka-sim");
         proc.expect("franka-sim ready on");
-        FrankaSim { proc, host, port }
+        FrankaSim {
+            proc,
+            host,
+            port,
+            killed: false,
+        }
     }
 
     /// Its command address.
@@ -88,6 +95,12 @@ impl FrankaSim {
         self.proc.signal(sig);
     }
 
+    /// `kill -9` the server, and reap it.
+    pub fn kill9(&mut self) {
+        self.proc.kill9();
+        self.killed = true;
+    }
+
     /// What it logged so far.
     pub fn log(&self) -> String {
         self.proc.stderr()
@@ -96,6 +109,9 @@ impl FrankaSim {
 
 impl Drop for FrankaSim {
     fn drop(&mut self) {
+        if self.killed {
+            return;
+        }
         self.proc.signal(libc::SIGCONT);
         self.proc.signal(libc::SIGINT);
         self.proc.wait();

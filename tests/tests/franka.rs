@@ -77,21 +77,22 @@ fn a_server_of_another_version_is_refused_by_name() {
     );
 }
 
-/// `jservo up --plant franka` against a franka-sim server, on loopback (the server reports
-/// link 7 as the end effector: the tip is 0.107 m further on).
+/// `jservo up --plant franka ARGS...` against a franka-sim server, on loopback (the server
+/// reports link 7 as the end effector: the tip is 0.107 m further on).
 /// Returns the fixture and the daemon's PID.
-fn up_on(sim: &FrankaSim, tag: &str) -> (Live, i32) {
+fn up_on(sim: &FrankaSim, tag: &str, args: &[&str]) -> (Live, i32) {
     let live = Live::new(tag);
     let addr = sim.addr().to_string();
+    let base = [
+        "--plant",
+        "franka",
+        "--robot-ip",
+        &addr,
+        "--flange-offset-m",
+        "0.107",
+    ];
     let (daemon, _) = live
-        .try_up(&[
-            "--plant",
-            "franka",
-            "--robot-ip",
-            &addr,
-            "--flange-offset-m",
-            "0.107",
-        ])
+        .try_up(&[&base[..], args].concat())
         .unwrap_or_else(|e| panic!("{e}\n{}", sim.log()));
     (live, daemon)
 }
@@ -125,7 +126,7 @@ fn tip(st: &serde_json::Value) -> [f64; 3] {
 #[test]
 fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
     let sim = FrankaSim::start(&[]);
-    let (live, _) = up_on(&sim, "fr3-up");
+    let (live, _) = up_on(&sim, "fr3-up", &[]);
     let st = live.status();
     assert_eq!(st["joints"], 7, "{st}");
     // The robot's own figure for its link, in the status (the simulator has none).
@@ -235,9 +236,30 @@ fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
         ],
         "inf",
     );
+    // A camera setting without the camera would change nothing: refused, by name.
+    jservo_tests::assert_refused(
+        "jservo-plant",
+        &["franka", "--robot-ip", "127.0.0.1", "--sensor-rate", "30"],
+        "--sensor-rate set the camera model of --tip-source camera",
+    );
+    let o = live.jservo(&[
+        "up",
+        "--plant",
+        "franka",
+        "--robot-ip",
+        "127.0.0.1",
+        "--sensor-yaw-deg",
+        "90",
+    ]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--sensor-yaw-deg set the camera"),
+        "{}",
+        stderr(&o)
+    );
     // The daemon killed: the adapter's watchdog brakes the arm, no reflex.
     let sim = FrankaSim::start(&[]);
-    let (live, daemon) = up_on(&sim, "fr3-kill");
+    let (live, daemon) = up_on(&sim, "fr3-kill", &[]);
     let st = live.status();
     let [x, y, z] = tip(&st);
     let to = [x - 0.1, y + 0.1, z - 0.1].map(|v| format!("{v:.5}"));
@@ -260,6 +282,18 @@ fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
         live.log("jservo-plant").contains("the link is lost")
     });
     let _ = live.jservo(&["down"]);
+    // The robot killed under a running daemon: the adapter says the link is lost and exits,
+    // and the daemon reports its plant lost and holds.
+    let mut sim = FrankaSim::start(&[]);
+    let (live, _) = up_on(&sim, "fr3-kill-robot", &[]);
+    sim.kill9();
+    wait_until("the adapter's exit", || {
+        live.log("jservo-plant").contains("the link is lost")
+    });
+    wait_until("the daemon's plant-lost", || {
+        live.status()["state"] == "plant-lost"
+    });
+    assert_eq!(code(&live.jservo(&["down"])), 0);
 }
 
 #[test]
@@ -366,4 +400,80 @@ fn the_official_client_reads_the_same_state_as_the_adapters_decoder() {
             );
         }
     }
+}
+
+#[test]
+fn through_an_uncalibrated_camera_the_stkf_learns_the_fr3_and_arrives() {
+    // The tip the estimators see is the robot's, through the sensor model of `jservo sim`:
+    // 100 frames a second, 20 ms late, 0.5 mm of noise, in a frame turned 90 degrees about z
+    // that no one told the daemon of. The STKF learns the turned Jacobian and arrives 5 cm
+    // away; the true tip (the FR3 model at the joints the robot reports, in that frame) is
+    // where the loop believes it is.
+    let sim = FrankaSim::start(&[]);
+    let camera = [
+        "--tip-source",
+        "camera",
+        "--sensor-yaw-deg",
+        "90",
+        "--sensor-rate",
+        "100",
+        "--sensor-latency-ms",
+        "20",
+        "--noise-m",
+        "5e-4",
+    ];
+    let (live, _) = up_on(&sim, "fr3-camera", &camera);
+    wait_until("the first camera frame", || {
+        live.status()["frames_used"]
+            .as_u64()
+            .is_some_and(|n| n > 10)
+    });
+    let [x, y, z] = tip(&live.status());
+    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--timeout",
+        "80",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    wait_until("the estimated error under 0.2 mm", || {
+        live.status()["error_m"].as_f64().is_some_and(|e| e < 2e-4)
+    });
+    let st = live.status();
+    let q: Vec<f64> = st["q"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
+        .unwrap_or_default();
+    let chain = jservo_urdf::chain_from_file(Path::new(&robot_file("fr3.urdf")), None, "fr3_link8")
+        .unwrap();
+    let arm = ChainModel::<7>::new(chain, "fr3").unwrap();
+    let world = arm.forward(&nalgebra::SVector::<f64, 7>::from_column_slice(&q));
+    // The camera's frame: turned 90 degrees about z.
+    let seen = nalgebra::Vector3::new(-world.y, world.x, world.z);
+    let target = nalgebra::Vector3::new(x, y + 0.05, z);
+    let error = (seen - target).norm();
+    assert!(
+        error < 1e-3,
+        "the true tip {seen} is {error} m from {target}: {st}"
+    );
+    let summary = live.down();
+    assert!(
+        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
+    let log = live.log("jservo-plant");
+    for want in [
+        "loop allocations        0 allocs, 0 frees after warm-up",
+        "motion ended            Move: success",
+        "camera frames",
+    ] {
+        assert!(log.contains(want), "no `{want}` in\n{log}");
+    }
+    assert!(!log.contains("stopped the motion"), "{log}");
 }

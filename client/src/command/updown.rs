@@ -290,6 +290,7 @@ fn franka_up(args: &UpArgs, dir: &Path) -> Result<UpArgs> {
         )
         .into());
     }
+    args.plant_franka().check().map_err(UsageError)?;
     let mut args = args.clone();
     if args.shared.description.robot_model.is_none() {
         private_run_dir(dir)?;

@@ -689,14 +689,10 @@ impl DaemonArgs {
     }
 }
 
-/// How the simulated robot and its sensor really are (`jservo sim`, `jservo-plant sim`,
-/// `jservo up`).
+/// How the tip sensor sees the tip (`jservo sim`, `jservo-plant sim`, `jservo up`, and
+/// `jservo-plant franka --tip-source camera`).
 #[derive(Debug, Clone, PartialEq, Args)]
-pub struct PlantArgs {
-    /// Kinematic model of the simulated robot.
-    #[arg(long, default_value_t = PlantOptions::default().model,
-          value_parser = parse::named::<ModelKind>(&ModelKind::NAMES))]
-    pub plant_model: ModelKind,
+pub struct SensorArgs {
     /// Standard deviation of the tip measurement noise per axis, metres.
     #[arg(long, default_value_t = PlantOptions::default().noise_m, value_name = "SIGMA",
           value_parser = parse::non_negative)]
@@ -745,6 +741,69 @@ pub struct PlantArgs {
     #[arg(long, default_value_t = PlantOptions::default().dropout_prob, value_name = "P",
           value_parser = parse::non_negative)]
     pub dropout_prob: f64,
+    /// Seed of the measurement noise (and of the simulated encoders').
+    #[arg(long, default_value_t = PlantOptions::default().seed)]
+    pub seed: u64,
+}
+
+impl SensorArgs {
+    /// Puts the sensor's options into `o`.
+    pub fn apply(&self, o: &mut PlantOptions) {
+        o.noise_m = self.noise_m;
+        o.noise_rad = self.noise_rad;
+        o.sensor_yaw_deg = self.sensor_yaw_deg;
+        o.sensor_offset = self.sensor_offset;
+        o.delay_steps = self.delay_steps as usize;
+        o.sensor_rate_hz = self.sensor_rate;
+        o.sensor_latency_s = self.sensor_latency_ms * 1e-3;
+        o.sensor_jitter_s = self.sensor_jitter_ms * 1e-3;
+        o.stamp_late_s = self.sensor_stamps_late_ms * 1e-3;
+        o.outlier_prob = self.outlier_prob;
+        o.dropout_prob = self.dropout_prob;
+        o.seed = self.seed;
+    }
+
+    /// The sensor's options, the drives' left at their defaults.
+    pub fn options(&self) -> PlantOptions {
+        let mut o = PlantOptions::default();
+        self.apply(&mut o);
+        o
+    }
+
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push(&mut out, "noise-m", num(self.noise_m));
+        push(&mut out, "noise-rad", num(self.noise_rad));
+        push(&mut out, "sensor-yaw-deg", num(self.sensor_yaw_deg));
+        push(&mut out, "sensor-offset", num3(&self.sensor_offset));
+        push(&mut out, "delay-steps", self.delay_steps);
+        push(&mut out, "sensor-rate", num(self.sensor_rate));
+        push(&mut out, "sensor-latency-ms", num(self.sensor_latency_ms));
+        push(&mut out, "sensor-jitter-ms", num(self.sensor_jitter_ms));
+        push(
+            &mut out,
+            "sensor-stamps-late-ms",
+            num(self.sensor_stamps_late_ms),
+        );
+        push(&mut out, "outlier-prob", num(self.outlier_prob));
+        push(&mut out, "dropout-prob", num(self.dropout_prob));
+        push(&mut out, "seed", self.seed);
+        out
+    }
+}
+
+/// How the simulated robot and its sensor really are (`jservo sim`, `jservo-plant sim`,
+/// `jservo up`).
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantArgs {
+    /// Kinematic model of the simulated robot.
+    #[arg(long, default_value_t = PlantOptions::default().model,
+          value_parser = parse::named::<ModelKind>(&ModelKind::NAMES))]
+    pub plant_model: ModelKind,
+    /// The tip sensor.
+    #[command(flatten)]
+    pub sensor: SensorArgs,
     /// Each joint follows its rate command as a first-order lag with this time constant (the
     /// drives' speed and acceleration limits apply always).
     #[arg(long, default_value_t = PlantOptions::default().actuator_tau_s * 1e3,
@@ -758,9 +817,6 @@ pub struct PlantArgs {
     /// limits are in docs/youbot.md; position limits still apply).
     #[arg(long)]
     pub ideal_drives: bool,
-    /// Seed of the measurement noise.
-    #[arg(long, default_value_t = PlantOptions::default().seed)]
-    pub seed: u64,
     /// With --robot-model: the start pose, one value per joint (rad or m) [default: the
     /// middle of each joint's limits, 0 for a joint without]. The youBot starts at its home.
     #[arg(long, value_name = "Q1,Q2,...", allow_negative_numbers = true,
@@ -779,49 +835,25 @@ impl PlantArgs {
 
     /// The simulator's options.
     pub fn options(&self) -> PlantOptions {
-        PlantOptions {
+        let mut o = PlantOptions {
             model: self.plant_model,
-            noise_m: self.noise_m,
-            noise_rad: self.noise_rad,
-            sensor_yaw_deg: self.sensor_yaw_deg,
-            sensor_offset: self.sensor_offset,
-            delay_steps: self.delay_steps as usize,
-            sensor_rate_hz: self.sensor_rate,
-            sensor_latency_s: self.sensor_latency_ms * 1e-3,
-            sensor_jitter_s: self.sensor_jitter_ms * 1e-3,
-            stamp_late_s: self.sensor_stamps_late_ms * 1e-3,
-            outlier_prob: self.outlier_prob,
-            dropout_prob: self.dropout_prob,
             actuator_tau_s: self.actuator_tau_ms * 1e-3,
             encoder_noise_rad: self.encoder_noise_rad,
             ideal_drives: self.ideal_drives,
-            seed: self.seed,
-        }
+            ..PlantOptions::default()
+        };
+        self.sensor.apply(&mut o);
+        o
     }
 
     /// As `--name=value` words.
     pub fn to_flags(&self) -> Vec<String> {
         let mut out = Vec::new();
         push(&mut out, "plant-model", self.plant_model);
-        push(&mut out, "noise-m", num(self.noise_m));
-        push(&mut out, "noise-rad", num(self.noise_rad));
-        push(&mut out, "sensor-yaw-deg", num(self.sensor_yaw_deg));
-        push(&mut out, "sensor-offset", num3(&self.sensor_offset));
-        push(&mut out, "delay-steps", self.delay_steps);
-        push(&mut out, "sensor-rate", num(self.sensor_rate));
-        push(&mut out, "sensor-latency-ms", num(self.sensor_latency_ms));
-        push(&mut out, "sensor-jitter-ms", num(self.sensor_jitter_ms));
-        push(
-            &mut out,
-            "sensor-stamps-late-ms",
-            num(self.sensor_stamps_late_ms),
-        );
-        push(&mut out, "outlier-prob", num(self.outlier_prob));
-        push(&mut out, "dropout-prob", num(self.dropout_prob));
+        out.extend(self.sensor.to_flags());
         push(&mut out, "actuator-tau-ms", num(self.actuator_tau_ms));
         push(&mut out, "encoder-noise-rad", num(self.encoder_noise_rad));
         push_flag(&mut out, "ideal-drives", self.ideal_drives);
-        push(&mut out, "seed", self.seed);
         push_opt(&mut out, "start", &self.start);
         out
     }
@@ -865,6 +897,19 @@ pub enum PlantKind {
     Franka,
 }
 
+/// Where `jservo-plant franka` takes the tip it reports from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum TipSource {
+    /// The end effector's pose in the robot's state (the flange, or the TCP it was told), plus
+    /// --flange-offset-m: exact, in the robot's base frame, at 1 kHz.
+    #[default]
+    Robot,
+    /// That pose seen through the sensor model the simulator has (--sensor-rate,
+    /// --sensor-latency-ms, --noise-m, --sensor-yaw-deg, ... as for `jservo sim`): what a
+    /// camera that no one calibrated would report.
+    Camera,
+}
+
 /// The FR3 shipped with jservo (`plant/robots/fr3.urdf`): the model `jservo up --plant
 /// franka` gives the daemon when no --robot-model is named.
 pub const FR3_URDF: &str = include_str!("../../../plant/robots/fr3.urdf");
@@ -885,6 +930,11 @@ pub struct FrankaLinkArgs {
     /// 0.107 for the franka-sim simulator, which reports link 7.
     #[arg(long, default_value_t = 0.0, value_name = "M", value_parser = parse::tool_offset)]
     pub flange_offset_m: f64,
+    /// Where the reported tip comes from: the robot's own state, or that seen through a
+    /// simulated camera (the sensor flags: --sensor-rate, --sensor-latency-ms, --noise-m,
+    /// --sensor-yaw-deg, ...).
+    #[arg(long, value_name = "SOURCE", value_enum, default_value_t = TipSource::Robot)]
+    pub tip_source: TipSource,
 }
 
 impl FrankaLinkArgs {
@@ -893,6 +943,11 @@ impl FrankaLinkArgs {
         let mut out = Vec::new();
         push_opt(&mut out, "robot-ip", &self.robot_ip);
         push(&mut out, "flange-offset-m", self.flange_offset_m);
+        let source = match self.tip_source {
+            TipSource::Robot => "robot",
+            TipSource::Camera => "camera",
+        };
+        push(&mut out, "tip-source", source);
         out
     }
 }
@@ -906,6 +961,9 @@ pub struct PlantFrankaArgs {
     /// The robot.
     #[command(flatten)]
     pub link: FrankaLinkArgs,
+    /// The sensor model, with --tip-source camera.
+    #[command(flatten)]
+    pub camera: SensorArgs,
     /// The process.
     #[command(flatten)]
     pub process: PlantProcessArgs,
@@ -916,8 +974,29 @@ impl PlantFrankaArgs {
     pub fn to_flags(&self) -> Vec<String> {
         let mut out = self.shared.to_flags();
         out.extend(self.link.to_flags());
+        out.extend(self.camera.to_flags());
         out.extend(self.process.to_flags());
         out
+    }
+
+    /// Refuses sensor flags without --tip-source camera: they would change nothing.
+    pub fn check(&self) -> Result<(), String> {
+        let defaults = crate::config::defaults_of::<SensorArgs>();
+        if self.link.tip_source != TipSource::Camera && self.camera != defaults {
+            let given: Vec<String> = self
+                .camera
+                .to_flags()
+                .into_iter()
+                .filter(|f| !defaults.to_flags().contains(f))
+                .map(|f| f.split('=').next().unwrap_or_default().to_owned())
+                .collect();
+            return Err(format!(
+                "{} set the camera model of --tip-source camera; the tip comes from the \
+                 robot's state (--tip-source robot), which they would not change",
+                given.join(", ")
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -1077,6 +1156,7 @@ impl UpArgs {
         PlantFrankaArgs {
             shared: self.shared.clone(),
             link: self.franka.clone(),
+            camera: self.plant.sensor.clone(),
             process: self.process.clone(),
         }
     }

@@ -8,6 +8,7 @@
 // Pure: no I/O, no clock, no threads, and no unsafe code either.
 #![forbid(unsafe_code)]
 
+pub mod camera;
 pub mod chain;
 pub mod joints;
 pub mod kinematics;

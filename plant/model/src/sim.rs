@@ -11,11 +11,13 @@
 
 use std::fmt;
 
-use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal, StandardUniform};
+use rand_distr::{Distribution, Normal};
 
+use crate::camera::Camera;
+pub use crate::camera::{Frame, SensorCounts, SensorFrame};
 use crate::kinematics::{Kinematics, ModelKind};
 
 /// Largest accepted measurement delay, in steps.
@@ -30,9 +32,6 @@ pub const MAX_TAU_S: f64 = 1.0;
 pub const SENSOR_RATE_HZ: (f64, f64) = (1.0, 100_000.0);
 /// An outlier is off by this much or more (and less than twice this), metres.
 pub const OUTLIER_M: f64 = 0.05;
-/// The plant is stepped at most this often (the daemon's fastest rate); sizes the frame queue
-/// when a frame is captured at every step.
-const MAX_STEP_HZ: f64 = 10_000.0;
 
 /// How the simulated robot and its sensor differ from ideal ones.
 #[derive(Debug, Clone, PartialEq)]
@@ -231,78 +230,6 @@ impl PlantOptions {
         }
         Ok(())
     }
-
-    /// Frames that can be on their way at once (sizes the preallocated queue).
-    fn in_flight(&self) -> usize {
-        let rate = if self.sensor_rate_hz > 0.0 {
-            self.sensor_rate_hz.min(MAX_STEP_HZ)
-        } else {
-            MAX_STEP_HZ
-        };
-        let late = self.sensor_latency_s + self.sensor_jitter_s;
-        self.delay_steps + 2 + (late * rate).ceil() as usize
-    }
-}
-
-/// The frame the tip is measured in: `p_sensor = Rz(yaw) · p_world + offset`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SensorFrame {
-    rotation: Matrix3<f64>,
-    offset: Vector3<f64>,
-}
-
-impl SensorFrame {
-    /// A frame rotated by `yaw_deg` about z and shifted by `offset`.
-    pub fn new(yaw_deg: f64, offset: [f64; 3]) -> SensorFrame {
-        let (s, c) = yaw_deg.to_radians().sin_cos();
-        SensorFrame {
-            rotation: Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
-            offset: Vector3::from(offset),
-        }
-    }
-
-    /// A world point expressed in the sensor frame.
-    pub fn to_sensor(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation * p + self.offset
-    }
-
-    /// A sensor-frame point expressed in the world frame.
-    pub fn to_world(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation.transpose() * (p - self.offset)
-    }
-
-    /// A world-frame orientation as the sensor sees it: `Rz(yaw) · R`.
-    pub fn orientation_to_sensor(&self, r: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.rotation)) * r
-    }
-
-    /// A world-frame Jacobian as seen by the sensor.
-    pub fn jacobian_to_sensor<const N: usize>(&self, j: &SMatrix<f64, 3, N>) -> SMatrix<f64, 3, N> {
-        self.rotation * j
-    }
-}
-
-/// One tip measurement, as the sensor delivers it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Frame {
-    /// Measured tip, in the sensor frame.
-    pub tip: Vector3<f64>,
-    /// Measured tip orientation, in the sensor frame; None when the model knows positions only.
-    pub orientation: Option<UnitQuaternion<f64>>,
-    /// Plant time the tip was captured at, seconds.
-    pub time: f64,
-    /// Frame number, from 1; a gap means frames were lost. 0: no frame delivered yet.
-    pub seq: u64,
-}
-
-impl Frame {
-    /// Before the first delivery.
-    pub const NONE: Frame = Frame {
-        tip: Vector3::new(0.0, 0.0, 0.0),
-        orientation: None,
-        time: 0.0,
-        seq: 0,
-    };
 }
 
 /// What one step did to the plant.
@@ -315,28 +242,6 @@ pub struct Applied<const N: usize> {
     pub clamped_joints: u32,
     /// Joints whose command exceeded their speed or acceleration limit in this step.
     pub limited_joints: u32,
-}
-
-/// What the sensor did so far.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct SensorCounts {
-    /// Frames captured.
-    pub captured: u64,
-    /// Frames lost (dropouts, and frames pushed out of a full queue).
-    pub dropped: u64,
-    /// Frames sent off by [`OUTLIER_M`] or more.
-    pub outliers: u64,
-    /// Frames delivered.
-    pub delivered: u64,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct InFlight {
-    frame: Frame,
-    /// Plant time it becomes available.
-    available: f64,
-    /// Steps it must still wait (`--delay-steps`).
-    steps_left: usize,
 }
 
 /// A kinematic robot with real drives and a real tip sensor; see the module documentation.
@@ -357,22 +262,11 @@ pub struct SimPlant<const N: usize> {
     vel_limits: [f64; N],
     acc_limits: [f64; N],
     tau: f64,
-    sensor: SensorFrame,
-    noise: Option<Normal<f64>>,
-    orientation_noise: Option<Normal<f64>>,
+    /// The tip sensor (it draws on `rng` too, so a seed gives one run).
+    camera: Camera,
     encoder_noise: Option<Normal<f64>>,
     rng: ChaCha8Rng,
-    options: PlantOptions,
     time: f64,
-    next_capture: f64,
-    /// Preallocated ring of frames on their way, oldest at `head`.
-    flight: Vec<InFlight>,
-    head: usize,
-    len: usize,
-    frame_seq: u64,
-    last_available: f64,
-    delivered: Frame,
-    counts: SensorCounts,
     clamps: u64,
     limited: u64,
 }
@@ -388,13 +282,8 @@ impl<const N: usize> SimPlant<N> {
         options.validate()?;
         let limits = kin.limits();
         let q = SVector::<f64, N>::from_fn(|i, _| limits[i].clamp(q0[i]));
-        let sensor = SensorFrame::new(options.sensor_yaw_deg, options.sensor_offset);
+        let camera = Camera::new(options)?;
         let normal = |sigma: f64| (sigma > 0.0).then(|| Normal::new(0.0, sigma).expect("valid"));
-        let empty = InFlight {
-            frame: Frame::NONE,
-            available: 0.0,
-            steps_left: 0,
-        };
         let (vel_limits, acc_limits) = if options.ideal_drives {
             ([f64::INFINITY; N], [f64::INFINITY; N])
         } else {
@@ -411,27 +300,15 @@ impl<const N: usize> SimPlant<N> {
             qd: SVector::zeros(),
             encoders: q,
             tau: options.actuator_tau_s,
-            sensor,
-            noise: normal(options.noise_m),
-            orientation_noise: normal(options.noise_rad),
+            camera,
             encoder_noise: normal(options.encoder_noise_rad),
             rng: ChaCha8Rng::seed_from_u64(options.seed),
-            options: options.clone(),
             time: 0.0,
-            next_capture: 0.0,
-            flight: vec![empty; options.in_flight()],
-            head: 0,
-            len: 0,
-            frame_seq: 0,
-            last_available: 0.0,
-            delivered: Frame::NONE,
-            counts: SensorCounts::default(),
             clamps: 0,
             limited: 0,
         };
         plant.read_encoders();
-        plant.capture();
-        plant.deliver();
+        plant.look(false);
         Ok(plant)
     }
 
@@ -485,21 +362,12 @@ impl<const N: usize> SimPlant<N> {
         } else {
             SVector::zeros()
         };
-        for f in self.flight_iter_mut() {
-            f.steps_left = f.steps_left.saturating_sub(1);
-        }
-        self.capture();
-        self.deliver();
+        self.look(true);
         Applied {
             executed,
             clamped_joints: clamped,
             limited_joints: limited,
         }
-    }
-
-    /// A uniform number in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        StandardUniform.sample(&mut self.rng)
     }
 
     fn read_encoders(&mut self) {
@@ -511,103 +379,26 @@ impl<const N: usize> SimPlant<N> {
         }
     }
 
-    fn flight_iter_mut(&mut self) -> impl Iterator<Item = &mut InFlight> {
-        let cap = self.flight.len();
-        let (head, len) = (self.head, self.len);
-        let (a, b) = self.flight.split_at_mut(head);
-        b.iter_mut().chain(a.iter_mut()).take(len.min(cap))
-    }
-
-    /// Captures a frame if one is due now.
-    fn capture(&mut self) {
-        let rate = self.options.sensor_rate_hz;
-        if rate > 0.0 {
-            // A little slack for the sum of many float steps landing just short of a period.
-            if self.time + 1e-9 < self.next_capture {
-                return;
-            }
-            let period = 1.0 / rate;
-            while self.next_capture <= self.time + 1e-9 {
-                self.next_capture += period;
-            }
-        }
-        self.frame_seq += 1;
-        self.counts.captured += 1;
-        if self.options.dropout_prob > 0.0 && self.uniform() < self.options.dropout_prob {
-            self.counts.dropped += 1;
-            return;
-        }
-        let mut tip = self.true_tip();
-        if let Some(noise) = &self.noise {
-            for k in 0..3 {
-                tip[k] += noise.sample(&mut self.rng);
-            }
-        }
-        let mut orientation = self.true_orientation();
-        if let (Some(r), Some(noise)) = (&mut orientation, &self.orientation_noise) {
-            let v = Vector3::from_fn(|_, _| noise.sample(&mut self.rng));
-            *r = UnitQuaternion::from_scaled_axis(v) * *r;
-        }
-        if self.options.outlier_prob > 0.0 && self.uniform() < self.options.outlier_prob {
-            // A uniformly random direction, 1..2 × OUTLIER_M long.
-            let mut d = Vector3::zeros();
-            while d.norm() < 1e-3 {
-                d = Vector3::new(self.uniform(), self.uniform(), self.uniform()) * 2.0
-                    - Vector3::repeat(1.0);
-                if d.norm() > 1.0 {
-                    d = Vector3::zeros();
-                }
-            }
-            let len = OUTLIER_M * (1.0 + self.uniform());
-            tip += d.normalize() * len;
-            self.counts.outliers += 1;
-        }
-        let late = self.options.sensor_latency_s + self.options.sensor_jitter_s * self.uniform();
-        // In order: a frame never overtakes the one before it.
-        let available = (self.time + late).max(self.last_available);
-        self.last_available = available;
-        if self.len == self.flight.len() {
-            // Full (only beyond the step rate the queue was sized for): the oldest is lost.
-            self.head = (self.head + 1) % self.flight.len();
-            self.len -= 1;
-            self.counts.dropped += 1;
-        }
-        let slot = (self.head + self.len) % self.flight.len();
-        self.flight[slot] = InFlight {
-            frame: Frame {
-                tip,
-                orientation,
-                time: self.time + self.options.stamp_late_s,
-                seq: self.frame_seq,
-            },
-            available,
-            steps_left: self.options.delay_steps,
-        };
-        self.len += 1;
-    }
-
-    /// Delivers every frame whose time has come.
-    fn deliver(&mut self) {
-        while self.len > 0 {
-            let f = self.flight[self.head];
-            if f.available > self.time + 1e-12 || f.steps_left > 0 {
-                break;
-            }
-            self.delivered = f.frame;
-            self.counts.delivered += 1;
-            self.head = (self.head + 1) % self.flight.len();
-            self.len -= 1;
+    /// The sensor's look at the tip now: after a step (`stepped`) the frames on their way
+    /// are a step older.
+    fn look(&mut self, stepped: bool) {
+        let (kin, q, tip) = (&self.kin, &self.q, self.tip);
+        let truth = || (tip, kin.orientation(q));
+        if stepped {
+            self.camera.step(&mut self.rng, self.time, truth);
+        } else {
+            self.camera.start(&mut self.rng, self.time, truth);
         }
     }
 
     /// The newest frame the sensor has delivered ([`Frame::NONE`] before the first).
     pub fn frame(&self) -> Frame {
-        self.delivered
+        self.camera.frame()
     }
 
     /// The tip as the sensor last reported it (the newest frame's tip).
     pub fn measure(&self) -> Vector3<f64> {
-        self.delivered.tip
+        self.camera.frame().tip
     }
 
     /// The encoders' last reading.
@@ -622,20 +413,20 @@ impl<const N: usize> SimPlant<N> {
 
     /// The true tip now, in the sensor frame (no noise, no delay).
     pub fn true_tip(&self) -> Vector3<f64> {
-        self.sensor.to_sensor(&self.tip)
+        self.camera.sensor().to_sensor(&self.tip)
     }
 
     /// The tip's true orientation now, in the sensor frame (None: the model knows positions
     /// only).
     pub fn true_orientation(&self) -> Option<UnitQuaternion<f64>> {
         let r = self.kin.orientation(&self.q)?;
-        Some(self.sensor.orientation_to_sensor(&r))
+        Some(self.camera.sensor().orientation_to_sensor(&r))
     }
 
     /// The true Jacobian now, in the sensor frame: what an estimator should find.
     pub fn true_jacobian(&self) -> SMatrix<f64, 3, N> {
         let j = self.jacobian.unwrap_or_else(|| self.kin.jacobian(&self.q));
-        self.sensor.jacobian_to_sensor(&j)
+        self.camera.sensor().jacobian_to_sensor(&j)
     }
 
     /// Works the Jacobian out with the tip at every step from now on: for a simulation that
@@ -672,12 +463,12 @@ impl<const N: usize> SimPlant<N> {
 
     /// What the sensor did so far.
     pub fn sensor_counts(&self) -> SensorCounts {
-        self.counts
+        self.camera.counts()
     }
 
     /// The measurement frame.
     pub fn sensor(&self) -> &SensorFrame {
-        &self.sensor
+        self.camera.sensor()
     }
 
     /// The plant's kinematics.

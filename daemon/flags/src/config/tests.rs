@@ -87,6 +87,7 @@ const EVERY_FLAG: &[&str] = &[
     "--plant=franka",
     "--robot-ip=172.16.0.2:1337",
     "--flange-offset-m=0.107",
+    "--tip-source=camera",
     "--group=operators",
     "--group-may-command",
     "--config=/tmp/c.toml",
@@ -120,7 +121,10 @@ fn every_flag_passes_through_to_flags_unchanged() {
     assert_eq!((&back.plant, &back.process), (&p.plant, &p.process));
     let f = up.plant_franka();
     let back: PlantFrankaArgs = parse(&f.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!((&back.link, &back.process), (&f.link, &f.process));
+    assert_eq!(
+        (&back.link, &back.camera, &back.process),
+        (&f.link, &f.camera, &f.process)
+    );
     assert_eq!(back.link.robot_ip.as_deref(), Some("172.16.0.2:1337"));
     // Negative values travel as `--name=value`, never as a separate word.
     assert!(p
@@ -175,7 +179,7 @@ fn the_file_sets_flags_and_the_command_line_wins() {
     );
     // The plant takes its key from the same file and leaves the daemon's.
     let p: PlantSimArgs = parse_with_file("sim", &[], &f).unwrap();
-    assert_eq!(p.plant.noise_m, 1e-4);
+    assert_eq!(p.plant.sensor.noise_m, 1e-4);
     assert!(p.shared.no_rt);
     let _ = std::fs::remove_file(f);
 }
