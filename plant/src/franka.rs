@@ -19,6 +19,7 @@
 //! the end.
 
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -65,6 +66,8 @@ pub struct FrankaOptions {
     /// The sensor model the tip is seen through (`--tip-source camera`); None: the tip is
     /// the robot's own, at every state.
     pub camera: Option<PlantOptions>,
+    /// Spin this long before each state is due, ns (0: block until it comes).
+    pub spin_ns: u64,
 }
 
 /// What the link to the robot saw, for the exit summary.
@@ -289,7 +292,9 @@ pub fn run(
     let (mut buf, mut out) = ([0u8; STATE_LEN + 1], [0u8; wire::COMMAND_LEN]);
     let (mut commands_sent, mut ended, mut armed) = (0, None, false);
     let inject_step = injected_step();
+    let mut spin = Spin::new(opts.spin_ns);
     loop {
+        spin.wait(udp.as_raw_fd());
         let Some((n, src)) = receive(&udp, &mut buf)? else {
             continue;
         };
@@ -298,6 +303,7 @@ pub fn run(
         };
         let taken = intake.counts().taken;
         let now = monotonic_ns();
+        spin.arrived(now);
         fr3.observe(&s, secs(now), &mut eye);
         rules.catch_up(&mut fr3, secs(now));
         let cmd = newest_command(&rules, &mut commands);
@@ -406,6 +412,49 @@ fn open_robot(opts: &FrankaOptions) -> Result<(Session, UdpSocket, wire::RobotSt
         session.recover()?;
     }
     Ok((session, udp, first, from))
+}
+
+/// The wait for the next state, spun for its last part (`--state-spin-us`): a state is due a
+/// period after the last one arrived.
+struct Spin {
+    spin_ns: u64,
+    /// When the next state is due (0: not known yet).
+    due_ns: u64,
+}
+
+impl Spin {
+    /// The robot's state period.
+    const PERIOD_NS: u64 = 1_000_000;
+
+    fn new(spin_ns: u64) -> Spin {
+        Spin { spin_ns, due_ns: 0 }
+    }
+
+    /// Returns when a datagram is readable on `fd`, or at once without a spin; sleeps until
+    /// `spin_ns` before the state is due, then polls without sleeping until it comes (or as
+    /// long again after it was due: a late state is then waited for as without a spin).
+    fn wait(&self, fd: std::os::fd::RawFd) {
+        if self.spin_ns == 0 || self.due_ns == 0 {
+            return;
+        }
+        let now = monotonic_ns();
+        let wake = self.due_ns.saturating_sub(self.spin_ns);
+        if now < wake && jservo_wire::wait_readable(fd, wake - now) {
+            return;
+        }
+        let give_up = self.due_ns + self.spin_ns;
+        while monotonic_ns() < give_up {
+            if jservo_wire::wait_readable(fd, 0) {
+                return;
+            }
+            std::hint::spin_loop();
+        }
+    }
+
+    /// A state arrived at `now_ns`.
+    fn arrived(&mut self, now_ns: u64) {
+        self.due_ns = now_ns + Self::PERIOD_NS;
+    }
 }
 
 /// The next datagram on the state port and its sender; None when a signal (the stop itself)

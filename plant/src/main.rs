@@ -119,6 +119,7 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         rt: loop_rt(args.shared.no_rt, &args.process),
         flange_offset_m: args.link.flange_offset_m,
         camera: (args.link.tip_source == TipSource::Camera).then(|| args.camera.options()),
+        spin_ns: args.link.state_spin_us * 1000,
     };
     let summary = on_loop_thread(
         "jservo-franka",

@@ -421,6 +421,9 @@ fn through_an_uncalibrated_camera_the_stkf_learns_the_fr3_and_arrives() {
         "20",
         "--noise-m",
         "5e-4",
+        // The state's wait spun for its last 100 µs (the answer sooner, the loop the same).
+        "--state-spin-us",
+        "100",
     ];
     let (live, _) = up_on(&sim, "fr3-camera", &camera);
     wait_until("the first camera frame", || {

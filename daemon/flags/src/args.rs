@@ -935,6 +935,12 @@ pub struct FrankaLinkArgs {
     /// --sensor-yaw-deg, ...).
     #[arg(long, value_name = "SOURCE", value_enum, default_value_t = TipSource::Robot)]
     pub tip_source: TipSource,
+    /// Wake this many µs before the robot's next state is due (a period after the last) and
+    /// spin on the socket until it arrives (0..=300; 0 = block until it comes). Buys a lower,
+    /// steadier answer time for CPU time.
+    #[arg(long, default_value_t = 0, value_name = "US",
+          value_parser = clap::value_parser!(u64).range(0..=300))]
+    pub state_spin_us: u64,
 }
 
 impl FrankaLinkArgs {
@@ -948,6 +954,7 @@ impl FrankaLinkArgs {
             TipSource::Camera => "camera",
         };
         push(&mut out, "tip-source", source);
+        push(&mut out, "state-spin-us", self.state_spin_us);
         out
     }
 }

@@ -88,6 +88,7 @@ const EVERY_FLAG: &[&str] = &[
     "--robot-ip=172.16.0.2:1337",
     "--flange-offset-m=0.107",
     "--tip-source=camera",
+    "--state-spin-us=100",
     "--group=operators",
     "--group-may-command",
     "--config=/tmp/c.toml",
