@@ -344,3 +344,60 @@ impl SeededCamera {
         self.camera.counts()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seeded_camera_sees_a_moving_tip_at_its_rate_late_and_turned() {
+        // A tip moving along world x at 1 m/s, looked at 1000 times a second by a camera at
+        // 100 Hz, 20 ms late, turned 90 degrees: each frame is the tip at its capture time,
+        // in the turned frame, delivered 20 ms later, numbered without a gap.
+        let options = PlantOptions {
+            sensor_rate_hz: 100.0,
+            sensor_latency_s: 0.02,
+            sensor_yaw_deg: 90.0,
+            ..PlantOptions::default()
+        };
+        let mut camera = SeededCamera::new(&options).unwrap();
+        let mut last = Frame::NONE;
+        for step in 0..=1000 {
+            let t = step as f64 * 1e-3;
+            camera.look(t, Vector3::new(t, 0.0, 0.5), None);
+            let f = camera.frame();
+            if f.seq == last.seq {
+                continue;
+            }
+            assert_eq!(f.seq, last.seq + 1, "no frame lost");
+            assert!(
+                t - f.time >= 0.02 - 1e-9,
+                "delivered {t} s, captured {} s",
+                f.time
+            );
+            // Turned 90 degrees about z: world x is the sensor's y.
+            assert!(
+                (f.tip - Vector3::new(0.0, f.time, 0.5)).norm() < 1e-12,
+                "{f:?}"
+            );
+            last = f;
+        }
+        let k = camera.counts();
+        assert_eq!((k.captured, k.dropped, k.outliers), (101, 0, 0));
+        // 20 ms late: the last two frames are still on their way.
+        assert_eq!(k.delivered, 99);
+        assert_eq!(last.seq, 99);
+    }
+
+    #[test]
+    fn a_bad_option_is_refused() {
+        let options = PlantOptions {
+            sensor_latency_s: f64::NAN,
+            ..PlantOptions::default()
+        };
+        assert!(matches!(
+            SeededCamera::new(&options),
+            Err(PlantOptionError::Latency(_))
+        ));
+    }
+}
