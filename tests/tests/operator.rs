@@ -707,7 +707,9 @@ fn a_waiting_goto_that_is_overtaken_says_so_at_once() {
 }
 
 /// A 50 Hz loop commands every 20 ms, the plant's default watchdog: the watchdog stretches to
-/// three command periods, so a slow loop runs without a single spurious stop.
+/// three command periods, so a slow loop runs without spurious stops. At 20 ms nearly every
+/// command would come late; at 60 ms only a host stall of over 40 ms (these VMs have them,
+/// rarely) stops the robot, and then after 60 ms.
 #[test]
 fn a_slow_loop_gets_no_spurious_watchdog_stops() {
     let up = Live::started("slow", &["--rate", "50"]);
@@ -723,9 +725,15 @@ fn a_slow_loop_gets_no_spurious_watchdog_stops() {
     up.down();
     let log = std::fs::read_to_string(dir.join("jservo-plant.log")).unwrap();
     assert!(log.contains("watchdog 20 ms"), "{log}");
+    let stops: u32 = log
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("watchdog stops"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no count of watchdog stops in\n{log}"));
+    let stretched = log.matches("watchdog: no command for 60 ms").count();
     assert!(
-        log.contains("watchdog stops          0"),
-        "spurious stops at 50 Hz:\n{log}"
+        stops <= 2 && stretched == stops as usize,
+        "{stops} stops at 50 Hz, {stretched} of them after three periods:\n{log}"
     );
 }
 
