@@ -33,6 +33,11 @@ pub fn venv(peer: &str) -> PathBuf {
 
 /// A running franka-sim server, stopped when dropped.
 pub struct FrankaSim {
+    /// One server at a time in this process: MuJoCo in Python takes 14–40 % of a core, and
+    /// two or three of them beside the other tests overloaded the physics on 2 cores (it then
+    /// runs slower than real time and the robot's cycles come late). Released once the
+    /// server has stopped.
+    _one_at_a_time: std::sync::MutexGuard<'static, ()>,
     proc: Proc,
     /// Its loopback address.
     pub host: Ipv4Addr,
@@ -70,6 +75,9 @@ impl FrankaSim {
     }
 
     fn start_at(host: Ipv4Addr, port: u16, extra: &[&str]) -> FrankaSim {
+        static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        // (A test that failed while holding it does not stop the others.)
+        let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         let python = venv("franka-sim").join("bin/python");
         let mut cmd = Command::new(python);
         cmd.arg(root().join("tests/peers/franka-sim/serve.py"))
@@ -78,6 +86,7 @@ impl FrankaSim {
         let proc = Proc::spawn_command(cmd, "franka-sim");
         proc.expect("franka-sim ready on");
         FrankaSim {
+            _one_at_a_time: turn,
             proc,
             host,
             port,

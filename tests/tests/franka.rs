@@ -282,6 +282,7 @@ fn the_adapter_refuses_what_it_cannot_use_and_survives_both_peers_dying() {
         live.log("jservo-plant").contains("the link is lost")
     });
     let _ = live.jservo(&["down"]);
+    drop(sim);
     // The robot killed under a running daemon: the adapter says the link is lost and exits,
     // and the daemon reports its plant lost and holds.
     let mut sim = FrankaSim::start(&[]);
