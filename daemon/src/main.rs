@@ -837,21 +837,7 @@ fn main() -> ExitCode {
         cli.args = jservo_flags::config::parse_with_file("jservod", &tail, &file)
             .unwrap_or_else(|e| e.exit());
     }
-    let outcome = run(cli.args);
-    // Every connection is closed: the last process of the robot leaves nothing behind.
-    jservo_wire::domain::leave_all();
-    match outcome {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("jservod: error: {e:#}");
-            ExitCode::from(if e.is::<UsageError>() {
-                exit::USAGE
-            } else {
-                exit::FAILED
-            })
-        }
-    }
+    jservo_flags::exit_code("jservod", run(cli.args))
 }
 
 #[cfg(test)]

@@ -18,7 +18,7 @@ use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
 use jservo_wire::alloc_count::CountingAlloc;
 use jservo_wire::rt::RtOptions;
-use jservo_wire::{outln, report, Names};
+use jservo_wire::{outln, Names};
 
 /// Counts allocations of the loop thread after warm-up (reported at exit).
 #[global_allocator]
@@ -227,25 +227,6 @@ fn on_loop_thread<T: Send + 'static, E: Send + 'static>(
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?
 }
 
-/// The process's exit code for what a plant subcommand ended with (its error said first).
-fn exit_code(outcome: anyhow::Result<()>) -> ExitCode {
-    use jservo_wire::exit;
-    // Every connection is closed: the last process of the robot leaves nothing behind.
-    jservo_wire::domain::leave_all();
-    match outcome {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) if report::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("jservo-plant: error: {e:#}");
-            ExitCode::from(if e.is::<UsageError>() {
-                exit::USAGE
-            } else {
-                exit::FAILED
-            })
-        }
-    }
-}
-
 /// `args` with its `--config` file read in (flags on the command line win), for the
 /// subcommand `name`; a bad file exits as clap does.
 fn with_config<A: clap::Args + clap::FromArgMatches>(
@@ -349,19 +330,17 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Sim(args) => {
             let config = args.shared.config.clone();
-            exit_code(run_sim(with_config(
-                "jservo-plant sim",
-                *args,
-                config.as_deref(),
-            )))
+            jservo_flags::exit_code(
+                "jservo-plant",
+                run_sim(with_config("jservo-plant sim", *args, config.as_deref())),
+            )
         }
         Command::Franka(args) => {
             let config = args.shared.config.clone();
-            exit_code(run_franka(with_config(
-                "jservo-plant franka",
-                *args,
-                config.as_deref(),
-            )))
+            jservo_flags::exit_code(
+                "jservo-plant",
+                run_franka(with_config("jservo-plant franka", *args, config.as_deref())),
+            )
         }
         Command::Kinematics { model, description } => {
             let arm: Box<dyn kinematics_cli::Arm> = match description.load() {

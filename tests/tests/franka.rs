@@ -15,6 +15,32 @@ use jservo_tests::{code, robot_file, stderr, stdout, wait_until, Live};
 
 const TIMEOUT: Duration = Duration::from_secs(30);
 
+/// The shipped FR3 (`plant/robots/fr3.urdf`) up to `tip_link`.
+fn fr3(tip_link: &str) -> ChainModel<7> {
+    let file = robot_file("fr3.urdf");
+    let chain = jservo_urdf::chain_from_file(Path::new(&file), None, tip_link).unwrap();
+    ChainModel::<7>::new(chain, "fr3").unwrap()
+}
+
+/// `jservo down`, then what every clean end of a motion shows: 0 allocations on the daemon's
+/// and the adapter's real-time threads, and the robot's own "Move: success". Returns the
+/// adapter's log.
+fn down_cleanly(live: &Live) -> String {
+    let summary = live.down();
+    assert!(
+        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{summary}"
+    );
+    let log = live.log("jservo-plant");
+    for want in [
+        "loop allocations        0 allocs, 0 frees after warm-up",
+        "motion ended            Move: success",
+    ] {
+        assert!(log.contains(want), "no `{want}` in\n{log}");
+    }
+    log
+}
+
 /// Reads state datagrams until one decodes; returns it.
 fn next_state(udp: &UdpSocket) -> wire::RobotState {
     let mut buf = [0u8; STATE_LEN + 1];
@@ -47,9 +73,7 @@ fn the_session_connects_and_the_state_is_the_arm_the_model_describes() {
     assert!(later.errors.is_empty(), "{}", later.errors);
     // O_T_EE is the arm's pose at link 7 (franka-sim's end effector): the shipped FR3 chain,
     // cut at link 7, puts it at the same place for the joints the state reports.
-    let chain = jservo_urdf::chain_from_file(Path::new(&robot_file("fr3.urdf")), None, "fr3_link7")
-        .unwrap();
-    let arm = ChainModel::<7>::new(chain, "fr3").unwrap();
+    let arm = fr3("fr3_link7");
     let q = nalgebra::SVector::<f64, 7>::from_column_slice(&later.q);
     let tip = arm.forward(&q);
     let reported = nalgebra::Vector3::new(later.o_t_ee[12], later.o_t_ee[13], later.o_t_ee[14]);
@@ -178,15 +202,8 @@ fn the_fr3_regulates_tracks_and_stops_through_its_protocol_without_a_reflex() {
             .as_array()
             .is_some_and(|q| q.iter().all(|v| v.as_f64().unwrap().abs() < 1e-3))
     });
-    let summary = live.down();
-    assert!(
-        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
-        "{summary}"
-    );
-    let log = live.log("jservo-plant");
+    let log = down_cleanly(&live);
     for want in [
-        "motion ended            Move: success",
-        "loop allocations        0 allocs, 0 frees after warm-up",
         "malformed datagrams     0",
         "stale datagrams         0",
         "foreign datagrams       500 (not from the robot)",
@@ -319,16 +336,10 @@ fn a_reflex_is_named_and_recovered_from_and_the_move_still_arrives() {
     assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
     let [x, y, z] = tip(&live.status());
     arrive_5cm_away(&live, &sim, [x, y, z]);
-    let summary = live.down();
-    assert!(
-        summary.contains("0 allocs, 0 frees after warm-up"),
-        "{summary}"
-    );
-    let log = live.log("jservo-plant");
+    let log = down_cleanly(&live);
     for want in [
         "the robot stopped the motion: errors [joint_motion_generator_acceleration_discontinuity]",
         "reflexes                1 (each recovered from, at most 3)",
-        "motion ended            Move: success",
     ] {
         assert!(log.contains(want), "no `{want}` in\n{log}");
     }
@@ -453,10 +464,7 @@ fn through_an_uncalibrated_camera_the_stkf_learns_the_fr3_and_arrives() {
         .as_array()
         .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
         .unwrap_or_default();
-    let chain = jservo_urdf::chain_from_file(Path::new(&robot_file("fr3.urdf")), None, "fr3_link8")
-        .unwrap();
-    let arm = ChainModel::<7>::new(chain, "fr3").unwrap();
-    let world = arm.forward(&nalgebra::SVector::<f64, 7>::from_column_slice(&q));
+    let world = fr3("fr3_link8").forward(&nalgebra::SVector::<f64, 7>::from_column_slice(&q));
     // The camera's frame: turned 90 degrees about z.
     let seen = nalgebra::Vector3::new(-world.y, world.x, world.z);
     let target = nalgebra::Vector3::new(x, y + 0.05, z);
@@ -465,18 +473,7 @@ fn through_an_uncalibrated_camera_the_stkf_learns_the_fr3_and_arrives() {
         error < 2e-3,
         "the true tip {seen} is {error} m from {target}: {st}"
     );
-    let summary = live.down();
-    assert!(
-        summary.contains("rt allocations        0 allocs, 0 frees after warm-up"),
-        "{summary}"
-    );
-    let log = live.log("jservo-plant");
-    for want in [
-        "loop allocations        0 allocs, 0 frees after warm-up",
-        "motion ended            Move: success",
-        "camera frames",
-    ] {
-        assert!(log.contains(want), "no `{want}` in\n{log}");
-    }
+    let log = down_cleanly(&live);
+    assert!(log.contains("camera frames"), "{log}");
     assert!(!log.contains("stopped the motion"), "{log}");
 }

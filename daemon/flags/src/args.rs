@@ -988,13 +988,13 @@ impl PlantFrankaArgs {
 
     /// Refuses sensor flags without --tip-source camera: they would change nothing.
     pub fn check(&self) -> Result<(), String> {
-        let defaults = crate::config::defaults_of::<SensorArgs>();
-        if self.link.tip_source != TipSource::Camera && self.camera != defaults {
+        let defaults = crate::config::defaults_of::<SensorArgs>().to_flags();
+        if self.link.tip_source != TipSource::Camera && self.camera.to_flags() != defaults {
             let given: Vec<String> = self
                 .camera
                 .to_flags()
                 .into_iter()
-                .filter(|f| !defaults.to_flags().contains(f))
+                .filter(|f| !defaults.contains(f))
                 .map(|f| f.split('=').next().unwrap_or_default().to_owned())
                 .collect();
             return Err(format!(

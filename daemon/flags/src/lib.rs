@@ -30,3 +30,25 @@ impl std::fmt::Display for UsageError {
 }
 
 impl std::error::Error for UsageError {}
+
+/// How a process of the robot (`jservod`, `jservo-plant`) ends: every connection closed (the
+/// last process of the robot leaves nothing behind), its error said as `PROGRAM: error: ...`,
+/// and the exit code: 0, or also 0 for a closed stdout; 2 for a [`UsageError`]; 1 otherwise.
+pub fn exit_code(program: &str, outcome: anyhow::Result<()>) -> std::process::ExitCode {
+    use jservo_wire::exit;
+    jservo_wire::domain::leave_all();
+    match outcome {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if jservo_wire::report::is_broken_pipe(e.as_ref()) => {
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{program}: error: {e:#}");
+            std::process::ExitCode::from(if e.is::<UsageError>() {
+                exit::USAGE
+            } else {
+                exit::FAILED
+            })
+        }
+    }
+}
