@@ -154,6 +154,16 @@ pub enum Command {
     /// step that applied it.
     #[command(after_help = EXIT_CODES)]
     Stream(StreamArgs),
+    /// Feed an external tracker's tip samples from stdin to the robot's plant (`jservo-plant
+    /// franka --tip-source external`), one per line: `X,Y,Z` (captured as the line is read), or
+    /// JSON `{"p": [x, y, z], "q": [x, y, z, w], "age_ms": A}`, metres, in the tracker's own
+    /// frame ("q", the orientation, optional). Instead of "age_ms" (captured that long before
+    /// the line is read), "stamp" gives the capture time as Unix seconds (CLOCK_REALTIME, as
+    /// ROS headers do) and "mono_ns" as this host's CLOCK_MONOTONIC. A sample stamped in the
+    /// future, more than 0.5 s ago or no later than the one before is refused with its line
+    /// number, as is one that is not numbers, and the feed goes on.
+    #[command(after_help = EXIT_CODES)]
+    TipFeed(TipFeedArgs),
     /// The faults the robot's daemon recorded (plant lost, refused measurements, an unhealthy
     /// estimator, the plant's watchdog, a silent stream, an e-stop), oldest first, each with
     /// how it clears and what the 50 steps before it did. Kept across daemon restarts.
@@ -462,6 +472,17 @@ pub struct StreamArgs {
     /// would otherwise go as fast as the daemon answers) [default: as they come].
     #[arg(long, value_parser = rate_hz)]
     pub rate: Option<f64>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// `jservo tip-feed`.
+#[derive(Debug, Args)]
+pub struct TipFeedArgs {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,

@@ -96,6 +96,7 @@ fn main() -> ExitCode {
         Command::ResetEstimator(args) => command::ops::simple(&args.robot, Request::ResetEstimator),
         Command::Feedforward(args) => command::ops::feedforward(args),
         Command::Stream(args) => command::stream::run(args),
+        Command::TipFeed(args) => command::tip_feed::run(args),
         Command::Faults(args) => command::ops::faults(args),
         Command::Stats(args) => command::ops::stats(args),
     };

@@ -33,9 +33,10 @@ use jservo_model::camera::SeededCamera;
 use jservo_model::plant_loop::{PlantEvent, PlantLoop, Publish};
 use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame, PlantOptions, SensorCounts};
+use jservo_model::tip_feed::{Look, Refusal, TipFeed, TipFeedCounts, TipSampleIn};
 use jservo_wire::connect;
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, ROBOT_FAULT_LEN};
+use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, TipSample, ROBOT_FAULT_LEN};
 use nalgebra::{SVector, Vector3};
 
 use crate::process::{measurement, newest_command, plant_command, DaemonLink};
@@ -63,11 +64,20 @@ pub struct FrankaOptions {
     /// The tip is this far beyond the reported end effector along its z axis, m (0 for a
     /// robot that reports its flange or TCP; franka-sim reports link 7, 0.107 m short).
     pub flange_offset_m: f64,
-    /// The sensor model the tip is seen through (`--tip-source camera`); None: the tip is
-    /// the robot's own, at every state.
-    pub camera: Option<PlantOptions>,
+    /// Where the tip comes from.
+    pub tip: TipFrom,
     /// Spin this long before each state is due, ns (0: block until it comes).
     pub spin_ns: u64,
+}
+
+/// Where the adapter's tip comes from (`--tip-source`).
+pub enum TipFrom {
+    /// The robot's own, at every state.
+    Robot,
+    /// That tip through this sensor model.
+    Camera(PlantOptions),
+    /// An external tracker's samples on the robot's tip board.
+    External,
 }
 
 /// What the link to the robot saw, for the exit summary.
@@ -108,6 +118,8 @@ pub enum FrankaNote {
         /// What caused the reflex.
         reasons: Errors,
     },
+    /// The first external tip sample refused for this reason (the summary counts them all).
+    TipRefused(Refusal),
 }
 
 /// What the loop did, printed at exit.
@@ -123,6 +135,8 @@ pub struct FrankaSummary {
     pub ended: Option<wire::Status>,
     /// What the camera model did (with `--tip-source camera`).
     pub camera: Option<SensorCounts>,
+    /// What the external feed did (with `--tip-source external`).
+    pub feed: Option<TipFeedCounts>,
 }
 
 /// The FR3 as the plant's rules see it: the newest state, and the rates asked of it.
@@ -148,45 +162,95 @@ impl Fr3 {
         fr3
     }
 
-    /// Takes state `s`, received at `t` seconds on the process clock, its tip seen by `eye`.
-    fn observe(&mut self, s: &wire::RobotState, t: f64, eye: &mut TipEye) {
+    /// Takes state `s`, received at `t` seconds on the process clock, its tip seen by `eye`;
+    /// why a new external sample was refused, if one was.
+    fn observe(&mut self, s: &wire::RobotState, t: f64, eye: &mut TipEye) -> Option<Refusal> {
         self.state.q = SVector::from(s.q);
         self.dq = SVector::from(s.dq);
-        self.state.frame = eye.see(s, t, &self.state.frame);
+        let refused;
+        (self.state.frame, refused) = eye.see(s, t, &self.state.frame);
+        refused
     }
 }
 
-/// How the tip the adapter reports is seen: the robot's own, or through a camera model.
+/// How the tip the adapter reports is seen: the robot's own, through a camera model, or by an
+/// external tracker.
 enum TipEye {
     /// The reported end effector moved this far along its z axis, at every state.
     Robot(f64),
     /// That tip through a sensor model (rate, latency, noise, a turned frame, ...).
     Camera(f64, Box<SeededCamera>),
+    /// Another process's samples (`--tip-source external`).
+    External(Box<ExternalTip>),
+}
+
+/// The tip board a tracker writes, and the rules its samples pass.
+struct ExternalTip {
+    reader: connect::Reader<TipSample>,
+    /// The loop's clock starts here, CLOCK_MONOTONIC ns.
+    t0: u64,
+    feed: TipFeed,
+    /// The tip board's service (kept while its reader is used).
+    _board: connect::Board,
 }
 
 impl TipEye {
-    fn new(opts: &FrankaOptions) -> Result<TipEye> {
-        Ok(match &opts.camera {
-            None => TipEye::Robot(opts.flange_offset_m),
-            Some(o) => TipEye::Camera(
+    /// The eye `opts` ask for; `board` is the tip board's reader and service, opened for
+    /// `--tip-source external`; `t0` starts the loop's clock, CLOCK_MONOTONIC ns.
+    fn new(
+        opts: &FrankaOptions,
+        board: Option<(connect::Reader<TipSample>, connect::Board)>,
+        t0: u64,
+    ) -> Result<TipEye> {
+        if let Some((reader, board)) = board {
+            return Ok(TipEye::External(Box::new(ExternalTip {
+                reader,
+                t0,
+                feed: TipFeed::new(),
+                _board: board,
+            })));
+        }
+        Ok(match &opts.tip {
+            TipFrom::Camera(o) => TipEye::Camera(
                 opts.flange_offset_m,
                 Box::new(SeededCamera::new(o).map_err(|e| anyhow::anyhow!("{e}"))?),
             ),
+            _ => TipEye::Robot(opts.flange_offset_m),
         })
     }
 
-    /// The tip frame at state `s`, received at `t` seconds, after the frame `last`.
-    fn see(&mut self, s: &wire::RobotState, t: f64, last: &Frame) -> Frame {
+    /// The tip frame at state `s`, received at `t` seconds, after the frame `last`; and why a
+    /// new external sample was refused, if one was.
+    fn see(&mut self, s: &wire::RobotState, t: f64, last: &Frame) -> (Frame, Option<Refusal>) {
         match self {
-            TipEye::Robot(offset) => Frame {
-                tip: tip_of(s, *offset),
-                orientation: None,
-                time: t,
-                seq: last.seq + 1,
-            },
+            TipEye::Robot(offset) => (
+                Frame {
+                    tip: tip_of(s, *offset),
+                    orientation: None,
+                    time: t,
+                    seq: last.seq + 1,
+                },
+                None,
+            ),
             TipEye::Camera(offset, camera) => {
                 camera.look(t, tip_of(s, *offset), None);
-                camera.frame()
+                (camera.frame(), None)
+            }
+            TipEye::External(x) => {
+                let v = x.reader.rescan();
+                let sample = TipSampleIn {
+                    epoch: v.epoch,
+                    seq: v.seq,
+                    time: (v.time_ns as i128 - x.t0 as i128) as f64 * 1e-9,
+                    tip: v.tip,
+                    orientation: (v.flags & jservo_wire::flags::ORIENTATION != 0)
+                        .then_some(v.orientation),
+                };
+                match x.feed.look(&sample, t) {
+                    Look::Nothing => (*last, None),
+                    Look::Taken(f) => (f, None),
+                    Look::Refused(why) => (*last, Some(why)),
+                }
             }
         }
     }
@@ -194,8 +258,16 @@ impl TipEye {
     /// The camera's counts (None: no camera).
     fn counts(&self) -> Option<SensorCounts> {
         match self {
-            TipEye::Robot(_) => None,
             TipEye::Camera(_, c) => Some(c.counts()),
+            _ => None,
+        }
+    }
+
+    /// The external feed's counts (None: no feed).
+    fn feed_counts(&self) -> Option<TipFeedCounts> {
+        match self {
+            TipEye::External(x) => Some(x.feed.counts()),
+            _ => None,
         }
     }
 }
@@ -273,6 +345,10 @@ pub fn run(
     mut notes: rtrb::Producer<FrankaNote>,
 ) -> Result<FrankaSummary> {
     let link = DaemonLink::open(&opts.names)?;
+    let tip_board = match opts.tip {
+        TipFrom::External => Some(link.tip_reader(&opts.names)?),
+        _ => None,
+    };
     let mut commands = link.commands;
     let (mut session, udp, first, from) = open_robot(opts)?;
     for w in rt::setup_current_thread(&opts.rt) {
@@ -280,7 +356,7 @@ pub fn run(
     }
     let t0 = monotonic_ns();
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
-    let mut eye = TipEye::new(opts)?;
+    let mut eye = TipEye::new(opts, tip_board, t0)?;
     let mut fr3 = Fr3::new(&first, &mut eye);
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
@@ -304,7 +380,14 @@ pub fn run(
         let taken = intake.counts().taken;
         let now = monotonic_ns();
         spin.arrived(now);
-        fr3.observe(&s, secs(now), &mut eye);
+        if let Some(why) = fr3.observe(&s, secs(now), &mut eye) {
+            if eye
+                .feed_counts()
+                .is_some_and(|c| first_of_its_kind(&c, why))
+            {
+                let _ = notes.push(FrankaNote::TipRefused(why));
+            }
+        }
         rules.catch_up(&mut fr3, secs(now));
         let cmd = newest_command(&rules, &mut commands);
         report.link = (s.control_command_success_rate, intake.counts().lost);
@@ -374,6 +457,7 @@ pub fn run(
         link: LinkCounts::of(&intake, commands_sent, &motion),
         plant: rules.counts(),
         camera: eye.counts(),
+        feed: eye.feed_counts(),
         allocations: armed.then(alloc_count::counts),
         ended,
     })
@@ -535,6 +619,16 @@ fn wait_for_end(
     Ok(None)
 }
 
+/// Whether `why` is the first refusal of its kind in `c`.
+fn first_of_its_kind(c: &TipFeedCounts, why: Refusal) -> bool {
+    1 == match why {
+        Refusal::NotFinite => c.not_finite,
+        Refusal::Future => c.future,
+        Refusal::Stale => c.stale,
+        Refusal::Reordered => c.reordered,
+    }
+}
+
 /// The line a note is, for the log.
 pub fn describe(n: &FrankaNote) -> String {
     match n {
@@ -542,6 +636,11 @@ pub fn describe(n: &FrankaNote) -> String {
         FrankaNote::Reflex { errors, reasons } => format!(
             "jservo-plant: the robot stopped the motion: errors [{errors}], reflex reasons \
              [{reasons}]"
+        ),
+        FrankaNote::TipRefused(why) => format!(
+            "jservo-plant: an external tip sample refused: {} (the first of its kind; the \
+             summary counts them)",
+            why.describe()
         ),
     }
 }

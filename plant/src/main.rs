@@ -118,7 +118,11 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         watchdog_ns: args.process.watchdog_ms * 1_000_000,
         rt: loop_rt(args.shared.no_rt, &args.process),
         flange_offset_m: args.link.flange_offset_m,
-        camera: (args.link.tip_source == TipSource::Camera).then(|| args.camera.options()),
+        tip: match args.link.tip_source {
+            TipSource::Robot => franka::TipFrom::Robot,
+            TipSource::Camera => franka::TipFrom::Camera(args.camera.options()),
+            TipSource::External => franka::TipFrom::External,
+        },
         spin_ns: args.link.state_spin_us * 1000,
     };
     let summary = on_loop_thread(
@@ -163,6 +167,18 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
             k.delivered,
             k.dropped,
             k.outliers
+        );
+    }
+    if let Some(k) = summary.feed {
+        outln!(
+            "  external tip samples    {} taken, {} lost; refused: {} not finite, {} in the \
+             future, {} stale, {} reordered",
+            k.taken,
+            k.lost,
+            k.not_finite,
+            k.future,
+            k.stale,
+            k.reordered
         );
     }
     match summary.ended {

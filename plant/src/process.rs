@@ -128,7 +128,7 @@ pub struct DaemonLink {
     /// The services the ports belong to: the measurement and command boards, the event.
     _services: ([connect::Board; 2], connect::Event),
     /// The connection.
-    _conn: Connection,
+    conn: Connection,
 }
 
 impl DaemonLink {
@@ -160,8 +160,22 @@ impl DaemonLink {
             commands,
             listener,
             _services: ([meas_bb, cmd_bb], event),
-            _conn: conn,
+            conn,
         })
+    }
+}
+
+impl DaemonLink {
+    /// A reader of the robot's tip board (an external tracker writes it), and its service.
+    pub fn tip_reader(
+        &self,
+        names: &Names,
+    ) -> Result<(connect::Reader<jservo_wire::TipSample>, connect::Board)> {
+        let board = self
+            .conn
+            .blackboard(&names.tip(), jservo_wire::TipSample::NONE)?;
+        let reader = self.conn.reader(&board, &names.tip())?;
+        Ok((reader, board))
     }
 }
 

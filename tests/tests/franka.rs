@@ -477,3 +477,163 @@ fn through_an_uncalibrated_camera_the_stkf_learns_the_fr3_and_arrives() {
     assert!(log.contains("camera frames"), "{log}");
     assert!(!log.contains("stopped the motion"), "{log}");
 }
+
+/// A tracker outside the adapter, as a motion-capture system would be: every 10 ms it reads
+/// the joints the daemon last measured (its status, in process), puts the FR3 model's flange
+/// there into its own frame (turned 90 degrees about z and shifted: no one told the daemon)
+/// and writes the sample, stamped with the status's time, to `jservo tip-feed`'s stdin.
+struct Tracker {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<std::process::Child>>,
+}
+
+/// The tracker's frame: `p_tracker = Rz(90°) · p_world + OFFSET`.
+const TRACKER_OFFSET: [f64; 3] = [0.1, -0.2, 0.05];
+
+fn to_tracker(p: &nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+    nalgebra::Vector3::new(-p.y, p.x, p.z) + nalgebra::Vector3::from(TRACKER_OFFSET)
+}
+
+impl Tracker {
+    fn start(live: &Live) -> Tracker {
+        use std::io::Write;
+        use std::process::{Command, Stdio};
+        let mut feed = Command::new(jservo_tests::bin("jservo"))
+            .args(["tip-feed", "--robot", &live.name])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("jservo tip-feed");
+        let mut input = feed.stdin.take().expect("its stdin");
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (name, done) = (live.name.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let arm = fr3("fr3_link8");
+            let mut status = jservo_tests::StatusReader::new(&name);
+            let mut last = 0;
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Some(st) = status.get().filter(|st| st.time_ns > last) {
+                    last = st.time_ns;
+                    let q = nalgebra::SVector::<f64, 7>::from_column_slice(&st.q[..7]);
+                    let p = to_tracker(&arm.forward(&q));
+                    let line = format!(
+                        "{{\"p\": [{}, {}, {}], \"mono_ns\": {}}}\n",
+                        p.x, p.y, p.z, st.time_ns
+                    );
+                    if input.write_all(line.as_bytes()).is_err() {
+                        break;
+                    }
+                }
+                // pacing: a tracker at about 100 Hz.
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            // Two lines a tracker must not send, then the end of the input.
+            let _ = input.write_all(b"{\"p\": [0.4, 0, 0.5], \"mono_ns\": 1}\nnot, a, sample\n");
+            drop(input);
+            feed
+        });
+        Tracker {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops the samples; `jservo tip-feed`'s exit code, stdout and stderr.
+    fn finish(mut self) -> (i32, String, String) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let feed = self.thread.take().unwrap().join().expect("the tracker");
+        let o = feed.wait_with_output().expect("tip-feed's end");
+        (code(&o), stdout(&o), stderr(&o))
+    }
+}
+
+impl Drop for Tracker {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            if let Ok(mut feed) = t.join() {
+                let _ = feed.kill();
+                let _ = feed.wait();
+            }
+        }
+    }
+}
+
+#[test]
+fn an_external_tracker_steers_the_fr3_and_its_lies_are_refused() {
+    // The tip comes from another process only (`--tip-source external`): before its first
+    // sample the daemon has no frame, then it learns the tracker's turned frame and arrives
+    // 5 cm away in it; the true flange is where the tracker says.
+    let sim = FrankaSim::start(&[]);
+    let (live, _) = up_on(&sim, "fr3-tracker", &["--tip-source", "external"]);
+    assert_eq!(live.status()["frames_used"], 0, "no tracker yet");
+    let tracker = Tracker::start(&live);
+    wait_until("the tracker's samples in use", || {
+        live.status()["frames_used"]
+            .as_u64()
+            .is_some_and(|n| n > 20)
+    });
+    let [x, y, z] = tip(&live.status());
+    let to = [x, y + 0.05, z].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--timeout",
+        "80",
+    ]);
+    assert_eq!(code(&o), 0, "{}{}\n{}", stdout(&o), stderr(&o), sim.log());
+    let st = live.status();
+    let q: Vec<f64> = st["q"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
+        .unwrap_or_default();
+    let world = fr3("fr3_link8").forward(&nalgebra::SVector::<f64, 7>::from_column_slice(&q));
+    let target = nalgebra::Vector3::new(x, y + 0.05, z);
+    let error = (to_tracker(&world) - target).norm();
+    assert!(
+        error < 2e-3,
+        "the true flange is {error} m from {target}: {st}"
+    );
+    // The tracker's last two lines: a stamp from the far past, and no numbers. Each is
+    // refused by line number; the ones before were all sent.
+    let (feed_code, out, err) = tracker.finish();
+    assert_eq!(feed_code, 1, "{out}{err}");
+    assert!(
+        err.contains("refused: stamped more than 0.5 s ago"),
+        "{err}"
+    );
+    assert!(err.contains("`not` is not a number"), "{err}");
+    assert!(out.contains(" 2 refused"), "{out}");
+    // A writer that skips tip-feed's checks: the adapter judges its samples itself, and the
+    // daemon steers on.
+    let names = jservo_wire::Names::new(&live.name).unwrap();
+    let conn = jservo_wire::connect::Connection::new(&names, "test-liar").unwrap();
+    let board = conn
+        .blackboard(&names.tip(), jservo_wire::TipSample::NONE)
+        .unwrap();
+    let liar = conn
+        .writer::<jservo_wire::TipSample>(&board, &names.tip())
+        .unwrap();
+    let mut lie = jservo_wire::TipSample::NONE;
+    lie.seq = 1;
+    lie.time_ns = jservo_wire::monotonic_ns() + 5_000_000_000;
+    lie.tip = [x, y, z];
+    assert!(liar.update_with_copy(lie));
+    wait_until("the adapter's refusal", || {
+        live.log("jservo-plant")
+            .contains("refused: stamped in the future")
+    });
+    assert_eq!(live.status()["state"], "running");
+    let log = down_cleanly(&live);
+    assert!(
+        log.contains("refused: 0 not finite, 1 in the future, 0 stale, 0 reordered"),
+        "{log}"
+    );
+    assert!(!log.contains("stopped the motion"), "{log}");
+}

@@ -11,6 +11,7 @@ pub mod progress;
 pub mod recording;
 pub mod sim;
 pub mod stream;
+pub mod tip_feed;
 pub mod updown;
 
 pub use jservo_flags::UsageError;

@@ -908,6 +908,10 @@ pub enum TipSource {
     /// --sensor-latency-ms, --noise-m, --sensor-yaw-deg, ... as for `jservo sim`): what a
     /// camera that no one calibrated would report.
     Camera,
+    /// Samples another process writes (a tracker's, through `jservo tip-feed` or a bridge),
+    /// each judged before it is used: its stamp must be this host's CLOCK_MONOTONIC, at most
+    /// 0.5 s old, later than the one before it.
+    External,
 }
 
 /// The FR3 shipped with jservo (`plant/robots/fr3.urdf`): the model `jservo up --plant
@@ -930,9 +934,9 @@ pub struct FrankaLinkArgs {
     /// 0.107 for the franka-sim simulator, which reports link 7.
     #[arg(long, default_value_t = 0.0, value_name = "M", value_parser = parse::tool_offset)]
     pub flange_offset_m: f64,
-    /// Where the reported tip comes from: the robot's own state, or that seen through a
+    /// Where the reported tip comes from: the robot's own state, that seen through a
     /// simulated camera (the sensor flags: --sensor-rate, --sensor-latency-ms, --noise-m,
-    /// --sensor-yaw-deg, ...).
+    /// --sensor-yaw-deg, ...), or an external tracker's samples (`jservo tip-feed`).
     #[arg(long, value_name = "SOURCE", value_enum, default_value_t = TipSource::Robot)]
     pub tip_source: TipSource,
     /// Wake this many µs before the robot's next state is due (a period after the last) and
@@ -952,6 +956,7 @@ impl FrankaLinkArgs {
         let source = match self.tip_source {
             TipSource::Robot => "robot",
             TipSource::Camera => "camera",
+            TipSource::External => "external",
         };
         push(&mut out, "tip-source", source);
         push(&mut out, "state-spin-us", self.state_spin_us);
@@ -997,9 +1002,13 @@ impl PlantFrankaArgs {
                 .filter(|f| !defaults.contains(f))
                 .map(|f| f.split('=').next().unwrap_or_default().to_owned())
                 .collect();
+            let source = match self.link.tip_source {
+                TipSource::External => "an external tracker (--tip-source external)",
+                _ => "the robot's state (--tip-source robot)",
+            };
             return Err(format!(
-                "{} set the camera model of --tip-source camera; the tip comes from the \
-                 robot's state (--tip-source robot), which they would not change",
+                "{} set the camera model of --tip-source camera; the tip comes from {source}, \
+                 which they would not change",
                 given.join(", ")
             ));
         }

@@ -254,6 +254,53 @@ impl connect::Stamped for Measurement {
     }
 }
 
+/// A tracker → the plant: one external measurement of the tip (`jservo-plant franka
+/// --tip-source external` reads them; `jservo tip-feed` writes them). The plant judges each
+/// sample (`jservo_model::tip_feed`) before it reports it as its tip frame.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("jservo.TipSample.v1")]
+pub struct TipSample {
+    /// The writing feeder's epoch (set by [`connect::Writer`]); a restarted feeder has a newer
+    /// one.
+    pub epoch: u64,
+    /// Increases by one per sample; 0 = no sample yet.
+    pub seq: u64,
+    /// When the tip was captured, CLOCK_MONOTONIC ns of this host (the clock the plant and the
+    /// daemon stamp with; a feeder converts its tracker's stamps to it).
+    pub time_ns: u64,
+    /// The tip, in the tracker's frame, metres.
+    pub tip: [f64; 3],
+    /// Its orientation, a unit quaternion `[x, y, z, w]`, when [`flags::ORIENTATION`] is set.
+    pub orientation: [f64; 4],
+    /// [`flags`] bits (only [`flags::ORIENTATION`] is read).
+    pub flags: u32,
+    /// Explicit padding.
+    pub _pad: u32,
+}
+
+impl TipSample {
+    /// The value the blackboard holds before the first sample.
+    pub const NONE: TipSample = TipSample {
+        epoch: 0,
+        seq: 0,
+        time_ns: 0,
+        tip: [0.0; 3],
+        orientation: [0.0, 0.0, 0.0, 1.0],
+        flags: 0,
+        _pad: 0,
+    };
+}
+
+impl connect::Stamped for TipSample {
+    fn epoch(&self) -> u64 {
+        self.epoch
+    }
+    fn set_epoch(&mut self, epoch: u64) {
+        self.epoch = epoch;
+    }
+}
+
 /// Why a robot name cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BadRobotName(pub String);
@@ -316,6 +363,12 @@ impl Names {
     /// Request-response service of the daemon's control server.
     pub fn control(&self) -> String {
         format!("jservo/{}/control", self.robot)
+    }
+
+    /// Blackboard holding the newest external [`TipSample`] (a tracker's, for `jservo-plant
+    /// franka --tip-source external`).
+    pub fn tip(&self) -> String {
+        format!("jservo/{}/tip", self.robot)
     }
 
     /// Blackboard holding the daemon's latest [`control::Status`].

@@ -4,7 +4,7 @@
 //! arbitrary bytes the same way.
 
 use crate::control::{ControlRequest, ControlResponse, Status};
-use crate::{Command, Measurement};
+use crate::{Command, Measurement, TipSample};
 
 /// A type whose values are their bytes.
 ///
@@ -18,6 +18,7 @@ unsafe impl Plain for ControlRequest {}
 unsafe impl Plain for ControlResponse {}
 unsafe impl Plain for Measurement {}
 unsafe impl Plain for Command {}
+unsafe impl Plain for TipSample {}
 
 /// The bytes of `v`.
 pub fn bytes_of<T: Plain>(v: &T) -> &[u8] {
@@ -50,6 +51,7 @@ mod tests {
             std::mem::size_of::<ControlResponse>(),
             std::mem::size_of::<Measurement>(),
             std::mem::size_of::<Command>(),
+            std::mem::size_of::<TipSample>(),
         ] {
             assert_eq!(size % 8, 0, "{size}");
         }

@@ -16,6 +16,7 @@ pub mod plant_loop;
 pub mod robot;
 pub mod sim;
 pub mod so3;
+pub mod tip_feed;
 
 pub use kinematics::{JointLimit, JointVector, Kinematics, ModelKind, Youbot, YoubotQ, YOUBOT_DOF};
 pub use robot::{Robot, RobotState};
