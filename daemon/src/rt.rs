@@ -13,7 +13,7 @@ use jservo_core::supervisor::{
     ControlMsg, Event, LoopState, LoopStatus, Reading, StepOutput, Supervisor,
 };
 use jservo_wire::connect::{self, ConnectError, Connection};
-use jservo_wire::control::Status;
+use jservo_wire::control::{joint_names_field, Status, JOINT_NAMES_LEN};
 use jservo_wire::hist::SentRing;
 use jservo_wire::listen::Listeners;
 use jservo_wire::rt::{self, RtOptions};
@@ -213,6 +213,8 @@ struct Loop<const N: usize> {
     armed: bool,
     /// Allocations and frees in steps without a plant throughout (booked apart).
     reconnect_allocs: (u64, u64),
+    /// The model's joint names, as every status carries them.
+    joint_names: [u8; JOINT_NAMES_LEN],
 }
 
 impl<const N: usize> Loop<N> {
@@ -337,6 +339,14 @@ impl<const N: usize> Loop<N> {
         published.live = self.ch.listeners.live.counts();
         published.operators = self.ch.listeners.operators.counts();
         published.recording = self.ch.record.state() as u32;
+        published.joint_names = self.joint_names;
+        published.omega[..N].copy_from_slice(&out.command.omega);
+        let j = sup.servo().estimator().jacobian();
+        for r in 0..M {
+            for c in 0..N {
+                published.jacobian[r * N + c] = j[(r, c)];
+            }
+        }
         self.status.update_with_copy(published);
         if self.ch.record.on() {
             let mut rec = Step::capture(
@@ -438,6 +448,7 @@ pub fn run<const N: usize, const M: usize>(
         prev_wake: 0,
         armed: false,
         reconnect_allocs: (0, 0),
+        joint_names: joint_names_field(sup.nominal().joint_names()),
     };
     let panic_at = jservo_wire::injected_panic_at("jservod");
     // A panic anywhere in the loop still stops the robot: the zero-rate hold below is written

@@ -687,6 +687,11 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         &self.counters
     }
 
+    /// The nominal model the loop was built with (its joint names, limits, σ_min).
+    pub fn nominal(&self) -> &dyn Kinematics<N> {
+        self.nominal.as_ref()
+    }
+
     /// The servo (estimator and controller).
     pub fn servo(&self) -> &Servo<N, M> {
         &self.servo

@@ -181,7 +181,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v10")]
+#[type_name("jservo.Status.v11")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -300,6 +300,38 @@ pub struct Status {
     pub link_success_rate: f64,
     /// The robot's cycles the link lost so far.
     pub link_lost: u64,
+    /// The estimate Ĵ, row-major: `task_rows` rows of `joints` columns (the rest 0).
+    pub jacobian: [f64; JACOBIAN_SLOTS],
+    /// The joint rates commanded in this step (`joints` of them).
+    pub omega: [f64; MAX_JOINTS],
+    /// The model's joint names, in its joint order, separated by `,` and NUL-padded (cut at
+    /// [`JOINT_NAMES_LEN`] bytes, at a name's end).
+    pub joint_names: [u8; JOINT_NAMES_LEN],
+}
+
+/// Slots of [`Status::jacobian`]: 6 task rows by [`MAX_JOINTS`].
+pub const JACOBIAN_SLOTS: usize = 6 * MAX_JOINTS;
+/// Bytes of [`Status::joint_names`].
+pub const JOINT_NAMES_LEN: usize = 320;
+
+/// `names` as [`Status::joint_names`] holds them: joined by `,`, cut after the last whole
+/// name that fits.
+pub fn joint_names_field<S: AsRef<str>>(names: &[S]) -> [u8; JOINT_NAMES_LEN] {
+    let mut out = [0u8; JOINT_NAMES_LEN];
+    let mut at = 0;
+    for (i, n) in names.iter().enumerate() {
+        let n = n.as_ref().as_bytes();
+        let sep = usize::from(i > 0);
+        if at + sep + n.len() > JOINT_NAMES_LEN {
+            break;
+        }
+        if sep == 1 {
+            out[at] = b',';
+        }
+        out[at + sep..at + sep + n.len()].copy_from_slice(n);
+        at += sep + n.len();
+    }
+    out
 }
 
 impl Status {
@@ -314,6 +346,35 @@ impl Status {
     /// The executed joint rates in use.
     pub fn joint_rates(&self) -> &[f64] {
         self.qdot.get(..self.joints as usize).unwrap_or(&[])
+    }
+
+    /// The joint names the daemon's model gives (empty before the first step, or for a
+    /// status of garbage that is not UTF-8).
+    pub fn joint_names(&self) -> Vec<&str> {
+        let end = self
+            .joint_names
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(JOINT_NAMES_LEN);
+        match std::str::from_utf8(&self.joint_names[..end]) {
+            Ok("") | Err(_) => Vec::new(),
+            Ok(s) => s.split(',').collect(),
+        }
+    }
+
+    /// Ĵ's entry at task row `r`, joint `c` (0 outside `task_rows` × `joints`).
+    pub fn jacobian_at(&self, r: usize, c: usize) -> f64 {
+        let (rows, cols) = (self.task_rows as usize, self.joints as usize);
+        if r < rows.min(6) && c < cols.min(MAX_JOINTS) {
+            self.jacobian[r * cols + c]
+        } else {
+            0.0
+        }
+    }
+
+    /// The commanded joint rates in use.
+    pub fn commanded_rates(&self) -> &[f64] {
+        self.omega.get(..self.joints as usize).unwrap_or(&[])
     }
 
     /// The step the e-stop latched at, if one is.
@@ -369,6 +430,9 @@ impl Status {
         sigma_min: f64::NAN,
         link_success_rate: f64::NAN,
         link_lost: 0,
+        jacobian: [0.0; JACOBIAN_SLOTS],
+        omega: [0.0; MAX_JOINTS],
+        joint_names: [0; JOINT_NAMES_LEN],
         task_rows: 3,
         reserved: 0,
         tip_orientation: [f64::NAN; 4],
@@ -430,6 +494,9 @@ impl Status {
             sigma_min: st.sigma_min,
             link_success_rate: st.link_success_rate,
             link_lost: st.link_lost,
+            jacobian: [0.0; JACOBIAN_SLOTS],
+            omega: [0.0; MAX_JOINTS],
+            joint_names: [0; JOINT_NAMES_LEN],
             task_rows: st.task_rows,
             reserved: 0,
             tip_orientation: st.tip_orientation.unwrap_or([f64::NAN; 4]),

@@ -83,6 +83,13 @@ pub fn status(st: &Status) -> Value {
     v["tip_orientation"] = json!(o.map(|(tip, _, _)| tip));
     v["target_orientation"] = json!(o.map(|(_, target, _)| target));
     v["orientation_error_rad"] = json!(o.map(|(_, _, angle)| angle));
+    v["joint_names"] = json!(st.joint_names());
+    v["omega"] = json!(st.commanded_rates());
+    let rows = (st.task_rows as usize).min(6);
+    let cols = (st.joints as usize).min(crate::MAX_JOINTS);
+    v["jacobian"] = json!((0..rows)
+        .map(|r| (0..cols).map(|c| st.jacobian_at(r, c)).collect::<Vec<_>>())
+        .collect::<Vec<_>>());
     let listener = |l: &crate::listen::ListenerCounts| {
         l.exists().then(|| {
             json!({
