@@ -364,9 +364,10 @@ impl Status {
 
     /// Ĵ's entry at task row `r`, joint `c` (0 outside `task_rows` × `joints`).
     pub fn jacobian_at(&self, r: usize, c: usize) -> f64 {
+        // A status of garbage may give any counts: every index is checked.
         let (rows, cols) = (self.task_rows as usize, self.joints as usize);
         if r < rows.min(6) && c < cols.min(MAX_JOINTS) {
-            self.jacobian[r * cols + c]
+            self.jacobian.get(r * cols + c).copied().unwrap_or(0.0)
         } else {
             0.0
         }
