@@ -97,6 +97,7 @@ fn main() -> ExitCode {
         Command::Feedforward(args) => command::ops::feedforward(args),
         Command::Stream(args) => command::stream::run(args),
         Command::TipFeed(args) => command::tip_feed::run(args),
+        Command::Ros2(args) => command::ros2::run(args),
         Command::Faults(args) => command::ops::faults(args),
         Command::Stats(args) => command::ops::stats(args),
     };

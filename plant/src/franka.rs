@@ -434,7 +434,7 @@ pub fn run(
                 }
             }
         }
-        if taken % POLL_CYCLES == 0 {
+        if taken.is_multiple_of(POLL_CYCLES) {
             if let Some(status) = session.motion_ended()? {
                 ended = Some(status);
                 break;

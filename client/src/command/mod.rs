@@ -9,6 +9,7 @@ pub mod ops;
 pub mod plot;
 pub mod progress;
 pub mod recording;
+pub mod ros2;
 pub mod sim;
 pub mod stream;
 pub mod tip_feed;

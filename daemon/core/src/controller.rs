@@ -828,7 +828,7 @@ mod tests {
                     let q = nalgebra::DMatrix::<f64>::from_fn(N, N, |_, _| unit())
                         .qr()
                         .q();
-                    let tilt = if k % 2 == 0 { 0.0 } else { 1e-6 };
+                    let tilt = if k.is_multiple_of(2) { 0.0 } else { 1e-6 };
                     j = SMatrix::<f64, M, N>::from_fn(|r, c| q[(c, r)] * (1.0 + tilt * r as f64));
                 }
                 _ => {}

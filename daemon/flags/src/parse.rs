@@ -17,6 +17,16 @@ pub fn finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A finite number from `lo` to `hi`.
+pub fn in_range(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
+    let v = finite(s)?;
+    if (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be from {lo} to {hi}"))
+    }
+}
+
 /// A finite number > 0.
 pub fn positive(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
