@@ -6,6 +6,7 @@
 //! runs); they are found next to the test executable's `deps/` directory, or in
 //! `$JSERVO_BIN_DIR` when that is set.
 
+pub mod dds;
 pub mod franka_sim;
 pub mod fuzz;
 

@@ -24,6 +24,7 @@ mod pose;
 mod realtime;
 mod recording;
 mod robots;
+mod ros2;
 mod security;
 mod sensors;
 mod zero_alloc_core;

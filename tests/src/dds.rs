@@ -1,0 +1,162 @@
+//! The ROS 2 side of the bridge's tests: network namespaces the tests make (DDS discovery
+//! multicasts on every interface it finds, and this machine's default one leads off it, so
+//! every DDS process of a test runs inside one), and Eclipse Cyclone DDS's Python binding from
+//! PyPI (`tests/peers/cyclonedds/setup.sh` installs it; `peer.py` declares the ROS 2 messages
+//! under their DDS names and echoes or publishes them).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository's root.
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A network namespace of the test's own, with only its loopback (up, multicast on); removed
+/// when dropped. iceoryx2 works across it (/dev/shm is shared), DDS does not leave it.
+pub struct Netns {
+    name: String,
+}
+
+/// Whether this process may make network namespaces (root, with iproute2): CI runs as root; a
+/// laptop may not, and the tests that need one say they were skipped.
+pub fn netns_allowed() -> bool {
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    root && Command::new("ip").arg("-V").output().is_ok()
+}
+
+fn ip(args: &[&str]) -> Output {
+    let o = Command::new("ip").args(args).output().expect("run ip");
+    assert!(
+        o.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+impl Netns {
+    /// A new namespace for `tag` (unique per process).
+    pub fn new(tag: &str) -> Netns {
+        let name = format!("jsv-{tag}-{}", std::process::id());
+        // A namespace left by a killed run of the same pid is replaced.
+        let _ = Command::new("ip").args(["netns", "del", &name]).output();
+        ip(&["netns", "add", &name]);
+        let ns = Netns { name };
+        ip(&["netns", "exec", &ns.name, "ip", "link", "set", "lo", "up"]);
+        ip(&[
+            "netns",
+            "exec",
+            &ns.name,
+            "ip",
+            "link",
+            "set",
+            "lo",
+            "multicast",
+            "on",
+        ]);
+        ns
+    }
+
+    /// Its name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// `program` to run inside it.
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.name]).arg(program);
+        c
+    }
+
+    /// The interfaces in it, as `ip -o link` names them (only `lo`, unless a test added more).
+    pub fn interfaces(&self) -> Vec<String> {
+        let o = ip(&["netns", "exec", &self.name, "ip", "-o", "link"]);
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| l.split(':').nth(1).map(|s| s.trim().to_owned()))
+            .collect()
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = Command::new("ip")
+            .args(["netns", "del", &self.name])
+            .output();
+    }
+}
+
+/// The Cyclone DDS venv's python, installed on first use; panics with the installer's output
+/// if that fails.
+pub fn cyclone_python() -> PathBuf {
+    let out = Command::new(root().join("tests/peers/cyclonedds/setup.sh"))
+        .output()
+        .expect("run tests/peers/cyclonedds/setup.sh");
+    assert!(
+        out.status.success(),
+        "installing cyclonedds failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()).join("bin/python")
+}
+
+/// `peer.py ARGS...` inside `ns`, to completion.
+pub fn peer(ns: &Netns, args: &[&str]) -> Output {
+    let mut c = ns.command(cyclone_python());
+    c.arg(root().join("tests/peers/cyclonedds/peer.py"))
+        .args(args);
+    c.output().expect("run the Cyclone DDS peer")
+}
+
+/// `peer.py echo TOPIC TYPE --count N --domain D` inside `ns`: the samples, as JSON values.
+pub fn echo(
+    ns: &Netns,
+    domain: u16,
+    topic: &str,
+    ty: &str,
+    count: usize,
+) -> Vec<serde_json::Value> {
+    let d = domain.to_string();
+    let n = count.to_string();
+    let o = peer(
+        ns,
+        &[
+            "echo",
+            topic,
+            ty,
+            "--count",
+            &n,
+            "--domain",
+            &d,
+            "--timeout",
+            "60",
+        ],
+    );
+    assert!(
+        o.status.success(),
+        "echo {topic}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+/// `peer.py pub TOPIC TYPE JSON --domain D EXTRA...` inside `ns` (it waits up to 60 s for a
+/// reader to match, unless EXTRA gives another --timeout).
+pub fn publish(ns: &Netns, domain: u16, topic: &str, ty: &str, json: &str, extra: &[&str]) {
+    let d = domain.to_string();
+    let mut args = vec!["pub", topic, ty, json, "--domain", &d];
+    args.extend_from_slice(extra);
+    let o = peer(ns, &args);
+    assert!(
+        o.status.success(),
+        "pub {topic}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

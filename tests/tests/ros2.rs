@@ -1,0 +1,251 @@
+//! `jservo ros2` against an independent DDS implementation, Eclipse Cyclone DDS (its Python
+//! binding from PyPI, `tests/peers/cyclonedds/`), with the ROS 2 messages declared under their
+//! DDS names: what the bridge publishes is read back field by field, and what the peer
+//! publishes moves the real daemon. Every DDS process runs in a network namespace the test
+//! made, so discovery never leaves the machine; the daemon stays outside it (iceoryx2 crosses).
+
+use jservo_tests::dds::{self, Netns};
+use jservo_tests::{bin, wait_until, Live, Proc};
+
+/// The bridge of `live`'s robot inside `ns`, on DDS domain 7, with `args`; returned once it
+/// has joined the graph.
+fn bridge(live: &Live, ns: &Netns, args: &[&str]) -> Proc {
+    let mut cmd = ns.command(bin("jservo"));
+    cmd.args(["ros2", "--robot", &live.name, "--domain-id", "7"])
+        .args(args);
+    let p = Proc::spawn_command(cmd, "jservo ros2");
+    wait_until("the bridge on the graph", || {
+        p.stderr().contains("on DDS domain 7")
+    });
+    p
+}
+
+/// A number array of a JSON value.
+fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// The value of `key` in the DiagnosticStatus `status` (as text).
+fn value<'a>(status: &'a serde_json::Value, key: &str) -> Option<&'a str> {
+    status["values"]
+        .as_array()?
+        .iter()
+        .find(|kv| kv["key"] == key)
+        .and_then(|kv| kv["value"].as_str())
+}
+
+#[test]
+fn the_bridge_publishes_the_loop_as_ros_2_messages_that_cyclone_dds_reads() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    let live = Live::started("ros2-out", &[]);
+    let ns = Netns::new("ros2out");
+    let mut b = bridge(&live, &ns, &[]);
+    let ns_name = format!("/jservo/{}", live.name.replace('-', "_"));
+    // /joint_states: the daemon's joints, named by its model, at the daemon's q (the arm holds
+    // still at its start, so the status read after agrees to the bit).
+    let js = dds::echo(&ns, 7, "/joint_states", "JointState", 3);
+    let st = live.status();
+    let names: Vec<&str> = st["joint_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 8, "{st}");
+    for m in &js {
+        let got: Vec<&str> = m["name"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        assert_eq!(got, names, "{m}");
+        assert_eq!(numbers(&m["position"]), numbers(&st["q"]), "{m}");
+        // Stamped in Unix time: within a minute of now.
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        let stamp = m["header"]["stamp"]["sec"].as_f64().unwrap();
+        assert!((now - stamp).abs() < 60.0, "{m}");
+    }
+    // ~/jacobian: Ĵ row-major with labelled dimensions.
+    let j = &dds::echo(
+        &ns,
+        7,
+        &format!("{ns_name}/jacobian"),
+        "Float64MultiArray",
+        1,
+    )[0];
+    let dim = &j["layout"]["dim"];
+    assert_eq!(dim[0]["label"], "rows:x,y,z", "{j}");
+    assert_eq!(
+        dim[1]["label"],
+        format!("joints:{}", names.join(",")),
+        "{j}"
+    );
+    assert_eq!(
+        (dim[0]["size"].as_u64(), dim[1]["size"].as_u64()),
+        (Some(3), Some(8))
+    );
+    let data = numbers(&j["data"]);
+    let status_j: Vec<f64> = st["jacobian"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(numbers)
+        .collect();
+    assert_eq!(data.len(), 24);
+    for (a, b) in data.iter().zip(&status_j) {
+        assert!(
+            (a - b).abs() < 1e-3,
+            "{data:?} against the status's {status_j:?}"
+        );
+    }
+    // ~/tip_pose in the task's frame, ~/status as diagnostics, ~/status_code as Servo's.
+    let tip = &dds::echo(&ns, 7, &format!("{ns_name}/tip_pose"), "PoseStamped", 1)[0];
+    assert_eq!(tip["header"]["frame_id"], "jservo_base", "{tip}");
+    let p = &tip["pose"]["position"];
+    let t = numbers(&st["tip"]);
+    assert!((p["x"].as_f64().unwrap() - t[0]).abs() < 1e-3, "{tip} {st}");
+    let d = &dds::echo(&ns, 7, &format!("{ns_name}/status"), "DiagnosticArray", 1)[0];
+    let lp = &d["status"][0];
+    assert_eq!(value(lp, "state"), Some("running"), "{d}");
+    assert_eq!(value(lp, "estimator"), Some("stkf"), "{d}");
+    assert_eq!(lp["level"], 0, "{d}");
+    assert!(value(&d["status"][1], "published").is_some(), "{d}");
+    let code = &dds::echo(&ns, 7, &format!("{ns_name}/status_code"), "Int8", 1)[0];
+    assert_eq!(code["data"], 0, "{code}");
+    // Without --accept-commands nothing subscribes to the command topics: a pose target
+    // published anyway moves nothing.
+    let before = live.status()["target"].clone();
+    dds::publish(
+        &ns,
+        7,
+        &format!("{ns_name}/pose_target_cmds"),
+        "PoseStamped",
+        r#"{"pose": {"position": {"x": 0.5, "y": 0.1, "z": 0.4}}}"#,
+        &["--timeout", "2"],
+    );
+    assert_eq!(live.status()["target"], before);
+    // The only interface in the namespace is its loopback: no DDS packet could leave.
+    assert_eq!(ns.interfaces(), vec!["lo".to_owned()]);
+    b.signal(libc::SIGINT);
+    assert_eq!(b.wait(), 0, "{}", b.stderr());
+    assert!(b.stdout().contains("published"), "{}", b.stdout());
+    live.assert_no_allocations(&live.down());
+}
+
+#[test]
+fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    let live = Live::started("ros2-in", &[]);
+    let ns = Netns::new("ros2in");
+    let mut b = bridge(&live, &ns, &["--accept-commands"]);
+    let topic = |t: &str| format!("/jservo/{}/{t}", live.name.replace('-', "_"));
+    // A pose target: the daemon goes there (the orientation is the position task's to ignore).
+    dds::publish(
+        &ns,
+        7,
+        &topic("pose_target_cmds"),
+        "PoseStamped",
+        r#"{"pose": {"position": {"x": 0.5, "y": 0.1, "z": 0.4}}}"#,
+        &[],
+    );
+    wait_until("the pose target as the daemon's goal", || {
+        numbers(&live.status()["target"]) == vec![0.5, 0.1, 0.4]
+    });
+    let o = live.jservo(&[
+        "goto",
+        "0.5",
+        "0.1",
+        "0.4",
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--timeout",
+        "60",
+    ]);
+    assert_eq!(jservo_tests::code(&o), 0, "{}", jservo_tests::stderr(&o));
+    // A twist stream, 5 cm/s along y for about a second at 100 Hz: the setpoint moves with it,
+    // then holds when the twists stop.
+    let y0 = numbers(&live.status()["target"])[1];
+    dds::publish(
+        &ns,
+        7,
+        &topic("delta_twist_cmds"),
+        "TwistStamped",
+        r#"{"twist": {"linear": {"x": 0, "y": 0.05, "z": 0}}}"#,
+        &["--count", "100", "--rate", "100"],
+    );
+    // The twists ended 0.2 s before the publisher did, past the bridge's 0.1 s timeout.
+    wait_until("the hold after the twists", || {
+        live.status()["goal"] == "point"
+    });
+    let moved = numbers(&live.status()["target"])[1] - y0;
+    assert!(
+        (0.03..0.08).contains(&moved),
+        "the target moved {moved} m along y for ~1 s at 0.05 m/s"
+    );
+    // Garbage: a NaN twist, a pose target in a frame the bridge cannot transform, a twist far
+    // too fast. Each is refused and counted; the daemon holds where it was.
+    let target = live.status()["target"].clone();
+    for (t, ty, json) in [
+        (
+            "delta_twist_cmds",
+            "TwistStamped",
+            r#"{"twist": {"linear": {"x": NaN}}}"#,
+        ),
+        (
+            "delta_twist_cmds",
+            "TwistStamped",
+            r#"{"twist": {"linear": {"x": 30}}}"#,
+        ),
+        (
+            "pose_target_cmds",
+            "PoseStamped",
+            r#"{"header": {"frame_id": "camera"}, "pose": {"position": {"x": 0.4}}}"#,
+        ),
+    ] {
+        dds::publish(&ns, 7, &topic(t), ty, json, &[]);
+    }
+    wait_until("the three refusals", || {
+        let e = b.stderr();
+        e.contains("a twist refused: a number is not finite")
+            && e.contains("a pose target refused: frame_id `camera`")
+    });
+    let d = &dds::echo(&ns, 7, &topic("status"), "DiagnosticArray", 1)[0];
+    let refused = value(&d["status"][1], "twists_refused").and_then(|v| v.parse::<u64>().ok());
+    assert_eq!(refused, Some(2), "{d}");
+    assert_eq!(live.status()["target"], target);
+    assert_eq!(live.status()["state"], "running");
+    // The stop is always taken; the release is not without --accept-release.
+    dds::publish(&ns, 7, &topic("stop"), "Empty", "{}", &[]);
+    wait_until("the e-stop", || live.status()["stopped"] == true);
+    dds::publish(
+        &ns,
+        7,
+        &topic("release"),
+        "Empty",
+        "{}",
+        &["--timeout", "2"],
+    );
+    assert_eq!(live.status()["stopped"], true);
+    b.signal(libc::SIGINT);
+    assert_eq!(b.wait(), 0, "{}", b.stderr());
+    let out = b.stdout();
+    for want in ["pose_targets", "stops", "twist_setpoints", "twist_holds"] {
+        assert!(out.contains(want), "no {want} in\n{out}");
+    }
+    live.assert_no_allocations(&live.down());
+}
