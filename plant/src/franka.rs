@@ -33,13 +33,15 @@ use jservo_model::camera::SeededCamera;
 use jservo_model::plant_loop::{PlantEvent, PlantLoop, Publish};
 use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame, PlantOptions, SensorCounts};
-use jservo_model::tip_feed::{Look, Refusal, TipFeed, TipFeedCounts, TipSampleIn};
+use jservo_model::tip_feed::{Refusal, TipFeedCounts};
 use jservo_wire::connect;
 use jservo_wire::rt::{self, RtOptions};
-use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, TipSample, ROBOT_FAULT_LEN};
+use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, ROBOT_FAULT_LEN};
 use nalgebra::{SVector, Vector3};
 
-use crate::process::{measurement, newest_command, plant_command, DaemonLink};
+use crate::process::{
+    first_of_its_kind, measurement, newest_command, plant_command, DaemonLink, ExternalTip,
+};
 
 /// States answered before the loop counts allocations (the first publications allocate).
 const WARMUP_STATES: u64 = 500;
@@ -184,31 +186,11 @@ enum TipEye {
     External(Box<ExternalTip>),
 }
 
-/// The tip board a tracker writes, and the rules its samples pass.
-struct ExternalTip {
-    reader: connect::Reader<TipSample>,
-    /// The loop's clock starts here, CLOCK_MONOTONIC ns.
-    t0: u64,
-    feed: TipFeed,
-    /// The tip board's service (kept while its reader is used).
-    _board: connect::Board,
-}
-
 impl TipEye {
-    /// The eye `opts` ask for; `board` is the tip board's reader and service, opened for
-    /// `--tip-source external`; `t0` starts the loop's clock, CLOCK_MONOTONIC ns.
-    fn new(
-        opts: &FrankaOptions,
-        board: Option<(connect::Reader<TipSample>, connect::Board)>,
-        t0: u64,
-    ) -> Result<TipEye> {
-        if let Some((reader, board)) = board {
-            return Ok(TipEye::External(Box::new(ExternalTip {
-                reader,
-                t0,
-                feed: TipFeed::new(),
-                _board: board,
-            })));
+    /// The eye `opts` ask for; `board` is the tip board, opened for `--tip-source external`.
+    fn new(opts: &FrankaOptions, board: Option<ExternalTip>) -> Result<TipEye> {
+        if let Some(board) = board {
+            return Ok(TipEye::External(Box::new(board)));
         }
         Ok(match &opts.tip {
             TipFrom::Camera(o) => TipEye::Camera(
@@ -236,22 +218,7 @@ impl TipEye {
                 camera.look(t, tip_of(s, *offset), None);
                 (camera.frame(), None)
             }
-            TipEye::External(x) => {
-                let v = x.reader.rescan();
-                let sample = TipSampleIn {
-                    epoch: v.epoch,
-                    seq: v.seq,
-                    time: (v.time_ns as i128 - x.t0 as i128) as f64 * 1e-9,
-                    tip: v.tip,
-                    orientation: (v.flags & jservo_wire::flags::ORIENTATION != 0)
-                        .then_some(v.orientation),
-                };
-                match x.feed.look(&sample, t) {
-                    Look::Nothing => (*last, None),
-                    Look::Taken(f) => (f, None),
-                    Look::Refused(why) => (*last, Some(why)),
-                }
-            }
+            TipEye::External(x) => x.look(t, last),
         }
     }
 
@@ -266,7 +233,7 @@ impl TipEye {
     /// The external feed's counts (None: no feed).
     fn feed_counts(&self) -> Option<TipFeedCounts> {
         match self {
-            TipEye::External(x) => Some(x.feed.counts()),
+            TipEye::External(x) => Some(x.counts()),
             _ => None,
         }
     }
@@ -345,18 +312,18 @@ pub fn run(
     mut notes: rtrb::Producer<FrankaNote>,
 ) -> Result<FrankaSummary> {
     let link = DaemonLink::open(&opts.names)?;
-    let tip_board = match opts.tip {
-        TipFrom::External => Some(link.tip_reader(&opts.names)?),
-        _ => None,
-    };
-    let mut commands = link.commands;
     let (mut session, udp, first, from) = open_robot(opts)?;
     for w in rt::setup_current_thread(&opts.rt) {
         eprintln!("jservo-plant: warning: {w}");
     }
     let t0 = monotonic_ns();
+    let tip_board = match opts.tip {
+        TipFrom::External => Some(ExternalTip::open(&link, &opts.names, t0)?),
+        _ => None,
+    };
+    let mut commands = link.commands;
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
-    let mut eye = TipEye::new(opts, tip_board, t0)?;
+    let mut eye = TipEye::new(opts, tip_board)?;
     let mut fr3 = Fr3::new(&first, &mut eye);
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
@@ -617,16 +584,6 @@ fn wait_for_end(
         }
     }
     Ok(None)
-}
-
-/// Whether `why` is the first refusal of its kind in `c`.
-fn first_of_its_kind(c: &TipFeedCounts, why: Refusal) -> bool {
-    1 == match why {
-        Refusal::NotFinite => c.not_finite,
-        Refusal::Future => c.future,
-        Refusal::Stale => c.stale,
-        Refusal::Reordered => c.reordered,
-    }
 }
 
 /// The line a note is, for the log.

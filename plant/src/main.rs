@@ -3,6 +3,7 @@
 mod franka;
 mod kinematics_cli;
 mod process;
+mod ros2;
 
 use std::ffi::OsString;
 use std::io::{self, ErrorKind};
@@ -12,7 +13,8 @@ use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
 use jservo_flags::{
-    DescriptionArgs, PlantFrankaArgs, PlantProcessArgs, PlantSimArgs, TipSource, UsageError,
+    DescriptionArgs, PlantFrankaArgs, PlantProcessArgs, PlantRos2Args, PlantSimArgs, Ros2TipSource,
+    TipSource, UsageError,
 };
 use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::{Kinematics, ModelKind, SimPlant, YoubotQ};
@@ -75,6 +77,19 @@ enum Command {
     /// The daemon runs the FR3's model: `jservod --robot-model plant/robots/fr3.urdf
     /// --tip-link fr3_link8`.
     Franka(Box<PlantFrankaArgs>),
+    /// Drive any ros2_control robot over DDS (no ROS install), as the plant `jservod`
+    /// commands over shared memory.
+    ///
+    /// It reads the robot's joint states (sensor_msgs/JointState on --joint-states, matched
+    /// by name to the model's joints: --robot-model FILE --tip-link LINK, or the youBot) and
+    /// sends the daemon's rates as the std_msgs/Float64MultiArray a forward_command_controller
+    /// with the velocity interface takes (--command-topic, in --command-joints' order). The
+    /// tip is the model's at the received joints, or an external tracker's (--tip-source
+    /// external: `jservo ros2`'s ~/tip_measurement). With no daemon command for
+    /// --watchdog-ms it sends zero rates; with no joint state for --joint-timeout-ms it
+    /// publishes nothing until they return (the daemon finds its plant lost and holds). DDS
+    /// stays on its own thread: the loop allocates nothing. Stop it with Ctrl-C or SIGTERM.
+    Ros2(Box<PlantRos2Args>),
 }
 
 fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
@@ -257,6 +272,149 @@ fn with_config<A: clap::Args + clap::FromArgMatches>(
     jservo_flags::config::parse_with_file(name, &tail, file).unwrap_or_else(|e| e.exit())
 }
 
+fn run_ros2(args: PlantRos2Args) -> anyhow::Result<()> {
+    /// The plant at the model's joint count.
+    struct AtCount(PlantRos2Args, Box<dyn std::any::Any>);
+    impl AtJoints for AtCount {
+        type Output = anyhow::Result<()>;
+        fn at<const N: usize>(self) -> anyhow::Result<()> {
+            let AtCount(args, model) = self;
+            let model = *model
+                .downcast::<Box<dyn Kinematics<N>>>()
+                .expect("the model has the joint count it was dispatched at");
+            serve_ros2(args, model)
+        }
+    }
+    let (dof, model): (usize, Box<dyn std::any::Any>) =
+        match args.shared.description.load().map_err(UsageError)? {
+            None => {
+                let m: Box<dyn Kinematics<{ jservo_model::YOUBOT_DOF }>> =
+                    Box::new(ModelKind::DEFAULT.build());
+                (jservo_model::YOUBOT_DOF, Box::new(m))
+            }
+            Some(robot) => {
+                struct Model<'a>(&'a jservo_flags::Described);
+                impl AtJoints for Model<'_> {
+                    type Output = Box<dyn std::any::Any>;
+                    fn at<const N: usize>(self) -> Box<dyn std::any::Any> {
+                        let m: Box<dyn Kinematics<N>> = Box::new(self.0.model::<N>());
+                        Box::new(m)
+                    }
+                }
+                let n = robot.chain.dof();
+                (
+                    n,
+                    at_joints(n, Model(&robot)).expect("load() checked the count"),
+                )
+            }
+        };
+    at_joints(dof, AtCount(args, model)).expect("a model's joint count")
+}
+
+fn serve_ros2<const N: usize>(
+    args: PlantRos2Args,
+    model: Box<dyn Kinematics<N>>,
+) -> anyhow::Result<()> {
+    let names = Names::new(&args.shared.robot)?;
+    let l = &args.link;
+    let joints: Vec<String> = model
+        .joint_names()
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    let controller = if l.command_joints.is_empty() {
+        joints.clone()
+    } else {
+        l.command_joints.clone()
+    };
+    let order = jservo_ros2::bridge::command_order(&joints, &controller)
+        .map_err(|e| UsageError(format!("--command-joints: {e}")))?;
+    for topic in [&l.joint_states, &l.command_topic] {
+        jservo_ros2::graph::valid_ros_name(topic).map_err(UsageError)?;
+    }
+    let domain = match l.domain_id {
+        Some(d) => d,
+        None => jservo_ros2::graph::domain_from_env().map_err(UsageError)?,
+    };
+    let external = l.tip_source == Ros2TipSource::External;
+    jservo_wire::fatal::install(
+        "jservo-plant",
+        "the ROS 2 plant is gone: the robot's controller goes on with the last command it got \
+         unless its own timeout stops it",
+        None,
+    );
+    let stop = stop_on_signals()?;
+    let link = ros2::Ros2Link {
+        domain,
+        joint_states: l.joint_states.clone(),
+        command_topic: l.command_topic.clone(),
+        joints: joints.clone(),
+        order,
+        timeout_ns: l.joint_timeout_ms * 1_000_000,
+    };
+    eprintln!(
+        "jservo-plant: waiting for joint states ({}) on {} (DDS domain {domain})",
+        joints.join(","),
+        l.joint_states
+    );
+    let loop_opts = process::LoopOptions {
+        names,
+        watchdog_ns: args.process.watchdog_ms * 1_000_000,
+        rt: loop_rt(args.shared.no_rt, &args.process),
+    };
+    // Everything with shared-memory ports is made on the loop thread (the ports stay on the
+    // thread that made them).
+    let (summary, counts) = on_loop_thread(
+        "jservo-plant",
+        move |notes| {
+            let tip = match external {
+                true => Some(process::ExternalTip::standalone(&loop_opts.names)?),
+                false => None,
+            };
+            let mut robot = ros2::Ros2Robot::<N>::connect(link, model, tip)?;
+            while !robot.wait_for_joints(std::time::Duration::from_secs(1)) {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    anyhow::bail!("stopped before the robot's first joint state");
+                }
+            }
+            let summary = process::run(&mut robot, &loop_opts, stop, notes)?;
+            Ok((summary, robot.counts()))
+        },
+        |e| process::describe(e, N),
+    )?;
+    let c = summary.counts;
+    let (d, feed) = counts;
+    outln!("jservo-plant: stopped");
+    outln!("  commands applied        {}", c.commands);
+    outln!("  commands refused        {}", c.refused);
+    outln!("  watchdog stops          {}", c.watchdog_trips);
+    outln!(
+        "  joint states            {} taken, {} refused, {} undecodable",
+        d.joint_states,
+        d.refused,
+        d.undecodable
+    );
+    outln!("  velocity commands       {} published", d.commands);
+    outln!("  robot lost              {} times", d.losses);
+    if let Some(k) = feed {
+        outln!(
+            "  external tip samples    {} taken, {} lost; refused: {} not finite, {} in the \
+             future, {} stale, {} reordered",
+            k.taken,
+            k.lost,
+            k.not_finite,
+            k.future,
+            k.stale,
+            k.reordered
+        );
+    }
+    match summary.allocations {
+        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
+        None => outln!("  loop allocations        not measured (warm-up not finished)"),
+    }
+    Ok(())
+}
+
 fn run_sim(args: PlantSimArgs) -> anyhow::Result<()> {
     let options = args.plant.options();
     let Some(robot) = args.shared.description.load().map_err(UsageError)? else {
@@ -356,6 +514,13 @@ fn main() -> ExitCode {
             jservo_flags::exit_code(
                 "jservo-plant",
                 run_franka(with_config("jservo-plant franka", *args, config.as_deref())),
+            )
+        }
+        Command::Ros2(args) => {
+            let config = args.shared.config.clone();
+            jservo_flags::exit_code(
+                "jservo-plant",
+                run_ros2(with_config("jservo-plant ros2", *args, config.as_deref())),
             )
         }
         Command::Kinematics { model, description } => {

@@ -15,11 +15,13 @@ use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
 use jservo_model::plant_loop::{PlantCommand, PlantCounts, PlantEvent, PlantLoop, Publish};
+use jservo_model::sim::Frame;
+use jservo_model::tip_feed::{Look, Refusal, TipFeed, TipFeedCounts, TipSampleIn};
 use jservo_model::Robot;
 use jservo_wire::connect::{self, Connection};
 use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{
-    alloc_count, flags, monotonic_ns, wait_readable, Command, Measurement, Mode, Names,
+    alloc_count, flags, monotonic_ns, wait_readable, Command, Measurement, Mode, Names, TipSample,
 };
 
 /// Commands processed before the loop counts allocations (first notifications allocate).
@@ -165,17 +167,86 @@ impl DaemonLink {
     }
 }
 
-impl DaemonLink {
-    /// A reader of the robot's tip board (an external tracker writes it), and its service.
-    pub fn tip_reader(
-        &self,
-        names: &Names,
-    ) -> Result<(connect::Reader<jservo_wire::TipSample>, connect::Board)> {
-        let board = self
-            .conn
-            .blackboard(&names.tip(), jservo_wire::TipSample::NONE)?;
-        let reader = self.conn.reader(&board, &names.tip())?;
-        Ok((reader, board))
+/// The tip board an external tracker writes (`--tip-source external`: `jservo tip-feed`, the
+/// ROS 2 bridge), and the rules its samples pass ([`TipFeed`]) before the plant reports one.
+pub struct ExternalTip {
+    reader: connect::Reader<TipSample>,
+    /// The loop's clock starts here, CLOCK_MONOTONIC ns.
+    t0: u64,
+    feed: TipFeed,
+    /// The tip board's service (kept while its reader is used).
+    _board: connect::Board,
+    /// A connection of its own, when it has one (dropped last).
+    _conn: Option<Connection>,
+}
+
+impl ExternalTip {
+    /// Opens (or creates) `names`' tip board on a connection of its own; its clock starts
+    /// when [`ExternalTip::start_clock`] says.
+    pub fn standalone(names: &Names) -> Result<ExternalTip> {
+        let conn = Connection::new(names, "plant-tip").context("connecting to iceoryx2")?;
+        let board = conn.blackboard(&names.tip(), TipSample::NONE)?;
+        let reader = conn.reader(&board, &names.tip())?;
+        Ok(ExternalTip {
+            reader,
+            t0: monotonic_ns(),
+            feed: TipFeed::new(),
+            _board: board,
+            _conn: Some(conn),
+        })
+    }
+
+    /// The loop's clock starts at `t0`, CLOCK_MONOTONIC ns.
+    pub fn start_clock(&mut self, t0: u64) {
+        self.t0 = t0;
+    }
+
+    /// Opens (or creates) `names`' tip board on `link`'s connection, for a loop whose clock
+    /// starts at `t0` (CLOCK_MONOTONIC ns).
+    pub fn open(link: &DaemonLink, names: &Names, t0: u64) -> Result<ExternalTip> {
+        let board = link.conn.blackboard(&names.tip(), TipSample::NONE)?;
+        let reader = link.conn.reader(&board, &names.tip())?;
+        Ok(ExternalTip {
+            reader,
+            t0,
+            feed: TipFeed::new(),
+            _board: board,
+            _conn: None,
+        })
+    }
+
+    /// The tip frame at `t` (s on the loop's clock) after the frame `last`: the newest sample
+    /// if it is new and taken, else `last`; and why a new one was refused, if it was. No
+    /// allocation.
+    pub fn look(&mut self, t: f64, last: &Frame) -> (Frame, Option<Refusal>) {
+        let v = self.reader.rescan();
+        let sample = TipSampleIn {
+            epoch: v.epoch,
+            seq: v.seq,
+            time: (v.time_ns as i128 - self.t0 as i128) as f64 * 1e-9,
+            tip: v.tip,
+            orientation: (v.flags & flags::ORIENTATION != 0).then_some(v.orientation),
+        };
+        match self.feed.look(&sample, t) {
+            Look::Nothing => (*last, None),
+            Look::Taken(f) => (f, None),
+            Look::Refused(why) => (*last, Some(why)),
+        }
+    }
+
+    /// What the feed did so far.
+    pub fn counts(&self) -> TipFeedCounts {
+        self.feed.counts()
+    }
+}
+
+/// Whether `why` is the first refusal of its kind in `c` (the one the log says).
+pub fn first_of_its_kind(c: &TipFeedCounts, why: Refusal) -> bool {
+    1 == match why {
+        Refusal::NotFinite => c.not_finite,
+        Refusal::Future => c.future,
+        Refusal::Stale => c.stale,
+        Refusal::Reordered => c.reordered,
     }
 }
 
@@ -234,7 +305,7 @@ pub fn run<const N: usize>(
                 // A full ring drops the note, never blocks the loop.
                 let _ = notes.push(e);
             });
-            if let Some(p) = published {
+            if let (Some(p), true) = (published, robot.available()) {
                 seq += 1;
                 writer.update_with_copy(measurement(seq, &p, t0, simulated));
             }

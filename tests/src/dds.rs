@@ -104,6 +104,11 @@ pub fn cyclone_python() -> PathBuf {
     PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()).join("bin/python")
 }
 
+/// A file of the Cyclone DDS peer (`tests/peers/cyclonedds/NAME`).
+pub fn peer_file(name: &str) -> PathBuf {
+    root().join("tests/peers/cyclonedds").join(name)
+}
+
 /// `peer.py ARGS...` inside `ns`, to completion.
 pub fn peer(ns: &Netns, args: &[&str]) -> Output {
     let mut c = ns.command(cyclone_python());

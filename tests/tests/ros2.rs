@@ -249,3 +249,116 @@ fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
     }
     live.assert_no_allocations(&live.down());
 }
+
+/// The youBot's joints as the daemon's model names them, and as the test robot lists them in
+/// its joint states (its own order: the plant matches names, it does not assume an order).
+const MODEL_JOINTS: &str = "base_x,base_y,base_yaw,arm_1,arm_2,arm_3,arm_4,arm_5";
+const ROBOT_ORDER: &str = "arm_1,arm_2,arm_3,arm_4,arm_5,base_x,base_y,base_yaw";
+
+/// `jservo ARGS... --robot R`, to completion.
+fn jservo(r: &str, args: &[&str]) -> std::process::Output {
+    jservo_tests::run("jservo", &[args, &["--robot", r]].concat(), "")
+}
+
+fn status(r: &str) -> serde_json::Value {
+    let o = jservo(r, &["status", "--json"]);
+    serde_json::from_str(jservo_tests::stdout(&o).trim()).unwrap_or(serde_json::Value::Null)
+}
+
+#[test]
+fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    // The robot: a forward_command_controller and a joint_state_broadcaster at 500 Hz, in
+    // Cyclone DDS (tests/peers/cyclonedds/robot.py), inside the namespace with the plant.
+    let ns = Netns::new("ros2plant");
+    let r = jservo_tests::robot("ros2-plant");
+    let mut cmd = ns.command(dds::cyclone_python());
+    cmd.arg(dds::peer_file("robot.py")).args([
+        "--names",
+        ROBOT_ORDER,
+        "--command-joints",
+        MODEL_JOINTS,
+        "--rate",
+        "500",
+        "--domain",
+        "7",
+    ]);
+    let mut robot = Proc::spawn_command(cmd, "robot.py");
+    let mut daemon = Proc::spawn("jservod", &["--robot", &r]);
+    let mut cmd = ns.command(bin("jservo-plant"));
+    cmd.args(["ros2", "--robot", &r, "--domain-id", "7"]);
+    let mut plant = Proc::spawn_command(cmd, "jservo-plant ros2");
+    wait_until("the loop running on the DDS robot", || {
+        status(&r)["state"] == "running"
+    });
+    let st = status(&r);
+    let t = numbers(&st["tip"]);
+    let to = [t[0] + 0.05, t[1], t[2] - 0.05].map(|v| format!("{v:.5}"));
+    let goto = |to: &[String; 3]| {
+        let o = jservo(
+            &r,
+            &[
+                "goto",
+                &to[0],
+                &to[1],
+                &to[2],
+                "--wait",
+                "--tolerance",
+                "0.0001",
+                "--timeout",
+                "60",
+            ],
+        );
+        assert_eq!(
+            jservo_tests::code(&o),
+            0,
+            "{}{}\n{}",
+            jservo_tests::stdout(&o),
+            jservo_tests::stderr(&o),
+            plant.stderr()
+        );
+    };
+    goto(&to);
+    // The link lost: the robot's process stopped (no joint states). The plant publishes
+    // nothing, the daemon finds its plant lost and holds; when the robot is back, both go on
+    // with no restart.
+    robot.signal(libc::SIGSTOP);
+    plant.expect("the robot is lost");
+    wait_until("the daemon's plant-lost", || {
+        status(&r)["state"] == "plant-lost"
+    });
+    robot.signal(libc::SIGCONT);
+    plant.expect("the robot is back");
+    wait_until("the loop running again", || {
+        status(&r)["state"] == "running"
+    });
+    // (Away from the start: the youBot starts at its stretched-up singularity.)
+    let back = [t[0] + 0.05, t[1] + 0.03, t[2] - 0.05].map(|v| format!("{v:.5}"));
+    goto(&back);
+    plant.signal(libc::SIGINT);
+    assert_eq!(plant.wait(), 0, "{}", plant.stderr());
+    let out = plant.stdout();
+    assert!(
+        out.contains("loop allocations        0 allocs, 0 frees"),
+        "{out}"
+    );
+    assert!(out.contains("robot lost              1 times"), "{out}");
+    assert!(out.contains("0 refused, 0 undecodable"), "{out}");
+    daemon.signal(libc::SIGINT);
+    assert_eq!(daemon.wait(), 0, "{}", daemon.stderr());
+    assert!(
+        daemon
+            .stdout()
+            .contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        daemon.stdout()
+    );
+    robot.signal(libc::SIGTERM);
+    assert_eq!(robot.wait(), 0, "{}", robot.stderr());
+    let said: serde_json::Value = serde_json::from_str(robot.stdout().trim()).unwrap();
+    assert!(said["received"].as_u64().unwrap() > 1000, "{said}");
+    assert_eq!(said["refused"], 0, "{said}");
+}

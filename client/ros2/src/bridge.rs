@@ -355,6 +355,102 @@ impl TwistStream {
     }
 }
 
+/// Why a joint state was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JointRefusal {
+    /// A joint of the model is not in it.
+    Missing(String),
+    /// It has fewer positions than names.
+    Lengths {
+        /// Names.
+        names: usize,
+        /// Positions.
+        positions: usize,
+    },
+    /// A position of the model's joints is NaN or infinite.
+    NotFinite(String),
+}
+
+impl std::fmt::Display for JointRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            JointRefusal::Missing(j) => write!(f, "the model's joint `{j}` is not in it"),
+            JointRefusal::Lengths { names, positions } => {
+                write!(f, "{names} names and {positions} positions")
+            }
+            JointRefusal::NotFinite(j) => write!(f, "joint `{j}`'s position is not finite"),
+        }
+    }
+}
+
+/// The positions of `m` in the order of `model` (names matched, not assumed: a robot's joint
+/// states may list its joints in any order, and others beside them), into `out`.
+pub fn joints_in_order<S: AsRef<str>>(
+    model: &[S],
+    m: &JointState,
+    out: &mut [f64],
+) -> Result<(), JointRefusal> {
+    if m.position.len() < m.name.len() {
+        return Err(JointRefusal::Lengths {
+            names: m.name.len(),
+            positions: m.position.len(),
+        });
+    }
+    for (slot, joint) in out.iter_mut().zip(model) {
+        let joint = joint.as_ref();
+        let i = m
+            .name
+            .iter()
+            .position(|n| n == joint)
+            .ok_or_else(|| JointRefusal::Missing(joint.to_owned()))?;
+        let v = m.position[i];
+        if !v.is_finite() {
+            return Err(JointRefusal::NotFinite(joint.to_owned()));
+        }
+        *slot = v;
+    }
+    Ok(())
+}
+
+/// For each of the controller's joints (`--command-joints`), its index among the model's;
+/// the controller must command exactly the model's joints.
+pub fn command_order<S: AsRef<str>, T: AsRef<str>>(
+    model: &[S],
+    controller: &[T],
+) -> Result<Vec<usize>, String> {
+    let model: Vec<&str> = model.iter().map(AsRef::as_ref).collect();
+    let mut order = Vec::with_capacity(controller.len());
+    for c in controller {
+        let c = c.as_ref();
+        let i = model
+            .iter()
+            .position(|m| *m == c)
+            .ok_or_else(|| format!("`{c}` is not a joint of the model ({})", model.join(",")))?;
+        if order.contains(&i) {
+            return Err(format!("`{c}` is named twice"));
+        }
+        order.push(i);
+    }
+    if order.len() != model.len() {
+        return Err(format!(
+            "{} joints, and the model has {} ({}): the controller must command every one",
+            order.len(),
+            model.len(),
+            model.join(",")
+        ));
+    }
+    Ok(order)
+}
+
+/// The velocity command of a forward_command_controller: `rates` (the model's order) in the
+/// controller's `order`.
+pub fn velocity_command(rates: &[f64], order: &[usize]) -> Float64MultiArray {
+    Float64MultiArray {
+        layout: MultiArrayLayout::default(),
+        data: order.iter().map(|&i| rates[i]).collect(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -408,6 +504,55 @@ mod tests {
         let d = diagnostics(&st, now, "r", &vec![("tip_measurements", 3)]);
         assert_eq!(d.status[0].level, diagnostic_level::ERROR);
         assert_eq!(d.status[1].values[0].value, "3");
+    }
+
+    #[test]
+    fn joint_states_are_matched_by_name_and_commands_go_in_the_controllers_order() {
+        let model = ["a", "b", "c"];
+        let m = JointState {
+            name: vec!["gripper".into(), "c".into(), "a".into(), "b".into()],
+            position: vec![9.0, 3.0, 1.0, 2.0],
+            ..JointState::default()
+        };
+        let mut q = [0.0; 3];
+        joints_in_order(&model, &m, &mut q).unwrap();
+        assert_eq!(q, [1.0, 2.0, 3.0]);
+        let mut missing = m.clone();
+        missing.name[1] = "d".into();
+        assert_eq!(
+            joints_in_order(&model, &missing, &mut q),
+            Err(JointRefusal::Missing("c".into()))
+        );
+        let mut short = m.clone();
+        short.position.pop();
+        assert!(matches!(
+            joints_in_order(&model, &short, &mut q),
+            Err(JointRefusal::Lengths {
+                names: 4,
+                positions: 3
+            })
+        ));
+        let mut nan = m.clone();
+        nan.position[2] = f64::NAN;
+        assert_eq!(
+            joints_in_order(&model, &nan, &mut q),
+            Err(JointRefusal::NotFinite("a".into()))
+        );
+        let order = command_order(&model, &["c", "a", "b"]).unwrap();
+        assert_eq!(
+            velocity_command(&[0.1, 0.2, 0.3], &order).data,
+            vec![0.3, 0.1, 0.2]
+        );
+        for (bad, why) in [
+            (vec!["a", "b"], "2 joints"),
+            (vec!["a", "b", "x"], "`x` is not"),
+            (vec!["a", "a", "b"], "named twice"),
+        ] {
+            assert!(
+                command_order(&model, &bad).unwrap_err().contains(why),
+                "{bad:?}"
+            );
+        }
     }
 
     #[test]

@@ -15,6 +15,19 @@ use crate::msg::Message;
 /// The highest DDS domain id ROS 2 uses (the RTPS port mapping's limit on one host).
 pub const MAX_DOMAIN_ID: u16 = 232;
 
+/// The domain id `$ROS_DOMAIN_ID` names, else 0 (ROS's default).
+pub fn domain_from_env() -> Result<u16, String> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(v) => match v.trim().parse::<u16>() {
+            Ok(d) if d <= MAX_DOMAIN_ID => Ok(d),
+            _ => Err(format!(
+                "ROS_DOMAIN_ID={v} is not a domain id (0 to {MAX_DOMAIN_ID})"
+            )),
+        },
+    }
+}
+
 /// A ROS name checked: `/`-separated tokens of letters, digits and `_`, none starting with a
 /// digit, no `__` and no trailing `/` (the rules of rcl's name validation).
 pub fn valid_ros_name(name: &str) -> Result<(), String> {

@@ -98,12 +98,7 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
     let ns = namespace(args)?;
     let domain = match args.domain_id {
         Some(d) => d,
-        None => match std::env::var("ROS_DOMAIN_ID") {
-            Ok(v) => v.trim().parse().map_err(|_| {
-                UsageError(format!("ROS_DOMAIN_ID={v} is not a domain id (0 to 232)"))
-            })?,
-            Err(_) => 0,
-        },
+        None => graph::domain_from_env().map_err(UsageError)?,
     };
     let link = Link::new(&args.robot.robot)?;
     let first = link.status()?;

@@ -1016,6 +1016,94 @@ impl PlantFrankaArgs {
     }
 }
 
+/// Where `jservo-plant ros2` takes the tip it reports from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Ros2TipSource {
+    /// The model's forward kinematics at the received joints (the daemon's own model: exact
+    /// only as far as the model is).
+    #[default]
+    Model,
+    /// An external tracker's samples on the tip board (`jservo ros2`'s ~/tip_measurement,
+    /// or `jservo tip-feed`), judged as the FR3 adapter's are.
+    External,
+}
+
+/// How to reach a ros2_control robot over DDS (`jservo-plant ros2`).
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct Ros2LinkArgs {
+    /// The DDS domain id, 0 to 232 [default: $ROS_DOMAIN_ID, else 0].
+    #[arg(long, value_name = "ID", value_parser = clap::value_parser!(u16).range(0..=232))]
+    pub domain_id: Option<u16>,
+    /// The robot's joint states (sensor_msgs/JointState, as joint_state_broadcaster
+    /// publishes them): joints are matched by name to the model's.
+    #[arg(long, default_value = "/joint_states", value_name = "TOPIC")]
+    pub joint_states: String,
+    /// The velocity commands' topic (std_msgs/Float64MultiArray, as a
+    /// forward_command_controller with the velocity interface takes them).
+    #[arg(
+        long,
+        default_value = "/forward_velocity_controller/commands",
+        value_name = "TOPIC"
+    )]
+    pub command_topic: String,
+    /// The controller's joints, in its order (its `joints` parameter, which the wire does not
+    /// carry), comma-separated [default: the model's joints, in the model's order].
+    #[arg(long, value_name = "NAMES", value_delimiter = ',')]
+    pub command_joints: Vec<String>,
+    /// No joint state for this long and the robot counts as lost: the plant publishes
+    /// nothing (the daemon finds its plant lost and holds) until joint states return, ms.
+    #[arg(long, default_value_t = 100, value_name = "MS",
+          value_parser = clap::value_parser!(u64).range(5..=10_000))]
+    pub joint_timeout_ms: u64,
+    /// Where the reported tip comes from.
+    #[arg(long, value_name = "SOURCE", value_enum, default_value_t = Ros2TipSource::Model)]
+    pub tip_source: Ros2TipSource,
+}
+
+impl Ros2LinkArgs {
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push_opt(&mut out, "domain-id", &self.domain_id);
+        push(&mut out, "joint-states", &self.joint_states);
+        push(&mut out, "command-topic", &self.command_topic);
+        if !self.command_joints.is_empty() {
+            push(&mut out, "command-joints", self.command_joints.join(","));
+        }
+        push(&mut out, "joint-timeout-ms", self.joint_timeout_ms);
+        let source = match self.tip_source {
+            Ros2TipSource::Model => "model",
+            Ros2TipSource::External => "external",
+        };
+        push(&mut out, "tip-source", source);
+        out
+    }
+}
+
+/// Everything `jservo-plant ros2` takes.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct PlantRos2Args {
+    /// Shared with the daemon (the model names the joints).
+    #[command(flatten)]
+    pub shared: SharedArgs,
+    /// The robot on the graph.
+    #[command(flatten)]
+    pub link: Ros2LinkArgs,
+    /// The process.
+    #[command(flatten)]
+    pub process: PlantProcessArgs,
+}
+
+impl PlantRos2Args {
+    /// The command line of a `jservo-plant ros2` with these settings (after `ros2`).
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = self.shared.to_flags();
+        out.extend(self.link.to_flags());
+        out.extend(self.process.to_flags());
+        out
+    }
+}
+
 /// Everything `jservod` takes.
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct JservodArgs {

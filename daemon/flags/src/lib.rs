@@ -13,8 +13,9 @@ pub mod sim;
 
 pub use args::{
     ControlArgs, DaemonArgs, Described, DescriptionArgs, FrankaLinkArgs, JservodArgs, LoopParts,
-    PlantArgs, PlantFrankaArgs, PlantKind, PlantProcessArgs, PlantSimArgs, RobotArgs, SensorArgs,
-    SharedArgs, TipSource, TrackArg, UpArgs, WithLoop, FR3_TIP_LINK, FR3_URDF,
+    PlantArgs, PlantFrankaArgs, PlantKind, PlantProcessArgs, PlantRos2Args, PlantSimArgs,
+    RobotArgs, Ros2LinkArgs, Ros2TipSource, SensorArgs, SharedArgs, TipSource, TrackArg, UpArgs,
+    WithLoop, FR3_TIP_LINK, FR3_URDF,
 };
 
 /// A value that parsed but cannot be used (a target out of reach, a start outside the limits,

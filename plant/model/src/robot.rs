@@ -31,6 +31,11 @@ pub trait Robot<const N: usize> {
     fn stop(&mut self);
     /// Whether the measurements come from a simulation.
     fn is_simulated(&self) -> bool;
+    /// Whether the robot's measurements are current: false while a hardware link has lost
+    /// the robot (the plant then publishes nothing, and the daemon finds its plant lost).
+    fn available(&self) -> bool {
+        true
+    }
     /// Where the tip really is, if the robot can know it (a simulation; hardware only has its
     /// sensor: None).
     fn true_tip(&self) -> Option<nalgebra::Vector3<f64>> {

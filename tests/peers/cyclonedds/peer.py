@@ -209,6 +209,8 @@ def main():
                 print(f"timeout after {seen} samples", file=sys.stderr)
                 return 1
             for s in reader.take(N=16):
+                if not isinstance(s, cls):
+                    continue  # a writer gone (an invalid sample says so)
                 print(json.dumps(asdict(s)), flush=True)
                 seen += 1
             time.sleep(0.005)
