@@ -510,6 +510,11 @@ pub struct Ros2Args {
     /// The node's namespace [default: /jservo/<robot>, with `-` as `_`].
     #[arg(long, value_name = "NS")]
     pub namespace: Option<String>,
+    /// Where the plant's joints are republished (sensor_msgs/JointState, frame_id
+    /// `jservo/<robot>`), or `none`. With `jservo-plant ros2` the robot publishes its own
+    /// /joint_states, and the plant refuses this echo by its frame_id.
+    #[arg(long, default_value = "/joint_states", value_name = "TOPIC|none")]
+    pub joint_states: String,
     /// Publish the status this many times a second, 1 to 1000.
     #[arg(long, default_value_t = 100.0, value_name = "HZ",
           value_parser = |s: &str| jservo_flags::parse::in_range(s, 1.0, 1000.0))]

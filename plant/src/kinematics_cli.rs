@@ -171,6 +171,9 @@ pub fn run(model: &dyn Arm, input: impl BufRead, mut output: impl Write) -> io::
         };
         serde_json::to_writer(&mut output, &value)?;
         output.write_all(b"\n")?;
+        // Each answer as it is made: a program that keeps the pipe open (a camera model asking
+        // for one tip at a time) waits for it.
+        output.flush()?;
     }
     output.flush()?;
     Ok(summary)

@@ -389,10 +389,12 @@ fn serve_ros2<const N: usize>(
     outln!("  commands refused        {}", c.refused);
     outln!("  watchdog stops          {}", c.watchdog_trips);
     outln!(
-        "  joint states            {} taken, {} refused, {} undecodable",
+        "  joint states            {} taken, {} refused, {} undecodable, {} from another \
+         publisher",
         d.joint_states,
         d.refused,
-        d.undecodable
+        d.undecodable,
+        d.foreign
     );
     outln!("  velocity commands       {} published", d.commands);
     outln!("  robot lost              {} times", d.losses);

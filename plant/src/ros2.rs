@@ -26,7 +26,7 @@ use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame};
 use jservo_model::tip_feed::TipFeedCounts;
 use jservo_model::Kinematics;
-use jservo_ros2::bridge::{joints_in_order, velocity_command};
+use jservo_ros2::bridge::{joints_in_order, velocity_command, ECHO_PREFIX};
 use jservo_ros2::graph::{self, Graph};
 use jservo_ros2::msg;
 use jservo_wire::{monotonic_ns, MAX_JOINTS};
@@ -48,6 +48,8 @@ pub struct DdsCounts {
     pub refused: u64,
     /// Samples that did not decode as a JointState.
     pub undecodable: u64,
+    /// Joint states of a second publisher, refused while the robot's own come.
+    pub foreign: u64,
     /// Velocity commands published.
     pub commands: u64,
     /// Times the robot was lost (no joint state for the timeout).
@@ -268,15 +270,34 @@ fn dds_thread(
     let mut q = vec![0.0; n];
     let (mut lost, mut last_at) = (false, 0u64);
     let mut counts = DdsCounts::default();
+    // The robot's publisher: the first one heard, until it falls silent for the timeout.
+    let mut source = None;
     while !shared.stop.load(Ordering::Relaxed) {
-        let (mut fresh, mut refusals) = (false, Vec::new());
-        counts.undecodable += graph::drain(&mut reader, 64, |m| {
+        let (mut fresh, mut refusals, mut foreign) = (false, Vec::new(), 0u64);
+        let now = monotonic_ns();
+        let silent = now.saturating_sub(last_at) >= link.timeout_ns;
+        counts.undecodable += graph::drain_from(&mut reader, 64, |writer, m| {
+            if (silent || source.is_none()) && !m.header.frame_id.starts_with(ECHO_PREFIX) {
+                source = Some(writer);
+            }
+            // The daemon's own joints, republished by its bridge: never the robot's.
+            if source != Some(writer) || m.header.frame_id.starts_with(ECHO_PREFIX) {
+                foreign += 1;
+                return;
+            }
             match joints_in_order(&link.joints, &m, &mut q) {
                 Ok(()) => fresh = true,
                 Err(why) => refusals.push(why),
             }
         });
-        let now = monotonic_ns();
+        if foreign > 0 && counts.foreign == 0 {
+            eprintln!(
+                "jservo-plant: joint states of another publisher on {} refused: the robot's \
+                 are the first heard, and jservo's own echo (frame_id jservo/...) is never taken",
+                link.joint_states
+            );
+        }
+        counts.foreign += foreign;
         if fresh {
             counts.joint_states += 1;
             last_at = now;

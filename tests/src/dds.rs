@@ -90,6 +90,83 @@ impl Drop for Netns {
     }
 }
 
+/// Hosts on one Ethernet segment, each a namespace with `eth0` (10.77.0.N/24, multicast on,
+/// the multicast route through it) on a bridge in a switch namespace of its own: what crosses
+/// between them crosses a network, and nothing leaves it. Removed when dropped.
+pub struct Lan {
+    hosts: Vec<(String, Netns)>,
+    switch: Netns,
+}
+
+impl Lan {
+    /// A segment with the hosts `names` (10.77.0.1, .2, ... in that order).
+    pub fn new(tag: &str, names: &[&str]) -> Lan {
+        let switch = Netns::new(&format!("{tag}-sw"));
+        let sw = switch.name().to_owned();
+        ip(&[
+            "-n",
+            &sw,
+            "link",
+            "add",
+            "br0",
+            "type",
+            "bridge",
+            "mcast_snooping",
+            "0",
+        ]);
+        ip(&["-n", &sw, "link", "set", "br0", "up"]);
+        let mut hosts = Vec::new();
+        for (i, name) in names.iter().enumerate() {
+            let host = Netns::new(&format!("{tag}-{name}"));
+            let port = format!("p{i}");
+            ip(&[
+                "-n",
+                &sw,
+                "link",
+                "add",
+                &port,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                "eth0",
+                "netns",
+                host.name(),
+            ]);
+            ip(&["-n", &sw, "link", "set", &port, "master", "br0", "up"]);
+            let h = host.name().to_owned();
+            let addr = format!("10.77.0.{}/24", i + 1);
+            ip(&["-n", &h, "addr", "add", &addr, "dev", "eth0"]);
+            ip(&["-n", &h, "link", "set", "eth0", "up", "multicast", "on"]);
+            ip(&["-n", &h, "route", "add", "224.0.0.0/4", "dev", "eth0"]);
+            hosts.push(((*name).to_owned(), host));
+        }
+        Lan { hosts, switch }
+    }
+
+    /// The host `name`.
+    pub fn host(&self, name: &str) -> &Netns {
+        &self
+            .hosts
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("no host {name}"))
+            .1
+    }
+
+    /// Takes host `name`'s link to the switch down (false) or up (true): its cable pulled.
+    pub fn cable(&self, name: &str, up: bool) {
+        let i = self
+            .hosts
+            .iter()
+            .position(|(n, _)| n == name)
+            .expect("a host");
+        let port = format!("p{i}");
+        let state = if up { "up" } else { "down" };
+        ip(&["-n", self.switch.name(), "link", "set", &port, state]);
+    }
+}
+
 /// The Cyclone DDS venv's python, installed on first use; panics with the installer's output
 /// if that fails.
 pub fn cyclone_python() -> PathBuf {

@@ -4,6 +4,7 @@
 //! publishes moves the real daemon. Every DDS process runs in a network namespace the test
 //! made, so discovery never leaves the machine; the daemon stays outside it (iceoryx2 crosses).
 
+use jservo_model::Kinematics;
 use jservo_tests::dds::{self, Netns};
 use jservo_tests::{bin, wait_until, Live, Proc};
 
@@ -361,4 +362,142 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
     let said: serde_json::Value = serde_json::from_str(robot.stdout().trim()).unwrap();
     assert!(said["received"].as_u64().unwrap() > 1000, "{said}");
     assert_eq!(said["refused"], 0, "{said}");
+}
+
+#[test]
+fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_recovers() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    // Three hosts on one segment: jservod with its bridge and its plant on `ctl`, the robot
+    // (500 Hz) on `arm`, a camera (30 Hz, 30 ms late, 0.5 mm of noise, Unix-stamped) on
+    // `cam`. The tip the daemon sees is only the camera's, through the graph.
+    let lan = dds::Lan::new("ros2lan", &["ctl", "arm", "cam"]);
+    let (ctl, arm, cam) = (lan.host("ctl"), lan.host("arm"), lan.host("cam"));
+    let r = jservo_tests::robot("ros2-lan");
+    let ns_name = format!("/jservo/{}", r.replace('-', "_"));
+    let mut cmd = arm.command(dds::cyclone_python());
+    cmd.arg(dds::peer_file("robot.py")).args([
+        "--names",
+        ROBOT_ORDER,
+        "--command-joints",
+        MODEL_JOINTS,
+        "--domain",
+        "7",
+    ]);
+    let mut robot = Proc::spawn_command(cmd, "robot.py");
+    let mut cmd = cam.command(dds::cyclone_python());
+    let topic = format!("{ns_name}/tip_measurement");
+    let kinematics = bin("jservo-plant");
+    cmd.arg(dds::peer_file("camera.py"))
+        .args(["--names", MODEL_JOINTS, "--topic", &topic, "--domain", "7"])
+        .arg("--kinematics")
+        .arg(&kinematics);
+    let mut camera = Proc::spawn_command(cmd, "camera.py");
+    let mut cmd = ctl.command(bin("jservod"));
+    cmd.args(["--robot", &r]);
+    let mut daemon = Proc::spawn_command(cmd, "jservod");
+    let mut cmd = ctl.command(bin("jservo-plant"));
+    cmd.args([
+        "ros2",
+        "--robot",
+        &r,
+        "--domain-id",
+        "7",
+        "--tip-source",
+        "external",
+    ]);
+    let mut plant = Proc::spawn_command(cmd, "jservo-plant ros2");
+    wait_until("the loop running", || status(&r)["state"] == "running");
+    let mut cmd = ctl.command(bin("jservo"));
+    cmd.args(["ros2", "--robot", &r, "--domain-id", "7"]);
+    let mut b = Proc::spawn_command(cmd, "jservo ros2");
+    wait_until("the camera's frames in use", || {
+        status(&r)["frames_used"].as_u64().is_some_and(|n| n > 30)
+    });
+    // 20 cm away.
+    let t = numbers(&status(&r)["tip"]);
+    let to = [t[0] + 0.1, t[1] + 0.1, t[2] - 0.15];
+    let words = to.map(|v| format!("{v:.5}"));
+    let o = jservo(
+        &r,
+        &[
+            "goto",
+            &words[0],
+            &words[1],
+            &words[2],
+            "--wait",
+            "--tolerance",
+            "0.001",
+            "--timeout",
+            "80",
+        ],
+    );
+    assert_eq!(
+        jservo_tests::code(&o),
+        0,
+        "{}{}\n{}\n{}",
+        jservo_tests::stdout(&o),
+        jservo_tests::stderr(&o),
+        plant.stderr(),
+        b.stderr()
+    );
+    // The true tip (the model at the robot's joints) is where the camera says, within its
+    // noise.
+    let st = status(&r);
+    let q = nalgebra::SVector::<f64, 8>::from_column_slice(&numbers(&st["q"]));
+    let truth = jservo_model::ModelKind::DEFAULT.build().forward(&q);
+    let error = (truth - nalgebra::Vector3::from(to)).norm();
+    assert!(
+        error < 2e-3,
+        "the true tip {truth} is {error} m from {to:?}: {st}"
+    );
+    // The robot's cable pulled: its plant publishes nothing, the daemon holds with its plant
+    // lost; plugged back in, everything goes on.
+    lan.cable("arm", false);
+    plant.expect("the robot is lost");
+    wait_until("the daemon's plant-lost", || {
+        status(&r)["state"] == "plant-lost"
+    });
+    lan.cable("arm", true);
+    plant.expect("the robot is back");
+    wait_until("the loop running again", || {
+        status(&r)["state"] == "running"
+    });
+    for p in [&mut b, &mut plant, &mut daemon] {
+        p.signal(libc::SIGINT);
+        assert_eq!(p.wait(), 0, "{}", p.stderr());
+    }
+    assert!(b.stdout().contains("tip_measurements"), "{}", b.stdout());
+    // The bridge republished the daemon's joints on /joint_states beside the robot's: the
+    // plant refused every one of them (their frame_id says whose they are).
+    let foreign: u64 = plant
+        .stdout()
+        .lines()
+        .find(|l| l.contains("from another publisher"))
+        .and_then(|l| l.split(", ").nth(3))
+        .and_then(|w| w.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{}", plant.stdout()));
+    assert!(foreign > 0, "{}", plant.stdout());
+    assert!(
+        plant
+            .stdout()
+            .contains("loop allocations        0 allocs, 0 frees"),
+        "{}",
+        plant.stdout()
+    );
+    assert!(
+        daemon
+            .stdout()
+            .contains("rt allocations        0 allocs, 0 frees after warm-up"),
+        "{}",
+        daemon.stdout()
+    );
+    for p in [&mut robot, &mut camera] {
+        p.signal(libc::SIGTERM);
+        assert_eq!(p.wait(), 0, "{}", p.stderr());
+    }
+    assert!(camera.stdout().contains("published"), "{}", camera.stdout());
 }

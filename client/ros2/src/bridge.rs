@@ -65,11 +65,22 @@ fn header(st: &Status, now: Clocks, frame: &str) -> Header {
     }
 }
 
+/// The `frame_id` of the joint states the bridge republishes: `jservo/<robot>`. A joint
+/// state's frame is unused in ROS; this one says the joints are jservo's echo of its plant, so
+/// a plant reading `/joint_states` (`jservo-plant ros2`) never takes its own daemon's echo for
+/// the robot.
+pub fn echo_frame(robot: &str) -> String {
+    format!("{ECHO_PREFIX}{robot}")
+}
+
+/// What [`echo_frame`] starts with.
+pub const ECHO_PREFIX: &str = "jservo/";
+
 /// `/joint_states`: the joints the daemon last measured, named by its model, stamped when the
-/// status was written.
-pub fn joint_state(st: &Status, now: Clocks) -> JointState {
+/// status was written, in the frame [`echo_frame`].
+pub fn joint_state(st: &Status, now: Clocks, robot: &str) -> JointState {
     JointState {
-        header: header(st, now, ""),
+        header: header(st, now, &echo_frame(robot)),
         name: st.joint_names().iter().map(|s| (*s).to_owned()).collect(),
         position: st.joint_positions().to_vec(),
         velocity: st.joint_rates().to_vec(),
@@ -490,7 +501,8 @@ mod tests {
             unix: 10.0,
             mono_ns: 0,
         };
-        let js = joint_state(&st, now);
+        let js = joint_state(&st, now, "r");
+        assert_eq!(js.header.frame_id, "jservo/r");
         assert_eq!(
             (js.name, js.position),
             (vec!["a".into(), "b".into()], vec![0.5, -0.25])

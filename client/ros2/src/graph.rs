@@ -142,6 +142,20 @@ impl Graph {
             .map_err(|e| format!("a writer of {name}: {e:?}"))
     }
 
+    /// Two readers of `T` on the ROS topic `name`, for a message that must not be lost (a
+    /// stop): a reliable one, which a reliable publisher's samples reach even when they were
+    /// sent just as the two matched (DDS resends them until they are acknowledged), and a
+    /// best-effort one for best-effort publishers. A reliable publisher reaches both: the
+    /// message is then taken twice.
+    pub fn sure_readers<T: Message>(&self, name: &str) -> Result<[Reader<T>; 2], String> {
+        let topic = self.topic::<T>(name, Profile::Default)?;
+        let reliable = self
+            .subscriber
+            .create_datareader_no_key_cdr::<T>(&topic, Some(Profile::Default.qos()))
+            .map_err(|e| format!("a reader of {name}: {e:?}"))?;
+        Ok([reliable, self.reader(name)?])
+    }
+
     /// A reader of `T` on the ROS topic `name` that matches any publisher's QoS.
     pub fn reader<T: Message>(&self, name: &str) -> Result<Reader<T>, String> {
         let topic = self.topic::<T>(name, Profile::AnyPublisher)?;
@@ -159,6 +173,26 @@ pub fn drain<T: Message>(reader: &mut Reader<T>, max: usize, mut each: impl FnMu
     for _ in 0..max {
         match reader.take_next_sample() {
             Ok(Some(s)) => each(s.into_value()),
+            Ok(None) => break,
+            Err(_) => bad += 1,
+        }
+    }
+    bad
+}
+
+/// [`drain`], with each sample's writer (its DDS GUID): a topic may have several publishers.
+pub fn drain_from<T: Message>(
+    reader: &mut Reader<T>,
+    max: usize,
+    mut each: impl FnMut(rustdds::GUID, T),
+) -> u64 {
+    let mut bad = 0;
+    for _ in 0..max {
+        match reader.take_next_sample() {
+            Ok(Some(s)) => {
+                let writer = s.sample_info().writer_guid();
+                each(writer, s.into_value())
+            }
             Ok(None) => break,
             Err(_) => bad += 1,
         }

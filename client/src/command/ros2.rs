@@ -66,7 +66,8 @@ fn refuse(counts: &mut Counts, key: &'static str, what: &str, why: impl std::fmt
 
 /// The writers of what the bridge publishes.
 struct Out {
-    joint_states: Writer<msg::JointState>,
+    /// None: `--joint-states none`.
+    joint_states: Option<Writer<msg::JointState>>,
     tip_pose: Writer<msg::PoseStamped>,
     status: Writer<msg::DiagnosticArray>,
     status_code: Writer<msg::Int8>,
@@ -78,10 +79,10 @@ struct Out {
 /// release with `--accept-release`; the commands with `--accept-commands`.
 struct In {
     tip: Reader<msg::PointStamped>,
-    stop: Reader<msg::Empty>,
-    release: Option<Reader<msg::Empty>>,
+    stop: [Reader<msg::Empty>; 2],
+    release: Option<[Reader<msg::Empty>; 2]>,
     twist: Option<Reader<msg::TwistStamped>>,
-    pose: Option<Reader<msg::PoseStamped>>,
+    pose: Option<[Reader<msg::PoseStamped>; 2]>,
 }
 
 /// The tip board, once a measurement came (None: not yet, or another feeder writes it).
@@ -112,7 +113,10 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
     let topic = |t: &str| format!("{ns}/{t}");
     let ddse = |e: String| Exit::new(exit::FAILED, e);
     let out = Out {
-        joint_states: g.writer("/joint_states").map_err(ddse)?,
+        joint_states: match args.joint_states.as_str() {
+            "none" => None,
+            topic => Some(g.writer(topic).map_err(ddse)?),
+        },
         tip_pose: g.writer(&topic("tip_pose")).map_err(ddse)?,
         status: g.writer(&topic("status")).map_err(ddse)?,
         status_code: g.writer(&topic("status_code")).map_err(ddse)?,
@@ -121,9 +125,9 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
     };
     let mut inp = In {
         tip: g.reader(&topic("tip_measurement")).map_err(ddse)?,
-        stop: g.reader(&topic("stop")).map_err(ddse)?,
+        stop: g.sure_readers(&topic("stop")).map_err(ddse)?,
         release: if args.accept_release {
-            Some(g.reader(&topic("release")).map_err(ddse)?)
+            Some(g.sure_readers(&topic("release")).map_err(ddse)?)
         } else {
             None
         },
@@ -133,7 +137,7 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
             None
         },
         pose: if args.accept_commands {
-            Some(g.reader(&topic("pose_target_cmds")).map_err(ddse)?)
+            Some(g.sure_readers(&topic("pose_target_cmds")).map_err(ddse)?)
         } else {
             None
         },
@@ -188,29 +192,32 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
             Ok(())
         };
         let mut stops = 0;
-        counts_bad(
-            &mut counts,
-            graph::drain(&mut inp.stop, MAX_PER_TICK, |_| stops += 1),
-        );
+        for r in &mut inp.stop {
+            counts_bad(&mut counts, graph::drain(r, MAX_PER_TICK, |_| stops += 1));
+        }
         if stops > 0 {
             ask(Request::Stop, "stops", &mut counts)?;
         }
         if let Some(r) = &mut inp.release {
             let mut releases = 0;
-            counts_bad(
-                &mut counts,
-                graph::drain(r, MAX_PER_TICK, |_| releases += 1),
-            );
+            for r in r.iter_mut() {
+                counts_bad(
+                    &mut counts,
+                    graph::drain(r, MAX_PER_TICK, |_| releases += 1),
+                );
+            }
             if releases > 0 {
                 ask(Request::Release, "releases", &mut counts)?;
             }
         }
         if let Some(r) = &mut inp.pose {
             let mut newest = None;
-            counts_bad(
-                &mut counts,
-                graph::drain(r, MAX_PER_TICK, |m| newest = Some(m)),
-            );
+            for r in r.iter_mut() {
+                counts_bad(
+                    &mut counts,
+                    graph::drain(r, MAX_PER_TICK, |m| newest = Some(m)),
+                );
+            }
             if let Some(m) = newest {
                 match bridge::pose_target(&m, &args.frame_id) {
                     Err(why) => refuse(&mut counts, "pose_targets_refused", "a pose target", why),
@@ -313,9 +320,11 @@ fn publish(
 ) -> Result<()> {
     let failed = |e: String| anyhow!("publishing: {e}");
     let figures = counts.figures();
-    out.joint_states
-        .write(bridge::joint_state(st, now), None)
-        .map_err(|e| failed(format!("{e:?}")))?;
+    // The plant's joints, while the daemon has them (a plant lost has none to give).
+    if let (Some(w), "running") = (&out.joint_states, st.state_name()) {
+        w.write(bridge::joint_state(st, now, names.robot()), None)
+            .map_err(|e| failed(format!("{e:?}")))?;
+    }
     out.tip_pose
         .write(bridge::tip_pose(st, now, frame), None)
         .map_err(|e| failed(format!("{e:?}")))?;
