@@ -198,8 +198,9 @@ fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
         (0.03..0.08).contains(&moved),
         "the target moved {moved} m along y for ~1 s at 0.05 m/s"
     );
-    // Garbage: a NaN twist, a pose target in a frame the bridge cannot transform, a twist far
-    // too fast. Each is refused and counted; the daemon holds where it was.
+    // Garbage: NaN twists, twists far too fast, a pose target in a frame the bridge cannot
+    // transform. Each is refused and counted; the daemon holds where it was. (The twists are
+    // streams, taken best effort: the first few may be lost while the two sides match.)
     let target = live.status()["target"].clone();
     for (t, ty, json) in [
         (
@@ -218,16 +219,24 @@ fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
             r#"{"header": {"frame_id": "camera"}, "pose": {"position": {"x": 0.4}}}"#,
         ),
     ] {
-        dds::publish(&ns, 7, &topic(t), ty, json, &[]);
+        let count = if t == "delta_twist_cmds" { "10" } else { "1" };
+        dds::publish(
+            &ns,
+            7,
+            &topic(t),
+            ty,
+            json,
+            &["--count", count, "--rate", "100"],
+        );
     }
-    wait_until("the three refusals", || {
+    wait_until("the refusals", || {
         let e = b.stderr();
         e.contains("a twist refused: a number is not finite")
             && e.contains("a pose target refused: frame_id `camera`")
     });
     let d = &dds::echo(&ns, 7, &topic("status"), "DiagnosticArray", 1)[0];
     let refused = value(&d["status"][1], "twists_refused").and_then(|v| v.parse::<u64>().ok());
-    assert_eq!(refused, Some(2), "{d}");
+    assert!(refused.is_some_and(|n| n >= 2), "{d}");
     assert_eq!(live.status()["target"], target);
     assert_eq!(live.status()["state"], "running");
     // The stop is always taken; the release is not without --accept-release.
