@@ -165,7 +165,7 @@ impl Fr3 {
     }
 
     /// Takes state `s`, received at `t` seconds on the process clock, its tip seen by `eye`;
-    /// why a new external sample was refused, if one was.
+    /// why a new external sample was refused, if that is the first of its kind.
     fn observe(&mut self, s: &wire::RobotState, t: f64, eye: &mut TipEye) -> Option<Refusal> {
         self.state.q = SVector::from(s.q);
         self.dq = SVector::from(s.dq);
@@ -187,9 +187,11 @@ enum TipEye {
 }
 
 impl TipEye {
-    /// The eye `opts` ask for; `board` is the tip board, opened for `--tip-source external`.
-    fn new(opts: &FrankaOptions, board: Option<ExternalTip>) -> Result<TipEye> {
-        if let Some(board) = board {
+    /// The eye `opts` ask for (for `--tip-source external`, the tip board on `link`), for a
+    /// loop whose clock starts at `t0` (CLOCK_MONOTONIC ns).
+    fn new(opts: &FrankaOptions, link: &DaemonLink, t0: u64) -> Result<TipEye> {
+        if let TipFrom::External = opts.tip {
+            let board = ExternalTip::open(link, &opts.names, t0)?;
             return Ok(TipEye::External(Box::new(board)));
         }
         Ok(match &opts.tip {
@@ -202,7 +204,8 @@ impl TipEye {
     }
 
     /// The tip frame at state `s`, received at `t` seconds, after the frame `last`; and why a
-    /// new external sample was refused, if one was.
+    /// new external sample was refused, if it is the first refusal of its kind (the one to
+    /// log).
     fn see(&mut self, s: &wire::RobotState, t: f64, last: &Frame) -> (Frame, Option<Refusal>) {
         match self {
             TipEye::Robot(offset) => (
@@ -218,7 +221,11 @@ impl TipEye {
                 camera.look(t, tip_of(s, *offset), None);
                 (camera.frame(), None)
             }
-            TipEye::External(x) => x.look(t, last),
+            TipEye::External(x) => {
+                let (frame, refused) = x.look(t, last);
+                let c = x.counts();
+                (frame, refused.filter(|why| first_of_its_kind(&c, *why)))
+            }
         }
     }
 
@@ -317,13 +324,9 @@ pub fn run(
         eprintln!("jservo-plant: warning: {w}");
     }
     let t0 = monotonic_ns();
-    let tip_board = match opts.tip {
-        TipFrom::External => Some(ExternalTip::open(&link, &opts.names, t0)?),
-        _ => None,
-    };
+    let mut eye = TipEye::new(opts, &link, t0)?;
     let mut commands = link.commands;
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
-    let mut eye = TipEye::new(opts, tip_board)?;
     let mut fr3 = Fr3::new(&first, &mut eye);
     let mut rules = PlantLoop::<JOINTS>::new(opts.watchdog_ns, t0);
     rules.seen(&plant_command::<JOINTS>(&commands.rescan()));
@@ -348,12 +351,7 @@ pub fn run(
         let now = monotonic_ns();
         spin.arrived(now);
         if let Some(why) = fr3.observe(&s, secs(now), &mut eye) {
-            if eye
-                .feed_counts()
-                .is_some_and(|c| first_of_its_kind(&c, why))
-            {
-                let _ = notes.push(FrankaNote::TipRefused(why));
-            }
+            let _ = notes.push(FrankaNote::TipRefused(why));
         }
         rules.catch_up(&mut fr3, secs(now));
         let cmd = newest_command(&rules, &mut commands);

@@ -18,12 +18,24 @@ pub struct Netns {
     name: String,
 }
 
-/// Whether this process may make network namespaces (root, with iproute2): CI runs as root; a
-/// laptop may not, and the tests that need one say they were skipped.
+/// Whether this process may make network namespaces: root, with iproute2 (installed here with
+/// apt-get when missing, as root on Debian). CI runs as root; a laptop may not, and the tests
+/// that need one say they were skipped.
 pub fn netns_allowed() -> bool {
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    root && Command::new("ip").arg("-V").output().is_ok()
+    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ALLOWED.get_or_init(|| {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            return false;
+        }
+        let has_ip = || Command::new("ip").arg("-V").output().is_ok();
+        if !has_ip() {
+            let _ = Command::new("apt-get")
+                .args(["install", "-y", "-qq", "iproute2"])
+                .output();
+        }
+        has_ip()
+    })
 }
 
 fn ip(args: &[&str]) -> Output {

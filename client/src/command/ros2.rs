@@ -1,8 +1,9 @@
 //! `jservo ros2`: the daemon of one robot as a ROS 2 node over DDS (rustdds; no ROS install),
 //! an ordinary client of the daemon on the iceoryx2 side: it reads the status blackboard,
-//! writes the tip board and sends requests, so the 1 kHz loop never waits on DDS. One thread, a
-//! tick at `--rate`: publish what the status says (when it changed), then take what came from
-//! the graph, judge it ([`jservo_ros2::bridge`]) and pass it on.
+//! writes the tip board and sends requests, so the 1 kHz loop never waits on DDS. One thread:
+//! every millisecond it takes the tip measurements (judged, to the tip board) and the stops that
+//! came; at `--rate` it publishes what the status says (when it changed) and takes the commands,
+//! judged ([`jservo_ros2::bridge`]) and passed on as requests.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,6 +24,9 @@ use crate::cli::{exit, Ros2Args};
 use crate::command::link::Link;
 use crate::command::{Exit, UsageError};
 
+/// How often the bridge takes what came from the graph (tip measurements and stops at once;
+/// the commands at the publication ticks).
+const INPUT_PERIOD: Duration = Duration::from_millis(1);
 /// Samples taken from one topic per tick, at most (a flood waits in DDS's history, which keeps
 /// the newest 10).
 const MAX_PER_TICK: usize = 64;
@@ -110,38 +114,7 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
         .ok_or_else(|| Exit::new(exit::NO_DAEMON, "the daemon's status is gone"))?;
     let mut status = conn.reader::<Status>(&status_board, &names.status())?;
     let g = Graph::join(domain).map_err(|e| Exit::new(exit::FAILED, e))?;
-    let topic = |t: &str| format!("{ns}/{t}");
-    let ddse = |e: String| Exit::new(exit::FAILED, e);
-    let out = Out {
-        joint_states: match args.joint_states.as_str() {
-            "none" => None,
-            topic => Some(g.writer(topic).map_err(ddse)?),
-        },
-        tip_pose: g.writer(&topic("tip_pose")).map_err(ddse)?,
-        status: g.writer(&topic("status")).map_err(ddse)?,
-        status_code: g.writer(&topic("status_code")).map_err(ddse)?,
-        jacobian: g.writer(&topic("jacobian")).map_err(ddse)?,
-        rates: g.writer(&topic("joint_rates")).map_err(ddse)?,
-    };
-    let mut inp = In {
-        tip: g.reader(&topic("tip_measurement")).map_err(ddse)?,
-        stop: g.sure_readers(&topic("stop")).map_err(ddse)?,
-        release: if args.accept_release {
-            Some(g.sure_readers(&topic("release")).map_err(ddse)?)
-        } else {
-            None
-        },
-        twist: if args.accept_commands {
-            Some(g.reader(&topic("delta_twist_cmds")).map_err(ddse)?)
-        } else {
-            None
-        },
-        pose: if args.accept_commands {
-            Some(g.sure_readers(&topic("pose_target_cmds")).map_err(ddse)?)
-        } else {
-            None
-        },
-    };
+    let (out, mut inp) = open_topics(&g, &ns, args)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handlers")?;
@@ -173,24 +146,20 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
     let mut twist = TwistStream::default();
     let (mut last_status, mut warned_orientation) = (0u64, false);
     let period = Duration::from_secs_f64(1.0 / args.rate);
-    let mut next = Instant::now();
+    let mut next_publish = Instant::now();
+    let ask = |req: Request, what: &'static str, counts: &mut Counts| -> Result<()> {
+        let resp = link.ask(&client, &req, Duration::from_micros(200))?;
+        if resp.accepted() {
+            counts.add(what);
+        } else {
+            refuse(counts, "refused_by_daemon", what, resp.message());
+        }
+        Ok(())
+    };
     while !stop.load(Ordering::Relaxed) {
         let now = clocks();
-        let st = status.rescan();
-        if st.time_ns > last_status {
-            last_status = st.time_ns;
-            publish(&out, &st, now, &names, &args.frame_id, &mut counts)?;
-        }
+        // At every input tick: what must not wait for the next publication.
         take_tips(&mut inp.tip, &conn, &names, &mut tip, now, &mut counts);
-        let ask = |req: Request, what: &'static str, counts: &mut Counts| -> Result<()> {
-            let resp = link.ask(&client, &req, Duration::from_micros(200))?;
-            if resp.accepted() {
-                counts.add(what);
-            } else {
-                refuse(counts, "refused_by_daemon", what, resp.message());
-            }
-            Ok(())
-        };
         let mut stops = 0;
         for r in &mut inp.stop {
             counts_bad(&mut counts, graph::drain(r, MAX_PER_TICK, |_| stops += 1));
@@ -198,80 +167,21 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
         if stops > 0 {
             ask(Request::Stop, "stops", &mut counts)?;
         }
-        if let Some(r) = &mut inp.release {
-            let mut releases = 0;
-            for r in r.iter_mut() {
-                counts_bad(
-                    &mut counts,
-                    graph::drain(r, MAX_PER_TICK, |_| releases += 1),
-                );
+        if Instant::now() >= next_publish {
+            next_publish = (next_publish + period).max(Instant::now());
+            let st = status.rescan();
+            if st.time_ns > last_status {
+                last_status = st.time_ns;
+                publish(&out, &st, now, &names, &args.frame_id, &mut counts)?;
             }
-            if releases > 0 {
-                ask(Request::Release, "releases", &mut counts)?;
-            }
+            let mut c = Commands {
+                twist: &mut twist,
+                warned_orientation: &mut warned_orientation,
+                counts: &mut counts,
+            };
+            c.take(&mut inp, &st, now, args, &ask)?;
         }
-        if let Some(r) = &mut inp.pose {
-            let mut newest = None;
-            for r in r.iter_mut() {
-                counts_bad(
-                    &mut counts,
-                    graph::drain(r, MAX_PER_TICK, |m| newest = Some(m)),
-                );
-            }
-            if let Some(m) = newest {
-                match bridge::pose_target(&m, &args.frame_id) {
-                    Err(why) => refuse(&mut counts, "pose_targets_refused", "a pose target", why),
-                    Ok((p, q)) if st.task_rows == 6 => ask(
-                        Request::GotoPose {
-                            position: p,
-                            orientation: q,
-                        },
-                        "pose_targets",
-                        &mut counts,
-                    )?,
-                    Ok((p, _)) => {
-                        if !std::mem::replace(&mut warned_orientation, true) {
-                            eprintln!(
-                                "jservo ros2: ~/pose_target_cmds: the task is the position: \
-                                 orientations are ignored (said once)"
-                            );
-                        }
-                        ask(Request::Goto(p), "pose_targets", &mut counts)?;
-                    }
-                }
-            }
-        }
-        if let Some(r) = &mut inp.twist {
-            let at = now.mono_ns as f64 * 1e-9;
-            let mut refused = Vec::new();
-            counts_bad(
-                &mut counts,
-                graph::drain(r, MAX_PER_TICK, |m| {
-                    if let Err(why) = twist.take(&m, &args.frame_id, at) {
-                        refused.push(why);
-                    }
-                }),
-            );
-            for why in refused {
-                refuse(&mut counts, "twists_refused", "a twist", why);
-            }
-            match twist.tick(at, st.tip, args.command_timeout) {
-                TwistAsk::Nothing => {}
-                TwistAsk::Stream(position, velocity) => ask(
-                    Request::Stream { position, velocity },
-                    "twist_setpoints",
-                    &mut counts,
-                )?,
-                TwistAsk::Hold => ask(Request::Hold, "twist_holds", &mut counts)?,
-            }
-        }
-        next += period;
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        } else {
-            next = now;
-        }
+        std::thread::sleep(INPUT_PERIOD);
     }
     let figures = counts.figures();
     if args.json {
@@ -289,6 +199,132 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
     drop(tip.writer);
     drop(tip.board);
     Ok(exit::OK)
+}
+
+/// What the commands of a publication tick work on.
+struct Commands<'a> {
+    twist: &'a mut TwistStream,
+    warned_orientation: &'a mut bool,
+    counts: &'a mut Counts,
+}
+
+/// Sends a request and counts its outcome under the name given.
+type Ask<'a> = dyn Fn(Request, &'static str, &mut Counts) -> Result<()> + 'a;
+
+impl Commands<'_> {
+    /// Takes the release, the newest pose target and the twists that came (those the flags
+    /// subscribed to), at the status `st`, and asks the daemon for what they mean.
+    fn take(
+        &mut self,
+        inp: &mut In,
+        st: &Status,
+        now: Clocks,
+        args: &Ros2Args,
+        ask: &Ask,
+    ) -> Result<()> {
+        let counts = &mut *self.counts;
+        if let Some(r) = &mut inp.release {
+            let mut releases = 0;
+            for r in r.iter_mut() {
+                counts_bad(counts, graph::drain(r, MAX_PER_TICK, |_| releases += 1));
+            }
+            if releases > 0 {
+                ask(Request::Release, "releases", counts)?;
+            }
+        }
+        if let Some(r) = &mut inp.pose {
+            let mut newest = None;
+            for r in r.iter_mut() {
+                counts_bad(counts, graph::drain(r, MAX_PER_TICK, |m| newest = Some(m)));
+            }
+            if let Some(m) = newest {
+                match bridge::pose_target(&m, &args.frame_id) {
+                    Err(why) => refuse(counts, "pose_targets_refused", "a pose target", why),
+                    Ok((position, orientation)) if st.task_rows == 6 => ask(
+                        Request::GotoPose {
+                            position,
+                            orientation,
+                        },
+                        "pose_targets",
+                        counts,
+                    )?,
+                    Ok((p, _)) => {
+                        if !std::mem::replace(self.warned_orientation, true) {
+                            eprintln!(
+                                "jservo ros2: ~/pose_target_cmds: the task is the position: \
+                                 orientations are ignored (said once)"
+                            );
+                        }
+                        ask(Request::Goto(p), "pose_targets", counts)?;
+                    }
+                }
+            }
+        }
+        if let Some(r) = &mut inp.twist {
+            let at = now.mono_ns as f64 * 1e-9;
+            let mut refused = Vec::new();
+            let twist = &mut *self.twist;
+            counts_bad(
+                counts,
+                graph::drain(r, MAX_PER_TICK, |m| {
+                    if let Err(why) = twist.take(&m, &args.frame_id, at) {
+                        refused.push(why);
+                    }
+                }),
+            );
+            for why in refused {
+                refuse(counts, "twists_refused", "a twist", why);
+            }
+            match twist.tick(at, st.tip, args.command_timeout) {
+                TwistAsk::Nothing => {}
+                TwistAsk::Stream(position, velocity) => ask(
+                    Request::Stream { position, velocity },
+                    "twist_setpoints",
+                    counts,
+                )?,
+                TwistAsk::Hold => ask(Request::Hold, "twist_holds", counts)?,
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The bridge's writers and readers in the namespace `ns` (the command topics only as the
+/// flags allow).
+fn open_topics(g: &Graph, ns: &str, args: &Ros2Args) -> Result<(Out, In)> {
+    let topic = |t: &str| format!("{ns}/{t}");
+    let ddse = |e: String| Exit::new(exit::FAILED, e);
+    let out = Out {
+        joint_states: match args.joint_states.as_str() {
+            "none" => None,
+            topic => Some(g.writer(topic).map_err(ddse)?),
+        },
+        tip_pose: g.writer(&topic("tip_pose")).map_err(ddse)?,
+        status: g.writer(&topic("status")).map_err(ddse)?,
+        status_code: g.writer(&topic("status_code")).map_err(ddse)?,
+        jacobian: g.writer(&topic("jacobian")).map_err(ddse)?,
+        rates: g.writer(&topic("joint_rates")).map_err(ddse)?,
+    };
+    let inp = In {
+        tip: g.reader(&topic("tip_measurement")).map_err(ddse)?,
+        stop: g.sure_readers(&topic("stop")).map_err(ddse)?,
+        release: if args.accept_release {
+            Some(g.sure_readers(&topic("release")).map_err(ddse)?)
+        } else {
+            None
+        },
+        twist: if args.accept_commands {
+            Some(g.reader(&topic("delta_twist_cmds")).map_err(ddse)?)
+        } else {
+            None
+        },
+        pose: if args.accept_commands {
+            Some(g.sure_readers(&topic("pose_target_cmds")).map_err(ddse)?)
+        } else {
+            None
+        },
+    };
+    Ok((out, inp))
 }
 
 /// Both clocks now.

@@ -1,0 +1,261 @@
+#!/usr/bin/env python3
+"""jservo on a ROS 2 graph, measured: the daemon, `jservo-plant ros2` and the bridge
+`jservo ros2` on one host, a 500 Hz ros2_control robot on a second and a tip camera on a third
+(network namespaces on a bridge; the robot and the camera are Eclipse Cyclone DDS processes,
+tests/peers/cyclonedds/), against `jservo sim` with the same camera.
+
+Usage:  cargo build --release --workspace && sudo python3 docs/make-ros2.py [--runs 3]
+            [--bridge-rate 100] [--twist]
+
+Regulation (the default): the youBot 20 cm from its start, the tip from the graph camera only
+(30 Hz, 30 ms late, 0.5 mm of noise, Unix-stamped PointStamped). The status is polled every
+~10 ms; the true error is the model's tip at the polled joints (`jservo-plant kinematics`)
+against the target. Reported per run: the time to within 2 mm (the first poll at or under it),
+the true error after 30 s and the loop's own. The offline case is `jservo sim` to the same
+target with the same camera (its CSV's true error), one seed per run.
+
+--twist instead streams 100 Hz twists (5 cm/s along y for 3 s) through the bridge
+(--accept-commands) and reports the tip's speed from 1 s to 3 s against the commanded one, and
+how long after the last twist the tip stops (under 1 mm/s).
+
+Needs root (ip netns) and python3 with venv and PyPI (the Cyclone DDS venv is made by
+tests/peers/cyclonedds/setup.sh).
+"""
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.abspath(os.path.join(HERE, ".."))
+BIN = os.path.join(ROOT, "target", "release")
+PEERS = os.path.join(ROOT, "tests", "peers", "cyclonedds")
+MODEL = "base_x,base_y,base_yaw,arm_1,arm_2,arm_3,arm_4,arm_5"
+ROBOT_ORDER = "arm_1,arm_2,arm_3,arm_4,arm_5,base_x,base_y,base_yaw"
+START_TIP = (0.143, 0.0, 0.648)
+TARGET = (START_TIP[0] + 0.1, START_TIP[1] + 0.1, START_TIP[2] - 0.15)
+DOMAIN = "7"
+
+
+def ip(*args):
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+class Lan:
+    """Hosts on one segment: a namespace each, eth0 on a bridge in a switch namespace."""
+
+    def __init__(self, tag, hosts):
+        self.sw = f"mkr-{tag}-sw"
+        self.hosts = {h: f"mkr-{tag}-{h}" for h in hosts}
+        for ns in [self.sw, *self.hosts.values()]:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+            ip("netns", "add", ns)
+            ip("-n", ns, "link", "set", "lo", "up")
+        ip("-n", self.sw, "link", "add", "br0", "type", "bridge", "mcast_snooping", "0")
+        ip("-n", self.sw, "link", "set", "br0", "up")
+        for i, ns in enumerate(self.hosts.values()):
+            ip("-n", self.sw, "link", "add", f"p{i}", "type", "veth", "peer", "name", "eth0",
+               "netns", ns)
+            ip("-n", self.sw, "link", "set", f"p{i}", "master", "br0", "up")
+            ip("-n", ns, "addr", "add", f"10.77.0.{i + 1}/24", "dev", "eth0")
+            ip("-n", ns, "link", "set", "eth0", "up", "multicast", "on")
+            ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", "eth0")
+
+    def run(self, host, *cmd, **kw):
+        return subprocess.Popen(["ip", "netns", "exec", self.hosts[host], *cmd], **kw)
+
+    def close(self):
+        for ns in [*self.hosts.values(), self.sw]:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def venv_python():
+    out = subprocess.run([os.path.join(PEERS, "setup.sh")], check=True, capture_output=True,
+                         text=True)
+    return os.path.join(out.stdout.strip(), "bin", "python")
+
+
+def status(robot):
+    out = subprocess.run([os.path.join(BIN, "jservo"), "status", "--json", "--robot", robot],
+                         capture_output=True, text=True)
+    return json.loads(out.stdout) if out.returncode == 0 else None
+
+
+def jservo(robot, *args):
+    return subprocess.run([os.path.join(BIN, "jservo"), *args, "--robot", robot],
+                          capture_output=True, text=True)
+
+
+class Kinematics:
+    """`jservo-plant kinematics` as a co-process: the youBot model's tip at joints q."""
+
+    def __init__(self):
+        self.p = subprocess.Popen([os.path.join(BIN, "jservo-plant"), "kinematics"],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                  bufsize=1)
+
+    def tip(self, q):
+        self.p.stdin.write(json.dumps({"q": q}) + "\n")
+        return json.loads(self.p.stdout.readline())["tip"]
+
+
+def dist(a, b):
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
+
+
+def wait(what, cond, patience=90):
+    until = time.time() + patience
+    while time.time() < until:
+        if cond():
+            return
+        time.sleep(0.05)
+    sys.exit(f"waited {patience} s for {what}")
+
+
+class Setup:
+    """Daemon, plant and bridge on `ctl`, the robot on `arm`, the camera on `cam`."""
+
+    def __init__(self, py, tag, bridge_args=()):
+        self.robot = f"mkr-{os.getpid()}-{tag}"
+        self.lan = Lan(f"{os.getpid() % 10000}{tag}", ["ctl", "arm", "cam"])
+        self.logs = tempfile.mkdtemp(prefix="make-ros2-")
+        log = lambda name: open(os.path.join(self.logs, name), "w")  # noqa: E731
+        ns = "/jservo/" + self.robot.replace("-", "_")
+        self.procs = [
+            self.lan.run("arm", py, os.path.join(PEERS, "robot.py"), "--names", ROBOT_ORDER,
+                         "--command-joints", MODEL, "--domain", DOMAIN, stdout=log("robot"),
+                         stderr=subprocess.STDOUT),
+            self.lan.run("cam", py, os.path.join(PEERS, "camera.py"), "--kinematics",
+                         os.path.join(BIN, "jservo-plant"), "--names", MODEL, "--topic",
+                         ns + "/tip_measurement", "--domain", DOMAIN, stdout=log("camera"),
+                         stderr=subprocess.STDOUT),
+            self.lan.run("ctl", os.path.join(BIN, "jservod"), "--robot", self.robot,
+                         stdout=log("jservod"), stderr=subprocess.STDOUT),
+            self.lan.run("ctl", os.path.join(BIN, "jservo-plant"), "ros2", "--robot",
+                         self.robot, "--domain-id", DOMAIN, "--tip-source", "external",
+                         stdout=log("plant"), stderr=subprocess.STDOUT),
+        ]
+        wait("the loop running", lambda: (status(self.robot) or {}).get("state") == "running")
+        self.procs.append(self.lan.run(
+            "ctl", os.path.join(BIN, "jservo"), "ros2", "--robot", self.robot, "--domain-id",
+            DOMAIN, *bridge_args, stdout=log("bridge"), stderr=subprocess.STDOUT))
+        wait("the camera's frames",
+             lambda: (status(self.robot) or {}).get("frames_used", 0) > 30)
+        self.ns = ns
+
+    def close(self):
+        for p in reversed(self.procs):
+            p.send_signal(2)
+        for p in reversed(self.procs):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.lan.close()
+
+
+def regulate_live(py, run, bridge_rate):
+    s = Setup(py, f"r{run}", ("--rate", str(bridge_rate)))
+    fk = Kinematics()
+    try:
+        jservo(s.robot, "goto", *[f"{v:.5f}" for v in TARGET])
+        t0, t2, final = time.time(), None, None
+        while time.time() - t0 < 30:
+            st = status(s.robot)
+            if st is None:
+                continue
+            err = dist(fk.tip(st["q"]), TARGET)
+            if t2 is None and err <= 2e-3:
+                t2 = time.time() - t0
+            final = (err, st["error_m"])
+            time.sleep(0.01)
+        if t2 is None or t2 > 15:
+            print(f"(run {run}: slow; the logs are in {s.logs})", file=sys.stderr)
+        return t2, final
+    finally:
+        s.close()
+
+
+def regulate_sim(seed):
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "run.csv")
+        subprocess.run([os.path.join(BIN, "jservo"), "sim", "--target",
+                        ",".join(f"{v:.5f}" for v in TARGET), "--sensor-rate", "30",
+                        "--sensor-latency-ms", "30", "--noise-m", "5e-4", "--seed", str(seed),
+                        "--duration", "30", "--out", path], check=True, capture_output=True)
+        t2, final = None, None
+        with open(path) as f:
+            for row in csv.DictReader(f):
+                t = float(row["t_s"])
+                err = dist([float(row[f"error_{a}_m"]) for a in "xyz"], (0, 0, 0))
+                if t >= 0 and t2 is None and err <= 2e-3:
+                    t2 = t
+                final = err
+        return t2, final
+
+
+def twist(py):
+    s = Setup(py, "tw", ("--accept-commands",))
+    try:
+        samples, t0 = [], time.time()
+        pub = s.lan.run("cam", py, os.path.join(PEERS, "peer.py"), "pub", s.ns + "/delta_twist_cmds",
+                        "TwistStamped", '{"twist": {"linear": {"x": 0, "y": 0.05, "z": 0}}}',
+                        "--count", "300", "--rate", "100", "--domain", DOMAIN,
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        while pub.poll() is None or time.time() - t0 < 8:
+            st = status(s.robot)
+            if st is not None:
+                samples.append((st["uptime_s"], st["tip"][1], st["goal"]))
+            time.sleep(0.01)
+            if time.time() - t0 > 60:
+                break
+        streamed = [x for x in samples if x[2] == "stream"]
+        if len(streamed) < 10:
+            sys.exit(f"the twists never became a stream: {samples[-5:]}")
+        start, end = streamed[0][0], streamed[-1][0]
+        window = [x for x in streamed if start + 1.0 <= x[0] <= end]
+        speed = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+        after = [x for x in samples if x[0] > end]
+        stop_s = None
+        for a, b in zip(after, after[1:]):
+            if abs(b[1] - a[1]) / max(b[0] - a[0], 1e-6) < 1e-3:
+                stop_s = a[0] - end
+                break
+        return speed, stop_s, end - start
+    finally:
+        s.close()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--twist", action="store_true")
+    ap.add_argument("--bridge-rate", type=float, default=100.0,
+                    help="the bridge's --rate (it takes tip measurements once a tick)")
+    a = ap.parse_args()
+    if os.geteuid() != 0:
+        sys.exit("needs root: it makes network namespaces")
+    py = venv_python()
+    if a.twist:
+        speed, stop, streamed = twist(py)
+        print(f"twists 5 cm/s along y for {streamed:.2f} s: the tip moved at {speed * 100:.3f} cm/s "
+              f"({(speed / 0.05 - 1) * 100:+.1f} %), stopped {stop if stop is None else f'{stop:.3f} s'} "
+              "after the last streamed setpoint")
+        return
+    print("| run | live: to 2 mm | live: true error after 30 s | live: loop's error | "
+          "sim: to 2 mm | sim: true error after 30 s |")
+    print("|---|---|---|---|---|---|")
+    for run in range(1, a.runs + 1):
+        t2, (true_err, loop_err) = regulate_live(py, run, a.bridge_rate)
+        s2, s_err = regulate_sim(run)
+        fmt = lambda t: "never" if t is None else f"{t:.2f} s"  # noqa: E731
+        print(f"| {run} | {fmt(t2)} | {true_err * 1e3:.3f} mm | {loop_err * 1e3:.3f} mm | "
+              f"{fmt(s2)} | {s_err * 1e3:.3f} mm |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
