@@ -7,11 +7,12 @@ tests/peers/cyclonedds/), against `jservo sim` with the same camera.
 Usage:  cargo build --release --workspace && sudo python3 docs/make-ros2.py [--runs 3]
             [--bridge-rate 100] [--twist]
 
-Regulation (the default): the youBot 20 cm from its start, the tip from the graph camera only
-(30 Hz, 30 ms late, 0.5 mm of noise, Unix-stamped PointStamped). The status is polled every
-~10 ms; the true error is the model's tip at the polled joints (`jservo-plant kinematics`)
-against the target. Reported per run: the time to within 2 mm (the first poll at or under it),
-the true error after 30 s and the loop's own. The offline case is `jservo sim` to the same
+Regulation (the default): the youBot 20 cm from its home, the tip from the graph camera only
+(30 Hz, 30 ms late, 0.5 mm of noise, Unix-stamped PointStamped). The daemon starts with the
+goal (`jservod --goto`), so it first moves every joint for 1 s, as `jservo sim` does. The
+status is polled every ~10 ms; the true error is the model's tip at the polled joints
+(`jservo-plant kinematics`) against the target. Reported per run: the goal's age at the first
+poll within 2 mm (true), the true error after 30 s and the loop's own. The offline case is `jservo sim` to the same
 target with the same camera (its CSV's true error), one seed per run.
 
 --twist instead streams 100 Hz twists (5 cm/s along y for 3 s) through the bridge
@@ -119,7 +120,7 @@ def wait(what, cond, patience=90):
 class Setup:
     """Daemon, plant and bridge on `ctl`, the robot on `arm`, the camera on `cam`."""
 
-    def __init__(self, py, tag, bridge_args=()):
+    def __init__(self, py, tag, bridge_args=(), daemon_args=(), wait_frames=True):
         self.robot = f"mkr-{os.getpid()}-{tag}"
         self.lan = Lan(f"{os.getpid() % 10000}{tag}", ["ctl", "arm", "cam"])
         self.logs = tempfile.mkdtemp(prefix="make-ros2-")
@@ -134,7 +135,7 @@ class Setup:
                          ns + "/tip_measurement", "--domain", DOMAIN, stdout=log("camera"),
                          stderr=subprocess.STDOUT),
             self.lan.run("ctl", os.path.join(BIN, "jservod"), "--robot", self.robot,
-                         stdout=log("jservod"), stderr=subprocess.STDOUT),
+                         *daemon_args, stdout=log("jservod"), stderr=subprocess.STDOUT),
             self.lan.run("ctl", os.path.join(BIN, "jservo-plant"), "ros2", "--robot",
                          self.robot, "--domain-id", DOMAIN, "--tip-source", "external",
                          stdout=log("plant"), stderr=subprocess.STDOUT),
@@ -143,8 +144,9 @@ class Setup:
         self.procs.append(self.lan.run(
             "ctl", os.path.join(BIN, "jservo"), "ros2", "--robot", self.robot, "--domain-id",
             DOMAIN, *bridge_args, stdout=log("bridge"), stderr=subprocess.STDOUT))
-        wait("the camera's frames",
-             lambda: (status(self.robot) or {}).get("frames_used", 0) > 30)
+        if wait_frames:
+            wait("the camera's frames",
+                 lambda: (status(self.robot) or {}).get("frames_used", 0) > 30)
         self.ns = ns
 
     def close(self):
@@ -159,18 +161,23 @@ class Setup:
 
 
 def regulate_live(py, run, bridge_rate):
-    s = Setup(py, f"r{run}", ("--rate", str(bridge_rate)))
+    # Started with the goal, as `jservo sim` is: the daemon first moves every joint for 1 s
+    # (the youBot starts stretched up, at a singularity no small motion leaves), and the goal's
+    # age starts after that, as the simulation's t = 0 does.
+    goal = ",".join(f"{v:.5f}" for v in TARGET)
+    s = Setup(py, f"r{run}", ("--rate", str(bridge_rate)), ("--goto", goal), wait_frames=False)
     fk = Kinematics()
     try:
-        jservo(s.robot, "goto", *[f"{v:.5f}" for v in TARGET])
-        t0, t2, final = time.time(), None, None
-        while time.time() - t0 < 30:
+        t2, final, age = None, None, -1.0
+        until = time.time() + 60
+        while age < 30 and time.time() < until:
             st = status(s.robot)
-            if st is None:
+            if st is None or st["exciting"] or st["frames_used"] == 0:
                 continue
+            age = st["goal_age_s"]
             err = dist(fk.tip(st["q"]), TARGET)
             if t2 is None and err <= 2e-3:
-                t2 = time.time() - t0
+                t2 = age
             final = (err, st["error_m"])
             time.sleep(0.01)
         if t2 is None or t2 > 15:

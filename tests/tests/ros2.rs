@@ -265,6 +265,10 @@ fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
 const MODEL_JOINTS: &str = "base_x,base_y,base_yaw,arm_1,arm_2,arm_3,arm_4,arm_5";
 const ROBOT_ORDER: &str = "arm_1,arm_2,arm_3,arm_4,arm_5,base_x,base_y,base_yaw";
 
+/// Where the test robot starts, in its own joint order: the arm bent (at the youBot's home it
+/// stands stretched up, a singularity that no small motion leaves).
+const ROBOT_START: &str = "0,0.6,0.6,0.3,0,0,0,0";
+
 /// `jservo ARGS... --robot R`, to completion.
 fn jservo(r: &str, args: &[&str]) -> std::process::Output {
     jservo_tests::run("jservo", &[args, &["--robot", r]].concat(), "")
@@ -291,6 +295,8 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
         ROBOT_ORDER,
         "--command-joints",
         MODEL_JOINTS,
+        "--q0",
+        ROBOT_START,
         "--rate",
         "500",
         "--domain",
@@ -345,7 +351,6 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
     wait_until("the loop running again", || {
         status(&r)["state"] == "running"
     });
-    // (Away from the start: the youBot starts at its stretched-up singularity.)
     let back = [t[0] + 0.05, t[1] + 0.03, t[2] - 0.05].map(|v| format!("{v:.5}"));
     goto(&back);
     plant.signal(libc::SIGINT);
@@ -392,6 +397,8 @@ fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_re
         ROBOT_ORDER,
         "--command-joints",
         MODEL_JOINTS,
+        "--q0",
+        ROBOT_START,
         "--domain",
         "7",
     ]);
