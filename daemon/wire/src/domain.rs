@@ -123,6 +123,10 @@ impl UsersLock {
         }
         if flock(&self.file, libc::LOCK_EX).unwrap_or(false) {
             let _ = clear(prefix, root);
+            // Let go at once: a process starting while this one still exits must find the
+            // lock free (held exclusive, it refused to start: "locked by a process that did
+            // not go through the setup lock").
+            let _ = flock(&self.file, libc::LOCK_UN);
         }
     }
 }
