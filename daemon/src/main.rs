@@ -95,6 +95,13 @@ fn print_note(n: &Note) {
         Event::StreamTimeout { step } => eprintln!(
             "jservod: the setpoint stream went silent (step {step}): holding where the tip is"
         ),
+        Event::SensorLost { step } => eprintln!(
+            "jservod: sensor-lost at step {step}: no tip frame for the sensor timeout, \
+             commanding zero rates"
+        ),
+        Event::SensorBack { step } => {
+            eprintln!("jservod: tip frames again at step {step}, resuming")
+        }
         Event::PlantWatchdog { step } => {
             eprintln!("jservod: the plant reports its watchdog stopped the robot (step {step})")
         }

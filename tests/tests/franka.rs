@@ -630,6 +630,13 @@ fn an_external_tracker_steers_the_fr3_and_its_lies_are_refused() {
             .contains("refused: stamped in the future")
     });
     assert_eq!(live.status()["state"], "running");
+    // No tracker any more: after the sensor timeout the daemon stops steering on its
+    // prediction and holds, with a sensor-lost fault.
+    wait_until("the daemon holding without frames", || {
+        live.status()["sensor_lost"] == true
+    });
+    let faults = stdout(&live.jservo(&["faults"]));
+    assert!(faults.contains("sensor-lost"), "{faults}");
     let log = down_cleanly(&live);
     assert!(
         log.contains("refused: 0 not finite, 1 in the future, 0 stale, 0 reordered"),

@@ -69,6 +69,7 @@ impl Loop {
             // The start-up excitation runs too (its steps allocate nothing either).
             excite_s: 1.0,
             stream_timeout_ns: 100_000_000,
+            sensor_timeout_ns: 0,
         };
         // A real sensor: a 250 Hz camera, 8 ms late with jitter, noisy, with outliers and
         // dropped frames, on lagging drives with noisy encoders.

@@ -171,7 +171,7 @@ pub type Figures = Vec<(&'static str, u64)>;
 pub fn diagnostics(st: &Status, now: Clocks, robot: &str, bridge: &Figures) -> DiagnosticArray {
     let state = st.state_name();
     let health = st.health().map_or("?", |h| h.as_str());
-    let level = if state != "running" || st.stopped_step().is_some() {
+    let level = if state != "running" || st.stopped_step().is_some() || st.sensor_lost == 1 {
         diagnostic_level::ERROR
     } else if health != "ok" || status_code(st) > 0 {
         diagnostic_level::WARN
@@ -201,6 +201,7 @@ pub fn diagnostics(st: &Status, now: Clocks, robot: &str, bridge: &Figures) -> D
         ),
         kv("joints_at_limit", st.joints_at_limit.to_string()),
         kv("stopped", st.stopped_step().is_some().to_string()),
+        kv("sensor_lost", (st.sensor_lost == 1).to_string()),
         kv("status_code", status_code(st).to_string()),
         kv("steps", st.steps.to_string()),
         kv("plant_losses", st.losses.to_string()),

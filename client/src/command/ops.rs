@@ -132,9 +132,11 @@ pub fn status_text(robot: &str, st: &Status) -> String {
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n{}{}\
          (what λ, tr P, ‖ν‖, NIS and σ mean: jservo status --help)",
         st.state_name(),
-        match st.stopped_step() {
-            Some(step) => format!(" STOPPED (e-stop at step {step}; `jservo release` resumes)"),
-            None => String::new(),
+        match (st.stopped_step(), st.sensor_lost == 1) {
+            (Some(step), _) =>
+                format!(" STOPPED (e-stop at step {step}; `jservo release` resumes)"),
+            (None, true) => " HOLDING (no tip frame for the sensor timeout: sensor-lost)".into(),
+            (None, false) => String::new(),
         },
         st.rate_hz,
         v3(&st.tip),

@@ -42,6 +42,10 @@ pub const LIMIT_GAIN: f64 = 0.0;
 pub const SPEED_DAMPING: f64 = 0.4;
 /// A streamed setpoint older than this ends the stream (the loop holds where the tip is), ms.
 pub const STREAM_TIMEOUT_MS: u64 = 100;
+/// No tip frame captured for this long, and the loop stops steering on its prediction: zero
+/// rates until frames come again, ms. Longer than the slowest camera accepted needs (1 Hz,
+/// 0.5 s of latency, a dropped frame or two).
+pub const SENSOR_TIMEOUT_MS: u64 = 3000;
 /// Seconds after a goal is set before its steady-state error statistics start.
 pub const SETTLE_S: f64 = 3.0;
 /// Gain of the null-space posture task on a point goal, 1/s: none, the paper's law. On a fixed

@@ -63,6 +63,9 @@ crate::named_enum! {
         /// The robot itself stopped the motion (a reflex or an error its plant names). The
         /// plant recovers the robot and starts a new motion.
         RobotFault = 7 => "robot-fault",
+        /// No tip frame for the sensor timeout: zero rates. Recovers by itself when frames
+        /// come again.
+        SensorLost = 8 => "sensor-lost",
     }
 }
 
@@ -84,6 +87,7 @@ impl FaultKind {
             Event::StreamTimeout { step } => Some((FaultKind::StreamTimeout, step)),
             Event::EStop { step } => Some((FaultKind::EStop, step)),
             Event::RobotFault { step, .. } => Some((FaultKind::RobotFault, step)),
+            Event::SensorLost { step } => Some((FaultKind::SensorLost, step)),
             _ => None,
         }
     }
@@ -102,6 +106,7 @@ impl FaultKind {
             FaultKind::RobotFault => {
                 "the plant recovers the robot and starts a new motion (at most 3 times)"
             }
+            FaultKind::SensorLost => "clears by itself when the sensor's frames come again",
         }
     }
 }

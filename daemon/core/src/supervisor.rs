@@ -331,6 +331,17 @@ pub enum Event {
         /// Step index.
         step: u64,
     },
+    /// No tip frame captured for the sensor timeout: zero rates from this step until frames
+    /// come again.
+    SensorLost {
+        /// Step index.
+        step: u64,
+    },
+    /// Tip frames again after a [`Event::SensorLost`]: the goal goes on.
+    SensorBack {
+        /// Step index.
+        step: u64,
+    },
     /// The plant reports that its watchdog stopped the robot.
     PlantWatchdog {
         /// Step index.
@@ -382,6 +393,9 @@ pub struct SupervisorConfig {
     /// A streamed setpoint older than this ends the stream: the loop holds where the tip is,
     /// ns.
     pub stream_timeout_ns: u64,
+    /// The newest tip frame captured longer ago than this, and the loop commands zero rates
+    /// until frames come again (it would steer on its prediction alone), ns; 0: never.
+    pub sensor_timeout_ns: u64,
 }
 
 /// Counters of the run.
@@ -520,6 +534,8 @@ pub struct LoopStatus<const N: usize> {
     pub innovation_norm: f64,
     /// The plant's watchdog has stopped the robot.
     pub plant_watchdog: bool,
+    /// No tip frame for the sensor timeout: zero rates until frames come again.
+    pub sensor_lost: bool,
     /// A hardware link's share of cycles commanded in time, from the plant's last reading
     /// (NaN: no such link, or no reading yet).
     pub link_success_rate: f64,
@@ -571,6 +587,8 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     health: HealthMonitor,
     stats: GoalStats,
     plant_watchdog: bool,
+    /// No tip frame for the sensor timeout (zero rates meanwhile).
+    sensor_lost: bool,
     /// The last reading's link figures.
     link: (f64, u64),
     /// The plant's count of the robot's own faults at the last reading.
@@ -648,6 +666,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             health: HealthMonitor::for_rows(M),
             stats: GoalStats::new(cfg.settle_s),
             plant_watchdog: false,
+            sensor_lost: false,
             link: (f64::NAN, 0),
             robot_faults: 0,
             resets_seen: 0,
@@ -1211,7 +1230,25 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         self.joints_at_limit = out.control.blocked_joints;
         self.singularity = out.control.singularity;
         self.sigma_min = out.control.sigma_min;
-        if out.control.held || hold_start {
+        // Frames stopped (a camera unplugged, a tracker gone): the tip is only predicted, and
+        // the prediction drifts with every step of motion; hold still until frames come again.
+        let silent = self.cfg.sensor_timeout_ns > 0
+            && self
+                .last_frame
+                .is_some_and(|(_, t, _)| now.saturating_sub(t) > self.cfg.sensor_timeout_ns);
+        if silent != self.sensor_lost {
+            self.sensor_lost = silent;
+            let e = if silent {
+                Event::SensorLost { step }
+            } else {
+                Event::SensorBack { step }
+            };
+            self.emit(e, events);
+        }
+        if silent {
+            self.omega = SVector::zeros();
+            Mode::Hold
+        } else if out.control.held || hold_start {
             // No command before the goal is known (the first frame sets a hold-start goal).
             self.omega = SVector::zeros();
             Mode::Hold
@@ -1289,6 +1326,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             trace_p: diag.trace_p,
             innovation_norm: diag.innovation.norm(),
             plant_watchdog: self.plant_watchdog,
+            sensor_lost: self.sensor_lost,
             link_success_rate: self.link.0,
             link_lost: self.link.1,
             health: self.health.health(),

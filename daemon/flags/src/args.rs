@@ -490,6 +490,11 @@ pub struct DaemonArgs {
     #[arg(long, default_value_t = defaults::STREAM_TIMEOUT_MS, value_name = "MS",
           value_parser = clap::value_parser!(u64).range(1..=60_000))]
     pub stream_timeout_ms: u64,
+    /// No tip frame captured for this long, and the loop commands zero rates until frames come
+    /// again (between frames it steers on its prediction, which drifts), ms; 0: never.
+    #[arg(long, default_value_t = defaults::SENSOR_TIMEOUT_MS, value_name = "MS",
+          value_parser = parse::sensor_timeout_ms)]
+    pub sensor_timeout_ms: u64,
     /// Wake this many µs before each deadline and spin to it (0..=200; 0 = plain sleep). Buys a
     /// lower, steadier wake-up latency for CPU time.
     #[arg(long, default_value_t = 0, value_name = "US",
@@ -636,6 +641,7 @@ impl DaemonArgs {
             settle_s: self.control.settle_s,
             excite_s: self.control.excite_s,
             stream_timeout_ns: self.stream_timeout_ms * 1_000_000,
+            sensor_timeout_ns: self.sensor_timeout_ms * 1_000_000,
         };
         Ok(LoopParts {
             config,
@@ -664,6 +670,7 @@ impl DaemonArgs {
         }
         push(&mut out, "lost-after", self.lost_after);
         push(&mut out, "stream-timeout-ms", self.stream_timeout_ms);
+        push(&mut out, "sensor-timeout-ms", self.sensor_timeout_ms);
         push(&mut out, "spin-us", self.spin_us);
         push_opt(
             &mut out,

@@ -17,6 +17,14 @@ pub fn finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A sensor timeout, ms: 0 (never) or 100 to 60 000.
+pub fn sensor_timeout_ms(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(v) if v == 0 || (100..=60_000).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` must be 0 (never) or 100 to 60000 ms")),
+    }
+}
+
 /// A finite number from `lo` to `hi`.
 pub fn in_range(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
     let v = finite(s)?;

@@ -409,6 +409,8 @@ pub fn event_kind(e: &Event) -> &'static str {
         Event::StreamTimeout { .. } => "stream-timeout",
         Event::PlantWatchdog { .. } => "plant-watchdog",
         Event::RobotFault { .. } => "robot-fault",
+        Event::SensorLost { .. } => "sensor-lost",
+        Event::SensorBack { .. } => "sensor-back",
         Event::EstimatorReset { .. } => "estimator-reset",
         Event::Health { .. } => "health",
         Event::Applied { .. } => "applied",

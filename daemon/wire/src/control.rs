@@ -181,7 +181,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v11")]
+#[type_name("jservo.Status.v12")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -277,8 +277,8 @@ pub struct Status {
     pub sigma_min: f64,
     /// The task's rows: 3 (the position task) or 6 (the pose task).
     pub task_rows: u32,
-    /// Padding, 0.
-    pub reserved: u32,
+    /// 1 while no tip frame came for the sensor timeout (the loop commands zero rates), else 0.
+    pub sensor_lost: u32,
     /// The tip's orientation `[x, y, z, w]` as the loop believes it (pose task, after the
     /// first frame; else NaN).
     pub tip_orientation: [f64; 4],
@@ -435,7 +435,7 @@ impl Status {
         omega: [0.0; MAX_JOINTS],
         joint_names: [0; JOINT_NAMES_LEN],
         task_rows: 3,
-        reserved: 0,
+        sensor_lost: 0,
         tip_orientation: [f64::NAN; 4],
         target_orientation: [f64::NAN; 4],
         orientation_error_rad: f64::NAN,
@@ -499,7 +499,7 @@ impl Status {
             omega: [0.0; MAX_JOINTS],
             joint_names: [0; JOINT_NAMES_LEN],
             task_rows: st.task_rows,
-            reserved: 0,
+            sensor_lost: u32::from(st.sensor_lost),
             tip_orientation: st.tip_orientation.unwrap_or([f64::NAN; 4]),
             target_orientation: st.target_orientation.unwrap_or([f64::NAN; 4]),
             orientation_error_rad: st.orientation_error_rad.unwrap_or(f64::NAN),

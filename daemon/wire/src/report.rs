@@ -83,6 +83,7 @@ pub fn status(st: &Status) -> Value {
     v["tip_orientation"] = json!(o.map(|(tip, _, _)| tip));
     v["target_orientation"] = json!(o.map(|(_, target, _)| target));
     v["orientation_error_rad"] = json!(o.map(|(_, _, angle)| angle));
+    v["sensor_lost"] = json!(st.sensor_lost == 1);
     v["joint_names"] = json!(st.joint_names());
     v["omega"] = json!(st.commanded_rates());
     let rows = (st.task_rows as usize).min(6);

@@ -33,6 +33,11 @@ fn rig(goal: Goal) -> Rig {
 
 /// A rig whose loop excites the joints for `excite_s` before its start-up goal.
 fn rig_with(goal: Goal, excite_s: f64) -> Rig {
+    rig_sensing(goal, excite_s, 0)
+}
+
+/// [`rig_with`], holding when no frame came for `sensor_timeout_ns` (0: never).
+fn rig_sensing(goal: Goal, excite_s: f64, sensor_timeout_ns: u64) -> Rig {
     let nominal: Arc<dyn Kinematics<N>> = Arc::new(Youbot::paper());
     let setup = EstimatorSetup {
         anchored: AnchoredConfig::default(),
@@ -56,6 +61,7 @@ fn rig_with(goal: Goal, excite_s: f64) -> Rig {
         settle_s: 1.0,
         excite_s,
         stream_timeout_ns: 100_000_000,
+        sensor_timeout_ns,
     };
     let plant = SimPlant::new(
         Box::new(Youbot::paper()),
@@ -268,6 +274,37 @@ fn misses_hold_the_last_command_then_the_plant_is_lost_then_it_comes_back() {
         "no update across the gap"
     );
     assert_eq!(out.command.mode, Mode::Run);
+}
+
+#[test]
+fn a_sensor_that_goes_silent_stops_the_robot_until_its_frames_come_back() {
+    let mut r = rig_sensing(Goal::Point(Vector3::from(PAPER_TARGET)), 0.0, 50_000_000);
+    let first = r.reading(0, [0.0; N]);
+    r.step_with(Some(first), &[]);
+    let moving = r.run(20);
+    assert_eq!(moving.command.mode, Mode::Run);
+    assert!(moving.command.omega.iter().any(|w| *w != 0.0));
+    // The frames stop (the camera unplugged): the readings go on, their frame the last one.
+    let frozen = r.answer();
+    r.step_with(Some(frozen), &[]);
+    let mut modes = Vec::new();
+    for _ in 0..100 {
+        let mut rd = r.answer();
+        (rd.tip, rd.tip_time_ns, rd.tip_seq) = (frozen.tip, frozen.tip_time_ns, frozen.tip_seq);
+        modes.push(r.step_with(Some(rd), &[]).command);
+    }
+    // Steering on the prediction until the timeout (50 steps), then zero rates.
+    assert_eq!(modes[40].mode, Mode::Run);
+    let last = modes.last().unwrap();
+    assert_eq!((last.mode, last.omega), (Mode::Hold, [0.0; N]));
+    assert_eq!(r.count(|e| matches!(e, Event::SensorLost { .. })), 1);
+    assert!(r.sup.status().sensor_lost);
+    assert_eq!(r.sup.state(), LoopState::Running, "the plant is there");
+    // Frames again: the goal goes on.
+    let out = r.run(5);
+    assert_eq!(r.count(|e| matches!(e, Event::SensorBack { .. })), 1);
+    assert_eq!(out.command.mode, Mode::Run);
+    assert!(!r.sup.status().sensor_lost);
 }
 
 #[test]

@@ -54,6 +54,7 @@ const EVERY_FLAG: &[&str] = &[
     "--singularity-band=0.05,0.02",
     "--singularity-source=estimate",
     "--stream-timeout-ms=250",
+    "--sensor-timeout-ms=2500",
     "--spin-us=20",
     "--hgrm-dir=/tmp/h",
     "--summary-json=/tmp/s.json",
