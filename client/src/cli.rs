@@ -155,7 +155,7 @@ pub enum Command {
     #[command(after_help = EXIT_CODES)]
     Stream(StreamArgs),
     /// Feed an external tracker's tip samples from stdin to the robot's plant (`jservo-plant
-    /// franka --tip-source external`), one per line: `X,Y,Z` (captured as the line is read), or
+    /// franka` or `ros2` with --tip-source external), one per line: `X,Y,Z` (captured as the line is read), or
     /// JSON `{"p": [x, y, z], "q": [x, y, z, w], "age_ms": A}`, metres, in the tracker's own
     /// frame ("q", the orientation, optional). Instead of "age_ms" (captured that long before
     /// the line is read), "stamp" gives the capture time as Unix seconds (CLOCK_REALTIME, as
@@ -168,7 +168,7 @@ pub enum Command {
     /// publishes /joint_states, ~/tip_pose, ~/status (diagnostic_msgs/DiagnosticArray),
     /// ~/status_code (MoveIt Servo's codes), ~/jacobian and ~/joint_rates
     /// (std_msgs/Float64MultiArray, labelled) at --rate; takes ~/tip_measurement
-    /// (geometry_msgs/PointStamped, for `jservo-plant franka --tip-source external`) and ~/stop
+    /// (geometry_msgs/PointStamped, for a plant with --tip-source external) and ~/stop
     /// (std_msgs/Empty, always). Commands (~/delta_twist_cmds, ~/pose_target_cmds) only with
     /// --accept-commands, ~/release only with --accept-release: plain DDS lets anyone on the
     /// network and domain publish. Runs until Ctrl-C; docs/ros2.md has the details.
