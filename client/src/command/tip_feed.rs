@@ -1,7 +1,8 @@
 //! `jservo tip-feed`: an external tracker's tip samples from stdin to the robot's tip board,
-//! which `jservo-plant franka --tip-source external` reads. One sample per line; each is
-//! judged by the rules the plant applies ([`jservo_model::tip_feed`]), so a refused line is
-//! reported here with its number, and never written.
+//! which a hardware plant with `--tip-source external` reads (`jservo-plant franka`, `ros2`).
+//! One sample per line; each is judged by the rules the plant applies
+//! ([`jservo_model::tip_feed`]), so a refused line is reported here with its number, and never
+//! written.
 
 use std::time::SystemTime;
 
