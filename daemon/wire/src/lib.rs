@@ -255,8 +255,8 @@ impl connect::Stamped for Measurement {
 }
 
 /// A tracker → the plant: one external measurement of the tip (a hardware plant with
-/// `--tip-source external` reads them; `jservo tip-feed` and `jservo ros2` write them). The plant judges each
-/// sample (`jservo_model::tip_feed`) before it reports it as its tip frame.
+/// `--tip-source external` reads them; `jservo tip-feed` and `jservo ros2` write them). The
+/// plant judges each sample (`jservo_model::tip_feed`) before it reports it as its tip frame.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("jservo.TipSample.v1")]
