@@ -39,9 +39,7 @@ use jservo_wire::rt::{self, RtOptions};
 use jservo_wire::{alloc_count, monotonic_ns, Measurement, Names, ROBOT_FAULT_LEN};
 use nalgebra::{SVector, Vector3};
 
-use crate::process::{
-    first_of_its_kind, measurement, newest_command, plant_command, DaemonLink, ExternalTip,
-};
+use crate::process::{measurement, newest_command, plant_command, DaemonLink, ExternalTip};
 
 /// States answered before the loop counts allocations (the first publications allocate).
 const WARMUP_STATES: u64 = 500;
@@ -224,7 +222,8 @@ impl TipEye {
             TipEye::External(x) => {
                 let (frame, refused) = x.look(t, last);
                 let c = x.counts();
-                (frame, refused.filter(|why| first_of_its_kind(&c, *why)))
+                // The first refusal of each kind is the one the log says.
+                (frame, refused.filter(|why| c.of(*why) == 1))
             }
         }
     }

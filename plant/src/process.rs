@@ -240,16 +240,6 @@ impl ExternalTip {
     }
 }
 
-/// Whether `why` is the first refusal of its kind in `c` (the one the log says).
-pub fn first_of_its_kind(c: &TipFeedCounts, why: Refusal) -> bool {
-    1 == match why {
-        Refusal::NotFinite => c.not_finite,
-        Refusal::Future => c.future,
-        Refusal::Stale => c.stale,
-        Refusal::Reordered => c.reordered,
-    }
-}
-
 /// Runs the plant loop on the calling thread until `stop` is set: I/O around the pure
 /// [`PlantLoop`] (wait for the command event or the watchdog's deadline, run the robot up to
 /// now, hand the loop the newest command, publish what it says). What the loop has to say

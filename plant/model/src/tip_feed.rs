@@ -96,6 +96,16 @@ impl TipFeedCounts {
     pub fn refused(&self) -> u64 {
         self.not_finite + self.future + self.stale + self.reordered
     }
+
+    /// Samples refused for `why`.
+    pub fn of(&self, why: Refusal) -> u64 {
+        match why {
+            Refusal::NotFinite => self.not_finite,
+            Refusal::Future => self.future,
+            Refusal::Stale => self.stale,
+            Refusal::Reordered => self.reordered,
+        }
+    }
 }
 
 /// What one look at the feed gave.
@@ -248,6 +258,7 @@ mod tests {
         let c = feed.counts();
         assert_eq!((c.not_finite, c.future, c.stale, c.reordered), (3, 1, 1, 1));
         assert_eq!((c.refused(), c.taken, c.lost), (6, 1, 0));
+        assert_eq!(c.of(Refusal::NotFinite), 3);
         // A good one after them is taken, numbered as the second frame.
         let mut posed = sample(8, 1.015);
         posed.orientation = Some([0.0, 0.0, 0.6, 0.8]);
