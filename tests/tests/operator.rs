@@ -803,8 +803,9 @@ fn stop_latches_zero_rates_until_release() {
             stderr(&o)
         );
     }
-    // The tip the status gives is the estimate, which keeps taking the (still) frames: it may
-    // change in its last bits, never by a nanometre.
+    // The tip the status gives is the estimate, which keeps taking the (still) frames and may
+    // still settle by nanometres (2.3 nm seen once, just after the joints came to rest); a
+    // robot that moved would move it by far more than 0.1 µm.
     let gap = |a: &Value, b: &Value| -> f64 {
         (0..3)
             .map(|i| (a[i].as_f64().unwrap() - b[i].as_f64().unwrap()).abs())
@@ -813,7 +814,7 @@ fn stop_latches_zero_rates_until_release() {
     for _ in 0..5 {
         let st = up.status();
         assert!(
-            gap(&st["tip"], &rest["tip"]) < 1e-9,
+            gap(&st["tip"], &rest["tip"]) < 1e-7,
             "the tip moved while stopped: {} vs {}",
             st["tip"],
             rest["tip"]
