@@ -185,29 +185,28 @@ fn run_franka(args: PlantFrankaArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(k) = summary.feed {
-        outln!(
-            "  external tip samples    {} taken, {} lost; refused: {} not finite, {} in the \
-             future, {} stale, {} reordered",
-            k.taken,
-            k.lost,
-            k.not_finite,
-            k.future,
-            k.stale,
-            k.reordered
-        );
+        outln!("  external tip samples    {k}");
     }
     match summary.ended {
         Some(s) => outln!("  motion ended            {s}"),
         None => outln!("  motion ended            not said by the robot"),
     }
-    match summary.allocations {
-        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
-        None => outln!("  loop allocations        not measured (warm-up not finished)"),
-    }
+    outln!(
+        "  loop allocations        {}",
+        allocations(summary.allocations)
+    );
     if let Some(s) = summary.ended.filter(|s| !s.is_success()) {
         anyhow::bail!("the robot ended the motion: {s}");
     }
     Ok(())
+}
+
+/// The loop thread's allocations after warm-up, as every summary says them.
+fn allocations(counted: Option<(u64, u64)>) -> String {
+    match counted {
+        Some((a, f)) => format!("{a} allocs, {f} frees after warm-up"),
+        None => "not measured (warm-up not finished)".to_owned(),
+    }
 }
 
 /// The loop thread's real-time settings (`--no-rt` turns them off).
@@ -399,21 +398,12 @@ fn serve_ros2<const N: usize>(
     outln!("  velocity commands       {} published", d.commands);
     outln!("  robot lost              {} times", d.losses);
     if let Some(k) = feed {
-        outln!(
-            "  external tip samples    {} taken, {} lost; refused: {} not finite, {} in the \
-             future, {} stale, {} reordered",
-            k.taken,
-            k.lost,
-            k.not_finite,
-            k.future,
-            k.stale,
-            k.reordered
-        );
+        outln!("  external tip samples    {k}");
     }
-    match summary.allocations {
-        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
-        None => outln!("  loop allocations        not measured (warm-up not finished)"),
-    }
+    outln!(
+        "  loop allocations        {}",
+        allocations(summary.allocations)
+    );
     Ok(())
 }
 
@@ -489,10 +479,10 @@ fn serve<const N: usize>(args: PlantSimArgs, mut plant: SimPlant<N>) -> anyhow::
             t[2]
         );
     }
-    match summary.allocations {
-        Some((a, f)) => outln!("  loop allocations        {a} allocs, {f} frees after warm-up"),
-        None => outln!("  loop allocations        not measured (warm-up not finished)"),
-    }
+    outln!(
+        "  loop allocations        {}",
+        allocations(summary.allocations)
+    );
     Ok(())
 }
 

@@ -253,7 +253,9 @@ impl<const N: usize> Robot<N> for Ros2Robot<N> {
     }
 
     fn available(&self) -> bool {
-        self.last.seq > 0 && monotonic_ns().saturating_sub(self.last.at_ns) < self.timeout_ns
+        // The robot's clock is the loop's (caught up to now at each wake-up): no clock read.
+        let now_ns = self.t0 + (self.state.time * 1e9) as u64;
+        self.last.seq > 0 && now_ns.saturating_sub(self.last.at_ns) < self.timeout_ns
     }
 }
 

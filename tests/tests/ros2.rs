@@ -279,16 +279,9 @@ fn status(r: &str) -> serde_json::Value {
     serde_json::from_str(jservo_tests::stdout(&o).trim()).unwrap_or(serde_json::Value::Null)
 }
 
-#[test]
-fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
-    if !dds::netns_allowed() {
-        eprintln!("skipped: network namespaces need root (CI runs as root)");
-        return;
-    }
-    // The robot: a forward_command_controller and a joint_state_broadcaster at 500 Hz, in
-    // Cyclone DDS (tests/peers/cyclonedds/robot.py), inside the namespace with the plant.
-    let ns = Netns::new("ros2plant");
-    let r = jservo_tests::robot("ros2-plant");
+/// The test robot (`robot.py`: a forward velocity controller and a joint state broadcaster at
+/// 500 Hz, its joints in its own order, the arm bent) in `ns`, on DDS domain 7.
+fn spawn_robot(ns: &Netns) -> Proc {
     let mut cmd = ns.command(dds::cyclone_python());
     cmd.arg(dds::peer_file("robot.py")).args([
         "--names",
@@ -302,7 +295,44 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
         "--domain",
         "7",
     ]);
-    let mut robot = Proc::spawn_command(cmd, "robot.py");
+    Proc::spawn_command(cmd, "robot.py")
+}
+
+/// `jservo goto X Y Z --wait --tolerance TOL --timeout S` for robot `r`, which must arrive
+/// (`logs` say what the other processes said if not).
+fn goto_wait(r: &str, to: &[String; 3], tol: &str, timeout: &str, logs: &str) {
+    let args = [
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        tol,
+        "--timeout",
+        timeout,
+    ];
+    let o = jservo(r, &args);
+    assert_eq!(
+        jservo_tests::code(&o),
+        0,
+        "{}{}\n{logs}",
+        jservo_tests::stdout(&o),
+        jservo_tests::stderr(&o)
+    );
+}
+
+#[test]
+fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    // The robot: a forward_command_controller and a joint_state_broadcaster at 500 Hz, in
+    // Cyclone DDS (tests/peers/cyclonedds/robot.py), inside the namespace with the plant.
+    let ns = Netns::new("ros2plant");
+    let r = jservo_tests::robot("ros2-plant");
+    let mut robot = spawn_robot(&ns);
     let mut daemon = Proc::spawn("jservod", &["--robot", &r]);
     let mut cmd = ns.command(bin("jservo-plant"));
     cmd.args(["ros2", "--robot", &r, "--domain-id", "7"]);
@@ -313,30 +343,7 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
     let st = status(&r);
     let t = numbers(&st["tip"]);
     let to = [t[0] + 0.05, t[1], t[2] - 0.05].map(|v| format!("{v:.5}"));
-    let goto = |to: &[String; 3]| {
-        let o = jservo(
-            &r,
-            &[
-                "goto",
-                &to[0],
-                &to[1],
-                &to[2],
-                "--wait",
-                "--tolerance",
-                "0.0001",
-                "--timeout",
-                "60",
-            ],
-        );
-        assert_eq!(
-            jservo_tests::code(&o),
-            0,
-            "{}{}\n{}",
-            jservo_tests::stdout(&o),
-            jservo_tests::stderr(&o),
-            plant.stderr()
-        );
-    };
+    let goto = |to: &[String; 3]| goto_wait(&r, to, "0.0001", "60", &plant.stderr());
     goto(&to);
     // The link lost: the robot's process stopped (no joint states). The plant publishes
     // nothing, the daemon finds its plant lost and holds; when the robot is back, both go on
@@ -391,18 +398,7 @@ fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_re
     let (ctl, arm, cam) = (lan.host("ctl"), lan.host("arm"), lan.host("cam"));
     let r = jservo_tests::robot("ros2-lan");
     let ns_name = format!("/jservo/{}", r.replace('-', "_"));
-    let mut cmd = arm.command(dds::cyclone_python());
-    cmd.arg(dds::peer_file("robot.py")).args([
-        "--names",
-        ROBOT_ORDER,
-        "--command-joints",
-        MODEL_JOINTS,
-        "--q0",
-        ROBOT_START,
-        "--domain",
-        "7",
-    ]);
-    let mut robot = Proc::spawn_command(cmd, "robot.py");
+    let mut robot = spawn_robot(arm);
     let mut cmd = cam.command(dds::cyclone_python());
     let topic = format!("{ns_name}/tip_measurement");
     let kinematics = bin("jservo-plant");
@@ -436,29 +432,8 @@ fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_re
     let t = numbers(&status(&r)["tip"]);
     let to = [t[0] + 0.1, t[1] + 0.1, t[2] - 0.15];
     let words = to.map(|v| format!("{v:.5}"));
-    let o = jservo(
-        &r,
-        &[
-            "goto",
-            &words[0],
-            &words[1],
-            &words[2],
-            "--wait",
-            "--tolerance",
-            "0.001",
-            "--timeout",
-            "80",
-        ],
-    );
-    assert_eq!(
-        jservo_tests::code(&o),
-        0,
-        "{}{}\n{}\n{}",
-        jservo_tests::stdout(&o),
-        jservo_tests::stderr(&o),
-        plant.stderr(),
-        b.stderr()
-    );
+    let logs = format!("{}\n{}", plant.stderr(), b.stderr());
+    goto_wait(&r, &words, "0.001", "80", &logs);
     // The true tip (the model at the robot's joints) is where the camera says, within its
     // noise.
     let st = status(&r);

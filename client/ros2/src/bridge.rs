@@ -5,6 +5,7 @@
 
 use jservo_model::tip_feed::TipSampleIn;
 use jservo_wire::control::Status;
+pub use jservo_wire::Clocks;
 
 use crate::msg::{
     diagnostic_level, DiagnosticArray, DiagnosticStatus, Float64MultiArray, Header, JointState,
@@ -44,23 +45,9 @@ pub fn status_code(st: &Status) -> i8 {
     }
 }
 
-/// The Unix time of the CLOCK_MONOTONIC instant `mono_ns`, given both clocks now.
-pub fn unix_of(mono_ns: u64, now: Clocks) -> f64 {
-    now.unix - (now.mono_ns as f64 - mono_ns as f64) * 1e-9
-}
-
-/// Both clocks, read at one instant.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Clocks {
-    /// Unix time, s.
-    pub unix: f64,
-    /// CLOCK_MONOTONIC, ns.
-    pub mono_ns: u64,
-}
-
 fn header(st: &Status, now: Clocks, frame: &str) -> Header {
     Header {
-        stamp: Time::from_secs(unix_of(st.time_ns, now)),
+        stamp: Time::from_secs(now.unix_of_mono(st.time_ns)),
         frame_id: frame.to_owned(),
     }
 }
@@ -293,11 +280,10 @@ pub fn pose_target(m: &PoseStamped, frame: &str) -> Result<([f64; 3], [f64; 4]),
 /// A tip measurement as the plant's tip feed takes it: its stamp (Unix time, the sender's clock)
 /// on this host's CLOCK_MONOTONIC, s; the plant judges it (`TipFeed`).
 pub fn tip_measurement(m: &PointStamped, seq: u64, epoch: u64, now: Clocks) -> TipSampleIn {
-    let mono_now = now.mono_ns as f64 * 1e-9;
     TipSampleIn {
         epoch,
         seq,
-        time: mono_now - (now.unix - m.header.stamp.secs()),
+        time: now.mono_of_unix(m.header.stamp.secs()),
         tip: m.point.xyz(),
         orientation: None,
     }
@@ -474,7 +460,7 @@ mod tests {
             unix: 1000.0,
             mono_ns: 50_000_000_000,
         };
-        assert!((unix_of(49_980_000_000, now) - 999.98).abs() < 1e-9);
+        assert!((now.unix_of_mono(49_980_000_000) - 999.98).abs() < 1e-9);
         let t = Time::from_secs(999.98);
         assert_eq!(t.sec, 999);
         assert!((t.secs() - 999.98).abs() < 1e-6);

@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use jservo_model::tip_feed::{Look, TipFeed};
@@ -17,7 +17,7 @@ use jservo_ros2::graph::{self, Graph, Reader, Writer};
 use jservo_ros2::msg;
 use jservo_wire::connect::{self, Connection};
 use jservo_wire::control::{Request, Status};
-use jservo_wire::{monotonic_ns, outln, Names, TipSample};
+use jservo_wire::{outln, Names, TipSample};
 use serde_json::json;
 
 use crate::cli::{exit, Ros2Args};
@@ -157,7 +157,7 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
         Ok(())
     };
     while !stop.load(Ordering::Relaxed) {
-        let now = clocks();
+        let now = Clocks::now();
         // At every input tick: what must not wait for the next publication.
         take_tips(&mut inp.tip, &conn, &names, &mut tip, now, &mut counts);
         let mut stops = 0;
@@ -325,17 +325,6 @@ fn open_topics(g: &Graph, ns: &str, args: &Ros2Args) -> Result<(Out, In)> {
         },
     };
     Ok((out, inp))
-}
-
-/// Both clocks now.
-fn clocks() -> Clocks {
-    let unix = SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64());
-    Clocks {
-        unix,
-        mono_ns: monotonic_ns(),
-    }
 }
 
 /// Counts samples no reader could decode.

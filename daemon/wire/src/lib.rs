@@ -25,6 +25,7 @@ pub mod pod;
 pub mod report;
 pub mod rt;
 pub mod setpoints;
+pub mod tip_lines;
 
 use iceoryx2::prelude::ZeroCopySend;
 pub use jservo_core::ids::UnknownCode;
@@ -379,6 +380,45 @@ impl Names {
     /// iceoryx2 node name of a process with role `role` (`jservod`, `plant`, ...).
     pub fn node(&self, role: &str) -> String {
         format!("{role}-{}", self.robot)
+    }
+}
+
+/// Both clocks, read at one instant: Unix time (what ROS stamps and most trackers use) and
+/// CLOCK_MONOTONIC (what every jservo process stamps with); their difference then moves a stamp
+/// from one onto the other.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clocks {
+    /// Unix time, s.
+    pub unix: f64,
+    /// CLOCK_MONOTONIC, ns.
+    pub mono_ns: u64,
+}
+
+impl Clocks {
+    /// Both clocks now.
+    pub fn now() -> Clocks {
+        let unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        Clocks {
+            unix,
+            mono_ns: monotonic_ns(),
+        }
+    }
+
+    /// CLOCK_MONOTONIC then, s.
+    pub fn mono_s(&self) -> f64 {
+        self.mono_ns as f64 * 1e-9
+    }
+
+    /// The CLOCK_MONOTONIC time, s, of the Unix time `unix_s`.
+    pub fn mono_of_unix(&self, unix_s: f64) -> f64 {
+        self.mono_s() - (self.unix - unix_s)
+    }
+
+    /// The Unix time, s, of the CLOCK_MONOTONIC instant `mono_ns`.
+    pub fn unix_of_mono(&self, mono_ns: u64) -> f64 {
+        self.unix - (self.mono_ns as f64 - mono_ns as f64) * 1e-9
     }
 }
 

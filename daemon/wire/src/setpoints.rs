@@ -18,32 +18,11 @@ pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
     let numbers: Vec<f64> = if line.starts_with('{') {
         let v: serde_json::Value =
             serde_json::from_str(line).map_err(|e| format!("not JSON: {e}"))?;
-        let three = |key: &str| -> Result<Option<Vec<f64>>, String> {
-            match v.get(key) {
-                None => Ok(None),
-                Some(a) => {
-                    let a = a
-                        .as_array()
-                        .filter(|a| a.len() == 3)
-                        .ok_or(format!("\"{key}\" must be an array of three numbers"))?;
-                    a.iter()
-                        .map(|x| x.as_f64().ok_or(format!("\"{key}\" holds a non-number")))
-                        .collect::<Result<Vec<_>, _>>()
-                        .map(Some)
-                }
-            }
-        };
-        let mut p = three("p")?.ok_or("a JSON setpoint needs \"p\": [x, y, z]")?;
-        p.extend(three("v")?.unwrap_or(vec![0.0; 3]));
+        let mut p = json_numbers(&v, "p", 3)?.ok_or("a JSON setpoint needs \"p\": [x, y, z]")?;
+        p.extend(json_numbers(&v, "v", 3)?.unwrap_or(vec![0.0; 3]));
         p
     } else {
-        line.split(',')
-            .map(|f| {
-                f.trim()
-                    .parse::<f64>()
-                    .map_err(|_| format!("`{}` is not a number", f.trim()))
-            })
-            .collect::<Result<Vec<_>, _>>()?
+        csv_numbers(line)?
     };
     let numbers = match numbers.len() {
         3 => [&numbers[..], &[0.0; 3]].concat(),
@@ -57,6 +36,36 @@ pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
         [numbers[0], numbers[1], numbers[2]],
         [numbers[3], numbers[4], numbers[5]],
     )))
+}
+
+/// The comma-separated numbers of `line`.
+pub fn csv_numbers(line: &str) -> Result<Vec<f64>, String> {
+    line.split(',')
+        .map(|f| {
+            f.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{}` is not a number", f.trim()))
+        })
+        .collect()
+}
+
+/// The array of `n` numbers under `key` of the JSON object `v` (None: no such key).
+pub fn json_numbers(
+    v: &serde_json::Value,
+    key: &str,
+    n: usize,
+) -> Result<Option<Vec<f64>>, String> {
+    let Some(a) = v.get(key) else {
+        return Ok(None);
+    };
+    let a = a
+        .as_array()
+        .filter(|a| a.len() == n)
+        .ok_or(format!("\"{key}\" must be an array of {n} numbers"))?;
+    a.iter()
+        .map(|x| x.as_f64().ok_or(format!("\"{key}\" holds a non-number")))
+        .collect::<Result<Vec<_>, _>>()
+        .map(Some)
 }
 
 /// The longest line `stream` takes, bytes (a setpoint in JSON is under 200).
@@ -135,7 +144,7 @@ mod tests {
             ("1,x,3", "`x` is not a number"),
             ("1,2,NaN", "finite"),
             (r#"{"v": [0, 0, 0]}"#, "needs \"p\""),
-            (r#"{"p": [1, 2]}"#, "three numbers"),
+            (r#"{"p": [1, 2]}"#, "array of 3 numbers"),
             ("{not json", "not JSON"),
         ] {
             let e = parse_line(bad).unwrap_err();

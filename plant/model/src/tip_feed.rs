@@ -108,6 +108,16 @@ impl TipFeedCounts {
     }
 }
 
+impl std::fmt::Display for TipFeedCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} taken, {} lost; refused: {} not finite, {} in the future, {} stale, {} reordered",
+            self.taken, self.lost, self.not_finite, self.future, self.stale, self.reordered
+        )
+    }
+}
+
 /// What one look at the feed gave.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Look {

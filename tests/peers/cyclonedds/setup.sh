@@ -1,34 +1,8 @@
 #!/usr/bin/env bash
 # Installs the ROS 2 side of the bridge's tests, Eclipse Cyclone DDS's Python binding from
-# PyPI, into a venv under the build directory, and prints the venv's path. Idempotent and safe
-# from parallel tests (one install at a time holds the lock; a venv whose stamp names this
-# version is reused).
+# PyPI, into a venv under the build directory, and prints the venv's path (tests/peers/venv.sh
+# does the work: idempotent, safe from parallel tests).
 #
 #   tests/peers/cyclonedds/setup.sh
-#
-# Needs python3 with venv and access to PyPI (as root on Debian a missing venv module is
-# installed with apt-get).
 set -euo pipefail
-cd "$(dirname "$0")/../../.."
-PACKAGE=cyclonedds==11.0.1
-VENV=${CARGO_TARGET_DIR:-target}/peers/cyclonedds
-mkdir -p "$(dirname "$VENV")"
-exec 9>"$VENV.lock"
-flock 9
-STAMP="$VENV/.installed-${PACKAGE/==/-}"
-if [ ! -f "$STAMP" ]; then
-    rm -rf "$VENV"
-    if ! python3 -m venv "$VENV" 2>/dev/null; then
-        if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-            apt-get install -y -qq python3-venv >/dev/null
-            rm -rf "$VENV"
-            python3 -m venv "$VENV"
-        else
-            echo "python3 -m venv failed: install python3-venv (Debian) and run again" >&2
-            exit 1
-        fi
-    fi
-    "$VENV/bin/pip" install --quiet --disable-pip-version-check "$PACKAGE" >&2
-    touch "$STAMP"
-fi
-cd "$VENV" && pwd
+exec "$(dirname "$0")/../venv.sh" cyclonedds cyclonedds==11.0.1
