@@ -331,10 +331,7 @@ fn serve_ros2<const N: usize>(
     for topic in [&l.joint_states, &l.command_topic] {
         jservo_ros2::graph::valid_ros_name(topic).map_err(UsageError)?;
     }
-    let domain = match l.domain_id {
-        Some(d) => d,
-        None => jservo_ros2::graph::domain_from_env().map_err(UsageError)?,
-    };
+    let graph = jservo_ros2::graph::Settings::of(&l.dds).map_err(UsageError)?;
     let external = l.tip_source == Ros2TipSource::External;
     jservo_wire::fatal::install(
         "jservo-plant",
@@ -344,7 +341,8 @@ fn serve_ros2<const N: usize>(
     );
     let stop = stop_on_signals()?;
     let link = ros2::Ros2Link {
-        domain,
+        node: format!("/jservo/{}_plant", args.shared.robot.replace('-', "_")),
+        graph: graph.clone(),
         joint_states: l.joint_states.clone(),
         command_topic: l.command_topic.clone(),
         joints: joints.clone(),
@@ -352,7 +350,7 @@ fn serve_ros2<const N: usize>(
         timeout_ns: l.joint_timeout_ms * 1_000_000,
     };
     eprintln!(
-        "jservo-plant: waiting for joint states ({}) on {} (DDS domain {domain})",
+        "jservo-plant: waiting for joint states ({}) on {} ({graph})",
         joints.join(","),
         l.joint_states
     );
@@ -395,7 +393,11 @@ fn serve_ros2<const N: usize>(
         d.undecodable,
         d.foreign
     );
-    outln!("  velocity commands       {} published", d.commands);
+    outln!(
+        "  velocity commands       {} published, {} overtaken by a newer one",
+        d.commands,
+        d.overtaken
+    );
     outln!("  robot lost              {} times", d.losses);
     if let Some(k) = feed {
         outln!("  external tip samples    {k}");

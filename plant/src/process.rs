@@ -58,6 +58,7 @@ pub fn plant_command<const N: usize>(c: &Command) -> PlantCommand<N> {
     PlantCommand {
         epoch: c.epoch,
         seq: c.seq,
+        sent_ns: c.time_ns,
         period_ns: c.period_ns,
         joints: c.joints,
         run: c.mode() == Ok(Mode::Run),

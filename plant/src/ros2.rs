@@ -36,8 +36,16 @@ use crate::process::ExternalTip;
 
 /// Commands waiting for the DDS thread, at most (it takes the newest each round).
 const RING: usize = 256;
-/// How often the DDS thread looks at its topics and the ring.
+/// How often the DDS thread looks at its topics, at the latest: a new command wakes it at once.
 const DDS_PERIOD: Duration = Duration::from_micros(500);
+
+/// A command on its way to the DDS thread: the rates in the model's order, and when the daemon
+/// wrote it.
+#[derive(Debug, Clone, Copy)]
+struct Outgoing {
+    rates: [f64; MAX_JOINTS],
+    sent_ns: u64,
+}
 
 /// What the DDS thread counted.
 #[derive(Debug, Default, Clone, Copy)]
@@ -52,6 +60,9 @@ pub struct DdsCounts {
     pub foreign: u64,
     /// Velocity commands published.
     pub commands: u64,
+    /// Commands that a newer one overtook before the DDS thread got to them (not published:
+    /// the robot would have held each for no time).
+    pub overtaken: u64,
     /// Times the robot was lost (no joint state for the timeout).
     pub losses: u64,
 }
@@ -74,8 +85,10 @@ struct Shared {
 
 /// The graph's side: the topics and the model's joints.
 pub struct Ros2Link {
-    /// The DDS domain.
-    pub domain: u16,
+    /// The graph.
+    pub graph: graph::Settings,
+    /// The node this plant is on the graph (`/jservo/<robot>_plant`).
+    pub node: String,
     /// The joint states' topic.
     pub joint_states: String,
     /// The commands' topic.
@@ -101,7 +114,9 @@ pub struct Ros2Robot<const N: usize> {
     shared: Arc<Shared>,
     last: Joints,
     state: RobotState<N>,
-    commands: rtrb::Producer<[f64; MAX_JOINTS]>,
+    commands: rtrb::Producer<Outgoing>,
+    /// The DDS thread, woken for each command (a futex wake: no allocation, no wait).
+    dds_thread: std::thread::Thread,
     eye: Eye<N>,
     /// The robot's clock starts at the first read, CLOCK_MONOTONIC ns (0: not yet).
     t0: u64,
@@ -117,13 +132,14 @@ impl<const N: usize> Ros2Robot<N> {
         model: Box<dyn Kinematics<N>>,
         external: Option<ExternalTip>,
     ) -> Result<Ros2Robot<N>> {
-        let g = Graph::join(link.domain).map_err(|e| anyhow!(e))?;
+        let mut g = Graph::join(&link.graph).map_err(|e| anyhow!(e))?;
         let reader = g
             .reader::<msg::JointState>(&link.joint_states)
             .map_err(|e| anyhow!(e))?;
         let writer = g
             .writer::<msg::Float64MultiArray>(&link.command_topic)
             .map_err(|e| anyhow!(e))?;
+        g.announce(&link.node).map_err(|e| anyhow!(e))?;
         let shared = Arc::new(Shared {
             joints: Mutex::new(Joints {
                 q: [0.0; MAX_JOINTS],
@@ -139,6 +155,7 @@ impl<const N: usize> Ros2Robot<N> {
         let dds = std::thread::Builder::new()
             .name("jservo-dds".into())
             .spawn(move || dds_thread(g, reader, writer, link, s, from_loop))?;
+        let dds_thread = dds.thread().clone();
         Ok(Ros2Robot {
             shared,
             last: Joints {
@@ -152,6 +169,7 @@ impl<const N: usize> Ros2Robot<N> {
                 time: 0.0,
             },
             commands,
+            dds_thread,
             eye: match external {
                 Some(x) => Eye::External(Box::new(x)),
                 None => Eye::Model(model),
@@ -203,6 +221,20 @@ impl<const N: usize> Ros2Robot<N> {
         };
     }
 
+    /// Hands `rates` to the DDS thread and wakes it. A full ring (the DDS thread stalled)
+    /// drops them: the next command follows.
+    fn send(&mut self, rates: &SVector<f64, N>, sent_ns: u64) {
+        let mut out = Outgoing {
+            rates: [0.0; MAX_JOINTS],
+            sent_ns,
+        };
+        for (r, w) in out.rates.iter_mut().zip(rates.iter()) {
+            *r = if w.is_finite() { *w } else { 0.0 };
+        }
+        let _ = self.commands.push(out);
+        self.dds_thread.unpark();
+    }
+
     /// What the DDS thread counted, and the external tip feed's counts.
     pub fn counts(&self) -> (DdsCounts, Option<TipFeedCounts>) {
         let dds = self.shared.counts.lock().map(|c| *c).unwrap_or_default();
@@ -229,13 +261,9 @@ impl<const N: usize> Robot<N> for Ros2Robot<N> {
         self.state
     }
 
-    fn apply(&mut self, omega: &SVector<f64, N>, dt: f64) -> Applied<N> {
-        let mut rates = [0.0; MAX_JOINTS];
-        for (r, w) in rates.iter_mut().zip(omega.iter()) {
-            *r = if w.is_finite() { *w } else { 0.0 };
-        }
-        // A full ring (the DDS thread stalled) drops the command: the next one follows.
-        let _ = self.commands.push(rates);
+    fn apply(&mut self, _omega: &SVector<f64, N>, dt: f64) -> Applied<N> {
+        // The rates went out when the command was taken (`commanded`); the robot's
+        // controller holds them.
         self.state.time += dt;
         Applied {
             executed: SVector::zeros(),
@@ -245,7 +273,11 @@ impl<const N: usize> Robot<N> for Ros2Robot<N> {
     }
 
     fn stop(&mut self) {
-        let _ = self.commands.push([0.0; MAX_JOINTS]);
+        self.send(&SVector::zeros(), monotonic_ns());
+    }
+
+    fn commanded(&mut self, rates: &SVector<f64, N>, _seq: u64, sent_ns: u64) {
+        self.send(rates, sent_ns);
     }
 
     fn is_simulated(&self) -> bool {
@@ -266,7 +298,7 @@ fn dds_thread(
     writer: graph::Writer<msg::Float64MultiArray>,
     link: Ros2Link,
     shared: Arc<Shared>,
-    mut from_loop: rtrb::Consumer<[f64; MAX_JOINTS]>,
+    mut from_loop: rtrb::Consumer<Outgoing>,
 ) {
     let n = link.joints.len();
     let mut q = vec![0.0; n];
@@ -331,15 +363,17 @@ fn dds_thread(
         counts.refused += refusals.len() as u64;
         let mut command = None;
         while let Ok(c) = from_loop.pop() {
+            counts.overtaken += u64::from(command.is_some());
             command = Some(c);
         }
         if let Some(c) = command {
-            let sent = writer.write(velocity_command(&c[..n], &link.order), None);
-            counts.commands += u64::from(sent.is_ok());
+            let m = velocity_command(&c.rates[..n], &link.order, counts.commands + 1, c.sent_ns);
+            counts.commands += u64::from(writer.write(m, None).is_ok());
         }
         if let Ok(mut c) = shared.counts.lock() {
             *c = counts;
         }
-        std::thread::sleep(DDS_PERIOD);
+        // Until the next command, or the period (the joint states are polled).
+        std::thread::park_timeout(DDS_PERIOD);
     }
 }

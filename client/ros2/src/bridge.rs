@@ -13,10 +13,6 @@ use crate::msg::{
     Quaternion, Time, TwistStamped,
 };
 
-/// The frame the daemon's task (the tip, the targets, Ĵ's rows) is in, unless `--frame-id`
-/// names another.
-pub const DEFAULT_FRAME: &str = "jservo_base";
-
 /// MoveIt Servo's status codes (`moveit_msgs/ServoStatus`), which `~/status_code` carries.
 pub mod servo_code {
     /// Not running (no plant, an e-stop, no daemon).
@@ -441,10 +437,26 @@ pub fn command_order<S: AsRef<str>, T: AsRef<str>>(
 }
 
 /// The velocity command of a forward_command_controller: `rates` (the model's order) in the
-/// controller's `order`.
-pub fn velocity_command(rates: &[f64], order: &[usize]) -> Float64MultiArray {
+/// controller's `order`. Its one layout dimension is labelled `velocity seq=<n> sent_ns=<t>`:
+/// the plant's `n`-th command, which the daemon wrote at `t` on its CLOCK_MONOTONIC (a
+/// forward controller reads only `data`; the label lets the far side count losses and
+/// reorderings, and time the link on the same host).
+pub fn velocity_command(
+    rates: &[f64],
+    order: &[usize],
+    seq: u64,
+    sent_ns: u64,
+) -> Float64MultiArray {
+    let n = order.len() as u32;
     Float64MultiArray {
-        layout: MultiArrayLayout::default(),
+        layout: MultiArrayLayout {
+            dim: vec![MultiArrayDimension {
+                label: format!("velocity seq={seq} sent_ns={sent_ns}"),
+                size: n,
+                stride: n,
+            }],
+            data_offset: 0,
+        },
         data: order.iter().map(|&i| rates[i]).collect(),
     }
 }
@@ -538,10 +550,10 @@ mod tests {
             Err(JointRefusal::NotFinite("a".into()))
         );
         let order = command_order(&model, &["c", "a", "b"]).unwrap();
-        assert_eq!(
-            velocity_command(&[0.1, 0.2, 0.3], &order).data,
-            vec![0.3, 0.1, 0.2]
-        );
+        let c = velocity_command(&[0.1, 0.2, 0.3], &order, 7, 123);
+        assert_eq!(c.data, vec![0.3, 0.1, 0.2]);
+        assert_eq!(c.layout.dim[0].label, "velocity seq=7 sent_ns=123");
+        assert_eq!((c.layout.dim[0].size, c.layout.dim[0].stride), (3, 3));
         for (bad, why) in [
             (vec!["a", "b"], "2 joints"),
             (vec!["a", "b", "x"], "`x` is not"),

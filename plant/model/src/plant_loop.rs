@@ -46,6 +46,8 @@ pub struct PlantCommand<const N: usize> {
     pub epoch: u64,
     /// Its number (0: no command yet).
     pub seq: u64,
+    /// When the daemon wrote it, on its CLOCK_MONOTONIC, ns.
+    pub sent_ns: u64,
     /// The daemon's period, ns (stretches the watchdog of a slow loop).
     pub period_ns: u64,
     /// The daemon's joint count (another than `N` is refused).
@@ -61,6 +63,7 @@ impl<const N: usize> PlantCommand<N> {
     pub const NONE: PlantCommand<N> = PlantCommand {
         epoch: 0,
         seq: 0,
+        sent_ns: 0,
         period_ns: 0,
         joints: 0,
         run: false,
@@ -237,6 +240,7 @@ impl<const N: usize> PlantLoop<N> {
                 }
                 SVector::zeros()
             };
+            robot.commanded(&self.held, cmd.seq, cmd.sent_ns);
             if ours {
                 self.counts.commands += 1;
             }

@@ -29,6 +29,11 @@ pub trait Robot<const N: usize> {
     fn apply(&mut self, omega: &SVector<f64, N>, dt: f64) -> Applied<N>;
     /// Stops all motion now (watchdog, shutdown).
     fn stop(&mut self);
+    /// A new command was taken: `rates` (zeros for one refused), the daemon's command `seq`,
+    /// written at `sent_ns` on its CLOCK_MONOTONIC. A robot behind a link sends it on now,
+    /// rather than at the next [`apply`](Robot::apply) (a wake-up later); a simulator has
+    /// nothing to do until it integrates.
+    fn commanded(&mut self, _rates: &SVector<f64, N>, _seq: u64, _sent_ns: u64) {}
     /// Whether the measurements come from a simulation.
     fn is_simulated(&self) -> bool;
     /// Whether the robot's measurements are current: false while a hardware link has lost

@@ -20,6 +20,7 @@ fn cmd(seq: u64, rates: [f64; N]) -> PlantCommand<N> {
     PlantCommand {
         epoch: 5,
         seq,
+        sent_ns: seq * MS,
         period_ns: MS,
         joints: N as u32,
         run: true,
@@ -170,4 +171,46 @@ fn the_goodbye_stops_the_robot_and_answers_the_last_command() {
         (g.answers, g.executed),
         ((5, 7), SVector::<f64, N>::zeros())
     );
+}
+
+/// A simulator that remembers what it was told the moment each command was taken.
+struct Relay {
+    sim: SimPlant<N>,
+    told: Vec<(f64, u64, u64)>,
+}
+
+impl Robot<N> for Relay {
+    fn read(&mut self) -> RobotState<N> {
+        self.sim.read()
+    }
+    fn apply(&mut self, omega: &SVector<f64, N>, dt: f64) -> crate::sim::Applied<N> {
+        Robot::apply(&mut self.sim, omega, dt)
+    }
+    fn stop(&mut self) {
+        self.sim.halt();
+    }
+    fn commanded(&mut self, rates: &SVector<f64, N>, seq: u64, sent_ns: u64) {
+        self.told.push((rates[0], seq, sent_ns));
+    }
+    fn is_simulated(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn a_robot_behind_a_link_is_told_each_new_command_once_as_it_is_taken() {
+    let mut l = PlantLoop::<N>::new(WATCHDOG, 0);
+    let mut r = Relay {
+        sim: robot(),
+        told: Vec::new(),
+    };
+    let mut rates = [0.0; N];
+    rates[0] = 0.1;
+    let mut events = |_| {};
+    l.step(MS, &mut r, &cmd(1, rates), &mut events);
+    l.step(2 * MS, &mut r, &cmd(1, rates), &mut events);
+    rates[0] = f64::NAN;
+    l.step(3 * MS, &mut r, &cmd(2, rates), &mut events);
+    // Once per command, with its number and the daemon's stamp; a refused one as zeros.
+    assert_eq!(r.told, vec![(0.1, 1, MS), (0.0, 2, 2 * MS)]);
 }
