@@ -173,7 +173,7 @@ pub enum Command {
     /// --accept-commands, ~/release only with --accept-release: plain DDS lets anyone on the
     /// network and domain publish. Runs until Ctrl-C; docs/ros2.md has the details.
     #[command(after_help = EXIT_CODES)]
-    Ros2(Ros2Args),
+    Ros2(jservo_flags::Ros2BridgeArgs),
     /// The faults the robot's daemon recorded (plant lost, refused measurements, an unhealthy
     /// estimator, the plant's watchdog, a silent stream, an e-stop), oldest first, each with
     /// how it clears and what the 50 steps before it did. Kept across daemon restarts.
@@ -494,48 +494,6 @@ pub struct StreamArgs {
 #[derive(Debug, Args)]
 pub struct TipFeedArgs {
     /// Print the summary as one JSON object.
-    #[arg(long)]
-    pub json: bool,
-    /// The robot.
-    #[command(flatten)]
-    pub robot: RobotArgs,
-}
-
-/// `jservo ros2`.
-#[derive(Debug, Args)]
-pub struct Ros2Args {
-    /// The DDS domain id, 0 to 232 [default: $ROS_DOMAIN_ID, else 0].
-    #[arg(long, value_name = "ID", value_parser = clap::value_parser!(u16).range(0..=232))]
-    pub domain_id: Option<u16>,
-    /// The node's namespace [default: /jservo/<robot>, with `-` as `_`].
-    #[arg(long, value_name = "NS")]
-    pub namespace: Option<String>,
-    /// Where the plant's joints are republished (sensor_msgs/JointState, frame_id
-    /// `jservo/<robot>`), or `none`. With `jservo-plant ros2` the robot publishes its own
-    /// /joint_states, and the plant refuses this echo by its frame_id.
-    #[arg(long, default_value = "/joint_states", value_name = "TOPIC|none")]
-    pub joint_states: String,
-    /// Publish the status this many times a second, 1 to 1000.
-    #[arg(long, default_value_t = 100.0, value_name = "HZ",
-          value_parser = |s: &str| jservo_flags::parse::in_range(s, 1.0, 1000.0))]
-    pub rate: f64,
-    /// The frame_id of the task (the tip, the targets, Ĵ's rows); a message in another frame is
-    /// refused (no transforms here), one with an empty frame_id is taken as in this one.
-    #[arg(long, default_value = jservo_ros2::bridge::DEFAULT_FRAME, value_name = "FRAME")]
-    pub frame_id: String,
-    /// Subscribe to ~/delta_twist_cmds (geometry_msgs/TwistStamped) and ~/pose_target_cmds
-    /// (geometry_msgs/PoseStamped): anyone who can publish on the domain can then move the
-    /// robot.
-    #[arg(long)]
-    pub accept_commands: bool,
-    /// Subscribe to ~/release (std_msgs/Empty), which ends an e-stop.
-    #[arg(long)]
-    pub accept_release: bool,
-    /// A twist older than this is stale and the robot holds, s (0.01 to 10).
-    #[arg(long, default_value_t = 0.1, value_name = "S",
-          value_parser = |s: &str| jservo_flags::parse::in_range(s, 0.01, 10.0))]
-    pub command_timeout: f64,
-    /// Print the summary at exit as one JSON object.
     #[arg(long)]
     pub json: bool,
     /// The robot.

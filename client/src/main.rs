@@ -37,12 +37,21 @@ fn main() -> ExitCode {
          process to start clears its shared memory",
         None,
     );
-    if let Command::Up(up) = &mut cli.command {
-        if let Some(file) = up.shared.config.clone() {
-            let tail: Vec<OsString> = std::env::args_os().skip(2).collect();
-            *up = jservo_flags::config::parse_with_file("jservo up", &tail, &file)
-                .unwrap_or_else(|e| e.exit());
+    let tail = || std::env::args_os().skip(2).collect::<Vec<OsString>>();
+    match &mut cli.command {
+        Command::Up(up) => {
+            if let Some(file) = up.shared.config.clone() {
+                *up = jservo_flags::config::parse_with_file("jservo up", &tail(), &file)
+                    .unwrap_or_else(|e| e.exit());
+            }
         }
+        Command::Ros2(bridge) => {
+            if let Some(file) = bridge.config.clone() {
+                *bridge = jservo_flags::config::parse_with_file("jservo ros2", &tail(), &file)
+                    .unwrap_or_else(|e| e.exit());
+            }
+        }
+        _ => {}
     }
     // Commands that start or stop this user's own processes do not address another user's
     // robot: with JSERVO_OWNER naming someone else they would start a second robot, or signal

@@ -77,6 +77,19 @@ impl Netns {
         &self.name
     }
 
+    /// The IPv4 multicast groups joined on its interface `dev` (`ip maddr`).
+    pub fn multicast_groups(&self, dev: &str) -> Vec<String> {
+        let o = Command::new("ip")
+            .args(["-n", &self.name, "maddr", "show", "dev", dev])
+            .output()
+            .expect("ip maddr");
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("inet "))
+            .map(|g| g.split_whitespace().next().unwrap_or("").to_owned())
+            .collect()
+    }
+
     /// `program` to run inside it.
     pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
         let mut c = Command::new("ip");
@@ -204,6 +217,19 @@ pub fn peer(ns: &Netns, args: &[&str]) -> Output {
     c.arg(root().join("tests/peers/cyclonedds/peer.py"))
         .args(args);
     c.output().expect("run the Cyclone DDS peer")
+}
+
+/// `peer.py graph NODE DISTRO --domain D` inside `ns`: the node's entry on
+/// `ros_discovery_info` read in `distro`'s format, with what Cyclone discovered, as JSON.
+pub fn graph(ns: &Netns, domain: u16, node: &str, distro: &str) -> serde_json::Value {
+    let d = domain.to_string();
+    let o = peer(ns, &["graph", node, distro, "--domain", &d]);
+    assert!(
+        o.status.success(),
+        "graph {node}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON line")
 }
 
 /// `peer.py echo TOPIC TYPE --count N --domain D` inside `ns`: the samples, as JSON values.

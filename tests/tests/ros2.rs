@@ -47,8 +47,52 @@ fn the_bridge_publishes_the_loop_as_ros_2_messages_that_cyclone_dds_reads() {
     }
     let live = Live::started("ros2-out", &[]);
     let ns = Netns::new("ros2out");
-    let mut b = bridge(&live, &ns, &[]);
+    // The graph's settings from a config file: Humble's format, DDS on the loopback only.
+    let config = live.dir.join("bridge.toml");
+    std::fs::write(&config, "ros-distro = \"humble\"\ninterface = \"lo\"\n").unwrap();
+    let mut b = bridge(&live, &ns, &["--config", config.to_str().unwrap()]);
+    assert!(b.stderr().contains("(humble, on lo)"), "{}", b.stderr());
     let ns_name = format!("/jservo/{}", live.name.replace('-', "_"));
+    // The node on ros_discovery_info, as `ros2 node list` reads it: in Humble's format (24-byte
+    // ids, the GUID's 16 and zeros), with exactly the writers and readers Cyclone discovered of
+    // that participant.
+    let node = dds::graph(&ns, 7, &ns_name, "humble");
+    assert_eq!(
+        (node["namespace"].as_str(), node["name"].as_str()),
+        (Some("/jservo"), Some(live.name.replace('-', "_").as_str())),
+        "{node}"
+    );
+    let id = |v: &serde_json::Value| {
+        let h = v.as_str().unwrap();
+        assert!(
+            h.len() == 48 && h.ends_with(&"0".repeat(16)),
+            "a Humble Gid: {h}"
+        );
+        h[..32].to_owned()
+    };
+    let me = id(&node["participant"]);
+    for (list, kind, want) in [
+        (
+            "writers",
+            "publications",
+            vec!["joint_states", "tip_pose", "status", "jacobian"],
+        ),
+        ("readers", "subscriptions", vec!["tip_measurement", "stop"]),
+    ] {
+        let topics: Vec<String> = node[list]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|g| {
+                let e = &node[kind][id(g)];
+                assert_eq!(e["participant"].as_str(), Some(me.as_str()), "{node}");
+                e["topic"].as_str().unwrap().to_owned()
+            })
+            .collect();
+        for t in want {
+            assert!(topics.iter().any(|x| x.ends_with(t)), "{t} in {topics:?}");
+        }
+    }
     // /joint_states: the daemon's joints, named by its model, at the daemon's q (the arm holds
     // still at its start, so the status read after agrees to the bit).
     let js = dds::echo(&ns, 7, "/joint_states", "JointState", 3);
@@ -383,6 +427,13 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
     let said: serde_json::Value = serde_json::from_str(robot.stdout().trim()).unwrap();
     assert!(said["received"].as_u64().unwrap() > 1000, "{said}");
     assert_eq!(said["refused"], 0, "{said}");
+    // Numbered by the plant: none came after a later one. (Some were lost while the robot's
+    // process was stopped: the reliable writer keeps only the newest 10.)
+    assert_eq!(said["out_of_order"], 0, "{said}");
+    assert!(
+        said["last_seq"].as_u64() > said["first_seq"].as_u64(),
+        "{said}"
+    );
 }
 
 #[test]
@@ -419,11 +470,14 @@ fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_re
         "7",
         "--tip-source",
         "external",
+        "--interface",
+        "eth0",
     ]);
     let mut plant = Proc::spawn_command(cmd, "jservo-plant ros2");
     wait_until("the loop running", || status(&r)["state"] == "running");
     let mut cmd = ctl.command(bin("jservo"));
-    cmd.args(["ros2", "--robot", &r, "--domain-id", "7"]);
+    cmd.args(["ros2", "--robot", &r, "--domain-id", "7"])
+        .args(["--interface", "10.77.0.1"]);
     let mut b = Proc::spawn_command(cmd, "jservo ros2");
     wait_until("the camera's frames in use", || {
         status(&r)["frames_used"].as_u64().is_some_and(|n| n > 30)
@@ -443,6 +497,15 @@ fn across_hosts_a_graph_camera_steers_a_ros2_control_robot_and_a_pulled_cable_re
     assert!(
         error < 2e-3,
         "the true tip {truth} is {error} m from {to:?}: {st}"
+    );
+    // Both DDS programs on `ctl` were told to use its cable (eth0, by name and by address):
+    // discovery's multicast group is joined there and not on the loopback.
+    const SPDP_GROUP: &str = "239.255.0.1";
+    assert!(ctl.multicast_groups("eth0").iter().any(|g| g == SPDP_GROUP));
+    assert!(
+        !ctl.multicast_groups("lo").iter().any(|g| g == SPDP_GROUP),
+        "{:?}",
+        ctl.multicast_groups("lo")
     );
     // The robot's cable pulled: its plant publishes nothing, the daemon holds with its plant
     // lost; plugged back in, everything goes on.

@@ -281,3 +281,66 @@ message!(
     DiagnosticArray,
     "diagnostic_msgs::msg::dds_::DiagnosticArray_"
 );
+
+/// An entity id of the ROS graph (`rmw_dds_common/Gid`): a DDS GUID's 16 bytes, in the size
+/// of the distribution's wire format.
+pub trait Gid:
+    Serialize + for<'de> Deserialize<'de> + Clone + Copy + std::fmt::Debug + PartialEq + Send + 'static
+{
+    /// The id of the entity with this GUID.
+    fn of(guid: [u8; 16]) -> Self;
+}
+
+/// `rmw_dds_common/Gid` from Iron on: `uint8[16]`.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq)]
+pub struct Gid16(pub [u8; 16]);
+
+impl Gid for Gid16 {
+    fn of(guid: [u8; 16]) -> Self {
+        Gid16(guid)
+    }
+}
+
+/// `rmw_dds_common/Gid` up to Humble: `char[24]`, the GUID's 16 bytes and 8 zeros.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq)]
+pub struct Gid24(pub [u8; 24]);
+
+impl Gid for Gid24 {
+    fn of(guid: [u8; 16]) -> Self {
+        let mut g = [0; 24];
+        g[..16].copy_from_slice(&guid);
+        Gid24(g)
+    }
+}
+
+/// `rmw_dds_common/NodeEntitiesInfo`: a node and the readers and writers it has.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct NodeEntitiesInfo<G> {
+    /// `/jservo`.
+    pub node_namespace: String,
+    /// `fr3`.
+    pub node_name: String,
+    /// Its readers (subscriptions).
+    pub reader_gid_seq: Vec<G>,
+    /// Its writers (publishers).
+    pub writer_gid_seq: Vec<G>,
+}
+
+/// `rmw_dds_common/ParticipantEntitiesInfo`, on the DDS topic `ros_discovery_info`: the nodes
+/// a participant holds (what `ros2 node list` and `ros2 node info` read).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct ParticipantEntitiesInfo<G> {
+    /// The participant.
+    pub gid: G,
+    /// Its nodes.
+    pub node_entities_info_seq: Vec<NodeEntitiesInfo<G>>,
+}
+
+impl Message for ParticipantEntitiesInfo<Gid16> {
+    const TYPE: &'static str = PARTICIPANT_ENTITIES_INFO;
+}
+impl Message for ParticipantEntitiesInfo<Gid24> {
+    const TYPE: &'static str = PARTICIPANT_ENTITIES_INFO;
+}
+
+const PARTICIPANT_ENTITIES_INFO: &str = "rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_";

@@ -20,7 +20,9 @@ use jservo_wire::control::{Request, Status};
 use jservo_wire::{outln, Names, TipSample};
 use serde_json::json;
 
-use crate::cli::{exit, Ros2Args};
+use jservo_flags::Ros2BridgeArgs as Ros2Args;
+
+use crate::cli::exit;
 use crate::command::link::Link;
 use crate::command::{Exit, UsageError};
 
@@ -38,7 +40,7 @@ fn namespace(args: &Ros2Args) -> Result<String> {
         Some(ns) => ns.trim_end_matches('/').to_owned(),
         None => format!("/jservo/{}", args.robot.robot.replace('-', "_")),
     };
-    graph::valid_ros_name(&ns).map_err(|e| UsageError(format!("--namespace {e}")))?;
+    graph::node_of(&ns).map_err(|e| UsageError(format!("--namespace {e}")))?;
     Ok(ns)
 }
 
@@ -70,7 +72,7 @@ fn refuse(counts: &mut Counts, key: &'static str, what: &str, why: impl std::fmt
 
 /// The writers of what the bridge publishes.
 struct Out {
-    /// None: `--joint-states none`.
+    /// None: `--echo-joints none`.
     joint_states: Option<Writer<msg::JointState>>,
     tip_pose: Writer<msg::PoseStamped>,
     status: Writer<msg::DiagnosticArray>,
@@ -101,10 +103,7 @@ struct TipOut {
 pub fn run(args: &Ros2Args) -> Result<u8> {
     let names = Names::new(&args.robot.robot).map_err(|e| UsageError(e.to_string()))?;
     let ns = namespace(args)?;
-    let domain = match args.domain_id {
-        Some(d) => d,
-        None => graph::domain_from_env().map_err(UsageError)?,
-    };
+    let settings = graph::Settings::of(&args.dds).map_err(UsageError)?;
     let link = Link::new(&args.robot.robot)?;
     let first = link.status()?;
     let client = link.requester()?;
@@ -113,14 +112,15 @@ pub fn run(args: &Ros2Args) -> Result<u8> {
         .open_blackboard(&names.status())?
         .ok_or_else(|| Exit::new(exit::NO_DAEMON, "the daemon's status is gone"))?;
     let mut status = conn.reader::<Status>(&status_board, &names.status())?;
-    let g = Graph::join(domain).map_err(|e| Exit::new(exit::FAILED, e))?;
+    let mut g = Graph::join(&settings).map_err(|e| Exit::new(exit::FAILED, e))?;
     let (out, mut inp) = open_topics(&g, &ns, args)?;
+    g.announce(&ns).map_err(|e| Exit::new(exit::FAILED, e))?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handlers")?;
     }
     eprintln!(
-        "jservo ros2: robot `{}` on DDS domain {domain} as {ns} ({} joints, frame `{}`); \
+        "jservo ros2: robot `{}` on {settings} as the node {ns} ({} joints, frame `{}`); \
          commands {}, release {}",
         names.robot(),
         first.joints,
@@ -295,7 +295,7 @@ fn open_topics(g: &Graph, ns: &str, args: &Ros2Args) -> Result<(Out, In)> {
     let topic = |t: &str| format!("{ns}/{t}");
     let ddse = |e: String| Exit::new(exit::FAILED, e);
     let out = Out {
-        joint_states: match args.joint_states.as_str() {
+        joint_states: match args.echo_joints.as_str() {
             "none" => None,
             topic => Some(g.writer(topic).map_err(ddse)?),
         },

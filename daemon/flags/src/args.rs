@@ -1035,12 +1035,95 @@ pub enum Ros2TipSource {
     External,
 }
 
-/// How to reach a ros2_control robot over DDS (`jservo-plant ros2`).
+/// The ROS 2 distribution of the graph. Topics put the same bytes on the wire in all of them;
+/// the graph's own topic (`ros_discovery_info`, which `ros2 node list` reads) differs: its
+/// entity ids are 24 bytes up to Humble, 16 from Iron on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RosDistro {
+    /// Humble Hawksbill (2022, LTS).
+    Humble,
+    /// Iron Irwini (2023).
+    Iron,
+    /// Jazzy Jalisco (2024, LTS).
+    Jazzy,
+    /// Kilted Kaiju (2025).
+    Kilted,
+    /// Lyrical Luth (2026, LTS).
+    Lyrical,
+    /// Rolling Ridley (the development line).
+    Rolling,
+}
+
+impl RosDistro {
+    /// The size of a graph entity id (`rmw_dds_common/Gid`) on the wire, bytes.
+    pub fn gid_bytes(self) -> usize {
+        match self {
+            RosDistro::Humble => 24,
+            _ => 16,
+        }
+    }
+
+    /// The distribution `$ROS_DISTRO` names (what a ROS install's setup script sets), else
+    /// Jazzy.
+    pub fn from_env() -> Result<RosDistro, String> {
+        use clap::ValueEnum;
+        match std::env::var("ROS_DISTRO") {
+            Err(_) => Ok(RosDistro::Jazzy),
+            Ok(v) => RosDistro::from_str(v.trim(), true).map_err(|_| {
+                format!(
+                    "ROS_DISTRO={v} is not a distribution jservo knows (humble, iron, jazzy, \
+                     kilted, lyrical, rolling): give --ros-distro"
+                )
+            }),
+        }
+    }
+}
+
+/// How a jservo program joins a ROS 2 graph over DDS (`jservo ros2`, `jservo-plant ros2`).
 #[derive(Debug, Clone, PartialEq, Args)]
-pub struct Ros2LinkArgs {
+pub struct DdsArgs {
     /// The DDS domain id, 0 to 232 [default: $ROS_DOMAIN_ID, else 0].
     #[arg(long, value_name = "ID", value_parser = clap::value_parser!(u16).range(0..=232))]
     pub domain_id: Option<u16>,
+    /// The ROS 2 distribution of the graph (Humble cannot talk to later ones)
+    /// [default: $ROS_DISTRO, else jazzy].
+    #[arg(long, value_name = "DISTRO", value_enum)]
+    pub ros_distro: Option<RosDistro>,
+    /// The network interfaces DDS uses, by name (`eth0`) or IPv4 address, comma-separated:
+    /// discovery multicasts only there, and only their addresses are announced (the sockets
+    /// still listen on all of this host's addresses) [default: every interface].
+    #[arg(long, value_name = "IF", value_delimiter = ',')]
+    pub interface: Vec<String>,
+}
+
+impl DdsArgs {
+    /// The distribution: the flag, else `$ROS_DISTRO`, else Jazzy.
+    pub fn distro(&self) -> Result<RosDistro, String> {
+        self.ros_distro.map_or_else(RosDistro::from_env, Ok)
+    }
+
+    /// As `--name=value` words.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        push_opt(&mut out, "domain-id", &self.domain_id);
+        if let Some(d) = self.ros_distro {
+            use clap::ValueEnum;
+            let name = d.to_possible_value().expect("not hidden");
+            push(&mut out, "ros-distro", name.get_name());
+        }
+        if !self.interface.is_empty() {
+            push(&mut out, "interface", self.interface.join(","));
+        }
+        out
+    }
+}
+
+/// How to reach a ros2_control robot over DDS (`jservo-plant ros2`).
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct Ros2LinkArgs {
+    /// The graph.
+    #[command(flatten)]
+    pub dds: DdsArgs,
     /// The robot's joint states (sensor_msgs/JointState, as joint_state_broadcaster
     /// publishes them): joints are matched by name to the model's.
     #[arg(long, default_value = "/joint_states", value_name = "TOPIC")]
@@ -1070,8 +1153,7 @@ pub struct Ros2LinkArgs {
 impl Ros2LinkArgs {
     /// As `--name=value` words.
     pub fn to_flags(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        push_opt(&mut out, "domain-id", &self.domain_id);
+        let mut out = self.dds.to_flags();
         push(&mut out, "joint-states", &self.joint_states);
         push(&mut out, "command-topic", &self.command_topic);
         if !self.command_joints.is_empty() {
@@ -1109,6 +1191,56 @@ impl PlantRos2Args {
         out.extend(self.process.to_flags());
         out
     }
+}
+
+/// The frame the daemon's task (the tip, the targets, Ĵ's rows) is in on a ROS 2 graph, unless
+/// `jservo ros2 --frame-id` names another.
+pub const ROS_FRAME: &str = "jservo_base";
+
+/// Everything `jservo ros2`, the bridge, takes.
+#[derive(Debug, Clone, PartialEq, Args)]
+pub struct Ros2BridgeArgs {
+    /// The graph.
+    #[command(flatten)]
+    pub dds: DdsArgs,
+    /// The node's namespace [default: /jservo/<robot>, with `-` as `_`].
+    #[arg(long, value_name = "NS")]
+    pub namespace: Option<String>,
+    /// Where the plant's joints are republished (sensor_msgs/JointState, frame_id
+    /// `jservo/<robot>`), or `none`. With `jservo-plant ros2` the robot publishes its own
+    /// /joint_states, and the plant refuses this echo by its frame_id.
+    #[arg(long, default_value = "/joint_states", value_name = "TOPIC|none")]
+    pub echo_joints: String,
+    /// Publish the status this many times a second, 1 to 1000.
+    #[arg(long, default_value_t = 100.0, value_name = "HZ",
+          value_parser = |s: &str| crate::parse::in_range(s, 1.0, 1000.0))]
+    pub rate: f64,
+    /// The frame_id of the task (the tip, the targets, Ĵ's rows); a message in another frame is
+    /// refused (no transforms here), one with an empty frame_id is taken as in this one.
+    #[arg(long, default_value = ROS_FRAME, value_name = "FRAME")]
+    pub frame_id: String,
+    /// Subscribe to ~/delta_twist_cmds (geometry_msgs/TwistStamped) and ~/pose_target_cmds
+    /// (geometry_msgs/PoseStamped): anyone who can publish on the domain can then move the
+    /// robot.
+    #[arg(long)]
+    pub accept_commands: bool,
+    /// Subscribe to ~/release (std_msgs/Empty), which ends an e-stop.
+    #[arg(long)]
+    pub accept_release: bool,
+    /// A twist older than this is stale and the robot holds, s (0.01 to 10).
+    #[arg(long, default_value_t = 0.1, value_name = "S",
+          value_parser = |s: &str| crate::parse::in_range(s, 0.01, 10.0))]
+    pub command_timeout: f64,
+    /// Read flags from this TOML file, keys named as the flags (`domain-id = 7`,
+    /// `accept-commands = true`); a flag given here wins over the file.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Print the summary at exit as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// The robot.
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// Everything `jservod` takes.

@@ -14,7 +14,8 @@ use clap::error::ErrorKind;
 use clap::{ArgAction, Args, Command, FromArgMatches};
 
 use crate::args::{
-    ControlArgs, DaemonArgs, FrankaLinkArgs, PlantArgs, PlantProcessArgs, SharedArgs, UpArgs,
+    ControlArgs, DaemonArgs, DdsArgs, FrankaLinkArgs, PlantArgs, PlantProcessArgs, PlantRos2Args,
+    Ros2BridgeArgs, SharedArgs, UpArgs,
 };
 
 /// The long names of `cmd`'s arguments (without `help` and `version`).
@@ -32,7 +33,16 @@ fn command_of<A: Args>(name: &'static str) -> Command {
 
 /// Every key any jservo process accepts in a config file.
 pub fn all_keys() -> Vec<String> {
-    keys(&command_of::<UpArgs>("up"))
+    let mut all = keys(&command_of::<UpArgs>("up"));
+    for k in keys(&command_of::<PlantRos2Args>("ros2"))
+        .into_iter()
+        .chain(keys(&command_of::<Ros2BridgeArgs>("bridge")))
+    {
+        if !all.contains(&k) {
+            all.push(k);
+        }
+    }
+    all
 }
 
 /// The defaults of an argument group: what an empty command line gives (so a default is
@@ -230,11 +240,16 @@ fn toml_value(text: &str) -> String {
     }
 }
 
+/// The keys of `cmd` that `include` takes, each commented out at its default, under `title`;
+/// a key an earlier section shows is not repeated (a TOML file has each key once).
 fn section(out: &mut String, title: &str, cmd: &Command, include: &dyn Fn(&str) -> bool) {
     out.push_str(&format!("\n# --- {title}\n"));
     for arg in cmd.get_arguments() {
         let Some(key) = arg.get_long() else { continue };
         if key == "help" || key == "version" || !include(key) {
+            continue;
+        }
+        if out.contains(&format!("\n#{key} = ")) {
             continue;
         }
         let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
@@ -290,8 +305,9 @@ fn textwrap(text: &str, width: usize) -> Vec<String> {
 /// --default`): remove the `#` in front of a key to set it.
 pub fn template() -> String {
     let mut out = String::from(
-        "# jservo configuration: give it to `jservod --config FILE`, `jservo-plant sim|franka \
-         --config FILE`\n# or `jservo up --config FILE`. The keys are the flags' names; a flag on the \
+        "# jservo configuration: give it to `jservod --config FILE`, `jservo-plant \
+         sim|franka|ros2 --config FILE`,\n# `jservo up --config FILE` or `jservo ros2 --config \
+         FILE`. The keys are the flags' names; a flag on the \
          command line\n# wins over the file. Each process takes its own keys and leaves the \
          other's. Every key is\n# shown commented out at its default: remove the `#` in front \
          of a key to set it.\n",
@@ -337,6 +353,24 @@ pub fn template() -> String {
     section(&mut out, "jservo up", &command_of::<UpArgs>("up"), &|k| {
         k == "run-dir" || k == "plant"
     });
+    section(
+        &mut out,
+        "jservo-plant ros2 and jservo ros2: the ROS 2 graph",
+        &command_of::<DdsArgs>("dds"),
+        &all,
+    );
+    section(
+        &mut out,
+        "jservo-plant ros2: a ros2_control robot (keys shown above are not repeated)",
+        &command_of::<PlantRos2Args>("ros2"),
+        &|k| k != "config",
+    );
+    section(
+        &mut out,
+        "jservo ros2: the bridge",
+        &command_of::<Ros2BridgeArgs>("bridge"),
+        &|k| k != "config",
+    );
     out
 }
 

@@ -12,10 +12,10 @@ pub mod parse;
 pub mod sim;
 
 pub use args::{
-    ControlArgs, DaemonArgs, Described, DescriptionArgs, FrankaLinkArgs, JservodArgs, LoopParts,
-    PlantArgs, PlantFrankaArgs, PlantKind, PlantProcessArgs, PlantRos2Args, PlantSimArgs,
-    RobotArgs, Ros2LinkArgs, Ros2TipSource, SensorArgs, SharedArgs, TipSource, TrackArg, UpArgs,
-    WithLoop, FR3_TIP_LINK, FR3_URDF,
+    ControlArgs, DaemonArgs, DdsArgs, Described, DescriptionArgs, FrankaLinkArgs, JservodArgs,
+    LoopParts, PlantArgs, PlantFrankaArgs, PlantKind, PlantProcessArgs, PlantRos2Args,
+    PlantSimArgs, RobotArgs, Ros2BridgeArgs, Ros2LinkArgs, Ros2TipSource, RosDistro, SensorArgs,
+    SharedArgs, TipSource, TrackArg, UpArgs, WithLoop, FR3_TIP_LINK, FR3_URDF,
 };
 
 /// A value that parsed but cannot be used (a target out of reach, a start outside the limits,

@@ -8,6 +8,12 @@ no ROS installation is involved.
     peer.py pub TOPIC TYPE JSON [--rate HZ] [--count N] [--stamp-now]
         publishes the message JSON (fields as in the .msg file) N times at HZ; --stamp-now sets
         header.stamp to the time of each sending
+    peer.py graph NODE {humble,jazzy} [--timeout S]
+        reads ros_discovery_info (rmw_dds_common/ParticipantEntitiesInfo, its Gid in the
+        distribution's size) until the node NODE (/namespace/name) is in it, and prints one JSON
+        line: its namespace, name, the hex ids of its readers and writers and of its
+        participant, and every publication and subscription Cyclone discovered (topic, id,
+        participant id), for the test to match against
 """
 
 import argparse
@@ -20,7 +26,7 @@ from typing import get_type_hints
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import float64, int8, int32, sequence, uint8, uint32
+from cyclonedds.idl.types import array, float64, int8, int32, sequence, uint8, uint32
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -180,6 +186,75 @@ def build(cls, value):
     return cls(**kwargs)
 
 
+def graph_types(size):
+    """ParticipantEntitiesInfo with its Gid of `size` bytes (24: Humble, 16: Iron and later).
+    Declared without defaults: Cyclone's type builder refuses a defaulted array."""
+    @dataclass
+    class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+        data: array[uint8, size]
+
+    @dataclass
+    class NodeEntitiesInfo(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+        node_namespace: str
+        node_name: str
+        reader_gid_seq: sequence[Gid]
+        writer_gid_seq: sequence[Gid]
+
+    @dataclass
+    class ParticipantEntitiesInfo(IdlStruct,
+                                  typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+        gid: Gid
+        node_entities_info_seq: sequence[NodeEntitiesInfo]
+
+    return ParticipantEntitiesInfo
+
+
+def graph(a):
+    """peer.py graph: the node's entry on ros_discovery_info, and what discovery saw."""
+    from cyclonedds.builtin import (BuiltinDataReader, BuiltinTopicDcpsPublication,
+                                    BuiltinTopicDcpsSubscription)
+    dp = DomainParticipant(a.domain)
+    cls = graph_types(24 if a.type == "humble" else 16)
+    topic = Topic(dp, "ros_discovery_info", cls)
+    q = Qos(Policy.Reliability.Reliable(100_000_000), Policy.Durability.TransientLocal,
+            Policy.History.KeepLast(1))
+    reader = DataReader(dp, topic, qos=q)
+    pubs = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+    subs = BuiltinDataReader(dp, BuiltinTopicDcpsSubscription)
+    ns, _, name = a.topic.rpartition("/")
+    ns = ns or "/"
+    seen = {"publications": {}, "subscriptions": {}}
+    found, until = None, time.time() + a.timeout
+    while time.time() < until:
+        for kind, r in (("publications", pubs), ("subscriptions", subs)):
+            for e in r.take(N=64):
+                seen[kind][e.key.hex] = {"topic": e.topic_name, "participant": e.participant_key.hex}
+        for s in reader.take(N=16):
+            if not isinstance(s, cls):
+                continue
+            for n in s.node_entities_info_seq:
+                if (n.node_namespace, n.node_name) == (ns, name):
+                    found = (s, n)
+        if found and found[0].gid.data[:16] and len(seen["publications"]) > 0:
+            # Discovery of the node's endpoints may lag its entry: wait until each is seen.
+            ids = {bytes(g.data[:16]).hex() for g in found[1].writer_gid_seq}
+            if ids <= set(seen["publications"]):
+                break
+        time.sleep(0.01)
+    if not found:
+        print(f"timeout: no node {a.topic} on ros_discovery_info", file=sys.stderr)
+        return 1
+    s, n = found
+    hexes = lambda seq: [bytes(g.data).hex() for g in seq]
+    print(json.dumps({
+        "namespace": n.node_namespace, "name": n.node_name,
+        "participant": bytes(s.gid.data).hex(),
+        "readers": hexes(n.reader_gid_seq), "writers": hexes(n.writer_gid_seq),
+        **seen,
+    }), flush=True)
+    return 0
+
+
 def qos(best_effort):
     reliability = Policy.Reliability.BestEffort if best_effort else Policy.Reliability.Reliable(100_000_000)
     return Qos(reliability, Policy.Durability.Volatile, Policy.History.KeepLast(10))
@@ -187,9 +262,9 @@ def qos(best_effort):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("mode", choices=["echo", "pub"])
+    ap.add_argument("mode", choices=["echo", "pub", "graph"])
     ap.add_argument("topic")
-    ap.add_argument("type", choices=sorted(TYPES))
+    ap.add_argument("type", choices=sorted(TYPES) + ["humble", "jazzy"])
     ap.add_argument("message", nargs="?")
     ap.add_argument("--count", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=60.0)
@@ -198,6 +273,8 @@ def main():
     ap.add_argument("--stamp-now", action="store_true")
     ap.add_argument("--domain", type=int, default=0)
     a = ap.parse_args()
+    if a.mode == "graph":
+        return graph(a)
     dp = DomainParticipant(a.domain)
     cls = TYPES[a.type]
     topic = Topic(dp, "rt" + a.topic, cls)

@@ -104,7 +104,7 @@ fn every_flag_passes_through_to_flags_unchanged() {
         .map(|w| w.trim_start_matches("--").split('=').next().unwrap())
         .chain(["track"])
         .collect();
-    for key in all_keys() {
+    for key in keys(&command_of::<UpArgs>("up")) {
         assert!(
             named.contains(&key.as_str()),
             "--{key} is not in EVERY_FLAG"
@@ -308,4 +308,51 @@ fn the_template_lists_every_key_and_uncommented_gives_the_defaults() {
     want.shared.config = None;
     assert_eq!(up, want, "{on}");
     let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn the_ros2_plant_and_bridge_keys_are_known_and_pass_through() {
+    let every = [
+        "--domain-id=7",
+        "--ros-distro=humble",
+        "--interface=lo,10.7.0.1",
+        "--joint-states=/arm/joint_states",
+        "--command-topic=/arm/commands",
+        "--command-joints=a,b",
+        "--joint-timeout-ms=250",
+        "--tip-source=external",
+    ];
+    let plant: crate::args::Ros2LinkArgs = parse(&every);
+    assert_eq!(plant.dds.distro(), Ok(crate::args::RosDistro::Humble));
+    assert_eq!(plant.dds.interface, ["lo", "10.7.0.1"]);
+    let back: crate::args::Ros2LinkArgs = parse(
+        &plant
+            .to_flags()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert_eq!(back, plant);
+    // The bridge's keys in a file, with the command line winning.
+    let f = file(
+        "bridge",
+        "domain-id = 9\nros-distro = \"jazzy\"\naccept-commands = true\nrate = 50\n",
+    );
+    let b: Ros2BridgeArgs = parse_with_file("bridge", &words(&["--rate=20"]), &f).unwrap();
+    assert_eq!(
+        (b.dds.domain_id, b.accept_commands, b.rate),
+        (Some(9), true, 20.0)
+    );
+    // A bridge key in the daemon's file is the other process's, not an error; a typo is one.
+    let d: JservodArgs = parse_with_file("d", &[], &f).unwrap();
+    assert_eq!(d.shared.robot, "youbot");
+    let typo = file("bridge-typo", "accept-comands = true\n");
+    let e = parse_with_file::<Ros2BridgeArgs>("bridge", &[], &typo).unwrap_err();
+    assert!(
+        e.to_string().contains("unknown key `accept-comands`"),
+        "{e}"
+    );
+    for f in [f, typo] {
+        let _ = std::fs::remove_file(f);
+    }
 }
