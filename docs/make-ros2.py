@@ -5,7 +5,7 @@
 tests/peers/cyclonedds/), against `jservo sim` with the same camera.
 
 Usage:  cargo build --release --workspace && sudo python3 docs/make-ros2.py [--runs 3]
-            [--bridge-rate 100] [--twist]
+            [--bridge-rate 100] [--twist] [--latency S] [--endurance S]
 
 Regulation (the default): the youBot 20 cm from its home, the tip from the graph camera only
 (30 Hz, 30 ms late, 0.5 mm of noise, Unix-stamped PointStamped). The daemon starts with the
@@ -18,6 +18,20 @@ target with the same camera (its CSV's true error), one seed per run.
 --twist instead streams 100 Hz twists (5 cm/s along y for 3 s) through the bridge
 (--accept-commands) and reports the tip's speed from 1 s to 3 s against the commanded one, and
 how long after the last twist the tip stops (under 1 mm/s).
+
+--latency S instead times the commands: from the daemon's loop writing one (its stamp in the
+command's layout label) to the robot's process on the other host taking it (a Cyclone listener,
+tests/peers/cyclonedds/robot.py --latency-out), over S seconds, against Cyclone's own
+`ddsperf` ping-pong between the same two namespaces at the same rate and about the same size
+(Debian's cyclonedds-tools, installed by tests/peers/cyclonedds/ddsperf.sh), alternating, --runs
+rounds of each, the plant on any CPU and pinned (--plant-cpu 1: its DDS threads share the
+loop's CPU). Both on one kernel clock, so the one-way time needs no clock synchronisation.
+
+--endurance S runs the daemon at 1 kHz with the DDS robot at 500 Hz (plant, bridge and camera
+as in the regulation) for S seconds, regulating back and forth between two points every 10 s,
+and then the same daemon for S seconds with the simulated plant and no DDS process at all:
+the robot's count of commands lost and out of order, the loop's allocations, and the loop's
+wake-up p99 of each (`jservo stats`) with their ratio.
 
 Needs root (ip netns) and python3 with venv and PyPI (the Cyclone DDS venv is made by
 tests/peers/cyclonedds/setup.sh).
@@ -237,16 +251,160 @@ def twist(py):
         s.close()
 
 
+def percentile(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def ddsperf_round(lan, seconds, size):
+    """Cyclone's ping-pong from `ctl` to `arm` at 1 kHz: the round trips' per-second p50 and
+    p99 (µs), each the median over the seconds."""
+    tool = subprocess.run([os.path.join(PEERS, "ddsperf.sh")], check=True, capture_output=True,
+                          text=True).stdout.strip()
+    pong = lan.run("arm", tool, "-i", "9", "-D", str(seconds + 5), "pong",
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = subprocess.run(["ip", "netns", "exec", lan.hosts["ctl"], tool, "-i", "9", "-D",
+                          str(seconds), "ping", "1000Hz", "size", str(size)],
+                         capture_output=True, text=True).stdout
+    pong.send_signal(2)
+    pong.wait()
+    p50, p99 = [], []
+    for line in out.splitlines():
+        words = line.split()
+        if "50%" in words and "99%" in words:
+            p50.append(float(words[words.index("50%") + 1].rstrip("us")))
+            p99.append(float(words[words.index("99%") + 1].rstrip("us")))
+    if not p50:
+        sys.exit(f"ddsperf printed no round trips:\n{out}")
+    return percentile(p50, 0.5), percentile(p99, 0.5)
+
+
+def jservo_round(py, lan, run, seconds, plant_args):
+    """The daemon and `jservo-plant ros2` on `ctl`, the robot on `arm`: each command's time
+    from the loop to the robot's process (µs), and the robot's counts."""
+    robot = f"mkr-{os.getpid()}-lat{run}"
+    out = os.path.join(tempfile.mkdtemp(prefix="make-ros2-"), "latency")
+    procs = [
+        lan.run("arm", py, os.path.join(PEERS, "robot.py"), "--names", ROBOT_ORDER,
+                "--command-joints", MODEL, "--domain", DOMAIN, "--latency-out", out,
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True),
+        lan.run("ctl", os.path.join(BIN, "jservod"), "--robot", robot,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        lan.run("ctl", os.path.join(BIN, "jservo-plant"), "ros2", "--robot", robot, *plant_args,
+                "--domain-id", DOMAIN, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                text=True),
+    ]
+    wait("the loop running", lambda: (status(robot) or {}).get("state") == "running")
+    time.sleep(seconds)  # pacing: the measurement's length
+    for p in reversed(procs):
+        p.send_signal(15 if p is procs[0] else 2)
+    said = json.loads(procs[0].communicate(timeout=30)[0].strip().splitlines()[-1])
+    procs[1].wait(timeout=30)
+    handoff = next((l.split("write", 1)[1].split("(")[0].strip()
+                    for l in procs[2].communicate(timeout=30)[0].splitlines()
+                    if "loop to DDS write" in l), "?")
+    said["handoff"] = handoff
+    with open(out) as f:
+        lat = [int(x) / 1e3 for x in f]
+    # The first second is matching and warming up.
+    lat = lat[1000:]
+    return percentile(lat, 0.5), percentile(lat, 0.99), said
+
+
+def latency(py, runs, seconds):
+    lan = Lan(f"{os.getpid() % 10000}lat", ["ctl", "arm"])
+    try:
+        print("| round | plant | loop → robot p50 | p99 | lost | out of order | "
+              "of which loop → DDS write | ddsperf round trip p50 | p99 | "
+              "p50 ratio to one way (rtt/2) | p50 ratio to the round trip |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for run in range(1, runs + 1):
+            rounds = [(name, jservo_round(py, lan, run, seconds, args))
+                      for name, args in (("any CPU", ()), ("--plant-cpu 1", ("--plant-cpu", "1")))]
+            d50, d99 = ddsperf_round(lan, seconds, 128)
+            for name, (j50, j99, said) in rounds:
+                print(f"| {run} | {name} | {j50:.0f} µs | {j99:.0f} µs | {said['lost']} | "
+                      f"{said['out_of_order']} | {said['handoff']} | {d50:.0f} µs | {d99:.0f} µs | "
+                      f"{j50 / (d50 / 2):.2f} | {j50 / d50:.2f} |", flush=True)
+    finally:
+        lan.close()
+
+
+def stats(robot):
+    out = jservo(robot, "stats", "--json")
+    return json.loads(out.stdout) if out.returncode == 0 else None
+
+
+def back_and_forth(robot, seconds):
+    """Goals every 10 s, alternating between two points, for `seconds`; the loop's stats of
+    that time (reset at its start)."""
+    other = (START_TIP[0] + 0.05, START_TIP[1] - 0.05, START_TIP[2] - 0.1)
+    jservo(robot, "stats", "--reset")
+    until, k = time.time() + seconds, 0
+    while time.time() < until:
+        goal = (TARGET, other)[k % 2]
+        jservo(robot, "goto", *[f"{v:.5f}" for v in goal])
+        k += 1
+        time.sleep(min(10.0, max(0.0, until - time.time())))  # pacing: the goals' period
+    return stats(robot), k
+
+
+def endurance(py, seconds):
+    goal = ",".join(f"{v:.5f}" for v in TARGET)
+    s = Setup(py, "end", (), ("--goto", goal))
+    try:
+        time.sleep(5)  # pacing: warm-up, out of the figures
+        with_dds, goals = back_and_forth(s.robot, seconds)
+    finally:
+        s.close()
+    logs = {n: open(os.path.join(s.logs, n)).read() for n in ("robot", "plant", "jservod")}
+    said = json.loads(logs["robot"].strip().splitlines()[-1])
+    alloc = lambda log, key: next((l.strip() for l in log.splitlines() if key in l), "?")  # noqa
+    print(f"with DDS ({seconds:.0f} s, {goals} goals): robot received {said['received']} "
+          f"commands, {said['lost']} lost, {said['out_of_order']} out of order "
+          f"(numbers {said['first_seq']} to {said['last_seq']}); "
+          f"{alloc(logs['jservod'], 'rt allocations')}; plant {alloc(logs['plant'], 'loop allocations')}")
+    robot = f"mkr-{os.getpid()}-nodds"
+    logdir = tempfile.mkdtemp(prefix="make-ros2-")
+    procs = [subprocess.Popen([os.path.join(BIN, "jservod"), "--robot", robot, "--goto", goal],
+                              stdout=open(os.path.join(logdir, "jservod"), "w"),
+                              stderr=subprocess.STDOUT),
+             subprocess.Popen([os.path.join(BIN, "jservo-plant"), "sim", "--robot", robot],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        wait("the loop running", lambda: (status(robot) or {}).get("state") == "running")
+        time.sleep(5)  # pacing: warm-up, out of the figures
+        without, _ = back_and_forth(robot, seconds)
+    finally:
+        for p in reversed(procs):
+            p.send_signal(2)
+            p.wait(timeout=30)
+    for name, st in (("with DDS", with_dds), ("without", without)):
+        w = st["wake"]
+        print(f"{name}: wake-up p50 {w['p50_us']:.1f} µs, p99 {w['p99_us']:.1f} µs, "
+              f"p99.9 {w['p99_9_us']:.1f} µs, max {w['max_us']:.0f} µs over {w['count']} periods")
+    print(f"wake-up p99 ratio, with DDS to without: "
+          f"{with_dds['wake']['p99_us'] / without['wake']['p99_us']:.3f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--twist", action="store_true")
+    ap.add_argument("--latency", type=float, metavar="S")
+    ap.add_argument("--endurance", type=float, metavar="S")
     ap.add_argument("--bridge-rate", type=float, default=100.0,
                     help="the bridge's --rate (it takes tip measurements once a tick)")
     a = ap.parse_args()
     if os.geteuid() != 0:
         sys.exit("needs root: it makes network namespaces")
     py = venv_python()
+    if a.latency:
+        latency(py, a.runs, a.latency)
+        return
+    if a.endurance:
+        endurance(py, a.endurance)
+        return
     if a.twist:
         speed, stop, streamed = twist(py)
         print(f"twists 5 cm/s along y for {streamed:.2f} s: the tip moved at {speed * 100:.3f} cm/s "

@@ -368,6 +368,14 @@ fn serve_ros2<const N: usize>(
                 true => Some(process::ExternalTip::standalone(&loop_opts.names)?),
                 false => None,
             };
+            // The DDS threads (the plant's and rustdds's, started by `connect`) share the
+            // loop's CPU when it has one: the loop then hands each command over without
+            // waking another CPU, which costs 50-100 µs on a VM (docs/ros2.md).
+            if let (false, Some(cpu)) = (loop_opts.rt.disabled, loop_opts.rt.cpu) {
+                if let Err(w) = jservo_wire::rt::pin_current_thread(cpu) {
+                    eprintln!("jservo-plant: warning: {w}");
+                }
+            }
             let mut robot = ros2::Ros2Robot::<N>::connect(link, model, tip)?;
             while !robot.wait_for_joints(std::time::Duration::from_secs(1)) {
                 if stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -398,6 +406,9 @@ fn serve_ros2<const N: usize>(
         d.commands,
         d.overtaken
     );
+    if let Some((p50, p99)) = d.handoff_us {
+        outln!("  loop to DDS write       p50 {p50} µs, p99 {p99} µs (from the daemon's loop)");
+    }
     outln!("  robot lost              {} times", d.losses);
     if let Some(k) = feed {
         outln!("  external tip samples    {k}");

@@ -22,6 +22,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
+use hdrhistogram::Histogram;
 use jservo_model::robot::{Robot, RobotState};
 use jservo_model::sim::{Applied, Frame};
 use jservo_model::tip_feed::TipFeedCounts;
@@ -65,6 +66,9 @@ pub struct DdsCounts {
     pub overtaken: u64,
     /// Times the robot was lost (no joint state for the timeout).
     pub losses: u64,
+    /// The commands' time from the daemon's loop to the DDS write's return, p50 and p99, µs
+    /// (None: no command yet).
+    pub handoff_us: Option<(u64, u64)>,
 }
 
 /// The newest joint state, in the model's order.
@@ -80,6 +84,8 @@ struct Joints {
 struct Shared {
     joints: Mutex<Joints>,
     counts: Mutex<DdsCounts>,
+    /// Each command's time from the daemon's loop writing it to the DDS write's return, µs.
+    handoff: Mutex<Histogram<u64>>,
     stop: AtomicBool,
 }
 
@@ -147,6 +153,7 @@ impl<const N: usize> Ros2Robot<N> {
                 seq: 0,
             }),
             counts: Mutex::new(DdsCounts::default()),
+            handoff: Mutex::new(Histogram::new(3).expect("3 significant figures")),
             stop: AtomicBool::new(false),
         });
         let (commands, from_loop) = rtrb::RingBuffer::new(RING);
@@ -237,7 +244,11 @@ impl<const N: usize> Ros2Robot<N> {
 
     /// What the DDS thread counted, and the external tip feed's counts.
     pub fn counts(&self) -> (DdsCounts, Option<TipFeedCounts>) {
-        let dds = self.shared.counts.lock().map(|c| *c).unwrap_or_default();
+        let mut dds = self.shared.counts.lock().map(|c| *c).unwrap_or_default();
+        if let Ok(h) = self.shared.handoff.lock() {
+            dds.handoff_us =
+                (!h.is_empty()).then(|| (h.value_at_quantile(0.5), h.value_at_quantile(0.99)));
+        }
         let feed = match &self.eye {
             Eye::External(x) => Some(x.counts()),
             Eye::Model(_) => None,
@@ -368,7 +379,12 @@ fn dds_thread(
         }
         if let Some(c) = command {
             let m = velocity_command(&c.rates[..n], &link.order, counts.commands + 1, c.sent_ns);
-            counts.commands += u64::from(writer.write(m, None).is_ok());
+            if writer.write(m, None).is_ok() {
+                counts.commands += 1;
+                if let Ok(mut h) = shared.handoff.lock() {
+                    h.saturating_record(monotonic_ns().saturating_sub(c.sent_ns) / 1000);
+                }
+            }
         }
         if let Ok(mut c) = shared.counts.lock() {
             *c = counts;

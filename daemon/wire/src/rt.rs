@@ -65,22 +65,32 @@ pub fn setup_current_thread(opts: &RtOptions) -> Vec<String> {
         ));
     }
     if let Some(cpu) = opts.cpu {
-        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays in bounds for cpu < CPU_SETSIZE.
-        let ok = cpu < libc::CPU_SETSIZE as usize
-            && unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-            };
-        if !ok {
-            warnings.push(format!(
-                "pinning to CPU {cpu} refused ({}); the thread may migrate",
-                std::io::Error::last_os_error()
-            ));
+        if let Err(w) = pin_current_thread(cpu) {
+            warnings.push(w);
         }
     }
     prefault_stack();
     warnings
+}
+
+/// Pins the calling thread to `cpu` (threads it starts afterwards inherit that); the warning
+/// if the system refuses.
+pub fn pin_current_thread(cpu: usize) -> Result<(), String> {
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays in bounds for cpu < CPU_SETSIZE.
+    let ok = cpu < libc::CPU_SETSIZE as usize
+        && unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        };
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "pinning to CPU {cpu} refused ({}); the thread may migrate",
+            std::io::Error::last_os_error()
+        ))
+    }
 }
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute: no drift). Retries on EINTR.
