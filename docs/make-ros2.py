@@ -23,15 +23,17 @@ how long after the last twist the tip stops (under 1 mm/s).
 command's layout label) to the robot's process on the other host taking it (a Cyclone listener,
 tests/peers/cyclonedds/robot.py --latency-out), over S seconds, against Cyclone's own
 `ddsperf` ping-pong between the same two namespaces at the same rate and about the same size
-(Debian's cyclonedds-tools, installed by tests/peers/cyclonedds/ddsperf.sh), alternating, --runs
-rounds of each, the plant on any CPU and pinned (--plant-cpu 1: its DDS threads share the
+(Debian's cyclonedds-tools, installed by tests/peers/cyclonedds/ddsperf.sh), and against the
+same robot taking stamped commands from a Cyclone publisher in Python (peer.py commands: the
+link and the robot's own receiving, without jservo), alternating, --runs rounds of each, the plant on any CPU and pinned (--plant-cpu 1: its DDS threads share the
 loop's CPU). Both on one kernel clock, so the one-way time needs no clock synchronisation.
 
 --endurance S runs the daemon at 1 kHz with the DDS robot at 500 Hz (plant, bridge and camera
-as in the regulation) for S seconds, regulating back and forth between two points every 10 s,
-and then the same daemon for S seconds with the simulated plant and no DDS process at all:
-the robot's count of commands lost and out of order, the loop's allocations, and the loop's
-wake-up p99 of each (`jservo stats`) with their ratio.
+as in the regulation) for S seconds, regulating back and forth between two points every 10 s;
+then the same for S seconds without the bridge (the plant takes the model's tip; the camera
+still runs, publishing to no one), and then the daemon for S seconds with the simulated plant
+and no DDS process at all: the robot's count of commands lost and out of order, the loops'
+allocations, and the loop's wake-up p99 of each (`jservo stats`) with their ratios.
 
 Needs root (ip netns) and python3 with venv and PyPI (the Cyclone DDS venv is made by
 tests/peers/cyclonedds/setup.sh).
@@ -134,7 +136,7 @@ def wait(what, cond, patience=90):
 class Setup:
     """Daemon, plant and bridge on `ctl`, the robot on `arm`, the camera on `cam`."""
 
-    def __init__(self, py, tag, bridge_args=(), daemon_args=(), wait_frames=True):
+    def __init__(self, py, tag, bridge_args=(), daemon_args=(), wait_frames=True, bridge=True):
         self.robot = f"mkr-{os.getpid()}-{tag}"
         self.lan = Lan(f"{os.getpid() % 10000}{tag}", ["ctl", "arm", "cam"])
         self.logs = tempfile.mkdtemp(prefix="make-ros2-")
@@ -151,13 +153,15 @@ class Setup:
             self.lan.run("ctl", os.path.join(BIN, "jservod"), "--robot", self.robot,
                          *daemon_args, stdout=log("jservod"), stderr=subprocess.STDOUT),
             self.lan.run("ctl", os.path.join(BIN, "jservo-plant"), "ros2", "--robot",
-                         self.robot, "--domain-id", DOMAIN, "--tip-source", "external",
+                         self.robot, "--domain-id", DOMAIN, "--tip-source",
+                         "external" if bridge else "model",
                          stdout=log("plant"), stderr=subprocess.STDOUT),
         ]
         wait("the loop running", lambda: (status(self.robot) or {}).get("state") == "running")
-        self.procs.append(self.lan.run(
-            "ctl", os.path.join(BIN, "jservo"), "ros2", "--robot", self.robot, "--domain-id",
-            DOMAIN, *bridge_args, stdout=log("bridge"), stderr=subprocess.STDOUT))
+        if bridge:
+            self.procs.append(self.lan.run(
+                "ctl", os.path.join(BIN, "jservo"), "ros2", "--robot", self.robot, "--domain-id",
+                DOMAIN, *bridge_args, stdout=log("bridge"), stderr=subprocess.STDOUT))
         if wait_frames:
             wait("the camera's frames",
                  lambda: (status(self.robot) or {}).get("frames_used", 0) > 30)
@@ -298,7 +302,8 @@ def jservo_round(py, lan, run, seconds, plant_args):
     time.sleep(seconds)  # pacing: the measurement's length
     for p in reversed(procs):
         p.send_signal(15 if p is procs[0] else 2)
-    said = json.loads(procs[0].communicate(timeout=30)[0].strip().splitlines()[-1])
+    said = json.loads(next(l for l in procs[0].communicate(timeout=30)[0].splitlines()
+                           if l.startswith("{")))
     procs[1].wait(timeout=30)
     handoff = next((l.split("write", 1)[1].split("(")[0].strip()
                     for l in procs[2].communicate(timeout=30)[0].splitlines()
@@ -311,21 +316,42 @@ def jservo_round(py, lan, run, seconds, plant_args):
     return percentile(lat, 0.5), percentile(lat, 0.99), said
 
 
+def cyclone_round(py, lan, seconds):
+    """The same robot taking commands from a Cyclone DDS publisher (peer.py commands, Python)
+    on `ctl`: the link and the robot's own receiving without jservo, µs."""
+    out = os.path.join(tempfile.mkdtemp(prefix="make-ros2-"), "latency")
+    robot = lan.run("arm", py, os.path.join(PEERS, "robot.py"), "--names", ROBOT_ORDER,
+                    "--command-joints", MODEL, "--domain", DOMAIN, "--latency-out", out,
+                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    subprocess.run(["ip", "netns", "exec", lan.hosts["ctl"], py, os.path.join(PEERS, "peer.py"),
+                    "commands", "/forward_velocity_controller/commands", "8", "--rate", "1000",
+                    "--seconds", str(seconds), "--domain", DOMAIN], check=True)
+    robot.send_signal(15)
+    robot.communicate(timeout=30)
+    with open(out) as f:
+        lat = [int(x) / 1e3 for x in f][1000:]
+    return percentile(lat, 0.5), percentile(lat, 0.99)
+
+
 def latency(py, runs, seconds):
     lan = Lan(f"{os.getpid() % 10000}lat", ["ctl", "arm"])
     try:
-        print("| round | plant | loop → robot p50 | p99 | lost | out of order | "
-              "of which loop → DDS write | ddsperf round trip p50 | p99 | "
-              "p50 ratio to one way (rtt/2) | p50 ratio to the round trip |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("| round | sender | → robot p50 | p99 | lost | out of order | "
+              "of which loop → DDS write | p50 ratio to ddsperf's one way (rtt/2) |")
+        print("|---|---|---|---|---|---|---|---|")
         for run in range(1, runs + 1):
             rounds = [(name, jservo_round(py, lan, run, seconds, args))
-                      for name, args in (("any CPU", ()), ("--plant-cpu 1", ("--plant-cpu", "1")))]
+                      for name, args in (("jservo, any CPU", ()),
+                                         ("jservo, --plant-cpu 1", ("--plant-cpu", "1")))]
+            c50, c99 = cyclone_round(py, lan, seconds)
             d50, d99 = ddsperf_round(lan, seconds, 128)
             for name, (j50, j99, said) in rounds:
                 print(f"| {run} | {name} | {j50:.0f} µs | {j99:.0f} µs | {said['lost']} | "
-                      f"{said['out_of_order']} | {said['handoff']} | {d50:.0f} µs | {d99:.0f} µs | "
-                      f"{j50 / (d50 / 2):.2f} | {j50 / d50:.2f} |", flush=True)
+                      f"{said['out_of_order']} | {said['handoff']} | {j50 / (d50 / 2):.2f} |")
+            print(f"| {run} | Cyclone, Python (peer.py) | {c50:.0f} µs | {c99:.0f} µs | | | | "
+                  f"{c50 / (d50 / 2):.2f} |")
+            print(f"| {run} | ddsperf round trip (C) | {d50:.0f} µs | {d99:.0f} µs | | | | |",
+                  flush=True)
     finally:
         lan.close()
 
@@ -350,41 +376,49 @@ def back_and_forth(robot, seconds):
 
 
 def endurance(py, seconds):
+    """The whole graph (robot, camera, plant, bridge) for `seconds`, then the same without the
+    bridge (the camera's tip then reaches no one: the plant takes the model's), then the daemon
+    alone with the simulator and no DDS at all: the robot's counts, the allocations, and the
+    loop's wake-up figures of each."""
     goal = ",".join(f"{v:.5f}" for v in TARGET)
-    s = Setup(py, "end", (), ("--goto", goal))
-    try:
-        time.sleep(5)  # pacing: warm-up, out of the figures
-        with_dds, goals = back_and_forth(s.robot, seconds)
-    finally:
-        s.close()
-    logs = {n: open(os.path.join(s.logs, n)).read() for n in ("robot", "plant", "jservod")}
-    said = json.loads(logs["robot"].strip().splitlines()[-1])
-    alloc = lambda log, key: next((l.strip() for l in log.splitlines() if key in l), "?")  # noqa
-    print(f"with DDS ({seconds:.0f} s, {goals} goals): robot received {said['received']} "
-          f"commands, {said['lost']} lost, {said['out_of_order']} out of order "
-          f"(numbers {said['first_seq']} to {said['last_seq']}); "
-          f"{alloc(logs['jservod'], 'rt allocations')}; plant {alloc(logs['plant'], 'loop allocations')}")
+    runs = {}
+    for name, bridge in (("with the bridge", True), ("without the bridge", False)):
+        s = Setup(py, "end" if bridge else "nob", (), ("--goto", goal), wait_frames=bridge,
+                  bridge=bridge)
+        try:
+            time.sleep(5)  # pacing: warm-up, out of the figures
+            runs[name], goals = back_and_forth(s.robot, seconds)
+        finally:
+            s.close()
+        logs = {n: open(os.path.join(s.logs, n)).read() for n in ("robot", "plant", "jservod")}
+        said = json.loads(next(l for l in logs["robot"].splitlines() if l.startswith("{")))
+        line = lambda log, key: next((l.strip() for l in log.splitlines() if key in l), "?")  # noqa
+        print(f"{name} ({seconds:.0f} s, {goals} goals): robot received {said['received']} "
+              f"commands, {said['lost']} lost, {said['out_of_order']} out of order (numbers "
+              f"{said['first_seq']} to {said['last_seq']}); plant {line(logs['plant'], 'velocity commands')}; "
+              f"{line(logs['jservod'], 'rt allocations')}; plant {line(logs['plant'], 'loop allocations')}",
+              flush=True)
     robot = f"mkr-{os.getpid()}-nodds"
-    logdir = tempfile.mkdtemp(prefix="make-ros2-")
     procs = [subprocess.Popen([os.path.join(BIN, "jservod"), "--robot", robot, "--goto", goal],
-                              stdout=open(os.path.join(logdir, "jservod"), "w"),
-                              stderr=subprocess.STDOUT),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
              subprocess.Popen([os.path.join(BIN, "jservo-plant"), "sim", "--robot", robot],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         wait("the loop running", lambda: (status(robot) or {}).get("state") == "running")
         time.sleep(5)  # pacing: warm-up, out of the figures
-        without, _ = back_and_forth(robot, seconds)
+        runs["no DDS, simulated plant"], _ = back_and_forth(robot, seconds)
     finally:
         for p in reversed(procs):
             p.send_signal(2)
             p.wait(timeout=30)
-    for name, st in (("with DDS", with_dds), ("without", without)):
+    for name, st in runs.items():
         w = st["wake"]
         print(f"{name}: wake-up p50 {w['p50_us']:.1f} µs, p99 {w['p99_us']:.1f} µs, "
               f"p99.9 {w['p99_9_us']:.1f} µs, max {w['max_us']:.0f} µs over {w['count']} periods")
-    print(f"wake-up p99 ratio, with DDS to without: "
-          f"{with_dds['wake']['p99_us'] / without['wake']['p99_us']:.3f}")
+    p99 = {k: v["wake"]["p99_us"] for k, v in runs.items()}
+    print(f"wake-up p99 ratio, with the bridge to without: "
+          f"{p99['with the bridge'] / p99['without the bridge']:.3f}; to no DDS: "
+          f"{p99['with the bridge'] / p99['no DDS, simulated plant']:.3f}")
 
 
 def main():

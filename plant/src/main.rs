@@ -332,7 +332,7 @@ fn serve_ros2<const N: usize>(
         jservo_ros2::graph::valid_ros_name(topic).map_err(UsageError)?;
     }
     let graph = jservo_ros2::graph::Settings::of(&l.dds).map_err(UsageError)?;
-    let external = l.tip_source == Ros2TipSource::External;
+    let external = args.tip_source == Ros2TipSource::External;
     jservo_wire::fatal::install(
         "jservo-plant",
         "the ROS 2 plant is gone: the robot's controller goes on with the last command it got \
@@ -402,9 +402,9 @@ fn serve_ros2<const N: usize>(
         d.foreign
     );
     outln!(
-        "  velocity commands       {} published, {} overtaken by a newer one",
+        "  velocity commands       {} published, {} dropped (the DDS thread stalled)",
         d.commands,
-        d.overtaken
+        d.dropped
     );
     if let Some((p50, p99)) = d.handoff_us {
         outln!("  loop to DDS write       p50 {p50} µs, p99 {p99} µs (from the daemon's loop)");

@@ -61,9 +61,8 @@ pub struct DdsCounts {
     pub foreign: u64,
     /// Velocity commands published.
     pub commands: u64,
-    /// Commands that a newer one overtook before the DDS thread got to them (not published:
-    /// the robot would have held each for no time).
-    pub overtaken: u64,
+    /// Commands never published: the DDS thread stalled while the ring filled.
+    pub dropped: u64,
     /// Times the robot was lost (no joint state for the timeout).
     pub losses: u64,
     /// The commands' time from the daemon's loop to the DDS write's return, p50 and p99, µs
@@ -123,6 +122,8 @@ pub struct Ros2Robot<const N: usize> {
     commands: rtrb::Producer<Outgoing>,
     /// The DDS thread, woken for each command (a futex wake: no allocation, no wait).
     dds_thread: std::thread::Thread,
+    /// Commands the ring had no room for (the DDS thread stalled for 256 of them).
+    dropped: u64,
     eye: Eye<N>,
     /// The robot's clock starts at the first read, CLOCK_MONOTONIC ns (0: not yet).
     t0: u64,
@@ -177,6 +178,7 @@ impl<const N: usize> Ros2Robot<N> {
             },
             commands,
             dds_thread,
+            dropped: 0,
             eye: match external {
                 Some(x) => Eye::External(Box::new(x)),
                 None => Eye::Model(model),
@@ -238,13 +240,16 @@ impl<const N: usize> Ros2Robot<N> {
         for (r, w) in out.rates.iter_mut().zip(rates.iter()) {
             *r = if w.is_finite() { *w } else { 0.0 };
         }
-        let _ = self.commands.push(out);
+        if self.commands.push(out).is_err() {
+            self.dropped += 1;
+        }
         self.dds_thread.unpark();
     }
 
     /// What the DDS thread counted, and the external tip feed's counts.
     pub fn counts(&self) -> (DdsCounts, Option<TipFeedCounts>) {
         let mut dds = self.shared.counts.lock().map(|c| *c).unwrap_or_default();
+        dds.dropped = self.dropped;
         if let Ok(h) = self.shared.handoff.lock() {
             dds.handoff_us =
                 (!h.is_empty()).then(|| (h.value_at_quantile(0.5), h.value_at_quantile(0.99)));
@@ -372,12 +377,9 @@ fn dds_thread(
             );
         }
         counts.refused += refusals.len() as u64;
-        let mut command = None;
+        // Every command, in order: the robot's controller ends on the newest, and a number
+        // missing at the robot is one the network lost.
         while let Ok(c) = from_loop.pop() {
-            counts.overtaken += u64::from(command.is_some());
-            command = Some(c);
-        }
-        if let Some(c) = command {
             let m = velocity_command(&c.rates[..n], &link.order, counts.commands + 1, c.sent_ns);
             if writer.write(m, None).is_ok() {
                 counts.commands += 1;

@@ -220,6 +220,12 @@ impl Live {
         live
     }
 
+    /// The robot was started by other means (`jservo up` inside a network namespace, with
+    /// this robot's name and run directory): brought down when `self` is dropped.
+    pub fn adopt(&self) {
+        self.up.set(true);
+    }
+
     /// `jservo up ARGS...`, which must succeed; its output.
     pub fn up(&self, args: &[&str]) -> String {
         let o = self.jservo(&[&["up"][..], args].concat());

@@ -304,6 +304,83 @@ fn commands_from_the_graph_move_the_daemon_and_bad_ones_are_counted() {
     live.assert_no_allocations(&live.down());
 }
 
+#[test]
+fn a_50_khz_flood_from_the_graph_is_counted_and_the_loop_goes_on() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    let live = Live::started("ros2-flood", &[]);
+    let ns = Netns::new("ros2flood");
+    let mut b = bridge(&live, &ns, &["--accept-commands"]);
+    let topic = |t: &str| format!("/jservo/{}/{t}", live.name.replace('-', "_"));
+    let target = live.status()["target"].clone();
+    // For 3 s, at up to 50 kHz each: twists with a NaN, and tip measurements stamped in 2033
+    // (from a clock far ahead of this host's).
+    let flood = |t: &str, ty: &str, json: &str| {
+        let mut c = ns.command(dds::cyclone_python());
+        c.arg(dds::peer_file("peer.py"))
+            .args(["flood", &topic(t), ty, json, "--rate", "50000"])
+            .args(["--seconds", "3", "--domain", "7", "--best-effort"]);
+        Proc::spawn_command(c, "peer.py flood")
+    };
+    let mut floods = [
+        flood(
+            "delta_twist_cmds",
+            "TwistStamped",
+            r#"{"twist": {"linear": {"x": NaN}}}"#,
+        ),
+        flood(
+            "tip_measurement",
+            "PointStamped",
+            r#"{"header": {"stamp": {"sec": 2000000000}}, "point": {"x": 0.1}}"#,
+        ),
+    ];
+    // Throughout, the loop runs, answers and holds its goal.
+    let mut polls = 0;
+    wait_until("the floods' end", || {
+        let st = live.status();
+        assert_eq!(st["state"], "running", "{st}");
+        assert_eq!(st["target"], target, "{st}");
+        polls += 1;
+        floods.iter().all(|f| f.stdout().contains("rate_hz"))
+    });
+    for f in &mut floods {
+        assert_eq!(f.wait(), 0, "{}", f.stderr());
+        let said: serde_json::Value = serde_json::from_str(f.stdout().trim()).unwrap();
+        eprintln!("flood: {said}, {polls} status polls answered meanwhile");
+        assert!(said["sent"].as_u64().unwrap() > 1000, "{said}");
+    }
+    // Counted, with the reasons in the bridge's log.
+    let d = &dds::echo(&ns, 7, &topic("status"), "DiagnosticArray", 1)[0];
+    let counts = &d["status"][1];
+    for key in ["twists_refused", "tip_measurements_refused"] {
+        let n: u64 = value(counts, key).and_then(|v| v.parse().ok()).unwrap_or(0);
+        assert!(n > 0, "{key} in {d}");
+    }
+    let e = b.stderr();
+    assert!(e.contains("a twist refused: a number is not finite"), "{e}");
+    assert!(e.contains("a tip measurement refused"), "{e}");
+    // And the daemon still takes a goal.
+    let t = numbers(&live.status()["tip"]);
+    let to = [t[0] + 0.02, t[1], t[2]].map(|v| format!("{v:.5}"));
+    let o = live.jservo(&[
+        "goto",
+        &to[0],
+        &to[1],
+        &to[2],
+        "--wait",
+        "--tolerance",
+        "0.001",
+        "--timeout",
+        "60",
+    ]);
+    assert_eq!(jservo_tests::code(&o), 0, "{}", jservo_tests::stderr(&o));
+    b.signal(libc::SIGINT);
+    assert_eq!(b.wait(), 0, "{}", b.stderr());
+    live.assert_no_allocations(&live.down());
+}
+
 /// The youBot's joints as the daemon's model names them, and as the test robot lists them in
 /// its joint states (its own order: the plant matches names, it does not assume an order).
 const MODEL_JOINTS: &str = "base_x,base_y,base_yaw,arm_1,arm_2,arm_3,arm_4,arm_5";
@@ -432,6 +509,82 @@ fn a_ros2_control_robot_on_the_graph_is_the_plant_and_a_lost_link_recovers() {
     assert_eq!(said["out_of_order"], 0, "{said}");
     assert!(
         said["last_seq"].as_u64() > said["first_seq"].as_u64(),
+        "{said}"
+    );
+}
+
+#[test]
+fn jservo_up_starts_the_daemon_and_a_ros2_plant_for_a_urdf_robot() {
+    if !dds::netns_allowed() {
+        eprintln!("skipped: network namespaces need root (CI runs as root)");
+        return;
+    }
+    let live = Live::new("ros2-up");
+    let urdf = jservo_tests::robot_file("youbot.urdf");
+    let urdf = urdf.as_str();
+    let up_args = |extra: &[&str]| -> Vec<String> {
+        let dir = live.dir.to_str().unwrap();
+        let mut a: Vec<&str> = vec!["up", "--plant", "ros2", "--robot", &live.name];
+        a.extend(["--run-dir", dir, "--domain-id", "7"]);
+        a.extend(extra);
+        a.into_iter().map(str::to_owned).collect()
+    };
+    // What the ROS 2 plant cannot do is refused before anything starts.
+    let camera = up_args(&["--tip-source", "camera"]);
+    let o = jservo_tests::run(
+        "jservo",
+        &camera.iter().map(String::as_str).collect::<Vec<_>>(),
+        "",
+    );
+    assert_eq!(jservo_tests::code(&o), 2, "{}", jservo_tests::stderr(&o));
+    assert!(
+        jservo_tests::stderr(&o).contains("not camera"),
+        "{}",
+        jservo_tests::stderr(&o)
+    );
+    // The robot lists the URDF's joints in its own order; its controller takes them in the
+    // URDF's.
+    let ns = Netns::new("ros2up");
+    let urdf_joints =
+        "base_x,base_y,base_yaw,arm_joint_1,arm_joint_2,arm_joint_3,arm_joint_4,arm_joint_5";
+    let mut cmd = ns.command(dds::cyclone_python());
+    cmd.arg(dds::peer_file("robot.py")).args([
+        "--names",
+        "arm_joint_1,arm_joint_2,arm_joint_3,arm_joint_4,arm_joint_5,base_x,base_y,base_yaw",
+        "--command-joints",
+        urdf_joints,
+        "--q0",
+        ROBOT_START,
+        "--domain",
+        "7",
+    ]);
+    let mut robot = Proc::spawn_command(cmd, "robot.py");
+    let mut up = ns.command(bin("jservo"));
+    up.args(up_args(&["--robot-model", urdf, "--tip-link", "tip_link"]));
+    let o = up.output().expect("jservo up");
+    live.adopt();
+    assert_eq!(
+        jservo_tests::code(&o),
+        0,
+        "{}{}\n{}",
+        jservo_tests::stdout(&o),
+        jservo_tests::stderr(&o),
+        live.log("jservo-plant")
+    );
+    let st = live.status();
+    assert_eq!(st["joint_names"].as_array().unwrap().len(), 8, "{st}");
+    assert_eq!(st["joint_names"][3], "arm_joint_1", "{st}");
+    let t = numbers(&st["tip"]);
+    let to = [t[0] + 0.04, t[1] - 0.02, t[2] - 0.03].map(|v| format!("{v:.5}"));
+    goto_wait(&live.name, &to, "0.0005", "60", &live.log("jservo-plant"));
+    live.assert_no_allocations(&live.down());
+    assert!(live.log("jservo-plant").contains("velocity commands"));
+    robot.signal(libc::SIGTERM);
+    assert_eq!(robot.wait(), 0, "{}", robot.stderr());
+    let said: serde_json::Value = serde_json::from_str(robot.stdout().trim()).unwrap();
+    assert_eq!(
+        (&said["lost"], &said["out_of_order"]),
+        (&0.into(), &0.into()),
         "{said}"
     );
 }

@@ -344,3 +344,51 @@ impl Message for ParticipantEntitiesInfo<Gid24> {
 }
 
 const PARTICIPANT_ENTITIES_INFO: &str = "rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rustdds::no_key::SerializerAdapter;
+    use rustdds::CDRSerializerAdapter;
+
+    fn cdr<T: Message>(v: &T) -> Vec<u8> {
+        CDRSerializerAdapter::<T>::to_bytes(v).unwrap().to_vec()
+    }
+
+    fn info<G: Gid>() -> ParticipantEntitiesInfo<G> {
+        let guid: [u8; 16] = std::array::from_fn(|i| i as u8 + 1);
+        ParticipantEntitiesInfo {
+            gid: G::of(guid),
+            node_entities_info_seq: vec![NodeEntitiesInfo {
+                node_namespace: "/jservo".into(),
+                node_name: "fr3".into(),
+                reader_gid_seq: vec![G::of([7; 16])],
+                writer_gid_seq: vec![G::of([8; 16]), G::of([9; 16])],
+            }],
+        }
+    }
+
+    #[test]
+    fn graph_ids_are_fixed_arrays_of_the_distributions_size() {
+        // gid, then one node: its two strings (length, bytes, NUL), one reader, two writers.
+        let strings = (4 + 8) + (4 + 4);
+        for (bytes, id) in [(cdr(&info::<Gid24>()), 24), (cdr(&info::<Gid16>()), 16)] {
+            assert_eq!(
+                bytes.len(),
+                id + 4 + strings + (4 + id) + (4 + 2 * id),
+                "{id}"
+            );
+            assert_eq!(
+                &bytes[..16],
+                &std::array::from_fn::<u8, 16, _>(|i| i as u8 + 1)
+            );
+            assert!(
+                bytes[16..id].iter().all(|b| *b == 0),
+                "{id}: zeros after the GUID"
+            );
+            // The node count, little-endian, right after the id.
+            assert_eq!(bytes[id..id + 4], [1, 0, 0, 0]);
+            assert_eq!(&bytes[id + 8..id + 16], b"/jservo\0");
+        }
+    }
+}

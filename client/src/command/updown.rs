@@ -177,16 +177,17 @@ pub fn start(args: &UpArgs) -> Result<Started> {
         .run_dir
         .clone()
         .unwrap_or_else(|| default_run_dir(&args.shared.robot));
-    let franka = args.plant_kind == PlantKind::Franka;
-    let args = &if franka {
-        franka_up(args, &dir)?
-    } else {
-        args.clone()
+    let kind = args.plant_kind;
+    let args = &match kind {
+        PlantKind::Franka => franka_up(args, &dir)?,
+        // (Its tip source is checked with its flags below.)
+        PlantKind::Ros2 => args.clone(),
+        PlantKind::Sim => args.clone(),
     };
     // Everything either program would refuse, refused now (usage error, nothing started).
     args.jservod().check().map_err(UsageError)?;
     let described = args.shared.description.load().map_err(UsageError)?;
-    if !franka {
+    if kind == PlantKind::Sim {
         match described {
             Some(robot) => robot
                 .start_pose(args.plant.start.as_ref())
@@ -217,10 +218,13 @@ pub fn start(args: &UpArgs) -> Result<Started> {
 
     let daemon_log = dir.join("jservod.log");
     let plant_log = dir.join("jservo-plant.log");
-    let plant_args = if franka {
-        [vec!["franka".to_owned()], args.plant_franka().to_flags()].concat()
-    } else {
-        [vec!["sim".to_owned()], args.plant_sim().to_flags()].concat()
+    let plant_args = match kind {
+        PlantKind::Franka => [vec!["franka".to_owned()], args.plant_franka().to_flags()].concat(),
+        PlantKind::Ros2 => {
+            let ros2 = args.plant_ros2().map_err(UsageError)?;
+            [vec!["ros2".to_owned()], ros2.to_flags()].concat()
+        }
+        PlantKind::Sim => [vec!["sim".to_owned()], args.plant_sim().to_flags()].concat(),
     };
     let mut started = Started {
         daemon: spawn(&jservod, &args.jservod().to_flags(), &daemon_log)?,

@@ -902,6 +902,10 @@ pub enum PlantKind {
     Sim,
     /// A Franka FR3 through its own protocol, `jservo-plant franka` (needs --robot-ip).
     Franka,
+    /// Any ros2_control robot with a velocity interface over DDS, `jservo-plant ros2`
+    /// (--domain-id, --joint-states, --command-topic, ...): its joints are matched by the
+    /// names in the model (--robot-model's URDF, or the youBot's).
+    Ros2,
 }
 
 /// Where `jservo-plant franka` takes the tip it reports from.
@@ -1085,7 +1089,8 @@ pub struct DdsArgs {
     /// The DDS domain id, 0 to 232 [default: $ROS_DOMAIN_ID, else 0].
     #[arg(long, value_name = "ID", value_parser = clap::value_parser!(u16).range(0..=232))]
     pub domain_id: Option<u16>,
-    /// The ROS 2 distribution of the graph (Humble cannot talk to later ones)
+    /// The ROS 2 distribution of the graph: the format in which the node is announced (what
+    /// `ros2 node list` reads differs between Humble and later; topics do not)
     /// [default: $ROS_DISTRO, else jazzy].
     #[arg(long, value_name = "DISTRO", value_enum)]
     pub ros_distro: Option<RosDistro>,
@@ -1145,9 +1150,6 @@ pub struct Ros2LinkArgs {
     #[arg(long, default_value_t = 100, value_name = "MS",
           value_parser = clap::value_parser!(u64).range(5..=10_000))]
     pub joint_timeout_ms: u64,
-    /// Where the reported tip comes from.
-    #[arg(long, value_name = "SOURCE", value_enum, default_value_t = Ros2TipSource::Model)]
-    pub tip_source: Ros2TipSource,
 }
 
 impl Ros2LinkArgs {
@@ -1160,11 +1162,6 @@ impl Ros2LinkArgs {
             push(&mut out, "command-joints", self.command_joints.join(","));
         }
         push(&mut out, "joint-timeout-ms", self.joint_timeout_ms);
-        let source = match self.tip_source {
-            Ros2TipSource::Model => "model",
-            Ros2TipSource::External => "external",
-        };
-        push(&mut out, "tip-source", source);
         out
     }
 }
@@ -1178,6 +1175,9 @@ pub struct PlantRos2Args {
     /// The robot on the graph.
     #[command(flatten)]
     pub link: Ros2LinkArgs,
+    /// Where the reported tip comes from.
+    #[arg(long, value_name = "SOURCE", value_enum, default_value_t = Ros2TipSource::Model)]
+    pub tip_source: Ros2TipSource,
     /// The process.
     #[command(flatten)]
     pub process: PlantProcessArgs,
@@ -1188,6 +1188,11 @@ impl PlantRos2Args {
     pub fn to_flags(&self) -> Vec<String> {
         let mut out = self.shared.to_flags();
         out.extend(self.link.to_flags());
+        let source = match self.tip_source {
+            Ros2TipSource::Model => "model",
+            Ros2TipSource::External => "external",
+        };
+        push(&mut out, "tip-source", source);
         out.extend(self.process.to_flags());
         out
     }
@@ -1379,6 +1384,10 @@ pub struct UpArgs {
     /// The FR3's address, with --plant franka.
     #[command(flatten)]
     pub franka: FrankaLinkArgs,
+    /// The robot's graph, with --plant ros2 (its tip source is --tip-source: `robot`, the
+    /// model at the robot's joints, or `external`).
+    #[command(flatten)]
+    pub ros2: Ros2LinkArgs,
     /// Directory for logs and PID files, made private (0700, owner checked, no symlinks
     /// followed) [default: $XDG_RUNTIME_DIR/jservo/<robot>, else /tmp/jservo-<uid>/<robot>].
     #[arg(long, value_name = "DIR")]
@@ -1402,6 +1411,29 @@ impl UpArgs {
             camera: self.plant.sensor.clone(),
             process: self.process.clone(),
         }
+    }
+
+    /// The ROS 2 plant's part (with --plant ros2): `--tip-source robot` is the model at the
+    /// robot's joints, what a ros2_control robot reports of itself; a camera model is the
+    /// simulator's and the FR3 adapter's only.
+    pub fn plant_ros2(&self) -> Result<PlantRos2Args, String> {
+        let tip_source = match self.franka.tip_source {
+            TipSource::Robot => Ros2TipSource::Model,
+            TipSource::External => Ros2TipSource::External,
+            TipSource::Camera => {
+                return Err(
+                    "--plant ros2 takes --tip-source robot (the model at the robot's \
+                            joints) or external, not camera"
+                        .to_owned(),
+                )
+            }
+        };
+        Ok(PlantRos2Args {
+            shared: self.shared.clone(),
+            link: self.ros2.clone(),
+            tip_source,
+            process: self.process.clone(),
+        })
     }
 
     /// The plant's part.

@@ -8,6 +8,14 @@ no ROS installation is involved.
     peer.py pub TOPIC TYPE JSON [--rate HZ] [--count N] [--stamp-now]
         publishes the message JSON (fields as in the .msg file) N times at HZ; --stamp-now sets
         header.stamp to the time of each sending
+    peer.py flood TOPIC TYPE JSON [--rate HZ] [--seconds S] [--best-effort]
+        publishes the message JSON as fast as it can, up to HZ, for S seconds, and prints one
+        JSON line: how many it sent and at what rate
+    peer.py commands TOPIC N [--rate HZ] [--seconds S]
+        publishes zero velocity commands for N joints (Float64MultiArray, reliable) at HZ for S
+        seconds, numbered and stamped in their label as jservo-plant does (`velocity seq=K
+        sent_ns=T`, T = CLOCK_MONOTONIC at the write): a Cyclone baseline for robot.py's
+        latency figures
     peer.py graph NODE {humble,jazzy} [--timeout S]
         reads ros_discovery_info (rmw_dds_common/ParticipantEntitiesInfo, its Gid in the
         distribution's size) until the node NODE (/namespace/name) is in it, and prints one JSON
@@ -255,6 +263,29 @@ def graph(a):
     return 0
 
 
+def commands(a):
+    """peer.py commands: stamped zero commands, as jservo-plant ros2 publishes them."""
+    dp = DomainParticipant(a.domain)
+    writer = DataWriter(dp, Topic(dp, "rt" + a.topic, Float64MultiArray), qos=qos(False))
+    until = time.time() + a.timeout
+    while not writer.get_matched_subscriptions() and time.time() < until:
+        time.sleep(0.01)
+    n = int(a.type)
+    period = 1.0 / a.rate
+    start = time.monotonic()
+    for k in range(1, int(a.seconds * a.rate) + 1):
+        pause = start + k * period - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        label = f"velocity seq={k} sent_ns={time.monotonic_ns()}"
+        writer.write(Float64MultiArray(
+            layout=MultiArrayLayout(dim=[MultiArrayDimension(label=label, size=n, stride=n)],
+                                    data_offset=0),
+            data=[0.0] * n))
+    time.sleep(0.2)
+    return 0
+
+
 def qos(best_effort):
     reliability = Policy.Reliability.BestEffort if best_effort else Policy.Reliability.Reliable(100_000_000)
     return Qos(reliability, Policy.Durability.Volatile, Policy.History.KeepLast(10))
@@ -262,9 +293,10 @@ def qos(best_effort):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("mode", choices=["echo", "pub", "graph"])
+    ap.add_argument("mode", choices=["echo", "pub", "graph", "flood", "commands"])
     ap.add_argument("topic")
-    ap.add_argument("type", choices=sorted(TYPES) + ["humble", "jazzy"])
+    ap.add_argument("type", help="the message type; for graph the distribution; for commands "
+                    "the joint count")
     ap.add_argument("message", nargs="?")
     ap.add_argument("--count", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=60.0)
@@ -272,9 +304,14 @@ def main():
     ap.add_argument("--best-effort", action="store_true")
     ap.add_argument("--stamp-now", action="store_true")
     ap.add_argument("--domain", type=int, default=0)
+    ap.add_argument("--seconds", type=float, default=3.0)
     a = ap.parse_args()
     if a.mode == "graph":
         return graph(a)
+    if a.mode == "commands":
+        return commands(a)
+    if a.type not in TYPES:
+        ap.error(f"type {a.type}: one of {', '.join(sorted(TYPES))}")
     dp = DomainParticipant(a.domain)
     cls = TYPES[a.type]
     topic = Topic(dp, "rt" + a.topic, cls)
@@ -293,6 +330,23 @@ def main():
             time.sleep(0.005)
         return 0
     writer = DataWriter(dp, topic, qos=qos(a.best_effort))
+    if a.mode == "flood":
+        until = time.time() + a.timeout
+        while not writer.get_matched_subscriptions() and time.time() < until:
+            time.sleep(0.01)
+        sample = build(cls, json.loads(a.message or "{}"))
+        sent, start = 0, time.monotonic()
+        end = start + a.seconds
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                break
+            if sent < (now - start) * a.rate:
+                writer.write(sample)
+                sent += 1
+        took = time.monotonic() - start
+        print(json.dumps({"sent": sent, "rate_hz": sent / took}), flush=True)
+        return 0
     # Wait for a reader to match (the bridge's), so the first samples are not lost.
     until = time.time() + a.timeout
     while not writer.get_matched_subscriptions() and time.time() < until:

@@ -59,6 +59,8 @@ def main():
     def on_data(r):
         # On Cyclone's receive thread: stamp each command as it arrives.
         now = time.monotonic_ns()
+        if r is None:
+            return  # the reader is being deleted at exit
         samples = [c for c in r.take(N=64) if isinstance(c, Float64MultiArray)]
         with lock:
             arrived.extend((now, c) for c in samples)

@@ -90,6 +90,13 @@ const EVERY_FLAG: &[&str] = &[
     "--flange-offset-m=0.107",
     "--tip-source=camera",
     "--state-spin-us=100",
+    "--domain-id=7",
+    "--ros-distro=humble",
+    "--interface=lo",
+    "--joint-states=/arm/joint_states",
+    "--command-topic=/arm/commands",
+    "--command-joints=a,b",
+    "--joint-timeout-ms=250",
     "--group=operators",
     "--group-may-command",
     "--config=/tmp/c.toml",
@@ -128,6 +135,14 @@ fn every_flag_passes_through_to_flags_unchanged() {
         (&f.link, &f.camera, &f.process)
     );
     assert_eq!(back.link.robot_ip.as_deref(), Some("172.16.0.2:1337"));
+    // The camera is the FR3's and the simulator's tip source; the ROS 2 plant refuses it.
+    assert!(up.plant_ros2().unwrap_err().contains("not camera"));
+    let mut r = up.clone();
+    r.franka.tip_source = crate::args::TipSource::External;
+    let r = r.plant_ros2().unwrap();
+    let back: PlantRos2Args = parse(&r.to_flags().iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!((&back.link, back.tip_source), (&r.link, r.tip_source));
+    assert_eq!(back.link.dds.domain_id, Some(7));
     // Negative values travel as `--name=value`, never as a separate word.
     assert!(p
         .plant
@@ -322,7 +337,17 @@ fn the_ros2_plant_and_bridge_keys_are_known_and_pass_through() {
         "--joint-timeout-ms=250",
         "--tip-source=external",
     ];
-    let plant: crate::args::Ros2LinkArgs = parse(&every);
+    let plant: PlantRos2Args = parse(&every);
+    assert_eq!(plant.tip_source, crate::args::Ros2TipSource::External);
+    let back: PlantRos2Args = parse(
+        &plant
+            .to_flags()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert_eq!(back, plant);
+    let plant = plant.link;
     assert_eq!(plant.dds.distro(), Ok(crate::args::RosDistro::Humble));
     assert_eq!(plant.dds.interface, ["lo", "10.7.0.1"]);
     let back: crate::args::Ros2LinkArgs = parse(
