@@ -93,9 +93,12 @@ pub fn pick_interfaces(
                 known()
             ));
         }
-        out.extend(found.into_iter().map(IpAddr::V4));
+        for a in found.into_iter().map(IpAddr::V4) {
+            if !out.contains(&a) {
+                out.push(a);
+            }
+        }
     }
-    out.dedup();
     Ok(out)
 }
 
