@@ -92,6 +92,14 @@ fn the_bridge_publishes_the_loop_as_ros_2_messages_that_cyclone_dds_reads() {
         for t in want {
             assert!(topics.iter().any(|x| x.ends_with(t)), "{t} in {topics:?}");
         }
+        // And nothing of that participant's is left out (but the graph topic itself).
+        let of_me = node[kind]
+            .as_object()
+            .unwrap()
+            .values()
+            .filter(|e| e["participant"] == me.as_str() && e["topic"] != "ros_discovery_info")
+            .count();
+        assert_eq!(of_me, topics.len(), "{node}");
     }
     // /joint_states: the daemon's joints, named by its model, at the daemon's q (the arm holds
     // still at its start, so the status read after agrees to the bit).

@@ -947,7 +947,9 @@ pub struct FrankaLinkArgs {
     pub flange_offset_m: f64,
     /// Where the reported tip comes from: the robot's own state, that seen through a
     /// simulated camera (the sensor flags: --sensor-rate, --sensor-latency-ms, --noise-m,
-    /// --sensor-yaw-deg, ...), or an external tracker's samples (`jservo tip-feed`).
+    /// --sensor-yaw-deg, ...), or an external tracker's samples (`jservo tip-feed`). With
+    /// `jservo up --plant ros2`: `robot` is the model at the robot's joints, `camera` is
+    /// refused.
     #[arg(long, value_name = "SOURCE", value_enum, default_value_t = TipSource::Robot)]
     pub tip_source: TipSource,
     /// Wake this many µs before the robot's next state is due (a period after the last) and

@@ -243,10 +243,11 @@ def graph(a):
             for n in s.node_entities_info_seq:
                 if (n.node_namespace, n.node_name) == (ns, name):
                     found = (s, n)
-        if found and found[0].gid.data[:16] and len(seen["publications"]) > 0:
+        if found:
             # Discovery of the node's endpoints may lag its entry: wait until each is seen.
-            ids = {bytes(g.data[:16]).hex() for g in found[1].writer_gid_seq}
-            if ids <= set(seen["publications"]):
+            hex16 = lambda seq: {bytes(g.data[:16]).hex() for g in seq}  # noqa: E731
+            if hex16(found[1].writer_gid_seq) <= set(seen["publications"]) and \
+                    hex16(found[1].reader_gid_seq) <= set(seen["subscriptions"]):
                 break
         time.sleep(0.01)
     if not found:
