@@ -372,18 +372,7 @@ fn a_50_khz_flood_from_the_graph_is_counted_and_the_loop_goes_on() {
     // And the daemon still takes a goal.
     let t = numbers(&live.status()["tip"]);
     let to = [t[0] + 0.02, t[1], t[2]].map(|v| format!("{v:.5}"));
-    let o = live.jservo(&[
-        "goto",
-        &to[0],
-        &to[1],
-        &to[2],
-        "--wait",
-        "--tolerance",
-        "0.001",
-        "--timeout",
-        "60",
-    ]);
-    assert_eq!(jservo_tests::code(&o), 0, "{}", jservo_tests::stderr(&o));
+    goto_wait(&live.name, &to, "0.001", "60", &b.stderr());
     b.signal(libc::SIGINT);
     assert_eq!(b.wait(), 0, "{}", b.stderr());
     live.assert_no_allocations(&live.down());

@@ -33,11 +33,9 @@ fn command_of<A: Args>(name: &'static str) -> Command {
 
 /// Every key any jservo process accepts in a config file.
 pub fn all_keys() -> Vec<String> {
+    // `jservo up` holds every plant's and the daemon's keys; the bridge has some of its own.
     let mut all = keys(&command_of::<UpArgs>("up"));
-    for k in keys(&command_of::<PlantRos2Args>("ros2"))
-        .into_iter()
-        .chain(keys(&command_of::<Ros2BridgeArgs>("bridge")))
-    {
+    for k in keys(&command_of::<Ros2BridgeArgs>("bridge")) {
         if !all.contains(&k) {
             all.push(k);
         }

@@ -347,17 +347,9 @@ fn the_ros2_plant_and_bridge_keys_are_known_and_pass_through() {
             .collect::<Vec<_>>(),
     );
     assert_eq!(back, plant);
-    let plant = plant.link;
-    assert_eq!(plant.dds.distro(), Ok(crate::args::RosDistro::Humble));
-    assert_eq!(plant.dds.interface, ["lo", "10.7.0.1"]);
-    let back: crate::args::Ros2LinkArgs = parse(
-        &plant
-            .to_flags()
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
-    assert_eq!(back, plant);
+    // (The round trip above covers the link's flags: `back == plant` compares them.)
+    assert_eq!(plant.link.dds.distro(), Ok(crate::args::RosDistro::Humble));
+    assert_eq!(plant.link.dds.interface, ["lo", "10.7.0.1"]);
     // The bridge's keys in a file, with the command line winning.
     let f = file(
         "bridge",
