@@ -325,7 +325,8 @@ fn a_fatal_signal_leaves_last_words_a_crash_record_and_a_stopped_robot() {
     jservo_tests::wait_until("the plant's watchdog stops the joints", || {
         r.log("jservo-plant").contains("watchdog: no command")
     });
-    assert!(!alive(daemon));
+    // The watchdog (20 ms) can trip while the dying daemon is still writing its last words.
+    jservo_tests::wait_until("the daemon gone", || !alive(daemon));
     let log = r.log("jservod");
     assert!(
         log.contains("jservod: fatal SIGSEGV") && log.contains("the plant's watchdog stops"),
