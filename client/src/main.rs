@@ -1,8 +1,5 @@
 //! `jservo`: the operator's command-line client.
 
-mod cli;
-mod command;
-
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -10,8 +7,8 @@ use clap::Parser;
 use jservo_wire::control::Request;
 use jservo_wire::report;
 
-use cli::{exit, BenchCommand, Cli, Command};
-use command::{Exit, UsageError};
+use jservo_client::cli::{self, exit, BenchCommand, Cli, Command};
+use jservo_client::command::{self, Exit, UsageError};
 
 fn config(args: &cli::ConfigArgs) -> anyhow::Result<u8> {
     if !args.default {

@@ -279,80 +279,123 @@ pub fn goto(args: &GotoArgs) -> Result<u8> {
     if !args.wait {
         return Ok(exit::OK);
     }
-    // The angle still to turn (0 when no orientation was asked for), once the status shows
-    // our target orientation.
-    let turn_left = |st: &Status| -> Option<f64> {
-        let Some(want) = orientation else {
-            return Some(0.0);
-        };
-        let (_, target, angle) = st.orientations()?;
-        let dot: f64 = want.iter().zip(&target).map(|(a, b)| a * b).sum();
-        (dot.abs() > 1.0 - 1e-9).then_some(angle)
+    let arrival = Arrival {
+        target,
+        orientation,
+        tolerance: args.tolerance,
+        turn_tolerance: args.turn_tolerance,
+        timeout: args.timeout,
     };
-    let until = Instant::now() + Duration::from_secs_f64(args.timeout);
-    let sent = monotonic_ns();
-    loop {
-        let st = link.status()?;
-        if st.goal_step > ack.step {
-            return Err(Exit::new(
-                exit::OVERTAKEN,
-                format!(
-                    "overtaken: another command set a new goal ({} {}) at step {}, before the \
-                     tip was within {} of [{}, {}, {}] (error then {})",
-                    goal_name(&st),
-                    v3(&st.target).trim(),
-                    st.goal_step,
-                    si(args.tolerance, "m"),
-                    target[0],
-                    target[1],
-                    target[2],
-                    si(st.error_m, "m")
-                ),
-            )
-            .into());
-        }
-        let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
-        let turned = turn_left(&st).filter(|a| *a <= args.turn_tolerance);
-        if ours && st.error_m <= args.tolerance && turned.is_some() {
-            let turn = match (orientation, turned) {
-                (Some(_), Some(a)) => {
-                    format!(", turn {} rad <= {} rad", sig(a, 2), args.turn_tolerance)
-                }
-                _ => String::new(),
+    outln!("{}", arrival.wait(&link, ack.step)?);
+    Ok(exit::OK)
+}
+
+/// What `goto --wait` waits for: the tip within `tolerance` (m) of `target` and, with an
+/// `orientation` (a unit quaternion x, y, z, w), turned to within `turn_tolerance` (rad).
+pub struct Arrival {
+    /// The point asked for.
+    pub target: [f64; 3],
+    /// The orientation asked for, if any.
+    pub orientation: Option<[f64; 4]>,
+    /// Metres.
+    pub tolerance: f64,
+    /// Radians.
+    pub turn_tolerance: f64,
+    /// Seconds.
+    pub timeout: f64,
+}
+
+impl Arrival {
+    /// Waits until the goal acknowledged at step `ack_step` is reached: the "arrived" line,
+    /// or an [`Exit`] with the code `goto --wait` exits with (overtaken, timeout, no daemon).
+    pub fn wait(&self, link: &Link, ack_step: u64) -> Result<String> {
+        let (target, orientation) = (self.target, self.orientation);
+        // The angle still to turn (0 when no orientation was asked for), once the status
+        // shows our target orientation.
+        let turn_left = |st: &Status| -> Option<f64> {
+            let Some(want) = orientation else {
+                return Some(0.0);
             };
-            outln!(
-                "arrived: error {} <= {}{turn} after {:.2} s",
-                si(st.error_m, "m"),
-                si(args.tolerance, "m"),
-                st.goal_age_s
-            );
-            return Ok(exit::OK);
-        }
-        if Instant::now() >= until {
-            return Err(Exit::new(
-                exit::TIMEOUT,
-                format!(
-                    "not within {} after {} s (error {}{}, state {})",
-                    si(args.tolerance, "m"),
-                    args.timeout,
+            let (_, target, angle) = st.orientations()?;
+            let dot: f64 = want.iter().zip(&target).map(|(a, b)| a * b).sum();
+            (dot.abs() > 1.0 - 1e-9).then_some(angle)
+        };
+        let until = Instant::now() + Duration::from_secs_f64(self.timeout);
+        let sent = monotonic_ns();
+        loop {
+            let st = link.status()?;
+            if st.goal_step > ack_step {
+                return Err(Exit::new(
+                    exit::OVERTAKEN,
+                    format!(
+                        "overtaken: another command set a new goal ({} {}) at step {}, before \
+                         the tip was within {} of [{}, {}, {}] (error then {})",
+                        goal_name(&st),
+                        v3(&st.target).trim(),
+                        st.goal_step,
+                        si(self.tolerance, "m"),
+                        target[0],
+                        target[1],
+                        target[2],
+                        si(st.error_m, "m")
+                    ),
+                )
+                .into());
+            }
+            let ours = st.goal() == Ok(GoalKind::Point) && st.target == target && st.time_ns > sent;
+            let turned = turn_left(&st).filter(|a| *a <= self.turn_tolerance);
+            if ours && st.error_m <= self.tolerance && turned.is_some() {
+                let turn = match (orientation, turned) {
+                    (Some(_), Some(a)) => {
+                        format!(", turn {} rad <= {} rad", sig(a, 2), self.turn_tolerance)
+                    }
+                    _ => String::new(),
+                };
+                return Ok(format!(
+                    "arrived: error {} <= {}{turn} after {:.2} s",
                     si(st.error_m, "m"),
-                    match st.orientations() {
-                        Some((_, _, a)) if orientation.is_some() =>
-                            format!(", turn {} rad", sig(a, 2)),
-                        _ => String::new(),
-                    },
-                    st.state_name()
-                ),
-            )
-            .into());
+                    si(self.tolerance, "m"),
+                    st.goal_age_s
+                ));
+            }
+            if Instant::now() >= until {
+                return Err(Exit::new(
+                    exit::TIMEOUT,
+                    format!(
+                        "not within {} after {} s (error {}{}, state {})",
+                        si(self.tolerance, "m"),
+                        self.timeout,
+                        si(st.error_m, "m"),
+                        match st.orientations() {
+                            Some((_, _, a)) if orientation.is_some() =>
+                                format!(", turn {} rad", sig(a, 2)),
+                            _ => String::new(),
+                        },
+                        st.state_name()
+                    ),
+                )
+                .into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
         }
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
 /// `jservo track`.
 pub fn track(args: &TrackArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
+    let mut last = None;
+    for req in track_requests(args) {
+        last = Some(link.change(&req)?);
+    }
+    let ack = last.expect("a path request at least");
+    hint_if_trailing(&link, ack.step)?;
+    Ok(exit::OK)
+}
+
+/// The requests `jservo track` sends, in order: the swing of the orientation if asked for,
+/// then the path.
+pub fn track_requests(args: &TrackArgs) -> Vec<Request> {
     let settings = PathSettings {
         kp: match args.kp {
             None => Some([defaults::KP_TRACKING; 3]),
@@ -365,7 +408,7 @@ pub fn track(args: &TrackArgs) -> Result<u8> {
             OnOffKeep::Keep => None,
         },
     };
-    let req = match args.name {
+    let path = match args.name {
         TrackName::Paper => Request::TrackPaper(settings),
         TrackName::Circle => Request::TrackCircle {
             center: args.center,
@@ -374,20 +417,20 @@ pub fn track(args: &TrackArgs) -> Result<u8> {
             settings,
         },
     };
+    let mut out = Vec::new();
     if let Some(amplitude) = args.swing_rad {
         let period = args.swing_period.unwrap_or(match args.name {
             TrackName::Paper => 10.0,
             TrackName::Circle => args.period,
         });
-        link.change(&Request::Swing {
+        out.push(Request::Swing {
             axis: args.swing_axis,
             amplitude,
             period,
-        })?;
+        });
     }
-    let ack = link.change(&req)?;
-    hint_if_trailing(&link, ack.step)?;
-    Ok(exit::OK)
+    out.push(path);
+    out
 }
 
 /// Prints the trailing hint if, once the change of step `step` shows in the status, the goal is

@@ -336,10 +336,48 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
     Ok(())
 }
 
-/// Runs `jservo sim`; returns the exit code.
-pub fn run(args: &SimArgs) -> Result<u8> {
+/// What watches a run's steps besides the summary: the files of `--out` and `--record`, the
+/// progress line, the Python package's arrays.
+pub trait Watch {
+    /// One step (the start-up excitation's too, at negative task times).
+    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()>;
+}
+
+impl Watch for Outputs {
+    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
+        Outputs::step(self, r)
+    }
+}
+
+impl<A: Watch, B: Watch> Watch for (A, B) {
+    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
+        self.0.step(r)?;
+        self.1.step(r)
+    }
+}
+
+/// A finished run: what was simulated, on which robot, and the results.
+pub struct Run {
+    /// The run's specification, with the defaults filled in.
+    pub spec: SimSpec,
+    /// The robot's names.
+    pub robot: RobotInfo,
+    /// The end-of-run figures.
+    pub summary: Summary,
+}
+
+impl Run {
+    /// The summary as `jservo sim --json` prints it.
+    pub fn json(&self) -> serde_json::Value {
+        summary_json(&self.spec, &self.robot, &self.summary)
+    }
+}
+
+/// Runs the simulation `args` describe, each step to `watch` and to the files `--out` and
+/// `--record` ask for; a refused setting is a [`UsageError`].
+pub fn simulate<W: Watch>(args: &SimArgs, watch: &mut W) -> Result<Run> {
     if args.description.robot_model.is_some() {
-        return urdf::run(args);
+        return urdf::simulate(args, watch);
     }
     if args.control.task == TaskKind::Pose {
         return Err(UsageError(
@@ -361,27 +399,61 @@ pub fn run(args: &SimArgs) -> Result<u8> {
     let spec = args.spec().map_err(UsageError)?;
     let robot = RobotInfo::youbot(&spec);
     let mut outputs = Outputs::open(args, &robot, spec.estimator)?;
-    let mut progress = Progress::start("jservo sim");
-    let total = spec.duration_s + spec.excite_s;
     let outcome = offline::run(&spec, |r| {
-        progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+        watch.step(r)?;
         outputs.step(r)
     })
     .map_err(|e| UsageError(e.to_string()))?;
-    progress.finish();
     let summary = outcome.context("cannot write the CSV file")?;
     outputs.finish()?;
-    report(args, &spec, &robot, &summary)
+    Ok(Run {
+        spec,
+        robot,
+        summary,
+    })
+}
+
+/// The progress line of a run, as a [`Watch`].
+struct Ticker {
+    progress: Progress,
+    total_s: f64,
+    excite_s: f64,
+}
+
+impl Watch for Ticker {
+    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
+        let done = (r.t + self.excite_s) / self.total_s;
+        self.progress.tick(Some(done), "simulated time");
+        Ok(())
+    }
+}
+
+/// Runs `jservo sim`; returns the exit code.
+pub fn run(args: &SimArgs) -> Result<u8> {
+    // The run's length for the progress line, from the same settings (a refused one is
+    // reported by `simulate`).
+    let (total_s, excite_s) = match args.base_spec() {
+        Ok(s) => (s.duration_s + s.excite_s, s.excite_s),
+        Err(_) => (1.0, 0.0),
+    };
+    let mut ticker = Ticker {
+        progress: Progress::start("jservo sim"),
+        total_s,
+        excite_s,
+    };
+    let run = simulate(args, &mut ticker)?;
+    ticker.progress.finish();
+    report(args, &run)
 }
 
 /// Prints the summary as asked; the exit code.
-fn report(args: &SimArgs, spec: &SimSpec, robot: &RobotInfo, summary: &Summary) -> Result<u8> {
+fn report(args: &SimArgs, run: &Run) -> Result<u8> {
     if args.json {
-        outln!("{}", summary_json(spec, robot, summary));
+        outln!("{}", run.json());
     } else {
-        print_human(spec, robot, summary)?;
+        print_human(&run.spec, &run.robot, &run.summary)?;
     }
-    Ok(if summary.diverged {
+    Ok(if run.summary.diverged {
         exit::DIVERGED
     } else {
         exit::OK
@@ -399,29 +471,32 @@ pub(crate) mod urdf {
     use jservo_model::joints::{at_joints, AtJoints};
     use jservo_model::{JointVector, Kinematics};
 
-    use super::{report, Outputs, RobotInfo};
+    use super::{Outputs, RobotInfo, Run, Watch};
     use crate::cli::SimArgs;
-    use crate::command::progress::Progress;
     use crate::command::UsageError;
     use anyhow::Context;
 
-    pub fn run(args: &SimArgs) -> Result<u8> {
+    pub fn simulate<W: Watch>(args: &SimArgs, watch: &mut W) -> Result<Run> {
         let robot = args
             .description
             .load()
             .map_err(UsageError)?
             .expect("called with --robot-model");
-        struct Go<'a>(&'a SimArgs, &'a Described);
-        impl AtJoints for Go<'_> {
-            type Output = Result<u8>;
-            fn at<const N: usize>(self) -> Result<u8> {
-                go::<N>(self.0, self.1)
+        struct Go<'a, W>(&'a SimArgs, &'a Described, &'a mut W);
+        impl<W: Watch> AtJoints for Go<'_, W> {
+            type Output = Result<Run>;
+            fn at<const N: usize>(self) -> Result<Run> {
+                go::<N, W>(self.0, self.1, self.2)
             }
         }
-        at_joints(robot.chain.dof(), Go(args, &robot)).expect("load() checked the count")
+        at_joints(robot.chain.dof(), Go(args, &robot, watch)).expect("load() checked the count")
     }
 
-    fn go<const N: usize>(args: &SimArgs, robot: &Described) -> Result<u8> {
+    fn go<const N: usize, W: Watch>(
+        args: &SimArgs,
+        robot: &Described,
+        watch: &mut W,
+    ) -> Result<Run> {
         let arm = prepare::<N>(args, robot)?;
         warn_about_start(&arm);
         let Arm {
@@ -432,10 +507,8 @@ pub(crate) mod urdf {
         } = arm;
         let mut outputs = Outputs::open(args, &robot, spec.estimator)?;
         let nominal: std::sync::Arc<dyn Kinematics<N>> = std::sync::Arc::new(model.clone());
-        let mut progress = Progress::start("jservo sim");
-        let total = spec.duration_s + spec.excite_s;
         let observe = |r: &offline::StepRecord<N>| {
-            progress.tick(Some((r.t + spec.excite_s) / total), "simulated time");
+            watch.step(r)?;
             outputs.step(r)
         };
         let plant = Box::new(model);
@@ -444,10 +517,13 @@ pub(crate) mod urdf {
             TaskKind::Pose => offline::run_for::<N, 6, _>(&spec, plant, nominal, &q0, observe),
         }
         .map_err(|e| UsageError(e.to_string()))?;
-        progress.finish();
         let summary = outcome.context("cannot write the CSV file")?;
         outputs.finish()?;
-        report(args, &spec, &robot, &summary)
+        Ok(Run {
+            spec,
+            robot,
+            summary,
+        })
     }
 
     /// A run of `args` on another robot, ready: its specification (with the default target,

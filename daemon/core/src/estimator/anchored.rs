@@ -243,6 +243,12 @@ impl<const M: usize, const N: usize> Anchored<M, N> {
         self.last_q.is_some().then_some(&self.p)
     }
 
+    /// The covariance of one row of Ĵ, Cov(J_a, J_a): the same for every row a, and rows are
+    /// uncorrelated (P is `I_M ⊗ P_row`).
+    pub fn jacobian_row_covariance(&self) -> SMatrix<f64, N, N> {
+        self.g
+    }
+
     /// Diagnostics of the last update (`innovation` in metres).
     pub fn diagnostics(&self) -> &Diagnostics {
         &self.diag
