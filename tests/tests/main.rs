@@ -21,6 +21,7 @@ mod output;
 mod paper;
 mod plot;
 mod pose;
+mod python;
 mod realtime;
 mod recording;
 mod robots;

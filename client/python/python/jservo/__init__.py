@@ -1,0 +1,301 @@
+"""jservo from Python: the estimators, the simulator, robots and a live client.
+
+Everything here calls jservo's Rust code (the extension module ``jservo._jservo``); nothing is
+reimplemented in Python. See docs/python.md.
+
+    >>> import numpy as np, jservo
+    >>> est = jservo.Estimator("stkf", joints=7, rows=3)
+    >>> est.update(np.full(7, 1e-3), np.array([1e-4, 0, 0]), 0.001)
+    'skipped'
+    >>> result = jservo.sim(scenario="regulation", estimator="kf", seed=3)
+    >>> result["summary"]["error_m"] < 1e-3
+    True
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import time
+from typing import Any, Iterable, Optional, Sequence
+
+import numpy as np
+
+from . import _jservo
+from ._jservo import JservoError, Overtaken, Rejected, Robot, shipped_robots
+
+__all__ = [
+    "Estimator",
+    "Robot",
+    "Client",
+    "connect",
+    "sim",
+    "shipped_robots",
+    "JservoError",
+    "Rejected",
+    "Overtaken",
+]
+__version__ = _jservo.__version__
+
+
+def _flags(caller: str, kwargs: dict, known: Sequence[str]) -> list:
+    """Keywords as ``--name=value`` words of the command-line flag of the same name.
+
+    ``True`` gives the bare flag, ``False`` and ``None`` leave it out, a sequence is joined with
+    commas (``target=(1, 0.75, 0.25)`` is ``--target=1,0.75,0.25``). An unknown keyword is a
+    ``TypeError`` naming the close matches; values are checked by the flags' own parsers.
+    """
+    words = []
+    for key, value in kwargs.items():
+        flag = key.replace("_", "-")
+        if flag not in known:
+            names = [k.replace("-", "_") for k in known]
+            close = difflib.get_close_matches(key, names, n=3)
+            hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+            raise TypeError(f"{caller}() got an unexpected keyword argument {key!r}{hint}")
+        if value is None or value is False:
+            continue
+        if value is True:
+            words.append(f"--{flag}")
+        elif isinstance(value, (list, tuple, np.ndarray)):
+            words.append(f"--{flag}=" + ",".join(_number(v) for v in value))
+        else:
+            words.append(f"--{flag}={_number(value)}")
+    return words
+
+
+def _number(v: Any) -> str:
+    """A value as the flag parser reads it back exactly (floats by their shortest repr)."""
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return str(v)
+
+
+_SIM_KEYWORDS = tuple(_jservo.sim_keywords())
+_ESTIMATOR_KEYWORDS = tuple(_jservo.estimator_keywords())
+_TRACK_KEYWORDS = tuple(_jservo.track_keywords())
+
+
+def sim(**flags: Any) -> dict:
+    """Runs ``jservo sim`` with these flags as keywords (``robot_model=`` is ``--robot-model``).
+
+    Returns ``{"summary": dict, "series": dict of numpy arrays}``: the summary has the same
+    names as ``jservo sim --json``; the series has one row per control step (the start-up
+    excitation's steps too, at negative ``t``): ``t`` (K,), ``q`` and ``omega`` (K, n),
+    ``tip`` (the tip the controller steered on), ``true_tip``, ``target``, ``error``
+    (``target − true tip``) and ``innovation`` (K, 3), ``j_hat`` and ``j_true`` (K, 3, n),
+    ``lambda`` and ``trace_p`` (K,). ``out=`` and ``record=`` write the CSV and MCAP files as
+    the CLI does.
+    """
+    summary, series = _jservo.sim(_flags("sim", flags, _SIM_KEYWORDS))
+    return {"summary": json.loads(summary), "series": series}
+
+
+class Estimator:
+    """One of the daemon's Jacobian estimators, on its own.
+
+    ``kind``: ``stkf`` (default), ``kf``, ``stkf-paper``, ``broyden`` or ``model``;
+    ``joints``: 1 to 10; ``rows``: 3 (position) or 6 (pose). ``j0`` is the starting Jacobian
+    (rows, joints), else ``robot``'s at ``q0``, else zeros; ``model`` needs ``robot``. ``ts``
+    is the nominal sample time (``stkf-paper``'s process noise is per step). Other keywords
+    are the daemon's estimator flags: ``filter_r``, ``filter_p0``, ``filter_bound``,
+    ``sensor_noise_m`` (metres or ``"auto"``), ``outlier_gate``, ``pose_weight``.
+    """
+
+    def __init__(
+        self,
+        kind: str = "stkf",
+        *,
+        joints: int,
+        rows: int = 3,
+        j0: Optional[np.ndarray] = None,
+        q0: Optional[np.ndarray] = None,
+        robot: Optional[Robot] = None,
+        ts: float = 0.001,
+        **settings: Any,
+    ):
+        flags = _flags("Estimator", settings, _ESTIMATOR_KEYWORDS)
+        j0 = None if j0 is None else np.ascontiguousarray(j0, dtype=np.float64)
+        q0 = None if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
+        self._e = _jservo.Estimator(kind, joints, rows, flags, float(ts), j0, q0, robot)
+
+    def update(self, dq, dx, dt: float) -> str:
+        """The joints moved by ``dq`` (joints,) and the task coordinates by ``dx`` (rows,)
+        over ``dt`` seconds. Returns ``updated``, ``skipped``, ``rejected`` or ``reset``."""
+        return self._e.update(_f64(dq), _f64(dx), dt)
+
+    def update_aligned(self, x, q, t: float) -> str:
+        """A time-aligned sample: task coordinates ``x`` measured at ``t`` seconds, with the
+        joints ``q`` at that instant (what the daemon feeds its estimator)."""
+        return self._e.update_aligned(_f64(x), _f64(q), t)
+
+    def update_many(self, dq, dx, dt) -> int:
+        """Many displacement steps: ``dq`` (K, joints), ``dx`` (K, rows), ``dt`` (K,).
+        Returns how many were updates."""
+        return self._e.update_many(_f64(dq, 2), _f64(dx, 2), _f64(dt))
+
+    @property
+    def jacobian(self) -> np.ndarray:
+        """The estimate Ĵ, (rows, joints)."""
+        return self._e.jacobian
+
+    @property
+    def covariance(self) -> Optional[np.ndarray]:
+        """Covariance of Ĵ's entries in row-major order, (rows·joints,)²; None for
+        ``broyden`` and ``model``."""
+        return self._e.covariance
+
+    @property
+    def position(self) -> Optional[np.ndarray]:
+        """The filtered task coordinates at the last sample (``stkf``, ``kf``)."""
+        return self._e.position
+
+    @property
+    def health(self) -> str:
+        """``ok``, ``innovations-high`` or ``singular``, by the daemon's rules."""
+        return self._e.health
+
+    @property
+    def diagnostics(self) -> dict:
+        """Counters and the latest innovation, NIS, σ, λ and trace of P."""
+        return self._e.diagnostics
+
+    @property
+    def kind(self) -> str:
+        return self._e.kind
+
+    @property
+    def joints(self) -> int:
+        return self._e.joints
+
+    @property
+    def rows(self) -> int:
+        return self._e.rows
+
+    def reset(self) -> None:
+        """Back to the initial Jacobian; the next sample starts afresh."""
+        self._e.reset()
+
+    def __repr__(self) -> str:
+        return repr(self._e)
+
+
+def _f64(a, ndim: int = 1) -> np.ndarray:
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    if out.ndim != ndim:
+        raise ValueError(f"expected a {ndim}-D array, got shape {out.shape}")
+    return out
+
+
+class Client:
+    """A running daemon's client (``jservo.connect``). Refusals raise ``jservo.Rejected``
+    with the daemon's reason; no daemon raises ``ConnectionError``. Each request opens what
+    it needs afresh, so a client outlives a restart of the daemon."""
+
+    def __init__(self, robot: str = "youbot"):
+        self.robot = robot
+        self._link = _jservo.Link(robot)
+
+    def status(self) -> dict:
+        """The status: the same fields as ``jservo status --json``."""
+        return json.loads(self._link.status_json())
+
+    def goto(
+        self,
+        xyz: Sequence[float],
+        *,
+        rpy: Optional[Sequence[float]] = None,
+        quat: Optional[Sequence[float]] = None,
+        wait: bool = True,
+        tolerance: float = 1e-3,
+        turn_tolerance: float = 0.01,
+        timeout: float = 30.0,
+    ) -> str:
+        """A point goal (m), turned to ``rpy`` (rad) or ``quat`` (x, y, z, w) in the pose
+        task. With ``wait``, returns once the tip is within ``tolerance``; raises
+        ``TimeoutError`` or ``jservo.Overtaken`` as ``goto --wait`` exits 5 or 6."""
+        position = [float(v) for v in xyz]
+        if rpy is not None and quat is not None:
+            raise ValueError("give rpy or quat, not both")
+        orientation = _jservo.quat_from_rpy([float(v) for v in rpy]) if rpy is not None else quat
+        orientation = None if orientation is None else [float(v) for v in orientation]
+        message, step = self._link.goto(position, orientation)
+        if not wait:
+            return message
+        return self._link.wait(step, position, orientation, tolerance, turn_tolerance, timeout)
+
+    def track(self, path: str = "paper", **flags: Any) -> str:
+        """Follow ``paper`` (the paper's path) or a horizontal ``circle``, with ``jservo
+        track``'s flags as keywords (``center``, ``radius``, ``period``, ``kp``,
+        ``feedforward="on"|"off"|"keep"``, ``swing_rad``, ...) and its defaults."""
+        return self._link.track([path] + _flags("track", flags, _TRACK_KEYWORDS))[0]
+
+    def gains(self, kp) -> str:
+        """New gains, 1/s: one number or three."""
+        return self._link.gains(_gains(kp))[0]
+
+    def estimator(self, kind: Optional[str] = None, **settings: Any) -> str:
+        """Switch the estimator and/or change live filter settings (``sensor_noise_m``,
+        ``outlier_gate``, ``q_motion``), as ``jservo estimator [KIND] --set key=value``."""
+        said = []
+        if kind is not None:
+            said.append(self._link.estimator(kind)[0])
+        for key, value in settings.items():
+            said.append(self._link.filter(f"{key.replace('_', '-')}={_number(value)}")[0])
+        return "; ".join(said)
+
+    def feedforward(self, on: bool) -> str:
+        return self._link.feedforward(bool(on))[0]
+
+    def hold(self) -> str:
+        return self._link.hold()[0]
+
+    def stop(self) -> str:
+        """E-stop: zero rates in the step that acknowledges it; goals refused until
+        ``release``."""
+        return self._link.stop()[0]
+
+    def release(self) -> str:
+        return self._link.release()[0]
+
+    def reset_estimator(self) -> str:
+        return self._link.reset_estimator()[0]
+
+    def stream(self, points: Iterable, rate_hz: Optional[float] = None) -> int:
+        """Streams setpoints: each item is ``(x, y, z)`` or ``((x, y, z), (vx, vy, vz))``;
+        paced at ``rate_hz`` if given. Returns how many were applied; a refusal raises."""
+        period = None if rate_hz is None else 1.0 / rate_hz
+        next_t = time.monotonic()
+        n = 0
+        for item in points:
+            item = list(item)
+            if len(item) == 2 and hasattr(item[0], "__len__"):
+                p, v = item
+            else:
+                p, v = item, (0.0, 0.0, 0.0)
+            self._link.stream_point([float(x) for x in p], [float(x) for x in v])
+            n += 1
+            if period is not None:
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+        return n
+
+    def answers(self) -> bool:
+        """Whether the daemon's control service answers now."""
+        return self._link.answers()
+
+
+def connect(robot: str = "youbot") -> Client:
+    """A client of the daemon of ``robot`` (``jservo up --robot NAME``'s name)."""
+    return Client(robot)
+
+
+def _gains(kp) -> list:
+    if isinstance(kp, (int, float, np.floating, np.integer)):
+        return [float(kp)] * 3
+    k = [float(v) for v in kp]
+    if len(k) != 3:
+        raise ValueError(f"kp must be one number or three, got {len(k)}")
+    return k
