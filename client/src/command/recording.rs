@@ -128,6 +128,66 @@ const STOP_RECORDING: Request = Request::Record {
 /// `jservo record`: asks the daemon to record, waits for the file to be finished.
 pub fn record(args: &RecordArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
+    // Ctrl-C from here on ends the recording and still finishes the file.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
+    }
+    let done = record_until(&link, args, &interrupted, true)?;
+    if args.json {
+        outln!("{}", done.json());
+    } else {
+        let get = |k: &str| done.summary.get(k).cloned().unwrap_or_else(|| "?".into());
+        outln!(
+            "recorded {} steps (steps {}..={}) to {}: {:.1} MB, {} records dropped, writer CPU \
+             {} s",
+            get("steps"),
+            get("first_step"),
+            get("last_step"),
+            done.file.display(),
+            done.bytes as f64 / 1e6,
+            get("dropped"),
+            get("writer_cpu_s")
+        );
+    }
+    Ok(exit::OK)
+}
+
+/// A finished recording: the file, what its summary says, its size.
+pub struct Recorded {
+    /// The file, absolute.
+    pub file: std::path::PathBuf,
+    /// The `jservo.summary` metadata the daemon wrote at the end.
+    pub summary: BTreeMap<String, String>,
+    /// Its size, bytes.
+    pub bytes: u64,
+}
+
+impl Recorded {
+    /// As `jservo record --json` prints it.
+    pub fn json(&self) -> Value {
+        let get = |k: &str| self.summary.get(k).cloned().unwrap_or_else(|| "?".into());
+        json!({
+            "file": self.file,
+            "steps": get("steps").parse::<u64>().ok(),
+            "first_step": get("first_step").parse::<u64>().ok(),
+            "last_step": get("last_step").parse::<u64>().ok(),
+            "dropped": get("dropped").parse::<u64>().ok(),
+            "file_bytes": self.bytes,
+            "writer_cpu_s": get("writer_cpu_s").parse::<f64>().ok(),
+        })
+    }
+}
+
+/// Asks the daemon behind `link` to record `args.duration` seconds into `args.file` and
+/// waits for the finished file; `interrupted` becoming true ends the recording early (the
+/// file is still finished). `progress`: the progress line on a terminal.
+pub fn record_until(
+    link: &Link,
+    args: &RecordArgs,
+    interrupted: &AtomicBool,
+    progress: bool,
+) -> Result<Recorded> {
     let abs = std::path::absolute(&args.file)?;
     if abs.exists() {
         return Err(UsageError(format!(
@@ -139,11 +199,6 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
     let text = abs
         .to_str()
         .ok_or_else(|| UsageError(format!("{} is not valid UTF-8", abs.display())))?;
-    // Ctrl-C from here on ends the recording and still finishes the file.
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
-    }
     let resp = link.request(&Request::Record {
         file: Some(text.to_owned()),
         seconds: args.duration,
@@ -155,7 +210,7 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
     // The daemon ends the file with the first step at or after the duration; give its writer
     // time to catch up (generously: these VMs stall).
     let give_up = Duration::from_secs_f64(args.duration) + Duration::from_secs(30);
-    let mut progress = Progress::start("jservo record");
+    let mut progress = progress.then(|| Progress::start("jservo record"));
     let mut stop_sent = false;
     let summary = loop {
         if file::is_complete_file(&abs) {
@@ -200,42 +255,23 @@ pub fn record(args: &RecordArgs) -> Result<u8> {
             )
             .into());
         }
-        progress.tick(
-            Some((start.elapsed().as_secs_f64() / args.duration).min(1.0)),
-            "recording",
-        );
+        if let Some(p) = progress.as_mut() {
+            p.tick(
+                Some((start.elapsed().as_secs_f64() / args.duration).min(1.0)),
+                "recording",
+            );
+        }
         std::thread::sleep(Duration::from_millis(100));
     };
-    progress.finish();
-    let get = |k: &str| summary.get(k).cloned().unwrap_or_else(|| "?".into());
-    let size = std::fs::metadata(&abs).map_or(0, |m| m.len());
-    if args.json {
-        outln!(
-            "{}",
-            json!({
-                "file": abs,
-                "steps": get("steps").parse::<u64>().ok(),
-                "first_step": get("first_step").parse::<u64>().ok(),
-                "last_step": get("last_step").parse::<u64>().ok(),
-                "dropped": get("dropped").parse::<u64>().ok(),
-                "file_bytes": size,
-                "writer_cpu_s": get("writer_cpu_s").parse::<f64>().ok(),
-            })
-        );
-    } else {
-        outln!(
-            "recorded {} steps (steps {}..={}) to {}: {:.1} MB, {} records dropped, writer CPU \
-             {} s",
-            get("steps"),
-            get("first_step"),
-            get("last_step"),
-            abs.display(),
-            size as f64 / 1e6,
-            get("dropped"),
-            get("writer_cpu_s")
-        );
+    if let Some(p) = progress {
+        p.finish();
     }
-    Ok(exit::OK)
+    let bytes = std::fs::metadata(&abs).map_or(0, |m| m.len());
+    Ok(Recorded {
+        file: abs,
+        summary,
+        bytes,
+    })
 }
 
 #[derive(Parser)]
@@ -434,6 +470,65 @@ pub fn faults_text(faults: &[(jservo_core::faults::FaultKind, u64)]) -> String {
 
 /// `jservo replay`.
 pub fn replay(args: &ReplayArgs) -> Result<u8> {
+    let replayed = replayed(args)?;
+    print_replay(args, &replayed)?;
+    if replayed.disagrees(args) {
+        eprintln!(
+            "jservo: replay: with the recorded estimator and settings the replayed Ĵ differs \
+             from the recorded one from step {} on: the recording and this jservo disagree",
+            replayed.report.first_mismatch_step.unwrap_or_default()
+        );
+        return Ok(exit::FAILED);
+    }
+    Ok(exit::OK)
+}
+
+/// A recording replayed: its configuration, the comparison, the estimator it recorded.
+pub struct Replayed {
+    /// The recording's configuration message.
+    pub config: Value,
+    /// The comparison of the replayed loop with the recorded one.
+    pub report: ReplayReport,
+    /// The estimator the recording ran.
+    pub recorded: EstimatorKind,
+}
+
+impl Replayed {
+    /// Whether, with the recorded estimator and settings, the replayed Ĵ differs from the
+    /// recorded one (the recording and this jservo disagree).
+    pub fn disagrees(&self, args: &ReplayArgs) -> bool {
+        let same_settings =
+            args.estimator.is_none_or(|e| e == self.recorded) && args.set.is_empty();
+        let r = &self.report;
+        same_settings && r.gap_at_step.is_none() && r.bit_exact_steps != r.steps
+    }
+
+    /// The report as `jservo replay --json` prints it.
+    pub fn json(&self, args: &ReplayArgs) -> Value {
+        let r = &self.report;
+        json!({
+            "file": args.file,
+            "source": self.config["source"].as_str().unwrap_or("?"),
+            "recorded_estimator": self.recorded.as_str(),
+            "replayed_estimator": args.estimator.unwrap_or(self.recorded).as_str(),
+            "settings": args.set,
+            "steps": r.steps,
+            "bit_exact_steps": r.bit_exact_steps,
+            "first_mismatch_step": r.first_mismatch_step,
+            "gap_at_step": r.gap_at_step,
+            "j_difference_fro": r.j_difference.json(),
+            "innovation_recorded": r.innovation_recorded.json(),
+            "innovation_replayed": r.innovation_replayed.json(),
+            "prediction_error_recorded_m": r.prediction_recorded_m.json(),
+            "prediction_error_replayed_m": r.prediction_replayed_m.json(),
+            "tip_belief_difference_m": r.tip_belief_difference_m.json(),
+            "faults": faults_json(&r.faults),
+        })
+    }
+}
+
+/// Replays `args.file` as `args` ask; an unusable file is a [`UsageError`].
+pub fn replayed(args: &ReplayArgs) -> Result<Replayed> {
     let rec = Recording::open(&args.file).map_err(|e| UsageError(e.to_string()))?;
     // A recording that cannot be read to the end is an input that cannot be used (exit 2).
     let unusable = |e: anyhow::Error| -> anyhow::Error {
@@ -471,52 +566,22 @@ pub fn replay(args: &ReplayArgs) -> Result<u8> {
     if !report.started {
         return Err(anyhow!("the recording has no steps"));
     }
-    print_replay(args, &config, &report, recorded)?;
-    let same_settings = args.estimator.is_none_or(|e| e == recorded) && args.set.is_empty();
-    if same_settings && report.gap_at_step.is_none() && report.bit_exact_steps != report.steps {
-        eprintln!(
-            "jservo: replay: with the recorded estimator and settings the replayed Ĵ differs \
-             from the recorded one from step {} on: the recording and this jservo disagree",
-            report.first_mismatch_step.unwrap_or_default()
-        );
-        return Ok(exit::FAILED);
-    }
-    Ok(exit::OK)
+    Ok(Replayed {
+        config,
+        report,
+        recorded,
+    })
 }
 
 /// The replay's report, as text or JSON.
-fn print_replay(
-    args: &ReplayArgs,
-    config: &Value,
-    r: &ReplayReport,
-    recorded: EstimatorKind,
-) -> Result<()> {
-    let replayed = args.estimator.unwrap_or(recorded);
-    let source = config["source"].as_str().unwrap_or("?");
+fn print_replay(args: &ReplayArgs, done: &Replayed) -> Result<()> {
     if args.json {
-        outln!(
-            "{}",
-            json!({
-                "file": args.file,
-                "source": source,
-                "recorded_estimator": recorded.as_str(),
-                "replayed_estimator": replayed.as_str(),
-                "settings": args.set,
-                "steps": r.steps,
-                "bit_exact_steps": r.bit_exact_steps,
-                "first_mismatch_step": r.first_mismatch_step,
-                "gap_at_step": r.gap_at_step,
-                "j_difference_fro": r.j_difference.json(),
-                "innovation_recorded": r.innovation_recorded.json(),
-                "innovation_replayed": r.innovation_replayed.json(),
-                "prediction_error_recorded_m": r.prediction_recorded_m.json(),
-                "prediction_error_replayed_m": r.prediction_replayed_m.json(),
-                "tip_belief_difference_m": r.tip_belief_difference_m.json(),
-                "faults": faults_json(&r.faults),
-            })
-        );
+        outln!("{}", done.json(args));
         return Ok(());
     }
+    let (config, r, recorded) = (&done.config, &done.report, done.recorded);
+    let replayed = args.estimator.unwrap_or(recorded);
+    let source = config["source"].as_str().unwrap_or("?");
     let opt = |r: &Rms, unit: &str| r.get().map_or("-".to_owned(), |v| si(v, unit).to_string());
     let with = if args.set.is_empty() {
         String::new()
