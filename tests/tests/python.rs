@@ -210,6 +210,41 @@ fn the_estimator_comparison_example_plots_three_estimators() {
 }
 
 #[test]
+fn the_jacobian_example_plots_a_recorded_run_against_the_truth() {
+    let dir = jservo_tests::scratch("py-jacobian");
+    let png = dir.join("jacobian.png");
+    let out = python(
+        &[
+            "examples/learned_jacobian.py",
+            "--simulate",
+            "--out",
+            png.to_str().expect("UTF-8"),
+        ],
+        &[],
+    );
+    // The estimate starts from the nominal model and learns the turned sensor's Jacobian.
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("‖Ĵ − J‖_F: start"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let figures: Vec<f64> = line
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert_eq!(figures.len(), 3, "{line}");
+    assert!(
+        figures[1] < 0.5 * figures[0],
+        "Ĵ did not approach J: {line}"
+    );
+    let bytes = std::fs::read(&png).expect("the figure");
+    assert!(
+        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+        "{} bytes",
+        bytes.len()
+    );
+}
+
+#[test]
 fn the_figure_eight_example_drives_a_live_robot() {
     let live = Live::started("py-eight", &[]);
     let out = python(

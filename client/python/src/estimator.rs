@@ -17,7 +17,7 @@ use jservo_flags::ControlArgs;
 use jservo_model::joints::{at_joints, AtJoints};
 use jservo_model::Kinematics;
 use nalgebra::{SMatrix, SVector};
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -61,6 +61,9 @@ trait Dyn: Send + Sync {
     fn diagnostics(&self) -> Diagnostics;
     fn health(&self) -> (&'static str, f64);
     fn reset(&mut self);
+    /// Benchmark: the core's `Estimator::update` alone on the aligned samples `x`, `q`, `t`
+    /// (flattened), prepared before the clock starts; the nanoseconds it took.
+    fn time_core(&mut self, x: &[f64], q: &[f64], t: &[f64]) -> f64;
 }
 
 struct Typed<const N: usize, const M: usize> {
@@ -165,6 +168,20 @@ impl<const N: usize, const M: usize> Dyn for Typed<N, M> {
         self.est.reset();
         self.health.reset();
         self.last = None;
+    }
+    fn time_core(&mut self, x: &[f64], q: &[f64], t: &[f64]) -> f64 {
+        let samples: Vec<Sample<N, M>> = (0..t.len())
+            .map(|k| Sample {
+                tip: SVector::from_column_slice(&x[k * M..(k + 1) * M]),
+                q: SVector::from_column_slice(&q[k * N..(k + 1) * N]),
+                time: t[k],
+            })
+            .collect();
+        let start = std::time::Instant::now();
+        for s in &samples {
+            std::hint::black_box(self.est.update(std::hint::black_box(s)));
+        }
+        start.elapsed().as_secs_f64() * 1e9
     }
 }
 
@@ -399,7 +416,7 @@ impl PyEstimator {
         dx: PyReadonlyArray2<'_, f64>,
         dt: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<usize> {
-        let k = dt.len()?;
+        let k = dt.len();
         let (n, m) = (self.inner.joints(), self.inner.rows());
         let dq = matrix(&dq, "dq", k, n)?;
         let dx = matrix(&dx, "dx", k, m)?;
@@ -412,6 +429,21 @@ impl PyEstimator {
             updated += usize::from(o == Outcome::Updated);
         }
         Ok(updated)
+    }
+
+    /// Benchmark (docs/make-python.py): the core's `Estimator::update` alone, in Rust, on
+    /// the aligned samples `x` (K, rows), `q` (K, joints), `t` (K,): nanoseconds per update.
+    fn time_core_update(
+        &mut self,
+        x: PyReadonlyArray2<'_, f64>,
+        q: PyReadonlyArray2<'_, f64>,
+        t: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<f64> {
+        let k = t.len();
+        let x = matrix(&x, "x", k, self.inner.rows())?;
+        let q = matrix(&q, "q", k, self.inner.joints())?;
+        let t = t.as_slice()?;
+        Ok(self.inner.time_core(&x, &q, t) / k.max(1) as f64)
     }
 
     /// The estimate Ĵ, (rows, joints).

@@ -5,6 +5,7 @@
 
 mod estimator;
 mod live;
+mod recording;
 mod robot;
 mod shape;
 mod sim;
@@ -71,6 +72,8 @@ fn _jservo(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<robot::Robot>()?;
     m.add_class::<live::PyLink>()?;
     m.add_function(wrap_pyfunction!(sim::sim, m)?)?;
+    m.add_function(wrap_pyfunction!(recording::read_channels, m)?)?;
+    m.add_function(wrap_pyfunction!(recording::replay, m)?)?;
     m.add_function(wrap_pyfunction!(sim::sim_keywords, m)?)?;
     m.add_function(wrap_pyfunction!(robot::shipped_robots, m)?)?;
     m.add_function(wrap_pyfunction!(estimator_keywords, m)?)?;

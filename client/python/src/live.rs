@@ -7,6 +7,7 @@ use clap::{CommandFactory, Parser};
 use jservo_client::cli::TrackArgs;
 use jservo_client::command::link::Link;
 use jservo_client::command::ops::{track_requests, Arrival};
+use jservo_client::command::recording::record_until;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::request::Request;
 use jservo_wire::report;
@@ -39,6 +40,14 @@ impl PyLink {
 struct Track {
     #[command(flatten)]
     args: TrackArgs,
+}
+
+/// `jservo record`'s arguments on their own.
+#[derive(Parser)]
+#[command(name = "record", no_binary_name = true)]
+struct Record {
+    #[command(flatten)]
+    args: jservo_client::cli::RecordArgs,
 }
 
 /// The keywords `Client.track` takes: `jservo track`'s flags but `--robot`.
@@ -188,6 +197,21 @@ impl PyLink {
     /// Restart the estimator from the nominal model.
     fn reset_estimator(&self) -> PyResult<(String, u64)> {
         self.change(&Request::ResetEstimator)
+    }
+
+    /// `jservo record FILE --duration SECONDS`: the finished file's report (text, as
+    /// `--json` prints it).
+    fn record(&self, path: std::path::PathBuf, seconds: f64) -> PyResult<String> {
+        let args = Record::try_parse_from([
+            path.as_os_str().to_owned(),
+            format!("--duration={seconds}").into(),
+            format!("--robot={}", self.robot).into(),
+        ])
+        .map_err(crate::clap_error)?;
+        let never = std::sync::atomic::AtomicBool::new(false);
+        let done =
+            record_until(&self.link, &args.args, &never, false).map_err(crate::anyhow_error)?;
+        Ok(done.json().to_string())
     }
 
     /// One streamed setpoint (m) with its velocity (m/s), as `jservo stream` sends each line.

@@ -195,11 +195,7 @@ impl Robot {
 
     /// The tip's position (3,) and rotation matrix (3, 3) at the joints `q` (the rotation is
     /// None for a model without orientations).
-    fn fk<'py>(
-        &self,
-        py: Python<'py>,
-        q: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<Pose<'py>> {
+    fn fk<'py>(&self, py: Python<'py>, q: PyReadonlyArray1<'_, f64>) -> PyResult<Pose<'py>> {
         let (p, r) = self.kin.forward(&self.q(&q)?);
         let r = r.map(|r| array2(py, r, 3, 3)).transpose()?;
         Ok((PyArray1::from_vec(py, p), r))

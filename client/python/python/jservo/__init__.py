@@ -30,6 +30,8 @@ __all__ = [
     "Client",
     "connect",
     "sim",
+    "read",
+    "replay",
     "shipped_robots",
     "JservoError",
     "Rejected",
@@ -91,6 +93,80 @@ def sim(**flags: Any) -> dict:
     """
     summary, series = _jservo.sim(_flags("sim", flags, _SIM_KEYWORDS))
     return {"summary": json.loads(summary), "series": series}
+
+
+def read(path) -> dict:
+    """Reads an MCAP recording (``jservod --record``, ``jservo record``, ``sim --record``)
+    with jservo's own reader: ``{"config": dict, "complete": bool, "channels": {topic:
+    {field: array}}}``. Each channel (``/jservo/tip``, ``/jservo/estimate``, ...; see
+    docs/recordings.md) has ``log_time_ns`` and one entry per field: numbers and vectors as
+    float arrays (K,) and (K, n), matrices as (K, rows, n) (non-finite values are NaN/inf),
+    integers as int arrays, flags as bool arrays, text and objects as lists; an object's
+    numeric fields are flattened as ``"object.field"``. The configuration message is
+    ``config``. A file cut short is read to its last whole chunk (``complete`` is False)."""
+    channels, complete = _jservo.read_channels(str(path))
+    out = {"config": None, "complete": complete, "channels": {}}
+    for topic, times, messages in channels:
+        rows = [json.loads(m) for m in messages]
+        if topic == "/jservo/config":
+            out["config"] = rows[0]
+            continue
+        table = {"log_time_ns": np.array(times, dtype=np.uint64)}
+        table.update(_columns(rows))
+        out["channels"][topic] = table
+    return out
+
+
+def _columns(rows: list, prefix: str = "") -> dict:
+    """Messages (dicts) to one column per field, as arrays where the values allow."""
+    keys = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    out = {}
+    for k in keys:
+        values = [r.get(k) for r in rows]
+        name = prefix + k
+        if all(isinstance(v, dict) for v in values):
+            out[name] = values
+            numeric = _columns(values, name + ".")
+            out.update({n: c for n, c in numeric.items() if isinstance(c, np.ndarray)})
+        else:
+            out[name] = _array(values)
+    return out
+
+
+def _array(values: list):
+    """Values of one field as an array, or the list itself (text, mixed, missing values)."""
+    if all(isinstance(v, bool) for v in values):
+        return np.array(values, dtype=bool)
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return np.array(values, dtype=np.int64)
+    non_finite = ("NaN", "Infinity", "-Infinity")
+    scalar = all(isinstance(v, (int, float)) or v in non_finite for v in values)
+    nested = all(isinstance(v, list) for v in values)
+    if scalar or nested:
+        try:
+            return np.array(values, dtype=np.float64)
+        except (ValueError, TypeError):
+            return values
+    return values
+
+
+def replay(path, *, estimator: Optional[str] = None, set: Optional[Sequence[str]] = None) -> dict:
+    """``jservo replay``: re-runs the recorded loop on the recorded inputs, with the recorded
+    estimator or ``estimator``, and filter settings ``set`` (``["outlier-gate=16", ...]``).
+    Returns the report ``jservo replay --json`` prints (``bit_exact_steps``,
+    ``j_difference_fro``, the innovations and prediction errors of both). With the recorded
+    estimator and settings a replay that differs from the recording raises
+    ``jservo.JservoError``, as the CLI exits 1."""
+    flags = [str(path)]
+    if estimator is not None:
+        flags.append(f"--estimator={estimator}")
+    for setting in set or []:
+        flags.append(f"--set={setting}")
+    return json.loads(_jservo.replay(flags))
 
 
 class Estimator:
@@ -281,6 +357,11 @@ class Client:
                 next_t += period
                 time.sleep(max(0.0, next_t - time.monotonic()))
         return n
+
+    def record(self, path, seconds: float) -> dict:
+        """``jservo record FILE --duration SECONDS``: records the running loop into a new
+        file and returns once it is finished, with what ``jservo record --json`` prints."""
+        return json.loads(self._link.record(str(path), float(seconds)))
 
     def answers(self) -> bool:
         """Whether the daemon's control service answers now."""
