@@ -97,12 +97,12 @@ def main():
     cli = statistics.median(s[0] for s in sims)
     py = statistics.median(s[1] for s in sims)
     print(f"stkf 3x8, {STEPS} steps, median of {a.runs} runs")
-    print(f"  Rust Estimator::update          {rust:8.0} ns")
-    print(f"  Python Estimator.update         {call:8.0} ns   (+{(call - rust) / 1e3:.2f} µs; goal ≤ +1.5 µs)")
-    print(f"  Python update_many, per step    {many:8.0} ns   ({many / rust:.2f}× the Rust step; goal ≤ 1.2×)")
+    print(f"  Rust Estimator::update          {rust:8.0f} ns")
+    print(f"  Python Estimator.update         {call:8.0f} ns   (+{(call - rust) / 1e3:.2f} µs; goal ≤ +1.5 µs)")
+    print(f"  Python update_many, per step    {many:8.0f} ns   ({many / rust:.2f}× the Rust step; goal ≤ 1.2×)")
     print(f"15 s regulation at 1 kHz, median of {a.runs} runs")
-    print(f"  jservo sim --json (process)     {cli * 1e3:8.1} ms")
-    print(f"  jservo.sim (arrays included)    {py * 1e3:8.1} ms   ({py / cli:.2f}× the CLI; goal ≤ 1.2×)")
+    print(f"  jservo sim --json (process)     {cli * 1e3:8.1f} ms")
+    print(f"  jservo.sim (arrays included)    {py * 1e3:8.1f} ms   ({py / cli:.2f}× the CLI; goal ≤ 1.2×)")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ use clap::Parser;
 use jservo_core::estimator::{
     AnchoredConfig, Diagnostics, Estimator, EstimatorKind, EstimatorSetup, Outcome, Sample,
 };
-use jservo_core::health::HealthMonitor;
+use jservo_core::health::{rank_lost, Health, HealthMonitor};
 use jservo_core::task::{self, Task};
 use jservo_flags::ControlArgs;
 use jservo_model::joints::{at_joints, AtJoints};
@@ -23,7 +23,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::robot::Robot;
-use crate::shape::{matrix, vector};
+use crate::shape::{matrix, rows_view, vector};
 
 /// The daemon's estimator flags a Python `Estimator` takes as keywords (the same names with
 /// `_` for `-`, the same parsers and ranges).
@@ -53,6 +53,9 @@ trait Dyn: Send + Sync {
     fn aligned(&mut self, x: &[f64], q: &[f64], t: f64) -> Outcome;
     /// One displacement from the last sample (or from the start).
     fn displaced(&mut self, dx: &[f64], dq: &[f64], dt: f64) -> Outcome;
+    /// [`Dyn::displaced`] for each row of `dx` (K × M), `dq` (K × N), `dt` (K): how many
+    /// were updates.
+    fn displaced_many(&mut self, dx: &[f64], dq: &[f64], dt: &[f64]) -> usize;
     /// Ĵ, row-major.
     fn jacobian(&self) -> Vec<f64>;
     /// The covariance of Ĵ's entries (row-major order), where the estimator keeps one.
@@ -77,16 +80,18 @@ struct Typed<const N: usize, const M: usize> {
 
 impl<const N: usize, const M: usize> Typed<N, M> {
     fn step(&mut self, x: SVector<f64, M>, q: SVector<f64, N>, t: f64) -> Outcome {
-        let outcome = self.est.update(&Sample { tip: x, q, time: t });
-        if x.iter().chain(q.iter()).all(|v| v.is_finite()) && t.is_finite() {
+        let sample = Sample { tip: x, q, time: t };
+        let outcome = self.est.update(&sample);
+        // A non-finite sample is skipped and is no start for the next displacement.
+        if outcome != Outcome::Skipped || sample.is_finite() {
             self.last = Some((q, x, t));
         }
         let diag = self.est.diagnostics();
         let nis = (outcome == Outcome::Updated && diag.nis > 0.0).then_some(diag.nis);
         let pinned = diag.sigma >= jservo_core::estimator::anchored::SIGMA_RANGE.1 * 0.999;
-        // No goal here: a rank loss of Ĵ always counts (an infinite error).
-        let j = task::position_rows(self.est.jacobian());
-        self.health.update(t, nis, pinned, &j, f64::INFINITY);
+        // No goal here to judge a lasting rank loss against: the monitor judges the
+        // innovations, and `health` looks at Ĵ's rank when asked.
+        self.health.update_innovations(t, nis, pinned);
         outcome
     }
 }
@@ -122,6 +127,13 @@ impl<const N: usize, const M: usize> Dyn for Typed<N, M> {
             q + SVector::<f64, N>::from_column_slice(dq),
             t + dt,
         )
+    }
+    fn displaced_many(&mut self, dx: &[f64], dq: &[f64], dt: &[f64]) -> usize {
+        let mut updated = 0;
+        for ((dx, dq), dt) in dx.chunks_exact(M).zip(dq.chunks_exact(N)).zip(dt) {
+            updated += usize::from(self.displaced(dx, dq, *dt) == Outcome::Updated);
+        }
+        updated
     }
     fn jacobian(&self) -> Vec<f64> {
         row_major(self.est.jacobian())
@@ -162,7 +174,11 @@ impl<const N: usize, const M: usize> Dyn for Typed<N, M> {
         *self.est.diagnostics()
     }
     fn health(&self) -> (&'static str, f64) {
-        (self.health.health().as_str(), self.health.nis_mean())
+        let mut h = self.health.health();
+        if h == Health::Ok && rank_lost(&task::position_rows(self.est.jacobian())) {
+            h = Health::Singular;
+        }
+        (h.as_str(), self.health.nis_mean())
     }
     fn reset(&mut self) {
         self.est.reset();
@@ -392,7 +408,7 @@ impl PyEstimator {
     ) -> PyResult<&'static str> {
         let dq = crate::shape::slice(&dq, "dq", self.inner.joints())?;
         let dx = crate::shape::slice(&dx, "dx", self.inner.rows())?;
-        Ok(outcome_name(self.inner.displaced(&dx, &dq, dt)))
+        Ok(outcome_name(self.inner.displaced(dx, dq, dt)))
     }
 
     /// One time-aligned sample, as the daemon feeds it: the task coordinates `x` measured at
@@ -405,7 +421,7 @@ impl PyEstimator {
     ) -> PyResult<&'static str> {
         let x = crate::shape::slice(&x, "x", self.inner.rows())?;
         let q = crate::shape::slice(&q, "q", self.inner.joints())?;
-        Ok(outcome_name(self.inner.aligned(&x, &q, t)))
+        Ok(outcome_name(self.inner.aligned(x, q, t)))
     }
 
     /// Many displacement steps at once: `dq` (K, joints), `dx` (K, rows), `dt` (K,). Returns
@@ -418,17 +434,10 @@ impl PyEstimator {
     ) -> PyResult<usize> {
         let k = dt.len();
         let (n, m) = (self.inner.joints(), self.inner.rows());
-        let dq = matrix(&dq, "dq", k, n)?;
-        let dx = matrix(&dx, "dx", k, m)?;
+        let dq = rows_view(&dq, "dq", k, n)?;
+        let dx = rows_view(&dx, "dx", k, m)?;
         let dt = dt.as_slice()?;
-        let mut updated = 0;
-        for i in 0..k {
-            let o = self
-                .inner
-                .displaced(&dx[i * m..(i + 1) * m], &dq[i * n..(i + 1) * n], dt[i]);
-            updated += usize::from(o == Outcome::Updated);
-        }
-        Ok(updated)
+        Ok(self.inner.displaced_many(dx, dq, dt))
     }
 
     /// Benchmark (docs/make-python.py): the core's `Estimator::update` alone, in Rust, on
@@ -474,9 +483,9 @@ impl PyEstimator {
         self.inner.position().map(|p| PyArray1::from_vec(py, p))
     }
 
-    /// The daemon's health verdict on this estimate: `ok`, `innovations-high` (its NIS mean
-    /// above 10 × rows, or its noise estimate pinned, for 3 s of sample time) or `singular`
-    /// (Ĵ lost rank for 3 s).
+    /// The daemon's health verdict on this estimate: `innovations-high` (its NIS mean above
+    /// 10 × rows, or its noise estimate pinned, for 3 s of sample time), else `singular` (Ĵ
+    /// has lost rank now: σ_min < 1e-3 σ_max of its position rows), else `ok`.
     #[getter]
     fn health(&self) -> &'static str {
         self.inner.health().0

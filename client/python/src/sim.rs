@@ -9,8 +9,6 @@ use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::estimator::row_major;
-
 /// `jservo sim`'s flags on their own.
 #[derive(Parser)]
 #[command(name = "sim", no_binary_name = true)]
@@ -49,8 +47,10 @@ impl Watch for Series {
         self.true_tip.extend_from_slice(r.true_tip.as_slice());
         self.target.extend_from_slice(r.desired.as_slice());
         self.error.extend_from_slice(r.error.as_slice());
-        self.j_hat.extend(row_major(&r.j_hat));
-        self.j_true.extend(row_major(&r.j_true));
+        for row in 0..3 {
+            self.j_hat.extend(r.j_hat.row(row).iter());
+            self.j_true.extend(r.j_true.row(row).iter());
+        }
         self.innovation.extend_from_slice(r.innovation.as_slice());
         self.lambda.push(r.lambda);
         self.trace_p.push(r.trace_p);
@@ -59,6 +59,26 @@ impl Watch for Series {
 }
 
 impl Series {
+    /// Room for `steps` steps of up to `joints` joints.
+    fn reserve(&mut self, steps: usize, joints: usize) {
+        for (v, per) in [
+            (&mut self.t, 1),
+            (&mut self.lambda, 1),
+            (&mut self.trace_p, 1),
+            (&mut self.q, joints),
+            (&mut self.omega, joints),
+            (&mut self.tip, 3),
+            (&mut self.true_tip, 3),
+            (&mut self.target, 3),
+            (&mut self.error, 3),
+            (&mut self.innovation, 3),
+            (&mut self.j_hat, 3 * joints),
+            (&mut self.j_true, 3 * joints),
+        ] {
+            v.reserve(steps * per);
+        }
+    }
+
     fn into_dict(self, py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
         let (k, n) = (self.steps, self.joints);
         let out = PyDict::new(py);
@@ -87,6 +107,11 @@ impl Series {
 pub fn sim(py: Python<'_>, flags: Vec<String>) -> PyResult<(String, Bound<'_, PyDict>)> {
     let parsed = Flags::try_parse_from(&flags).map_err(crate::clap_error)?;
     let mut series = Series::default();
+    // Room for every step (the excitation's too), so the columns never move while they grow.
+    if let Ok(spec) = parsed.sim.base_spec() {
+        let steps = ((spec.duration_s + spec.excite_s) * spec.rate_hz).ceil() as usize + 2;
+        series.reserve(steps, jservo_model::joints::MAX_DOF);
+    }
     // The run holds no Python object: other Python threads go on meanwhile.
     let run = py
         .detach(|| simulate(&parsed.sim, &mut series))

@@ -42,6 +42,14 @@ pub const RANK_RATIO: f64 = 1e-3;
 /// Error above which a singular estimate matters, m.
 pub const SINGULAR_ERROR_M: f64 = 1e-3;
 
+/// Whether `j_hat` has lost rank: `σ_min < `[`RANK_RATIO`]` · σ_max` (a NaN estimate counts:
+/// it is no better).
+pub fn rank_lost<const N: usize>(j_hat: &SMatrix<f64, 3, N>) -> bool {
+    let ev = symmetric_eigenvalues3(&(j_hat * j_hat.transpose()));
+    let full_rank = ev[0].max(0.0) >= RANK_RATIO * RANK_RATIO * ev[2];
+    ev.iter().any(|v| v.is_nan()) || !full_rank
+}
+
 /// Watches the estimate over time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HealthMonitor {
@@ -90,6 +98,19 @@ impl HealthMonitor {
         j_hat: &SMatrix<f64, 3, N>,
         error_m: f64,
     ) -> Health {
+        // Near the target a thin estimate is no fault, so its spectrum is only worked out
+        // when the error is large (the eigenvalues are the costliest part of this step).
+        let singular = error_m > SINGULAR_ERROR_M && rank_lost(j_hat);
+        self.judge(t, nis, sigma_pinned, singular)
+    }
+
+    /// [`HealthMonitor::update`] for an estimate with no goal to judge its rank against (an
+    /// estimator on its own): the innovations only.
+    pub fn update_innovations(&mut self, t: f64, nis: Option<f64>, sigma_pinned: bool) -> Health {
+        self.judge(t, nis, sigma_pinned, false)
+    }
+
+    fn judge(&mut self, t: f64, nis: Option<f64>, sigma_pinned: bool, singular: bool) -> Health {
         if let Some(last) = self.last_t {
             if self.health != Health::Ok && t > last {
                 self.unhealthy_s += t - last;
@@ -108,14 +129,6 @@ impl HealthMonitor {
             self.nis_seen = true;
         }
         let high = sigma_pinned || (self.nis_seen && self.nis_mean > NIS_FACTOR * self.rows);
-        // Near the target a thin estimate is no fault, so its spectrum is only worked out
-        // when the error is large (the eigenvalues are the costliest part of this step).
-        let singular = error_m > SINGULAR_ERROR_M && {
-            let ev = symmetric_eigenvalues3(&(j_hat * j_hat.transpose()));
-            // A NaN estimate counts as singular: it is no better.
-            let full_rank = ev[0].max(0.0) >= RANK_RATIO * RANK_RATIO * ev[2];
-            ev.iter().any(|v| v.is_nan()) || !full_rank
-        };
         let lasting = |since: &mut Option<f64>, on: bool| {
             if on {
                 t - *since.get_or_insert(t) >= PERSIST_S
