@@ -9,7 +9,8 @@ use std::sync::Arc;
 
 use clap::Parser;
 use jservo_core::estimator::{
-    AnchoredConfig, Diagnostics, Estimator, EstimatorKind, EstimatorSetup, Outcome, Sample,
+    AnchoredConfig, Diagnostics, Estimator, EstimatorKind, EstimatorSetup, FilterChange, Outcome,
+    Sample,
 };
 use jservo_core::health::{rank_lost, Health, HealthMonitor};
 use jservo_core::task::{self, Task};
@@ -64,6 +65,8 @@ trait Dyn: Send + Sync {
     fn diagnostics(&self) -> Diagnostics;
     fn health(&self) -> (&'static str, f64);
     fn reset(&mut self);
+    /// A live filter setting (`stkf` and `kf`; false for the others).
+    fn set_filter(&mut self, change: FilterChange) -> bool;
     /// Benchmark: the core's `Estimator::update` alone on the aligned samples `x`, `q`, `t`
     /// (flattened), prepared before the clock starts; the nanoseconds it took.
     fn time_core(&mut self, x: &[f64], q: &[f64], t: &[f64]) -> f64;
@@ -184,6 +187,16 @@ impl<const N: usize, const M: usize> Dyn for Typed<N, M> {
         self.est.reset();
         self.health.reset();
         self.last = None;
+    }
+    fn set_filter(&mut self, change: FilterChange) -> bool {
+        match &mut self.est {
+            Estimator::Anchored(a) => {
+                let cfg = change.apply(a.config());
+                a.set_config(cfg);
+                true
+            }
+            _ => false,
+        }
     }
     fn time_core(&mut self, x: &[f64], q: &[f64], t: &[f64]) -> f64 {
         let samples: Vec<Sample<N, M>> = (0..t.len())
@@ -525,6 +538,19 @@ impl PyEstimator {
     #[getter]
     fn rows(&self) -> usize {
         self.inner.rows()
+    }
+
+    /// One live filter setting, `key=value`, as `jservo estimator --set` gives it to the
+    /// daemon's `stkf` or `kf`: from the next sample on.
+    fn set_filter(&mut self, setting: &str) -> PyResult<String> {
+        let change = FilterChange::parse(setting).map_err(PyValueError::new_err)?;
+        if !self.inner.set_filter(change) {
+            return Err(PyValueError::new_err(format!(
+                "{change}: the live filter settings are stkf's and kf's, not {}'s",
+                self.inner.kind()
+            )));
+        }
+        Ok(change.to_string())
     }
 
     /// Back to the initial Jacobian (counted as a reset); the next sample starts afresh.

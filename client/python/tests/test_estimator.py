@@ -122,3 +122,12 @@ def test_non_finite_input_changes_nothing():
     assert np.isfinite(est.jacobian).all()
     est.reset()
     assert est.diagnostics["resets"] == 1
+
+
+def test_live_filter_settings():
+    est = jservo.Estimator("stkf", joints=3)
+    assert est.set(sensor_noise_m=1e-3, outlier_gate=0) == "sensor-noise-m = 0.001 m; outlier-gate = 0"
+    with pytest.raises(ValueError, match="unknown filter setting `gain`"):
+        est.set(gain=2)
+    with pytest.raises(ValueError, match="not broyden's"):
+        jservo.Estimator("broyden", joints=3).set(q_motion=0.1)

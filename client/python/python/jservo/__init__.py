@@ -250,6 +250,13 @@ class Estimator:
     def rows(self) -> int:
         return self._e.rows
 
+    def set(self, **settings: Any) -> str:
+        """Live filter settings of ``stkf`` and ``kf``, as ``jservo estimator --set``:
+        ``sensor_noise_m`` (metres or ``"auto"``), ``outlier_gate``, ``q_motion``; from the
+        next sample on. Returns what was set."""
+        said = [self._e.set_filter(f"{k.replace('_', '-')}={_number(v)}") for k, v in settings.items()]
+        return "; ".join(said)
+
     def reset(self) -> None:
         """Back to the initial Jacobian; the next sample starts afresh."""
         self._e.reset()
