@@ -263,3 +263,57 @@ fn the_figure_eight_example_drives_a_live_robot() {
     assert_eq!(out.matches("arrived: error").count(), 2, "{out}");
     live.down();
 }
+
+/// What the README tells a user: `pip install ./client/python` into a fresh venv (pip fetches
+/// maturin itself and builds the wheel, in release), then the package works from anywhere.
+#[test]
+fn pip_installs_the_package_directory_into_a_fresh_venv() {
+    let dir = jservo_tests::scratch("py-pip");
+    let venv = dir.join("venv");
+    let status = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&venv)
+        .status()
+        .expect("python3 -m venv");
+    assert!(status.success(), "python3 -m venv failed");
+    // Its own build directory (the test binary's build may still hold the workspace's), one
+    // compiler at a time at the lowest priority: the release build takes minutes of CPU, and
+    // the other tests' processes (the franka-sim physics above all) must keep theirs.
+    let target = root().join("target/python/pip");
+    let out = Command::new("nice")
+        .args(["-n", "19"])
+        .arg(venv.join("bin/pip"))
+        .args(["install", "--quiet", "--disable-pip-version-check"])
+        .arg(root().join("client/python"))
+        .env("CARGO_TARGET_DIR", &target)
+        .env("CARGO_BUILD_JOBS", "1")
+        .output()
+        .expect("run pip");
+    assert!(
+        out.status.success(),
+        "pip install ./client/python failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let check = "import jservo, numpy as np; \
+                 r = jservo.sim(duration=0.5, estimator='kf'); \
+                 e = jservo.Estimator('stkf', joints=6); \
+                 e.update(np.full(6, 1e-3), np.array([1e-3, 0, 0]), 1e-3); \
+                 print(jservo.__file__, r['summary']['steps'], e.jacobian.shape)";
+    let out = Command::new(venv.join("bin/python"))
+        .args(["-c", check])
+        .current_dir(&dir)
+        .output()
+        .expect("run the venv's python");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Imported from the venv's site-packages, not from the source tree.
+    assert!(
+        text.contains("site-packages/jservo/__init__.py 1500 (3, 6)"),
+        "{text}"
+    );
+}

@@ -10,15 +10,20 @@ use jservo_client::command::ops::{track_requests, Arrival};
 use jservo_client::command::recording::record_until;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::request::Request;
+use jservo_wire::connect::ControlClient;
 use jservo_wire::report;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use std::time::Duration;
 
 /// One robot's daemon. Not shared between Python threads (iceoryx2's node is this thread's).
 #[pyclass(module = "jservo._jservo", name = "Link", unsendable)]
 pub struct PyLink {
     link: Link,
     robot: String,
+    /// The control client a stream keeps open between its setpoints (dropped on a failure:
+    /// the next setpoint opens a fresh one, so a restarted daemon is found).
+    streaming: std::cell::RefCell<Option<ControlClient>>,
 }
 
 impl PyLink {
@@ -71,6 +76,7 @@ impl PyLink {
         Ok(PyLink {
             link: Link::new(robot).map_err(crate::anyhow_error)?,
             robot: robot.to_owned(),
+            streaming: std::cell::RefCell::new(None),
         })
     }
 
@@ -214,8 +220,26 @@ impl PyLink {
         Ok(done.json().to_string())
     }
 
-    /// One streamed setpoint (m) with its velocity (m/s), as `jservo stream` sends each line.
+    /// One streamed setpoint (m) with its velocity (m/s), as `jservo stream` sends each line:
+    /// on a control client kept open between setpoints, its answer polled every 50 µs.
     fn stream_point(&self, position: [f64; 3], velocity: [f64; 3]) -> PyResult<(String, u64)> {
-        self.change(&Request::Stream { position, velocity })
+        let req = Request::Stream { position, velocity };
+        let mut open = self.streaming.borrow_mut();
+        if open.is_none() {
+            *open = Some(self.link.requester().map_err(crate::anyhow_error)?);
+        }
+        let client = open.as_ref().expect("opened above");
+        let resp = match self.link.ask(client, &req, Duration::from_micros(50)) {
+            Ok(r) => r,
+            Err(e) => {
+                *open = None;
+                return Err(crate::anyhow_error(e));
+            }
+        };
+        if resp.accepted() {
+            Ok((resp.message().to_owned(), resp.step))
+        } else {
+            Err(crate::Rejected::new_err(resp.message().to_owned()))
+        }
     }
 }
