@@ -12,7 +12,7 @@ use jservo_core::estimator::{
     AnchoredConfig, Diagnostics, Estimator, EstimatorKind, EstimatorSetup, FilterChange, Outcome,
     Sample,
 };
-use jservo_core::health::{rank_lost, Health, HealthMonitor};
+use jservo_core::health::{rank_lost, step_evidence, Health, HealthMonitor};
 use jservo_core::task::{self, Task};
 use jservo_flags::ControlArgs;
 use jservo_model::joints::{at_joints, AtJoints};
@@ -89,9 +89,7 @@ impl<const N: usize, const M: usize> Typed<N, M> {
         if outcome != Outcome::Skipped || sample.is_finite() {
             self.last = Some((q, x, t));
         }
-        let diag = self.est.diagnostics();
-        let nis = (outcome == Outcome::Updated && diag.nis > 0.0).then_some(diag.nis);
-        let pinned = diag.sigma >= jservo_core::estimator::anchored::SIGMA_RANGE.1 * 0.999;
+        let (nis, pinned) = step_evidence(outcome, self.est.diagnostics());
         // No goal here to judge a lasting rank loss against: the monitor judges the
         // innovations, and `health` looks at Ĵ's rank when asked.
         self.health.update_innovations(t, nis, pinned);

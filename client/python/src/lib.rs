@@ -39,6 +39,12 @@ create_exception!(
 /// Python), a refused value a `ValueError`, both with clap's message.
 pub(crate) fn clap_error(e: clap::Error) -> PyErr {
     let text = e.render().to_string();
+    // The command line's pointer to `--help` means nothing to a Python caller.
+    let text = text
+        .lines()
+        .filter(|l| !l.starts_with("For more information"))
+        .collect::<Vec<_>>()
+        .join("\n");
     let text = text.trim_end().trim_start_matches("error: ").to_owned();
     match e.kind() {
         clap::error::ErrorKind::UnknownArgument => PyTypeError::new_err(text),

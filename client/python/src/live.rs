@@ -98,43 +98,39 @@ impl PyLink {
     }
 
     /// A goal at `position` (m), turned to `orientation` (a unit quaternion x, y, z, w) in the
-    /// pose task.
-    #[pyo3(signature = (position, orientation=None))]
-    fn goto(&self, position: [f64; 3], orientation: Option<[f64; 4]>) -> PyResult<(String, u64)> {
-        self.change(&match orientation {
+    /// pose task. With `wait` = (tolerance m, turn tolerance rad, timeout s), checked before
+    /// anything is sent, it waits as `goto --wait` does: the "arrived" line, or
+    /// `jservo.Overtaken`, `TimeoutError`, `ConnectionError`; else the acknowledgement.
+    #[pyo3(signature = (position, orientation=None, wait=None))]
+    fn goto(
+        &self,
+        position: [f64; 3],
+        orientation: Option<[f64; 4]>,
+        wait: Option<(f64, f64, f64)>,
+    ) -> PyResult<String> {
+        if let Some((tolerance, turn_tolerance, timeout)) = wait {
+            for (name, v) in [
+                ("tolerance", tolerance),
+                ("turn_tolerance", turn_tolerance),
+                ("timeout", timeout),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(PyValueError::new_err(format!(
+                        "{name} must be a positive number, got {v}"
+                    )));
+                }
+            }
+        }
+        let (message, step) = self.change(&match orientation {
             Some(o) => Request::GotoPose {
                 position,
                 orientation: o,
             },
             None => Request::Goto(position),
-        })
-    }
-
-    /// Waits as `goto --wait` does for the goal acknowledged at `step`: the "arrived" line,
-    /// or `jservo.Overtaken`, `TimeoutError`, `ConnectionError`.
-    #[pyo3(signature = (step, position, orientation, tolerance, turn_tolerance, timeout))]
-    #[allow(clippy::too_many_arguments)]
-    fn wait(
-        &self,
-        py: Python<'_>,
-        step: u64,
-        position: [f64; 3],
-        orientation: Option<[f64; 4]>,
-        tolerance: f64,
-        turn_tolerance: f64,
-        timeout: f64,
-    ) -> PyResult<String> {
-        for (name, v) in [
-            ("tolerance", tolerance),
-            ("turn_tolerance", turn_tolerance),
-            ("timeout", timeout),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(PyValueError::new_err(format!(
-                    "{name} must be a positive number, got {v}"
-                )));
-            }
-        }
+        })?;
+        let Some((tolerance, turn_tolerance, timeout)) = wait else {
+            return Ok(message);
+        };
         let arrival = Arrival {
             target: position,
             orientation,
@@ -142,11 +138,9 @@ impl PyLink {
             turn_tolerance,
             timeout,
         };
-        // Waiting holds no Python object: Ctrl-C is seen between polls by the wrapper's
-        // caller, other threads run meanwhile.
-        let link = &self.link;
-        let _ = py;
-        arrival.wait(link, step).map_err(crate::anyhow_error)
+        // The wait keeps the interpreter (the link belongs to this thread, so it cannot be
+        // handed to a detached closure): Ctrl-C is seen when it returns.
+        arrival.wait(&self.link, step).map_err(crate::anyhow_error)
     }
 
     /// `jservo track`'s requests for its arguments `flags` (the path's name, then

@@ -35,6 +35,10 @@ def test_a_session(live):
         client.goto([9.0, 9.0, 9.0])
     with pytest.raises(jservo.Rejected):
         client.gains(-1)
+    # A bad wait is refused before the goal is sent.
+    with pytest.raises(ValueError, match="tolerance must be a positive number"):
+        client.goto([1.0, 0.7, 0.3], tolerance=-1)
+    assert client.status()["target"] == [1.0, 0.75, 0.25]
     assert "gains" in client.gains(2.0).lower() or client.status()["kp"] == [2.0, 2.0, 2.0]
     assert client.estimator("kf", outlier_gate=16)
     assert client.status()["estimator"] == "kf"

@@ -336,24 +336,11 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
     Ok(())
 }
 
-/// What watches a run's steps besides the summary: the files of `--out` and `--record`, the
-/// progress line, the Python package's arrays.
+/// What watches a run's steps besides the summary and the files of `--out` and `--record`:
+/// the progress line, the Python package's arrays.
 pub trait Watch {
     /// One step (the start-up excitation's too, at negative task times).
     fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()>;
-}
-
-impl Watch for Outputs {
-    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
-        Outputs::step(self, r)
-    }
-}
-
-impl<A: Watch, B: Watch> Watch for (A, B) {
-    fn step<const N: usize>(&mut self, r: &StepRecord<N>) -> std::io::Result<()> {
-        self.0.step(r)?;
-        self.1.step(r)
-    }
 }
 
 /// A finished run: what was simulated, on which robot, and the results.

@@ -18,6 +18,7 @@
 use nalgebra::SMatrix;
 
 use crate::controller::symmetric_eigenvalues3;
+use crate::estimator::{Diagnostics, Outcome};
 
 crate::named_enum! {
     /// The estimate's health.
@@ -41,6 +42,15 @@ pub const NIS_FACTOR: f64 = 10.0;
 pub const RANK_RATIO: f64 = 1e-3;
 /// Error above which a singular estimate matters, m.
 pub const SINGULAR_ERROR_M: f64 = 1e-3;
+
+/// What one estimator step tells the monitor: the NIS of the update it made (None if it made
+/// none, or the estimator has no NIS), and whether its noise estimate is pinned at the top of
+/// its range.
+pub fn step_evidence(outcome: Outcome, diag: &Diagnostics) -> (Option<f64>, bool) {
+    let nis = (outcome == Outcome::Updated && diag.nis > 0.0).then_some(diag.nis);
+    let pinned = diag.sigma >= crate::estimator::anchored::SIGMA_RANGE.1 * 0.999;
+    (nis, pinned)
+}
 
 /// Whether `j_hat` has lost rank: `σ_min < `[`RANK_RATIO`]` · σ_max` (a NaN estimate counts:
 /// it is no better).

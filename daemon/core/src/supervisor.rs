@@ -1201,9 +1201,8 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             self.counters.updates += 1;
         }
         let before = self.health.health();
-        let diag = self.servo.estimator().diagnostics();
-        let nis = (out.outcome == Outcome::Updated && diag.nis > 0.0).then_some(diag.nis);
-        let pinned = diag.sigma >= crate::estimator::anchored::SIGMA_RANGE.1 * 0.999;
+        let (nis, pinned) =
+            crate::health::step_evidence(out.outcome, self.servo.estimator().diagnostics());
         let j_hat = *self.servo.estimator().jacobian();
         let err = if exciting {
             0.0

@@ -304,10 +304,8 @@ class Client:
             raise ValueError("give rpy or quat, not both")
         orientation = _jservo.quat_from_rpy([float(v) for v in rpy]) if rpy is not None else quat
         orientation = None if orientation is None else [float(v) for v in orientation]
-        message, step = self._link.goto(position, orientation)
-        if not wait:
-            return message
-        return self._link.wait(step, position, orientation, tolerance, turn_tolerance, timeout)
+        until = (float(tolerance), float(turn_tolerance), float(timeout)) if wait else None
+        return self._link.goto(position, orientation, until)
 
     def track(self, path: str = "paper", **flags: Any) -> str:
         """Follow ``paper`` (the paper's path) or a horizontal ``circle``, with ``jservo
