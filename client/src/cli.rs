@@ -147,11 +147,15 @@ pub enum Command {
     #[command(after_help = EXIT_CODES)]
     Feedforward(FeedforwardArgs),
     /// Drive the tip from setpoints on stdin, one per line: `X,Y,Z` or `X,Y,Z,VX,VY,VZ` (CSV),
-    /// or JSON `{"p": [x, y, z], "v": [vx, vy, vz]}` ("v" optional), metres and m/s. Blank lines
-    /// and `#` comments are skipped; a refused line (not numbers, not finite, not UTF-8, longer
-    /// than 4096 bytes) is reported with its number and the stream goes on. When the lines stop for longer than jservod's --stream-timeout-ms (100 ms), the
-    /// robot holds where it is. At the end: counts and the latency from reading a line to the
-    /// step that applied it.
+    /// or JSON `{"p": [x, y, z], "v": [vx, vy, vz]}` ("v" optional, no other key: an
+    /// orientation is not streamed), metres and m/s. Blank lines and `#` comments are skipped;
+    /// a refused line (not numbers, not finite, not UTF-8, longer than 4096 bytes, refused by
+    /// the daemon) is reported with its number and the stream goes on; a run of lines refused
+    /// for the same reason (an e-stop) is reported once. At the end of the input the robot
+    /// holds where the tip is; when the lines stop for longer than jservod's
+    /// --stream-timeout-ms (100 ms) without an end, it holds by itself (a `stream-timeout`
+    /// fault). Then: the lines counted (applied + refused by the daemon + not a setpoint) and
+    /// the latency from reading a line to the step that applied it.
     #[command(after_help = EXIT_CODES)]
     Stream(StreamArgs),
     /// Feed an external tracker's tip samples from stdin to the robot's plant (`jservo-plant

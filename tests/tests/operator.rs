@@ -842,7 +842,8 @@ fn stop_latches_zero_rates_until_release() {
 }
 
 /// `jservo stream` drives the tip from stdin: every good line applied, each bad one reported
-/// with its number while the stream goes on; when the lines stop, the loop holds by itself.
+/// with its number while the stream goes on, the counts adding up; at the end of its input it
+/// holds where the tip is (no `stream-timeout`: the stream ended, it did not go silent).
 #[test]
 fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
     let up = Live::started("stream", &[]);
@@ -858,6 +859,10 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
         }
         if k == 200 {
             input += "{\"p\": [1, nan, 0]}\n"; // line 203: not JSON
+        }
+        if k == 300 {
+            // Line 304: an orientation, which a stream does not set, is refused, not dropped.
+            input += "{\"p\": [1, 0, 0.3], \"rpy\": [0, 0, 1]}\n";
         }
         input += &format!("{},0,{},0.1,0,-0.05\n", x0 + 0.2 * s, z0 - 0.1 * s);
     }
@@ -876,40 +881,53 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
     let err = stderr(&o);
     assert!(err.contains("line 102: 2 numbers"), "{err}");
     assert!(err.contains("line 203: not JSON"), "{err}");
-    let v: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
-    assert_eq!(
-        (v["setpoints"].as_u64(), v["applied"].as_u64()),
-        (Some(401), Some(401)),
-        "{v}"
+    assert!(
+        err.contains("line 304: \"rpy\": a stream sets the position only"),
+        "{err}"
     );
-    assert_eq!(v["refused"].as_u64(), Some(2), "{v}");
+    assert!(
+        err.contains("end of input: holding where the tip is"),
+        "{err}"
+    );
+    let v: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let count = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k}: {v}"));
+    assert_eq!((count("setpoints"), count("applied")), (401, 401), "{v}");
+    assert_eq!((count("refused"), count("bad_lines")), (0, 3), "{v}");
+    assert_eq!(
+        count("lines"),
+        count("applied") + count("refused") + count("bad_lines")
+    );
     assert!(v["latency_p50_us"].as_f64().unwrap() > 0.0, "{v}");
     println!("stream latency: {v}");
-    // The stream ended: the loop holds where the tip is, without being told.
-    let until = Instant::now() + Duration::from_secs(30);
-    loop {
-        let st = up.status();
-        if st["goal"] == "point" {
-            let tip_x = st["tip"][0].as_f64().unwrap();
-            assert!(tip_x > x0 + 0.1, "the tip followed the stream: {st}");
-            break;
-        }
-        assert_eq!(st["goal"], "stream", "{st}");
-        assert!(
-            Instant::now() < until,
-            "the stream's end was never noticed: {st}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // Refused while stopped, like any goal.
-    assert_eq!(code(&up.jservo(&["stop"])), 0);
-    let o = run("jservo", &["stream", "--robot", &up.name], "0.3,0,0.5\n");
-    assert_eq!(code(&o), 1);
+    // The stream ended: the loop holds where the tip is, and no fault says it timed out.
+    let st = up.status();
+    assert_eq!(st["goal"], "point", "{st}");
+    let tip_x = st["tip"][0].as_f64().unwrap();
+    assert!(tip_x > x0 + 0.1, "the tip followed the stream: {st}");
     assert!(
-        stderr(&o).contains("line 1: rejected: the robot is stopped"),
-        "{}",
-        stderr(&o)
+        !fault_kinds(&up).iter().any(|k| k == "stream-timeout"),
+        "{:?}",
+        fault_kinds(&up)
     );
+    // Refused while stopped, like any goal: once, then the run of the same refusal counted.
+    assert_eq!(code(&up.jservo(&["stop"])), 0);
+    let o = run(
+        "jservo",
+        &["stream", "--robot", &up.name],
+        &"0.3,0,0.5\n".repeat(50),
+    );
+    assert_eq!(code(&o), 1);
+    let err = stderr(&o);
+    assert!(
+        err.contains("line 1: rejected: the robot is stopped"),
+        "{err}"
+    );
+    assert_eq!(err.matches("rejected:").count(), 1, "{err}");
+    assert!(
+        err.contains("lines 2..=50 were refused for the same reason"),
+        "{err}"
+    );
+    assert!(!err.contains("end of input"), "{err}");
 }
 
 /// Faults made by real processes are recorded with their history and listed by `jservo
@@ -917,18 +935,38 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
 #[test]
 fn faults_are_recorded_with_their_history_and_listed() {
     let up = Live::started("faults", &[]);
-    // A silent stream, then an e-stop and its release.
-    let o = run(
-        "jservo",
-        &["stream", "--robot", &up.name],
-        "0.2,0,0.6\n0.21,0,0.6\n",
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // A stream that goes silent (its writer stops writing but keeps the pipe open), then an
+    // e-stop and its release.
+    let mut stream = std::process::Command::new(jservo_tests::bin("jservo"))
+        .args(["stream", "--robot", &up.name])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start jservo stream");
+    let mut writer = stream.stdin.take().expect("its stdin");
+    use std::io::Write as _;
+    writer.write_all(b"0.2,0,0.6\n0.21,0,0.6\n").unwrap();
+    writer.flush().unwrap();
     let until = Instant::now() + Duration::from_secs(30);
+    while up.status()["goal"] != "stream" {
+        assert!(Instant::now() < until, "the stream never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     while up.status()["goal"] != "point" {
         assert!(Instant::now() < until, "the stream never timed out");
         std::thread::sleep(Duration::from_millis(20));
     }
+    // Its input ends after the timeout: the loop holds already, so the stream leaves it be.
+    drop(writer);
+    let out = stream.wait_with_output().expect("jservo stream ends");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("end of input"), "{err}");
     assert_eq!(code(&up.jservo(&["stop"])), 0);
     assert_eq!(code(&up.jservo(&["release"])), 0);
     // The plant dies: plant-lost.

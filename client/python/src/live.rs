@@ -8,6 +8,7 @@ use jservo_client::cli::TrackArgs;
 use jservo_client::command::link::Link;
 use jservo_client::command::ops::{track_requests, Arrival};
 use jservo_client::command::recording::record_until;
+use jservo_client::command::stream::hold_at_the_end;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::request::Request;
 use jservo_wire::connect::ControlClient;
@@ -212,6 +213,16 @@ impl PyLink {
         let done =
             record_until(&self.link, &args.args, &never, false).map_err(crate::anyhow_error)?;
         Ok(done.json().to_string())
+    }
+
+    /// The end of a stream of which `applied` setpoints were taken: the hold `jservo stream`
+    /// asks for at the end of its input, if the loop still follows the stream (None if not).
+    fn stream_end(&self, applied: u64) -> PyResult<Option<String>> {
+        let open = self.streaming.borrow_mut().take();
+        let Some(client) = open else {
+            return Ok(None);
+        };
+        hold_at_the_end(&self.link, &client, applied).map_err(crate::anyhow_error)
     }
 
     /// One streamed setpoint (m) with its velocity (m/s), as `jservo stream` sends each line:

@@ -5,6 +5,7 @@ import os
 import pytest
 
 import jservo
+from conftest import run_jservo
 
 
 def rss_kib():
@@ -78,4 +79,8 @@ def test_a_stream(live):
     client.goto([1.0, 0.75, 0.25], tolerance=2e-3, timeout=60)
     points = [((1.0, 0.75, 0.25 + 0.0005 * k), (0, 0, 0.05)) for k in range(100)]
     assert client.stream(points, rate_hz=100) == 100
-    assert client.status()["goal"] == "stream"
+    # At its end the robot holds where the tip is: no stream-timeout.
+    st = client.status()
+    assert st["goal"] == "point"
+    assert st["target"][2] > 0.25 + 0.0005 * 50
+    assert "stream-timeout" not in run_jservo("faults", "--robot", live.name).stdout

@@ -4,6 +4,8 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use jservo_core::supervisor::GoalKind;
+use jservo_wire::connect::ControlClient;
 use jservo_wire::control::Request;
 use jservo_wire::outln;
 use jservo_wire::setpoints::{next_line, parse_line, MAX_LINE};
@@ -17,12 +19,48 @@ fn quantile_us(v: &[f64], q: f64) -> Option<f64> {
     (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize] * 1e6)
 }
 
+/// Refusals in a row with the same reason (an e-stop refuses every line alike): the first is
+/// printed, the rest counted and summed up when the reason changes or the stream ends.
+#[derive(Default)]
+struct Refusals {
+    run: Option<(String, u64, u64)>,
+}
+
+impl Refusals {
+    /// Line `n` refused because of `why`.
+    fn refused(&mut self, n: u64, why: &str) {
+        if let Some((same, _, last)) = self.run.as_mut() {
+            if same == why {
+                *last = n;
+                return;
+            }
+        }
+        self.flush();
+        eprintln!("jservo stream: line {n}: {why}");
+        self.run = Some((why.to_owned(), n, n));
+    }
+
+    /// Ends the run of identical refusals, saying how long it was.
+    fn flush(&mut self) {
+        if let Some((_, first, last)) = self.run.take() {
+            if last > first {
+                eprintln!(
+                    "jservo stream: lines {}..={last} were refused for the same reason",
+                    first + 1
+                );
+            }
+        }
+    }
+}
+
 /// Runs `jservo stream`; returns the exit code (1 if any line was refused).
 pub fn run(args: &StreamArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     let client = link.requester()?;
     let period = args.rate.map(|r| Duration::from_secs_f64(1.0 / r));
-    let (mut lines, mut applied, mut refused) = (0u64, 0u64, 0u64);
+    // Lines that hold a setpoint or try to: each is applied, refused by the daemon, or bad.
+    let (mut lines, mut applied, mut refused, mut bad) = (0u64, 0u64, 0u64, 0u64);
+    let mut refusals = Refusals::default();
     let mut latencies = Vec::new();
     let mut next_send = Instant::now();
     let stdin = std::io::stdin();
@@ -40,8 +78,9 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
             Ok(None) => continue,
             Ok(Some(sp)) => sp,
             Err(why) => {
-                refused += 1;
-                eprintln!("jservo stream: line {n}: {why}");
+                lines += 1;
+                bad += 1;
+                refusals.refused(n, &why);
                 continue;
             }
         };
@@ -65,11 +104,16 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
             .with_context(|| format!("line {n}; stopping the stream"))?;
         if resp.accepted() {
             applied += 1;
+            refusals.flush();
             latencies.push(read_at.elapsed().as_secs_f64());
         } else {
             refused += 1;
-            eprintln!("jservo stream: line {n}: rejected: {}", resp.message());
+            refusals.refused(n, &format!("rejected: {}", resp.message()));
         }
+    }
+    refusals.flush();
+    if let Some(said) = hold_at_the_end(&link, &client, applied)? {
+        eprintln!("jservo stream: {said}");
     }
     latencies.sort_by(f64::total_cmp);
     let (p50, p99) = (quantile_us(&latencies, 0.5), quantile_us(&latencies, 0.99));
@@ -77,18 +121,50 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
     if args.json {
         outln!(
             "{}",
-            json!({"setpoints": lines, "applied": applied, "refused": refused,
+            json!({"lines": lines, "setpoints": applied + refused, "applied": applied,
+                   "refused": refused, "bad_lines": bad,
                    "latency_p50_us": p50, "latency_p99_us": p99, "loop_period_us": period_us})
         );
     } else {
         let us = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.0} µs"));
         outln!(
-            "jservo stream: {lines} setpoints, {applied} applied, {refused} refused; line read → \
-             step that applied it: p50 {}, p99 {} (loop period {})",
+            "jservo stream: {lines} lines: {applied} applied, {refused} refused by the daemon, \
+             {bad} not a setpoint; line read → step that applied it: p50 {}, p99 {} (loop \
+             period {})",
             us(p50),
             us(p99),
             us(period_us)
         );
     }
-    Ok(if refused == 0 { exit::OK } else { exit::FAILED })
+    Ok(if refused + bad == 0 {
+        exit::OK
+    } else {
+        exit::FAILED
+    })
+}
+
+/// The input ended: if the loop still follows this stream (`applied` setpoints of it were
+/// taken), it holds where the tip is now (a stream that ends is no stream that went silent:
+/// no `stream-timeout` fault). What happened, for the user.
+pub fn hold_at_the_end(
+    link: &Link,
+    client: &ControlClient,
+    applied: u64,
+) -> Result<Option<String>> {
+    let ours = applied > 0
+        && link
+            .status()
+            .is_ok_and(|st| st.goal() == Ok(GoalKind::Stream));
+    if !ours {
+        return Ok(None);
+    }
+    let resp = link.ask(client, &Request::Hold, Duration::from_micros(50))?;
+    Ok(Some(if resp.accepted() {
+        format!(
+            "end of input: holding where the tip is (from step {})",
+            resp.step
+        )
+    } else {
+        format!("end of input: {}", resp.message())
+    }))
 }

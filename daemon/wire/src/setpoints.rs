@@ -18,6 +18,7 @@ pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
     let numbers: Vec<f64> = if line.starts_with('{') {
         let v: serde_json::Value =
             serde_json::from_str(line).map_err(|e| format!("not JSON: {e}"))?;
+        check_keys(&v)?;
         let mut p = json_numbers(&v, "p", 3)?.ok_or("a JSON setpoint needs \"p\": [x, y, z]")?;
         p.extend(json_numbers(&v, "v", 3)?.unwrap_or(vec![0.0; 3]));
         p
@@ -36,6 +37,31 @@ pub fn parse_line(line: &str) -> Result<Option<Setpoint>, String> {
         [numbers[0], numbers[1], numbers[2]],
         [numbers[3], numbers[4], numbers[5]],
     )))
+}
+
+/// A JSON setpoint holds `p` and optionally `v`, nothing else: a key this parser would ignore
+/// is refused, so a typo or an orientation is not silently dropped.
+fn check_keys(v: &serde_json::Value) -> Result<(), String> {
+    let obj = v
+        .as_object()
+        .ok_or("a JSON setpoint is an object: {\"p\": [x, y, z]}")?;
+    for key in obj.keys() {
+        match key.as_str() {
+            "p" | "v" => {}
+            "rpy" | "quat" | "q" | "orientation" => {
+                return Err(format!(
+                    "\"{key}\": a stream sets the position only (p, and its velocity v); turn \
+                     the tip with `jservo goto --rpy` or `--quat`"
+                ))
+            }
+            other => {
+                return Err(format!(
+                    "unknown key \"{other}\": a JSON setpoint has \"p\" and optionally \"v\""
+                ))
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The comma-separated numbers of `line`.
@@ -146,6 +172,12 @@ mod tests {
             (r#"{"v": [0, 0, 0]}"#, "needs \"p\""),
             (r#"{"p": [1, 2]}"#, "array of 3 numbers"),
             ("{not json", "not JSON"),
+            (r#"{"p": [1, 0, 0.3], "rpy": [0, 0, 1]}"#, "position only"),
+            (r#"{"p": [1, 0, 0.3], "quat": [0, 0, 0, 1]}"#, "goto --rpy"),
+            (
+                r#"{"p": [1, 0, 0.3], "vel": [0, 0, 0]}"#,
+                "unknown key \"vel\"",
+            ),
         ] {
             let e = parse_line(bad).unwrap_err();
             assert!(e.contains(why), "{bad}: {e}");

@@ -346,10 +346,25 @@ class Client:
 
     def stream(self, points: Iterable, rate_hz: Optional[float] = None) -> int:
         """Streams setpoints: each item is ``(x, y, z)`` or ``((x, y, z), (vx, vy, vz))``;
-        paced at ``rate_hz`` if given. Returns how many were applied; a refusal raises."""
+        paced at ``rate_hz`` if given. At the end the robot holds where the tip is, as
+        ``jservo stream`` does at the end of its input. Returns how many were applied; a
+        refusal raises (and ends the stream)."""
         period = None if rate_hz is None else 1.0 / rate_hz
+        applied = [0]
+        try:
+            self._stream(points, period, applied)
+        except BaseException:
+            # The hold still follows what was applied; the first failure is the one raised.
+            try:
+                self._link.stream_end(applied[0])
+            except Exception:
+                pass
+            raise
+        self._link.stream_end(applied[0])
+        return applied[0]
+
+    def _stream(self, points: Iterable, period: Optional[float], applied: list) -> None:
         next_t = time.monotonic()
-        n = 0
         for item in points:
             item = list(item)
             if len(item) == 2 and hasattr(item[0], "__len__"):
@@ -357,11 +372,10 @@ class Client:
             else:
                 p, v = item, (0.0, 0.0, 0.0)
             self._link.stream_point([float(x) for x in p], [float(x) for x in v])
-            n += 1
+            applied[0] += 1
             if period is not None:
                 next_t += period
                 time.sleep(max(0.0, next_t - time.monotonic()))
-        return n
 
     def record(self, path, seconds: float) -> dict:
         """``jservo record FILE --duration SECONDS``: records the running loop into a new
