@@ -112,6 +112,11 @@ fn a_live_recording_opens_replays_bit_for_bit_and_plots() {
     assert_eq!(v["bit_exact_steps"].as_u64(), Some(steps), "{v}");
     assert_eq!(v["j_difference_fro"]["max"].as_f64(), Some(0.0), "{v}");
     assert!(v["gap_at_step"].is_null());
+    assert_eq!(
+        v["verdict"],
+        format!("reproduced bit for bit in all {steps} steps"),
+        "{v}"
+    );
 
     // Another estimator on the same data: a different estimate, measured against it.
     let v = replay(f, &["--estimator", "broyden"]);
@@ -119,6 +124,13 @@ fn a_live_recording_opens_replays_bit_for_bit_and_plots() {
     assert!(v["bit_exact_steps"].as_u64().unwrap() < steps, "{v}");
     assert!(v["j_difference_fro"]["max"].as_f64().unwrap() > 1e-3, "{v}");
     assert!(v["prediction_error_replayed_m"]["count"].as_u64().unwrap() > 1000);
+    // One line that answers the question, on the one figure both estimators share a unit in.
+    let verdict = v["verdict"].as_str().unwrap();
+    assert!(
+        verdict.starts_with("broyden predicted the recorded frames ")
+            && verdict.contains(" the recorded stkf: prediction error rms "),
+        "{verdict}"
+    );
 
     let plots = dir.join("plots");
     let o = run("jservo", &["plot", f, "--out", plots.to_str().unwrap()], "");
@@ -252,6 +264,11 @@ fn a_simulated_run_records_the_same_format_and_bad_files_are_refused() {
     // A filter setting changes the estimate from the first step on.
     let changed = replay(f, &["--set", "q-motion=1"]);
     assert!(changed["bit_exact_steps"].as_u64() < v["steps"].as_u64());
+    let verdict = changed["verdict"].as_str().unwrap();
+    assert!(
+        verdict.starts_with("stkf with q-motion=1 predicted"),
+        "{verdict}"
+    );
     let o = run("jservo", &["replay", f, "--set", "q-motion=-1"], "");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
 

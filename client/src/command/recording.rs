@@ -503,10 +503,54 @@ impl Replayed {
         same_settings && r.gap_at_step.is_none() && r.bit_exact_steps != r.steps
     }
 
+    /// One line that answers the replay's question: with the recorded settings, whether the
+    /// replay reproduced the recording; with others, whether they predicted the recorded
+    /// frames better (the prediction error ‖Δtip − Ĵ Δq‖ between consecutive frames, metres for
+    /// every estimator, unlike the innovations).
+    pub fn verdict(&self, args: &ReplayArgs) -> String {
+        let r = &self.report;
+        let replayed = args.estimator.unwrap_or(self.recorded);
+        if args.estimator.is_none_or(|e| e == self.recorded) && args.set.is_empty() {
+            return match (r.gap_at_step, r.first_mismatch_step) {
+                (Some(g), _) => {
+                    format!("bit for bit up to step {g}, where the recording lost steps")
+                }
+                (None, None) => format!("reproduced bit for bit in all {} steps", r.steps),
+                (None, Some(s)) => format!("differs from the recording from step {s} on"),
+            };
+        }
+        let with = if args.set.is_empty() {
+            replayed.to_string()
+        } else {
+            format!("{replayed} with {}", args.set.join(", "))
+        };
+        let (Some(new), Some(old)) = (r.prediction_replayed_m.get(), r.prediction_recorded_m.get())
+        else {
+            return format!("{with}: no frame pairs to compare");
+        };
+        let ratio = new / old;
+        let how = if ratio < 0.95 {
+            "better than"
+        } else if ratio > 1.05 {
+            "worse than"
+        } else {
+            "about as well as"
+        };
+        format!(
+            "{with} predicted the recorded frames {how} the recorded {}: prediction error rms {} \
+             against {} ({}×)",
+            self.recorded,
+            si(new, "m"),
+            si(old, "m"),
+            jservo_core::human::sig(ratio, 2)
+        )
+    }
+
     /// The report as `jservo replay --json` prints it.
     pub fn json(&self, args: &ReplayArgs) -> Value {
         let r = &self.report;
         json!({
+            "verdict": self.verdict(args),
             "file": args.file,
             "source": self.config["source"].as_str().unwrap_or("?"),
             "recorded_estimator": self.recorded.as_str(),
@@ -632,5 +676,6 @@ fn print_replay(args: &ReplayArgs, done: &Replayed) -> Result<()> {
     if let Some(g) = r.gap_at_step {
         outln!("the recording lost steps from step {g} (records dropped): replay stopped there");
     }
+    outln!("verdict               {}", done.verdict(args));
     Ok(())
 }
