@@ -276,9 +276,10 @@ fn pip_installs_the_package_directory_into_a_fresh_venv() {
         .status()
         .expect("python3 -m venv");
     assert!(status.success(), "python3 -m venv failed");
-    // Its own build directory (the test binary's build may still hold the workspace's), one
-    // compiler at a time at the lowest priority: the release build takes minutes of CPU, and
-    // the other tests' processes (the franka-sim physics above all) must keep theirs.
+    // Its own build directory (the test binary's build may still hold the workspace's), at
+    // the lowest priority: the release build takes minutes of CPU, and the other tests'
+    // processes (the franka-sim physics above all) must keep theirs. Both cores once they are
+    // done: with one compiler it was the last test running, for minutes.
     let target = root().join("target/python/pip");
     let out = Command::new("nice")
         .args(["-n", "19"])
@@ -286,7 +287,6 @@ fn pip_installs_the_package_directory_into_a_fresh_venv() {
         .args(["install", "--quiet", "--disable-pip-version-check"])
         .arg(root().join("client/python"))
         .env("CARGO_TARGET_DIR", &target)
-        .env("CARGO_BUILD_JOBS", "1")
         .output()
         .expect("run pip");
     assert!(
