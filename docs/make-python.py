@@ -8,7 +8,7 @@
    `jservo sim --json` with the same flags, as a whole.
 
 Usage:  cargo build --release --workspace && client/python/venv.sh --release
-        target/python/venv-release/bin/python docs/make-python.py [--runs 7]
+        target/peers/python-release/bin/python docs/make-python.py [--runs 7]
 
 Each figure is the median of the runs, which interleave (a host stall hits both sides alike).
 The goals (issue: jservo from Python): a Python update costs at most 1.5 µs more than the

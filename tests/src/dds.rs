@@ -195,15 +195,7 @@ impl Lan {
 /// The Cyclone DDS venv's python, installed on first use; panics with the installer's output
 /// if that fails.
 pub fn cyclone_python() -> PathBuf {
-    let out = Command::new(root().join("tests/peers/cyclonedds/setup.sh"))
-        .output()
-        .expect("run tests/peers/cyclonedds/setup.sh");
-    assert!(
-        out.status.success(),
-        "installing cyclonedds failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()).join("bin/python")
+    crate::install("tests/peers/cyclonedds/setup.sh", &[]).join("bin/python")
 }
 
 /// A file of the Cyclone DDS peer (`tests/peers/cyclonedds/NAME`).

@@ -19,16 +19,7 @@ fn root() -> PathBuf {
 /// installed on first use (the installer reuses a venv it made); panics with the installer's
 /// output if that fails.
 pub fn venv(peer: &str) -> PathBuf {
-    let out = Command::new(root().join("tests/peers/franka-sim/setup.sh"))
-        .arg(peer)
-        .output()
-        .expect("run tests/peers/franka-sim/setup.sh");
-    assert!(
-        out.status.success(),
-        "installing {peer} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    crate::install("tests/peers/franka-sim/setup.sh", &[peer])
 }
 
 /// A running franka-sim server, stopped when dropped.

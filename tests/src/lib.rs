@@ -24,6 +24,24 @@ use jservo_wire::Names;
 /// waits this long has found a bug, not a slow machine.
 pub const PATIENCE: Duration = Duration::from_secs(90);
 
+/// Runs the installer `script` (a path in the repository) with `args`, which prints the path of
+/// what it installed (a venv) on stdout; panics with its output if it fails.
+pub fn install(script: &str, args: &[&str]) -> PathBuf {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(script);
+    let out = Command::new(&path)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {script}: {e}"));
+    assert!(
+        out.status.success(),
+        "{script} {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+}
+
 /// Path of one of the project's executables (`jservo`, `jservo-plant`, `jservod`).
 pub fn bin(name: &str) -> PathBuf {
     let dir = match std::env::var_os("JSERVO_BIN_DIR") {

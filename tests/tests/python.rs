@@ -21,18 +21,8 @@ fn root() -> PathBuf {
 /// The venv with the package built into it (once per run of this binary).
 fn venv() -> PathBuf {
     static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    VENV.get_or_init(|| {
-        let out = Command::new(root().join("client/python/venv.sh"))
-            .output()
-            .expect("run client/python/venv.sh");
-        assert!(
-            out.status.success(),
-            "building the Python package failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
-    })
-    .clone()
+    VENV.get_or_init(|| jservo_tests::install("client/python/venv.sh", &[]))
+        .clone()
 }
 
 /// The directory of the binaries this test binary runs.
@@ -144,6 +134,17 @@ fn python(args: &[&str], env: &[(&str, &Path)]) -> String {
     text
 }
 
+/// `png` is a figure: a PNG of some size (an empty plot is under 10 kB).
+fn assert_figure(png: &Path) {
+    let bytes = std::fs::read(png).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+    assert!(
+        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+        "{}: {} bytes",
+        png.display(),
+        bytes.len()
+    );
+}
+
 #[test]
 fn the_pytest_suite_passes_against_the_real_core_and_daemon() {
     let dir = jservo_tests::scratch("py-suite");
@@ -201,12 +202,7 @@ fn the_estimator_comparison_example_plots_three_estimators() {
             "{out}"
         );
     }
-    let bytes = std::fs::read(&png).expect("the figure");
-    assert!(
-        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
-        "{} bytes",
-        bytes.len()
-    );
+    assert_figure(&png);
 }
 
 #[test]
@@ -236,12 +232,7 @@ fn the_jacobian_example_plots_a_recorded_run_against_the_truth() {
         figures[1] < 0.5 * figures[0],
         "Ĵ did not approach J: {line}"
     );
-    let bytes = std::fs::read(&png).expect("the figure");
-    assert!(
-        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
-        "{} bytes",
-        bytes.len()
-    );
+    assert_figure(&png);
 }
 
 #[test]

@@ -3,7 +3,7 @@
 The suite runs from `tests/tests/python.rs` (inside `cargo test`), which sets JSERVO_BIN_DIR to
 the directory of the freshly built `jservo`, `jservod` and `jservo-plant`; by hand:
 
-    JSERVO_BIN_DIR=target/debug target/python/venv-dev/bin/python -m pytest client/python/tests
+    JSERVO_BIN_DIR=target/debug target/peers/python-dev/bin/python -m pytest client/python/tests
 """
 
 import json
