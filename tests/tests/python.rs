@@ -267,10 +267,10 @@ fn pip_installs_the_package_directory_into_a_fresh_venv() {
         .status()
         .expect("python3 -m venv");
     assert!(status.success(), "python3 -m venv failed");
-    // Its own build directory (the test binary's build may still hold the workspace's), at
-    // the lowest priority: the release build takes minutes of CPU, and the other tests'
-    // processes (the franka-sim physics above all) must keep theirs. Both cores once they are
-    // done: with one compiler it was the last test running, for minutes.
+    // Its own build directory (the test binary's build may still hold the workspace's), one
+    // compiler at a time at the lowest priority: the release build takes minutes of CPU, and
+    // the other tests' processes must keep theirs. With both cores (niced all the same) the
+    // 500 Hz ROS 2 test robot stalled once more than its test allows, in CI.
     let target = root().join("target/python/pip");
     let out = Command::new("nice")
         .args(["-n", "19"])
@@ -278,6 +278,7 @@ fn pip_installs_the_package_directory_into_a_fresh_venv() {
         .args(["install", "--quiet", "--disable-pip-version-check"])
         .arg(root().join("client/python"))
         .env("CARGO_TARGET_DIR", &target)
+        .env("CARGO_BUILD_JOBS", "1")
         .output()
         .expect("run pip");
     assert!(
