@@ -22,6 +22,10 @@ const STATUS_LEGEND: &str = "What the status shows:
   q̇           the joint rates the plant executed, m/s and rad/s
   error       distance from the measured tip to the target, with an SI prefix (µm, mm, m)
   steady rms  the error's RMS from settle_s after the goal on (\"-\" until then)
+  progress    whether a point goal is being reached, from the tip error alone (whatever the
+              estimator says): moving, reached (within max(1 mm, 3 σ)), STALLED (no 10 %
+              progress for 3 s) or DIVERGING (the error more than twice its last mark + 5 mm
+              for 0.5 s), with the likely cause: estimator, sensor, limits, singularity, reach
   λ           the filter's fading factor: 1 = it trusts its past, larger = it forgets it faster
   tr P        trace of the filter's covariance: how unsure it is of its Jacobian
   ‖ν‖         the last innovation: measured minus predicted tip motion
@@ -238,8 +242,10 @@ pub struct GotoArgs {
     /// Target z, metres (not with X,Y,Z).
     #[arg(value_parser = coordinate)]
     z: Option<f64>,
-    /// Return only when the tip is within --tolerance of the target (exit 0) or --timeout passed
-    /// (exit 5).
+    /// Return only when the tip is within --tolerance of the target (exit 0), --timeout passed
+    /// (exit 5), or the daemon reports the goal is not being reached (exit 7: the error
+    /// stopped shrinking for 3 s outside max(1 mm, 3 sensor σ), or grows; the likely cause is
+    /// named: estimator, sensor, limits, singularity or reach).
     #[arg(long)]
     pub wait: bool,
     /// With --wait: distance that counts as arrived, metres.

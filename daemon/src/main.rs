@@ -124,6 +124,26 @@ fn print_note(n: &Note) {
                  lost rank short of the goal; part of the task is out of reach"
             ),
         },
+        Event::Progress {
+            step,
+            progress,
+            cause,
+        } => {
+            if progress.failing() {
+                eprintln!(
+                    "jservod: WARNING the goal is not being reached at step {step}: the tip \
+                     error {} (likely cause: {cause}); {}",
+                    if progress == jservo_core::progress::Progress::Diverging {
+                        "grows"
+                    } else {
+                        "stopped shrinking"
+                    },
+                    cause.advice()
+                )
+            } else {
+                eprintln!("jservod: the goal is being reached again at step {step} ({progress})")
+            }
+        }
         Event::Applied { .. } => {}
     }
 }

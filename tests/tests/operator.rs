@@ -6,6 +6,7 @@
 use std::io::BufRead;
 use std::time::{Duration, Instant};
 
+use jservo_core::progress::Progress;
 use jservo_core::supervisor::LoopState;
 use jservo_tests::{code, robot, run, scratch, stderr, stdout, Live, Proc, StatusReader};
 use jservo_wire::connect::Connection;
@@ -1033,6 +1034,44 @@ fn wait_for_fault(up: &Live, kind: &str) {
         assert!(Instant::now() < until, "no {kind} fault: {kinds:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// A goal that is not being reached, on real processes: the exact model with the camera
+/// turned by 100° drives the tip away. `goto --wait` gives up with its own code (7), naming
+/// the estimator as the likely cause, long before its timeout; the status says so and
+/// `jservo faults` lists `goal-not-reached` with the cause. The advice works: with `stkf` the
+/// same goal is reached, and then shows as reached.
+#[test]
+fn a_goal_that_is_not_being_reached_is_reported_and_goto_wait_says_why() {
+    let up = Live::started(
+        "notreached",
+        &["--estimator", "model", "--sensor-yaw-deg", "100"],
+    );
+    let goto = ["goto", "1", "0.75", "0.25", "--wait", "--timeout", "600"];
+    let started = Instant::now();
+    let o = up.jservo(&goto);
+    let err = stderr(&o);
+    assert_eq!(code(&o), 7, "{err}");
+    assert!(
+        err.contains("not reaching the target") && err.contains("likely cause: estimator"),
+        "{err}"
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(300),
+        "did not wait out its timeout"
+    );
+    let st = up.status();
+    assert_eq!(st["progress_cause"], "estimator", "{st}");
+    wait_for_fault(&up, "goal-not-reached");
+    let o = up.jservo(&["faults"]);
+    assert!(stdout(&o).contains("cause: estimator"), "{}", stdout(&o));
+    let o = up.jservo(&["estimator", "stkf"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = up.jservo(&goto);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    StatusReader::new(&up.name).wait("the goal shown as reached", |st| {
+        st.progress().is_ok_and(|(p, _)| p == Progress::Reached)
+    });
 }
 
 /// The two fault kinds the other tests do not produce, each from real processes: an estimator

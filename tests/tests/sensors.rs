@@ -35,6 +35,13 @@ fn over_seeds(args: &[&str], key: &str) -> Vec<f64> {
             let v = sim_json(&[args, &["--seed", &seed]].concat());
             assert_eq!(v["diverged"], false, "{args:?} seed {seed} diverged");
             assert_eq!(v["estimator_health"], "ok", "{args:?} seed {seed}: {v}");
+            // No false alarm of the goal-progress check on a goal that is reached (null: a
+            // path, not judged).
+            assert_ne!(v["converged"], false, "{args:?} seed {seed}: {v}");
+            assert!(
+                !v["faults"].to_string().contains("goal-not-reached"),
+                "{args:?} seed {seed}: {v}"
+            );
             num(&v, key)
         })
         .collect()
@@ -61,6 +68,38 @@ fn through_a_camera_turned_120_degrees_too_where_the_model_fails() {
         model["diverged"], true,
         "the exact model in the wrong frame: {model}"
     );
+}
+
+/// The exact model in a frame turned by 100° (the sensor mounted wrong) drives the tip away
+/// while its own health would say nothing: the goal-progress check, which asks only the tip
+/// error, reports it as not reached, names the estimator as the cause, and the run exits 4;
+/// the model's predictions checked against the frames make its health say so too. The same
+/// run without the turn converges with no alarm.
+#[test]
+fn a_goal_that_is_not_being_reached_is_reported_with_its_cause() {
+    let turned = ["--estimator", "model", "--sensor-yaw-deg", "100"];
+    let o = run("jservo", &[&["sim", "--json"][..], &turned].concat(), "");
+    assert_eq!(jservo_tests::code(&o), 4, "{}", jservo_tests::stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["converged"], false, "{v}");
+    assert!(
+        v["progress"] == "diverging" || v["progress"] == "stalled",
+        "{v}"
+    );
+    assert_eq!(v["progress_cause"], "estimator", "{v}");
+    assert_eq!(v["estimator_health"], "innovations-high", "{v}");
+    assert!(v["faults"].to_string().contains("goal-not-reached"), "{v}");
+    let o = run("jservo", &[&["sim"][..], &turned].concat(), "");
+    assert_eq!(jservo_tests::code(&o), 4);
+    let text = stdout(&o);
+    assert!(
+        text.contains("NOT CONVERGED") && text.contains("likely cause: estimator"),
+        "{text}"
+    );
+    let v = sim_json(&["--estimator", "model"]);
+    assert_eq!(v["converged"], true, "{v}");
+    assert_eq!(v["progress"], "reached", "{v}");
+    assert_eq!(v["estimator_health"], "ok", "{v}");
 }
 
 /// The paper's path with feed-forward through the camera: `stkf` within 1.5× of the exact

@@ -34,6 +34,12 @@ create_exception!(
     JservoError,
     "Another command set a new goal before this one was reached."
 );
+create_exception!(
+    _jservo,
+    NotReached,
+    JservoError,
+    "The daemon reports the goal is not being reached; the message names the likely cause."
+);
 
 /// A flag parser's refusal: an unknown flag is a `TypeError` (as an unknown keyword is in
 /// Python), a refused value a `ValueError`, both with clap's message.
@@ -64,6 +70,7 @@ pub(crate) fn anyhow_error(e: anyhow::Error) -> PyErr {
             exit::NO_DAEMON => PyConnectionError::new_err(m),
             exit::TIMEOUT => PyTimeoutError::new_err(m),
             exit::OVERTAKEN => Overtaken::new_err(m),
+            exit::NOT_REACHED => NotReached::new_err(m),
             exit::FAILED => Rejected::new_err(m),
             _ => JservoError::new_err(m),
         };
@@ -88,6 +95,7 @@ fn _jservo(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("JservoError", py.get_type::<JservoError>())?;
     m.add("Rejected", py.get_type::<Rejected>())?;
     m.add("Overtaken", py.get_type::<Overtaken>())?;
+    m.add("NotReached", py.get_type::<NotReached>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

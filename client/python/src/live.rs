@@ -101,7 +101,7 @@ impl PyLink {
     /// A goal at `position` (m), turned to `orientation` (a unit quaternion x, y, z, w) in the
     /// pose task. With `wait` = (tolerance m, turn tolerance rad, timeout s), checked before
     /// anything is sent, it waits as `goto --wait` does: the "arrived" line, or
-    /// `jservo.Overtaken`, `TimeoutError`, `ConnectionError`; else the acknowledgement.
+    /// `jservo.Overtaken`, `jservo.NotReached`, `TimeoutError`, `ConnectionError`; else the acknowledgement.
     #[pyo3(signature = (position, orientation=None, wait=None))]
     fn goto(
         &self,

@@ -156,7 +156,8 @@ pub fn diagnostics(st: &Status, now: Clocks, robot: &str, bridge: &Figures) -> D
     let health = st.health().map_or("?", |h| h.as_str());
     let level = if state != "running" || st.stopped_step().is_some() || st.sensor_lost == 1 {
         diagnostic_level::ERROR
-    } else if health != "ok" || status_code(st) > 0 {
+    } else if health != "ok" || status_code(st) > 0 || st.progress().is_ok_and(|(p, _)| p.failing())
+    {
         diagnostic_level::WARN
     } else {
         diagnostic_level::OK
@@ -183,6 +184,14 @@ pub fn diagnostics(st: &Status, now: Clocks, robot: &str, bridge: &Figures) -> D
             st.sigma_min().map_or("-".to_owned(), |s| s.to_string()),
         ),
         kv("joints_at_limit", st.joints_at_limit.to_string()),
+        kv(
+            "progress",
+            st.progress().map_or("?", |(p, _)| p.as_str()).to_owned(),
+        ),
+        kv(
+            "progress_cause",
+            st.progress().map_or("?", |(_, c)| c.as_str()).to_owned(),
+        ),
         kv("stopped", st.stopped_step().is_some().to_string()),
         kv("sensor_lost", (st.sensor_lost == 1).to_string()),
         kv("status_code", status_code(st).to_string()),

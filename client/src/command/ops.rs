@@ -70,8 +70,9 @@ fn limits_text(st: &Status) -> String {
     }
     if st.joints_at_limit > 0 {
         parts.push(format!(
-            "{} joint(s) held off a position limit",
-            st.joints_at_limit
+            "{} joint(s) held off a position limit ({})",
+            st.joints_at_limit,
+            st.limited_joint_names().join(", ")
         ));
     }
     match st.singularity() {
@@ -114,6 +115,54 @@ fn turn_text(st: &Status) -> String {
     }
 }
 
+/// Whether the goal is being reached, one line.
+pub fn progress_text(st: &Status) -> String {
+    use jservo_core::progress::Progress;
+    let line = match st.progress() {
+        Ok((Progress::NotJudged, _)) => "- (judged on point goals only)".to_owned(),
+        Ok((Progress::Moving, _)) => "moving: the error is shrinking".to_owned(),
+        Ok((Progress::Reached, _)) => "reached".to_owned(),
+        Ok((p, cause)) => format!(
+            "{} for {:.1} s, cause {cause}: {}",
+            p.as_str().to_uppercase(),
+            st.since_progress_s,
+            with_joints(st, cause)
+        ),
+        Err(e) => format!("? ({e})"),
+    };
+    format!("progress    {line}\n")
+}
+
+/// What `goto --wait` says when the daemon reports that its goal is not being reached
+/// (None while it is being reached).
+fn not_reached(st: &Status) -> Option<String> {
+    let (progress, cause) = st.progress().ok()?;
+    progress.failing().then(|| {
+        format!(
+            "not reaching the target: the error ({}) has {} for {:.1} s; likely cause: {cause}; \
+             {} (`jservo faults` has the steps before it)",
+            si(st.error_m, "m"),
+            if progress == jservo_core::progress::Progress::Diverging {
+                "grown"
+            } else {
+                "not shrunk"
+            },
+            st.since_progress_s,
+            with_joints(st, cause)
+        )
+    })
+}
+
+/// What would help, naming the joints held at their limits when they are the cause.
+fn with_joints(st: &Status, cause: jservo_core::progress::Cause) -> String {
+    let held = st.limited_joint_names();
+    if cause == jservo_core::progress::Cause::Limits && !held.is_empty() {
+        format!("{} (held now: {})", cause.advice(), held.join(", "))
+    } else {
+        cause.advice().to_owned()
+    }
+}
+
 /// The status for people.
 pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
@@ -121,7 +170,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         "robot       {robot}   state {}{}   uptime {uptime:.1} s   {} Hz\n\
          tip         {} m\n\
          target      {} m   ({}, for {:.1} s)\n\
-         error       {}   steady rms {}\n{}\
+         error       {}   steady rms {}\n{}{}\
          joints q    {}\n\
          joints q̇    {}\n\
          estimator   {}   λ {}   tr P {}   ‖ν‖ {}   resets {}\n\
@@ -145,6 +194,7 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.goal_age_s,
         si(st.error_m, "m"),
         steady(st),
+        progress_text(st),
         turn_text(st),
         joints(st.joint_positions()),
         joints(st.joint_rates()),
@@ -358,6 +408,9 @@ impl Arrival {
                     st.goal_age_s
                 ));
             }
+            if let Some(message) = ours.then(|| not_reached(&st)).flatten() {
+                return Err(Exit::new(exit::NOT_REACHED, message).into());
+            }
             if Instant::now() >= until {
                 return Err(Exit::new(
                     exit::TIMEOUT,
@@ -557,7 +610,11 @@ pub fn faults(args: &FaultsArgs) -> Result<u8> {
             f["recovery"].as_str().unwrap_or("")
         );
         if let Some(d) = f["detail"].as_str() {
-            outln!("                 the robot says: {d}");
+            if f["kind"] == "robot-fault" {
+                outln!("                 the robot says: {d}");
+            } else {
+                outln!("                 {d}");
+            }
         }
         if let (Some(lo), Some(hi)) = (
             errors.iter().copied().reduce(f64::min),

@@ -207,6 +207,11 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
         "steady_rms_orientation_rad": s.steady_rms_orientation_rad,
         "steps": s.steps,
         "diverged": s.diverged,
+        "progress": s.progress.0.as_str(),
+        "progress_cause": s.progress.1.as_str(),
+        // Judged on a point goal only (null on a path).
+        "converged": (s.progress.0 != jservo_core::progress::Progress::NotJudged)
+            .then_some(!s.diverged && s.progress.0 == jservo_core::progress::Progress::Reached),
         "faults": crate::command::recording::faults_json(&s.faults),
     });
     for (k, v) in results.as_object().expect("an object") {
@@ -246,6 +251,24 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
         outln!(
             "  DIVERGED: the tip error grew past {} m; the run was stopped there",
             offline::DIVERGENCE_ERROR_M
+        );
+    }
+    let (progress, cause) = s.progress;
+    if progress == jservo_core::progress::Progress::Moving {
+        outln!(
+            "  not converged yet: the error was still shrinking at the end; a longer --duration \
+             would tell"
+        );
+    }
+    if progress.failing() {
+        outln!(
+            "  NOT CONVERGED: at the end the tip error {} (likely cause: {cause}); {}",
+            if progress == jservo_core::progress::Progress::Diverging {
+                "was growing"
+            } else {
+                "had stopped shrinking"
+            },
+            cause.advice()
         );
     }
     if !s.faults.is_empty() {
@@ -440,11 +463,13 @@ fn report(args: &SimArgs, run: &Run) -> Result<u8> {
     } else {
         print_human(&run.spec, &run.robot, &run.summary)?;
     }
-    Ok(if run.summary.diverged {
-        exit::DIVERGED
-    } else {
-        exit::OK
-    })
+    Ok(
+        if run.summary.diverged || run.summary.progress.0.failing() {
+            exit::DIVERGED
+        } else {
+            exit::OK
+        },
+    )
 }
 
 /// `jservo sim --robot-model FILE.urdf`: any serial arm, at its own joint count.

@@ -211,6 +211,8 @@ pub struct Control<const N: usize> {
     /// Joints left out of the inverse because they sit at a position limit the command would
     /// push them into.
     pub blocked_joints: u32,
+    /// Which: bit `i` for joint `i`.
+    pub blocked_mask: u32,
     /// What the singularity guard did (set by the guard, which the servo owns).
     pub singularity: Singularity,
     /// σ_min of a Jacobian weighted as the inverse weighs it: the inverse's own from the
@@ -228,6 +230,7 @@ impl<const N: usize> Control<N> {
             rate_scale: 1.0,
             held: true,
             blocked_joints: 0,
+            blocked_mask: 0,
             singularity: Singularity::Clear,
             sigma_min: f64::NAN,
         }
@@ -621,6 +624,7 @@ fn solve<const M: usize, const N: usize>(
         rate_scale,
         held: false,
         blocked_joints: 0,
+        blocked_mask: 0,
         singularity: Singularity::Clear,
         sigma_min: match sigma {
             SigmaMin::Report => sigma_min_sq.sqrt(),
@@ -710,7 +714,7 @@ fn limited<const M: usize, const N: usize>(
         return first;
     }
     let mut j = *j_hat;
-    let mut blocked = 0;
+    let (mut blocked, mut mask) = (0, 0u32);
     for i in 0..N {
         // Out of the inverse before the stop, not at it: once the joint could no longer brake
         // (within its drive's acceleration) short of the limit less the margin.
@@ -726,6 +730,7 @@ fn limited<const M: usize, const N: usize>(
         if low || high {
             j.column_mut(i).fill(0.0);
             blocked += 1;
+            mask |= 1 << i;
         }
     }
     if blocked == 0 {
@@ -733,6 +738,7 @@ fn limited<const M: usize, const N: usize>(
     }
     let mut c = solve(config, &j, &weighted(config, &j), task, &null, sigma);
     c.blocked_joints = blocked;
+    c.blocked_mask = mask;
     c
 }
 

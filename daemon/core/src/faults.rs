@@ -22,6 +22,20 @@ pub fn robot_fault_name(text: &str) -> [u8; ROBOT_FAULT_LEN] {
     out
 }
 
+/// A fault's detail made of `parts` in a row, cut as [`robot_fault_name`] cuts (no
+/// allocation: it is made in the control step).
+pub fn detail(parts: &[&str]) -> [u8; ROBOT_FAULT_LEN] {
+    let mut out = [0u8; ROBOT_FAULT_LEN];
+    let mut at = 0;
+    for part in parts {
+        let piece = robot_fault_name(part);
+        let len = robot_fault_text(&piece).len().min(ROBOT_FAULT_LEN - at);
+        out[at..at + len].copy_from_slice(&piece[..len]);
+        at += len;
+    }
+    out
+}
+
 /// The text of a name [`robot_fault_name`] made (empty: none; invalid UTF-8 up to where it
 /// is valid).
 pub fn robot_fault_text(name: &[u8; ROBOT_FAULT_LEN]) -> &str {
@@ -66,6 +80,10 @@ crate::named_enum! {
         /// No tip frame for the sensor timeout: zero rates. Recovers by itself when frames
         /// come again.
         SensorLost = 8 => "sensor-lost",
+        /// A point goal is not being reached: its error stopped shrinking or grows, whatever
+        /// the estimator says (see [`crate::progress`]); the record names the likely cause.
+        /// Clears when the error shrinks again, or with a new goal.
+        GoalNotReached = 9 => "goal-not-reached",
     }
 }
 
@@ -88,6 +106,9 @@ impl FaultKind {
             Event::EStop { step } => Some((FaultKind::EStop, step)),
             Event::RobotFault { step, .. } => Some((FaultKind::RobotFault, step)),
             Event::SensorLost { step } => Some((FaultKind::SensorLost, step)),
+            Event::Progress { step, progress, .. } if progress.failing() => {
+                Some((FaultKind::GoalNotReached, step))
+            }
             _ => None,
         }
     }
@@ -107,6 +128,10 @@ impl FaultKind {
                 "the plant recovers the robot and starts a new motion (at most 3 times)"
             }
             FaultKind::SensorLost => "clears by itself when the sensor's frames come again",
+            FaultKind::GoalNotReached => {
+                "clears when the tip error shrinks again, or with a new goal; the cause says \
+                 what would help"
+            }
         }
     }
 }

@@ -28,6 +28,7 @@ pub mod latency;
 pub mod metrics;
 pub mod offline;
 pub mod pacing;
+pub mod progress;
 pub mod request;
 pub mod servo;
 pub mod singularity;

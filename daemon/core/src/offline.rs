@@ -337,6 +337,10 @@ pub struct Summary {
     /// The error grew past [`DIVERGENCE_ERROR_M`] or the command became non-finite; the run was
     /// stopped there.
     pub diverged: bool,
+    /// Whether the goal was being reached at the end, as the loop judged it from the tip
+    /// error alone (see [`crate::progress`]; not judged on a path), and the likely cause if
+    /// not.
+    pub progress: (crate::progress::Progress, crate::progress::Cause),
     /// The faults the loop raised, in order (the same rules as the daemon's: the
     /// [`Supervisor`]'s): kind and step.
     pub faults: Vec<(crate::faults::FaultKind, u64)>,
@@ -487,7 +491,9 @@ pub fn run_for<const N: usize, const M: usize, E>(
     let mut executed = SVector::<f64, N>::zeros();
     let mut last_cmd = 0;
     let mut diverged = false;
-    let mut faults = Vec::new();
+    // Room for the faults of a long run, so that raising one allocates nothing (the loop is
+    // proven allocation-free through this function).
+    let mut faults = Vec::with_capacity(1024);
     let mut done = 0;
     let ns = |t: f64| (t * 1e9).round().max(0.0) as u64;
     for k in 0..steps {
@@ -653,6 +659,7 @@ pub fn run_for<const N: usize, const M: usize, E>(
         },
         steps: done,
         diverged,
+        progress: (sup.status().progress, sup.status().progress_cause),
         faults,
     }))
 }

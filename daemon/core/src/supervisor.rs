@@ -31,6 +31,7 @@ use crate::faults::{Debounce, Fault, FaultKind, History, StepState, ROBOT_FAULT_
 use crate::health::{Health, HealthMonitor};
 use crate::metrics::GoalStats;
 use crate::pacing::next_deadline;
+use crate::progress::{Cause, Progress, ProgressMonitor, StepView};
 use crate::servo::{Servo, ServoInput, TipFrame};
 use crate::singularity::Singularity;
 use crate::task::{self, Task};
@@ -359,6 +360,16 @@ pub enum Event {
         /// Resets so far.
         total: u64,
     },
+    /// The goal stopped being reached (stalled or diverging, with its likely cause), or is
+    /// being reached again (see [`crate::progress`]).
+    Progress {
+        /// Step index.
+        step: u64,
+        /// The progress now.
+        progress: Progress,
+        /// Its likely cause.
+        cause: Cause,
+    },
     /// The estimate's health changed (see [`crate::health`]).
     Health {
         /// Step index.
@@ -486,6 +497,8 @@ pub struct LoopStatus<const N: usize> {
     pub rate_scale: f64,
     /// Joints out of the inverse at a position limit in the last command.
     pub joints_at_limit: u32,
+    /// Which: bit `i` for joint `i`.
+    pub joints_at_limit_mask: u32,
     /// What the singularity guard did to the last command.
     pub singularity: Singularity,
     /// σ_min the singularity guard watched at the last command, weighted by the joints'
@@ -502,6 +515,14 @@ pub struct LoopStatus<const N: usize> {
     pub orientation_error_rad: Option<f64>,
     /// The start-up excitation is running (the goal waits for it).
     pub exciting: bool,
+    /// Whether the goal is being reached, judged from the tip error alone (see
+    /// [`crate::progress`]).
+    pub progress: Progress,
+    /// What most likely keeps the goal from being reached (`None` unless stalled or
+    /// diverging).
+    pub progress_cause: Cause,
+    /// Seconds since the tip error last made progress (0 while not judged).
+    pub since_progress_s: f64,
     /// Whether the estimate can be trusted.
     pub health: Health,
     /// Seconds the estimate has been unhealthy in all.
@@ -586,6 +607,7 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     goal_step: u64,
     health: HealthMonitor,
     stats: GoalStats,
+    progress: ProgressMonitor,
     plant_watchdog: bool,
     /// No tip frame for the sensor timeout (zero rates meanwhile).
     sensor_lost: bool,
@@ -600,6 +622,7 @@ pub struct Supervisor<const N: usize, const M: usize = 3> {
     /// a position limit.
     rate_scale: f64,
     joints_at_limit: u32,
+    joints_at_limit_mask: u32,
     /// The epoch of a plant refused for its joint count (told once).
     wrong_plant: Option<u64>,
     singularity: Singularity,
@@ -660,11 +683,13 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             stopped_step: None,
             rate_scale: 1.0,
             joints_at_limit: 0,
+            joints_at_limit_mask: 0,
             wrong_plant: None,
             singularity: Singularity::Clear,
             sigma_min: f64::NAN,
             health: HealthMonitor::for_rows(M),
             stats: GoalStats::new(cfg.settle_s),
+            progress: ProgressMonitor::default(),
             plant_watchdog: false,
             sensor_lost: false,
             link: (f64::NAN, 0),
@@ -769,6 +794,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
 
     fn apply(&mut self, change: Change, step: u64) {
         let starts = self.starts_goal(&change);
+        let goal_before = self.goal;
         let mut ctl = *self.servo.controller();
         match change {
             Change::Stop => {
@@ -835,6 +861,9 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             self.excitation = Excitation::none();
             self.goal_start_ns = self.now_ns;
             self.stats.reset();
+        }
+        if starts || self.goal != goal_before {
+            self.progress.reset();
         }
     }
 
@@ -1064,6 +1093,11 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                     history: self.history,
                     detail: match e {
                         Event::RobotFault { name, .. } => name,
+                        Event::Progress {
+                            progress, cause, ..
+                        } => {
+                            crate::faults::detail(&[progress.as_str(), ", cause: ", cause.as_str()])
+                        }
                         _ => [0; ROBOT_FAULT_LEN],
                     },
                 });
@@ -1227,6 +1261,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         }
         self.rate_scale = out.control.rate_scale;
         self.joints_at_limit = out.control.blocked_joints;
+        self.joints_at_limit_mask = out.control.blocked_mask;
         self.singularity = out.control.singularity;
         self.sigma_min = out.control.sigma_min;
         // Frames stopped (a camera unplugged, a tracker gone): the tip is only predicted, and
@@ -1244,6 +1279,11 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             };
             self.emit(e, events);
         }
+        let judged = matches!(self.goal, Goal::Point(_))
+            && out.tip.is_some()
+            && !(silent || exciting || hold_start || out.control.held)
+            && self.stopped_step.is_none();
+        self.judge_progress(now, step, judged, err, events);
         if silent {
             self.omega = SVector::zeros();
             Mode::Hold
@@ -1257,6 +1297,46 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         } else {
             self.omega = out.control.omega;
             Mode::Run
+        }
+    }
+
+    /// Judges the goal's progress this step (or pauses the judgement) and tells a change in
+    /// whether it is being reached.
+    fn judge_progress(
+        &mut self,
+        now: u64,
+        step: u64,
+        judged: bool,
+        error_m: f64,
+        events: &mut impl FnMut(Event),
+    ) {
+        let before = (self.progress.progress(), self.progress.cause());
+        if judged {
+            self.progress.update(&StepView {
+                t: self.secs(now),
+                error_m,
+                sensor_sigma_m: self.servo.estimator().diagnostics().sigma,
+                frames_used: self.servo.frames().used,
+                joints_at_limit: self.joints_at_limit,
+                singular: self.singularity != Singularity::Clear,
+                target_further_out: self.target.norm() > self.tip.norm(),
+            });
+        } else {
+            self.progress.pause();
+        }
+        let now_is = (self.progress.progress(), self.progress.cause());
+        // Told when it starts or stops failing (or fails another way); a pause is not news.
+        let failing = |(p, c): (Progress, Cause)| p.failing().then_some((p, c));
+        if failing(before) != failing(now_is) && now_is.0 != Progress::NotJudged {
+            let (progress, cause) = now_is;
+            self.emit(
+                Event::Progress {
+                    step,
+                    progress,
+                    cause,
+                },
+                events,
+            );
         }
     }
 
@@ -1306,6 +1386,7 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             stopped_step: self.stopped_step,
             rate_scale: self.rate_scale,
             joints_at_limit: self.joints_at_limit,
+            joints_at_limit_mask: self.joints_at_limit_mask,
             singularity: self.singularity,
             sigma_min: self.sigma_min,
             task_rows: M as u32,
@@ -1328,6 +1409,9 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
             sensor_lost: self.sensor_lost,
             link_success_rate: self.link.0,
             link_lost: self.link.1,
+            progress: self.progress.progress(),
+            progress_cause: self.progress.cause(),
+            since_progress_s: self.progress.since_progress_s(self.secs(self.now_ns)),
             health: self.health.health(),
             unhealthy_s: self.health.unhealthy_s(),
             nis_mean: self.health.nis_mean(),

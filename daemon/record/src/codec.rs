@@ -413,6 +413,7 @@ pub fn event_kind(e: &Event) -> &'static str {
         Event::SensorBack { .. } => "sensor-back",
         Event::EstimatorReset { .. } => "estimator-reset",
         Event::Health { .. } => "health",
+        Event::Progress { .. } => "progress",
         Event::Applied { .. } => "applied",
     }
 }

@@ -6,6 +6,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 use jservo_core::estimator::EstimatorKind;
 use jservo_core::health::Health;
+use jservo_core::progress::{Cause, Progress};
 use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::{GoalKind, LoopState, LoopStatus};
 
@@ -181,7 +182,7 @@ impl ControlResponse {
 /// What the control thread publishes every step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("jservo.Status.v12")]
+#[type_name("jservo.Status.v13")]
 pub struct Status {
     /// The daemon's epoch (set by the blackboard writer).
     pub epoch: u64,
@@ -293,13 +294,21 @@ pub struct Status {
     /// The recorder: 0 idle, 1 writing a file, 2 the last recording failed (a write error;
     /// `jservo record` says why).
     pub recording: u32,
-    /// Padding, 0.
-    pub reserved3: u32,
+    /// [`Progress`] code: whether the goal is being reached, from the tip error alone.
+    pub progress: u32,
     /// A hardware plant's link: its share of the robot's last cycles commanded in time, 0 to
     /// 1 (NaN: the simulator, or no reading yet).
     pub link_success_rate: f64,
     /// The robot's cycles the link lost so far.
     pub link_lost: u64,
+    /// [`Cause`] code: what most likely keeps the goal from being reached (0 unless
+    /// stalled or diverging).
+    pub progress_cause: u32,
+    /// The joints out of the last command's inverse at a position limit: bit `i` for joint
+    /// `i`.
+    pub limited_joints: u32,
+    /// Seconds since the tip error last made progress (0 while not judged).
+    pub since_progress_s: f64,
     /// The estimate Ĵ, row-major: `task_rows` rows of `joints` columns (the rest 0).
     pub jacobian: [f64; JACOBIAN_SLOTS],
     /// The joint rates commanded in this step (`joints` of them).
@@ -360,6 +369,20 @@ impl Status {
             Ok("") | Err(_) => Vec::new(),
             Ok(s) => s.split(',').collect(),
         }
+    }
+
+    /// The joints out of the last command at a position limit, by name (by number, from 0,
+    /// where the status names none).
+    pub fn limited_joint_names(&self) -> Vec<String> {
+        let names = self.joint_names();
+        (0..self.joints.min(32))
+            .filter(|i| self.limited_joints & (1 << i) != 0)
+            .map(|i| {
+                names
+                    .get(i as usize)
+                    .map_or_else(|| format!("joint {i}"), |n| (*n).to_owned())
+            })
+            .collect()
     }
 
     /// Ĵ's entry at task row `r`, joint `c` (0 outside `task_rows` × `joints`).
@@ -442,7 +465,10 @@ impl Status {
         live: ListenerCounts::NONE,
         operators: ListenerCounts::NONE,
         recording: 0,
-        reserved3: 0,
+        progress: Progress::NotJudged as u32,
+        progress_cause: Cause::None as u32,
+        limited_joints: 0,
+        since_progress_s: 0.0,
     };
 
     /// The control loop's status, as written at `time_ns`.
@@ -506,7 +532,10 @@ impl Status {
             live: ListenerCounts::NONE,
             operators: ListenerCounts::NONE,
             recording: 0,
-            reserved3: 0,
+            progress: st.progress.code(),
+            progress_cause: st.progress_cause.code(),
+            limited_joints: st.joints_at_limit_mask,
+            since_progress_s: st.since_progress_s,
         }
     }
 
@@ -552,6 +581,15 @@ impl Status {
     /// The estimate's health (an unknown code is an error).
     pub fn health(&self) -> Result<Health, UnknownCode> {
         Health::try_from(self.health)
+    }
+
+    /// Whether the goal is being reached, and what most likely keeps it from being reached
+    /// (an unknown code is an error).
+    pub fn progress(&self) -> Result<(Progress, Cause), UnknownCode> {
+        Ok((
+            Progress::try_from(self.progress)?,
+            Cause::try_from(self.progress_cause)?,
+        ))
     }
 
     /// The loop state (an unknown code is an error: a daemon of another version, or garbage).

@@ -13,12 +13,16 @@ pub const FAILED: u8 = 1;
 pub const USAGE: u8 = 2;
 /// No daemon runs for the robot (or it does not answer).
 pub const NO_DAEMON: u8 = 3;
-/// A simulation ran but its control diverged and was stopped (results still printed).
+/// A simulation ran but did not reach its goal: its control diverged and was stopped, or a
+/// point goal stalled short of the target (results still printed, the cause named).
 pub const DIVERGED: u8 = 4;
 /// `goto --wait` or `record` did not finish before its timeout.
 pub const TIMEOUT: u8 = 5;
 /// `goto --wait`: another command replaced the goal before the tip arrived.
 pub const OVERTAKEN: u8 = 6;
+/// `goto --wait`: the daemon reports the goal is not being reached (the tip error stopped
+/// shrinking or grows); the likely cause and what would help are printed.
+pub const NOT_REACHED: u8 = 7;
 /// Interrupted (Ctrl-C); what the command started was stopped.
 pub const INTERRUPTED: u8 = 130;
 
@@ -28,6 +32,8 @@ when stdout is closed early, e.g. by `head`); 1 failed while running: an I/O or 
 that failed, a request the daemon rejected (the reason is printed; nothing changed); 2 usage \
 error, refused before anything runs: a bad flag or value, a bad JSERVO_DOMAIN or JSERVO_OWNER, an \
 input file that cannot be used (config, robot description, recording, CSV); 3 no daemon running \
-for the robot; 4 a simulation diverged (stopped safely, results still printed); 5 `goto --wait` \
-or `record` timed out; 6 `goto --wait` overtaken by another goal; 130 interrupted (what the \
+for the robot; 4 a simulation did not reach its goal: it diverged (stopped safely) or stalled \
+(results and the cause still printed); 5 `goto --wait` or `record` timed out; 6 `goto --wait` \
+overtaken by another goal; 7 `goto --wait`: the goal is not being reached (the cause is \
+printed); 130 interrupted (what the \
 command started was stopped).";

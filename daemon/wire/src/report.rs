@@ -84,6 +84,11 @@ pub fn status(st: &Status) -> Value {
     v["target_orientation"] = json!(o.map(|(_, target, _)| target));
     v["orientation_error_rad"] = json!(o.map(|(_, _, angle)| angle));
     v["sensor_lost"] = json!(st.sensor_lost == 1);
+    v["limited_joints"] = json!(st.limited_joint_names());
+    let progress = st.progress().ok();
+    v["progress"] = json!(progress.map_or("?", |(p, _)| p.as_str()));
+    v["progress_cause"] = json!(progress.map_or("?", |(_, c)| c.as_str()));
+    v["since_progress_s"] = json!(st.since_progress_s);
     v["joint_names"] = json!(st.joint_names());
     v["omega"] = json!(st.commanded_rates());
     let rows = (st.task_rows as usize).min(6);

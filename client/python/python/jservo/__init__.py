@@ -22,7 +22,7 @@ from typing import Any, Iterable, Optional, Sequence
 import numpy as np
 
 from . import _jservo
-from ._jservo import JservoError, Overtaken, Rejected, Robot, shipped_robots
+from ._jservo import JservoError, NotReached, Overtaken, Rejected, Robot, shipped_robots
 
 __all__ = [
     "Estimator",
@@ -35,6 +35,7 @@ __all__ = [
     "shipped_robots",
     "JservoError",
     "Rejected",
+    "NotReached",
     "Overtaken",
 ]
 __version__ = _jservo.__version__
@@ -298,7 +299,8 @@ class Client:
     ) -> str:
         """A point goal (m), turned to ``rpy`` (rad) or ``quat`` (x, y, z, w) in the pose
         task. With ``wait``, returns once the tip is within ``tolerance``; raises
-        ``TimeoutError`` or ``jservo.Overtaken`` as ``goto --wait`` exits 5 or 6."""
+        ``TimeoutError``, ``jservo.Overtaken`` or ``jservo.NotReached`` as ``goto --wait``
+        exits 5, 6 or 7."""
         position = [float(v) for v in xyz]
         if rpy is not None and quat is not None:
             raise ValueError("give rpy or quat, not both")

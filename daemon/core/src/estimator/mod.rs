@@ -199,24 +199,89 @@ impl Default for Diagnostics {
 
 /// The nominal model's analytic Jacobian at the measured joints (of the task's coordinates,
 /// [`Task::jacobian`]).
+///
+/// It learns nothing, but its predictions are checked against the frames as the filters'
+/// are, so a wrong model or a turned sensor shows in the health as `innovations-high`: each
+/// frame's innovation `Δz − ½(J(q₁) + J(q₀)) Δq` (the position rows; the mean of the two ends'
+/// Jacobians leaves a third-order error) is normalised by the noise it should have, two
+/// frames' sensor noise plus [`MODEL_TOLERANCE`] of the predicted motion. The sensor's noise is
+/// measured from the frames alone, whatever the model: the difference of consecutive velocities
+/// `(z₂ − z₁)/a − (z₁ − z₀)/b` cancels any steady motion and has variance
+/// `σ² (1/a² + (1/a + 1/b)² + 1/b²)` per axis.
 pub struct ModelJacobian<const N: usize, const M: usize = 3> {
     kin: Arc<dyn Kinematics<N>>,
     task: Task,
     j: SMatrix<f64, M, N>,
     last: Option<Sample<N, M>>,
+    /// The frame before `last`: position and time.
+    before: Option<(Vector3<f64>, f64)>,
+    /// The sensor's noise variance per axis as measured, m², and the frames it is from.
+    noise: (f64, u64),
     diag: Diagnostics,
 }
 
+/// The share of the predicted motion a model may be wrong by and still count as consistent.
+pub const MODEL_TOLERANCE: f64 = 0.05;
+/// The sensor noise the model's check assumes at least, m.
+pub const MODEL_NOISE_FLOOR_M: f64 = 1e-6;
+/// Frames the measured sensor noise averages over (at most).
+const MODEL_NOISE_WINDOW: f64 = 200.0;
+/// Frames of noise measurement before the model's innovations are judged.
+const MODEL_NOISE_FIRST: u64 = 10;
+
 impl<const N: usize, const M: usize> ModelJacobian<N, M> {
+    fn new(kin: Arc<dyn Kinematics<N>>, task: Task, j: SMatrix<f64, M, N>) -> Self {
+        ModelJacobian {
+            kin,
+            task,
+            j,
+            last: None,
+            before: None,
+            noise: (0.0, 0),
+            diag: Diagnostics::default(),
+        }
+    }
+
+    /// Forgets the motion (a gap, a restart): the next frame starts the differences again.
+    fn forget(&mut self) {
+        self.last = None;
+        self.before = None;
+    }
+
     fn update(&mut self, s: &Sample<N, M>) -> Outcome {
         let Some(j) = self.task.jacobian(self.kin.as_ref(), &s.q, &s.tip) else {
             // A model without orientations in the pose task (refused at setup).
             self.diag.skips += 1;
             return Outcome::Skipped;
         };
+        self.diag.nis = 0.0;
         if let Some(last) = self.last {
-            self.diag.innovation =
-                crate::task::position(&((s.tip - last.tip) - self.j * (s.q - last.q)));
+            let z = crate::task::position(&s.tip);
+            let z1 = crate::task::position(&last.tip);
+            let predicted = crate::task::position(&((self.j + j) * 0.5 * (s.q - last.q)));
+            let innovation = (z - z1) - predicted;
+            self.diag.innovation = innovation;
+            let a = s.time - last.time;
+            if let Some((z0, t0)) = self.before {
+                let b = last.time - t0;
+                if a > 0.0 && b > 0.0 {
+                    let w = (z - z1) / a - (z1 - z0) / b;
+                    let gain = 1.0 / (a * a) + (1.0 / a + 1.0 / b).powi(2) + 1.0 / (b * b);
+                    let v = w.norm_squared() / (3.0 * gain);
+                    if v.is_finite() {
+                        let n = self.noise.1 + 1;
+                        let window = (n as f64).min(MODEL_NOISE_WINDOW);
+                        self.noise = (self.noise.0 + (v - self.noise.0) / window, n);
+                    }
+                }
+            }
+            self.before = (a > 0.0).then_some((z1, last.time));
+            let var = self.noise.0.max(MODEL_NOISE_FLOOR_M * MODEL_NOISE_FLOOR_M);
+            self.diag.sigma = var.sqrt();
+            if self.noise.1 >= MODEL_NOISE_FIRST {
+                let allowed = 2.0 * var + (MODEL_TOLERANCE * predicted.norm()).powi(2) / 3.0;
+                self.diag.nis = innovation.norm_squared() / allowed;
+            }
         }
         self.j = j;
         self.last = Some(*s);
@@ -354,13 +419,11 @@ impl<const N: usize, const M: usize> Estimator<N, M> {
                     setup.kalman.max_jacobian_entry,
                 ),
             ),
-            EstimatorKind::Model => Estimator::Model(ModelJacobian {
-                kin: Arc::clone(&setup.nominal),
-                task: setup.task,
-                j: j0,
-                last: None,
-                diag: Diagnostics::default(),
-            }),
+            EstimatorKind::Model => Estimator::Model(ModelJacobian::new(
+                Arc::clone(&setup.nominal),
+                setup.task,
+                j0,
+            )),
         }
     }
 
@@ -411,7 +474,7 @@ impl<const N: usize, const M: usize> Estimator<N, M> {
         match self {
             Estimator::Anchored(a) => a.forget(),
             Estimator::Kalman(pairs, _) | Estimator::Broyden(pairs, _) => pairs.forget(),
-            Estimator::Model(m) => m.last = None,
+            Estimator::Model(m) => m.forget(),
         }
     }
 

@@ -38,6 +38,24 @@ fn rig_with(goal: Goal, excite_s: f64) -> Rig {
 
 /// [`rig_with`], holding when no frame came for `sensor_timeout_ns` (0: never).
 fn rig_sensing(goal: Goal, excite_s: f64, sensor_timeout_ns: u64) -> Rig {
+    let plant = PlantOptions::default();
+    rig_of(
+        goal,
+        excite_s,
+        sensor_timeout_ns,
+        EstimatorKind::Stkf,
+        &plant,
+    )
+}
+
+/// [`rig_sensing`] with estimator `kind` and the simulated robot's options `plant`.
+fn rig_of(
+    goal: Goal,
+    excite_s: f64,
+    sensor_timeout_ns: u64,
+    kind: EstimatorKind,
+    plant: &PlantOptions,
+) -> Rig {
     let nominal: Arc<dyn Kinematics<N>> = Arc::new(Youbot::paper());
     let setup = EstimatorSetup {
         anchored: AnchoredConfig::default(),
@@ -48,7 +66,7 @@ fn rig_sensing(goal: Goal, excite_s: f64, sensor_timeout_ns: u64) -> Rig {
         task: Default::default(),
     };
     let servo = Servo::new(
-        EstimatorKind::Stkf,
+        kind,
         setup,
         ControllerConfig::new(2.0, 5.0),
         nominal.jacobian(&YoubotQ::zeros()),
@@ -63,12 +81,7 @@ fn rig_sensing(goal: Goal, excite_s: f64, sensor_timeout_ns: u64) -> Rig {
         stream_timeout_ns: 100_000_000,
         sensor_timeout_ns,
     };
-    let plant = SimPlant::new(
-        Box::new(Youbot::paper()),
-        YoubotQ::zeros(),
-        &PlantOptions::default(),
-    )
-    .unwrap();
+    let plant = SimPlant::new(Box::new(Youbot::paper()), YoubotQ::zeros(), plant).unwrap();
     Rig {
         sup: Supervisor::new(cfg, servo, nominal, goal, EPOCH, START),
         plant,
@@ -886,4 +899,95 @@ fn only_steps_with_a_plant_throughout_are_steady() {
         !r.step_with(Some(goodbye), &[]).with_plant,
         "the plant leaving"
     );
+}
+
+/// The goal-progress check in the loop: a converging goto goes moving → reached with no alarm;
+/// an e-stop held for longer than the stall time is not judged (the robot is meant to stand
+/// still), and after the release the hold it makes is reached, again with no alarm.
+#[test]
+fn a_reached_goal_and_a_long_e_stop_raise_no_progress_alarm() {
+    use crate::progress::Progress;
+    let mut r = rig(Goal::HoldStart);
+    r.run(2);
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[msg(1, Change::Goto(Vector3::from(PAPER_TARGET)))],
+    );
+    r.run(500);
+    assert_eq!(r.sup.status().progress, Progress::Moving);
+    r.run(8000);
+    assert_eq!(r.sup.status().progress, Progress::Reached);
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[msg(2, Change::Goto(Vector3::new(0.5, 0.0, 0.3)))],
+    );
+    r.run(300);
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(3, Change::Stop)]);
+    r.run(5000);
+    let st = r.sup.status();
+    assert!(
+        st.error_m > 0.1,
+        "stopped short of the target: {}",
+        st.error_m
+    );
+    assert_eq!(st.progress, Progress::NotJudged);
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(4, Change::Release)]);
+    r.run(200);
+    assert_eq!(r.sup.status().progress, Progress::Reached);
+    assert_eq!(r.count(|e| matches!(e, Event::Progress { .. })), 0);
+    assert!(r
+        .sup
+        .take_faults()
+        .all(|f| f.kind != crate::faults::FaultKind::GoalNotReached));
+}
+
+/// A point goal whose tip cannot get closer: the exact model, seen through a sensor turned by
+/// 100°, points every command the wrong way. It is told as failing (stalled or diverging) with
+/// the estimator as its cause and raised as a fault with the cause in its detail; a new goal
+/// clears the judgement.
+#[test]
+fn a_goal_driven_the_wrong_way_is_told_with_its_cause() {
+    use crate::progress::Cause;
+    let turned = PlantOptions {
+        sensor_yaw_deg: 100.0,
+        ..PlantOptions::default()
+    };
+    let mut r = rig_of(Goal::HoldStart, 0.0, 0, EstimatorKind::Model, &turned);
+    r.run(2);
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[msg(1, Change::Goto(Vector3::new(0.6, 0.3, 0.4)))],
+    );
+    let mut told = None;
+    for _ in 0..5000 {
+        r.run(1);
+        told = r.events.iter().find_map(|e| match e {
+            Event::Progress {
+                progress, cause, ..
+            } => Some((*progress, *cause)),
+            _ => None,
+        });
+        if told.is_some() {
+            break;
+        }
+    }
+    let (progress, cause) = told.expect("never told");
+    assert!(progress.failing(), "{progress:?}");
+    assert_eq!(cause, Cause::Estimator);
+    let fault = r
+        .sup
+        .take_faults()
+        .find(|f| f.kind == crate::faults::FaultKind::GoalNotReached)
+        .expect("raised as a fault");
+    let detail = crate::faults::robot_fault_text(&fault.detail);
+    assert!(detail.contains("cause: estimator"), "{detail}");
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(2, Change::Hold)]);
+    assert_eq!(r.sup.status().progress_cause, Cause::None);
+    assert!(!r.sup.status().progress.failing());
 }
