@@ -32,7 +32,12 @@ const STATUS_LEGEND: &str = "What the status shows:
   NIS         normalised innovation squared, mean: about 3 (6 in the pose task: the
               task's rows) when the noise model fits the sensor
   σ           the tip sensor's noise, as the filter assumes it
-  stamps      how late the camera's time stamps are, as the daemon estimates it
+  frames      the tip frames: used by the estimator; never seen = gaps in the frame numbers
+              the loop saw (`frames_dropped` in JSON): the sensor's dropouts, or frames a newer
+              one replaced before the loop read them (a missed step); unaligned = captured
+              before the joint history the loop keeps; refused as outliers by its gate
+  stamps      how late the camera's time stamps are, as the daemon estimates it (within its
+              5 ms resolution of zero: on time)
   limits      what shaped the last command: the drives' speed limits, joints held off a
               position limit, the singularity guard (slowing / halted, with σ_min: the smallest
               singular value of the Jacobian weighted by the joints' speeds, m/rad)
@@ -56,6 +61,8 @@ Exit codes: 0 ok, 3 no daemon running for the robot (see `jservo --help` for all
 /// on stderr when it is a terminal; `JSERVO_PROGRESS=always` shows it in a pipe too (plain
 /// lines), `JSERVO_PROGRESS=never` hides it. Stdout (`--json` included) never carries it.
 ///
+/// `JSERVO_ROBOT=NAME` names the robot where `--robot` is not given (`export
+/// JSERVO_ROBOT=panda`, then `jservo up ...`, `jservo status`).
 /// `JSERVO_DOMAIN=NAME` keeps a setup apart from the user's others (set it for every process
 /// of the setup). `JSERVO_OWNER=USER` addresses a robot of another user whose daemon runs with
 /// `--group` and you are in that group: `status`, `watch` and the operator commands go through
@@ -439,9 +446,9 @@ fn filter_setting(s: &str) -> Result<String, String> {
 /// `jservo estimator`.
 #[derive(Debug, Args)]
 pub struct EstimatorArgs {
-    /// The estimator to switch to (none: keep it).
-    #[arg(value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES),
-          required_unless_present = "set")]
+    /// The estimator to switch to (none: keep it). With neither KIND nor --set, shows the
+    /// estimator in use and what it works with now.
+    #[arg(value_parser = named::<EstimatorKind>(&EstimatorKind::NAMES))]
     pub kind: Option<EstimatorKind>,
     /// Change a filter setting from the next frame on, for `stkf` and `kf` now and any
     /// estimator switched to later: `sensor-noise-m=5e-4` (or `=auto`: estimate it),

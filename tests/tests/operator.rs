@@ -1074,6 +1074,59 @@ fn a_goal_that_is_not_being_reached_is_reported_and_goto_wait_says_why() {
     });
 }
 
+/// What a new user meets on the way in: `up` prints the Foxglove URL it serves (the port the
+/// OS chose for port 0), `JSERVO_ROBOT` names the robot for commands without `--robot`,
+/// `jservo estimator` with no arguments shows the estimator in use, and the status says "no
+/// tip frame yet" rather than a zero tip, and gives no steady RMS for a point reached.
+#[test]
+fn up_shows_the_live_view_and_the_status_explains_itself() {
+    let up = Live::new("explains");
+    let out = up.up(&["--foxglove", "127.0.0.1:0"]);
+    let url = out
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("live view"))
+        .unwrap_or_else(|| panic!("no live view line: {out}"));
+    assert!(url.trim().starts_with("ws://127.0.0.1:"), "{out}");
+    let o = jservo_tests::run_env("jservo", &["status"], "", &[("JSERVO_ROBOT", &up.name)]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stdout(&o).starts_with(&format!("robot       {} ", up.name)),
+        "{}",
+        stdout(&o)
+    );
+    let o = up.jservo(&["estimator"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stdout(&o).starts_with("estimator   stkf"), "{}", stdout(&o));
+    let o = up.jservo(&["goto", "0.3", "0.1", "0.6", "--wait", "--timeout", "120"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    StatusReader::new(&up.name).wait("the point shown as reached", |st| {
+        st.progress().is_ok_and(|(p, _)| p == Progress::Reached)
+    });
+    let text = stdout(&up.jservo(&["status"]));
+    assert!(
+        text.contains("steady rms - (a point reached") && text.contains("never seen "),
+        "{text}"
+    );
+}
+
+/// The "no tip frame yet" of a status read before the first frame, on a plant whose camera
+/// runs at 1 Hz with half a second of latency: the daemon is up before its first frame.
+#[test]
+fn before_the_first_frame_the_status_shows_no_tip() {
+    let up = Live::started(
+        "noframe",
+        &["--sensor-rate", "1", "--sensor-latency-ms", "500"],
+    );
+    let st = up.status();
+    if st["frames_used"] == 0 {
+        let text = stdout(&up.jservo(&["status"]));
+        assert!(text.contains("tip         - (no tip frame yet)"), "{text}");
+    }
+    StatusReader::new(&up.name).wait("the first frame", |st| st.frames_used > 0);
+    let text = stdout(&up.jservo(&["status"]));
+    assert!(!text.contains("no tip frame yet"), "{text}");
+}
+
 /// The two fault kinds the other tests do not produce, each from real processes: an estimator
 /// told the sensor is 100× better than it is (its innovations stay high), and a daemon frozen
 /// long enough for the real plant's watchdog to stop the robot. The daemon runs on after both.

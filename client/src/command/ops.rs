@@ -9,6 +9,7 @@ use anyhow::Result;
 use jservo_core::defaults;
 use jservo_core::health::Health;
 use jservo_core::human::{si, sig};
+use jservo_core::progress::{Cause, Progress};
 use jservo_core::request::PathSettings;
 use jservo_core::singularity::Singularity;
 use jservo_core::supervisor::GoalKind;
@@ -53,6 +54,12 @@ fn health_name(st: &Status) -> String {
 }
 
 fn steady(st: &Status) -> String {
+    let reached = st.progress().is_ok_and(|(p, _)| p == Progress::Reached);
+    if st.goal() == Ok(GoalKind::Point) && reached {
+        // The window starts 3 s after the goal: on a point that is the approach, not a
+        // steady state.
+        return "- (a point reached: see error)".to_owned();
+    }
     match st.steady_rms_error() {
         Some(rms) => format!("{} (from {} s after the goal)", si(rms, "m"), st.settle_s),
         None => format!("- (the goal is younger than {} s)", st.settle_s),
@@ -115,9 +122,49 @@ fn turn_text(st: &Status) -> String {
     }
 }
 
+/// What the NIS mean says when it is far from a consistent filter's (nothing near it, or
+/// before the first update).
+fn nis_note(st: &Status) -> &'static str {
+    let rows = f64::from(st.task_rows);
+    let floor = jservo_core::estimator::anchored::SIGMA_RANGE.0;
+    if st.updates == 0 || st.nis_mean == 0.0 {
+        ""
+    } else if st.nis_mean < 0.1 * rows && st.sensor_sigma_m <= floor * 1.001 {
+        "\n            NIS far below consistent: the sensor is better than the smallest noise the \
+         estimator assumes (σ at its 1 µm floor); nothing to do"
+    } else if st.nis_mean < 0.1 * rows {
+        "\n            NIS far below consistent: the estimator assumes more sensor noise than \
+         there is (set it: jservo estimator --set sensor-noise-m=auto)"
+    } else if st.nis_mean > 3.0 * rows {
+        "\n            NIS well above consistent: the frames surprise the estimator more than its \
+         noise explains"
+    } else {
+        ""
+    }
+}
+
+/// How late the frames' stamps seem, for people: an estimate below zero within the
+/// estimator's resolution is read as on time.
+fn stamps_text(st: &Status) -> String {
+    let resolution_ms = jservo_core::latency::STEP_S * 1e3;
+    match st.stamp_delay_estimate() {
+        Some(d) if d < 0.0 && -d <= resolution_ms => format!(
+            "on time (estimated {}: within the estimate's {} ms resolution)",
+            si(d * 1e-3, "s"),
+            resolution_ms
+        ),
+        Some(d) if d < 0.0 => format!(
+            "{} early: the frames seem captured after their stamps (a tracker's clock ahead of \
+             this host's?)",
+            si(-d * 1e-3, "s")
+        ),
+        Some(d) => format!("{} late (estimated)", si(d * 1e-3, "s")),
+        None => "- (estimated once the robot moves)".to_owned(),
+    }
+}
+
 /// Whether the goal is being reached, one line.
 pub fn progress_text(st: &Status) -> String {
-    use jservo_core::progress::Progress;
     let line = match st.progress() {
         Ok((Progress::NotJudged, _)) => "- (judged on point goals only)".to_owned(),
         Ok((Progress::Moving, _)) => "moving: the error is shrinking".to_owned(),
@@ -142,7 +189,7 @@ fn not_reached(st: &Status) -> Option<String> {
             "not reaching the target: the error ({}) has {} for {:.1} s; likely cause: {cause}; \
              {} (`jservo faults` has the steps before it)",
             si(st.error_m, "m"),
-            if progress == jservo_core::progress::Progress::Diverging {
+            if progress == Progress::Diverging {
                 "grown"
             } else {
                 "not shrunk"
@@ -154,9 +201,9 @@ fn not_reached(st: &Status) -> Option<String> {
 }
 
 /// What would help, naming the joints held at their limits when they are the cause.
-fn with_joints(st: &Status, cause: jservo_core::progress::Cause) -> String {
+fn with_joints(st: &Status, cause: Cause) -> String {
     let held = st.limited_joint_names();
-    if cause == jservo_core::progress::Cause::Limits && !held.is_empty() {
+    if cause == Cause::Limits && !held.is_empty() {
         format!("{} (held now: {})", cause.advice(), held.join(", "))
     } else {
         cause.advice().to_owned()
@@ -168,14 +215,14 @@ pub fn status_text(robot: &str, st: &Status) -> String {
     let uptime = st.time_ns.saturating_sub(st.started_ns) as f64 * 1e-9;
     format!(
         "robot       {robot}   state {}{}   uptime {uptime:.1} s   {} Hz\n\
-         tip         {} m\n\
-         target      {} m   ({}, for {:.1} s)\n\
+         tip         {}\n\
+         target      {}   ({}, for {:.1} s)\n\
          error       {}   steady rms {}\n{}{}\
          joints q    {}\n\
          joints q̇    {}\n\
          estimator   {}   λ {}   tr P {}   ‖ν‖ {}   resets {}\n\
-         health      {}   NIS mean {} ({} = consistent)   σ {}   unhealthy {:.1} s\n\
-         frames      used {}   dropped {}   unaligned {}   refused as outliers {}   stamps {}\n\
+         health      {}   NIS mean {} ({} = consistent)   σ {}   unhealthy {:.1} s{}\n\
+         frames      used {}   never seen {}   unaligned {}   refused as outliers {}   stamps {}\n\
          gains       kp [{}, {}, {}] 1/s   feed-forward {}\n\
          limits      {}\n\
          counters    steps {}   overruns {}   misses {}   rejected {}   plant losses {}\n{}{}\
@@ -188,8 +235,16 @@ pub fn status_text(robot: &str, st: &Status) -> String {
             (None, false) => String::new(),
         },
         st.rate_hz,
-        v3(&st.tip),
-        v3(&st.target),
+        if st.frames_used == 0 {
+            "- (no tip frame yet)".to_owned()
+        } else {
+            format!("{} m", v3(&st.tip))
+        },
+        if st.frames_used == 0 && st.goal() == Ok(GoalKind::HoldStart) {
+            "- (the hold starts where the first frame finds the tip)".to_owned()
+        } else {
+            format!("{} m", v3(&st.target))
+        },
         goal_name(st),
         st.goal_age_s,
         si(st.error_m, "m"),
@@ -208,14 +263,12 @@ pub fn status_text(robot: &str, st: &Status) -> String {
         st.task_rows,
         si(st.sensor_sigma_m, "m"),
         st.unhealthy_s,
+        nis_note(st),
         st.frames_used,
         st.frames_dropped,
         st.frames_unaligned,
         st.estimator_rejections,
-        match st.stamp_delay_estimate() {
-            Some(d) => format!("{} late (estimated)", si(d * 1e-3, "s")),
-            None => "- (estimated once the robot moves)".to_owned(),
-        },
+        stamps_text(st),
         sig(st.kp[0], 3),
         sig(st.kp[1], 3),
         sig(st.kp[2], 3),
@@ -523,6 +576,32 @@ pub fn gains(args: &GainsArgs) -> Result<u8> {
 /// `jservo estimator`.
 pub fn estimator(args: &EstimatorArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
+    if args.kind.is_none() && args.set.is_empty() {
+        let st = link.status()?;
+        outln!(
+            "estimator   {}   health {}   NIS mean {} ({} = consistent){}\n\
+             sensor σ    {} (as the estimator works with it now)\n\
+             fading λ    {}   tr P {}   updates {}   resets {}   outliers refused {}\n\
+             (switch: jservo estimator KIND; change a setting: jservo estimator --set \
+             KEY=VALUE, the keys in `jservo estimator --help`)",
+            st.estimator().map_or("?", |e| e.as_str()),
+            health_name(&st),
+            sig(st.nis_mean, 2),
+            st.task_rows,
+            nis_note(&st),
+            if st.updates == 0 {
+                "- (before the first update)".to_owned()
+            } else {
+                si(st.sensor_sigma_m, "m").to_string()
+            },
+            sig(st.lambda, 3),
+            sig(st.trace_p, 3),
+            st.updates,
+            st.resets,
+            st.estimator_rejections
+        );
+        return Ok(exit::OK);
+    }
     if let Some(kind) = args.kind {
         link.change(&Request::Estimator(kind))?;
     }

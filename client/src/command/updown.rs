@@ -323,6 +323,17 @@ pub fn up(args: &UpArgs) -> Result<u8> {
         s.plant.id(),
         s.dir.join("jservo-plant.log").display()
     );
+    if args.daemon.foxglove.is_some() {
+        // The daemon says where it listens (port 0 picks one) before its loop starts.
+        let log = std::fs::read_to_string(s.dir.join("jservod.log")).unwrap_or_default();
+        if let Some(url) = log
+            .lines()
+            .find_map(|l| l.split_once("Foxglove live view on ").map(|(_, rest)| rest))
+            .and_then(|rest| rest.split_whitespace().next())
+        {
+            outln!("  live view     {url} (Foxglove: Open connection → Foxglove WebSocket)");
+        }
+    }
     outln!("  stop with: jservo down --robot {robot}");
     Ok(exit::OK)
 }

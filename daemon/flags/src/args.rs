@@ -55,8 +55,10 @@ fn push_flag(out: &mut Vec<String>, name: &str, on: bool) {
 /// `--robot` alone, for the operator's commands.
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct RobotArgs {
-    /// Robot name: the services live under `jservo/<robot>/`.
-    #[arg(long, default_value = defaults::ROBOT, value_name = "NAME", value_parser = robot)]
+    /// Robot name: the services live under `jservo/<robot>/`. Without --robot, the
+    /// environment's JSERVO_ROBOT names it (so a shell can be set to one robot).
+    #[arg(long, env = "JSERVO_ROBOT", default_value = defaults::ROBOT, value_name = "NAME",
+          value_parser = robot)]
     pub robot: String,
 }
 
@@ -192,7 +194,10 @@ impl DescriptionArgs {
 #[derive(Debug, Clone, PartialEq, Args)]
 pub struct SharedArgs {
     /// Robot name: the services live under `jservo/<robot>/`; daemon and plant must agree.
-    #[arg(long, default_value = defaults::ROBOT, value_name = "NAME", value_parser = robot)]
+    /// Without --robot (or a config key), the environment's JSERVO_ROBOT names it, as for the
+    /// operator's commands.
+    #[arg(long, env = "JSERVO_ROBOT", default_value = defaults::ROBOT, value_name = "NAME",
+          value_parser = robot)]
     pub robot: String,
     /// Which robot (daemon and plant must agree: they refuse each other's messages if their
     /// joint counts differ).
