@@ -7,7 +7,7 @@ use std::io::BufRead;
 use std::time::{Duration, Instant};
 
 use jservo_core::progress::Progress;
-use jservo_core::supervisor::LoopState;
+use jservo_core::supervisor::{GoalKind, LoopState};
 use jservo_tests::{code, robot, run, scratch, stderr, stdout, Live, Proc, StatusReader};
 use jservo_wire::connect::Connection;
 use jservo_wire::control::{ControlRequest, Request, RequestKind, Status};
@@ -1125,6 +1125,43 @@ fn before_the_first_frame_the_status_shows_no_tip() {
     StatusReader::new(&up.name).wait("the first frame", |st| st.frames_used > 0);
     let text = stdout(&up.jservo(&["status"]));
     assert!(!text.contains("no tip frame yet"), "{text}");
+}
+
+/// The README's operating sequence, run in order with the defaults: every goal ends within its
+/// tolerance. It used to be a trap: a daemon started for a point ran the paper's path and the
+/// circle with no posture task, the redundant joints wandered to their stops, the circle ran
+/// 35 mm off and a reachable `goto` then stalled with three joints on their limits. The daemon
+/// now switches the posture gain with the goal (a path's on a path).
+#[test]
+fn the_readme_sequence_ends_every_goal_within_its_tolerance() {
+    let up = Live::started("readme", &[]);
+    let o = up.jservo(&["goto", "1", "0.75", "0.25", "--wait", "--timeout", "120"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let mut reader = StatusReader::new(&up.name);
+    let o = up.jservo(&["track", "paper"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // Long enough on the path for the joints to have wandered (the trap showed after 25 s).
+    reader.wait("25 s on the paper's path", |st| {
+        st.goal() == Ok(GoalKind::Paper) && st.goal_age_s >= 25.0
+    });
+    let circle = [
+        "track",
+        "circle",
+        "--center",
+        "0.5,0,0.3",
+        "--radius",
+        "0.2",
+        "--period",
+        "5",
+    ];
+    let o = up.jservo(&circle);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let st = reader.wait("three laps of the circle", |st| {
+        st.goal() == Ok(GoalKind::Circle) && st.goal_age_s >= 15.0
+    });
+    assert!(st.error_m < 5e-3, "the circle runs {} m off", st.error_m);
+    let o = up.jservo(&["goto", "0.43", "0.14", "0.30", "--wait", "--timeout", "120"]);
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
 }
 
 /// The two fault kinds the other tests do not produce, each from real processes: an estimator

@@ -70,6 +70,7 @@ impl Loop {
             excite_s: 1.0,
             stream_timeout_ns: 100_000_000,
             sensor_timeout_ns: 0,
+            posture_gains: None,
         };
         // A real sensor: a 250 Hz camera, 8 ms late with jitter, noisy, with outliers and
         // dropped frames, on lagging drives with noisy encoders.

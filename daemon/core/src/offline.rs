@@ -441,6 +441,8 @@ pub fn supervisor_for<const N: usize, const M: usize>(
         excite_s: spec.excite_s,
         stream_timeout_ns: defaults::STREAM_TIMEOUT_MS * 1_000_000,
         sensor_timeout_ns: defaults::SENSOR_TIMEOUT_MS * 1_000_000,
+        // One goal per run: the spec's gain stays.
+        posture_gains: None,
     };
     // The loop's clock is the plant's: both start at 0.
     let sup = Supervisor::new(cfg, servo, nominal, goal, 1, 0)

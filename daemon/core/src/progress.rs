@@ -91,9 +91,9 @@ impl Cause {
                 "no tip frame was used: check the sensor (frames dropped or refused as outliers)"
             }
             Cause::Limits => {
-                "joints are held at their position limits: turn limit avoidance and the posture \
-                 task up (`jservo gains --limit-gain 0.5 --posture-gain 1`) or choose another \
-                 target"
+                "joints are held at their position limits: start the daemon with limit \
+                 avoidance and the posture task on (`jservo up --limit-gain 0.5 --posture-gain \
+                 1`), or choose another target"
             }
             Cause::Singularity => {
                 "the arm is near a singular pose: approach the target from elsewhere or widen \

@@ -407,6 +407,12 @@ pub struct SupervisorConfig {
     /// The newest tip frame captured longer ago than this, and the loop commands zero rates
     /// until frames come again (it would steer on its prediction alone), ns; 0: never.
     pub sensor_timeout_ns: u64,
+    /// The posture task's gain on a point (`goto`, `hold`) and on a path or a stream, set at
+    /// each change of goal (None: the controller's stays). A daemon started for a point that
+    /// is then given a long path would otherwise let the redundant joints wander to their
+    /// stops (the README's sequence did: a circle 35 mm off, then a reachable goto stalled
+    /// with three joints on their limits).
+    pub posture_gains: Option<(f64, f64)>,
 }
 
 /// Counters of the run.
@@ -864,6 +870,17 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         }
         if starts || self.goal != goal_before {
             self.progress.reset();
+            if let Some((point, path)) = self.cfg.posture_gains {
+                let mut ctl = *self.servo.controller();
+                let gain = match self.goal {
+                    Goal::HoldStart | Goal::Point(_) => point,
+                    Goal::Track(_) | Goal::Stream { .. } => path,
+                };
+                if ctl.posture_gain != gain {
+                    ctl.posture_gain = gain;
+                    self.servo.set_controller(ctl);
+                }
+            }
         }
     }
 

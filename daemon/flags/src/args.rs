@@ -286,7 +286,8 @@ pub struct ControlArgs {
     pub outlier_gate: f64,
     /// Gain of the posture task in the Jacobian's null space, 1/s (0 = the paper's law): the
     /// redundant joints drift back to the robot's comfortable posture instead of wherever the
-    /// path left them [default: 0 for a point, 1 for a path].
+    /// path left them [default: 0 for a point, 1 for a path or a stream; the daemon switches
+    /// between the two at each new goal unless this is given].
     #[arg(long, value_name = "GAIN", value_parser = parse::non_negative)]
     pub posture_gain: Option<f64>,
     /// Joint-limit avoidance in the null space: a joint within 10 % of its range from a
@@ -647,6 +648,10 @@ impl DaemonArgs {
             excite_s: self.control.excite_s,
             stream_timeout_ns: self.stream_timeout_ms * 1_000_000,
             sensor_timeout_ns: self.sensor_timeout_ms * 1_000_000,
+            posture_gains: Some((
+                self.control.posture_gain_or_default(false),
+                self.control.posture_gain_or_default(true),
+            )),
         };
         Ok(LoopParts {
             config,

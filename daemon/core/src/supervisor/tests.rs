@@ -80,6 +80,7 @@ fn rig_of(
         excite_s,
         stream_timeout_ns: 100_000_000,
         sensor_timeout_ns,
+        posture_gains: None,
     };
     let plant = SimPlant::new(Box::new(Youbot::paper()), YoubotQ::zeros(), plant).unwrap();
     Rig {
@@ -990,4 +991,32 @@ fn a_goal_driven_the_wrong_way_is_told_with_its_cause() {
     r.step_with(Some(a), &[msg(2, Change::Hold)]);
     assert_eq!(r.sup.status().progress_cause, Cause::None);
     assert!(!r.sup.status().progress.failing());
+}
+
+/// A daemon's posture gains follow the goal: none on a point (the paper's law), the path's on
+/// a path or a stream, switched at each new goal, so a long path never leaves the redundant
+/// joints wherever they wandered.
+#[test]
+fn the_posture_gain_follows_the_goal() {
+    let mut r = rig(Goal::HoldStart);
+    r.sup.cfg.posture_gains = Some((0.0, 1.0));
+    r.run(2);
+    let gain = |r: &Rig| r.sup.servo().controller().posture_gain;
+    let a = r.answer();
+    r.step_with(
+        Some(a),
+        &[msg(1, Change::Goto(Vector3::new(0.5, 0.0, 0.4)))],
+    );
+    assert_eq!(gain(&r), 0.0);
+    let circle = Trajectory::Circle {
+        center: Vector3::new(0.5, 0.0, 0.4),
+        radius: 0.05,
+        period: 10.0,
+    };
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(2, Change::Track(circle))]);
+    assert_eq!(gain(&r), 1.0);
+    let a = r.answer();
+    r.step_with(Some(a), &[msg(3, Change::Hold)]);
+    assert_eq!(gain(&r), 0.0);
 }
