@@ -181,6 +181,7 @@ fn jservo_record_joins_a_running_daemon_and_never_overwrites() {
         "joined mid-run: {v}"
     );
     assert_eq!(v["dropped"].as_u64(), Some(0), "{v}");
+    let first_step = v["first_step"].clone();
     let file = dir.join("joined.mcap");
     assert_eq!(messages_per_topic(&file)["/jservo/input"], steps);
 
@@ -196,10 +197,21 @@ fn jservo_record_joins_a_running_daemon_and_never_overwrites() {
     assert!(stderr(&o).contains("exists"), "{}", stderr(&o));
     assert_eq!(std::fs::read(&file).unwrap(), before);
 
-    // Replay needs the loop's start and says so; plot takes it.
-    let o = run("jservo", &["replay", f], "");
-    assert_eq!(code(&o), 2, "{}", stderr(&o));
-    assert!(stderr(&o).contains("starts at step"), "{}", stderr(&o));
+    // Replay starts where the recording joined, from the estimate recorded there, and
+    // answers the question it is for: would another estimator have predicted the recorded
+    // frames better? Plot takes it too.
+    let o = run("jservo", &["replay", f, "--json"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v = json_out(&o);
+    assert_eq!(v["joined_at_step"], first_step, "{v}");
+    assert!(v["steps"].as_u64().unwrap() > 100, "{v}");
+    let o = run("jservo", &["replay", f, "--estimator", "kf"], "");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(
+        text.contains("kf predicted the recorded frames") && text.contains("replayed from step"),
+        "{text}"
+    );
     let o = run(
         "jservo",
         &["plot", f, "--out", dir.join("p").to_str().unwrap()],

@@ -65,8 +65,10 @@ def test_a_live_recording(live, tmp_path):
     assert rec["config"]["source"] == "jservod"
     timing = rec["channels"]["/jservo/timing"]
     assert len(timing["log_time_ns"]) == done["steps"]
-    # A recording that joins a running loop cannot be replayed: replay needs the loop's start.
-    with pytest.raises(ValueError, match="starts at step"):
-        jservo.replay(path)
+    # A recording that joins a running loop replays from where it joined, from the estimate
+    # recorded there.
+    report = jservo.replay(path, estimator="kf")
+    assert report["joined_at_step"] == done["first_step"]
+    assert "kf predicted the recorded frames" in report["verdict"]
     with pytest.raises(ValueError, match="exists"):
         client.record(path, 1.0)

@@ -438,12 +438,9 @@ fn feed<const N: usize, const M: usize>(
     Ok(replayer.report())
 }
 
-/// A recording that joined late is an input replay cannot use (exit 2).
+/// A message that does not decode: the replay failed while running (exit 1).
 fn replay_error(e: ReplayError) -> anyhow::Error {
-    match e {
-        ReplayError::JoinedLate(_) => UsageError(e.to_string()).into(),
-        ReplayError::Decode(_) => anyhow!(e),
-    }
+    anyhow!(e)
 }
 
 /// Faults as JSON: `[{"kind": ..., "step": ...}]`.
@@ -500,7 +497,12 @@ impl Replayed {
         let same_settings =
             args.estimator.is_none_or(|e| e == self.recorded) && args.set.is_empty();
         let r = &self.report;
-        same_settings && r.gap_at_step.is_none() && r.bit_exact_steps != r.steps
+        // A replay that joined mid-run starts without the recorded covariance: its Ĵ is not
+        // expected to match.
+        same_settings
+            && r.gap_at_step.is_none()
+            && r.joined_at_step.is_none()
+            && r.bit_exact_steps != r.steps
     }
 
     /// One line that answers the replay's question: with the recorded settings, whether the
@@ -510,7 +512,8 @@ impl Replayed {
     pub fn verdict(&self, args: &ReplayArgs) -> String {
         let r = &self.report;
         let replayed = args.estimator.unwrap_or(self.recorded);
-        if args.estimator.is_none_or(|e| e == self.recorded) && args.set.is_empty() {
+        let same = args.estimator.is_none_or(|e| e == self.recorded) && args.set.is_empty();
+        if same && r.joined_at_step.is_none() {
             return match (r.gap_at_step, r.first_mismatch_step) {
                 (Some(g), _) => {
                     format!("bit for bit up to step {g}, where the recording lost steps")
@@ -524,9 +527,15 @@ impl Replayed {
         } else {
             format!("{replayed} with {}", args.set.join(", "))
         };
+        let joined = r.joined_at_step.map_or(String::new(), |s| {
+            format!(
+                " (replayed from step {s}, where the recording joined the running loop, from \
+                 the Ĵ recorded there)"
+            )
+        });
         let (Some(new), Some(old)) = (r.prediction_replayed_m.get(), r.prediction_recorded_m.get())
         else {
-            return format!("{with}: no frame pairs to compare");
+            return format!("{with}: no frame pairs to compare{joined}");
         };
         let ratio = new / old;
         let how = if ratio < 0.95 {
@@ -538,7 +547,7 @@ impl Replayed {
         };
         format!(
             "{with} predicted the recorded frames {how} the recorded {}: prediction error rms {} \
-             against {} ({}×)",
+             against {} ({}×){joined}",
             self.recorded,
             si(new, "m"),
             si(old, "m"),
@@ -560,6 +569,7 @@ impl Replayed {
             "bit_exact_steps": r.bit_exact_steps,
             "first_mismatch_step": r.first_mismatch_step,
             "gap_at_step": r.gap_at_step,
+            "joined_at_step": r.joined_at_step,
             "j_difference_fro": r.j_difference.json(),
             "innovation_recorded": r.innovation_recorded.json(),
             "innovation_replayed": r.innovation_replayed.json(),

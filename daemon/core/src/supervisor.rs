@@ -1357,6 +1357,26 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
         }
     }
 
+    /// A loop rebuilt to replay a recording that joined a running loop at `step`, whose first
+    /// reading answers command `cmd_seq`: its steps and its commands are numbered on from
+    /// there, as the recorded loop's were.
+    pub fn join(&mut self, step: u64, cmd_seq: u64) {
+        self.counters.steps = step;
+        self.cmd_seq = cmd_seq;
+    }
+
+    /// Starts the estimator again from `position_rows` as its tip Jacobian (the other rows of
+    /// the pose task from the nominal model at the measured joints), its covariance from the
+    /// start, without counting a reset: a replay that joins a running loop starts from the
+    /// estimate recorded at its first step. Does not allocate.
+    pub fn seed_estimator(&mut self, position_rows: &SMatrix<f64, 3, N>) {
+        let q = SVector::<f64, N>::from_column_slice(&self.q);
+        let mut j = self.nominal_jacobian(&q);
+        j.fixed_rows_mut::<3>(0).copy_from(position_rows);
+        self.servo.start_estimator(j);
+        self.health.reset();
+    }
+
     /// Ends the step that finished at `done` (ns): counts an overrun and moves the deadline to
     /// the next one still ahead. Returns whether the step overran.
     pub fn finish(&mut self, done: u64) -> bool {

@@ -4,11 +4,17 @@
 //! [`Replayer`] is given the recording's messages in file order ([`Replayer::message`]) and
 //! builds the loop at the first input (its epoch and start time are in it). It owns no file
 //! and no clock: `jservo replay` reads the file and prints the [`ReplayReport`].
+//!
+//! A recording that joined a running loop (`jservo record`) starts mid-run: the replay then
+//! starts from the recorded state at its first step as far as the recording holds it, the
+//! estimate Ĵ recorded there (its covariance from the start, which the recording does not
+//! hold), and numbers its steps as the recording does. Its Ĵ cannot match bit for bit; what
+//! it is for is comparing estimators on the recorded motion (the prediction errors).
 
 use std::collections::{BTreeMap, VecDeque};
 
 use jservo_core::faults::FaultKind;
-use jservo_core::supervisor::{ControlMsg, Supervisor};
+use jservo_core::supervisor::{Change, ControlMsg, Supervisor};
 use jservo_core::task::position_rows;
 use serde_json::Value;
 
@@ -72,6 +78,9 @@ pub struct ReplayReport {
     pub faults: Vec<(FaultKind, u64)>,
     /// Whether any input was seen (a recording without steps replays nothing).
     pub started: bool,
+    /// The recording joined a running loop at this step; the replay started there, from the
+    /// estimate recorded then.
+    pub joined_at_step: Option<u64>,
 }
 
 /// Why a replay cannot go on.
@@ -79,20 +88,12 @@ pub struct ReplayReport {
 pub enum ReplayError {
     /// A message does not decode.
     Decode(String),
-    /// The recording does not start at the loop's first step.
-    JoinedLate(u64),
 }
 
 impl std::fmt::Display for ReplayError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ReplayError::Decode(e) => f.write_str(e),
-            ReplayError::JoinedLate(step) => write!(
-                f,
-                "the recording starts at step {step} (`jservo record` joins a running loop): \
-                 replay needs one from the loop's start (`jservod --record` or `jservo sim \
-                 --record`); `jservo plot` draws it"
-            ),
         }
     }
 }
@@ -104,16 +105,35 @@ fn decode(what: &str) -> impl Fn(DecodeError) -> ReplayError + '_ {
 }
 
 /// The operators' changes of a recording, by the step they took effect at (pass 1: a change
-/// may be written after its step's other messages).
+/// may be written after its step's other messages), and the first recorded estimate (a
+/// replay that joins a running loop starts from it).
 #[derive(Debug, Default, Clone)]
-pub struct Controls(BTreeMap<u64, Vec<ControlMsg>>);
+pub struct Controls {
+    changes: BTreeMap<u64, Vec<ControlMsg>>,
+    first_estimate: Option<Value>,
+    /// The goal at the first step: its kind (`/jservo/state`) and target (`/jservo/tip`).
+    first_goal: (Option<String>, Option<[f64; 3]>),
+}
 
 impl Controls {
-    /// Takes the `/jservo/control` messages; ignores the rest.
+    /// Takes the `/jservo/control` messages and the first `/jservo/estimate`; ignores the
+    /// rest.
     pub fn message(&mut self, topic: Topic, v: &Value) -> Result<(), ReplayError> {
-        if topic == Topic::Control {
-            let c = decode_control(v).map_err(decode("/jservo/control"))?;
-            self.0.entry(c.step).or_default().push(c.msg);
+        match topic {
+            Topic::Control => {
+                let c = decode_control(v).map_err(decode("/jservo/control"))?;
+                self.changes.entry(c.step).or_default().push(c.msg);
+            }
+            Topic::Estimate if self.first_estimate.is_none() => {
+                self.first_estimate = Some(v.clone());
+            }
+            Topic::State if self.first_goal.0.is_none() => {
+                self.first_goal.0 = v["goal"].as_str().map(str::to_owned);
+            }
+            Topic::Tip if self.first_goal.1.is_none() => {
+                self.first_goal.1 = codec::nums::<3>(&v["target"], "target").ok();
+            }
+            _ => {}
         }
         Ok(())
     }
@@ -123,7 +143,8 @@ struct Replayed<const N: usize> {
     step: u64,
     j: [[f64; N]; 3],
     innovation: [f64; 3],
-    tip: [f64; 3],
+    /// The replayed loop's belief of the tip (None before its first frame).
+    tip: Option<[f64; 3]>,
 }
 
 /// A builder of the loop to replay on: given the recorded epoch and start time.
@@ -136,6 +157,10 @@ pub struct Replayer<const N: usize, const M: usize> {
     /// Changes applied at step 0 before the recorded ones (`jservo replay --set`).
     overrides: Vec<ControlMsg>,
     controls: Controls,
+    /// The recording's first step (0 unless it joined a running loop).
+    first_step: u64,
+    /// Joined mid-run on a goal the replay cannot rebuild (a path).
+    foreign_goal: bool,
     next_step: u64,
     pending: VecDeque<Replayed<N>>,
     last_recorded_j: Option<[[f64; N]; 3]>,
@@ -156,6 +181,8 @@ impl<const N: usize, const M: usize> Replayer<N, M> {
             sup: None,
             overrides,
             controls,
+            first_step: 0,
+            foreign_goal: false,
             next_step: 0,
             pending: VecDeque::new(),
             last_recorded_j: None,
@@ -186,12 +213,19 @@ impl<const N: usize, const M: usize> Replayer<N, M> {
 
     fn input(&mut self, v: &Value) -> Result<(), ReplayError> {
         let input = decode_input::<N>(v).map_err(decode("/jservo/input"))?;
+        let mut joining = false;
         if let Some(build) = self.build.take() {
-            if input.step != 0 {
-                return Err(ReplayError::JoinedLate(input.step));
-            }
-            self.sup = Some(build(input.epoch, input.started_ns));
+            let mut sup = build(input.epoch, input.started_ns);
             self.report.started = true;
+            self.first_step = input.step;
+            self.next_step = input.step;
+            if input.step != 0 {
+                let answered = input.reading.as_ref().map_or(0, |r| r.cmd_seq);
+                sup.join(input.step, answered);
+                self.report.joined_at_step = Some(input.step);
+                joining = true;
+            }
+            self.sup = Some(sup);
         }
         if input.step != self.next_step {
             self.report.gap_at_step = Some(self.next_step);
@@ -201,21 +235,47 @@ impl<const N: usize, const M: usize> Replayer<N, M> {
             return Ok(());
         };
         let mut changes: Vec<ControlMsg> = Vec::new();
-        if input.step == 0 {
+        if input.step == self.first_step {
             changes.extend(&self.overrides);
         }
-        if let Some(c) = self.controls.0.get(&input.step) {
+        // Joined mid-run: the recorded point goal goes on; a path's parameters are not
+        // recorded, so the replayed loop then holds, and its own goal-progress faults (about a
+        // goal the recording did not have) are left out.
+        let mut foreign_goal = false;
+        if joining {
+            match &self.controls.first_goal {
+                (Some(kind), Some(target)) if kind == "point" => changes.push(ControlMsg {
+                    id: 0,
+                    change: Change::Goto(nalgebra::Vector3::from(*target)),
+                }),
+                (Some(kind), _) if kind == "hold start" => {}
+                _ => foreign_goal = true,
+            }
+            self.foreign_goal = foreign_goal;
+        }
+        if let Some(c) = self.controls.changes.get(&input.step) {
             changes.extend(c);
         }
         let _ = sup.step(input.wake_ns, input.reading.as_ref(), changes, |_| {});
-        self.report
-            .faults
-            .extend(sup.take_faults().map(|f| (f.kind, f.step)));
+        if joining {
+            if let Some(v) = &self.controls.first_estimate {
+                let rows =
+                    codec::rows::<N>(&v["j_hat"], "j_hat").map_err(decode("/jservo/estimate"))?;
+                sup.seed_estimator(&nalgebra::SMatrix::<f64, 3, N>::from_fn(|r, c| rows[r][c]));
+            }
+        }
+        let foreign = self.foreign_goal;
+        self.report.faults.extend(
+            sup.take_faults()
+                .filter(|f| !(foreign && f.kind == FaultKind::GoalNotReached))
+                .map(|f| (f.kind, f.step)),
+        );
         sup.finish(input.done_ns);
         let est = sup.servo().estimator();
         let j = rows_of(&position_rows(est.jacobian()));
         let innovation = est.diagnostics().innovation.into();
-        let tip = sup.status().tip;
+        let st = sup.status();
+        let tip = (st.frames_used > 0).then_some(st.tip);
         self.frame_step = false;
         if let Some(r) = input.reading.as_ref().filter(|r| r.tip_seq != 0) {
             if let Some((seq, last_tip, last_q)) = self.last_frame {
@@ -297,8 +357,13 @@ impl<const N: usize, const M: usize> Replayer<N, M> {
         let what = decode("/jservo/tip");
         let step = codec::int(&v["step"], "step").map_err(&what)?;
         let tip = codec::nums::<3>(&v["tip"], "tip").map_err(&what)?;
-        if let Some(p) = self.pending.iter().find(|p| p.step == step) {
-            let d = [p.tip[0] - tip[0], p.tip[1] - tip[1], p.tip[2] - tip[2]];
+        if let Some(mine) = self
+            .pending
+            .iter()
+            .find(|p| p.step == step)
+            .and_then(|p| p.tip)
+        {
+            let d = [mine[0] - tip[0], mine[1] - tip[1], mine[2] - tip[2]];
             self.report.tip_belief_difference_m.add(norm3(&d));
         }
         Ok(())
