@@ -893,7 +893,11 @@ mod tests {
         };
         assert_eq!(e.kind, None);
         assert_eq!(e.set, ["outlier-gate=30", "sensor-noise-m=auto"]);
-        assert!(parse(&["estimator"]).is_err(), "a kind or a setting");
+        // Neither: shows the estimator in use.
+        let Command::Estimator(e) = parse(&["estimator"]).unwrap().command else {
+            panic!("not estimator")
+        };
+        assert!(e.kind.is_none() && e.set.is_empty());
         assert!(parse(&["estimator", "--set", "sensor-noise-m=-1"]).is_err());
         assert!(parse(&["estimator", "--set", "nonsense=1"]).is_err());
         let Command::Feedforward(f) = parse(&["feedforward", "off"]).unwrap().command else {

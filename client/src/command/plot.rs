@@ -191,6 +191,25 @@ impl Run {
         for c in cols.values_mut() {
             c.truncate(n);
         }
+        // The steps before the first tip frame hold a zero tip and target (no frame yet): not
+        // drawn, or every path would start with a line from the origin.
+        let zero = |i: usize| {
+            AXES.iter()
+                .all(|a| cols.get(&columns::tip(a)).is_some_and(|c| c[i] == 0.0))
+        };
+        let first = (0..n).find(|&i| !zero(i)).unwrap_or(0);
+        if n - first < 2 {
+            bail!("the recording has fewer than two steps with a tip frame");
+        }
+        for c in cols.values_mut() {
+            c.drain(..first);
+        }
+        // Time from the recording's first drawn step, whatever its clock (a daemon's uptime, a
+        // simulation's task time that starts at minus the excitation).
+        if let Some(t) = cols.get_mut(columns::TIME) {
+            let t0 = t[0];
+            t.iter_mut().for_each(|v| *v -= t0);
+        }
         Ok(Run {
             columns: cols,
             joints,
