@@ -162,7 +162,8 @@ pub enum Command {
     /// orientation is not streamed), metres and m/s. Blank lines and `#` comments are skipped;
     /// a refused line (not numbers, not finite, not UTF-8, longer than 4096 bytes, refused by
     /// the daemon) is reported with its number and the stream goes on; a run of lines refused
-    /// for the same reason (an e-stop) is reported once. At the end of the input the robot
+    /// for the same reason is reported once. An e-stop ends the stream at once, said once
+    /// (exit 8). At the end of the input the robot
     /// holds where the tip is; when the lines stop for longer than jservod's
     /// --stream-timeout-ms (100 ms) without an end, it holds by itself (a `stream-timeout`
     /// fault). Then: the lines counted (applied + refused by the daemon + not a setpoint) and
@@ -252,7 +253,8 @@ pub struct GotoArgs {
     /// Return only when the tip is within --tolerance of the target (exit 0), --timeout passed
     /// (exit 5), or the daemon reports the goal is not being reached (exit 7: the error
     /// stopped shrinking for 3 s outside max(1 mm, 3 sensor σ), or grows; the likely cause is
-    /// named: estimator, sensor, limits, singularity or reach).
+    /// named: estimator, sensor, limits, singularity or reach), or an e-stop latched (exit
+    /// 8).
     #[arg(long)]
     pub wait: bool,
     /// With --wait: distance that counts as arrived, metres.

@@ -910,25 +910,24 @@ fn a_stream_of_setpoints_drives_the_tip_and_its_end_holds() {
         "{:?}",
         fault_kinds(&up)
     );
-    // Refused while stopped, like any goal: once, then the run of the same refusal counted.
+    // Refused while stopped, like any goal: said once, and the stream ends with its own code.
     assert_eq!(code(&up.jservo(&["stop"])), 0);
     let o = run(
         "jservo",
-        &["stream", "--robot", &up.name],
+        &["stream", "--robot", &up.name, "--json"],
         &"0.3,0,0.5\n".repeat(50),
     );
-    assert_eq!(code(&o), 1);
+    assert_eq!(code(&o), 8);
     let err = stderr(&o);
-    assert!(
-        err.contains("line 1: rejected: the robot is stopped"),
-        "{err}"
-    );
-    assert_eq!(err.matches("rejected:").count(), 1, "{err}");
-    assert!(
-        err.contains("lines 2..=50 were refused for the same reason"),
-        "{err}"
-    );
+    assert_eq!(err.matches("e-stop at step").count(), 1, "{err}");
+    assert!(err.contains("line 1 was refused"), "{err}");
     assert!(!err.contains("end of input"), "{err}");
+    let v: Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(
+        (v["lines"].as_u64(), v["refused"].as_u64()),
+        (Some(1), Some(1)),
+        "{v}"
+    );
 }
 
 /// Faults made by real processes are recorded with their history and listed by `jservo
@@ -1289,6 +1288,30 @@ fn exit_codes_of_a_running_robot() {
         "{}",
         waiting.stderr()
     );
+    // An e-stop while a goto waits ends the wait at once with its own code.
+    let mut waiting = Proc::spawn(
+        "jservo",
+        &[
+            "goto",
+            "0.5",
+            "-0.75",
+            "0.3",
+            "--wait",
+            "--timeout",
+            "600",
+            "--robot",
+            &up.name,
+        ],
+    );
+    StatusReader::new(&up.name).wait("the waited-for goal to be set", |st| st.target[1] < -0.7);
+    assert_eq!(code(&up.jservo(&["stop"])), 0);
+    assert_eq!(waiting.wait(), 8, "{}", waiting.stderr());
+    assert!(
+        waiting.stderr().contains("e-stop at step"),
+        "{}",
+        waiting.stderr()
+    );
+    assert_eq!(code(&up.jservo(&["release"])), 0);
     drop(up);
     let demo_robot = robot("exits-demo");
     let mut demo = Proc::spawn("jservo", &["demo", "--robot", &demo_robot]);

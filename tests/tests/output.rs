@@ -194,7 +194,7 @@ fn long_jobs_report_progress_on_stderr_only() {
 }
 
 /// The one exit-code table: every program's `--help` ends with it, and each code it lists
-/// that needs no running robot is produced here by a real command (5, 6, 7 and 130 need one:
+/// that needs no running robot is produced here by a real command (5, 6, 7, 8 and 130 need one:
 /// `operator.rs`, `exit_codes_of_a_running_robot` and, for 7,
 /// `a_goal_that_is_not_being_reached_is_reported_and_goto_wait_says_why`).
 #[test]

@@ -461,6 +461,17 @@ impl Arrival {
                     st.goal_age_s
                 ));
             }
+            if let Some(step) = st.stopped_step().filter(|_| st.time_ns > sent) {
+                return Err(Exit::new(
+                    exit::E_STOPPED,
+                    format!(
+                        "e-stop at step {step} before the tip arrived (error {}); `jservo \
+                         release` holds where it stopped",
+                        si(st.error_m, "m")
+                    ),
+                )
+                .into());
+            }
             if let Some(message) = ours.then(|| not_reached(&st)).flatten() {
                 return Err(Exit::new(exit::NOT_REACHED, message).into());
             }

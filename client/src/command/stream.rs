@@ -53,7 +53,8 @@ impl Refusals {
     }
 }
 
-/// Runs `jservo stream`; returns the exit code (1 if any line was refused).
+/// Runs `jservo stream`; returns the exit code (1 if any line was refused, 8 if an e-stop
+/// ended it).
 pub fn run(args: &StreamArgs) -> Result<u8> {
     let link = Link::new(&args.robot.robot)?;
     let client = link.requester()?;
@@ -61,6 +62,7 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
     // Lines that hold a setpoint or try to: each is applied, refused by the daemon, or bad.
     let (mut lines, mut applied, mut refused, mut bad) = (0u64, 0u64, 0u64, 0u64);
     let mut refusals = Refusals::default();
+    let mut stopped = None;
     let mut latencies = Vec::new();
     let mut next_send = Instant::now();
     let stdin = std::io::stdin();
@@ -108,12 +110,23 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
             latencies.push(read_at.elapsed().as_secs_f64());
         } else {
             refused += 1;
+            // An e-stop refuses every line to come: said once, and the stream ends.
+            if let Some(step) = link.status().ok().and_then(|st| st.stopped_step()) {
+                eprintln!(
+                    "jservo stream: e-stop at step {step}: line {n} was refused and the stream \
+                     stops here (`jservo release`, then stream again)"
+                );
+                stopped = Some(step);
+                break;
+            }
             refusals.refused(n, &format!("rejected: {}", resp.message()));
         }
     }
     refusals.flush();
-    if let Some(said) = hold_at_the_end(&link, &client, applied)? {
-        eprintln!("jservo stream: {said}");
+    if stopped.is_none() {
+        if let Some(said) = hold_at_the_end(&link, &client, applied)? {
+            eprintln!("jservo stream: {said}");
+        }
     }
     latencies.sort_by(f64::total_cmp);
     let (p50, p99) = (quantile_us(&latencies, 0.5), quantile_us(&latencies, 0.99));
@@ -136,7 +149,9 @@ pub fn run(args: &StreamArgs) -> Result<u8> {
             us(period_us)
         );
     }
-    Ok(if refused + bad == 0 {
+    Ok(if stopped.is_some() {
+        exit::E_STOPPED
+    } else if refused + bad == 0 {
         exit::OK
     } else {
         exit::FAILED

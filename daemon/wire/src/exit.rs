@@ -23,6 +23,9 @@ pub const OVERTAKEN: u8 = 6;
 /// `goto --wait`: the daemon reports the goal is not being reached (the tip error stopped
 /// shrinking or grows); the likely cause and what would help are printed.
 pub const NOT_REACHED: u8 = 7;
+/// `stream` or `goto --wait`: an e-stop latched; the command stopped at once (`jservo release`
+/// resumes).
+pub const E_STOPPED: u8 = 8;
 /// Interrupted (Ctrl-C); what the command started was stopped.
 pub const INTERRUPTED: u8 = 130;
 
@@ -35,5 +38,5 @@ input file that cannot be used (config, robot description, recording, CSV); 3 no
 for the robot; 4 a simulation did not reach its goal: it diverged (stopped safely) or stalled \
 (results and the cause still printed); 5 `goto --wait` or `record` timed out; 6 `goto --wait` \
 overtaken by another goal; 7 `goto --wait`: the goal is not being reached (the cause is \
-printed); 130 interrupted (what the \
+printed); 8 `stream` or `goto --wait` ended by an e-stop; 130 interrupted (what the \
 command started was stopped).";
