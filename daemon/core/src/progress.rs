@@ -24,7 +24,8 @@
 //! guard stop motion, they cannot make the error grow: the command moves the tip the wrong
 //! way); for a stalled one, joints taken out at a position limit for at least half its steps
 //! (limits), the singularity guard acting for at least half its steps (singularity, or reach
-//! when the target lies further from the robot's base than the tip), else the estimator
+//! when the target lies further from the world's origin, a fixed arm's base, than the tip),
+//! else the estimator
 //! (nothing held the command back, yet it did not bring the tip closer: the Jacobian it was
 //! computed with is wrong: a wrong model, a turned or mislabelled sensor, a poor estimate).
 //!
@@ -132,7 +133,7 @@ pub struct StepView {
     pub joints_at_limit: u32,
     /// The singularity guard slowed or halted this step's command.
     pub singular: bool,
-    /// The target is further from the robot's base than the tip.
+    /// The target is further from the world's origin (a fixed arm's base) than the tip.
     pub target_further_out: bool,
 }
 

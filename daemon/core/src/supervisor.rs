@@ -1063,6 +1063,10 @@ impl<const N: usize, const M: usize> Supervisor<N, M> {
                 if mode == Mode::Hold {
                     self.omega = SVector::zeros();
                 }
+                if self.state == LoopState::PlantLost {
+                    // No plant, no progress to judge: the clock restarts when it is back.
+                    self.progress.pause();
+                }
             }
         }
 
