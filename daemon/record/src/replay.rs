@@ -14,7 +14,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use jservo_core::faults::FaultKind;
-use jservo_core::supervisor::{Change, ControlMsg, Supervisor};
+use jservo_core::supervisor::{Change, ControlMsg, GoalKind, Supervisor};
 use jservo_core::task::position_rows;
 use serde_json::Value;
 
@@ -243,12 +243,13 @@ impl<const N: usize, const M: usize> Replayer<N, M> {
         // goal the recording did not have) are left out.
         let mut foreign_goal = false;
         if joining {
-            match &self.controls.first_goal {
-                (Some(kind), Some(target)) if kind == "point" => changes.push(ControlMsg {
+            let (kind, target) = &self.controls.first_goal;
+            match (kind.as_deref().map(str::parse::<GoalKind>), target) {
+                (Some(Ok(GoalKind::Point)), Some(target)) => changes.push(ControlMsg {
                     id: 0,
                     change: Change::Goto(nalgebra::Vector3::from(*target)),
                 }),
-                (Some(kind), _) if kind == "hold start" => {}
+                (Some(Ok(GoalKind::HoldStart)), _) => {}
                 _ => foreign_goal = true,
             }
             self.foreign_goal = foreign_goal;
