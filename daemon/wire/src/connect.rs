@@ -234,7 +234,11 @@ fn watch_pending() {
                  clears the robot's shared memory",
                 OPEN_DEADLINE.as_secs()
             );
-            std::process::exit(1);
+            // Not `exit`: its handlers (iceoryx2's among them) may wait on a lock the wedged
+            // open holds, and the process would hang in its own exit (seen: a `jservo status`
+            // on a truncated segment ran past 90 s).
+            // SAFETY: `_exit` ends the process at once; nothing is left to run.
+            unsafe { libc::_exit(1) };
         }
     }
 }
