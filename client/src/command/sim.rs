@@ -220,6 +220,29 @@ pub fn summary_json(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> serde_jso
     doc
 }
 
+/// The summary's line on a goal that did not converge (None when it did, or on a path).
+fn convergence_line(s: &Summary) -> Option<String> {
+    use jservo_core::progress::Progress;
+    let (progress, cause) = s.progress;
+    match progress {
+        Progress::Moving => Some(
+            "  not converged yet: the error was still shrinking at the end; a longer --duration \
+             would tell"
+                .to_owned(),
+        ),
+        Progress::Stalled | Progress::Diverging => Some(format!(
+            "  NOT CONVERGED: at the end the tip error {} (likely cause: {cause}); {}",
+            if progress == Progress::Diverging {
+                "was growing"
+            } else {
+                "had stopped shrinking"
+            },
+            cause.advice()
+        )),
+        Progress::Reached | Progress::NotJudged => None,
+    }
+}
+
 fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
     let kp = if spec.kp.iter().all(|k| *k == spec.kp[0]) {
         spec.kp[0].to_string()
@@ -253,23 +276,8 @@ fn print_human(spec: &SimSpec, robot: &RobotInfo, s: &Summary) -> Result<()> {
             offline::DIVERGENCE_ERROR_M
         );
     }
-    let (progress, cause) = s.progress;
-    if progress == jservo_core::progress::Progress::Moving {
-        outln!(
-            "  not converged yet: the error was still shrinking at the end; a longer --duration \
-             would tell"
-        );
-    }
-    if progress.failing() {
-        outln!(
-            "  NOT CONVERGED: at the end the tip error {} (likely cause: {cause}); {}",
-            if progress == jservo_core::progress::Progress::Diverging {
-                "was growing"
-            } else {
-                "had stopped shrinking"
-            },
-            cause.advice()
-        );
+    if let Some(line) = convergence_line(s) {
+        outln!("{line}");
     }
     if !s.faults.is_empty() {
         outln!(
